@@ -1,0 +1,46 @@
+"""The `turner` command: one entry point, one subcommand per process or tool.
+
+Subcommand modules are imported only when chosen, so `turner nav` never
+loads the PLC and `turner mcu-sim` never loads OPC-UA. Each module exposes
+``configure(parser)`` and ``run(args) -> int``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "plc": ("plc.cli_plc", "run the PLC (scan cycle, CAN link, OPC-UA server)"),
+    "config": ("plc.cli_config", "print or check the configuration"),
+    "perf": ("bench.perf", "benchmarks that print JSON (scan, opcua, nav)"),
+    "hub": ("bench.hub", "run the loopback CAN hub (python-can-remote, virtual backend)"),
+    "mcu-sim": ("bench.mcu_sim", "run the MCU simulator with the tracked-vehicle plant"),
+    "panel": ("bench.panel", "run the IO/operator panel node (maintenance switch, e-stop)"),
+    "certs": ("gateway.certs", "create OPC-UA certificates, trust list and users"),
+    "nav": ("nav.cli", "run navigation (OPC-UA client; --script replays commands)"),
+    "bench": ("bench.runner", "run a bench scenario or the fault campaign"),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = argparse.ArgumentParser(prog="turner", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (_module, help_text) in COMMANDS.items():
+        sub.add_parser(name, help=help_text, add_help=False)
+    if not argv or argv[0] in ("-h", "--help") or argv[0] not in COMMANDS:
+        parser.parse_args(argv or ["--help"])
+        return 2
+    name = argv[0]
+    module = importlib.import_module(COMMANDS[name][0])
+    cmd_parser = argparse.ArgumentParser(prog=f"turner {name}", description=COMMANDS[name][1])
+    module.configure(cmd_parser)
+    args = cmd_parser.parse_args(argv[1:])
+    return int(module.run(args) or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

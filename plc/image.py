@@ -1,0 +1,125 @@
+"""The process image: the only data the PLC program sees and produces.
+
+Gateways (OPC-UA north, CAN south, the IO panel on CAN) write into the
+`InputImage` and read the `OutputImage`; the program never touches a socket.
+All values are SI: m/s, rad/s, rev/s, seconds on the PLC's monotonic clock.
+A receive time of ``None`` means "never received".
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+
+class Mode(enum.IntEnum):
+    """PLC operating mode (also the value of PLC_DriveCommand.PlcMode on CAN)."""
+
+    STOCK = 0
+    ARMING = 1
+    AUTO = 2
+    SAFE_STOP = 3
+    DISABLING = 4
+    MAINTENANCE = 5
+    FAULT = 6
+
+
+class McuMode(enum.IntEnum):
+    """What the manufacturer's control unit reports (MCU_Status.McuMode)."""
+
+    STOCK = 0
+    REMOTE = 1
+    FAULT = 2
+    NOT_AVAILABLE = 3
+
+
+class SwitchState(enum.IntEnum):
+    """Two-bit switch encoding in the J1939 manner (IO_Panel signals)."""
+
+    OFF = 0
+    ON = 1
+    ERROR = 2
+    NOT_AVAILABLE = 3
+
+
+@dataclass
+class NavCommand:
+    """Latest command written by navigation over OPC-UA."""
+
+    linear_mps: float = 0.0
+    angular_radps: float = 0.0
+    drum_request: bool = False
+    heartbeat: int = 0
+    received_s: float | None = None
+
+
+@dataclass
+class OperatorRequests:
+    """Operator inputs (OPC-UA methods or panel buttons); level signals, the
+    program takes their rising edges."""
+
+    arm: bool = False
+    disable: bool = False
+    reset: bool = False
+
+
+@dataclass
+class McuStatus:
+    """Latest E2E-valid MCU_Status frame."""
+
+    mode: McuMode = McuMode.NOT_AVAILABLE
+    estop_active: bool = False
+    left_track_speed_mps: float = 0.0
+    right_track_speed_mps: float = 0.0
+    drum_speed_rps: float = 0.0
+    fault_code: int = 0
+    received_s: float | None = None
+
+
+@dataclass
+class PanelInputs:
+    """Latest E2E-valid IO_Panel frame (maintenance switch, e-stop, buttons)."""
+
+    maintenance_switch: SwitchState = SwitchState.NOT_AVAILABLE
+    estop: SwitchState = SwitchState.NOT_AVAILABLE
+    reset_button: bool = False
+    received_s: float | None = None
+
+
+@dataclass
+class LinkHealth:
+    """What the gateways report about their links; any True is a fault."""
+
+    can_bus_error: bool = False
+    mcu_e2e_error: bool = False
+    panel_e2e_error: bool = False
+    runtime_overrun_fault: bool = False
+
+
+@dataclass
+class InputImage:
+    nav: NavCommand = field(default_factory=NavCommand)
+    operator: OperatorRequests = field(default_factory=OperatorRequests)
+    mcu: McuStatus = field(default_factory=McuStatus)
+    panel: PanelInputs = field(default_factory=PanelInputs)
+    health: LinkHealth = field(default_factory=LinkHealth)
+
+
+@dataclass
+class OutputImage:
+    """What the CAN gateway transmits and the OPC-UA status shows.
+
+    ``transmit_drive_command`` False means the PLC is silent on the bus: the
+    machine is in stock operation and carries no frame from the PLC.
+    """
+
+    mode: Mode = Mode.STOCK
+    transmit_drive_command: bool = False
+    remote_request: bool = False
+    left_track_setpoint_mps: float = 0.0
+    right_track_setpoint_mps: float = 0.0
+    drum_setpoint_rps: float = 0.0
+    linear_setpoint_mps: float = 0.0
+    angular_setpoint_radps: float = 0.0
+    faults: frozenset[str] = frozenset()
+    last_event: str = ""
