@@ -87,6 +87,27 @@ class PanelInputs:
 
 
 @dataclass
+class Encoders:
+    """Latest MCU_Encoders frame (odometry for the status; not safety-relevant)."""
+
+    left_sprocket_radps: float = 0.0
+    right_sprocket_radps: float = 0.0
+    left_count: int = 0
+    right_count: int = 0
+    received_s: float | None = None
+
+
+@dataclass
+class CompostReadings:
+    """Latest Compost_Sensors frame, passed through to the status."""
+
+    co2_ppm: float = 0.0
+    ch4_pct_vol: float = 0.0
+    core_temperature_c: float = 0.0
+    received_s: float | None = None
+
+
+@dataclass
 class LinkHealth:
     """What the gateways report about their links; any True is a fault."""
 
@@ -102,6 +123,8 @@ class InputImage:
     operator: OperatorRequests = field(default_factory=OperatorRequests)
     mcu: McuStatus = field(default_factory=McuStatus)
     panel: PanelInputs = field(default_factory=PanelInputs)
+    encoders: Encoders = field(default_factory=Encoders)
+    compost: CompostReadings = field(default_factory=CompostReadings)
     health: LinkHealth = field(default_factory=LinkHealth)
 
 
