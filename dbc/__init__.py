@@ -1,0 +1,74 @@
+"""The turner's CAN contract: dbc/turner.dbc and small helpers around it.
+
+The .dbc file ships inside this package, so every process (PLC, MCU
+simulator, panel, navigation) loads the same contract from the same place.
+It is loaded once per process, in cantools' strict mode: overlapping
+signals or signals outside their frame stop start-up.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import cantools
+from cantools.database.can import Database, Message
+
+DBC_PATH: Path = Path(__file__).with_name("turner.dbc")
+
+BITRATE_BPS = 500_000
+
+
+@functools.cache
+def load_database() -> Database:
+    """The DBC as a cantools database (strict, cached; treat it as read-only)."""
+    db = cantools.database.load_file(str(DBC_PATH), strict=True)
+    assert isinstance(db, Database)
+    return db
+
+
+def _attribute(message: Message, name: str) -> int | None:
+    attrs = message.dbc.attributes if message.dbc is not None else {}
+    attr = attrs.get(name)
+    return None if attr is None else int(attr.value)
+
+
+def cycle_time_s(message: Message | str) -> float:
+    """The message's GenMsgCycleTime in seconds (every message in the DBC has one)."""
+    if isinstance(message, str):
+        message = load_database().get_message_by_name(message)
+    ms = message.cycle_time
+    if not ms:
+        raise ValueError(f"{message.name} has no GenMsgCycleTime")
+    return ms / 1000.0
+
+
+def e2e_data_id(message: Message | str) -> int | None:
+    """The E2E data ID (attribute E2EDataID), or None for an unprotected message.
+
+    Only messages that set the attribute are protected; the attribute's
+    default (0) is not a data ID.
+    """
+    if isinstance(message, str):
+        message = load_database().get_message_by_name(message)
+    return _attribute(message, "E2EDataID")
+
+
+def frame_bits_worst_case(dlc: int) -> int:
+    """Bits on the wire of one classic CAN frame with an 11-bit ID, worst-case
+    bit stuffing: 47 fixed bits + 8*DLC + floor((34 + 8*DLC - 1) / 4) stuff
+    bits (Davis et al., "CAN schedulability analysis revisited")."""
+    if not 0 <= dlc <= 8:
+        raise ValueError(f"classic CAN DLC must be 0..8, got {dlc}")
+    return 47 + 8 * dlc + (34 + 8 * dlc - 1) // 4
+
+
+def bus_load(bitrate_bps: int = BITRATE_BPS) -> dict[str, float]:
+    """Worst-case bus load in percent per message at its DBC cycle time, plus
+    ``"total"``."""
+    out: dict[str, float] = {}
+    for msg in load_database().messages:
+        bits_per_s = frame_bits_worst_case(msg.length) / cycle_time_s(msg)
+        out[msg.name] = 100.0 * bits_per_s / bitrate_bps
+    out["total"] = sum(out.values())
+    return out

@@ -13,7 +13,7 @@ import sys
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "plc": ("plc.cli_plc", "run the PLC (scan cycle, CAN link, OPC-UA server)"),
+    "plc": ("gateway.plc_process", "run the PLC (scan cycle, CAN link, OPC-UA server)"),
     "config": ("plc.cli_config", "print or check the configuration"),
     "perf": ("bench.perf", "benchmarks that print JSON (scan, opcua, nav)"),
     "hub": ("bench.hub", "run the loopback CAN hub (python-can-remote, virtual backend)"),

@@ -1,0 +1,139 @@
+"""`turner hub`: the bench's CAN bus without SocketCAN.
+
+A python-can-remote websocket server whose every client gets a python-can
+``virtual`` bus on one shared channel, so frames sent by one client reach all
+others, as on a wire. It binds to 127.0.0.1 only: nothing leaves loopback.
+With ``--log`` a listener on the same virtual channel writes every frame in
+candump ``.log`` format (readable by python-can and cantools), flushed often
+so a killed run still leaves its log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import can
+from can_remote import DEFAULT_PORT, RemoteServer
+
+HOST = "127.0.0.1"
+VIRTUAL_CHANNEL = "vcan0"  # the name the candump log shows; purely a label here
+FLUSH_INTERVAL_S = 0.2
+
+
+class FlushingLogWriter(can.Listener):
+    """candump-format writer that flushes at least every ``flush_interval_s``.
+
+    A timer thread flushes too, so the tail of a quiet bus reaches the disk.
+    """
+
+    def __init__(self, path: str | Path, flush_interval_s: float = FLUSH_INTERVAL_S) -> None:
+        self._writer = can.CanutilsLogWriter(str(path), channel=VIRTUAL_CHANNEL)
+        self._lock = threading.Lock()
+        self._interval_s = flush_interval_s
+        self._last_flush = time.monotonic()
+        self._dirty = False
+        self._stop = threading.Event()
+        self._timer = threading.Thread(target=self._flush_loop, name="log-flush", daemon=True)
+        self._timer.start()
+        self.frames = 0
+
+    def on_message_received(self, msg: can.Message) -> None:
+        with self._lock:
+            self._writer.on_message_received(msg)
+            self.frames += 1
+            self._dirty = True
+            now = time.monotonic()
+            if now - self._last_flush >= self._interval_s:
+                self._flush_locked(now)
+
+    def _flush_locked(self, now: float) -> None:
+        self._writer.file.flush()
+        self._last_flush = now
+        self._dirty = False
+
+    def _flush_loop(self) -> None:
+        while not self._stop.wait(self._interval_s):
+            with self._lock:
+                if self._dirty:
+                    self._flush_locked(time.monotonic())
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._timer.join(1.0)
+        with self._lock:
+            self._writer.stop()
+
+
+class Hub:
+    """The hub as an object, so tests and the bench runner can also host it."""
+
+    def __init__(self, port: int = DEFAULT_PORT, log_path: str | Path | None = None) -> None:
+        self.server = RemoteServer(HOST, port, interface="virtual", channel=VIRTUAL_CHANNEL)
+        self.port: int = self.server.server_port
+        self.channel = f"ws://{HOST}:{self.port}/"
+        self._log: FlushingLogWriter | None = None
+        self._log_bus: can.BusABC | None = None
+        self._notifier: can.Notifier | None = None
+        if log_path is not None:
+            self._log = FlushingLogWriter(log_path)
+            self._log_bus = can.Bus(interface="virtual", channel=VIRTUAL_CHANNEL)
+            self._notifier = can.Notifier(self._log_bus, [self._log], timeout=0.1)
+        self._thread = threading.Thread(
+            target=self.server.serve_forever, kwargs={"poll_interval": 0.1}, daemon=True
+        )
+
+    def start(self) -> Hub:
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+        if self._notifier is not None:
+            self._notifier.stop()
+        if self._log_bus is not None:
+            self._log_bus.shutdown()
+        if self._log is not None:
+            self._log.stop()
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--port", type=int, default=DEFAULT_PORT, help="TCP port on 127.0.0.1 (0: pick a free one)"
+    )
+    parser.add_argument("--log", metavar="FILE", help="write every frame in candump .log format")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log client connections")
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(asctime)s hub %(levelname)s %(message)s",
+    )
+    if args.log:
+        Path(args.log).parent.mkdir(parents=True, exist_ok=True)
+    try:
+        hub = Hub(args.port, args.log)
+    except OSError as err:
+        print(f"hub: cannot listen on {HOST}:{args.port}: {err.strerror}", file=sys.stderr)
+        return 1
+    stop = threading.Event()
+
+    def _on_signal(_signum: int, _frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
+    hub.start()
+    print(f"READY {hub.channel}", flush=True)
+    while not stop.wait(0.5):
+        pass
+    hub.stop()
+    print("STOPPED", flush=True)
+    return 0

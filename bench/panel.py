@@ -1,0 +1,147 @@
+"""`turner panel`: the IO/operator panel node on the bench's CAN bus.
+
+Sends IO_Panel (maintenance-mode disable switch, e-stop, reset button) at its
+DBC cycle time with E2E protection, and takes operator actions from stdin.
+`silent on` makes the node vanish from the bus, which the PLC must treat as
+"maintenance switch on" (fail-safe).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+import can
+import cantools
+
+from bench.mcu import IO_PANEL, cycle_time_s, e2e_data_id, load_dbc
+from bench.mcu_sim import add_bus_arguments, close_bus, open_bus, start_stdin_reader
+from plc.config import ConfigError, load_config
+from plc.image import SwitchState
+from safety.e2e import E2ESender
+
+RESET_PULSE_S = 0.2
+
+
+@dataclass
+class PanelNode:
+    """Panel state and its frame; time comes from the caller."""
+
+    maintenance: bool = False
+    estop: bool = False
+    silent: bool = False
+    db: cantools.database.can.Database | None = None
+    reset_until_s: float = float("-inf")
+    _sender: E2ESender = field(init=False)
+
+    def __post_init__(self) -> None:
+        if self.db is None:
+            self.db = load_dbc()
+        self._msg = self.db.get_message_by_name(IO_PANEL)
+        self._sender = E2ESender(e2e_data_id(self._msg))
+        self.period_s = cycle_time_s(self._msg)
+
+    def frame(self, now_s: float) -> can.Message | None:
+        """The IO_Panel frame to send now (None while silent)."""
+        if self.silent:
+            return None
+        raw = self._msg.encode(
+            {
+                "E2E_CRC": 0,
+                "E2E_Counter": 0,
+                "MaintenanceSwitch": int(SwitchState.ON if self.maintenance else SwitchState.OFF),
+                "EStop": int(SwitchState.ON if self.estop else SwitchState.OFF),
+                "ResetButton": int(now_s < self.reset_until_s),
+                "Reserved": 0,
+            }
+        )
+        return can.Message(
+            arbitration_id=self._msg.frame_id, data=self._sender.protect(raw), is_extended_id=False
+        )
+
+    def control(self, line: str, now_s: float) -> str:
+        """Apply one stdin line; returns its acknowledgement. ValueError if bad."""
+        words = line.lower().split()
+        if not words:
+            raise ValueError("empty command")
+        cmd, rest = words[0], words[1:]
+        if cmd == "reset" and not rest:
+            self.reset_until_s = now_s + RESET_PULSE_S
+            return "OK reset"
+        if cmd in ("maintenance", "estop", "silent"):
+            if len(rest) != 1 or rest[0] not in ("on", "off"):
+                raise ValueError(f"usage: {cmd} on|off")
+            setattr(self, cmd, rest[0] == "on")
+            return f"OK {cmd} {rest[0]}"
+        raise ValueError(f"unknown command {cmd!r}")
+
+
+def _on_off(text: str) -> bool:
+    if text not in ("on", "off"):
+        raise argparse.ArgumentTypeError("expected on or off")
+    return text == "on"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    add_bus_arguments(parser)
+    parser.add_argument("--maintenance", type=_on_off, default=False, metavar="off|on")
+    parser.add_argument("--estop", type=_on_off, default=False, metavar="off|on")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        config = load_config(args.config)
+    except ConfigError as err:
+        print(f"panel: {err}", file=sys.stderr)
+        return 2
+    try:
+        bus = open_bus(args, config.can)
+    except Exception as err:  # python-can raises many kinds; all mean "no bus"
+        print(f"panel: cannot open CAN bus: {err}", file=sys.stderr)
+        return 1
+    node = PanelNode(maintenance=args.maintenance, estop=args.estop)
+    stop = threading.Event()
+
+    def _on_signal(_signum: int, _frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
+    console = start_stdin_reader()
+    rc = 0
+    t0 = time.monotonic()
+    next_s = 0.0
+    print(f"READY panel on {getattr(bus, 'channel_info', bus)}", flush=True)
+    try:
+        while not stop.is_set():
+            now = time.monotonic() - t0
+            while not console.empty():
+                line = console.get_nowait()
+                if line.split()[0].lower() == "quit":
+                    print("OK quit", flush=True)
+                    stop.set()
+                    break
+                try:
+                    print(node.control(line, now), flush=True)
+                except ValueError as err:
+                    print(f"ERR {err}", flush=True)
+            if now >= next_s:
+                frame = node.frame(now)
+                if frame is not None:
+                    bus.send(frame)
+                next_s += node.period_s
+                if next_s <= now:
+                    next_s = now + node.period_s
+            # Drain what others send (a remote bus queues it otherwise) while waiting.
+            bus.recv(max(0.0, min(next_s - (time.monotonic() - t0), 0.05)))
+    except Exception as err:  # the bus went away
+        print(f"panel: CAN bus lost: {err!r}", file=sys.stderr)
+        rc = 1
+    finally:
+        close_bus(bus)
+    print("STOPPED", flush=True)
+    return rc

@@ -1,0 +1,46 @@
+"""`turner perf BENCH ...`: benchmarks that print JSON.
+
+Each benchmark is its own module (``bench.perf_<name>``, with
+``configure(parser)`` and ``run(args) -> int``), imported only when chosen:
+`turner perf scan` never loads asyncua. The chosen benchmark parses its own
+arguments, so ``turner perf scan --help`` shows that benchmark's options.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> (module, one-line help)
+BENCHMARKS: dict[str, tuple[str, str]] = {
+    "scan": ("bench.perf_scan", "program execution time and scan jitter of the real runtime"),
+    "opcua": ("bench.perf_opcua", "OPC-UA write -> program input latency, jitter under writes"),
+    "nav": ("bench.perf_nav", "EKF update and path-tracker step times"),
+}
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="bench", metavar="BENCH", required=True)
+    for name, (_module, help_text) in BENCHMARKS.items():
+        # No option prefix: every argument after BENCH goes to the benchmark's
+        # own parser, which is built only once the benchmark is chosen.
+        p = sub.add_parser(name, help=help_text, add_help=False, prefix_chars="\0")
+        p.add_argument("bench_args", nargs="*")
+
+
+def run(args: argparse.Namespace) -> int:
+    module_name, help_text = BENCHMARKS[args.bench]
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as err:
+        if err.name != module_name:
+            raise
+        print(
+            f"turner perf {args.bench}: not available yet ({module_name} is missing)",
+            file=sys.stderr,
+        )
+        return 2
+    parser = argparse.ArgumentParser(prog=f"turner perf {args.bench}", description=help_text)
+    module.configure(parser)
+    return int(module.run(parser.parse_args(args.bench_args)) or 0)

@@ -1,0 +1,278 @@
+"""`turner certs`: the OPC-UA PKI on disk, created on first run.
+
+Layout under the PKI directory (config ``opcua.pki_dir``)::
+
+    server/cert.der, server/key.pem      the PLC's application instance certificate
+    clients/<app>/cert.der, key.pem      one per client application (nav, hmi)
+    trusted/<app>.der                    client certificates the server accepts
+    trusted_servers/plc.der              the server certificate the clients pin
+    rejected/<thumbprint>.der            unknown client certificates the server refused;
+                                         move one to trusted/ to accept it
+    passwords.toml                       generated passwords (mode 0600), read by nav/bench
+
+plus the users file (config ``opcua.users_file``) with scrypt hashes only.
+Existing material is kept unless ``--force``; what is missing or expired is
+created. Self-signed certificates, RSA 2048, SHA-256: Basic256Sha256.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import hashlib
+import ipaddress
+import os
+import socket
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from cryptography import x509
+from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives.asymmetric import rsa
+from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+SERVER_APP_URI = "urn:turner:plc"
+CLIENT_APPS: dict[str, str] = {"nav": "urn:turner:nav", "hmi": "urn:turner:hmi"}
+CERT_VALIDITY_DAYS = 5 * 365
+_RENEW_BEFORE = datetime.timedelta(days=30)
+
+
+@dataclass(frozen=True)
+class PkiLayout:
+    """Where each piece lives; shared by the gateway, nav and bench (a file contract)."""
+
+    root: Path
+
+    @property
+    def server_cert(self) -> Path:
+        return self.root / "server" / "cert.der"
+
+    @property
+    def server_key(self) -> Path:
+        return self.root / "server" / "key.pem"
+
+    def client_cert(self, app: str) -> Path:
+        return self.root / "clients" / app / "cert.der"
+
+    def client_key(self, app: str) -> Path:
+        return self.root / "clients" / app / "key.pem"
+
+    @property
+    def trusted_dir(self) -> Path:
+        return self.root / "trusted"
+
+    @property
+    def trusted_servers_dir(self) -> Path:
+        return self.root / "trusted_servers"
+
+    @property
+    def pinned_server_cert(self) -> Path:
+        return self.trusted_servers_dir / "plc.der"
+
+    @property
+    def rejected_dir(self) -> Path:
+        return self.root / "rejected"
+
+    @property
+    def passwords_file(self) -> Path:
+        return self.root / "passwords.toml"
+
+
+def thumbprint(der: bytes) -> str:
+    """SHA-1 thumbprint in hex, the way OPC-UA tools name certificate files."""
+    return hashlib.sha1(der).hexdigest()  # noqa: S324 - an identifier, not a security hash
+
+
+def _write_private(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    os.chmod(tmp, 0o600)
+    tmp.replace(path)
+
+
+def _write_public(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_bytes(data)
+    tmp.replace(path)
+
+
+def make_certificate(
+    app_uri: str, common_name: str, server: bool, days: int = CERT_VALIDITY_DAYS
+) -> tuple[bytes, bytes]:
+    """A self-signed OPC-UA application instance certificate: (DER cert, PEM key).
+
+    Extensions follow OPC 10000-6 6.2.2: the application URI as a URI SAN,
+    the host names and loopback address, key usage for signing and
+    encryption, and server or client authentication.
+    """
+    key = rsa.generate_private_key(public_exponent=65537, key_size=2048)
+    name = x509.Name(
+        [
+            x509.NameAttribute(NameOID.COMMON_NAME, common_name),
+            x509.NameAttribute(NameOID.ORGANIZATION_NAME, "turner"),
+        ]
+    )
+    now = datetime.datetime.now(datetime.timezone.utc)
+    hosts = sorted({"localhost", socket.gethostname()})
+    san: list[x509.GeneralName] = [x509.UniformResourceIdentifier(app_uri)]
+    san += [x509.DNSName(h) for h in hosts]
+    san.append(x509.IPAddress(ipaddress.ip_address("127.0.0.1")))
+    usage = ExtendedKeyUsageOID.SERVER_AUTH if server else ExtendedKeyUsageOID.CLIENT_AUTH
+    cert = (
+        x509.CertificateBuilder()
+        .subject_name(name)
+        .issuer_name(name)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - datetime.timedelta(minutes=5))
+        .not_valid_after(now + datetime.timedelta(days=days))
+        .add_extension(x509.SubjectAlternativeName(san), critical=False)
+        # OPC 10000-6 (1.05): a self-signed application certificate is its own issuer, cA=TRUE
+        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+        .add_extension(
+            x509.KeyUsage(
+                digital_signature=True,
+                content_commitment=True,
+                key_encipherment=True,
+                data_encipherment=True,
+                key_agreement=False,
+                key_cert_sign=True,
+                crl_sign=False,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
+        .add_extension(x509.ExtendedKeyUsage([usage]), critical=False)
+        .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
+        .sign(key, hashes.SHA256())
+    )
+    key_pem = key.private_bytes(
+        serialization.Encoding.PEM,
+        serialization.PrivateFormat.PKCS8,
+        serialization.NoEncryption(),
+    )
+    return cert.public_bytes(serialization.Encoding.DER), key_pem
+
+
+def _usable(cert_path: Path, key_path: Path) -> bool:
+    """True when both files exist, the certificate parses and is not about to expire."""
+    if not (cert_path.is_file() and key_path.is_file()):
+        return False
+    try:
+        cert = x509.load_der_x509_certificate(cert_path.read_bytes())
+    except ValueError:
+        return False
+    return cert.not_valid_after_utc - datetime.datetime.now(datetime.timezone.utc) > _RENEW_BEFORE
+
+
+def ensure_server_certificate(layout: PkiLayout, force: bool = False) -> bool:
+    """Create the server certificate when missing, unreadable or expiring; True if created.
+
+    A new server certificate is also copied to trusted_servers/ so local
+    clients pin the right one.
+    """
+    created = False
+    if force or not _usable(layout.server_cert, layout.server_key):
+        der, key = make_certificate(SERVER_APP_URI, "turner PLC", server=True)
+        _write_private(layout.server_key, key)
+        _write_public(layout.server_cert, der)
+        created = True
+    if created or not layout.pinned_server_cert.is_file():
+        _write_public(layout.pinned_server_cert, layout.server_cert.read_bytes())
+    for d in (layout.trusted_dir, layout.rejected_dir):
+        d.mkdir(parents=True, exist_ok=True)
+    return created
+
+
+def ensure_client_certificate(
+    layout: PkiLayout, app: str, force: bool = False, trust: bool = True
+) -> bool:
+    """Create a client application's certificate when missing or expiring; True if created.
+
+    With ``trust`` the certificate is also put in the server's trust list;
+    a client that makes its own certificate (first run outside `turner
+    certs`) passes False and must be trusted by an administrator.
+    """
+    if app not in CLIENT_APPS:
+        raise ValueError(f"unknown client application {app!r} (known: {', '.join(CLIENT_APPS)})")
+    created = False
+    if force or not _usable(layout.client_cert(app), layout.client_key(app)):
+        der, key = make_certificate(CLIENT_APPS[app], f"turner {app}", server=False)
+        _write_private(layout.client_key(app), key)
+        _write_public(layout.client_cert(app), der)
+        created = True
+    trusted = layout.trusted_dir / f"{app}.der"
+    if trust and (created or not trusted.is_file()):
+        _write_public(trusted, layout.client_cert(app).read_bytes())
+    return created
+
+
+def create_pki(
+    pki_dir: str | Path, users_file: str | Path, force: bool = False
+) -> dict[str, object]:
+    """Everything `turner certs` makes; returns what was created (for the report)."""
+    from gateway.users import ROLES, generate_users
+
+    layout = PkiLayout(Path(pki_dir))
+    report: dict[str, object] = {
+        "server_certificate": ensure_server_certificate(layout, force),
+        "client_certificates": {
+            app: ensure_client_certificate(layout, app, force) for app in CLIENT_APPS
+        },
+    }
+    users_path = Path(users_file)
+    if force or not users_path.is_file() or not layout.passwords_file.is_file():
+        generate_users(users_path, layout.passwords_file, ROLES)
+        report["users"] = True
+    else:
+        report["users"] = False
+    return report
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="FILE", help="PLC configuration (opcua.pki_dir/users_file)")
+    parser.add_argument("--pki-dir", metavar="DIR", help="PKI directory (default: from config)")
+    parser.add_argument(
+        "--users-file",
+        metavar="FILE",
+        help="users file (default: <pki-dir>/users.toml with --pki-dir, else from config)",
+    )
+    parser.add_argument("--force", action="store_true", help="regenerate everything")
+
+
+def run(args: argparse.Namespace) -> int:
+    from plc.config import ConfigError, load_config
+
+    try:
+        config = load_config(args.config)
+    except ConfigError as err:
+        print(err, file=sys.stderr)
+        return 2
+    pki_dir = Path(args.pki_dir or config.opcua.pki_dir)
+    if args.users_file:
+        users_file = Path(args.users_file)
+    elif args.pki_dir:
+        users_file = pki_dir / "users.toml"
+    else:
+        users_file = Path(config.opcua.users_file)
+    report = create_pki(pki_dir, users_file, force=args.force)
+    layout = PkiLayout(pki_dir)
+
+    def state(created: object) -> str:
+        return "created" if created else "kept"
+
+    print(f"server certificate  {layout.server_cert}  ({state(report['server_certificate'])})")
+    for app, created in report["client_certificates"].items():  # type: ignore[union-attr]
+        print(f"client {app:<12} {layout.client_cert(app)}  ({state(created)})")
+    print(f"trust list          {layout.trusted_dir}/  (client certificates the server accepts)")
+    print(f"server pin          {layout.pinned_server_cert}")
+    print(f"users               {users_file}  ({state(report['users'])})")
+    if report["users"]:
+        print(f"passwords           {layout.passwords_file}  (mode 0600, generated; keep it private)")
+    return 0

@@ -1,0 +1,280 @@
+"""The PLC's OPC-UA address space under Objects/Turner.
+
+::
+
+    Turner                       (namespace urn:turner:plc; node ids "Turner.<path>")
+      Command                    written by the navigation user only
+        LinearVelocity           Double, m/s, AnalogItemType with EURange
+        AngularVelocity          Double, rad/s, AnalogItemType with EURange
+        DrumRequest              Boolean
+        Heartbeat                UInt32, must change at least every watchdog timeout
+      Status                     read-only for everyone
+        Mode, ModeCode           PLC mode as text and as Int32 (EnumStrings)
+        Faults, LastEvent, ...   from the output image
+        OpcUa/...                this gateway's counters
+        <key>                    whatever the PLC host publishes ("a.b" -> folder a)
+      Arm(), Disable(), ResetFault()   operator methods (role operator only)
+
+Units are UNECE codes in EUInformation (OPC 10000-8), so a generic client
+such as UaExpert shows m/s, rad/s, rev/s. Naming follows PackML/Machinery
+loosely: a Command and a Status object, the state as text and as a code.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from asyncua import Node, Server, ua
+
+from gateway.opcua_validation import CommandField
+from plc.image import Mode
+
+NAMESPACE_URI = "urn:turner:plc"
+UNECE_NAMESPACE = "http://www.opcfoundation.org/UA/units/un/cefact"
+
+# UNECE Recommendation 20 common codes: (code, display, description)
+UNITS: dict[str, tuple[str, str, str]] = {
+    "mps": ("MTS", "m/s", "metre per second"),
+    "radps": ("2A", "rad/s", "radian per second"),
+    "rps": ("RPS", "r/s", "revolutions per second"),
+    "s": ("SEC", "s", "second"),
+    "m": ("MTR", "m", "metre"),
+    "rad": ("C81", "rad", "radian"),
+    "hz": ("HTZ", "Hz", "hertz"),
+    "ppm": ("59", "ppm", "part per million"),
+    "pct": ("P1", "%", "percent"),
+    "c": ("CEL", "°C", "degree Celsius"),
+}
+
+
+def unece_unit_id(code: str) -> int:
+    """OPC 10000-8 5.6.3: the UnitId packs the code's ASCII bytes, big-endian."""
+    value = 0
+    for ch in code:
+        value = (value << 8) | ord(ch)
+    return value
+
+
+def eu_information(unit: str) -> ua.EUInformation:
+    code, display, description = UNITS[unit]
+    return ua.EUInformation(
+        NamespaceUri=UNECE_NAMESPACE,
+        UnitId=unece_unit_id(code),
+        DisplayName=ua.LocalizedText(display),
+        Description=ua.LocalizedText(description),
+    )
+
+
+def unit_from_key(key: str) -> str | None:
+    """The unit a status key names by its suffix (speed_mps -> m/s), if any."""
+    suffix = key.rsplit("_", 1)[-1].lower() if "_" in key else ""
+    return suffix if suffix in UNITS else None
+
+
+def variant_type_of(value: Any) -> ua.VariantType:
+    if isinstance(value, bool):
+        return ua.VariantType.Boolean
+    if isinstance(value, int):
+        return ua.VariantType.Int64
+    if isinstance(value, float):
+        return ua.VariantType.Double
+    return ua.VariantType.String
+
+
+def coerce(value: Any, vtype: ua.VariantType) -> Any:
+    """A host value in the type its variable was created with (types never change)."""
+    try:
+        if vtype == ua.VariantType.Boolean:
+            return bool(value)
+        if vtype == ua.VariantType.Int64:
+            return int(value)
+        if vtype == ua.VariantType.Double:
+            return float(value)
+    except (TypeError, ValueError, OverflowError):
+        return None
+    return str(value)
+
+
+@dataclass
+class StatusVar:
+    nodeid: ua.NodeId
+    vtype: ua.VariantType
+    last: Any = None
+
+
+@dataclass
+class TurnerSpace:
+    """Node ids the gateway needs at run time."""
+
+    ns: int
+    turner: Node
+    status: Node
+    command: dict[ua.NodeId, CommandField] = field(default_factory=dict)
+    command_ids: dict[str, ua.NodeId] = field(default_factory=dict)
+    status_vars: dict[str, StatusVar] = field(default_factory=dict)
+    folders: dict[str, Node] = field(default_factory=dict)
+
+
+def _nid(ns: int, path: str) -> ua.NodeId:
+    return ua.NodeId(f"Turner.{path}", ns)
+
+
+async def _set_type_definition(server: Server, node: Node, type_id: int) -> None:
+    """Re-point HasTypeDefinition (asyncua's add_variable always says BaseDataVariable)."""
+    await server.iserver.isession.delete_references(
+        [
+            ua.DeleteReferencesItem(
+                SourceNodeId=node.nodeid,
+                ReferenceTypeId=ua.NodeId(ua.ObjectIds.HasTypeDefinition),
+                IsForward=True,
+                TargetNodeId=ua.NodeId(ua.ObjectIds.BaseDataVariableType),
+                DeleteBidirectional=True,
+            )
+        ]
+    )
+    ref = ua.AddReferencesItem(
+        SourceNodeId=node.nodeid,
+        ReferenceTypeId=ua.NodeId(ua.ObjectIds.HasTypeDefinition),
+        IsForward=True,
+        TargetNodeId=ua.NodeId(type_id),
+        TargetNodeClass=ua.NodeClass.VariableType,
+    )
+    await server.iserver.isession.add_references([ref])
+
+
+async def _analog(
+    server: Server, parent: Node, ns: int, path: str, name: str, value: float, unit: str,
+    eu_range: tuple[float, float] | None, description: str
+) -> Node:
+    node = await parent.add_variable(_nid(ns, path), ua.QualifiedName(name, ns), value, ua.VariantType.Double)
+    await node.write_attribute(
+        ua.AttributeIds.Description, ua.DataValue(ua.Variant(ua.LocalizedText(description)))
+    )
+    await node.add_property(
+        ua.NodeId(f"Turner.{path}.EngineeringUnits", ns),
+        ua.QualifiedName("EngineeringUnits", 0),
+        eu_information(unit),
+        ua.VariantType.ExtensionObject,
+        datatype=ua.NodeId(ua.ObjectIds.EUInformation),
+    )
+    if eu_range is not None:
+        await node.add_property(
+            ua.NodeId(f"Turner.{path}.EURange", ns),
+            ua.QualifiedName("EURange", 0),
+            ua.Range(Low=eu_range[0], High=eu_range[1]),
+            ua.VariantType.ExtensionObject,
+            datatype=ua.NodeId(ua.ObjectIds.Range),
+        )
+        await _set_type_definition(server, node, ua.ObjectIds.AnalogItemType)
+    return node
+
+
+_COMMAND_DOC = {
+    "LinearVelocity": ("mps", "body speed V along the track direction, + forward"),
+    "AngularVelocity": ("radps", "yaw rate omega, + counter-clockwise seen from above"),
+    "DrumRequest": (None, "true: turn the drum at the configured speed"),
+    "Heartbeat": (None, "incremented by navigation on every write; must change within the timeout"),
+}
+
+# Fixed status variables from the output image: name -> (initial, unit, description)
+_IMAGE_STATUS: dict[str, tuple[Any, str | None, str]] = {
+    "Mode": ("STOCK", None, "PLC mode (STOCK, ARMING, AUTO, SAFE_STOP, DISABLING, MAINTENANCE, FAULT)"),
+    "ModeCode": (0, None, "PLC mode as a number (EnumStrings)"),
+    "Faults": ([], None, "active fault names"),
+    "LastEvent": ("", None, "last mode-machine event"),
+    "TransmitDriveCommand": (False, None, "false: the PLC is silent on CAN (stock operation)"),
+    "RemoteRequest": (False, None, "remote control requested from the MCU"),
+    "LeftTrackSetpoint": (0.0, "mps", "left track speed setpoint sent to the MCU"),
+    "RightTrackSetpoint": (0.0, "mps", "right track speed setpoint sent to the MCU"),
+    "DrumSetpoint": (0.0, "rps", "drum speed setpoint sent to the MCU"),
+    "LinearSetpoint": (0.0, "mps", "limited body speed the setpoints realise"),
+    "AngularSetpoint": (0.0, "radps", "limited yaw rate the setpoints realise"),
+}
+
+
+async def build_space(server: Server, fields: tuple[CommandField, ...]) -> TurnerSpace:
+    ns = await server.register_namespace(NAMESPACE_URI)
+    objects = server.nodes.objects
+    turner = await objects.add_object(ua.NodeId("Turner", ns), ua.QualifiedName("Turner", ns))
+    command = await turner.add_object(_nid(ns, "Command"), ua.QualifiedName("Command", ns))
+    status = await turner.add_object(_nid(ns, "Status"), ua.QualifiedName("Status", ns))
+    space = TurnerSpace(ns=ns, turner=turner, status=status)
+
+    for spec in fields:
+        path = f"Command.{spec.browse_name}"
+        unit, doc = _COMMAND_DOC[spec.browse_name]
+        if spec.variant == ua.VariantType.Double:
+            node = await _analog(
+                server, command, ns, path, spec.browse_name, 0.0, unit or "mps",
+                (spec.low, spec.high), doc,  # type: ignore[arg-type]
+            )
+        else:
+            initial: Any = False if spec.variant == ua.VariantType.Boolean else 0
+            node = await command.add_variable(
+                _nid(ns, path), ua.QualifiedName(spec.browse_name, ns), initial, spec.variant
+            )
+            await node.write_attribute(
+                ua.AttributeIds.Description, ua.DataValue(ua.Variant(ua.LocalizedText(doc)))
+            )
+        # Access is decided per user by the attribute service; the node itself is writable.
+        await node.set_writable(True)
+        space.command[node.nodeid] = spec
+        space.command_ids[spec.field] = node.nodeid
+
+    for name, (initial, unit, doc) in _IMAGE_STATUS.items():
+        await add_status_var(server, space, name, initial, unit=unit, description=doc)
+    mode_code = space.status_vars["ModeCode"]
+    await server.get_node(mode_code.nodeid).add_property(
+        ua.NodeId("Turner.Status.ModeCode.EnumStrings", ns),
+        ua.QualifiedName("EnumStrings", 0),
+        [ua.LocalizedText(m.name) for m in Mode],
+        ua.VariantType.LocalizedText,
+    )
+    return space
+
+
+async def add_status_var(
+    server: Server,
+    space: TurnerSpace,
+    key: str,
+    value: Any,
+    unit: str | None = None,
+    description: str | None = None,
+) -> StatusVar | None:
+    """Create Status/<key> (``a.b`` nests under a folder ``a``) with a type from ``value``."""
+    parts = [p for p in key.replace("/", ".").split(".") if p]
+    if not parts:
+        return None
+    parent = space.status
+    for depth in range(1, len(parts)):
+        folder_key = ".".join(parts[:depth])
+        folder = space.folders.get(folder_key)
+        if folder is None:
+            folder = await parent.add_object(
+                _nid(space.ns, f"Status.{folder_key}"), ua.QualifiedName(parts[depth - 1], space.ns)
+            )
+            space.folders[folder_key] = folder
+        parent = folder
+    path = "Status." + ".".join(parts)
+    if isinstance(value, list):
+        vtype = ua.VariantType.String
+        initial: Any = [str(v) for v in value]
+    else:
+        vtype = variant_type_of(value)
+        initial = coerce(value, vtype)
+    unit = unit or (unit_from_key(parts[-1]) if vtype == ua.VariantType.Double else None)
+    if unit is not None and vtype == ua.VariantType.Double:
+        node = await _analog(server, parent, space.ns, path, parts[-1], initial, unit, None,
+                             description or parts[-1])
+    else:
+        node = await parent.add_variable(
+            _nid(space.ns, path), ua.QualifiedName(parts[-1], space.ns), initial, vtype
+        )
+        if description:
+            await node.write_attribute(
+                ua.AttributeIds.Description, ua.DataValue(ua.Variant(ua.LocalizedText(description)))
+            )
+    var = StatusVar(node.nodeid, vtype, initial)
+    space.status_vars[key] = var
+    return var

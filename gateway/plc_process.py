@@ -1,0 +1,210 @@
+"""`turner plc`: the PLC process: scan task, CAN link (south), OPC-UA (north).
+
+The scan thread owns the program; the gateways run their own threads and
+meet the scan only in `update_inputs` / `transmit` / `publish`, which copy
+under a lock and never wait on the network. SIGTERM or Ctrl-C first
+performs a clean disable (ramp to zero, withdraw the remote request, wait
+for the MCU to report stock) and then exits; SIGKILL leaves the MCU to stop
+the drives by itself when the PLC's frames stop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from plc.config import ConfigError, TurnerConfig, load_config
+from plc.image import InputImage, Mode, OutputImage
+from plc.program import TurnerProgram
+
+log = logging.getLogger("turner.plc")
+
+QUIET_MODES = (Mode.STOCK, Mode.MAINTENANCE, Mode.FAULT)
+
+
+class PlcProcess:
+    def __init__(
+        self,
+        config: TurnerConfig,
+        can_interface: str | None = None,
+        can_channel: str | None = None,
+        opcua: bool = True,
+        can_log_path: str | Path | None = None,
+    ) -> None:
+        from gateway.can_bus import open_bus
+        from gateway.can_link import CanLink
+        from plc.runtime import MonotonicClock, ScanTask, apply_switch_interval
+
+        self.config = config
+        self.program = TurnerProgram(config)
+        self.image = InputImage()
+        self.last_output = OutputImage()
+        self._lock = threading.Lock()
+        self._disable_pulse = 0
+        apply_switch_interval(config.runtime.switch_interval_s)
+        self.bus = open_bus(config.can, interface=can_interface, channel=can_channel)
+        self.can = CanLink(self.bus, config, clock=time.monotonic, log_path=can_log_path)
+        self.opcua = None
+        if opcua:
+            from gateway.opcua_server import OpcUaGateway
+
+            self.opcua = OpcUaGateway(config, clock=time.monotonic)
+        self.task = ScanTask(
+            config.runtime.period_s,
+            self.cycle,
+            MonotonicClock(),
+            config.runtime.overrun_fault_count,
+        )
+        self._last_mode = Mode.STOCK
+
+    def cycle(self, now_s: float) -> None:
+        image = self.image
+        self.can.update_inputs(image)
+        if self.opcua is not None:
+            self.opcua.update_inputs(image)
+        if self._disable_pulse:
+            image.operator.disable = self._disable_pulse % 2 == 1
+            self._disable_pulse -= 1
+        image.health.runtime_overrun_fault = self.task.overrun_fault
+        out = self.program.scan(image, now_s)
+        self.can.transmit(out, now_s)
+        if self.opcua is not None:
+            self.opcua.publish(out, self.status(out))
+        if out.last_event:
+            log.info("%s (mode %s)", out.last_event, out.mode.name)
+        self.last_output = out
+
+    def status(self, out: OutputImage) -> dict[str, float | int | str | bool]:
+        stats = self.task.stats
+        mcu, enc = self.image.mcu, self.image.encoders
+        status: dict[str, float | int | str | bool] = {
+            "Mode": out.mode.name,
+            "ModeCode": int(out.mode),
+            "Faults": ", ".join(sorted(out.faults)),
+            "LastEvent": self.program.event or "",
+            "Cause": self.program.cause,
+            "TransmitDriveCommand": out.transmit_drive_command,
+            "RemoteRequest": out.remote_request,
+            "LeftTrackSetpoint": out.left_track_setpoint_mps,
+            "RightTrackSetpoint": out.right_track_setpoint_mps,
+            "DrumSetpoint": out.drum_setpoint_rps,
+            "LinearSetpoint": out.linear_setpoint_mps,
+            "AngularSetpoint": out.angular_setpoint_radps,
+            "McuMode": mcu.mode.name,
+            "LeftTrackSpeed": mcu.left_track_speed_mps,
+            "RightTrackSpeed": mcu.right_track_speed_mps,
+            "DrumSpeed": mcu.drum_speed_rps,
+            "LeftEncoderCount": enc.left_count,
+            "RightEncoderCount": enc.right_count,
+            "NavHeartbeat": self.image.nav.heartbeat,
+            "Scans": stats.scans,
+            "ExecLast_us": stats.last_exec_s * 1e6,
+            "ExecMax_us": stats.max_exec_s * 1e6,
+            "ExecMean_us": stats.mean_exec_s * 1e6,
+            "JitterLast_us": stats.last_jitter_s * 1e6,
+            "JitterMax_us": stats.max_jitter_s * 1e6,
+            "Overruns": stats.overruns,
+        }
+        for key, value in self.can.counters.items():
+            status[f"Can_{key}"] = value
+        return status
+
+    def request_clean_disable(self) -> None:
+        """Operator disable as a one-scan pulse (used on SIGTERM)."""
+        self._disable_pulse = 2
+
+    def run(self, shutdown: threading.Event, duration_s: float | None = None) -> int:
+        """Scan until `shutdown` is set (or duration_s passes), then stop cleanly."""
+        stop = threading.Event()
+        self.can.start()
+        if self.opcua is not None:
+            self.opcua.start()
+        thread = threading.Thread(
+            target=self.task.run, kwargs={"stop": stop}, name="scan", daemon=True
+        )
+        thread.start()
+        print(f"READY mode={self.program.mode.name}", flush=True)
+        try:
+            shutdown.wait(duration_s)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self._shutdown(stop, thread)
+        return 0
+
+    def _shutdown(self, stop: threading.Event, thread: threading.Thread) -> None:
+        if thread.is_alive() and self.last_output.mode not in QUIET_MODES:
+            log.info("stopping: clean disable first")
+            self.request_clean_disable()
+            limit = time.monotonic() + 5.0
+            while time.monotonic() < limit and self.last_output.mode not in QUIET_MODES:
+                time.sleep(0.02)
+        stop.set()
+        thread.join(timeout=2.0)
+        if self.opcua is not None:
+            self.opcua.stop()
+        self.can.close()
+        log.info("PLC stopped in mode %s", self.last_output.mode.name)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="FILE", help="TOML configuration (default: built-in)")
+    parser.add_argument("--simulate", action="store_true",
+                        help="run the program under a virtual clock with a scripted input, no bus")
+    parser.add_argument("--can-interface", help="python-can interface (overrides config/env)")
+    parser.add_argument("--can-channel", help="python-can channel (overrides config/env)")
+    parser.add_argument("--can-log", metavar="FILE",
+                        help="CAN log (.log candump format); default: <can.log_dir>/plc-<time>.log")
+    parser.add_argument("--no-opcua", action="store_true", help="run without the OPC-UA server")
+    parser.add_argument("--opcua-endpoint", help="override opcua.endpoint")
+    parser.add_argument("--pki-dir", help="override opcua.pki_dir")
+    parser.add_argument("--duration-s", type=float, help="stop after this many seconds")
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        config = load_config(args.config)
+        overrides = {}
+        if args.opcua_endpoint:
+            overrides["endpoint"] = args.opcua_endpoint
+        if args.pki_dir:
+            overrides["pki_dir"] = args.pki_dir
+            overrides["users_file"] = str(Path(args.pki_dir) / "users.toml")
+        if overrides:
+            config = config.model_copy(
+                update={"opcua": config.opcua.model_copy(update=overrides)}
+            )
+    except ConfigError as err:
+        print(f"turner plc: {err}", file=sys.stderr)
+        return 2
+    if args.simulate:
+        from plc.simulate import print_trace
+
+        return print_trace(config)
+    can_log = args.can_log or str(
+        Path(config.can.log_dir) / time.strftime("plc-%Y%m%d-%H%M%S.log")
+    )
+    Path(can_log).parent.mkdir(parents=True, exist_ok=True)
+    try:
+        process = PlcProcess(
+            config,
+            can_interface=args.can_interface,
+            can_channel=args.can_channel,
+            opcua=not args.no_opcua,
+            can_log_path=can_log,
+        )
+    except Exception as err:  # start-up must fail with a message, not a traceback
+        print(f"turner plc: cannot start: {err}", file=sys.stderr)
+        return 2
+    log.info("CAN log: %s", can_log)
+    shutdown = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: shutdown.set())
+    signal.signal(signal.SIGINT, lambda *_: shutdown.set())
+    return process.run(shutdown, args.duration_s)

@@ -1,0 +1,218 @@
+"""OPC-UA users and roles, with salted scrypt hashes on disk.
+
+Never asyncua's default user manager (it admits "admin" with any
+password). The users file (config ``opcua.users_file``) holds, per user::
+
+    [users.navigation]
+    role = "navigation"          # navigation | operator | viewer
+    salt = "<hex>"
+    hash = "<hex>"               # scrypt(password, salt, n, r, p), 32 bytes
+    n = 16384
+    r = 8
+    p = 1
+
+A login with an unknown name costs the same scrypt as a wrong password
+(no user enumeration by timing); the compare is constant-time.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import os
+import secrets
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from asyncua.crypto.permission_rules import User, UserRole
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+Role = Literal["navigation", "operator", "viewer"]
+ROLES: tuple[str, ...] = ("navigation", "operator", "viewer")
+
+SCRYPT_N = 2**14  # ~40 ms per login here; OpenSSL runs it without the GIL
+SCRYPT_R = 8
+SCRYPT_P = 1
+_DKLEN = 32
+_MAXMEM = 64 * 1024 * 1024
+
+
+class UsersFileError(ValueError):
+    """A users file that must not start the gateway (names the key)."""
+
+
+class _Entry(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+    role: Role
+    salt: str = Field(pattern=r"^[0-9a-f]{32,}$")
+    hash: str = Field(pattern=r"^[0-9a-f]{64}$")
+    n: int = Field(default=SCRYPT_N, ge=2**10, le=2**20)
+    r: int = Field(default=SCRYPT_R, ge=1, le=32)
+    p: int = Field(default=SCRYPT_P, ge=1, le=16)
+
+
+def _scrypt(password: str, salt: bytes, n: int, r: int, p: int) -> bytes:
+    return hashlib.scrypt(
+        password.encode("utf-8"), salt=salt, n=n, r=r, p=p, maxmem=_MAXMEM, dklen=_DKLEN
+    )
+
+
+def hash_entry(role: str, password: str) -> dict[str, Any]:
+    """A users-file entry for ``password`` with a fresh 16-byte salt."""
+    salt = os.urandom(16)
+    digest = _scrypt(password, salt, SCRYPT_N, SCRYPT_R, SCRYPT_P)
+    return {
+        "role": role,
+        "salt": salt.hex(),
+        "hash": digest.hex(),
+        "n": SCRYPT_N,
+        "r": SCRYPT_R,
+        "p": SCRYPT_P,
+    }
+
+
+@dataclass
+class TurnerUser(User):
+    """An authenticated OPC-UA user; ``turner_role`` decides what it may do.
+
+    asyncua's own role is always ``UserRole.User`` (read, write, call, browse;
+    never add or delete nodes); our checks then narrow it per role.
+    """
+
+    turner_role: str = "viewer"
+
+
+class UserStore:
+    """Users loaded once at start; ``authenticate`` is what the server calls."""
+
+    def __init__(self, entries: dict[str, _Entry]) -> None:
+        self._entries = entries
+        # A dummy entry so unknown names cost one scrypt too.
+        self._dummy = _Entry(**hash_entry("viewer", secrets.token_hex(16)))
+
+    @classmethod
+    def load(cls, path: str | Path) -> UserStore:
+        path = Path(path)
+        if not path.is_file():
+            raise UsersFileError(
+                f"OPC-UA users file {path} not found: run `turner certs` to create "
+                "certificates, users and passwords"
+            )
+        try:
+            data = tomllib.loads(path.read_text())
+        except (OSError, tomllib.TOMLDecodeError) as err:
+            raise UsersFileError(f"{path}: cannot read users file: {err}") from None
+        unknown = set(data) - {"users"}
+        if unknown:
+            raise UsersFileError(f"{path}: {sorted(unknown)[0]}: unknown key")
+        users = data.get("users")
+        if not isinstance(users, dict) or not users:
+            raise UsersFileError(f"{path}: users: no users defined")
+        entries: dict[str, _Entry] = {}
+        for name, raw in users.items():
+            if not isinstance(raw, dict):
+                raise UsersFileError(f"{path}: users.{name}: must be a table")
+            try:
+                entries[name] = _Entry(**raw)
+            except ValidationError as err:
+                e = err.errors()[0]
+                key = ".".join(str(p) for p in e["loc"])
+                msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
+                raise UsersFileError(f"{path}: users.{name}.{key}: {msg}") from None
+        return cls(entries)
+
+    @property
+    def names(self) -> list[str]:
+        return sorted(self._entries)
+
+    def authenticate(self, username: str | None, password: str | None) -> TurnerUser | None:
+        """The user if name and password match, else None (same cost either way)."""
+        if not username or password is None:
+            return None
+        entry = self._entries.get(username)
+        probe = entry or self._dummy
+        digest = _scrypt(password, bytes.fromhex(probe.salt), probe.n, probe.r, probe.p)
+        ok = hmac.compare_digest(digest, bytes.fromhex(probe.hash))
+        if entry is None or not ok:
+            return None
+        return TurnerUser(role=UserRole.User, name=username, turner_role=entry.role)
+
+
+class TurnerUserManager:
+    """asyncua user manager over a `UserStore`: passwords only, no certificates as users."""
+
+    def __init__(self, store: UserStore, on_refused: Any = None) -> None:
+        self._store = store
+        self._on_refused = on_refused
+
+    def get_user(
+        self, iserver: Any, username: str | None = None, password: str | None = None, certificate: Any = None
+    ) -> User | None:
+        user = self._store.authenticate(username, password)
+        if user is None and self._on_refused is not None:
+            self._on_refused()
+        return user
+
+
+def _toml_str(s: str) -> str:
+    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def generate_users(
+    users_file: str | Path, passwords_file: str | Path, roles: tuple[str, ...] = ROLES
+) -> dict[str, str]:
+    """One user per role (named after it) with a random password.
+
+    Writes the hashes to ``users_file`` and the passwords to
+    ``passwords_file`` (mode 0600, ``[passwords] <user> = "..."``), the file
+    nav and bench read. Returns the passwords.
+    """
+    passwords = {role: secrets.token_urlsafe(18) for role in roles}
+    lines = ["# turner OPC-UA users (scrypt hashes; `turner certs --force` regenerates)", ""]
+    for name, password in passwords.items():
+        entry = hash_entry(name, password)
+        lines.append(f"[users.{name}]")
+        for key, value in entry.items():
+            lines.append(f"{key} = {_toml_str(value) if isinstance(value, str) else value}")
+        lines.append("")
+    _write_0600(Path(users_file), "\n".join(lines))
+    pw_lines = ["# generated OPC-UA passwords: keep private", "[passwords]"]
+    pw_lines += [f"{name} = {_toml_str(pw)}" for name, pw in passwords.items()]
+    _write_0600(Path(passwords_file), "\n".join(pw_lines) + "\n")
+    return passwords
+
+
+def _write_0600(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.chmod(tmp, 0o600)
+    tmp.replace(path)
+
+
+def read_password(password_file: str | Path, user: str) -> str:
+    """The password for ``user`` from a passwords file (``turner certs`` format)
+    or from a file holding only the password."""
+    path = Path(password_file)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise UsersFileError(f"cannot read password file {path}: {err.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError:
+        data = None
+    if isinstance(data, dict) and isinstance(data.get("passwords"), dict):
+        pw = data["passwords"].get(user)
+        if not isinstance(pw, str):
+            raise UsersFileError(f"{path}: passwords.{user}: no password for this user")
+        return pw
+    stripped = text.strip()
+    if not stripped or "\n" in stripped:
+        raise UsersFileError(f"{path}: expected a [passwords] table or a single-line password")
+    return stripped

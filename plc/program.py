@@ -1,0 +1,326 @@
+"""The PLC program: mode machine, MCU handoff and the safety layer per scan.
+
+`TurnerProgram.scan(image, now_s)` is a deterministic function of the input
+image sequence and the scan times: no clock, no I/O, no randomness. The
+gateways fill the image and transmit the output; the runtime calls scan once
+per cycle.
+
+Modes (see README for the diagram):
+
+- STOCK: silent on the bus; the MCU runs the machine as delivered.
+- ARMING: remote request with zero setpoints until the MCU acknowledges
+  (McuMode REMOTE in a status received after the request began).
+- AUTO: navigation's (V, omega) after plausibility and the limiter.
+- SAFE_STOP: a watchdog, plausibility, link or switch condition: ramp both
+  tracks to zero at the deceleration limit (curvature kept), drum down.
+- DISABLING: ramp to zero, withdraw the request, wait for the MCU to report
+  stock, then fall silent (clean disable).
+- MAINTENANCE: the maintenance-mode disable switch is on (or unknown after
+  the panel was seen): silent; left only with the switch off plus a reset.
+- FAULT: latched; zero setpoints without remote request until the MCU is in
+  stock (at most disable_timeout_s), then silent; left only by a reset, to
+  STOCK.
+"""
+
+from __future__ import annotations
+
+import logging
+
+from transitions import Machine
+
+from plc.blocks import R_TRIG
+from plc.config import TurnerConfig
+from plc.image import InputImage, McuMode, Mode, OutputImage, SwitchState
+from safety.limiter import MotionLimiter, limit_drum
+from safety.plausibility import check_nav_command
+from safety.watchdog import FreshnessMonitor, HeartbeatWatchdog
+
+logging.getLogger("transitions").setLevel(logging.WARNING)  # we log our own events
+
+_S = Mode
+# The transition table: trigger, sources, destination. Everything not listed
+# is impossible (auto transitions are off, invalid triggers raise).
+TRANSITIONS = [
+    {"trigger": "arm", "source": _S.STOCK.name, "dest": _S.ARMING.name},
+    {"trigger": "acknowledged", "source": _S.ARMING.name, "dest": _S.AUTO.name},
+    {"trigger": "safe_stop", "source": _S.AUTO.name, "dest": _S.SAFE_STOP.name},
+    {"trigger": "stopped", "source": _S.SAFE_STOP.name, "dest": _S.DISABLING.name},
+    {
+        "trigger": "disable",
+        "source": [_S.ARMING.name, _S.AUTO.name],
+        "dest": _S.DISABLING.name,
+    },
+    {"trigger": "released", "source": _S.DISABLING.name, "dest": _S.STOCK.name},
+    {"trigger": "to_maintenance", "source": [_S.STOCK.name, _S.DISABLING.name],
+     "dest": _S.MAINTENANCE.name},
+    {"trigger": "leave_maintenance", "source": _S.MAINTENANCE.name, "dest": _S.STOCK.name},
+    {
+        "trigger": "fault",
+        "source": [m.name for m in Mode if m is not Mode.FAULT],
+        "dest": _S.FAULT.name,
+    },
+    {"trigger": "reset", "source": _S.FAULT.name, "dest": _S.STOCK.name},
+]
+
+# Longest scan interval the rate limiters integrate over; a longer gap is a
+# runtime overrun, handled by the runtime's watchdog, not by a big step.
+MAX_DT_S = 0.1
+
+
+class TurnerProgram:
+    """One instance per PLC; holds the function blocks' memory between scans."""
+
+    state: str  # set by transitions
+
+    def __init__(self, config: TurnerConfig) -> None:
+        self.config = config
+        wd = config.watchdog
+        self.limiter = MotionLimiter(config.limits, config.machine)
+        self.heartbeat = HeartbeatWatchdog(wd.heartbeat_timeout_s)
+        self.mcu_fresh = FreshnessMonitor(wd.mcu_status_timeout_s)
+        self.panel_fresh = FreshnessMonitor(wd.panel_timeout_s)
+        self.arm_edge = R_TRIG()
+        self.disable_edge = R_TRIG()
+        self.reset_edge = R_TRIG()
+        self.drum_rps = 0.0
+        self.panel_seen = False
+        self.last_now_s: float | None = None
+        self.entered_s = 0.0  # when the current mode was entered
+        self.withdrawn_s: float | None = None  # DISABLING: when the request was dropped
+        self.cause = ""  # why the last SAFE_STOP / FAULT / disable happened
+        self.event = ""
+        # Longest safe-stop ramp from any allowed speed, plus the MCU's time
+        # to confirm: after this a FAULT falls silent whatever the MCU says.
+        ramp_s = max(
+            ml.max_track_speed_mps / ml.track_decel_mps2
+            for ml in (config.limits.drum_off, config.limits.drum_on)
+        )
+        self.fault_grace_s = ramp_s + config.handoff.disable_timeout_s
+        self.machine = Machine(
+            model=self,
+            states=[m.name for m in Mode],
+            initial=Mode.STOCK.name,
+            transitions=TRANSITIONS,
+            auto_transitions=False,
+            after_state_change="_entered",
+        )
+
+    # -- transitions callbacks -------------------------------------------------
+
+    def _entered(self, now_s: float, why: str) -> None:
+        self.entered_s = now_s
+        self.withdrawn_s = None
+        self.event = f"{self.state}: {why}"
+        if self.state in (Mode.SAFE_STOP.name, Mode.FAULT.name, Mode.DISABLING.name):
+            self.cause = why
+
+    @property
+    def mode(self) -> Mode:
+        return Mode[self.state]
+
+    def _go(self, trigger: str, now_s: float, why: str) -> None:
+        getattr(self, trigger)(now_s, why)
+
+    # -- the scan ----------------------------------------------------------------
+
+    def scan(self, image: InputImage, now_s: float) -> OutputImage:
+        dt_s = 0.0 if self.last_now_s is None else now_s - self.last_now_s
+        dt_s = min(max(dt_s, 0.0), MAX_DT_S)
+        self.last_now_s = now_s
+        self.event = ""
+
+        nav, mcu, panel, health = image.nav, image.mcu, image.panel, image.health
+        limits = self.config.limits
+
+        # Conditions, evaluated once per scan.
+        nav_alive = self.heartbeat.update(nav.heartbeat, now_s)
+        nav_fault = check_nav_command(nav.linear_mps, nav.angular_radps, limits)
+        mcu_ok = self.mcu_fresh.fresh(mcu.received_s, now_s) and not health.mcu_e2e_error
+        panel_ok = self.panel_fresh.fresh(panel.received_s, now_s) and not health.panel_e2e_error
+        if panel_ok:
+            self.panel_seen = True
+        switch_off = panel_ok and panel.maintenance_switch is SwitchState.OFF
+        # Fail-safe: a switch that is not known to be off counts as on, once
+        # the panel has been on the bus (a PLC with no panel yet cannot arm).
+        switch_on = not switch_off and (self.panel_seen or panel_ok)
+        estop = (panel_ok and panel.estop is not SwitchState.OFF) or (
+            mcu_ok and mcu.estop_active
+        )
+        arm = self.arm_edge(CLK=image.operator.arm)
+        disable = self.disable_edge(CLK=image.operator.disable)
+        reset = self.reset_edge(CLK=image.operator.reset or (panel_ok and panel.reset_button))
+
+        hard_fault = self._hard_fault(health.runtime_overrun_fault, health.can_bus_error, estop,
+                                      mcu_ok and mcu.mode is McuMode.FAULT)
+
+        self._decide(now_s, nav_alive, nav_fault, mcu_ok, mcu, switch_on, switch_off, arm,
+                     disable, reset, hard_fault)
+        return self._outputs(image, now_s, dt_s, mcu_ok, nav_alive, switch_on, hard_fault)
+
+    @staticmethod
+    def _hard_fault(overrun: bool, bus_error: bool, estop: bool, mcu_fault: bool) -> str:
+        if overrun:
+            return "scan overrun watchdog"
+        if bus_error:
+            return "CAN bus error"
+        if estop:
+            return "e-stop"
+        if mcu_fault:
+            return "MCU reports fault"
+        return ""
+
+    def _decide(self, now_s, nav_alive, nav_fault, mcu_ok, mcu, switch_on, switch_off, arm,
+                disable, reset, hard_fault) -> None:
+        mode = self.mode
+        if mode is Mode.FAULT:
+            if reset and not hard_fault:
+                self._go("reset", now_s, "operator reset")
+            return
+        if hard_fault and mode is not Mode.MAINTENANCE:
+            # MAINTENANCE is already silent; it is left only by switch off + reset
+            # (and then a still-active fault latches FAULT on the next scan).
+            self._go("fault", now_s, hard_fault)
+            return
+        in_time = now_s - self.entered_s
+        handoff = self.config.handoff
+
+        if mode is Mode.STOCK:
+            if switch_on:
+                self._go("to_maintenance", now_s, "maintenance switch on")
+            elif arm:
+                refusal = self._arm_refusal(nav_alive, nav_fault, mcu_ok, mcu, switch_off)
+                if refusal:
+                    self.event = f"arm refused: {refusal}"
+                else:
+                    self._go("arm", now_s, "operator arm")
+        elif mode is Mode.ARMING:
+            why = self._stop_reason(nav_alive, nav_fault, mcu_ok, switch_on, disable)
+            if why:
+                self._go("disable", now_s, why)
+            elif mcu.mode is McuMode.REMOTE and mcu.received_s is not None and (
+                mcu.received_s > self.entered_s
+            ):
+                self._go("acknowledged", now_s, "MCU acknowledged remote mode")
+            elif in_time > handoff.ack_timeout_s:
+                self._go("disable", now_s, "MCU acknowledgement timeout")
+        elif mode is Mode.AUTO:
+            why = self._stop_reason(nav_alive, nav_fault, mcu_ok, switch_on, False)
+            if not why and mcu.mode is not McuMode.REMOTE:
+                why = f"MCU left remote mode ({mcu.mode.name})"
+            if why:
+                self._go("safe_stop", now_s, why)
+            elif disable:
+                self._go("disable", now_s, "operator disable")
+        elif mode is Mode.SAFE_STOP:
+            if self._at_standstill():
+                self._go("stopped", now_s, f"stopped after {self.cause}")
+        elif mode is Mode.DISABLING:
+            if self.withdrawn_s is None:
+                return
+            if mcu_ok and mcu.mode is McuMode.STOCK and mcu.received_s > self.withdrawn_s:
+                if switch_on:
+                    self._go("to_maintenance", now_s, "clean disable done, switch on")
+                else:
+                    self._go("released", now_s, "clean disable done, MCU in stock mode")
+            elif now_s - self.withdrawn_s > handoff.disable_timeout_s:
+                self._go("fault", now_s, "MCU did not return to stock mode")
+        elif mode is Mode.MAINTENANCE and reset and switch_off:
+            self._go("leave_maintenance", now_s, "switch off and operator reset")
+
+    @staticmethod
+    def _arm_refusal(nav_alive, nav_fault, mcu_ok, mcu, switch_off) -> str:
+        if not switch_off:
+            return "maintenance switch not known to be off"
+        if not mcu_ok:
+            return "no valid MCU status"
+        if mcu.mode is not McuMode.STOCK:
+            return f"MCU not in stock mode ({mcu.mode.name})"
+        if not nav_alive:
+            return "navigation heartbeat not alive"
+        if nav_fault:
+            return f"navigation command implausible: {nav_fault}"
+        return ""
+
+    @staticmethod
+    def _stop_reason(nav_alive, nav_fault, mcu_ok, switch_on, disable) -> str:
+        if switch_on:
+            return "maintenance switch on"
+        if not mcu_ok:
+            return "MCU status lost or invalid"
+        if not nav_alive:
+            return "navigation heartbeat lost"
+        if nav_fault:
+            return f"navigation command implausible: {nav_fault}"
+        if disable:
+            return "operator disable"
+        return ""
+
+    def _at_standstill(self) -> bool:
+        last = self.limiter.previous
+        return last.left_mps == 0.0 and last.right_mps == 0.0 and self.drum_rps == 0.0
+
+    # -- outputs -------------------------------------------------------------------
+
+    def _outputs(self, image, now_s, dt_s, mcu_ok, nav_alive, switch_on, hard_fault) -> OutputImage:
+        mode = self.mode
+        limits = self.config.limits
+        out = OutputImage(mode=mode, last_event=self.event)
+        drum_on = self.drum_rps > 0.0
+
+        if mode is Mode.AUTO:
+            nav = image.nav
+            drum_on = drum_on or nav.drum_request
+            cmd = self.limiter.step(nav.linear_mps, nav.angular_radps, drum_on, dt_s)
+            drum_target = 0.0
+            # The drum only starts once both tracks are within the drum-on limit.
+            if nav.drum_request and max(abs(cmd.left_mps), abs(cmd.right_mps)) <= (
+                limits.drum_on.max_track_speed_mps
+            ):
+                drum_target = limits.drum_speed_rps
+            self.drum_rps = limit_drum(self.drum_rps, drum_target, limits, dt_s)
+            out.transmit_drive_command = out.remote_request = True
+        elif mode in (Mode.SAFE_STOP, Mode.DISABLING, Mode.FAULT):
+            cmd = self.limiter.safe_stop(drum_on, dt_s)
+            self.drum_rps = limit_drum(self.drum_rps, 0.0, limits, dt_s)
+            if mode is Mode.FAULT:
+                # Ramp down without remote request so a remote MCU is told to
+                # stop and drop remote; silence once it reports stock, or at
+                # the latest when the ramp and the disable timeout are over.
+                standstill_stock = self._at_standstill() and mcu_ok and (
+                    image.mcu.mode is McuMode.STOCK
+                )
+                out.transmit_drive_command = not standstill_stock and (
+                    now_s - self.entered_s <= self.fault_grace_s
+                )
+            else:
+                out.transmit_drive_command = True
+                if mode is Mode.DISABLING and self.withdrawn_s is None and self._at_standstill():
+                    self.withdrawn_s = now_s
+                out.remote_request = not (mode is Mode.DISABLING and self.withdrawn_s is not None)
+        else:
+            self.limiter.reset()
+            self.drum_rps = 0.0
+            cmd = self.limiter.previous
+            out.transmit_drive_command = out.remote_request = mode is Mode.ARMING
+
+        out.left_track_setpoint_mps = cmd.left_mps
+        out.right_track_setpoint_mps = cmd.right_mps
+        out.linear_setpoint_mps = cmd.linear_mps
+        out.angular_setpoint_radps = cmd.angular_radps
+        out.drum_setpoint_rps = self.drum_rps
+        out.faults = self._active_faults(mcu_ok, nav_alive, switch_on, hard_fault, mode)
+        return out
+
+    def _active_faults(self, mcu_ok, nav_alive, switch_on, hard_fault, mode) -> frozenset[str]:
+        faults = []
+        if hard_fault:
+            faults.append(hard_fault)
+        if not mcu_ok:
+            faults.append("mcu_status_lost")
+        if not nav_alive:
+            faults.append("nav_heartbeat_lost")
+        if switch_on:
+            faults.append("maintenance_switch_on")
+        if mode in (Mode.FAULT, Mode.SAFE_STOP) and self.cause:
+            faults.append(self.cause)
+        return frozenset(faults)

@@ -1,0 +1,87 @@
+"""Drive the PLC program scan by scan with plain input images and virtual time.
+
+Not a mock of the program: the real TurnerProgram runs. The MCU and the
+panel are stand-ins at the level of the process image (what the CAN gateway
+would have decoded), because these tests are about the program's logic; the
+CAN and bench tests run the same program against the real MCU simulator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from plc.config import TurnerConfig
+from plc.image import InputImage, McuMode, Mode, OutputImage, SwitchState
+from plc.program import TurnerProgram
+
+
+@dataclass
+class Harness:
+    config: TurnerConfig = field(default_factory=TurnerConfig)
+    t_s: float = 0.0
+    honest_mcu: bool = True  # acknowledge a zero-setpoint request, drop remote when withdrawn
+    mcu_sends: bool = True
+    panel_sends: bool = True
+    nav_alive: bool = True
+
+    def __post_init__(self) -> None:
+        self.program = TurnerProgram(self.config)
+        self.image = InputImage()
+        self.image.panel.maintenance_switch = SwitchState.OFF
+        self.image.panel.estop = SwitchState.OFF
+        self.image.mcu.mode = McuMode.STOCK
+        self.out = OutputImage()
+        self.history: list[tuple[float, OutputImage]] = []
+
+    @property
+    def mode(self) -> Mode:
+        return self.out.mode
+
+    def command(self, linear_mps: float = 0.0, angular_radps: float = 0.0, drum: bool = False):
+        nav = self.image.nav
+        nav.linear_mps, nav.angular_radps, nav.drum_request = linear_mps, angular_radps, drum
+
+    def scan(self, n: int = 1, dt_s: float | None = None) -> OutputImage:
+        dt_s = self.config.runtime.period_s if dt_s is None else dt_s
+        for _ in range(n):
+            self._mcu_reacts()
+            if self.nav_alive:
+                self.image.nav.heartbeat += 1
+            if self.panel_sends:
+                self.image.panel.received_s = self.t_s
+            self.out = self.program.scan(self.image, self.t_s)
+            self.history.append((self.t_s, self.out))
+            self.image.operator.arm = self.image.operator.disable = False
+            self.image.operator.reset = False
+            self.t_s += dt_s
+        return self.out
+
+    def scan_for(self, duration_s: float) -> OutputImage:
+        return self.scan(int(round(duration_s / self.config.runtime.period_s)))
+
+    def press(self, button: str) -> OutputImage:
+        setattr(self.image.operator, button, True)
+        return self.scan()
+
+    def _mcu_reacts(self) -> None:
+        if not self.mcu_sends:
+            return
+        mcu, out = self.image.mcu, self.out
+        if self.honest_mcu:
+            if not out.transmit_drive_command or not out.remote_request:
+                mcu.mode = McuMode.STOCK
+            elif (
+                mcu.mode is McuMode.STOCK
+                and out.left_track_setpoint_mps == 0.0
+                and out.right_track_setpoint_mps == 0.0
+            ):
+                mcu.mode = McuMode.REMOTE
+        mcu.received_s = self.t_s
+
+    def arm_to_auto(self) -> OutputImage:
+        self.scan(30)  # heartbeat seen changing, statuses fresh
+        self.press("arm")
+        assert self.mode is Mode.ARMING, self.out.last_event
+        self.scan(3)
+        assert self.mode is Mode.AUTO, self.history[-3:]
+        return self.out
