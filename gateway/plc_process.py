@@ -156,6 +156,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", help="TOML configuration (default: built-in)")
     parser.add_argument("--simulate", action="store_true",
                         help="run the program under a virtual clock with a scripted input, no bus")
+    parser.add_argument("--diagram", action="store_true",
+                        help="print the mode machine as a Mermaid state diagram and exit")
     parser.add_argument("--can-interface", help="python-can interface (overrides config/env)")
     parser.add_argument("--can-channel", help="python-can channel (overrides config/env)")
     parser.add_argument("--can-log", metavar="FILE",
@@ -184,6 +186,11 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as err:
         print(f"turner plc: {err}", file=sys.stderr)
         return 2
+    if args.diagram:
+        from plc.diagram import mode_diagram
+
+        print(mode_diagram(), end="")
+        return 0
     if args.simulate:
         from plc.simulate import print_trace
 

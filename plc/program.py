@@ -56,7 +56,7 @@ TRANSITIONS = [
     {"trigger": "leave_maintenance", "source": _S.MAINTENANCE.name, "dest": _S.STOCK.name},
     {
         "trigger": "fault",
-        "source": [m.name for m in Mode if m is not Mode.FAULT],
+        "source": [m.name for m in Mode if m not in (Mode.FAULT, Mode.MAINTENANCE)],
         "dest": _S.FAULT.name,
     },
     {"trigger": "reset", "source": _S.FAULT.name, "dest": _S.STOCK.name},

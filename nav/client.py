@@ -1,0 +1,347 @@
+"""The OPC-UA client navigation uses to command the PLC.
+
+`NavClient` connects with its application certificate (Basic256Sha256
+SignAndEncrypt, the server certificate pinned from the PKI directory) and
+its user, writes (linear, angular, drum, heartbeat + 1) at a fixed rate in
+ONE Write request (heartbeat last), subscribes to the PLC's Status, and
+reconnects with exponential backoff after a link loss. Meanwhile the PLC
+safe-stops on its heartbeat watchdog and does not resume on its own:
+re-arming is an operator act (`call_operator`).
+
+Only the protocol is shared with the PLC: the namespace URI and browse
+names below are the address-space contract (gateway/opcua_space.py on the
+server side); node ids are resolved by browse path at every connect.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import random
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from asyncua import Client, Node, ua
+from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
+
+from gateway.certs import CLIENT_APPS, PkiLayout, ensure_client_certificate
+
+_log = logging.getLogger(__name__)
+
+NAMESPACE_URI = "urn:turner:plc"
+COMMAND_NAMES = ("LinearVelocity", "AngularVelocity", "DrumRequest", "Heartbeat")
+OPERATOR_METHODS = {"arm": "Arm", "disable": "Disable", "reset": "ResetFault"}
+UINT32_MAX = 0xFFFF_FFFF
+_LINK_ERRORS = (ConnectionError, OSError, asyncio.TimeoutError, ua.UaError)
+
+
+class NavClientError(RuntimeError):
+    """Setup that cannot work (missing server certificate, refused method...)."""
+
+
+async def connect_client(
+    endpoint: str,
+    pki_dir: str | Path,
+    user: str,
+    password: str,
+    app: str = "nav",
+    timeout_s: float = 2.0,
+) -> Client:
+    """A connected asyncua Client: SignAndEncrypt, pinned server certificate, user login.
+
+    Creates this application's certificate on first run; a certificate the
+    server does not trust yet is refused until an administrator moves it
+    from the PLC's pki/rejected/ to pki/trusted/ (or runs `turner certs`).
+    """
+    layout = PkiLayout(Path(pki_dir))
+    if not layout.pinned_server_cert.is_file():
+        raise NavClientError(
+            f"no pinned PLC certificate at {layout.pinned_server_cert}: run `turner certs` "
+            "or copy the PLC's pki/server/cert.der there"
+        )
+    if ensure_client_certificate(layout, app, trust=False):
+        _log.warning(
+            "created a new %s certificate %s: the PLC must trust it before it can connect",
+            app,
+            layout.client_cert(app),
+        )
+    client = Client(endpoint, timeout=timeout_s)
+    client.application_uri = CLIENT_APPS[app]
+    client.name = client.description = f"turner {app}"
+    client.session_timeout = 30_000  # ms: a dead session is dropped soon after a link loss
+    await client.set_security(
+        SecurityPolicyBasic256Sha256,
+        str(layout.client_cert(app)),
+        str(layout.client_key(app)),
+        server_certificate=str(layout.pinned_server_cert),
+        mode=ua.MessageSecurityMode.SignAndEncrypt,
+    )
+    client.set_user(user)
+    client.set_password(password)
+    await client.connect()
+    return client
+
+
+async def turner_node(client: Client, *path: str) -> Node:
+    """The node at Objects/Turner/<path...> in the PLC's namespace."""
+    ns = await client.get_namespace_index(NAMESPACE_URI)
+    return await client.nodes.objects.get_child([f"{ns}:Turner", *(f"{ns}:{p}" for p in path)])
+
+
+async def call_operator(
+    endpoint: str, pki_dir: str | Path, user: str, password: str, action: str, app: str = "hmi"
+) -> None:
+    """Call Arm, Disable or ResetFault ("arm" / "disable" / "reset") as ``user``."""
+    method = OPERATOR_METHODS[action]
+    client = await connect_client(endpoint, pki_dir, user, password, app=app)
+    try:
+        turner = await turner_node(client)
+        ns = await client.get_namespace_index(NAMESPACE_URI)
+        try:
+            await turner.call_method(f"{ns}:{method}")
+        except ua.UaStatusCodeError as err:
+            raise NavClientError(f"{method} refused: {err}") from None
+    finally:
+        await client.disconnect()
+
+
+class _StatusHandler:
+    def __init__(self, owner: NavClient, names: dict[ua.NodeId, str]) -> None:
+        self._owner = owner
+        self._names = names
+
+    def datachange_notification(self, node: Node, val: Any, data: Any) -> None:
+        name = self._names.get(node.nodeid)
+        if name is not None:
+            self._owner._on_status_change(name, val)
+
+
+class NavClient:
+    """Fixed-rate command writer with heartbeat, status subscription and reconnect."""
+
+    def __init__(
+        self,
+        endpoint: str,
+        pki_dir: str | Path,
+        user: str,
+        password: str,
+        rate_hz: float = 50.0,
+        *,
+        app: str = "nav",
+        on_status: Callable[[str, Any], None] | None = None,
+        on_sent: Callable[[int, float], None] | None = None,
+        backoff_initial_s: float = 0.2,
+        backoff_max_s: float = 5.0,
+        timeout_s: float = 2.0,
+        subscribe_status: bool = True,
+    ) -> None:
+        if not rate_hz > 0:
+            raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
+        self.endpoint = endpoint
+        self.pki_dir = Path(pki_dir)
+        self.user = user
+        self._password = password
+        self.period_s = 1.0 / rate_hz
+        self.app = app
+        self.on_status = on_status
+        self.on_sent = on_sent
+        self.backoff_initial_s = backoff_initial_s
+        self.backoff_max_s = backoff_max_s
+        self.timeout_s = timeout_s
+        self.subscribe_status = subscribe_status
+
+        self._linear = 0.0
+        self._angular = 0.0
+        self._drum = False
+        self.heartbeat = 0
+        self.status: dict[str, Any] = {}
+        self.stats = {
+            "connects": 0,
+            "link_losses": 0,
+            "writes_ok": 0,
+            "writes_refused": 0,
+            "late_cycles": 0,
+        }
+        self.last_results: list[ua.StatusCode] = []
+        self.last_error: str = ""
+        self._connected = asyncio.Event()
+        self._stop = asyncio.Event()
+        self._status_events: list[asyncio.Event] = []
+        self._task: asyncio.Task[None] | None = None
+
+    # ---------------------------------------------------------------- API
+    def set_command(self, linear_mps: float, angular_radps: float, drum_request: bool = False) -> None:
+        """The command the next writes carry (the PLC checks and limits it again)."""
+        self._linear = float(linear_mps)
+        self._angular = float(angular_radps)
+        self._drum = bool(drum_request)
+
+    @property
+    def connected(self) -> bool:
+        return self._connected.is_set()
+
+    def start(self) -> asyncio.Task[None]:
+        """Run in the background on the current loop; `stop()` ends it."""
+        if self._task is None or self._task.done():
+            self._stop.clear()
+            self._task = asyncio.create_task(self.run(), name="nav-client")
+        return self._task
+
+    async def stop(self) -> None:
+        self._stop.set()
+        if self._task is not None:
+            try:
+                await asyncio.wait_for(self._task, 5.0)
+            except (asyncio.TimeoutError, asyncio.CancelledError):
+                self._task.cancel()
+            self._task = None
+
+    async def wait_connected(self, timeout_s: float = 10.0) -> bool:
+        try:
+            await asyncio.wait_for(self._connected.wait(), timeout_s)
+        except asyncio.TimeoutError:
+            return False
+        return True
+
+    async def wait_status(
+        self, name: str, predicate: Callable[[Any], bool], timeout_s: float = 5.0
+    ) -> bool:
+        """Wait until Status/<name> satisfies ``predicate`` (from the subscription)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if name in self.status and predicate(self.status[name]):
+                return True
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            ev = asyncio.Event()
+            self._status_events.append(ev)
+            try:
+                await asyncio.wait_for(ev.wait(), min(remaining, 0.5))
+            except asyncio.TimeoutError:
+                pass
+            finally:
+                if ev in self._status_events:
+                    self._status_events.remove(ev)
+
+    # ----------------------------------------------------------- the loop
+    async def run(self) -> None:
+        """Connect, write at the fixed rate, reconnect with backoff, until `stop()`."""
+        backoff = self.backoff_initial_s
+        while not self._stop.is_set():
+            client: Client | None = None
+            try:
+                client = await connect_client(
+                    self.endpoint, self.pki_dir, self.user, self._password, self.app, self.timeout_s
+                )
+                nodes = await self._resolve(client)
+                if self.subscribe_status:
+                    await self._subscribe(client)
+                self.stats["connects"] += 1
+                self._connected.set()
+                backoff = self.backoff_initial_s
+                _log.info("nav connected to %s", self.endpoint)
+                await self._write_loop(client, nodes)
+            except NavClientError:
+                raise
+            except _LINK_ERRORS as err:
+                self.last_error = f"{type(err).__name__}: {err}"
+                if self._connected.is_set():
+                    self.stats["link_losses"] += 1
+                    _log.warning("nav link lost (%s); reconnecting", self.last_error)
+            finally:
+                self._connected.clear()
+                if client is not None:
+                    await self._close(client)
+            if self._stop.is_set():
+                break
+            delay = backoff * (1.0 + 0.2 * random.random())
+            try:
+                await asyncio.wait_for(self._stop.wait(), delay)
+            except asyncio.TimeoutError:
+                pass
+            backoff = min(backoff * 2.0, self.backoff_max_s)
+
+    async def _resolve(self, client: Client) -> list[ua.NodeId]:
+        command = await turner_node(client, "Command")
+        ns = await client.get_namespace_index(NAMESPACE_URI)
+        nodes = [await command.get_child(f"{ns}:{name}") for name in COMMAND_NAMES]
+        return [n.nodeid for n in nodes]
+
+    async def _subscribe(self, client: Client) -> None:
+        status = await turner_node(client, "Status")
+        names: dict[ua.NodeId, str] = {}
+
+        async def walk(node: Node, prefix: str) -> None:
+            for child in await node.get_children():
+                bname = (await child.read_browse_name()).Name
+                nc = await child.read_node_class()
+                if nc == ua.NodeClass.Variable:
+                    if bname not in ("EngineeringUnits", "EURange", "EnumStrings"):
+                        names[child.nodeid] = prefix + bname
+                elif nc == ua.NodeClass.Object:
+                    await walk(child, f"{prefix}{bname}.")
+
+        await walk(status, "")
+        sub = await client.create_subscription(100, _StatusHandler(self, names))
+        await sub.subscribe_data_change([client.get_node(n) for n in names])
+
+    def _on_status_change(self, name: str, value: Any) -> None:
+        self.status[name] = value
+        for ev in self._status_events:
+            ev.set()
+        if self.on_status is not None:
+            try:
+                self.on_status(name, value)
+            except Exception:
+                _log.exception("on_status callback failed")
+
+    async def _write_loop(self, client: Client, nodes: list[ua.NodeId]) -> None:
+        loop = asyncio.get_running_loop()
+        deadline = loop.time()
+        types = (
+            ua.VariantType.Double,
+            ua.VariantType.Double,
+            ua.VariantType.Boolean,
+            ua.VariantType.UInt32,
+        )
+        while not self._stop.is_set():
+            self.heartbeat = (self.heartbeat + 1) & UINT32_MAX
+            values = (self._linear, self._angular, self._drum, self.heartbeat)
+            dvs = [ua.DataValue(ua.Variant(v, t)) for v, t in zip(values, types, strict=True)]
+            sent = time.monotonic()
+            results = await asyncio.wait_for(
+                client.uaclient.write_attributes(nodes, dvs, ua.AttributeIds.Value), self.timeout_s
+            )
+            if self.on_sent is not None:
+                self.on_sent(self.heartbeat, sent)
+            self.last_results = results
+            if all(r.is_good() for r in results):
+                self.stats["writes_ok"] += 1
+            else:
+                self.stats["writes_refused"] += 1
+                if self.stats["writes_refused"] <= 3:
+                    _log.warning("PLC refused command %s: %s", values, [r.name for r in results])
+            deadline += self.period_s
+            delay = deadline - loop.time()
+            if delay < -self.period_s:  # far behind: do not burst to catch up
+                self.stats["late_cycles"] += 1
+                deadline = loop.time()
+                delay = 0.0
+            if delay > 0:
+                try:
+                    await asyncio.wait_for(self._stop.wait(), delay)
+                except asyncio.TimeoutError:
+                    pass
+
+    @staticmethod
+    async def _close(client: Client) -> None:
+        try:
+            await asyncio.wait_for(client.disconnect(), 2.0)
+        except Exception:  # the link is gone anyway
+            try:
+                client.disconnect_socket()
+            except Exception:
+                pass
