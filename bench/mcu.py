@@ -25,13 +25,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import can
 import cantools
 import numpy as np
 
 from bench.plant import Plant, PlantParams
+from dbc import cycle_time_s, e2e_data_id, load_database
 from plc.image import McuMode, SwitchState
 from safety.e2e import E2EReceiver, E2EStatus, protect
 
@@ -42,43 +42,12 @@ IMU_MOTION = "IMU_Motion"
 IO_PANEL = "IO_Panel"
 
 
-# -- DBC access (switches to dbc/__init__.py's helpers once they exist) -------
-def load_dbc() -> cantools.database.can.Database:
-    """The turner DBC, strict."""
-    try:
-        from dbc import load_database  # type: ignore[attr-defined]
-    except ImportError:
-        import dbc
-
-        path = Path(dbc.__file__).with_name("turner.dbc")
-        return cantools.database.load_file(str(path), strict=True)
-    return load_database()
-
-
-def cycle_time_s(msg: cantools.database.can.Message) -> float:
-    """GenMsgCycleTime in seconds."""
-    try:
-        from dbc import cycle_time_s as _cycle  # type: ignore[attr-defined]
-    except ImportError:
-        if not msg.cycle_time:
-            raise ValueError(f"{msg.name} has no GenMsgCycleTime") from None
-        return msg.cycle_time / 1000.0
-    return float(_cycle(msg))
-
-
-def e2e_data_id(msg: cantools.database.can.Message) -> int:
-    """E2EDataID attribute of a protected message."""
-    try:
-        from dbc import e2e_data_id as _data_id  # type: ignore[attr-defined]
-    except ImportError:
-        attr = msg.dbc.attributes.get("E2EDataID") if msg.dbc else None
-        if attr is None or not attr.value:
-            raise ValueError(f"{msg.name} is not E2E-protected") from None
-        return int(attr.value)
-    data_id = _data_id(msg)
+def protected_id(msg: cantools.database.can.Message) -> int:
+    """The E2E data ID of a message the MCU must check or protect."""
+    data_id = e2e_data_id(msg)
     if data_id is None:
-        raise ValueError(f"{msg.name} is not E2E-protected")
-    return int(data_id)
+        raise ValueError(f"{msg.name} is not E2E-protected in the DBC")
+    return data_id
 
 
 @dataclass(frozen=True)
@@ -157,7 +126,7 @@ class McuSimulator:
         if not self.plant_dt_s > 0:
             raise ValueError("plant_dt_s must be > 0")
         if self.db is None:
-            self.db = load_dbc()
+            self.db = load_database()
         self._drive = self.db.get_message_by_name(DRIVE_COMMAND)
         self._status = self.db.get_message_by_name(MCU_STATUS)
         self._encoders = self.db.get_message_by_name(MCU_ENCODERS)
@@ -165,12 +134,13 @@ class McuSimulator:
         self._panel = self.db.get_message_by_name(IO_PANEL)
         p = self.params
         self._drive_rx = E2EReceiver(
-            e2e_data_id(self._drive), self._drive.length, max_counter_delta=p.max_counter_delta
+            protected_id(self._drive), self._drive.length, max_counter_delta=p.max_counter_delta
         )
         self._panel_rx = E2EReceiver(
-            e2e_data_id(self._panel), self._panel.length, max_counter_delta=p.max_counter_delta
+            protected_id(self._panel), self._panel.length, max_counter_delta=p.max_counter_delta
         )
-        self._status_data_id = e2e_data_id(self._status)
+        self._status_data_id = protected_id(self._status)
+        self._known_ids = frozenset(m.frame_id for m in self.db.messages)
         self._cyclic = [
             _Cyclic(m.name, m.frame_id, cycle_time_s(m), self.start_s)
             for m in (self._status, self._encoders, self._imu)
@@ -256,7 +226,7 @@ class McuSimulator:
             self._on_drive_command(msg, now_s)
         elif msg.arbitration_id == self._panel.frame_id:
             self._on_panel(msg, now_s)
-        elif msg.arbitration_id not in (self._status.frame_id, self._encoders.frame_id):
+        elif msg.arbitration_id not in self._known_ids:  # other nodes' frames are ignored
             self.counters["unknown_ids"] += 1
 
     def _on_drive_command(self, msg: can.Message, now_s: float) -> None:

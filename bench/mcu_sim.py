@@ -40,6 +40,7 @@ TRUTH_COLUMNS = (
     "unix_s",
 )
 TRUTH_FLUSH_S = 0.5
+DRAIN_MAX_FRAMES = 200
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
@@ -228,7 +229,16 @@ def run(args: argparse.Namespace) -> int:
                     sim.on_frame(msg, time.monotonic() - t0)
                     _print_events(sim)
                     continue
-                now = time.monotonic() - t0
+            # Before judging the PLC timeout, take what has already arrived: if
+            # this process was stalled (a busy machine), the frames queued
+            # meanwhile prove the PLC was alive. Bounded, so a flood cannot
+            # starve the cyclic frames.
+            for _ in range(DRAIN_MAX_FRAMES):
+                msg = bus.recv(0)
+                if msg is None:
+                    break
+                sim.on_frame(msg, time.monotonic() - t0)
+            now = time.monotonic() - t0
             for frame in sim.tick(now):
                 try:
                     bus.send(frame)

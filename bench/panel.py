@@ -18,8 +18,9 @@ from dataclasses import dataclass, field
 import can
 import cantools
 
-from bench.mcu import IO_PANEL, cycle_time_s, e2e_data_id, load_dbc
+from bench.mcu import IO_PANEL, protected_id
 from bench.mcu_sim import add_bus_arguments, close_bus, open_bus, start_stdin_reader
+from dbc import cycle_time_s, load_database
 from plc.config import ConfigError, load_config
 from plc.image import SwitchState
 from safety.e2e import E2ESender
@@ -40,9 +41,9 @@ class PanelNode:
 
     def __post_init__(self) -> None:
         if self.db is None:
-            self.db = load_dbc()
+            self.db = load_database()
         self._msg = self.db.get_message_by_name(IO_PANEL)
-        self._sender = E2ESender(e2e_data_id(self._msg))
+        self._sender = E2ESender(protected_id(self._msg))
         self.period_s = cycle_time_s(self._msg)
 
     def frame(self, now_s: float) -> can.Message | None:

@@ -10,18 +10,30 @@ Prints one JSON object (``--json``) or a short table:
   whether it stays within the 30 % budget (exit status 1 if not);
 - ``scan_side_us``: what ``CanLink.transmit`` and ``CanLink.update_inputs``
   cost the scan thread (p50/p99/max, microseconds) on a virtual bus while an
-  MCU peer sends its status at 50 Hz.
+  MCU peer sends its status at 50 Hz;
+- ``link_faults``: reaction times of the link, measured in real time: bad
+  MCU_Status frames sent at the DBC cycle (bad CRC, frozen counter, wrong DLC,
+  counter jump) until ``mcu_e2e_error`` shows in the input image, and back
+  after valid frames; a flood of 5 000 unknown IDs (link throughput and the
+  delay of the valid frame behind it); a python-can-remote hub killed under a
+  running link until ``can_bus_error`` (``--no-hub`` skips that one).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import logging
+import re
 import statistics
+import subprocess
+import sys
+import tempfile
 import threading
 import time
 import uuid
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import can
@@ -45,6 +57,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--bitrate", type=int, default=BITRATE_BPS, help="bus bitrate in bit/s (default 500000)"
     )
+    parser.add_argument("--no-hub", action="store_true", help="skip the hub-death measurement")
 
 
 def _rate(fn: Callable[[int], Any], n: int) -> float:
@@ -205,12 +218,218 @@ def scan_side_cost(scans: int) -> dict[str, Any]:
     }
 
 
+def _poll(predicate: Callable[[], bool], timeout_s: float = 5.0) -> float | None:
+    """Seconds until predicate() holds (polled every 0.1 ms), None on timeout."""
+    t0 = time.perf_counter()
+    while not predicate():
+        if time.perf_counter() - t0 > timeout_s:
+            return None
+        time.sleep(0.0001)
+    return time.perf_counter() - t0
+
+
+def _ms(seconds: float | None) -> float | None:
+    return None if seconds is None else round(seconds * 1e3, 2)
+
+
+def link_fault_reactions() -> dict[str, Any]:
+    from gateway.can_link import CanLink
+
+    db = load_database()
+    cfg = TurnerConfig()
+    mcu = db.get_message_by_name("MCU_Status")
+    data_id = e2e_data_id(mcu)
+    cycle_s = mcu.cycle_time / 1000.0
+    full = _values(mcu, McuMode=1)
+    channel = f"perf-can-{uuid.uuid4().hex}"
+    link_bus = can.Bus(interface="virtual", channel=channel)
+    peer = can.Bus(interface="virtual", channel=channel)
+    link = CanLink(link_bus, cfg)
+    link.start()
+    image = InputImage()
+    counter = [0]
+
+    def valid() -> can.Message:
+        counter[0] = (counter[0] + 1) % 16
+        data = protect(data_id, mcu.encode(full), counter[0])
+        return can.Message(arbitration_id=mcu.frame_id, data=data, is_extended_id=False)
+
+    def bad_crc() -> can.Message:
+        msg = valid()
+        msg.data[0] ^= 0xFF
+        return msg
+
+    def frozen() -> can.Message:
+        data = protect(data_id, mcu.encode(full), counter[0])
+        return can.Message(arbitration_id=mcu.frame_id, data=data, is_extended_id=False)
+
+    def wrong_dlc() -> can.Message:
+        msg = valid()
+        return can.Message(arbitration_id=mcu.frame_id, data=msg.data[:6], is_extended_id=False)
+
+    def jump() -> can.Message:
+        counter[0] = (counter[0] + 4) % 16
+        data = protect(data_id, mcu.encode(full), counter[0])
+        return can.Message(arbitration_id=mcu.frame_id, data=data, is_extended_id=False)
+
+    def flag() -> bool:
+        link.update_inputs(image)
+        return image.health.mcu_e2e_error
+
+    def fresh(previous) -> bool:
+        """A valid frame newer than ``previous`` reached the image."""
+        link.update_inputs(image)
+        return image.mcu is not previous
+
+    def send_at_cycle(make: Callable[[], can.Message], until: Callable[[], bool]) -> float | None:
+        t0 = time.perf_counter()
+        for _ in range(50):
+            peer.send(make())
+            if _poll(until, timeout_s=cycle_s) is not None:
+                return time.perf_counter() - t0
+        return None
+
+    out: dict[str, Any] = {
+        "mcu_status_cycle_ms": mcu.cycle_time,
+        "max_consecutive_errors": cfg.e2e.max_consecutive_errors,
+    }
+    try:
+        for name, make in (
+            ("bad_crc", bad_crc),
+            ("frozen_counter", frozen),
+            ("wrong_dlc", wrong_dlc),
+            ("counter_jump", jump),
+        ):
+            send_at_cycle(valid, lambda: fresh(image.mcu) and not flag())  # healthy first
+            before = dict(link.counters)
+            snapshot = image.mcu
+            reaction = send_at_cycle(make, flag)
+            link.update_inputs(image)
+            forwarded = image.mcu is not snapshot  # every valid frame makes a new one
+            after = link.counters
+            recovery = send_at_cycle(valid, lambda s=snapshot: fresh(s) and not flag())
+            out[name] = {
+                "reaction_ms": _ms(reaction),
+                "recovery_ms": _ms(recovery),
+                "dropped": sum(
+                    after[k] - before[k]
+                    for k in ("wrong_crc", "repeated", "wrong_length", "wrong_sequence")
+                ),
+                "bad_frame_forwarded": forwarded,
+            }
+        # flood: 5 000 unknown IDs back to back, then one valid frame
+        n_flood = 5000
+        link.update_inputs(image)
+        last_rx = image.mcu.received_s
+        rx_before = link.counters["rx_frames"]
+        t0 = time.perf_counter()
+        for i in range(n_flood):
+            peer.send(can.Message(arbitration_id=0x700 + (i % 0x80), data=bytes(8),
+                                  is_extended_id=False))  # fmt: skip
+        sent_s = time.perf_counter() - t0
+        peer.send(valid())
+        t_valid = time.perf_counter()
+
+        def valid_seen() -> bool:
+            link.update_inputs(image)
+            return image.mcu.received_s != last_rx
+
+        behind = _poll(valid_seen, timeout_s=30)
+        total_s = time.perf_counter() - t0
+        handled = link.counters["rx_frames"] - rx_before
+        out["unknown_id_flood"] = {
+            "frames": n_flood,
+            "handled": handled,
+            "link_frames_per_s": round(handled / total_s),
+            "peer_send_s": round(sent_s, 3),
+            "valid_frame_delay_ms": _ms(None if behind is None else time.perf_counter() - t_valid),
+            "e2e_error_during_flood": image.health.mcu_e2e_error,
+        }
+    finally:
+        link.close()
+        link_bus.shutdown()
+        peer.shutdown()
+    return out
+
+
+def hub_death_reaction() -> dict[str, Any]:
+    """Kill a python-can-remote hub under a running link; time to can_bus_error."""
+    quiet = logging.getLogger("gateway")
+    level = quiet.level
+    quiet.setLevel(logging.CRITICAL)  # the errors below are the point of the test
+    try:
+        return _hub_death_reaction()
+    finally:
+        quiet.setLevel(level)
+
+
+def _hub_death_reaction() -> dict[str, Any]:
+    from gateway.can_bus import close_bus, open_bus
+    from gateway.can_link import CanLink
+    from plc.config import Can
+
+    with tempfile.TemporaryDirectory() as tmp:
+        log_path = Path(tmp) / "hub.log"
+        with log_path.open("w") as log_file:
+            hub = subprocess.Popen(
+                [sys.executable, "-m", "can_remote", "-i", "virtual", "-c", "perf",
+                 "-H", "127.0.0.1", "-p", "0"],
+                stdout=subprocess.DEVNULL, stderr=log_file,
+            )  # fmt: skip
+        try:
+            port = None
+            deadline = time.monotonic() + 30
+            while port is None and time.monotonic() < deadline:
+                m = re.search(r"ws://localhost:(\d+)/", log_path.read_text())
+                port = m.group(1) if m else None
+                time.sleep(0.02)
+            if port is None:
+                return {"error": "hub did not start"}
+            bus = open_bus(Can(interface="remote", channel=f"ws://127.0.0.1:{port}/"))
+            link = CanLink(bus, TurnerConfig())
+            link.start()
+            image = InputImage()
+            out = OutputImage(mode=Mode.AUTO, transmit_drive_command=True, remote_request=True)
+            t = [0.0]
+
+            def scan() -> bool:  # what the PLC's scan does: transmit, read health
+                t[0] += 0.01
+                link.transmit(out, t[0])
+                link.update_inputs(image)
+                return image.health.can_bus_error
+
+            for _ in range(10):
+                scan()
+            healthy = not image.health.can_bus_error
+            hub.kill()
+            hub.wait(timeout=10)
+            detect = _poll(scan, timeout_s=10)
+            for _ in range(100):  # the scan goes on calling; nothing raises
+                scan()
+            counters = link.counters
+            link.close()
+            close_bus(bus)
+            return {
+                "healthy_before": healthy,
+                "detect_ms": _ms(detect),
+                "bus_errors": counters["bus_errors"],
+                "scan_survived": True,
+            }
+        finally:
+            if hub.poll() is None:
+                hub.kill()
+                hub.wait(timeout=10)
+
+
 def run(args: argparse.Namespace) -> int:
     report = {
         "codec": codec_rates(args.frames),
         "bus_load": bus_load_report(args.bitrate),
         "scan_side_us": scan_side_cost(args.scans),
+        "link_faults": link_fault_reactions(),
     }
+    if not args.no_hub:
+        report["link_faults"]["hub_killed"] = hub_death_reaction()
     if args.json:
         print(json.dumps(report, indent=2))
     else:

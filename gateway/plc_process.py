@@ -154,14 +154,23 @@ class PlcProcess:
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", help="TOML configuration (default: built-in)")
-    parser.add_argument("--simulate", action="store_true",
-                        help="run the program under a virtual clock with a scripted input, no bus")
-    parser.add_argument("--diagram", action="store_true",
-                        help="print the mode machine as a Mermaid state diagram and exit")
+    parser.add_argument(
+        "--simulate",
+        action="store_true",
+        help="run the program under a virtual clock with a scripted input, no bus",
+    )
+    parser.add_argument(
+        "--diagram",
+        action="store_true",
+        help="print the mode machine as a Mermaid state diagram and exit",
+    )
     parser.add_argument("--can-interface", help="python-can interface (overrides config/env)")
     parser.add_argument("--can-channel", help="python-can channel (overrides config/env)")
-    parser.add_argument("--can-log", metavar="FILE",
-                        help="CAN log (.log candump format); default: <can.log_dir>/plc-<time>.log")
+    parser.add_argument(
+        "--can-log",
+        metavar="FILE",
+        help="CAN log (.log candump format); default: <can.log_dir>/plc-<time>.log",
+    )
     parser.add_argument("--no-opcua", action="store_true", help="run without the OPC-UA server")
     parser.add_argument("--opcua-endpoint", help="override opcua.endpoint")
     parser.add_argument("--pki-dir", help="override opcua.pki_dir")
@@ -169,8 +178,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    logging.basicConfig(
+        level=logging.INFO,
+        stream=sys.stderr,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )
     try:
         config = load_config(args.config)
         overrides = {}
@@ -180,9 +192,7 @@ def run(args: argparse.Namespace) -> int:
             overrides["pki_dir"] = args.pki_dir
             overrides["users_file"] = str(Path(args.pki_dir) / "users.toml")
         if overrides:
-            config = config.model_copy(
-                update={"opcua": config.opcua.model_copy(update=overrides)}
-            )
+            config = config.model_copy(update={"opcua": config.opcua.model_copy(update=overrides)})
     except ConfigError as err:
         print(f"turner plc: {err}", file=sys.stderr)
         return 2
@@ -195,9 +205,7 @@ def run(args: argparse.Namespace) -> int:
         from plc.simulate import print_trace
 
         return print_trace(config)
-    can_log = args.can_log or str(
-        Path(config.can.log_dir) / time.strftime("plc-%Y%m%d-%H%M%S.log")
-    )
+    can_log = args.can_log or str(Path(config.can.log_dir) / time.strftime("plc-%Y%m%d-%H%M%S.log"))
     Path(can_log).parent.mkdir(parents=True, exist_ok=True)
     try:
         process = PlcProcess(

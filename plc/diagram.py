@@ -20,6 +20,7 @@ def mode_diagram() -> str:
     keep = [
         line
         for line in text.splitlines()
-        if line.strip() and not line.strip().startswith(("classDef", "Class ", "---", "State Machine"))
+        if line.strip()
+        and not line.strip().startswith(("classDef", "Class ", "---", "State Machine"))
     ]
     return "\n".join(keep) + "\n"

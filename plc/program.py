@@ -51,8 +51,11 @@ TRANSITIONS = [
         "dest": _S.DISABLING.name,
     },
     {"trigger": "released", "source": _S.DISABLING.name, "dest": _S.STOCK.name},
-    {"trigger": "to_maintenance", "source": [_S.STOCK.name, _S.DISABLING.name],
-     "dest": _S.MAINTENANCE.name},
+    {
+        "trigger": "to_maintenance",
+        "source": [_S.STOCK.name, _S.DISABLING.name],
+        "dest": _S.MAINTENANCE.name,
+    },
     {"trigger": "leave_maintenance", "source": _S.MAINTENANCE.name, "dest": _S.STOCK.name},
     {
         "trigger": "fault",
@@ -143,18 +146,31 @@ class TurnerProgram:
         # Fail-safe: a switch that is not known to be off counts as on, once
         # the panel has been on the bus (a PLC with no panel yet cannot arm).
         switch_on = not switch_off and (self.panel_seen or panel_ok)
-        estop = (panel_ok and panel.estop is not SwitchState.OFF) or (
-            mcu_ok and mcu.estop_active
-        )
+        estop = (panel_ok and panel.estop is not SwitchState.OFF) or (mcu_ok and mcu.estop_active)
         arm = self.arm_edge(CLK=image.operator.arm)
         disable = self.disable_edge(CLK=image.operator.disable)
         reset = self.reset_edge(CLK=image.operator.reset or (panel_ok and panel.reset_button))
 
-        hard_fault = self._hard_fault(health.runtime_overrun_fault, health.can_bus_error, estop,
-                                      mcu_ok and mcu.mode is McuMode.FAULT)
+        hard_fault = self._hard_fault(
+            health.runtime_overrun_fault,
+            health.can_bus_error,
+            estop,
+            mcu_ok and mcu.mode is McuMode.FAULT,
+        )
 
-        self._decide(now_s, nav_alive, nav_fault, mcu_ok, mcu, switch_on, switch_off, arm,
-                     disable, reset, hard_fault)
+        self._decide(
+            now_s,
+            nav_alive,
+            nav_fault,
+            mcu_ok,
+            mcu,
+            switch_on,
+            switch_off,
+            arm,
+            disable,
+            reset,
+            hard_fault,
+        )
         return self._outputs(image, now_s, dt_s, mcu_ok, nav_alive, switch_on, hard_fault)
 
     @staticmethod
@@ -169,8 +185,20 @@ class TurnerProgram:
             return "MCU reports fault"
         return ""
 
-    def _decide(self, now_s, nav_alive, nav_fault, mcu_ok, mcu, switch_on, switch_off, arm,
-                disable, reset, hard_fault) -> None:
+    def _decide(
+        self,
+        now_s,
+        nav_alive,
+        nav_fault,
+        mcu_ok,
+        mcu,
+        switch_on,
+        switch_off,
+        arm,
+        disable,
+        reset,
+        hard_fault,
+    ) -> None:
         mode = self.mode
         if mode is Mode.FAULT:
             if reset and not hard_fault:
@@ -197,8 +225,10 @@ class TurnerProgram:
             why = self._stop_reason(nav_alive, nav_fault, mcu_ok, switch_on, disable)
             if why:
                 self._go("disable", now_s, why)
-            elif mcu.mode is McuMode.REMOTE and mcu.received_s is not None and (
-                mcu.received_s > self.entered_s
+            elif (
+                mcu.mode is McuMode.REMOTE
+                and mcu.received_s is not None
+                and (mcu.received_s > self.entered_s)
             ):
                 self._go("acknowledged", now_s, "MCU acknowledged remote mode")
             elif in_time > handoff.ack_timeout_s:
@@ -286,8 +316,8 @@ class TurnerProgram:
                 # Ramp down without remote request so a remote MCU is told to
                 # stop and drop remote; silence once it reports stock, or at
                 # the latest when the ramp and the disable timeout are over.
-                standstill_stock = self._at_standstill() and mcu_ok and (
-                    image.mcu.mode is McuMode.STOCK
+                standstill_stock = (
+                    self._at_standstill() and mcu_ok and (image.mcu.mode is McuMode.STOCK)
                 )
                 out.transmit_drive_command = not standstill_stock and (
                     now_s - self.entered_s <= self.fault_grace_s

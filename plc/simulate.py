@@ -38,7 +38,7 @@ SCRIPT = [
     ScriptStep(1.0, 0.8, 0.0, note="straight ahead at 0.8 m/s"),
     ScriptStep(4.0, 0.8, 0.3, note="left curve (0.3 rad/s)"),
     ScriptStep(6.0, 0.8, 0.0, True, note="drum requested: speed falls to the drum-on limit"),
-    ScriptStep(10.0, 0.4, 0.0, True, heartbeat_alive=False, note="navigation freezes"),
+    ScriptStep(10.0, 0.5, 0.0, True, heartbeat_alive=False, note="navigation freezes"),
     ScriptStep(13.0, note="navigation back (PLC stays stopped until re-armed)"),
     ScriptStep(13.5, arm=True, note="operator re-arms"),
     ScriptStep(14.0, -0.3, 0.0, note="reverse at 0.3 m/s"),
@@ -58,8 +58,10 @@ class PlainMcu:
     def step(self, out: OutputImage, dt_s: float) -> None:
         if not out.transmit_drive_command or not out.remote_request:
             self.mode = McuMode.STOCK
-        elif self.mode is McuMode.STOCK and out.left_track_setpoint_mps == 0.0 and (
-            out.right_track_setpoint_mps == 0.0
+        elif (
+            self.mode is McuMode.STOCK
+            and out.left_track_setpoint_mps == 0.0
+            and (out.right_track_setpoint_mps == 0.0)
         ):
             self.mode = McuMode.REMOTE
         remote = self.mode is McuMode.REMOTE
@@ -105,8 +107,10 @@ def run_simulation(
 
 
 def print_trace(config: TurnerConfig | None = None, every_s: float = 0.5) -> int:
-    print(f"{'t/s':>6} {'mode':<12}{'tx':>3} {'req':>4} {'V m/s':>7} {'w rad/s':>8} "
-          f"{'left':>7} {'right':>7} {'drum':>6}  {'MCU':<7} event")
+    print(
+        f"{'t/s':>6} {'mode':<12}{'tx':>3} {'req':>4} {'V m/s':>7} {'w rad/s':>8} "
+        f"{'left':>7} {'right':>7} {'drum':>6}  {'MCU':<7} event"
+    )
     last_note = None
     last_mode = None
     next_print = 0.0
@@ -115,11 +119,13 @@ def print_trace(config: TurnerConfig | None = None, every_s: float = 0.5) -> int
             print(f"{t:6.2f} -- script: {step.note}")
             last_note = step.note
         if out.mode is not last_mode or out.last_event or t >= next_print - 1e-9:
-            print(f"{t:6.2f} {out.mode.name:<12}{'Y' if out.transmit_drive_command else '-':>3} "
-                  f"{'Y' if out.remote_request else '-':>4} {out.linear_setpoint_mps:7.3f} "
-                  f"{out.angular_setpoint_radps:8.3f} {out.left_track_setpoint_mps:7.3f} "
-                  f"{out.right_track_setpoint_mps:7.3f} {out.drum_setpoint_rps:6.2f}  "
-                  f"{mcu.mode.name:<7} {out.last_event}")
+            print(
+                f"{t:6.2f} {out.mode.name:<12}{'Y' if out.transmit_drive_command else '-':>3} "
+                f"{'Y' if out.remote_request else '-':>4} {out.linear_setpoint_mps:7.3f} "
+                f"{out.angular_setpoint_radps:8.3f} {out.left_track_setpoint_mps:7.3f} "
+                f"{out.right_track_setpoint_mps:7.3f} {out.drum_setpoint_rps:6.2f}  "
+                f"{mcu.mode.name:<7} {out.last_event}"
+            )
             last_mode = out.mode
             if t >= next_print - 1e-9:
                 next_print += every_s

@@ -28,6 +28,8 @@ class E2EStatus(enum.Enum):
 
 def crc8(data_id: int, body: bytes) -> int:
     """CRC over the data ID and the frame without its CRC byte."""
+    if not 0 <= data_id <= 0xFFFF:
+        raise ValueError(f"E2E data ID must be 16-bit, got {data_id:#x}")
     return _CRC8.checksum(bytes((data_id & 0xFF, (data_id >> 8) & 0xFF)) + bytes(body))
 
 
@@ -62,8 +64,10 @@ class E2ESender:
 class E2EReceiver:
     """Checks one received message; counts each kind of error.
 
-    The first valid frame after start (or after an error) is accepted with
-    any counter value, as profile 1's "initial/sync" state does.
+    The first valid frame after start is accepted with any counter value.
+    After a gap longer than max_counter_delta the first frame is reported
+    WRONG_SEQUENCE and its counter adopted, so the one after it is OK again:
+    a lost link costs one extra rejected frame, never an accepted stale one.
     """
 
     data_id: int

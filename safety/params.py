@@ -10,6 +10,7 @@ import math
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+
 class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
 

@@ -12,6 +12,7 @@ import math
 import os
 import random
 import re
+import select
 import socket
 import subprocess
 import sys
@@ -688,3 +689,35 @@ def test_hub_that_dies_is_a_bus_error_and_the_scan_survives(hub, clean_can_env):
     finally:
         link.close()
         close_bus(bus)  # the hub is gone: the client's own shutdown raises
+
+
+def test_cantools_monitor_shows_the_bus_through_the_hub(hub):
+    """`cantools monitor` (curses, so on a pseudo-terminal) decodes live frames
+    with the DBC; 'q' quits it."""
+    master, slave = os.openpty()
+    env = dict(os.environ, TERM="xterm", LINES="40", COLUMNS="120")
+    monitor = subprocess.Popen(
+        [sys.executable, "-m", "cantools", "monitor", "-i", "remote", "-c", hub.url,
+         str(DBC_PATH)],
+        stdin=slave, stdout=slave, stderr=slave, env=env, close_fds=True,
+    )  # fmt: skip
+    os.close(slave)
+    bus = can.Bus(interface="remote", channel=hub.url)
+    screen = b""
+    try:
+        deadline = time.monotonic() + 30
+        counter = 0
+        while b"McuMode: REMOTE" not in screen and time.monotonic() < deadline:
+            counter = (counter + 1) % 16
+            bus.send(frame("MCU_Status", counter=counter, McuMode=1))
+            if select.select([master], [], [], 0.05)[0]:
+                screen += os.read(master, 65536)
+        assert b"MCU_Status(" in screen and b"McuMode: REMOTE" in screen
+        os.write(master, b"q")
+        assert monitor.wait(timeout=10) == 0
+    finally:
+        if monitor.poll() is None:
+            monitor.kill()
+            monitor.wait()
+        os.close(master)
+        bus.shutdown()

@@ -15,17 +15,18 @@ import can
 import cantools
 import pytest
 
-from bench.mcu import McuParams, McuSimulator, load_dbc
+from bench.mcu import McuParams, McuSimulator
 from bench.plant import Plant, PlantParams
 from bench.procs import ProcessGroup, start_hub
+from dbc import cycle_time_s, load_database
 from plc.image import McuMode, SwitchState
 from safety.e2e import E2EReceiver, E2ESender, E2EStatus, protect
 
-DB = load_dbc()
+DB = load_database()
 DRIVE = DB.get_message_by_name("PLC_DriveCommand")
 STATUS = DB.get_message_by_name("MCU_Status")
 PANEL = DB.get_message_by_name("IO_Panel")
-STATUS_CYCLE_S = STATUS.cycle_time / 1000
+STATUS_CYCLE_S = cycle_time_s(STATUS)
 _channels = itertools.count()
 
 
@@ -489,3 +490,64 @@ def test_invalid_config_stops_mcu_sim_naming_the_key(tmp_path):
 def test_dbc_is_the_real_contract():
     assert isinstance(DB, cantools.database.can.Database)
     assert DRIVE.frame_id == 0x100 and STATUS.length == 8
+
+
+def _alive(pid: int) -> bool:
+    """A process that exists and is not a zombie."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.bench
+def test_process_group_leaves_no_orphan_on_exception(tmp_path):
+    with pytest.raises(RuntimeError), ProcessGroup() as group:
+        hub, _ = start_hub(tmp_path / "hub.log")
+        group.add(hub)
+        raise RuntimeError("the bench crashed")
+    assert not hub.running and not hub.group_alive()
+
+
+@pytest.mark.bench
+def test_children_die_with_a_killed_parent(tmp_path):
+    """A SIGKILLed bench runner (no cleanup code runs) still leaves no hub behind."""
+    import signal
+    import subprocess
+    import sys
+
+    script = (
+        "import sys, time\n"
+        "from bench.procs import start_hub\n"
+        f"hub, ch = start_hub({str(tmp_path / 'hub.log')!r})\n"
+        "print(hub.pid, flush=True)\n"
+        "time.sleep(60)\n"
+    )
+    parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        hub_pid = int(parent.stdout.readline())
+        assert _alive(hub_pid)
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(5)
+        deadline = time.monotonic() + 5.0
+        while _alive(hub_pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _alive(hub_pid)
+    finally:
+        parent.kill()
+        parent.wait(5)
+        parent.stdout.close()
+
+
+def test_other_nodes_frames_are_ignored_and_unknown_ids_counted(bench):
+    bench.arm()
+    compost = DB.get_message_by_name("Compost_Sensors")
+    for _ in range(5):
+        bench.plc_bus.send(
+            can.Message(arbitration_id=compost.frame_id, data=bytes(8), is_extended_id=False)
+        )
+        bench.plc_bus.send(can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False))
+        bench.run(0.01)
+    assert bench.sim.counters["unknown_ids"] == 5
+    assert bench.mode is McuMode.REMOTE

@@ -8,13 +8,13 @@ import time
 import can
 import pytest
 
-from bench.mcu import load_dbc
 from bench.panel import RESET_PULSE_S, PanelNode
 from bench.procs import ProcessGroup, start_hub
+from dbc import load_database
 from plc.image import SwitchState
 from safety.e2e import E2EReceiver, E2EStatus
 
-DB = load_dbc()
+DB = load_database()
 PANEL = DB.get_message_by_name("IO_Panel")
 
 

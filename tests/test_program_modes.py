@@ -201,8 +201,16 @@ def test_drum_on_limits_speed_before_the_drum_starts():
 
 def test_reverse_braking_uses_decel_not_accel():
     cfg = config_from_dict(
-        {"limits": {"drum_off": {"track_accel_mps2": 0.2, "track_decel_mps2": 1.0,
-                                 "linear_accel_mps2": 0.2, "linear_decel_mps2": 1.0}}}
+        {
+            "limits": {
+                "drum_off": {
+                    "track_accel_mps2": 0.2,
+                    "track_decel_mps2": 1.0,
+                    "linear_accel_mps2": 0.2,
+                    "linear_decel_mps2": 1.0,
+                }
+            }
+        }
     )
     h = Harness(config=cfg)
     h.arm_to_auto()

@@ -163,8 +163,17 @@ def run(config: TurnerConfig, plan: list[Segment]) -> list[Scan]:
             switch_on = panel_lost or image.panel.maintenance_switch is not SwitchState.OFF
             out = program.scan(image, t)
             scans.append(
-                Scan(t, seg.dt_s, out, changed, seg.drum, image.operator.reset,
-                     image.mcu.mode, image.mcu.received_s, switch_on)
+                Scan(
+                    t,
+                    seg.dt_s,
+                    out,
+                    changed,
+                    seg.drum,
+                    image.operator.reset,
+                    image.mcu.mode,
+                    image.mcu.received_s,
+                    switch_on,
+                )
             )
             t += seg.dt_s
     return scans
@@ -215,9 +224,7 @@ def _ramp_s(config: TurnerConfig) -> float:
     )
 
 
-plans = st.lists(
-    st.one_of(healthy_segments, healthy_segments, segments), min_size=1, max_size=12
-)
+plans = st.lists(st.one_of(healthy_segments, healthy_segments, segments), min_size=1, max_size=12)
 
 
 @PROPERTY
@@ -228,8 +235,13 @@ def test_track_setpoints_never_exceed_their_limits(config, plan):
     drum within its maximum, and nothing is ever NaN or infinite."""
     for s in run(config, plan):
         o = s.out
-        values = (o.left_track_setpoint_mps, o.right_track_setpoint_mps, o.drum_setpoint_rps,
-                  o.linear_setpoint_mps, o.angular_setpoint_radps)
+        values = (
+            o.left_track_setpoint_mps,
+            o.right_track_setpoint_mps,
+            o.drum_setpoint_rps,
+            o.linear_setpoint_mps,
+            o.angular_setpoint_radps,
+        )
         assert all(math.isfinite(v) for v in values), o
         ml = config.limits.drum_on if o.drum_setpoint_rps > 0 else config.limits.drum_off
         assert abs(o.left_track_setpoint_mps) <= ml.max_track_speed_mps + EPS, o
@@ -256,7 +268,11 @@ def test_change_per_scan_never_exceeds_accel_or_decel(config, plan):
         for attr in ("left_track_setpoint_mps", "right_track_setpoint_mps"):
             v0, v1 = getattr(prev.out, attr), getattr(s.out, attr)
             assert _step_allowed(v0, v1, ml.track_accel_mps2, ml.track_decel_mps2, prev.dt_s), (
-                attr, v0, v1, prev.dt_s, s.out.mode
+                attr,
+                v0,
+                v1,
+                prev.dt_s,
+                s.out.mode,
             )
 
 
@@ -283,11 +299,7 @@ def test_maintenance_switch_silences_the_plc_and_holds_maintenance(config, plan)
     PLC stops transmitting within a bounded time (ramp + disable timeout +
     fault grace), never enters ARMING or AUTO, and never leaves MAINTENANCE."""
     h = config.handoff
-    bound = (
-        config.watchdog.panel_timeout_s
-        + 2 * (_ramp_s(config) + h.disable_timeout_s)
-        + 0.1
-    )
+    bound = config.watchdog.panel_timeout_s + 2 * (_ramp_s(config) + h.disable_timeout_s) + 0.1
     on_since: float | None = None
     prev_mode = Mode.STOCK
     for s in run(config, plan):

@@ -493,9 +493,7 @@ def test_limiter_obeys_every_limit(limits, machine, scans):
         ml = limits.drum_on if drum_on else limits.drum_off
         values = (out.linear_mps, out.angular_radps, out.left_mps, out.right_mps)
         assert all(math.isfinite(x) for x in values)
-        assert (out.linear_mps, out.angular_radps) == tracks_to_body(
-            out.left_mps, out.right_mps, b
-        )
+        assert (out.linear_mps, out.angular_radps) == tracks_to_body(out.left_mps, out.right_mps, b)
         checks = (
             (p.left_mps, out.left_mps, ml.track_accel_mps2, ml.track_decel_mps2),
             (p.right_mps, out.right_mps, ml.track_accel_mps2, ml.track_decel_mps2),

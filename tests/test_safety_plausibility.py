@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from safety.plausibility import RANGE_TOLERANCE, check_heartbeat, check_nav_command
 from safety.params import Limits
+from safety.plausibility import RANGE_TOLERANCE, check_heartbeat, check_nav_command
 from tests.strategies import valid_limits
 
 DEFAULT = Limits()

@@ -1,0 +1,145 @@
+"""`turner nav`: replay a command script to the PLC over OPC-UA, or operator actions.
+
+    turner nav --script bench/scenarios/example_nav.toml --arm --disable
+    turner nav --reset            # operator: ResetFault
+    turner nav --arm              # operator: Arm (navigation must be writing)
+
+With --script, --reset and --arm run after navigation is connected and
+writing (the PLC arms only with a live heartbeat), --disable after the
+script. Operator actions log in as the operator user with the hmi
+certificate; the script as the navigation user with the nav certificate.
+Passwords come from <pki-dir>/passwords.toml (written by `turner certs`)
+unless --password-file / --operator-password-file name another file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+from pathlib import Path
+
+from asyncua import ua
+
+from gateway.users import UsersFileError, read_password
+from nav.client import NavClient, NavClientError, call_operator
+from nav.script import ScriptError, load_script
+from plc.config import ConfigError, load_config
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--script", metavar="FILE", help="command script (TOML or CSV)")
+    parser.add_argument("--config", metavar="FILE", help="PLC configuration (endpoint, pki_dir)")
+    parser.add_argument("--endpoint", metavar="URL", help="default: opcua.endpoint of the config")
+    parser.add_argument("--pki-dir", metavar="DIR", help="default: opcua.pki_dir of the config")
+    parser.add_argument("--user", default="navigation", help="navigation user (default: navigation)")
+    parser.add_argument("--password-file", metavar="FILE", help="default: <pki-dir>/passwords.toml")
+    parser.add_argument("--rate-hz", type=float, default=50.0, help="command rate (default 50)")
+    parser.add_argument("--arm", action="store_true", help="operator Arm (before the script)")
+    parser.add_argument("--reset", action="store_true", help="operator ResetFault (before Arm)")
+    parser.add_argument("--disable", action="store_true", help="operator Disable (after the script)")
+    parser.add_argument("--operator-user", default="operator", help="default: operator")
+    parser.add_argument("--operator-password-file", metavar="FILE", help="default: --password-file")
+    parser.add_argument(
+        "--wait-auto-s", type=float, default=5.0, help="after --arm, wait this long for AUTO"
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def _fmt_status(status: dict[str, object]) -> str:
+    mode = status.get("Mode", "?")
+    left = status.get("LeftTrackSetpoint")
+    right = status.get("RightTrackSetpoint")
+    if isinstance(left, float) and isinstance(right, float):
+        return f"mode={mode} tracks L={left:+.2f} R={right:+.2f} m/s"
+    return f"mode={mode}"
+
+
+async def _run(args: argparse.Namespace, endpoint: str, pki_dir: Path) -> int:
+    pw_file = Path(args.password_file) if args.password_file else pki_dir / "passwords.toml"
+    op_file = Path(args.operator_password_file) if args.operator_password_file else pw_file
+
+    async def operator(action: str) -> None:
+        password = read_password(op_file, args.operator_user)
+        await call_operator(endpoint, pki_dir, args.operator_user, password, action)
+        print(f"operator {action}: ok")
+
+    if not args.script:
+        for action in ("reset", "arm", "disable"):
+            if getattr(args, action):
+                await operator(action)
+        return 0
+
+    script = load_script(args.script)
+    nav = NavClient(endpoint, pki_dir, args.user, read_password(pw_file, args.user), args.rate_hz)
+    task = nav.start()
+    try:
+        if not await nav.wait_connected(10.0):
+            if task.done() and task.exception() is not None:
+                raise task.exception()  # type: ignore[misc]
+            print(f"cannot connect to {endpoint}: {nav.last_error or 'timeout'}", file=sys.stderr)
+            return 1
+        print(f"connected to {endpoint} as {args.user}; {len(script.steps)} steps, "
+              f"{script.duration_s:.1f} s")
+        nav.set_command(0.0, 0.0, False)
+        await asyncio.sleep(0.2)
+        if args.reset:
+            await operator("reset")
+        if args.arm:
+            await operator("arm")
+            if not await nav.wait_status("Mode", lambda m: m == "AUTO", args.wait_auto_s):
+                print(f"warning: PLC not in AUTO after {args.wait_auto_s} s "
+                      f"({_fmt_status(nav.status)}); replaying anyway", file=sys.stderr)
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        next_print = 0.0
+        while True:
+            t = loop.time() - t0
+            if t >= script.duration_s:
+                break
+            linear, angular, drum = script.command_at(t)
+            nav.set_command(linear, angular, drum)
+            if not args.quiet and t >= next_print:
+                print(f"t={t:6.1f} s  V={linear:+.2f} m/s  w={angular:+.3f} rad/s  "
+                      f"drum={'on ' if drum else 'off'}  hb={nav.heartbeat}  "
+                      f"{_fmt_status(nav.status)}{'' if nav.connected else '  (link down)'}")
+                next_print += 1.0
+            await asyncio.sleep(nav.period_s)
+        last = script.steps[-1]
+        nav.set_command(last.linear_mps, last.angular_radps, last.drum)
+        await asyncio.sleep(0.5)
+        if args.disable:
+            await operator("disable")
+    finally:
+        await nav.stop()
+    s = nav.stats
+    print(f"done: {s['writes_ok']} writes ok, {s['writes_refused']} refused, "
+          f"{s['link_losses']} link losses; {_fmt_status(nav.status)}")
+    return 1 if s["writes_refused"] else 0
+
+
+def run(args: argparse.Namespace) -> int:
+    if not (args.script or args.arm or args.reset or args.disable):
+        print("turner nav: nothing to do: give --script FILE and/or --arm/--reset/--disable "
+              "(closed-loop navigation is not part of this command yet)", file=sys.stderr)
+        return 2
+    try:
+        config = load_config(args.config)
+    except ConfigError as err:
+        print(err, file=sys.stderr)
+        return 2
+    endpoint = args.endpoint or config.opcua.endpoint
+    pki_dir = Path(args.pki_dir or config.opcua.pki_dir)
+    try:
+        return asyncio.run(_run(args, endpoint, pki_dir))
+    except (ScriptError, UsersFileError, NavClientError) as err:
+        print(f"turner nav: {err}", file=sys.stderr)
+        return 2
+    except ua.UaError as err:
+        print(f"turner nav: refused by the PLC at {endpoint}: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+    except (ConnectionError, OSError, TimeoutError) as err:
+        print(f"turner nav: cannot reach the PLC at {endpoint}: {err}", file=sys.stderr)
+        return 1
