@@ -242,7 +242,7 @@ class CanLink:
 
     def close(self) -> None:
         """Stop receiving and flush the log. The bus stays open: its owner
-        shuts it down (``open_bus`` callers call ``bus.shutdown()``)."""
+        shuts it down (``gateway.can_bus.close_bus`` never raises)."""
         if self._closed:
             return
         self._closed = True
