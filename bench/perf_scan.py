@@ -16,7 +16,12 @@ Two measurements, one JSON object on stdout (progress on stderr):
 jitter the machine itself gives (a virtual machine's vCPU pauses show up
 there), to read the runtime's figures against. ``--gil-load`` adds a thread
 that decodes DBC frames with cantools without pause, as a busy gateway
-would, to show what the GIL switch interval does to jitter.
+would, to show what the GIL switch interval does to jitter; ``--rt-priority``
+puts the scan thread under SCHED_FIFO (other processes then cannot delay it).
+
+The runtime's ``exec_us`` covers the whole cycle: the scripted input update
+and the program's scan, as a host's cycle covers reading inputs and writing
+outputs.
 """
 
 from __future__ import annotations
@@ -260,9 +265,10 @@ class ScriptedCycle:
 def _us(values_s: Any) -> dict[str, float]:
     a = np.asarray(values_s, dtype=float) * 1e6
     if a.size == 0:
-        return {"p50": 0.0, "p99": 0.0, "max": 0.0}
+        return {"p50": 0.0, "p90": 0.0, "p99": 0.0, "max": 0.0}
     return {
         "p50": round(float(np.percentile(a, 50)), 1),
+        "p90": round(float(np.percentile(a, 90)), 1),
         "p99": round(float(np.percentile(a, 99)), 1),
         "max": round(float(a.max()), 1),
     }

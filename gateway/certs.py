@@ -117,7 +117,7 @@ def make_certificate(
             x509.NameAttribute(NameOID.ORGANIZATION_NAME, "turner"),
         ]
     )
-    now = datetime.datetime.now(datetime.timezone.utc)
+    now = datetime.datetime.now(datetime.UTC)
     hosts = sorted({"localhost", socket.gethostname()})
     san: list[x509.GeneralName] = [x509.UniformResourceIdentifier(app_uri)]
     san += [x509.DNSName(h) for h in hosts]
@@ -168,7 +168,7 @@ def _usable(cert_path: Path, key_path: Path) -> bool:
         cert = x509.load_der_x509_certificate(cert_path.read_bytes())
     except ValueError:
         return False
-    return cert.not_valid_after_utc - datetime.datetime.now(datetime.timezone.utc) > _RENEW_BEFORE
+    return cert.not_valid_after_utc - datetime.datetime.now(datetime.UTC) > _RENEW_BEFORE
 
 
 def ensure_server_certificate(layout: PkiLayout, force: bool = False) -> bool:
@@ -236,7 +236,9 @@ def create_pki(
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", metavar="FILE", help="PLC configuration (opcua.pki_dir/users_file)")
+    parser.add_argument(
+        "--config", metavar="FILE", help="PLC configuration (opcua.pki_dir/users_file)"
+    )
     parser.add_argument("--pki-dir", metavar="DIR", help="PKI directory (default: from config)")
     parser.add_argument(
         "--users-file",
@@ -274,5 +276,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"server pin          {layout.pinned_server_cert}")
     print(f"users               {users_file}  ({state(report['users'])})")
     if report["users"]:
-        print(f"passwords           {layout.passwords_file}  (mode 0600, generated; keep it private)")
+        print(
+            f"passwords           {layout.passwords_file}  (mode 0600, generated; keep it private)"
+        )
     return 0

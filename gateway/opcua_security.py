@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from asyncua import Server, ua
+from asyncua.common.utils import ServiceError
 from asyncua.crypto import uacrypto
 from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256, SecurityPolicyNone
 from asyncua.crypto.validator import CertificateValidator, CertificateValidatorOptions
@@ -47,7 +48,9 @@ from gateway.certs import thumbprint
 
 _log = logging.getLogger(__name__)
 
-CURRENT_USER: contextvars.ContextVar[Any] = contextvars.ContextVar("turner_opcua_user", default=None)
+CURRENT_USER: contextvars.ContextVar[Any] = contextvars.ContextVar(
+    "turner_opcua_user", default=None
+)
 
 ALLOWED_POLICY_URI = SecurityPolicyBasic256Sha256.URI
 _DISCOVERY_REQUESTS = frozenset(
@@ -82,26 +85,44 @@ class TrustList:
     """
 
     def __init__(self, trusted_dir: Path, rejected_dir: Path | None = None) -> None:
+        self._dir = trusted_dir
         self._rejected_dir = rejected_dir
         self._trusted: set[bytes] = set()
-        for path in sorted(trusted_dir.glob("*")):
+        self._stamp: tuple[int, int] | None = None
+        self._maybe_reload()
+
+    def _maybe_reload(self) -> None:
+        """Re-read trusted/ when it changed (a certificate moved in needs no restart)."""
+        try:
+            st = self._dir.stat()
+            stamp = (st.st_mtime_ns, st.st_ino)
+        except OSError:
+            stamp = (0, 0)
+        if stamp == self._stamp:
+            return
+        self._stamp = stamp
+        trusted: set[bytes] = set()
+        for path in sorted(self._dir.glob("*")) if stamp != (0, 0) else []:
             if path.suffix.lower() not in (".der", ".pem", ".crt"):
                 continue
-            data = path.read_bytes()
             try:
+                data = path.read_bytes()
                 if b"-----BEGIN" in data:
                     cert = x509.load_pem_x509_certificate(data)
                 else:
                     cert = x509.load_der_x509_certificate(data)
-            except ValueError:
+            except (OSError, ValueError):
                 _log.warning("trust list: %s is not a certificate, ignored", path)
                 continue
-            self._trusted.add(cert.public_bytes(Encoding.DER))
+            trusted.add(cert.public_bytes(Encoding.DER))
+        self._trusted = trusted
+        _log.info("trust list: %d client certificates from %s", len(trusted), self._dir)
 
     def __len__(self) -> int:
         return len(self._trusted)
 
     def is_trusted(self, der: bytes | None) -> bool:
+        self._maybe_reload()
         return bool(der) and first_certificate(der) in self._trusted
 
     def reject(self, der: bytes | None) -> None:
@@ -199,7 +220,9 @@ class _SecureProtocol(OPCUAProtocol):
         super().connection_made(transport)
         if self.processor is not None:
             # Replace the stock processor before the first byte is processed.
-            self.processor = SecureUaProcessor(self.iserver, self.transport, self.limits, self.guard)
+            self.processor = SecureUaProcessor(
+                self.iserver, self.transport, self.limits, self.guard
+            )
             self.processor.set_policies(self.policies)
 
 
@@ -260,8 +283,6 @@ def session_certificate_validator(trust: TrustList, count: Callable[[str], None]
             raise
         if not trust.is_trusted(cert.public_bytes(Encoding.DER)):
             count("refused_certificate")
-            from asyncua.common.utils import ServiceError
-
             raise ServiceError(ua.StatusCodes.BadCertificateUntrusted)
 
     return validate

@@ -17,6 +17,7 @@ gateway/opcua_validation.py.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import datetime
 import errno
 import logging
@@ -41,7 +42,7 @@ from gateway.opcua_security import (
 )
 from gateway.opcua_space import TurnerSpace, add_status_var, build_space, coerce
 from gateway.opcua_validation import REFUSAL_CODES, SIBLING_CODE, check_value, command_fields
-from gateway.users import TurnerUser, TurnerUserManager, UserStore, UsersFileError
+from gateway.users import TurnerUser, TurnerUserManager, UsersFileError, UserStore
 from plc.config import TurnerConfig
 from plc.image import InputImage, OutputImage
 
@@ -80,7 +81,9 @@ class _GuardedAttributeService(AttributeService):
         self._fields = space.command
 
     async def write(
-        self, params: ua.WriteParameters, user: User = User(role=UserRole.Admin)  # noqa: B008
+        self,
+        params: ua.WriteParameters,
+        user: User = User(role=UserRole.Admin),  # noqa: B008
     ) -> list[ua.StatusCode]:
         if not isinstance(user, TurnerUser):
             if user.role == UserRole.Admin:
@@ -113,7 +116,7 @@ class _GuardedAttributeService(AttributeService):
             return results  # type: ignore[return-value]
         if staged:
             self._gw._commit({f: v for _i, _wv, f, v in staged})
-            now = datetime.datetime.now(datetime.timezone.utc)
+            now = datetime.datetime.now(datetime.UTC)
             for i, wv, _f, _v in staged:
                 dv = ua.DataValue(wv.Value.Value, SourceTimestamp=now, ServerTimestamp=now)
                 results[i] = await self._aspace.write_attribute_value(
@@ -130,6 +133,11 @@ class OpcUaGateway:
     def __init__(self, config: TurnerConfig, clock: Callable[[], float] = time.monotonic) -> None:
         self._config = config
         self._clock = clock
+        ua_log = logging.getLogger("asyncua")
+        if ua_log.level == logging.NOTSET:
+            # asyncua logs every request at INFO: at 50 Hz that floods the log and costs
+            # the scan GIL time. Set the "asyncua" logger's level to see them anyway.
+            ua_log.setLevel(logging.WARNING)
         url = urlparse(config.opcua.endpoint)
         if url.scheme != "opc.tcp" or not url.hostname:
             raise GatewayError(
@@ -217,6 +225,17 @@ class OpcUaGateway:
             port = self._server.bserver.port
         return f"opc.tcp://{self._host}:{port}"
 
+    def disconnect_clients(self) -> int:
+        """Close every client connection from the server side (a cut link, for fault
+        tests); returns how many were open. Clients may reconnect at once."""
+        loop, server = self._loop, self._server
+        if loop is None or server is None or loop.is_closed():
+            return 0
+        transports = list(server.iserver.asyncio_transports)
+        for transport in transports:
+            loop.call_soon_threadsafe(transport.close)
+        return len(transports)
+
     def start(self, timeout_s: float = 10.0) -> None:
         """Start the server thread; return once it listens (or raise GatewayError)."""
         if self._thread is not None:
@@ -259,10 +278,8 @@ class OpcUaGateway:
     def stop(self) -> None:
         loop, thread = self._loop, self._thread
         if loop is not None and self._stopping is not None and not loop.is_closed():
-            try:
+            with contextlib.suppress(RuntimeError):
                 loop.call_soon_threadsafe(self._stopping.set)
-            except RuntimeError:
-                pass
         if thread is not None:
             thread.join(10.0)
         self._thread = None
@@ -362,6 +379,13 @@ class OpcUaGateway:
         try:
             await self._publish_loop(server, space)
         finally:
+            # asyncua's stop waits for its 1 s clock-update loop to wake; end it now.
+            task = getattr(server.iserver, "time_task", None)
+            if task is not None:
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+                server.iserver.time_task = None
             await server.stop()
 
     async def _publish_loop(self, server: SecureServer, space: TurnerSpace) -> None:
@@ -371,7 +395,7 @@ class OpcUaGateway:
             try:
                 await asyncio.wait_for(self._stopping.wait(), self.publish_period_s)
                 break
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 pass
             with self._lock:
                 seq = self._snapshot_seq
@@ -381,6 +405,8 @@ class OpcUaGateway:
             values: dict[str, Any] = {f"OpcUa.{k}": v for k, v in counters.items()}
             if seq != last_seq and out is not None:
                 last_seq = seq
+                values.update(status)
+                # The image's own variables win over host keys of the same name.
                 mode = out[0]
                 values.update(
                     Mode=getattr(mode, "name", str(mode)),
@@ -395,14 +421,15 @@ class OpcUaGateway:
                     LinearSetpoint=float(out[8]),
                     AngularSetpoint=float(out[9]),
                 )
-                values.update(status)
             try:
                 await self._render(server, space, values)
             except Exception:  # a bad status value must not stop the server
                 _log.exception("rendering the status failed")
 
-    async def _render(self, server: SecureServer, space: TurnerSpace, values: dict[str, Any]) -> None:
-        now = datetime.datetime.now(datetime.timezone.utc)
+    async def _render(
+        self, server: SecureServer, space: TurnerSpace, values: dict[str, Any]
+    ) -> None:
+        now = datetime.datetime.now(datetime.UTC)
         for key, value in values.items():
             var = space.status_vars.get(key)
             if var is None:

@@ -39,6 +39,8 @@ UNITS: dict[str, tuple[str, str, str]] = {
     "radps": ("2A", "rad/s", "radian per second"),
     "rps": ("RPS", "r/s", "revolutions per second"),
     "s": ("SEC", "s", "second"),
+    "ms": ("C26", "ms", "millisecond"),
+    "us": ("B98", "µs", "microsecond"),
     "m": ("MTR", "m", "metre"),
     "rad": ("C81", "rad", "radian"),
     "hz": ("HTZ", "Hz", "hertz"),
@@ -144,10 +146,19 @@ async def _set_type_definition(server: Server, node: Node, type_id: int) -> None
 
 
 async def _analog(
-    server: Server, parent: Node, ns: int, path: str, name: str, value: float, unit: str,
-    eu_range: tuple[float, float] | None, description: str
+    server: Server,
+    parent: Node,
+    ns: int,
+    path: str,
+    name: str,
+    value: float,
+    unit: str,
+    eu_range: tuple[float, float] | None,
+    description: str,
 ) -> Node:
-    node = await parent.add_variable(_nid(ns, path), ua.QualifiedName(name, ns), value, ua.VariantType.Double)
+    node = await parent.add_variable(
+        _nid(ns, path), ua.QualifiedName(name, ns), value, ua.VariantType.Double
+    )
     await node.write_attribute(
         ua.AttributeIds.Description, ua.DataValue(ua.Variant(ua.LocalizedText(description)))
     )
@@ -179,7 +190,11 @@ _COMMAND_DOC = {
 
 # Fixed status variables from the output image: name -> (initial, unit, description)
 _IMAGE_STATUS: dict[str, tuple[Any, str | None, str]] = {
-    "Mode": ("STOCK", None, "PLC mode (STOCK, ARMING, AUTO, SAFE_STOP, DISABLING, MAINTENANCE, FAULT)"),
+    "Mode": (
+        "STOCK",
+        None,
+        "PLC mode (STOCK, ARMING, AUTO, SAFE_STOP, DISABLING, MAINTENANCE, FAULT)",
+    ),
     "ModeCode": (0, None, "PLC mode as a number (EnumStrings)"),
     "Faults": ([], None, "active fault names"),
     "LastEvent": ("", None, "last mode-machine event"),
@@ -206,8 +221,15 @@ async def build_space(server: Server, fields: tuple[CommandField, ...]) -> Turne
         unit, doc = _COMMAND_DOC[spec.browse_name]
         if spec.variant == ua.VariantType.Double:
             node = await _analog(
-                server, command, ns, path, spec.browse_name, 0.0, unit or "mps",
-                (spec.low, spec.high), doc,  # type: ignore[arg-type]
+                server,
+                command,
+                ns,
+                path,
+                spec.browse_name,
+                0.0,
+                unit or "mps",
+                (spec.low, spec.high),
+                doc,  # type: ignore[arg-type]
             )
         else:
             initial: Any = False if spec.variant == ua.VariantType.Boolean else 0
@@ -265,8 +287,9 @@ async def add_status_var(
         initial = coerce(value, vtype)
     unit = unit or (unit_from_key(parts[-1]) if vtype == ua.VariantType.Double else None)
     if unit is not None and vtype == ua.VariantType.Double:
-        node = await _analog(server, parent, space.ns, path, parts[-1], initial, unit, None,
-                             description or parts[-1])
+        node = await _analog(
+            server, parent, space.ns, path, parts[-1], initial, unit, None, description or parts[-1]
+        )
     else:
         node = await parent.add_variable(
             _nid(space.ns, path), ua.QualifiedName(parts[-1], space.ns), initial, vtype

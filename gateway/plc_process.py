@@ -70,6 +70,8 @@ class PlcProcess:
         if self._disable_pulse:
             image.operator.disable = self._disable_pulse % 2 == 1
             self._disable_pulse -= 1
+        if image.operator.reset or image.panel.reset_button:
+            self.task.reset_overrun_fault()  # the program decides whether FAULT is left
         image.health.runtime_overrun_fault = self.task.overrun_fault
         out = self.program.scan(image, now_s)
         self.can.transmit(out, now_s)

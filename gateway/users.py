@@ -149,7 +149,11 @@ class TurnerUserManager:
         self._on_refused = on_refused
 
     def get_user(
-        self, iserver: Any, username: str | None = None, password: str | None = None, certificate: Any = None
+        self,
+        iserver: Any,
+        username: str | None = None,
+        password: str | None = None,
+        certificate: Any = None,
     ) -> User | None:
         user = self._store.authenticate(username, password)
         if user is None and self._on_refused is not None:

@@ -32,12 +32,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", help="PLC configuration (endpoint, pki_dir)")
     parser.add_argument("--endpoint", metavar="URL", help="default: opcua.endpoint of the config")
     parser.add_argument("--pki-dir", metavar="DIR", help="default: opcua.pki_dir of the config")
-    parser.add_argument("--user", default="navigation", help="navigation user (default: navigation)")
+    parser.add_argument(
+        "--user", default="navigation", help="navigation user (default: navigation)"
+    )
     parser.add_argument("--password-file", metavar="FILE", help="default: <pki-dir>/passwords.toml")
     parser.add_argument("--rate-hz", type=float, default=50.0, help="command rate (default 50)")
     parser.add_argument("--arm", action="store_true", help="operator Arm (before the script)")
     parser.add_argument("--reset", action="store_true", help="operator ResetFault (before Arm)")
-    parser.add_argument("--disable", action="store_true", help="operator Disable (after the script)")
+    parser.add_argument(
+        "--disable", action="store_true", help="operator Disable (after the script)"
+    )
     parser.add_argument("--operator-user", default="operator", help="default: operator")
     parser.add_argument("--operator-password-file", metavar="FILE", help="default: --password-file")
     parser.add_argument(
@@ -79,8 +83,10 @@ async def _run(args: argparse.Namespace, endpoint: str, pki_dir: Path) -> int:
                 raise task.exception()  # type: ignore[misc]
             print(f"cannot connect to {endpoint}: {nav.last_error or 'timeout'}", file=sys.stderr)
             return 1
-        print(f"connected to {endpoint} as {args.user}; {len(script.steps)} steps, "
-              f"{script.duration_s:.1f} s")
+        print(
+            f"connected to {endpoint} as {args.user}; {len(script.steps)} steps, "
+            f"{script.duration_s:.1f} s"
+        )
         nav.set_command(0.0, 0.0, False)
         await asyncio.sleep(0.2)
         if args.reset:
@@ -88,8 +94,11 @@ async def _run(args: argparse.Namespace, endpoint: str, pki_dir: Path) -> int:
         if args.arm:
             await operator("arm")
             if not await nav.wait_status("Mode", lambda m: m == "AUTO", args.wait_auto_s):
-                print(f"warning: PLC not in AUTO after {args.wait_auto_s} s "
-                      f"({_fmt_status(nav.status)}); replaying anyway", file=sys.stderr)
+                print(
+                    f"warning: PLC not in AUTO after {args.wait_auto_s} s "
+                    f"({_fmt_status(nav.status)}); replaying anyway",
+                    file=sys.stderr,
+                )
         loop = asyncio.get_running_loop()
         t0 = loop.time()
         next_print = 0.0
@@ -100,9 +109,11 @@ async def _run(args: argparse.Namespace, endpoint: str, pki_dir: Path) -> int:
             linear, angular, drum = script.command_at(t)
             nav.set_command(linear, angular, drum)
             if not args.quiet and t >= next_print:
-                print(f"t={t:6.1f} s  V={linear:+.2f} m/s  w={angular:+.3f} rad/s  "
-                      f"drum={'on ' if drum else 'off'}  hb={nav.heartbeat}  "
-                      f"{_fmt_status(nav.status)}{'' if nav.connected else '  (link down)'}")
+                print(
+                    f"t={t:6.1f} s  V={linear:+.2f} m/s  w={angular:+.3f} rad/s  "
+                    f"drum={'on ' if drum else 'off'}  hb={nav.heartbeat}  "
+                    f"{_fmt_status(nav.status)}{'' if nav.connected else '  (link down)'}"
+                )
                 next_print += 1.0
             await asyncio.sleep(nav.period_s)
         last = script.steps[-1]
@@ -113,15 +124,20 @@ async def _run(args: argparse.Namespace, endpoint: str, pki_dir: Path) -> int:
     finally:
         await nav.stop()
     s = nav.stats
-    print(f"done: {s['writes_ok']} writes ok, {s['writes_refused']} refused, "
-          f"{s['link_losses']} link losses; {_fmt_status(nav.status)}")
+    print(
+        f"done: {s['writes_ok']} writes ok, {s['writes_refused']} refused, "
+        f"{s['link_losses']} link losses; {_fmt_status(nav.status)}"
+    )
     return 1 if s["writes_refused"] else 0
 
 
 def run(args: argparse.Namespace) -> int:
     if not (args.script or args.arm or args.reset or args.disable):
-        print("turner nav: nothing to do: give --script FILE and/or --arm/--reset/--disable "
-              "(closed-loop navigation is not part of this command yet)", file=sys.stderr)
+        print(
+            "turner nav: nothing to do: give --script FILE and/or --arm/--reset/--disable "
+            "(closed-loop navigation is not part of this command yet)",
+            file=sys.stderr,
+        )
         return 2
     try:
         config = load_config(args.config)

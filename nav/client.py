@@ -16,6 +16,7 @@ server side); node ids are resolved by browse path at every connect.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import random
 import time
@@ -136,6 +137,7 @@ class NavClient:
         backoff_max_s: float = 5.0,
         timeout_s: float = 2.0,
         subscribe_status: bool = True,
+        status_rescan_s: float = 2.0,
     ) -> None:
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
@@ -151,6 +153,7 @@ class NavClient:
         self.backoff_max_s = backoff_max_s
         self.timeout_s = timeout_s
         self.subscribe_status = subscribe_status
+        self.status_rescan_s = status_rescan_s
 
         self._linear = 0.0
         self._angular = 0.0
@@ -172,7 +175,9 @@ class NavClient:
         self._task: asyncio.Task[None] | None = None
 
     # ---------------------------------------------------------------- API
-    def set_command(self, linear_mps: float, angular_radps: float, drum_request: bool = False) -> None:
+    def set_command(
+        self, linear_mps: float, angular_radps: float, drum_request: bool = False
+    ) -> None:
         """The command the next writes carry (the PLC checks and limits it again)."""
         self._linear = float(linear_mps)
         self._angular = float(angular_radps)
@@ -194,14 +199,14 @@ class NavClient:
         if self._task is not None:
             try:
                 await asyncio.wait_for(self._task, 5.0)
-            except (asyncio.TimeoutError, asyncio.CancelledError):
+            except (TimeoutError, asyncio.CancelledError):
                 self._task.cancel()
             self._task = None
 
     async def wait_connected(self, timeout_s: float = 10.0) -> bool:
         try:
             await asyncio.wait_for(self._connected.wait(), timeout_s)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             return False
         return True
 
@@ -220,7 +225,7 @@ class NavClient:
             self._status_events.append(ev)
             try:
                 await asyncio.wait_for(ev.wait(), min(remaining, 0.5))
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 pass
             finally:
                 if ev in self._status_events:
@@ -232,13 +237,14 @@ class NavClient:
         backoff = self.backoff_initial_s
         while not self._stop.is_set():
             client: Client | None = None
+            watcher: asyncio.Task[None] | None = None
             try:
                 client = await connect_client(
                     self.endpoint, self.pki_dir, self.user, self._password, self.app, self.timeout_s
                 )
                 nodes = await self._resolve(client)
                 if self.subscribe_status:
-                    await self._subscribe(client)
+                    watcher = await self._subscribe(client)
                 self.stats["connects"] += 1
                 self._connected.set()
                 backoff = self.backoff_initial_s
@@ -253,15 +259,17 @@ class NavClient:
                     _log.warning("nav link lost (%s); reconnecting", self.last_error)
             finally:
                 self._connected.clear()
+                if watcher is not None:
+                    watcher.cancel()
+                    with contextlib.suppress(asyncio.CancelledError, *_LINK_ERRORS):
+                        await watcher
                 if client is not None:
                     await self._close(client)
             if self._stop.is_set():
                 break
             delay = backoff * (1.0 + 0.2 * random.random())
-            try:
+            with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._stop.wait(), delay)
-            except asyncio.TimeoutError:
-                pass
             backoff = min(backoff * 2.0, self.backoff_max_s)
 
     async def _resolve(self, client: Client) -> list[ua.NodeId]:
@@ -270,23 +278,38 @@ class NavClient:
         nodes = [await command.get_child(f"{ns}:{name}") for name in COMMAND_NAMES]
         return [n.nodeid for n in nodes]
 
-    async def _subscribe(self, client: Client) -> None:
-        status = await turner_node(client, "Status")
+    async def _status_variables(self, client: Client) -> dict[ua.NodeId, str]:
+        """Every variable under Status, named by its path ("cycle.jitter_p99_s")."""
         names: dict[ua.NodeId, str] = {}
 
         async def walk(node: Node, prefix: str) -> None:
-            for child in await node.get_children():
-                bname = (await child.read_browse_name()).Name
-                nc = await child.read_node_class()
-                if nc == ua.NodeClass.Variable:
-                    if bname not in ("EngineeringUnits", "EURange", "EnumStrings"):
-                        names[child.nodeid] = prefix + bname
-                elif nc == ua.NodeClass.Object:
-                    await walk(child, f"{prefix}{bname}.")
+            for ref in await node.get_children_descriptions():
+                bname = ref.BrowseName.Name
+                if ref.NodeClass == ua.NodeClass.Variable:
+                    if ref.BrowseName.NamespaceIndex != 0:  # not EURange, EngineeringUnits...
+                        names[ref.NodeId] = prefix + bname
+                elif ref.NodeClass == ua.NodeClass.Object:
+                    await walk(client.get_node(ref.NodeId), f"{prefix}{bname}.")
 
-        await walk(status, "")
+        await walk(await turner_node(client, "Status"), "")
+        return names
+
+    async def _subscribe(self, client: Client) -> asyncio.Task[None]:
+        """Subscribe to all Status variables; a watcher adds ones the PLC creates later."""
+        names = await self._status_variables(client)
         sub = await client.create_subscription(100, _StatusHandler(self, names))
         await sub.subscribe_data_change([client.get_node(n) for n in names])
+
+        async def watch() -> None:
+            while True:
+                await asyncio.sleep(self.status_rescan_s)
+                found = await self._status_variables(client)
+                new = {n: k for n, k in found.items() if n not in names}
+                if new:
+                    names.update(new)
+                    await sub.subscribe_data_change([client.get_node(n) for n in new])
+
+        return asyncio.create_task(watch(), name="nav-status-watch")
 
     def _on_status_change(self, name: str, value: Any) -> None:
         self.status[name] = value
@@ -331,17 +354,13 @@ class NavClient:
                 deadline = loop.time()
                 delay = 0.0
             if delay > 0:
-                try:
+                with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._stop.wait(), delay)
-                except asyncio.TimeoutError:
-                    pass
 
     @staticmethod
     async def _close(client: Client) -> None:
         try:
             await asyncio.wait_for(client.disconnect(), 2.0)
         except Exception:  # the link is gone anyway
-            try:
+            with contextlib.suppress(Exception):
                 client.disconnect_socket()
-            except Exception:
-                pass

@@ -9,7 +9,8 @@ main output, so a program reads like structured text::
 Timers never read a clock: they take the scan's time ``now_s`` (seconds, any
 monotonic origin) from the runtime, so a virtual clock drives every test. A
 ``now_s`` that goes backwards is treated as no time passing (ET never
-negative). ``PT`` may be given at construction and omitted on the call.
+negative), and an elapsed time within ``TIME_EPS_S`` (1 ns) of PT counts as
+PT. ``PT`` may be given at construction and omitted on the call.
 
 The blocks use ``__slots__`` and plain float/bool arithmetic: they run every
 10 ms scan and must stay allocation-light.
@@ -19,10 +20,28 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["CTU", "F_TRIG", "LIMIT", "RAMP", "RS", "R_TRIG", "SR", "TOF", "TON", "TP", "CTU_MAX"]
+__all__ = [
+    "CTU",
+    "F_TRIG",
+    "LIMIT",
+    "RAMP",
+    "RS",
+    "R_TRIG",
+    "SR",
+    "TOF",
+    "TON",
+    "TP",
+    "CTU_MAX",
+    "TIME_EPS_S",
+]
 
 CTU_MAX = 32767
 """CTU's CV saturates here (the range of IEC INT)."""
+
+TIME_EPS_S = 1e-9
+"""An elapsed time within this of PT counts as PT: scan times are floats on a
+grid (t0 + k * period), so 1.2 - 1.0 is 0.19999999999999996; without the
+tolerance a 0.2 s timer would fire one scan late."""
 
 
 def _check_pt(pt: float) -> float:
@@ -50,7 +69,7 @@ class TON:
             if self._start_s is None:
                 self._start_s = now_s
             elapsed = now_s - self._start_s
-            if elapsed >= self.PT:
+            if elapsed >= self.PT - TIME_EPS_S:
                 self.ET = self.PT
                 self.Q = True
             else:
@@ -91,7 +110,7 @@ class TOF:
             if self._start_s is None:  # falling edge of IN while Q is TRUE
                 self._start_s = now_s
             elapsed = now_s - self._start_s
-            if elapsed >= self.PT:
+            if elapsed >= self.PT - TIME_EPS_S:
                 self.ET = self.PT
                 self.Q = False
             else:
@@ -125,7 +144,7 @@ class TP:
             self._start_s = now_s
         if self._start_s is not None:
             elapsed = now_s - self._start_s
-            if elapsed >= self.PT:
+            if elapsed >= self.PT - TIME_EPS_S:
                 self._start_s = None
                 self.ET = self.PT
                 self.Q = False

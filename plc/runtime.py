@@ -59,15 +59,18 @@ class MonotonicClock:
     """Real time from ``time.monotonic``.
 
     ``sleep_until`` sleeps to an absolute deadline (CPython sleeps with
-    ``clock_nanosleep`` on Linux, which never returns early). With
-    ``spin_s > 0`` it sleeps until ``spin_s`` before the deadline and
-    busy-waits the rest, trading CPU for wake-up latency; ``turner perf scan
-    --spin-us`` measures whether that pays (see the closing note of issue 2).
+    ``clock_nanosleep`` on Linux, which never returns early). It sleeps until
+    ``spin_s`` before the deadline and busy-waits the rest: the kernel's
+    wake-up latency (timer slack, idle exit: about 0.1 ms here) moves out of
+    the scan's start. Measured with ``turner perf scan --spin-us``: median
+    jitter 111 µs without the spin, 1.1 µs with 200 µs, for about 1 % of a
+    core; the tail (vCPU pauses of a virtual machine) is the same either way.
+    ``spin_s=0`` sleeps only.
     """
 
     __slots__ = ("spin_s",)
 
-    def __init__(self, spin_s: float = 0.0) -> None:
+    def __init__(self, spin_s: float = 0.0002) -> None:
         if not 0.0 <= spin_s < 0.1:
             raise ValueError(f"spin_s must be in [0, 0.1) s, got {spin_s!r}")
         self.spin_s = spin_s

@@ -1,38 +1,19 @@
 """Shared OPC-UA test fixtures: one PKI per session, a real gateway on a free port.
 
-Import the fixtures into a test module with
-``from tests.opcua_fixtures import gateway, pki  # noqa: F401``.
+A test module loads them with ``pytest_plugins = ["tests.opcua_fixtures"]``
+(helpers such as `make_config` live in tests/opcua_helpers.py).
 """
 
 from __future__ import annotations
 
-import socket
 import tomllib
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
+from collections.abc import Iterator
 
 import pytest
-from asyncua import Client, ua
 
-from gateway.certs import PkiLayout, create_pki
+from gateway.certs import create_pki
 from gateway.opcua_server import OpcUaGateway
-from nav.client import connect_client
-from plc.config import TurnerConfig, config_from_dict
-
-COMMAND = ("LinearVelocity", "AngularVelocity", "DrumRequest", "Heartbeat")
-
-
-@dataclass(frozen=True)
-class Pki:
-    root: Path
-    users_file: Path
-    passwords: dict[str, str]
-
-    @property
-    def layout(self) -> PkiLayout:
-        return PkiLayout(self.root)
+from tests.opcua_helpers import FakeClock, Pki, free_port, make_config
 
 
 @pytest.fixture(scope="session")
@@ -44,42 +25,12 @@ def pki(tmp_path_factory: pytest.TempPathFactory) -> Pki:
     return Pki(root, root / "users.toml", passwords)
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def make_config(pki: Pki, port: int, **sections: dict[str, Any]) -> TurnerConfig:
-    data: dict[str, Any] = {
-        "opcua": {
-            "endpoint": f"opc.tcp://127.0.0.1:{port}",
-            "pki_dir": str(pki.root),
-            "users_file": str(pki.users_file),
-        }
-    }
-    data.update(sections)
-    return config_from_dict(data)
-
-
-class FakeClock:
-    """A clock the test sets (the gateway stamps received_s with it)."""
-
-    def __init__(self, t: float = 100.0) -> None:
-        self.t = t
-
-    def __call__(self) -> float:
-        return self.t
-
-
 @pytest.fixture
 def clock() -> FakeClock:
     return FakeClock()
 
 
-@pytest.fixture
-def gateway(pki: Pki, clock: FakeClock) -> Iterator[OpcUaGateway]:
-    """A started OpcUaGateway on a free loopback port, stopped after the test."""
+def _running_gateway(pki: Pki, clock: FakeClock) -> Iterator[OpcUaGateway]:
     gw = OpcUaGateway(make_config(pki, free_port()), clock=clock)
     gw.start()
     try:
@@ -88,43 +39,19 @@ def gateway(pki: Pki, clock: FakeClock) -> Iterator[OpcUaGateway]:
         gw.stop()
 
 
-async def connect(gw: OpcUaGateway, pki: Pki, user: str = "navigation", app: str = "nav") -> Client:
-    return await connect_client(gw.endpoint, pki.root, user, pki.passwords[user], app=app)
+@pytest.fixture
+def gateway(pki: Pki, clock: FakeClock) -> Iterator[OpcUaGateway]:
+    """A fresh OpcUaGateway on a free loopback port, stopped after the test."""
+    yield from _running_gateway(pki, clock)
 
 
-async def command_ids(client: Client) -> list[ua.NodeId]:
-    ns = await client.get_namespace_index("urn:turner:plc")
-    return [ua.NodeId(f"Turner.Command.{name}", ns) for name in COMMAND]
+@pytest.fixture(scope="module")
+def module_clock() -> FakeClock:
+    return FakeClock()
 
 
-def dv(value: Any, vtype: ua.VariantType) -> ua.DataValue:
-    return ua.DataValue(ua.Variant(value, vtype))
-
-
-def command_dvs(
-    linear: Any = 0.0, angular: Any = 0.0, drum: Any = False, heartbeat: Any = 1
-) -> list[ua.DataValue]:
-    return [
-        dv(linear, ua.VariantType.Double),
-        dv(angular, ua.VariantType.Double),
-        dv(drum, ua.VariantType.Boolean),
-        dv(heartbeat, ua.VariantType.UInt32),
-    ]
-
-
-async def write(client: Client, ids: list[ua.NodeId], dvs: list[ua.DataValue]) -> list[int]:
-    """One Write request; returns the raw status code values."""
-    results = await client.uaclient.write_attributes(ids, dvs, ua.AttributeIds.Value)
-    return [r.value for r in results]
-
-
-async def wait_for(predicate: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    import asyncio
-    import time
-
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        await asyncio.sleep(0.02)
-    return predicate()
+@pytest.fixture(scope="module")
+def shared_gateway(pki: Pki, module_clock: FakeClock) -> Iterator[OpcUaGateway]:
+    """One gateway for a whole test module (starting one costs about a second);
+    tests on it compare counters before and after (`delta`)."""
+    yield from _running_gateway(pki, module_clock)

@@ -18,7 +18,7 @@ def test_ton_delays_rising_edge_and_resets_et_when_in_falls() -> None:
     ton = TON(PT=0.2)
     assert ton(IN=False, now_s=0.0) is False and ton.ET == 0.0
     assert ton(IN=True, now_s=1.0) is False and ton.ET == 0.0
-    assert ton(IN=True, now_s=1.1) is False and ton.ET == pytest.approx(0.1)
+    assert ton(IN=True, now_s=1.1) is False and pytest.approx(0.1) == ton.ET
     assert ton(IN=True, now_s=1.2) is True and ton.ET == 0.2
     assert ton(IN=True, now_s=5.0) is True and ton.ET == 0.2  # ET stops at PT
     assert ton(IN=False, now_s=5.01) is False and ton.ET == 0.0
@@ -26,6 +26,17 @@ def test_ton_delays_rising_edge_and_resets_et_when_in_falls() -> None:
     assert ton(IN=True, now_s=6.0) is False
     assert ton(IN=True, now_s=6.19) is False
     assert ton(IN=True, now_s=6.2) is True
+
+
+def test_timers_fire_on_the_exact_scan_of_a_float_grid() -> None:
+    """10 ms scans at t0 + k * 0.01 (floats): a 0.2 s TON fires on scan 20,
+    not 21, and a 0.2 s TP lasts exactly 20 scans."""
+    ton, tp = TON(PT=0.2), TP(PT=0.2)
+    t0 = 1234.5
+    q_ton = [ton(IN=True, now_s=t0 + k * 0.01) for k in range(30)]
+    q_tp = [tp(IN=True, now_s=t0 + k * 0.01) for k in range(30)]
+    assert q_ton.index(True) == 20
+    assert q_tp.count(True) == 20 and q_tp[:20] == [True] * 20
 
 
 def test_ton_short_pulses_never_reach_q() -> None:
@@ -59,7 +70,7 @@ def test_tof_q_follows_in_up_and_stays_true_for_pt_after_it_falls() -> None:
     assert tof(IN=False, now_s=0.0) is False and tof.ET == 0.0  # never on: Q FALSE
     assert tof(IN=True, now_s=1.0) is True and tof.ET == 0.0
     assert tof(IN=False, now_s=2.0) is True and tof.ET == 0.0
-    assert tof(IN=False, now_s=2.2) is True and tof.ET == pytest.approx(0.2)
+    assert tof(IN=False, now_s=2.2) is True and pytest.approx(0.2) == tof.ET
     assert tof(IN=False, now_s=2.3) is False and tof.ET == 0.3
     assert tof(IN=False, now_s=9.0) is False and tof.ET == 0.3  # ET holds at PT
     assert tof(IN=True, now_s=9.1) is True and tof.ET == 0.0
@@ -82,7 +93,7 @@ def test_tp_pulse_has_length_pt_whatever_in_does() -> None:
     tp = TP(PT=0.5)
     assert tp(IN=True, now_s=0.0) is True
     assert tp(IN=False, now_s=0.1) is True  # IN drops: the pulse goes on
-    assert tp(IN=False, now_s=0.49) is True and tp.ET == pytest.approx(0.49)
+    assert tp(IN=False, now_s=0.49) is True and pytest.approx(0.49) == tp.ET
     assert tp(IN=False, now_s=0.5) is False and tp.ET == 0.0  # IN FALSE: ET back to 0
 
 

@@ -22,18 +22,10 @@ from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
 
 from gateway.certs import PkiLayout, create_pki, make_certificate
 from gateway.opcua_server import GatewayError, OpcUaGateway
-from gateway.users import UserStore, UsersFileError
-from plc.image import InputImage
-from tests.opcua_fixtures import (  # noqa: F401
-    Pki,
-    clock,
-    command_dvs,
-    connect,
-    free_port,
-    gateway,
-    make_config,
-    pki,
-)
+from gateway.users import UsersFileError, UserStore
+from tests.opcua_helpers import Pki, delta, free_port, make_config
+
+pytest_plugins = ["tests.opcua_fixtures"]
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -70,7 +62,7 @@ async def raw_none_session_write(url: str, user: str, password: str, open_channe
         c.disconnect_socket()
 
 
-async def test_stock_asyncua_accepts_raw_none_session(pki: Pki) -> None:  # noqa: F811
+async def test_stock_asyncua_accepts_raw_none_session(pki: Pki) -> None:
     """Positive control: the raw client really exploits asyncua 2.1's default server."""
     port = free_port()
     server = Server()
@@ -97,9 +89,10 @@ async def test_stock_asyncua_accepts_raw_none_session(pki: Pki) -> None:  # noqa
 
 
 async def test_only_basic256sha256_signandencrypt_with_username_is_offered(
-    gateway: OpcUaGateway,  # noqa: F811
+    shared_gateway: OpcUaGateway,
 ) -> None:
-    c = Client(gateway.endpoint, timeout=2)
+    gw = shared_gateway
+    c = Client(gw.endpoint, timeout=2)
     endpoints = await c.connect_and_get_server_endpoints()
     assert [(e.SecurityPolicyUri, e.SecurityMode) for e in endpoints] == [
         (SecurityPolicyBasic256Sha256.URI, ua.MessageSecurityMode.SignAndEncrypt)
@@ -110,22 +103,24 @@ async def test_only_basic256sha256_signandencrypt_with_username_is_offered(
 
 @pytest.mark.parametrize("open_channel", [True, False], ids=["none-channel", "no-channel"])
 async def test_raw_client_without_security_is_refused(
-    gateway: OpcUaGateway, pki: Pki, open_channel: bool  # noqa: F811
+    shared_gateway: OpcUaGateway,
+    pki: Pki,
+    open_channel: bool,
 ) -> None:
     """A None channel carries discovery only; a message with no channel at all is refused."""
+    gw = shared_gateway
+    before = gw.counters
     with pytest.raises((ua.UaError, ConnectionError, TimeoutError)):
         await raw_none_session_write(
-            gateway.endpoint, "navigation", pki.passwords["navigation"], open_channel
+            gw.endpoint, "navigation", pki.passwords["navigation"], open_channel
         )
-    image = InputImage()
-    gateway.update_inputs(image)
-    assert image.nav.received_s is None and image.nav.linear_mps == 0.0
-    assert gateway.counters["refused_channel"] == 1
-    assert gateway.counters["writes_accepted"] == 0
+    assert delta(gw, before) == {"refused_channel": 1}  # and no write accepted
 
 
-async def test_sign_only_mode_is_refused(gateway: OpcUaGateway, pki: Pki) -> None:  # noqa: F811
-    c = Client(gateway.endpoint, timeout=2)
+async def test_sign_only_mode_is_refused(shared_gateway: OpcUaGateway, pki: Pki) -> None:
+    gw = shared_gateway
+    before = gw.counters
+    c = Client(gw.endpoint, timeout=2)
     c.application_uri = "urn:turner:nav"
     layout = pki.layout
     await c.set_security(
@@ -139,18 +134,22 @@ async def test_sign_only_mode_is_refused(gateway: OpcUaGateway, pki: Pki) -> Non
     c.set_password(pki.passwords["navigation"])
     with pytest.raises((ua.UaError, ConnectionError, TimeoutError)):
         await c.connect()
-    assert gateway.counters["refused_channel"] == 1
+    assert delta(gw, before) == {"refused_channel": 1}
 
 
 async def test_untrusted_client_certificate_is_refused(
-    gateway: OpcUaGateway, pki: Pki, tmp_path: Path  # noqa: F811
+    shared_gateway: OpcUaGateway,
+    pki: Pki,
+    tmp_path: Path,
 ) -> None:
     """A fresh self-signed certificate with the right URI is still unknown: refused,
     and kept in rejected/ for an administrator to review."""
+    gw = shared_gateway
+    before = gw.counters
     der, key = make_certificate("urn:turner:nav", "intruder", server=False)
     (tmp_path / "cert.der").write_bytes(der)
     (tmp_path / "key.pem").write_bytes(key)
-    c = Client(gateway.endpoint, timeout=2)
+    c = Client(gw.endpoint, timeout=2)
     c.application_uri = "urn:turner:nav"
     await c.set_security(
         SecurityPolicyBasic256Sha256,
@@ -162,12 +161,13 @@ async def test_untrusted_client_certificate_is_refused(
     c.set_password(pki.passwords["navigation"])
     with pytest.raises((ua.UaError, ConnectionError, TimeoutError)):
         await c.connect()
-    assert gateway.counters["refused_certificate"] == 1
+    assert delta(gw, before) == {"refused_certificate": 1}
     assert any(p.read_bytes() == der for p in pki.layout.rejected_dir.iterdir())
 
 
-async def test_anonymous_login_is_refused(gateway: OpcUaGateway, pki: Pki) -> None:  # noqa: F811
-    c = Client(gateway.endpoint, timeout=2)
+async def test_anonymous_login_is_refused(shared_gateway: OpcUaGateway, pki: Pki) -> None:
+    gw = shared_gateway
+    c = Client(gw.endpoint, timeout=2)
     c.application_uri = "urn:turner:nav"
     await c.set_security(
         SecurityPolicyBasic256Sha256,
@@ -201,10 +201,15 @@ async def test_anonymous_login_is_refused(gateway: OpcUaGateway, pki: Pki) -> No
     [("navigation", "wrong"), ("admin", "anything"), ("Admin", ""), ("nobody", "x")],
 )
 async def test_bad_credentials_are_refused(
-    gateway: OpcUaGateway, pki: Pki, user: str, password: str  # noqa: F811
+    shared_gateway: OpcUaGateway,
+    pki: Pki,
+    user: str,
+    password: str,
 ) -> None:
     """Including asyncua's default-manager backdoor: "admin" with any password."""
-    c = Client(gateway.endpoint, timeout=2)
+    gw = shared_gateway
+    before = gw.counters
+    c = Client(gw.endpoint, timeout=2)
     c.application_uri = "urn:turner:nav"
     await c.set_security(
         SecurityPolicyBasic256Sha256,
@@ -217,10 +222,10 @@ async def test_bad_credentials_are_refused(
     with pytest.raises(ua.UaStatusCodeError) as err:
         await c.connect()
     assert err.value.code == ua.StatusCodes.BadUserAccessDenied
-    assert gateway.counters["refused_login"] >= 1
+    assert delta(gw, before) == {"refused_login": 1}
 
 
-def test_users_file_holds_hashes_only_and_passwords_are_private(pki: Pki) -> None:  # noqa: F811
+def test_users_file_holds_hashes_only_and_passwords_are_private(pki: Pki) -> None:
     text = pki.users_file.read_text()
     for password in pki.passwords.values():
         assert password not in text
@@ -233,7 +238,7 @@ def test_users_file_holds_hashes_only_and_passwords_are_private(pki: Pki) -> Non
     assert store.authenticate("operator", pki.passwords["navigation"]) is None
 
 
-def test_gateway_without_users_file_tells_to_run_turner_certs(pki: Pki, tmp_path: Path) -> None:  # noqa: F811
+def test_gateway_without_users_file_tells_to_run_turner_certs(pki: Pki, tmp_path: Path) -> None:
     cfg = make_config(pki, free_port())
     cfg = cfg.model_copy(
         update={"opcua": cfg.opcua.model_copy(update={"users_file": str(tmp_path / "none.toml")})}
@@ -249,7 +254,7 @@ def test_bad_users_file_names_the_key(tmp_path: Path) -> None:
         UserStore.load(path)
 
 
-def test_port_in_use_is_a_clear_error(pki: Pki) -> None:  # noqa: F811
+def test_port_in_use_is_a_clear_error(pki: Pki) -> None:
     import socket
 
     with socket.socket() as s:
@@ -260,7 +265,7 @@ def test_port_in_use_is_a_clear_error(pki: Pki) -> None:  # noqa: F811
             OpcUaGateway(make_config(pki, port)).start()
 
 
-def test_gateway_creates_a_missing_server_certificate(pki: Pki, tmp_path: Path) -> None:  # noqa: F811
+def test_gateway_creates_a_missing_server_certificate(pki: Pki, tmp_path: Path) -> None:
     """First run: the server certificate is made when missing (users must exist)."""
     root = tmp_path / "pki"
     cfg = make_config(pki, free_port())

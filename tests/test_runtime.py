@@ -289,8 +289,20 @@ def test_perf_scan_prints_one_json_object_on_stdout() -> None:
     """`turner perf scan --json` as a user runs it (short settings): the real
     program is the one under test, AUTO was exercised, stdout is pure JSON."""
     proc = subprocess.run(
-        [sys.executable, "-m", "plc.cli", "perf", "scan", "--json", "--scans", "3000",
-         "--duration-s", "1.5", "--baseline-s", "0.2"],
+        [
+            sys.executable,
+            "-m",
+            "plc.cli",
+            "perf",
+            "scan",
+            "--json",
+            "--scans",
+            "3000",
+            "--duration-s",
+            "1.5",
+            "--baseline-s",
+            "0.2",
+        ],
         capture_output=True,
         text=True,
         timeout=120,

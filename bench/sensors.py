@@ -1,0 +1,444 @@
+"""Sensor simulator building blocks: noisy GNSS, IMU and encoder values from the true state.
+
+The plant (bench/plant.py) knows where the machine really is; these blocks
+turn that into what the real sensors would say, with seeded RNGs so a run
+can be repeated:
+
+- ``GnssSimulator``: the dual-antenna RTK receiver at 10 Hz. RTK-fixed noise
+  of ~1 cm per axis (white), heading noise ~0.15 deg, latency (the sentence
+  leaves ``latency_s`` after its epoch), occasional loss of the RTK fix to
+  float or to no fix (a Poisson process of loss events with exponential
+  durations; float and single errors are slow Gauss-Markov wander, as real
+  float solutions are), scripted outages and injected offsets (multipath,
+  a datum jump) for fault tests. Output: NMEA GGA + HDT text.
+- ``ImuSimulator``: gyro white noise, a random initial bias and a bias
+  random walk; accelerometer noise and bias.
+- ``EncoderSimulator``: track-speed noise and slip (ground speed is
+  (1 - slip) times what the sprocket drives), slip wandering slowly.
+- ``NmeaTcpServer``: the receiver's TCP port on 127.0.0.1 that the nav
+  process connects to; non-blocking ``publish`` from any thread.
+
+The CAN frames for the IMU and the encoders are made by the MCU simulator;
+it takes the noisy values from here. Noise densities are one-sigma per
+sqrt(Hz): a sample at period dt has white noise std = density / sqrt(dt).
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nav.frames import LocalFrame, wrap_angle, yaw_to_heading_deg
+from nav.nmea import FixQuality, format_gga, format_hdt
+
+
+@dataclass(frozen=True, slots=True)
+class TrueState:
+    """The plant's true motion at ``t_s`` (ENU, reference point between the tracks)."""
+
+    t_s: float
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    v_mps: float = 0.0
+    yaw_rate_radps: float = 0.0
+
+
+# -- GNSS ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class GnssSimParams:
+    rate_hz: float = 10.0
+    rtk_sigma_m: float = 0.01  # per horizontal axis, RTK fixed
+    float_sigma_m: float = 0.3
+    single_sigma_m: float = 2.0
+    float_tau_s: float = 10.0  # correlation time of float / single errors
+    heading_sigma_deg: float = 0.15
+    latency_s: float = 0.05  # epoch -> sentence on the wire
+    latency_jitter_s: float = 0.005  # uniform 0..jitter added
+    antenna_offset_m: tuple[float, float] = (0.0, 0.0)  # position antenna, body (fwd, left)
+    heading_offset_rad: float = 0.0  # antenna baseline yaw minus body yaw
+    antenna_height_m: float = 0.0  # ellipsoidal height of the antenna at the origin's height
+    rtk_loss_rate_per_s: float = 0.0  # mean RTK-loss events per second (0: never)
+    rtk_loss_mean_s: float = 3.0  # mean duration of a loss
+    rtk_loss_none_fraction: float = 0.3  # share of losses with no fix at all (else float)
+    outages: tuple[tuple[float, float], ...] = ()  # [t0, t1) with no fix (quality 0)
+    hdop: float = 0.8
+    num_sats: int = 16
+    correction_age_s: float = 1.0
+    station_id: str = "0001"
+    utc_start_s: float = 12 * 3600.0  # UTC time of day at t_s = 0
+    talker: str = "GN"
+
+    def __post_init__(self) -> None:
+        if not self.rate_hz > 0.0:
+            raise ValueError("rate_hz must be > 0")
+        for name in (
+            "rtk_sigma_m",
+            "float_sigma_m",
+            "single_sigma_m",
+            "heading_sigma_deg",
+            "latency_s",
+            "latency_jitter_s",
+            "rtk_loss_rate_per_s",
+        ):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+        if not self.float_tau_s > 0.0 or not self.rtk_loss_mean_s > 0.0:
+            raise ValueError("float_tau_s and rtk_loss_mean_s must be > 0")
+        if not 0.0 <= self.rtk_loss_none_fraction <= 1.0:
+            raise ValueError("rtk_loss_none_fraction must be in [0, 1]")
+
+
+@dataclass(frozen=True, slots=True)
+class GnssMeasurement:
+    """One receiver epoch: what the sentences say, and when they leave."""
+
+    t_s: float  # epoch (measurement) time
+    deliver_s: float  # when the sentences are on the wire
+    utc_s: float
+    quality: FixQuality
+    e_m: float | None  # antenna position as measured (local ENU)
+    n_m: float | None
+    lat_deg: float | None
+    lon_deg: float | None
+    h_m: float | None
+    heading_deg: float | None  # true heading of the baseline, None without a fix
+
+    def sentences(
+        self,
+        talker: str = "GN",
+        hdop: float = 0.8,
+        num_sats: int = 16,
+        age_s: float | None = 1.0,
+        station_id: str = "0001",
+    ) -> list[str]:
+        return [
+            format_gga(
+                self.utc_s,
+                self.lat_deg,
+                self.lon_deg,
+                self.h_m,
+                self.quality,
+                num_sats=num_sats if self.quality else 0,
+                hdop=hdop if self.quality else None,
+                age_s=age_s
+                if self.quality in (FixQuality.RTK_FIXED, FixQuality.RTK_FLOAT, FixQuality.DGPS)
+                else None,
+                station_id=station_id if self.quality else "",
+                talker=talker,
+            ),
+            format_hdt(self.heading_deg, talker=talker),
+        ]
+
+
+class GnssSimulator:
+    """The receiver: call ``step(truth)`` often (>= 100 Hz); it returns the sentences due."""
+
+    def __init__(self, params: GnssSimParams, frame: LocalFrame, seed: int = 0) -> None:
+        self.params = params
+        self.frame = frame
+        self._rng = np.random.default_rng(seed)
+        self._next_epoch_s: float | None = None
+        self._queue: deque[GnssMeasurement] = deque()
+        self._loss_until_s = -math.inf
+        self._loss_quality = FixQuality.RTK_FLOAT
+        self._next_loss_s: float | None = None
+        self._scripted: list[tuple[float, float, FixQuality]] = []
+        self._wander: np.ndarray | None = None  # unit Gauss-Markov state, per axis
+        self._wander_t = 0.0
+        self._offsets: deque[tuple[float, float]] = deque()
+        self.epochs = 0
+
+    # -- fault injection ----------------------------------------------------------
+    def inject_offset(self, de_m: float, dn_m: float, epochs: int = 1) -> None:
+        """Add (de, dn) to the next ``epochs`` fixes: an outlier or a jump."""
+        self._offsets.extend([(de_m, dn_m)] * epochs)
+
+    def force_quality(self, t0_s: float, t1_s: float, quality: FixQuality) -> None:
+        """Fix quality ``quality`` (RTK_FLOAT, SINGLE, INVALID...) in [t0, t1)."""
+        self._scripted.append((t0_s, t1_s, FixQuality(quality)))
+
+    # -- the model --------------------------------------------------------------------
+    def _quality_at(self, t_s: float) -> FixQuality:
+        p = self.params
+        for t0, t1 in p.outages:
+            if t0 <= t_s < t1:
+                return FixQuality.INVALID
+        for t0, t1, q in self._scripted:
+            if t0 <= t_s < t1:
+                return q
+        if p.rtk_loss_rate_per_s > 0.0:
+            if self._next_loss_s is None:
+                self._next_loss_s = t_s + self._rng.exponential(1.0 / p.rtk_loss_rate_per_s)
+            if t_s >= self._next_loss_s:
+                self._loss_until_s = t_s + self._rng.exponential(p.rtk_loss_mean_s)
+                none = self._rng.random() < p.rtk_loss_none_fraction
+                self._loss_quality = FixQuality.INVALID if none else FixQuality.RTK_FLOAT
+                self._next_loss_s = self._loss_until_s + self._rng.exponential(
+                    1.0 / p.rtk_loss_rate_per_s
+                )
+        if t_s < self._loss_until_s:
+            return self._loss_quality
+        return FixQuality.RTK_FIXED
+
+    def _advance_wander(self, t_s: float) -> np.ndarray:
+        """Unit-variance first-order Gauss-Markov error of float / single solutions."""
+        if self._wander is None:
+            self._wander = self._rng.standard_normal(2)
+        else:
+            a = math.exp(-max(0.0, t_s - self._wander_t) / self.params.float_tau_s)
+            self._wander = a * self._wander + math.sqrt(1.0 - a * a) * self._rng.standard_normal(2)
+        self._wander_t = t_s
+        return self._wander
+
+    def measure(self, truth: TrueState) -> GnssMeasurement:
+        """The epoch at the truth's time (draws noise; call once per epoch)."""
+        p = self.params
+        t = truth.t_s
+        quality = self._quality_at(t)
+        utc = (p.utc_start_s + t) % 86400.0
+        deliver = t + p.latency_s + p.latency_jitter_s * float(self._rng.random())
+        wander = self._advance_wander(t)
+        white = self._rng.standard_normal(3)  # drawn every epoch: the stream stays aligned
+        self.epochs += 1
+        if quality == FixQuality.INVALID:
+            return GnssMeasurement(t, deliver, utc, quality, None, None, None, None, None, None)
+        ax, ay = p.antenna_offset_m
+        c, s = math.cos(truth.yaw_rad), math.sin(truth.yaw_rad)
+        e = truth.x_m + ax * c - ay * s
+        n = truth.y_m + ax * s + ay * c
+        if quality == FixQuality.RTK_FIXED:
+            de, dn = p.rtk_sigma_m * white[0], p.rtk_sigma_m * white[1]
+        else:
+            sigma = p.float_sigma_m if quality == FixQuality.RTK_FLOAT else p.single_sigma_m
+            de, dn = sigma * wander[0], sigma * wander[1]
+        e += float(de)
+        n += float(dn)
+        if self._offsets:
+            oe, on = self._offsets.popleft()
+            e, n = e + oe, n + on
+        lat, lon, h = self.frame.to_geodetic(e, n, p.antenna_height_m)
+        yaw_meas = wrap_angle(
+            truth.yaw_rad + p.heading_offset_rad + math.radians(p.heading_sigma_deg) * white[2]
+        )
+        return GnssMeasurement(
+            t, deliver, utc, quality, e, n, lat, lon, h, yaw_to_heading_deg(float(yaw_meas))
+        )
+
+    def due(self, truth: TrueState) -> list[GnssMeasurement]:
+        """Advance to ``truth.t_s``: make the epoch if one is due, return the epochs delivered."""
+        p = self.params
+        period = 1.0 / p.rate_hz
+        if self._next_epoch_s is None:
+            self._next_epoch_s = math.ceil(truth.t_s * p.rate_hz - 1e-9) * period
+        if truth.t_s >= self._next_epoch_s - 1e-9:
+            self._queue.append(self.measure(truth))
+            missed = math.floor((truth.t_s - self._next_epoch_s) / period + 1e-9)
+            self._next_epoch_s += period * (1 + max(0, missed))
+        out = []
+        while self._queue and self._queue[0].deliver_s <= truth.t_s + 1e-12:
+            out.append(self._queue.popleft())
+        return out
+
+    def step(self, truth: TrueState) -> list[str]:
+        """Like ``due``, as the NMEA sentences (GGA, HDT per epoch) to send now."""
+        p = self.params
+        lines: list[str] = []
+        for m in self.due(truth):
+            lines.extend(
+                m.sentences(p.talker, p.hdop, p.num_sats, p.correction_age_s, p.station_id)
+            )
+        return lines
+
+
+# -- IMU and encoders -----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ImuSimParams:
+    gyro_noise_radps_rthz: float = 3e-4
+    gyro_bias_sigma_radps: float = 0.005  # spread of the turn-on bias
+    gyro_bias_radps: float | None = None  # fixed turn-on bias (None: drawn)
+    gyro_bias_rw_radps_rts: float = 1e-5
+    accel_noise_mps2_rthz: float = 2e-3
+    accel_bias_sigma_mps2: float = 0.02
+
+
+class ImuSimulator:
+    def __init__(self, params: ImuSimParams | None = None, seed: int = 1) -> None:
+        self.params = p = params or ImuSimParams()
+        self._rng = np.random.default_rng(seed)
+        self.gyro_bias_radps = (
+            p.gyro_bias_radps
+            if p.gyro_bias_radps is not None
+            else float(self._rng.normal(0.0, p.gyro_bias_sigma_radps))
+        )
+        self.accel_bias_mps2 = self._rng.normal(0.0, p.accel_bias_sigma_mps2, 2)
+
+    def gyro(self, true_rate_radps: float, dt_s: float) -> float:
+        """Measured yaw rate for a sample ``dt_s`` after the previous one."""
+        p = self.params
+        self.gyro_bias_radps += (
+            p.gyro_bias_rw_radps_rts * math.sqrt(dt_s) * float(self._rng.standard_normal())
+        )
+        noise = p.gyro_noise_radps_rthz / math.sqrt(dt_s) * float(self._rng.standard_normal())
+        return true_rate_radps + self.gyro_bias_radps + noise
+
+    def accel(self, ax_mps2: float, ay_mps2: float, dt_s: float) -> tuple[float, float]:
+        sigma = self.params.accel_noise_mps2_rthz / math.sqrt(dt_s)
+        n = self._rng.standard_normal(2) * sigma
+        return (
+            ax_mps2 + float(self.accel_bias_mps2[0] + n[0]),
+            ay_mps2 + float(self.accel_bias_mps2[1] + n[1]),
+        )
+
+
+@dataclass(frozen=True)
+class EncoderSimParams:
+    noise_mps_rthz: float = 2e-3  # per track speed
+    slip_mean: float = 0.0  # longitudinal slip ratio: ground = (1 - slip) * track
+    slip_sigma: float = 0.0  # wander of the slip around its mean
+    slip_tau_s: float = 20.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.slip_mean < 0.5 or self.slip_sigma < 0.0 or not self.slip_tau_s > 0:
+            raise ValueError("slip_mean in [0, 0.5), slip_sigma >= 0, slip_tau_s > 0")
+
+
+class EncoderSimulator:
+    """Track speeds as the sprocket encoders see them, from the ground speeds."""
+
+    def __init__(self, params: EncoderSimParams | None = None, seed: int = 2) -> None:
+        self.params = p = params or EncoderSimParams()
+        self._rng = np.random.default_rng(seed)
+        self._slip_dev = float(self._rng.normal(0.0, p.slip_sigma)) if p.slip_sigma else 0.0
+
+    @property
+    def slip(self) -> float:
+        return min(0.9, max(0.0, self.params.slip_mean + self._slip_dev))
+
+    def _advance_slip(self, dt_s: float) -> None:
+        p = self.params
+        if p.slip_sigma > 0.0:
+            a = math.exp(-dt_s / p.slip_tau_s)
+            self._slip_dev = a * self._slip_dev + math.sqrt(1 - a * a) * p.slip_sigma * float(
+                self._rng.standard_normal()
+            )
+
+    def tracks(
+        self, left_ground_mps: float, right_ground_mps: float, dt_s: float
+    ) -> tuple[float, float]:
+        """Measured (left, right) track speeds: ground / (1 - slip) + noise."""
+        self._advance_slip(dt_s)
+        k = 1.0 / (1.0 - self.slip)
+        sigma = self.params.noise_mps_rthz / math.sqrt(dt_s)
+        n = self._rng.standard_normal(2) * sigma
+        return left_ground_mps * k + float(n[0]), right_ground_mps * k + float(n[1])
+
+    def body_speed(
+        self, v_mps: float, yaw_rate_radps: float, track_gauge_m: float, dt_s: float
+    ) -> float:
+        """Measured body speed (mean of both tracks) for a true (v, yaw rate)."""
+        half = 0.5 * yaw_rate_radps * track_gauge_m
+        left, right = self.tracks(v_mps - half, v_mps + half, dt_s)
+        return 0.5 * (left + right)
+
+
+# -- the receiver's TCP port ------------------------------------------------------------
+
+
+@dataclass
+class _Client:
+    sock: socket.socket
+    pending: bytearray = field(default_factory=bytearray)
+
+
+class NmeaTcpServer:
+    """A TCP server on 127.0.0.1 that sends every published NMEA line to every client.
+
+    ``publish`` never blocks: a client that falls more than
+    ``max_backlog_bytes`` behind is dropped (a real receiver's port does the
+    same), so the simulator's clock never waits for a slow reader.
+    """
+
+    def __init__(
+        self, host: str = "127.0.0.1", port: int = 0, max_backlog_bytes: int = 65536
+    ) -> None:
+        self._listener = socket.create_server((host, port))
+        self._listener.settimeout(0.2)
+        self.host, self.port = self._listener.getsockname()[:2]
+        self.max_backlog_bytes = max_backlog_bytes
+        self._clients: list[_Client] = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self.dropped_clients = 0
+        self.sent_lines = 0
+        self._thread = threading.Thread(target=self._accept, name="nmea-accept", daemon=True)
+        self._thread.start()
+
+    def __enter__(self) -> NmeaTcpServer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def clients(self) -> int:
+        with self._lock:
+            return len(self._clients)
+
+    def _accept(self) -> None:
+        while not self._stop.is_set():
+            try:
+                sock, _ = self._listener.accept()
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            sock.setblocking(False)
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            with self._lock:
+                self._clients.append(_Client(sock))
+
+    def publish(self, lines: Iterable[str]) -> None:
+        data = "".join(f"{line}\r\n" for line in lines).encode("ascii")
+        if not data:
+            return
+        with self._lock:
+            self.sent_lines += data.count(b"\n")
+            alive = []
+            for c in self._clients:
+                c.pending.extend(data)
+                try:
+                    n = c.sock.send(c.pending)
+                    del c.pending[:n]
+                except BlockingIOError:
+                    pass
+                except OSError:
+                    c.sock.close()
+                    self.dropped_clients += 1
+                    continue
+                if len(c.pending) > self.max_backlog_bytes:
+                    c.sock.close()
+                    self.dropped_clients += 1
+                    continue
+                alive.append(c)
+            self._clients = alive
+
+    def close(self) -> None:
+        self._stop.set()
+        self._listener.close()
+        self._thread.join(timeout=2.0)
+        with self._lock:
+            for c in self._clients:
+                c.sock.close()
+            self._clients = []

@@ -1,0 +1,103 @@
+"""Helpers for the OPC-UA tests (plain functions; the fixtures are in opcua_fixtures)."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from asyncua import Client, ua
+
+from gateway.certs import PkiLayout
+from gateway.opcua_server import OpcUaGateway
+from nav.client import connect_client
+from plc.config import TurnerConfig, config_from_dict
+
+COMMAND = ("LinearVelocity", "AngularVelocity", "DrumRequest", "Heartbeat")
+
+
+@dataclass(frozen=True)
+class Pki:
+    root: Path
+    users_file: Path
+    passwords: dict[str, str]
+
+    @property
+    def layout(self) -> PkiLayout:
+        return PkiLayout(self.root)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def make_config(pki: Pki, port: int, **sections: dict[str, Any]) -> TurnerConfig:
+    data: dict[str, Any] = {
+        "opcua": {
+            "endpoint": f"opc.tcp://127.0.0.1:{port}",
+            "pki_dir": str(pki.root),
+            "users_file": str(pki.users_file),
+        }
+    }
+    data.update(sections)
+    return config_from_dict(data)
+
+
+class FakeClock:
+    """A clock the test sets (the gateway stamps received_s with it)."""
+
+    def __init__(self, t: float = 100.0) -> None:
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def delta(gw: OpcUaGateway, before: dict[str, int]) -> dict[str, int]:
+    """Counters that changed since ``before``."""
+    return {k: v - before[k] for k, v in gw.counters.items() if v != before[k]}
+
+
+async def connect(gw: OpcUaGateway, pki: Pki, user: str = "navigation", app: str = "nav") -> Client:
+    return await connect_client(gw.endpoint, pki.root, user, pki.passwords[user], app=app)
+
+
+async def command_ids(client: Client) -> list[ua.NodeId]:
+    ns = await client.get_namespace_index("urn:turner:plc")
+    return [ua.NodeId(f"Turner.Command.{name}", ns) for name in COMMAND]
+
+
+def dv(value: Any, vtype: ua.VariantType) -> ua.DataValue:
+    return ua.DataValue(ua.Variant(value, vtype))
+
+
+def command_dvs(
+    linear: Any = 0.0, angular: Any = 0.0, drum: Any = False, heartbeat: Any = 1
+) -> list[ua.DataValue]:
+    return [
+        dv(linear, ua.VariantType.Double),
+        dv(angular, ua.VariantType.Double),
+        dv(drum, ua.VariantType.Boolean),
+        dv(heartbeat, ua.VariantType.UInt32),
+    ]
+
+
+async def write(client: Client, ids: list[ua.NodeId], dvs: list[ua.DataValue]) -> list[int]:
+    """One Write request; returns the raw status code values."""
+    results = await client.uaclient.write_attributes(ids, dvs, ua.AttributeIds.Value)
+    return [r.value for r in results]
+
+
+async def wait_for(predicate: Callable[[], bool], timeout_s: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        await asyncio.sleep(0.02)
+    return predicate()

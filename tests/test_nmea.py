@@ -1,0 +1,266 @@
+"""NMEA GGA/HDT: round trips, checksums, stream framing, and the simulator's TCP port."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import socket
+import time
+
+import pynmea2
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from bench.sensors import GnssSimParams, GnssSimulator, NmeaTcpServer, TrueState
+from nav.frames import LocalFrame, heading_deg_to_yaw
+from nav.nmea import (
+    FixQuality,
+    GgaFix,
+    HdtHeading,
+    NmeaParser,
+    NmeaTcpSource,
+    format_gga,
+    format_hdt,
+    utc_age_s,
+)
+
+
+def _with_checksum(body: str) -> str:
+    return f"${body}*{pynmea2.NMEASentence.checksum(body):02X}"
+
+
+def test_gga_round_trip_keeps_rtk_precision():
+    line = format_gga(
+        utc_s=45296.37,
+        lat_deg=48.208173123456,
+        lon_deg=16.373819876543,
+        h_m=212.3456,
+        quality=FixQuality.RTK_FIXED,
+        num_sats=17,
+        hdop=0.72,
+        age_s=1.4,
+        station_id="0042",
+        geoid_sep_m=43.2,
+    )
+    assert line.startswith("$GNGGA,123456.37,4812.")
+    fix = NmeaParser().feed_line(line)
+    assert isinstance(fix, GgaFix)
+    assert fix.quality == FixQuality.RTK_FIXED
+    # 8 decimals of minutes: 1.7e-10 deg, 2e-5 m.
+    assert fix.lat_deg == pytest.approx(48.208173123456, abs=2e-10)
+    assert fix.lon_deg == pytest.approx(16.373819876543, abs=2e-10)
+    assert fix.h_m == pytest.approx(212.3456, abs=1e-4)  # altitude + separation
+    assert fix.utc_s == pytest.approx(45296.37)
+    assert (fix.num_sats, fix.hdop, fix.age_s, fix.station_id) == (17, 0.72, 1.4, "0042")
+    assert fix.has_position
+
+
+@pytest.mark.parametrize(
+    ("lat", "lon"), [(-33.8688, 151.2093), (40.7128, -74.006), (-0.0001, -0.0001), (0.0, 0.0)]
+)
+def test_gga_hemispheres(lat, lon):
+    fix = NmeaParser().feed_line(format_gga(0.0, lat, lon, 10.0, FixQuality.RTK_FLOAT))
+    assert fix.lat_deg == pytest.approx(lat, abs=1e-10)
+    assert fix.lon_deg == pytest.approx(lon, abs=1e-10)
+    assert fix.quality == FixQuality.RTK_FLOAT
+
+
+def test_gga_without_fix_has_no_position():
+    line = format_gga(100.0, None, None, None, FixQuality.INVALID)
+    fix = NmeaParser().feed_line(line)
+    assert isinstance(fix, GgaFix)
+    assert fix.quality == FixQuality.INVALID
+    assert not fix.has_position
+    assert fix.lat_deg is None and fix.h_m is None
+
+
+@given(
+    lat=st.floats(-89.999, 89.999),
+    lon=st.floats(-179.999, 179.999),
+    heading=st.floats(0.0, 359.999),
+    quality=st.sampled_from([1, 2, 4, 5]),
+)
+@settings(max_examples=200)
+def test_round_trip_property(lat, lon, heading, quality):
+    """Whatever position and heading the simulator formats, the parser reads back the
+    same values to 1e-9 deg (position) and 1e-3 deg (heading), with the same quality."""
+    parser = NmeaParser()
+    fix = parser.feed_line(format_gga(3600.0, lat, lon, 100.0, quality))
+    hdt = parser.feed_line(format_hdt(heading))
+    assert fix.lat_deg == pytest.approx(lat, abs=1e-9)
+    assert fix.lon_deg == pytest.approx(lon, abs=1e-9)
+    assert int(fix.quality) == quality
+    assert isinstance(hdt, HdtHeading)
+    assert math.isclose(hdt.heading_deg, heading % 360.0, abs_tol=1e-3) or math.isclose(
+        abs(hdt.heading_deg - heading), 360.0, abs_tol=1e-3
+    )
+    assert parser.counters.checksum_errors == 0 and parser.counters.malformed == 0
+
+
+def test_hdt_round_trip_and_yaw():
+    parser = NmeaParser()
+    hdt = parser.feed_line(format_hdt(90.0))
+    assert hdt.heading_deg == pytest.approx(90.0)
+    assert hdt.yaw_rad == pytest.approx(0.0)  # east
+    assert parser.feed_line(format_hdt(0.0)).yaw_rad == pytest.approx(math.pi / 2)
+    assert parser.feed_line(format_hdt(270.0)).yaw_rad == pytest.approx(math.pi)
+    assert heading_deg_to_yaw(180.0) == pytest.approx(-math.pi / 2)
+    assert parser.feed_line(format_hdt(None)) is None  # baseline not resolved
+    assert parser.counters.no_heading == 1
+
+
+def test_bad_checksum_counted_and_dropped():
+    parser = NmeaParser()
+    good = format_gga(10.0, 48.0, 16.0, 200.0, FixQuality.RTK_FIXED)
+    body, cs = good[1:].split("*")
+    wrong_cs = f"${body}*{(int(cs, 16) ^ 0x01):02X}"
+    corrupted = "$" + body.replace("4800.", "4801.", 1) + "*" + cs  # a flipped digit
+    missing = "$" + body  # no checksum at all: strict parsing refuses it
+    for line in (wrong_cs, corrupted, missing):
+        assert parser.feed_line(line) is None
+    assert parser.counters.checksum_errors == 3
+    assert parser.counters.gga == 0
+    assert isinstance(parser.feed_line(good), GgaFix)  # the next good one still parses
+    assert parser.counters.gga == 1
+
+
+@pytest.mark.parametrize(
+    "body",
+    [
+        "GNGGA,120000.00,48AB.0000,N,01600.0000,E,4,12,0.8,200.0,M,0.0,M,,",  # bad latitude
+        "GNGGA,120000.00,4800.0000,X,01600.0000,E,4,12,0.8,200.0,M,0.0,M,,",  # bad hemisphere
+        "GNGGA,120000.00,4800.0000,N,01600.0000,E,9,12,0.8,200.0,M,0.0,M,,",  # unknown quality
+        "GNGGA,120000.00,,,,,4,12,0.8,,,,,,",  # RTK quality without a position
+        "GNGGA,250000.00,4800.0000,N,01600.0000,E,4,12,0.8,200.0,M,0.0,M,,",  # hour 25
+        "GNGGA,120000.00,4800.0000,N,01600.0000,E,4,12,nan,200.0,M,0.0,M,,",  # NaN HDOP
+        "GNHDT,400.0,T",  # heading out of range
+        "GNHDT,abc,T",
+    ],
+)
+def test_malformed_fields_counted_and_dropped(body):
+    parser = NmeaParser()
+    assert parser.feed_line(_with_checksum(body)) is None
+    assert parser.counters.malformed == 1
+    assert parser.counters.gga == parser.counters.hdt == 0
+
+
+def test_other_sentences_ignored():
+    parser = NmeaParser()
+    rmc = _with_checksum("GPRMC,123519,A,4807.038,N,01131.000,E,022.4,084.4,230394,003.1,W")
+    assert parser.feed_line(rmc) is None
+    assert parser.counters.ignored == 1
+
+
+def test_stream_framing_and_garbage():
+    parser = NmeaParser()
+    gga = format_gga(1.0, 48.0, 16.0, 200.0, FixQuality.RTK_FIXED)
+    hdt = format_hdt(45.0)
+    stream = (
+        f"{gga}\r\n".encode()
+        + b"\xff\xfe garbage\r\n"
+        + b"$" + b"X" * 500 + b"\r\n"  # runaway line
+        + f"{hdt}\r\n".encode()
+    )
+    msgs = []
+    for i in range(0, len(stream), 7):  # arbitrary chunking
+        msgs.extend(parser.feed(stream[i : i + 7]))
+    assert [type(m) for m in msgs] == [GgaFix, HdtHeading]
+    assert parser.counters.malformed == 2
+
+
+@given(cuts=st.lists(st.integers(0, 400), max_size=20))
+@settings(max_examples=100)
+def test_chunking_does_not_matter(cuts):
+    """However the TCP stream is split into chunks, the parser yields the same messages."""
+    lines = [format_gga(t, 48.0 + t * 1e-6, 16.0, 200.0, 4) for t in range(3)] + [
+        format_hdt(12.5)
+    ]
+    stream = "".join(f"{x}\r\n" for x in lines).encode()
+    whole = NmeaParser().feed(stream)
+    parser = NmeaParser()
+    parts, last = [], 0
+    for c in sorted(min(c, len(stream)) for c in cuts):
+        parts.append(stream[last:c])
+        last = c
+    parts.append(stream[last:])
+    got = [m for p in parts for m in parser.feed(p)]
+    assert got == whole and len(got) == 4
+
+
+def test_utc_age_across_midnight():
+    assert utc_age_s(86399.9, 0.1) == pytest.approx(0.2)
+    assert utc_age_s(100.0, 100.05) == pytest.approx(0.05)
+    assert utc_age_s(100.05, 100.0) == pytest.approx(-0.05)  # from the future: negative
+
+
+def test_simulator_sentences_parse_back_to_the_truth():
+    frame = LocalFrame(48.2082, 16.3738, 171.0)
+    sim = GnssSimulator(GnssSimParams(rtk_sigma_m=0.0, heading_sigma_deg=0.0), frame, seed=3)
+    parser = NmeaParser()
+    truth = TrueState(t_s=0.0, x_m=123.456, y_m=-78.9, yaw_rad=2.5)
+    lines = []
+    for k in range(20):  # 0.2 s at 100 Hz: the epoch at t=0, delivered after latency
+        lines += sim.step(TrueState(k * 0.01, truth.x_m, truth.y_m, truth.yaw_rad))
+    msgs = [parser.feed_line(x) for x in lines]
+    fix = next(m for m in msgs if isinstance(m, GgaFix))
+    hdt = next(m for m in msgs if isinstance(m, HdtHeading))
+    e, n, _ = frame.to_enu(fix.lat_deg, fix.lon_deg, fix.h_m)
+    assert (e, n) == (pytest.approx(123.456, abs=1e-4), pytest.approx(-78.9, abs=1e-4))
+    assert hdt.yaw_rad == pytest.approx(2.5, abs=1e-4)
+
+
+async def test_tcp_server_to_nav_source():
+    """The simulator's TCP port on 127.0.0.1 (free port) to the nav side's reader."""
+    frame = LocalFrame(48.0, 16.0, 0.0)
+    sim = GnssSimulator(GnssSimParams(), frame, seed=1)
+    with NmeaTcpServer("127.0.0.1", 0) as server:
+        source = NmeaTcpSource("127.0.0.1", server.port)
+        received: list = []
+
+        async def reader() -> None:
+            async for msg in source.messages():
+                received.append(msg)
+                if len(received) >= 10:
+                    return
+
+        task = asyncio.create_task(reader())
+        for _ in range(200):
+            if server.clients:
+                break
+            await asyncio.sleep(0.01)
+        assert server.clients == 1
+        t = 0.0
+        while not task.done() and t < 5.0:
+            server.publish(sim.step(TrueState(t, 1.0, 2.0, 0.3, 0.0, 0.0)))
+            t += 0.01
+            await asyncio.sleep(0.001)
+        await asyncio.wait_for(task, 5.0)
+    kinds = {type(m) for m in received}
+    assert kinds == {GgaFix, HdtHeading}
+    assert source.parser.counters.checksum_errors == 0
+    fix = next(m for m in received if isinstance(m, GgaFix))
+    e, n, _ = frame.to_enu(fix.lat_deg, fix.lon_deg, fix.h_m)
+    assert math.hypot(e - 1.0, n - 2.0) < 0.06  # RTK noise, 1 cm sigma
+
+
+def test_tcp_server_drops_a_stalled_client():
+    """A reader that stops reading is dropped once its backlog passes the bound;
+    publish never blocks the simulator."""
+    with NmeaTcpServer("127.0.0.1", 0, max_backlog_bytes=4096) as server:
+        stalled = socket.create_connection(("127.0.0.1", server.port))
+        stalled.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        try:
+            for _ in range(500):
+                if server.clients:
+                    break
+                time.sleep(0.005)
+            batch = [format_gga(0.0, 48.0, 16.0, 0.0, 4)] * 1000  # ~80 kB
+            for _ in range(1000):  # never read: the kernel buffers fill, then the backlog
+                server.publish(batch)
+                if server.dropped_clients:
+                    break
+            assert server.dropped_clients == 1
+            assert server.clients == 0
+        finally:
+            stalled.close()
