@@ -9,7 +9,8 @@ them and the plant drives the intended curvature at the intended place:
 
 * speed: body speed, each track's speed |V| (1 + |k| b / 2) and the yaw rate
   |V k| under the limit set in force (drum-on while the drum is requested or
-  still running down, drum-off otherwise);
+  still running down, drum-off otherwise), and slow enough that a fast
+  change of curvature does not exceed the track or yaw acceleration limits;
 * acceleration: one ramp rate below both the linear and the (curvature-
   scaled) track acceleration limits of the tighter set; braking for the
   path's end and for lower speed caps ahead starts in time (a backward pass
@@ -21,6 +22,7 @@ format nav/script.py loads (CSV, zero-order hold); the last row commands zero.
 
 from __future__ import annotations
 
+import bisect
 import csv
 import math
 from pathlib import Path
@@ -43,14 +45,37 @@ class CommandRow(NamedTuple):
     drum: bool
 
 
-def _speed_cap(ml: MotionLimits, curvature: np.ndarray, b_m: float, margin: float) -> np.ndarray:
-    """Largest forward speed per path vertex under one limit set (with margin)."""
-    k = np.abs(curvature)
+def _speed_cap(
+    ml: MotionLimits, path: TargetPath, b_m: float, margin: float, rate_limits: MotionLimits
+) -> np.ndarray:
+    """Largest forward speed per path vertex under one limit set (with margin).
+
+    Besides speed, track speed and yaw rate, a fast change of curvature makes
+    the tracks and the yaw rate accelerate at constant V (d omega/dt =
+    V^2 dk/ds): that share is held to the part of the acceleration limits the
+    ramp leaves free, ``1 - margin`` (at least 10 %)."""
+    k = np.abs(path.curvature_1pm)
     cap = np.full_like(k, ml.max_linear_mps)
     cap = np.minimum(cap, ml.max_track_speed_mps / (1.0 + k * b_m / 2.0))
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"):
         cap = np.minimum(cap, np.where(k > 0, ml.max_angular_radps / k, np.inf))
-    return margin * cap
+        dk = np.abs(np.gradient(path.curvature_1pm, path.s_m))
+        budget = max(1.0 - margin, 0.1) * min(
+            rate_limits.track_accel_mps2 / (b_m / 2.0), rate_limits.angular_accel_radps2
+        )
+        kdot_cap = np.where(dk > 1e-9, np.sqrt(budget / np.where(dk > 1e-9, dk, 1.0)), np.inf)
+    return np.minimum(margin * cap, kdot_cap)
+
+
+def _interp(xs: list[float], ys: list[float], x: float) -> float:
+    """np.interp for one scalar on sorted lists, without numpy's call overhead."""
+    if x <= xs[0]:
+        return ys[0]
+    if x >= xs[-1]:
+        return ys[-1]
+    i = bisect.bisect_right(xs, x) - 1
+    f = (x - xs[i]) / (xs[i + 1] - xs[i])
+    return ys[i] + f * (ys[i + 1] - ys[i])
 
 
 def _backward_pass(s: np.ndarray, cap: np.ndarray, accel: float) -> np.ndarray:
@@ -96,8 +121,9 @@ def command_rows(
     accel = _ramp_accel(tight, k_max, b, margin)
     profiles = {}
     for name, ml in (("off", lim.drum_off), ("on", lim.drum_on)):
-        cap = np.minimum(speed_mps, _speed_cap(ml, path.curvature_1pm, b, margin))
-        profiles[name] = _backward_pass(path.s_m, cap, accel)
+        cap = np.minimum(speed_mps, _speed_cap(ml, path, b, margin, tight))
+        profiles[name] = _backward_pass(path.s_m, cap, accel).tolist()
+    s_list, k_list = path.s_m.tolist(), path.curvature_1pm.tolist()
 
     dt = 1.0 / rate_hz
     # Drum-on limits hold from before the request (time to brake from cruise)
@@ -124,13 +150,13 @@ def command_rows(
             break
         profile = profiles["on" if tight_at(t) else "off"]
         # Read the profile one step ahead: the speed chosen now is driven for dt.
-        allowed = max(float(np.interp(s + v * dt, path.s_m, profile)), creep)
+        allowed = max(_interp(s_list, profile, s + v * dt), creep)
         # Never brake harder than the ramp rate: a lower cap is met in time by
         # the profile or by the lead before the drum starts.
         v = min(max(allowed, v - accel * dt), v + accel * dt)
         step = min(v * dt, length - s)
         v_cmd = step / dt
-        k = float(path.curvature_at(s + step / 2.0))  # curvature where this step drives
+        k = _interp(s_list, k_list, s + step / 2.0)  # curvature where this step drives
         rows.append(CommandRow(round(t, 6), v_cmd, v_cmd * k, drum_at(t)))
         s += step
     rows.append(CommandRow(round(len(rows) * dt, 6), 0.0, 0.0, False))
@@ -160,8 +186,14 @@ def write_script(rows: list[CommandRow], path: str | Path) -> Path:
             w = csv.writer(f)
             w.writerow(("t_s", "linear_mps", "angular_radps", "drum"))
             for r in rows:
-                w.writerow((f"{r.t_s:.4f}", f"{r.linear_mps:.6f}", f"{r.angular_radps:.6f}",
-                            "true" if r.drum else "false"))
+                w.writerow(
+                    (
+                        f"{r.t_s:.4f}",
+                        f"{r.linear_mps:.6f}",
+                        f"{r.angular_radps:.6f}",
+                        "true" if r.drum else "false",
+                    )
+                )
         return path
     lines = ['interpolate = "hold"', ""]
     for r in rows:

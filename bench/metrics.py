@@ -255,11 +255,27 @@ def read_bus_log(path: str | Path) -> BusLog:
             malformed += 1
             continue
         if fid == DRIVE_COMMAND_ID:
-            drive.append((msg.timestamp, sig["LeftTrackSetpoint"], sig["RightTrackSetpoint"],
-                          sig["DrumSetpoint"], sig["RemoteRequest"], sig["PlcMode"]))
+            drive.append(
+                (
+                    msg.timestamp,
+                    sig["LeftTrackSetpoint"],
+                    sig["RightTrackSetpoint"],
+                    sig["DrumSetpoint"],
+                    sig["RemoteRequest"],
+                    sig["PlcMode"],
+                )
+            )
         else:
-            status.append((msg.timestamp, sig["McuMode"], sig["LeftTrackSpeed"],
-                           sig["RightTrackSpeed"], sig["DrumSpeed"], sig["EStopActive"]))
+            status.append(
+                (
+                    msg.timestamp,
+                    sig["McuMode"],
+                    sig["LeftTrackSpeed"],
+                    sig["RightTrackSpeed"],
+                    sig["DrumSpeed"],
+                    sig["EStopActive"],
+                )
+            )
     d = np.asarray(drive, dtype=float).reshape(-1, 6)
     s = np.asarray(status, dtype=float).reshape(-1, 6)
     return BusLog(
@@ -307,22 +323,23 @@ def path_error(truth: Truth, path: TargetPath, standstill_mps: float = 0.01) -> 
     if moving.any():
         i0 = int(np.argmax(moving))
         i_last = len(moving) - 1 - int(np.argmax(moving[::-1]))
-        progress = path.track_progress(xy[i0:])
-        reached = np.nonzero(progress >= path.length_m - END_TOLERANCE_M)[0]
+        reached = np.nonzero(proj.s_m[i0:] >= path.length_m - END_TOLERANCE_M)[0]
         i1 = min(i_last, i0 + int(reached[0])) if len(reached) else i_last
         if i1 >= i0:
             following[i0 : i1 + 1] = True
             start_s, end_s = float(truth.t_s[i0]), float(truth.t_s[i1])
-    return ErrorTrace(truth.t_s, proj.distance_m, proj.cross_track_m, proj.s_m, following,
-                      start_s, end_s)
+    return ErrorTrace(
+        truth.t_s, proj.distance_m, proj.cross_track_m, proj.s_m, following, start_s, end_s
+    )
 
 
 def limit_violations(drive: DriveFrames, config: TurnerConfig) -> int:
     """PLC_DriveCommand frames above the configured track or drum limit."""
     lim = config.limits
     track = np.maximum(np.abs(drive.left_mps), np.abs(drive.right_mps))
-    limit = np.where(drive.drum_rps > 0, lim.drum_on.max_track_speed_mps,
-                     lim.drum_off.max_track_speed_mps)
+    limit = np.where(
+        drive.drum_rps > 0, lim.drum_on.max_track_speed_mps, lim.drum_off.max_track_speed_mps
+    )
     bad = (track > limit + TRACK_TOLERANCE_MPS) | (
         drive.drum_rps > lim.max_drum_speed_rps + DRUM_TOLERANCE_RPS
     )
@@ -330,8 +347,12 @@ def limit_violations(drive: DriveFrames, config: TurnerConfig) -> int:
 
 
 def mode_intervals(
-    t_s: np.ndarray, values: np.ndarray, names: type, span: tuple[float, float],
-    gap_s: float = FRAME_GAP_S, silent: str = "SILENT",
+    t_s: np.ndarray,
+    values: np.ndarray,
+    names: type,
+    span: tuple[float, float],
+    gap_s: float = FRAME_GAP_S,
+    silent: str = "SILENT",
 ) -> list[tuple[float, float, str]]:
     """(start, end, label) spans of a mode signal over ``span``; where no frame
     came for ``gap_s`` the label is ``silent``."""
@@ -423,16 +444,20 @@ def load_run(
         if script_start_s is None:
             script_start_s = 0.0
             if t0_unix_s is None:
-                first_cmd = _first_moving(arrays["t_s"], np.abs(arrays["linear_mps"])
-                                          + np.abs(arrays["angular_radps"]))
-                first_sp = _first_moving(bus.drive.t_s, np.maximum(np.abs(bus.drive.left_mps),
-                                                                   np.abs(bus.drive.right_mps)))
+                first_cmd = _first_moving(
+                    arrays["t_s"], np.abs(arrays["linear_mps"]) + np.abs(arrays["angular_radps"])
+                )
+                first_sp = _first_moving(
+                    bus.drive.t_s,
+                    np.maximum(np.abs(bus.drive.left_mps), np.abs(bus.drive.right_mps)),
+                )
                 if first_cmd is not None and first_sp is not None:
                     script_start_s = first_sp - first_cmd
         arrays["t_s"] = arrays["t_s"] + script_start_s
     error = path_error(truth, path, cfg.limits.standstill_mps) if path is not None else None
-    data = RunData(scenario, truth, bus, cfg, path, arrays, error, list(events), disable_s,
-                   first_event_s)
+    data = RunData(
+        scenario, truth, bus, cfg, path, arrays, error, list(events), disable_s, first_event_s
+    )
     data.metrics = compute_metrics(data)
     return data
 

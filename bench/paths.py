@@ -57,8 +57,10 @@ class TargetPath:
     def point_at(self, s_m: float | np.ndarray) -> np.ndarray:
         """Point(s) at arc length ``s_m``, shape (..., 2)."""
         s = np.clip(np.asarray(s_m, dtype=float), 0.0, self.length_m)
-        return np.stack([np.interp(s, self.s_m, self.xy_m[:, 0]),
-                         np.interp(s, self.s_m, self.xy_m[:, 1])], axis=-1)
+        return np.stack(
+            [np.interp(s, self.s_m, self.xy_m[:, 0]), np.interp(s, self.s_m, self.xy_m[:, 1])],
+            axis=-1,
+        )
 
     def project(self, points_m: np.ndarray) -> Projection:
         """Nearest point on the polyline for each of ``points_m`` (M, 2).
@@ -77,8 +79,9 @@ class TargetPath:
         seg = np.concatenate([idx - 1, idx], axis=1).clip(0, n - 2)
         return self._project_onto(pts, seg)
 
-    def track_progress(self, points_m: np.ndarray, step_m: float = 0.05,
-                       window_m: float = 0.5) -> np.ndarray:
+    def track_progress(
+        self, points_m: np.ndarray, step_m: float = 0.05, window_m: float = 0.5
+    ) -> np.ndarray:
         """Arc length reached along the path for a trajectory ``points_m``
         (M, 2) that starts at the path's start: each point is projected only
         onto the stretch around the progress so far, so the lemniscate's
@@ -142,8 +145,7 @@ class TargetPath:
         distance = dist[rows, best]
         signed = np.where(cross >= 0, distance, -distance)
         s = self.s_m[seg_best] + u_best * (self.s_m[seg_best + 1] - self.s_m[seg_best])
-        return Projection(distance_m=distance, cross_track_m=signed, s_m=s,
-                          foot_m=foot[rows, best])
+        return Projection(distance_m=distance, cross_track_m=signed, s_m=s, foot_m=foot[rows, best])
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,9 @@ subprocesses: a NavClient writing at 50 Hz, then a storm client (navigation
 user, NaN commands that the gateway must decode, check and refuse, with
 several requests in flight, as fast as the server answers).
 
-Three phases of ``--phase-s`` each: ``idle`` (server up, no client), ``nav``
+First a platform baseline (the same task with an empty cycle, no server:
+the jitter the machine itself gives; a virtual machine's vCPU pauses show
+there). Then three phases of ``--phase-s`` each: ``idle`` (server up, no client), ``nav``
 (50 Hz writes), ``nav_storm`` (50 Hz writes + storm). Latency: the nav
 process stamps time.monotonic() just before each Write request and writes
 the heartbeat -> send-time map to a file (CLOCK_MONOTONIC is system-wide on
@@ -43,6 +45,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print only the JSON object")
     parser.add_argument("--config", metavar="FILE", help="TOML configuration (default: built-in)")
     parser.add_argument("--phase-s", type=float, default=20.0, help="length of each phase (s)")
+    parser.add_argument(
+        "--baseline-s",
+        type=float,
+        default=10.0,
+        help="empty-cycle platform baseline first (0: none)",
+    )
     parser.add_argument("--rate-hz", type=float, default=50.0, help="navigation write rate")
     parser.add_argument("--storm-inflight", type=int, default=4, help="storm requests in flight")
     parser.add_argument(
@@ -143,8 +151,11 @@ def _pct(values: Any) -> dict[str, float] | None:
     return {
         "n": int(a.size),
         "p50": float(np.percentile(a, 50)),
+        "p90": float(np.percentile(a, 90)),
         "p99": float(np.percentile(a, 99)),
         "max": float(a.max()),
+        # VM pauses give a few huge outliers; GIL contention gives many small delays.
+        "frac_over_0.5ms": float(np.mean(a > 0.5e-3)),
     }
 
 
@@ -182,6 +193,19 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
     )
     interval = args.switch_interval_s or config.runtime.switch_interval_s
     apply_switch_interval(interval)
+
+    baseline = None
+    if args.baseline_s > 0:
+        _log(quiet, f"platform baseline (empty cycle, no server): {args.baseline_s:.0f} s")
+        empty = ScanTask(config.runtime.period_s, lambda _now: None, MonotonicClock(), 3, 1 << 16)
+        empty.start()
+        time.sleep(args.baseline_s)
+        empty.stop()
+        baseline = {
+            "scans": empty.stats.scans,
+            "overruns": empty.stats.overruns,
+            "jitter_s": _pct(empty.recent_jitter_s()),
+        }
 
     gw = OpcUaGateway(config, clock=time.monotonic)
     gw.start()
@@ -296,6 +320,7 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
             "storm_inflight": args.storm_inflight,
             "program": "plc.program.TurnerProgram",
         },
+        "platform_baseline": baseline,
         "phases": {},
         "gateway_counters": counters,
         "nav_client": nav_data["stats"],
@@ -327,11 +352,15 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
 
 def _human(result: dict[str, Any]) -> str:
     lines = []
-    for name, ph in result["phases"].items():
+    phases = dict(result["phases"])
+    if result.get("platform_baseline"):
+        phases = {"baseline": result["platform_baseline"], **phases}
+    for name, ph in phases.items():
         j = ph["jitter_s"] or {}
         line = (
             f"{name:10s} scans={ph['scans']:5d} overruns={ph['overruns']} "
-            f"jitter p50={j.get('p50', 0) * 1e3:.3f} p99={j.get('p99', 0) * 1e3:.3f} "
+            f"jitter p50={j.get('p50', 0) * 1e3:.3f} p90={j.get('p90', 0) * 1e3:.3f} "
+            f"p99={j.get('p99', 0) * 1e3:.3f} >0.5ms={j.get('frac_over_0.5ms', 0) * 100:.1f}% "
             f"max={j.get('max', 0) * 1e3:.3f} ms"
         )
         lat = ph.get("latency_write_to_program_s")

@@ -50,7 +50,6 @@ from plc.runtime import (
     ScanTask,
     VirtualClock,
     apply_switch_interval,
-    set_realtime_priority,
 )
 
 SCRIPT_PERIOD_S = 30.0  # one arm -> drive -> disable round of the scripted input
@@ -319,22 +318,14 @@ def measure_runtime(
 ) -> tuple[dict[str, Any], bool]:
     """Run ``cycle`` in a real ScanTask thread for ``duration_s``."""
     period = config.runtime.period_s
-    rt_ok = [True]
-    first = [rt_priority > 0]
-
-    def first_then(now_s: float) -> None:
-        if first[0]:  # the scheduling policy is per thread: set it from the scan thread
-            first[0] = False
-            rt_ok[0] = set_realtime_priority(rt_priority)
-        cycle(now_s)
-
     task = ScanTask(
         period,
-        first_then,
+        cycle,
         clock,
         config.runtime.overrun_fault_count,
         history=int(duration_s / period) + 16,
         name=f"perf-{label}",
+        rt_priority=rt_priority,
     )
     cpu0 = time.process_time()
     t0 = time.monotonic()
@@ -355,6 +346,7 @@ def measure_runtime(
         "duration_s": round(time.monotonic() - t0, 2),
         "overruns": st.overruns,
         "skipped_deadlines": st.skipped_deadlines,
+        "max_consecutive_overruns": st.max_consecutive_overruns,
         "overrun_fault": task.overrun_fault,
         "cycle_errors": st.errors,
         "jitter_us": _us(task.recent_jitter_s()),
@@ -363,7 +355,7 @@ def measure_runtime(
     }
     if task.last_error is not None:
         result["last_error"] = repr(task.last_error)
-    return result, rt_ok[0]
+    return result, task.rt_applied or rt_priority <= 0
 
 
 def run(args: argparse.Namespace) -> int:

@@ -20,16 +20,32 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
-from bench.metrics import RunData, body_velocity, mcu_mode_intervals, plc_mode_intervals
+from bench.metrics import (
+    RunData,
+    body_velocity,
+    mcu_mode_intervals,
+    plc_mode_intervals,
+    run_span,
+)
 
 DPI = 150
 # Drawn actual first (wide, underneath), then setpoint, then target (on top,
 # dashed): where they coincide the dashes still show both.
 ACTUAL = {"color": "#1f77b4", "linestyle": "-", "linewidth": 2.4, "label": "actual", "zorder": 2}
-SETPOINT = {"color": "#2ca02c", "linestyle": "-.", "linewidth": 1.4, "label": "setpoint (PLC)",
-            "zorder": 3}
-TARGET = {"color": "#ff7f0e", "linestyle": (0, (4, 3)), "linewidth": 1.6, "label": "target (nav)",
-          "zorder": 4}
+SETPOINT = {
+    "color": "#2ca02c",
+    "linestyle": "-.",
+    "linewidth": 1.4,
+    "label": "setpoint (PLC)",
+    "zorder": 3,
+}
+TARGET = {
+    "color": "#ff7f0e",
+    "linestyle": (0, (4, 3)),
+    "linewidth": 1.6,
+    "label": "target (nav)",
+    "zorder": 4,
+}
 MODE_COLOURS = {
     "STOCK": "#bdbdbd",
     "SILENT": "#f0f0f0",
@@ -52,6 +68,11 @@ RC = {
 }
 
 
+def _mm(value_m: float) -> str:
+    """Metres as millimetres with three significant digits (6.1 mm, 0.0149 mm)."""
+    return f"{1000 * value_m:.3g} mm"
+
+
 def _figure(width_in: float, height_in: float) -> Figure:
     import matplotlib as mpl
 
@@ -66,11 +87,31 @@ def _save(fig: Figure, path: Path) -> Path:
 
 
 def _events(ax: Axes, data: RunData, label: bool) -> None:
-    for t, text in data.events:
-        ax.axvline(t, color="#d62728", linestyle=":", linewidth=1.0)
+    """Scenario events as dotted red lines; labels staggered so neighbours
+    do not overprint each other."""
+    for i, (t, text) in enumerate(data.events):
+        ax.axvline(t, color="#d62728", linestyle=":", linewidth=1.1, zorder=5)
         if label:
-            ax.annotate(text, (t, 1.0), xycoords=("data", "axes fraction"), xytext=(3, -3),
-                        textcoords="offset points", va="top", fontsize=8, color="#d62728")
+            ax.annotate(
+                text,
+                (t, 1.0),
+                xycoords=("data", "axes fraction"),
+                xytext=(3, -3 - 11 * (i % 3)),
+                textcoords="offset points",
+                va="top",
+                fontsize=8,
+                color="#d62728",
+                zorder=6,
+                bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8},
+            )
+
+
+def _time_axis(ax: Axes, data: RunData) -> None:
+    """The run's span (the script may go on after the run was cut short)."""
+    t0, t1 = run_span(data)
+    if t1 > t0:
+        pad = 0.01 * (t1 - t0)
+        ax.set_xlim(t0 - pad, t1 + pad)
 
 
 def plot_trajectory(data: RunData, out: Path) -> Path:
@@ -83,27 +124,51 @@ def plot_trajectory(data: RunData, out: Path) -> Path:
         tr = data.truth
         if len(tr):
             ax.plot(tr.x_m, tr.y_m, **{**ACTUAL, "label": "actual trajectory"})
-            ax.plot(tr.x_m[0], tr.y_m[0], marker="o", color="#2ca02c", markersize=9,
-                    linestyle="none", label="actual start", zorder=5)
-            ax.plot(tr.x_m[-1], tr.y_m[-1], marker="s", color="#d62728", markersize=7,
-                    linestyle="none", label="actual end", zorder=6)
+            ax.plot(
+                tr.x_m[0],
+                tr.y_m[0],
+                marker="o",
+                color="#2ca02c",
+                markersize=9,
+                linestyle="none",
+                label="actual start",
+                zorder=5,
+            )
+            ax.plot(
+                tr.x_m[-1],
+                tr.y_m[-1],
+                marker="s",
+                color="#d62728",
+                markersize=7,
+                linestyle="none",
+                label="actual end",
+                zorder=6,
+            )
         if data.path is not None:
             p = data.path
             ax.plot(p.xy_m[:, 0], p.xy_m[:, 1], **{**TARGET, "label": "target path"})
             # Direction of travel: an arrow a little way along the path.
             s_arrow = min(0.08 * p.length_m, 3.0)
             a, b = p.point_at(s_arrow), p.point_at(s_arrow + 0.05 * p.length_m / 4)
-            ax.annotate("", xy=b, xytext=a, zorder=7,
-                        arrowprops={"arrowstyle": "-|>", "color": TARGET["color"], "lw": 2,
-                                    "mutation_scale": 22})
+            ax.annotate(
+                "",
+                xy=b,
+                xytext=a,
+                zorder=7,
+                arrowprops={
+                    "arrowstyle": "-|>",
+                    "color": TARGET["color"],
+                    "lw": 2,
+                    "mutation_scale": 22,
+                },
+            )
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("x (east), m")
         ax.set_ylabel("y (north), m")
         m = data.metrics
         sub = ""
         if m.get("max_2d_error_m") is not None:
-            sub = (f"\n2D error max {1000 * m['max_2d_error_m']:.1f} mm, "
-                   f"RMS {1000 * m['rms_2d_error_m']:.1f} mm")
+            sub = f"\n2D error max {_mm(m['max_2d_error_m'])}, RMS {_mm(m['rms_2d_error_m'])}"
         ax.set_title(f"{data.scenario}: target vs actual trajectory{sub}")
         ax.legend(loc="best")
         return _save(fig, out)
@@ -149,11 +214,13 @@ def plot_velocities(data: RunData, out: Path) -> Path:
             _step(axes[3], sc["t_s"], sc["linear_mps"] + sc["angular_radps"] * b / 2, TARGET)
             drum_target = np.where(sc["drum"], data.config.limits.drum_speed_rps, 0.0)
             _step(axes[4], sc["t_s"], drum_target, {**TARGET, "label": "request (nav)"})
-        for ax, y in zip(axes[:5], (v_sp, w_sp, dr.left_mps, dr.right_mps, dr.drum_rps),
-                         strict=True):
+        for ax, y in zip(
+            axes[:5], (v_sp, w_sp, dr.left_mps, dr.right_mps, dr.drum_rps), strict=True
+        ):
             _line(ax, dr.t_s, y, {**SETPOINT, "marker": "", "linewidth": 1.2})
-        for ax, y in zip(axes[:5], (v_act, w_act, tr.left_mps, tr.right_mps, tr.drum_rps),
-                         strict=True):
+        for ax, y in zip(
+            axes[:5], (v_act, w_act, tr.left_mps, tr.right_mps, tr.drum_rps), strict=True
+        ):
             _line(ax, tr.t_s, y, ACTUAL)
         err = data.error
         if err is not None and len(err.t_s):
@@ -162,6 +229,7 @@ def plot_velocities(data: RunData, out: Path) -> Path:
             axes[5].text(0.5, 0.5, "no target path", transform=axes[5].transAxes, ha="center")
         for i, ax in enumerate(axes):
             _events(ax, data, label=i == 0)
+        _time_axis(axes[-1], data)
         axes[-1].set_xlabel("time since the start of the commands, s")
         fig.suptitle(f"{data.scenario}: velocities, target vs setpoint vs actual", fontsize=13)
         # One legend for all panels (same styles everywhere), above the first.
@@ -169,26 +237,36 @@ def plot_velocities(data: RunData, out: Path) -> Path:
         for ax in axes:
             for h, label in zip(*ax.get_legend_handles_labels(), strict=True):
                 handles.setdefault(label, h)
-        fig.legend(list(handles.values()), list(handles.keys()), loc="outside lower center",
-                   ncols=len(handles), frameon=False)
+        fig.legend(
+            list(handles.values()),
+            list(handles.keys()),
+            loc="outside lower center",
+            ncols=len(handles),
+            frameon=False,
+        )
         return _save(fig, out)
 
 
 def _error_line(ax: Axes, err) -> None:
     """2D error in mm: blue while following the path, grey outside the window."""
     e_mm = 1000 * err.error_m
+    style = {**ACTUAL, "linewidth": 1.5}  # thinner: a small error is mostly noise
     if err.following.all():
-        ax.plot(err.t_s, e_mm, **{**ACTUAL, "label": "2D error"})
+        ax.plot(err.t_s, e_mm, **{**style, "label": "2D error"})
         return
-    ax.plot(err.t_s, e_mm, color="#9e9e9e", linewidth=1.4, label="2D error, not following")
-    ax.plot(err.t_s, np.where(err.following, e_mm, np.nan),
-            **{**ACTUAL, "label": "2D error while following"})
+    ax.plot(err.t_s, e_mm, color="#9e9e9e", linewidth=1.2, label="2D error, not following")
+    ax.plot(
+        err.t_s,
+        np.where(err.following, e_mm, np.nan),
+        **{**style, "label": "2D error while following"},
+    )
 
 
 def _shade_modes(ax: Axes, spans: list[tuple[float, float, str]], y: float, h: float) -> None:
     for a, b, label in spans:
-        ax.broken_barh([(a, b - a)], (y, h), facecolors=MODE_COLOURS.get(label, "#ffffff"),
-                       edgecolor="none")
+        ax.broken_barh(
+            [(a, b - a)], (y, h), facecolors=MODE_COLOURS.get(label, "#ffffff"), edgecolor="none"
+        )
 
 
 def plot_error(data: RunData, out: Path) -> Path:
@@ -209,10 +287,20 @@ def plot_error(data: RunData, out: Path) -> Path:
             _error_line(ax, err)
             mx, rms = m.get("max_2d_error_m"), m.get("rms_2d_error_m")
             if mx is not None:
-                ax.axhline(1000 * mx, color="#d62728", linestyle="--", linewidth=1.1,
-                           label=f"max {1000 * mx:.1f} mm")
-                ax.axhline(1000 * rms, color="#9467bd", linestyle=":", linewidth=1.4,
-                           label=f"RMS {1000 * rms:.1f} mm")
+                ax.axhline(
+                    1000 * mx,
+                    color="#d62728",
+                    linestyle="--",
+                    linewidth=1.1,
+                    label=f"max {_mm(mx)}",
+                )
+                ax.axhline(
+                    1000 * rms,
+                    color="#9467bd",
+                    linestyle=":",
+                    linewidth=1.4,
+                    label=f"RMS {_mm(rms)}",
+                )
             ax.set_ylim(bottom=0)
         else:
             ax.text(0.5, 0.5, "no target path", transform=ax.transAxes, ha="center")
@@ -227,10 +315,16 @@ def plot_error(data: RunData, out: Path) -> Path:
         strip.set_ylim(0, 2)
         strip.grid(False)
         _events(strip, data, label=False)
-        seen = list(dict.fromkeys(label for *_, label in plc + mcu))
-        strip.legend([Patch(color=MODE_COLOURS.get(s, "#ffffff"), label=s) for s in seen], seen,
-                     loc="upper center", bbox_to_anchor=(0.5, -0.55), ncols=min(len(seen), 8),
-                     frameon=False)
+        seen = list(dict.fromkeys(label for a, b, label in plc + mcu if b - a > 0.05))
+        strip.legend(
+            [Patch(color=MODE_COLOURS.get(s, "#ffffff"), label=s) for s in seen],
+            seen,
+            loc="upper center",
+            bbox_to_anchor=(0.5, -0.55),
+            ncols=min(len(seen), 8),
+            frameon=False,
+        )
+        _time_axis(strip, data)
         strip.set_xlabel("time since the start of the commands, s")
         return _save(fig, out)
 

@@ -27,8 +27,9 @@ REQUIRED_KEYS = (
 def check_expectations(expect: Any, metrics: Mapping[str, Any]) -> list[dict[str, Any]]:
     """Rows {check, expected, actual, passed} for a ``bench.scenario.Expect``.
 
-    ``limit_violations`` is always checked (default: none allowed); a figure
-    that is missing (None) fails its check."""
+    ``limit_violations`` is always checked (default: none allowed), and
+    ``plc_frames_after_disable`` must be 0 whenever the run had a disable; a
+    figure that is missing (None) fails its check."""
     rows: list[dict[str, Any]] = []
 
     def row(check: str, expected: Any, actual: Any, passed: bool) -> None:
@@ -41,11 +42,18 @@ def check_expectations(expect: Any, metrics: Mapping[str, Any]) -> list[dict[str
         row(check, f"<= {bound:g}", actual, actual is not None and actual <= bound)
 
     lv = metrics.get("limit_violations")
-    row("limit_violations", f"<= {expect.limit_violations}", lv,
-        lv is not None and lv <= expect.limit_violations)
+    row(
+        "limit_violations",
+        f"<= {expect.limit_violations}",
+        lv,
+        lv is not None and lv <= expect.limit_violations,
+    )
     if expect.final_mcu_mode is not None:
         actual = metrics.get("final_mcu_mode")
         row("final_mcu_mode", expect.final_mcu_mode, actual, actual == expect.final_mcu_mode)
+    after = metrics.get("plc_frames_after_disable")
+    if after is not None:  # a clean disable happened: nothing from the PLC after it
+        row("plc_frames_after_disable", 0, after, after == 0)
     at_most("silent_after_s", "plc_silent_after_event_s", expect.silent_after_s)
     at_most("stopped_after_s", "stopped_after_event_s", expect.stopped_after_s)
     at_most("max_2d_error_m", "max_2d_error_m", expect.max_2d_error_m)
@@ -54,8 +62,8 @@ def check_expectations(expect: Any, metrics: Mapping[str, Any]) -> list[dict[str
 
 
 def _jsonable(value: Any) -> Any:
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
+    if isinstance(value, float):  # micrometres and microseconds are plenty
+        return round(value, 6) if math.isfinite(value) else None
     if isinstance(value, Mapping):
         return {str(k): _jsonable(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
@@ -99,7 +107,9 @@ def format_summary(summary: Mapping[str, Any]) -> str:
 
     def f(key: str, unit: str = "", fmt: str = ".4f") -> str:
         v = summary.get(key)
-        return "n/a" if v is None else (f"{v:{fmt}}{unit}" if isinstance(v, float) else f"{v}{unit}")
+        return (
+            "n/a" if v is None else (f"{v:{fmt}}{unit}" if isinstance(v, float) else f"{v}{unit}")
+        )
 
     lines = [
         f"scenario {summary.get('scenario')}: {f('duration_s', ' s', '.1f')}",
@@ -110,3 +120,76 @@ def format_summary(summary: Mapping[str, Any]) -> str:
         mark = "PASS" if c["passed"] else "FAIL"
         lines.append(f"  [{mark}] {c['check']}: expected {c['expected']}, got {c['actual']}")
     return "\n".join(lines)
+
+
+DISABLING_ACTIONS = {("maintenance", "on"), ("disable", None)}
+
+
+def disable_time_s(scenario: Any, event_times_s: list[float] | None = None) -> float | None:
+    """When the run's clean disable was requested (scenario time): the first
+    maintenance-on or disable event, else the end of the run if the runner
+    disables there (``disable_at_end``), else None."""
+    times = event_times_s or [ev.t_s for ev in scenario.events]
+    for ev, t in zip(scenario.events, times, strict=True):
+        if (ev.action, ev.value) in DISABLING_ACTIONS:
+            return float(t)
+    return float(scenario.duration_s) if scenario.disable_at_end else None
+
+
+def report_run(
+    run_dir: str | Path,
+    scenario: Any,
+    truth_csv: str | Path,
+    bus_log: str | Path,
+    *,
+    script: Any = None,
+    config: Any = None,
+    t0_unix_s: float | None = None,
+    script_start_s: float | None = None,
+    event_times_s: list[float] | None = None,
+    disable_s: float | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Metrics, summary.json and the plots of one run, in one call for the runner.
+
+    ``scenario``: a bench.scenario.Scenario; ``script``: the rows or script
+    file that was replayed (default: the scenario's own); ``t0_unix_s``: the
+    wall-clock time the script started (None: estimated from the bus);
+    ``event_times_s``: when the runner really performed each event (default:
+    the scenario's times); ``disable_s``: when the clean disable was
+    requested (default: ``disable_time_s``). The bus log must go on for a
+    moment after the disable (about 1 s) to show the PLC silent. Returns the
+    summary as written."""
+    from bench import commands, metrics, plots
+
+    if config is None:
+        config = scenario.turner_config()
+    rows = script if script is not None else commands.rows_for_scenario(scenario, config)
+    times = event_times_s or [ev.t_s for ev in scenario.events]
+    labels = [" ".join(x for x in (ev.action, ev.value, ev.target) if x) for ev in scenario.events]
+    data = metrics.load_run(
+        truth_csv,
+        bus_log,
+        path=scenario.target_path(),
+        script=rows,
+        config=config,
+        scenario=scenario.name,
+        t0_unix_s=t0_unix_s,
+        script_start_s=script_start_s,
+        events=list(zip(times, labels, strict=True)),
+        disable_s=disable_s if disable_s is not None else disable_time_s(scenario, times),
+        first_event_s=times[0] if times else None,
+    )
+    files = plots.plot_run(run_dir, data)
+    info = {
+        "description": scenario.description,
+        "driver": scenario.driver,
+        "plots": {name: path.name for name, path in files.items()},
+    }
+    out = write_summary(
+        run_dir,
+        data.metrics,
+        check_expectations(scenario.expect, data.metrics),
+        extra={**info, **(extra or {})},
+    )
+    return json.loads(out.read_text())

@@ -40,7 +40,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
 
 PROCESSES = ("nav", "plc", "mcu", "panel", "sensors")
-_MCU_LINE = re.compile(r"^(?:(?:silent|freeze-counter|bad-crc|wrong-dlc|estop) (?:on|off)|fault \d{1,3})$")
+_MCU_LINE = re.compile(
+    r"^(?:(?:silent|freeze-counter|bad-crc|wrong-dlc|estop) (?:on|off)|fault \d{1,3})$"
+)
 _PANEL_LINE = re.compile(r"^silent (?:on|off)$")
 
 
@@ -222,6 +224,13 @@ class Scenario(_Strict):
         if isinstance(self.path, CirclePath):
             return paths.circle(self.path.radius_m, self.path.laps, self.path.direction, **kw)
         return paths.lemniscate(self.path.a_m, **kw)
+
+    def turner_config(self):  # -> plc.config.TurnerConfig
+        """The PLC configuration the run uses (``config`` file, else defaults);
+        plc.config.ConfigError names the key if the file is bad."""
+        from plc.config import load_config
+
+        return load_config(self.config)
 
     def start_pose(self) -> tuple[float, float, float]:
         """(x_m, y_m, yaw_rad) for the plant: ``start`` if given, else the path's start."""

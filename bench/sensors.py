@@ -65,8 +65,8 @@ class GnssSimParams:
     latency_jitter_s: float = 0.005  # uniform 0..jitter added
     antenna_offset_m: tuple[float, float] = (0.0, 0.0)  # position antenna, body (fwd, left)
     heading_offset_rad: float = 0.0  # antenna baseline yaw minus body yaw
-    antenna_height_m: float = 0.0  # ellipsoidal height of the antenna at the origin's height
-    rtk_loss_rate_per_s: float = 0.0  # mean RTK-loss events per second (0: never)
+    antenna_height_m: float = 0.0  # antenna above the local frame's origin (ENU up)
+    rtk_loss_rate_per_s: float = 1.0 / 120.0  # mean RTK-loss events per second (0: never)
     rtk_loss_mean_s: float = 3.0  # mean duration of a loss
     rtk_loss_none_fraction: float = 0.3  # share of losses with no fix at all (else float)
     outages: tuple[tuple[float, float], ...] = ()  # [t0, t1) with no fix (quality 0)
@@ -98,6 +98,9 @@ class GnssSimParams:
             raise ValueError("rtk_loss_none_fraction must be in [0, 1]")
 
 
+_DIFFERENTIAL = (FixQuality.RTK_FIXED, FixQuality.RTK_FLOAT, FixQuality.DGPS)
+
+
 @dataclass(frozen=True, slots=True)
 class GnssMeasurement:
     """One receiver epoch: what the sentences say, and when they leave."""
@@ -121,23 +124,22 @@ class GnssMeasurement:
         age_s: float | None = 1.0,
         station_id: str = "0001",
     ) -> list[str]:
-        return [
-            format_gga(
-                self.utc_s,
-                self.lat_deg,
-                self.lon_deg,
-                self.h_m,
-                self.quality,
-                num_sats=num_sats if self.quality else 0,
-                hdop=hdop if self.quality else None,
-                age_s=age_s
-                if self.quality in (FixQuality.RTK_FIXED, FixQuality.RTK_FLOAT, FixQuality.DGPS)
-                else None,
-                station_id=station_id if self.quality else "",
-                talker=talker,
-            ),
-            format_hdt(self.heading_deg, talker=talker),
-        ]
+        """GGA then HDT, as a receiver sends them (no position and no heading without a fix)."""
+        fixed = self.quality != FixQuality.INVALID
+        differential = self.quality in _DIFFERENTIAL
+        gga = format_gga(
+            self.utc_s,
+            self.lat_deg,
+            self.lon_deg,
+            self.h_m,
+            self.quality,
+            num_sats=num_sats if fixed else 0,
+            hdop=hdop if fixed else None,
+            age_s=age_s if differential else None,
+            station_id=station_id if differential else "",
+            talker=talker,
+        )
+        return [gga, format_hdt(self.heading_deg, talker=talker)]
 
 
 class GnssSimulator:

@@ -26,9 +26,11 @@ asyncua does not pass the user to method callbacks.
 
 from __future__ import annotations
 
+import asyncio
 import contextvars
 import logging
 import socket
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -140,11 +142,25 @@ class TrustList:
 
 
 class ChannelGuard:
-    """What every connection's processor checks, and where it counts refusals."""
+    """What every connection's processor checks, and where it counts refusals.
 
-    def __init__(self, trust: TrustList, count: Callable[[str], None]) -> None:
+    ``rate_per_s`` / ``burst``: a token bucket per connection. A client that sends
+    faster waits before its next message is even decrypted, so a write storm
+    costs the server thread (and the GIL the scan needs) a bounded share of CPU.
+    Navigation at 50 Hz plus its subscription uses well under a third of it.
+    """
+
+    def __init__(
+        self,
+        trust: TrustList,
+        count: Callable[[str], None],
+        rate_per_s: float = 250.0,
+        burst: float = 100.0,
+    ) -> None:
         self.trust = trust
         self.count = count
+        self.rate_per_s = rate_per_s
+        self.burst = burst
 
 
 class SecureUaProcessor(UaProcessor):
@@ -154,6 +170,20 @@ class SecureUaProcessor(UaProcessor):
         super().__init__(internal_server, transport, limits)
         self._guard = guard
         self._discovery_only = False
+        self._tokens = guard.burst
+        self._refill_t = time.monotonic()
+
+    async def _throttle(self) -> None:
+        g = self._guard
+        now = time.monotonic()
+        self._tokens = min(g.burst, self._tokens + (now - self._refill_t) * g.rate_per_s)
+        self._refill_t = now
+        if self._tokens < 1.0:
+            g.count("throttled")
+            await asyncio.sleep((1.0 - self._tokens) / g.rate_per_s)
+            self._tokens = 1.0
+            self._refill_t = time.monotonic()
+        self._tokens -= 1.0
 
     def _refuse(self, code: int, reason: str) -> bool:
         _log.warning("OPC-UA connection %s refused: %s", self.name, reason)
@@ -162,6 +192,7 @@ class SecureUaProcessor(UaProcessor):
         return False  # the protocol closes the socket
 
     async def process(self, header: Any, body: Any) -> bool:
+        await self._throttle()
         mtype = header.MessageType
         if mtype == ua.MessageType.SecureOpen and not self._connection.is_open():
             algo = struct_from_binary(ua.AsymmetricAlgorithmHeader, body.copy(header.body_size))

@@ -20,6 +20,7 @@ import asyncio
 import contextlib
 import datetime
 import errno
+import gc
 import logging
 import threading
 import time
@@ -56,6 +57,7 @@ COUNTER_KEYS: tuple[str, ...] = (
     "refused_certificate",  # untrusted or invalid client certificate
     "refused_login",  # wrong user name or password
     "refused_method",  # operator method called by a non-operator
+    "throttled",  # messages delayed: a client above the per-connection rate limit
     "calls_arm",
     "calls_disable",
     "calls_reset",
@@ -374,6 +376,11 @@ class OpcUaGateway:
         self._stopping = asyncio.Event()
         await server.start()
         self._server = server
+        # asyncua's standard address space is ~0.5 M objects: one full collection
+        # walks them all for >100 ms with the GIL held, an overrun of the scan.
+        # Freeze them into the permanent generation once, at start.
+        gc.collect()
+        gc.freeze()
         self._ready.set()
         _log.info("OPC-UA server listening on %s", self.endpoint)
         try:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import queue
 import signal
 import sys
 import threading
@@ -59,8 +60,11 @@ class PlcProcess:
             self.cycle,
             MonotonicClock(),
             config.runtime.overrun_fault_count,
+            rt_priority=config.runtime.rt_priority,
         )
-        self._last_mode = Mode.STOCK
+        # Mode events leave the scan thread through a queue: the scan never
+        # blocks on a terminal, a pipe or a log file.
+        self.events: queue.SimpleQueue[tuple[float, str, str]] = queue.SimpleQueue()
 
     def cycle(self, now_s: float) -> None:
         image = self.image
@@ -78,7 +82,7 @@ class PlcProcess:
         if self.opcua is not None:
             self.opcua.publish(out, self.status(out))
         if out.last_event:
-            log.info("%s (mode %s)", out.last_event, out.mode.name)
+            self.events.put((now_s, out.mode.name, out.last_event))
         self.last_output = out
 
     def status(self, out: OutputImage) -> dict[str, float | int | str | bool]:
@@ -131,13 +135,28 @@ class PlcProcess:
         )
         thread.start()
         print(f"READY mode={self.program.mode.name}", flush=True)
+        deadline = None if duration_s is None else time.monotonic() + duration_s
         try:
-            shutdown.wait(duration_s)
+            while not shutdown.wait(0.05):
+                self._report_events()
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
         except KeyboardInterrupt:
             pass
         finally:
             self._shutdown(stop, thread)
+            self._report_events()
         return 0
+
+    def _report_events(self) -> None:
+        """Print mode events (`EVENT t=.. mode=.. ...` on stdout, for people and the bench)."""
+        while True:
+            try:
+                t, mode, text = self.events.get_nowait()
+            except queue.Empty:
+                return
+            log.info("%s (mode %s)", text, mode)
+            print(f"EVENT t={t:.3f} mode={mode} {text}", flush=True)
 
     def _shutdown(self, stop: threading.Event, thread: threading.Thread) -> None:
         if thread.is_alive() and self.last_output.mode not in QUIET_MODES:
@@ -146,6 +165,7 @@ class PlcProcess:
             limit = time.monotonic() + 5.0
             while time.monotonic() < limit and self.last_output.mode not in QUIET_MODES:
                 time.sleep(0.02)
+                self._report_events()
         stop.set()
         thread.join(timeout=2.0)
         if self.opcua is not None:

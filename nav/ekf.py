@@ -39,8 +39,8 @@ algebraically this filter. What it still demands, wrapping yaw in the
 innovation and in the state, is done here at every step. So the same filter
 with less code, on filterpy's tested update (Joseph form).
 
-Cost: one predict + one position update is a few tens of microseconds
-(``turner perf nav``, tests/test_ekf.py).
+Cost (p50 on the 2-core dev machine): predict ~20 us, position update ~50 us,
+heading update ~25 us; tests/test_ekf.py prints its figure.
 """
 
 from __future__ import annotations

@@ -77,10 +77,14 @@ class Path:
         seg_heading = np.arctan2(d[:, 1], d[:, 0])
         self._seg_heading = seg_heading
         heading = np.empty(len(pts))
-        heading[0] = seg_heading[0]
-        heading[-1] = seg_heading[-1]
         turn = wrap_angles(seg_heading[1:] - seg_heading[:-1])
         heading[1:-1] = wrap_angles(seg_heading[:-1] + 0.5 * turn)
+        # End tangents: a sampled curve's chord is half a turn off the tangent.
+        heading[0] = seg_heading[0] - (0.5 * turn[0] if len(turn) and abs(turn[0]) < 0.1 else 0.0)
+        heading[-1] = seg_heading[-1] + (
+            0.5 * turn[-1] if len(turn) and abs(turn[-1]) < 0.1 else 0.0
+        )
+        heading[0], heading[-1] = wrap_angle(heading[0]), wrap_angle(heading[-1])
         self._heading = heading
         curv = np.zeros(len(pts))
         if len(pts) > 2:
@@ -100,10 +104,21 @@ class Path:
         spacing_m: float = DEFAULT_SPACING_M,
         oversample: int = 20000,
     ) -> Path:
-        """Sample a parametric curve (x(t), y(t)) and resample it at uniform arc length."""
+        """Sample a parametric curve (x(t), y(t)) at uniform arc length.
+
+        The arc length s(t) comes from a dense sampling; the vertices are then
+        evaluated on the curve itself at t(s), so they lie exactly on it (no
+        chord sag, which would show up as curvature noise).
+        """
+        if not spacing_m > 0.0:
+            raise ValueError("spacing_m must be > 0")
         t = np.linspace(t0, t1, max(oversample, 100))
         x, y = fn(t)
-        return cls.resampled(np.column_stack([x, y]), spacing_m)
+        s = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))))
+        n = max(2, int(math.ceil(s[-1] / spacing_m)) + 1)
+        tu = np.interp(np.linspace(0.0, s[-1], n), s, t)
+        xu, yu = fn(tu)
+        return cls(np.column_stack([xu, yu]))
 
     @classmethod
     def resampled(cls, points: np.ndarray, spacing_m: float = DEFAULT_SPACING_M) -> Path:

@@ -15,13 +15,17 @@ cross-track error decays at k_y (1/s) whatever the speed, without the
 steady-state offset pure pursuit has on curves (L^2 / 2R) and without
 overshoot (k_psi >~ 4 k_y, below the drive lag's bandwidth). The
 feedforward curvature is read ``drive_lag_s`` ahead along the path, where
-the machine will be when the drives have followed the command.
+the machine will be when the drives have followed the command, and is
+averaged over ``feedforward_window_m``: a curvature step (a straight leg
+meeting an arc) becomes a ramp the drives can follow within their
+acceleration limits, centred on the joint, instead of a late step.
 
 Speed: a profile along the path, planned once: cruise speed, capped by the
 lateral acceleration limit (v^2 |kappa| <= a_lat), the yaw-rate limit
 (v |kappa| <= omega_max), the track speed limit through the kinematics
 (v (1 + |kappa| b/2) <= v_track_max), the angular acceleration
-(v^2 |dkappa/ds| <= alpha_max); then forward/backward passes so the
+(v^2 |dkappa/ds| <= alpha_max, and each track's share b/2 of it within the
+track acceleration); then forward/backward passes so the
 profile obeys the accel/decel limits and falls to 0 at the end. The last
 metres use v = k_stop * remaining (critically damped with the drive lag for
 k_stop <= 1/(4 T_lag)), so the machine stops on the end, not past it. Speed
@@ -29,8 +33,9 @@ falls with the heading error (cos), so a large heading error turns the
 machine nearly in place instead of driving it off the path.
 
 Limits: the command passes through ``safety.limiter.MotionLimiter`` (the
-PLC's own limiter) with the active MotionLimits reduced by a margin, so
-the PLC sees commands already inside its envelope and rarely needs to clip.
+PLC's own limiter) with the PLC's limits reduced by margins (speeds 95 %,
+accelerations 80 %), so the PLC sees commands already inside its envelope
+and rarely needs to clip (in the tests it never does).
 
 Pure and deterministic: ``step(pose, dt_s)`` depends only on its inputs and
 the tracker's state (the last projection, the last command). No clock.
@@ -303,3 +308,69 @@ class PathTracker:
             curvature_1pm=proj.curvature_1pm,
         )
         return cmd.linear_mps, cmd.angular_radps, status
+
+
+def _reversals(signal: np.ndarray, deadband: float) -> int:
+    """Direction reversals, each counted once the signal has moved ``deadband`` back
+    from its last extreme (hysteresis: wiggles smaller than the deadband don't count)."""
+    if len(signal) == 0:
+        return 0
+    count, direction = 0, 0
+    hi = lo = extreme = float(signal[0])
+    for v in map(float, signal[1:]):
+        if direction == 0:  # until the first move larger than the deadband
+            hi, lo = max(hi, v), min(lo, v)
+            if hi - lo > deadband:
+                direction, extreme = (1 if v == hi else -1), v
+        elif direction == 1:
+            if v > extreme:
+                extreme = v
+            elif extreme - v > deadband:
+                count, direction, extreme = count + 1, -1, v
+        elif v < extreme:
+            extreme = v
+        elif v - extreme > deadband:
+            count, direction, extreme = count + 1, 1, v
+    return count
+
+
+def oscillation_metrics(
+    omega_radps: np.ndarray,
+    omega_ref_radps: np.ndarray,
+    dt_s: float,
+    deadband_radps: float = 0.002,
+    band_hz: tuple[float, float] = (0.05, 2.0),
+) -> dict[str, float]:
+    """How much the angular command weaves, beyond what the path itself asks.
+
+    ``omega_ref_radps`` is the path's own yaw rate at the machine (v * kappa).
+    Two measures, both on samples at ``dt_s``:
+
+    - ``excess_reversals_per_s``: direction reversals of omega (hysteresis
+      ``deadband_radps``) per second, minus those of the reference. A
+      point-to-point follower reverses at every target point; a path
+      follower only where the path's curvature does.
+    - ``peak_amplitude_radps`` / ``peak_frequency_hz``: the largest spectral
+      line of omega - omega_ref in ``band_hz`` (Hann window, amplitude
+      corrected): a sustained oscillation is a line, noise is spread out.
+    """
+    w = np.asarray(omega_radps, dtype=float)
+    r = np.asarray(omega_ref_radps, dtype=float)
+    if w.shape != r.shape or len(w) < 16:
+        raise ValueError("omega and omega_ref need the same length >= 16")
+    duration = len(w) * dt_s
+    rev = _reversals(w, deadband_radps) / duration
+    rev_ref = _reversals(r, deadband_radps) / duration
+    resid = (w - r) - np.mean(w - r)
+    win = np.hanning(len(resid))
+    spec = np.abs(np.fft.rfft(resid * win)) * 2.0 / win.sum()
+    freq = np.fft.rfftfreq(len(resid), dt_s)
+    band = (freq >= band_hz[0]) & (freq <= band_hz[1])
+    k = int(np.argmax(np.where(band, spec, -1.0)))
+    return {
+        "reversals_per_s": rev,
+        "ref_reversals_per_s": rev_ref,
+        "excess_reversals_per_s": max(0.0, rev - rev_ref),
+        "peak_amplitude_radps": float(spec[k]),
+        "peak_frequency_hz": float(freq[k]),
+    }

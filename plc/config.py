@@ -38,6 +38,9 @@ class Runtime(Strict):
     switch_interval_s: float = Field(
         default=0.0005, gt=0, le=0.1, allow_inf_nan=False, description="sys.setswitchinterval"
     )
+    rt_priority: int = Field(
+        default=0, ge=0, le=99, description="SCHED_FIFO priority of the scan thread (0: normal)"
+    )
 
 
 class Can(Strict):

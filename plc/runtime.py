@@ -126,6 +126,7 @@ class CycleStats:
     max_jitter_s: float = 0.0
     overruns: int = 0
     consecutive_overruns: int = 0
+    max_consecutive_overruns: int = 0
     skipped_deadlines: int = 0
     errors: int = 0
 
@@ -135,6 +136,8 @@ class ScanTask:
 
     ``history`` recent (jitter, exec) samples are kept in a fixed ring buffer
     (no growth) for percentiles: ``recent_jitter_s()`` / ``recent_exec_s()``.
+    ``rt_priority > 0`` puts the thread that calls ``run`` under SCHED_FIFO at
+    that priority (``rt_applied`` tells whether the OS allowed it).
     """
 
     def __init__(
@@ -145,6 +148,7 @@ class ScanTask:
         overrun_fault_count: int = 3,
         history: int = 4096,
         name: str = "plc-scan",
+        rt_priority: int = 0,
     ) -> None:
         if not (period_s > 0.0 and math.isfinite(period_s)):
             raise ValueError(f"period_s must be finite and > 0, got {period_s!r}")
@@ -157,6 +161,8 @@ class ScanTask:
         self.clock: Clock = clock if clock is not None else MonotonicClock()
         self.overrun_fault_count = int(overrun_fault_count)
         self.name = name
+        self.rt_priority = int(rt_priority)
+        self.rt_applied = False
         self.last_error: BaseException | None = None
         self.fault_reason = ""
         self._fault = False
@@ -225,6 +231,8 @@ class ScanTask:
         stats = self._s
         lock = self._lock
         ring_j, ring_e, ring_n = self._ring_jitter, self._ring_exec, self._ring_n
+        if self.rt_priority > 0 and not self.rt_applied:
+            self.rt_applied = set_realtime_priority(self.rt_priority)
         t0 = clock.now()
         k = 0
         done = 0
@@ -273,6 +281,8 @@ class ScanTask:
                     stats.overruns += 1
                     stats.skipped_deadlines += skipped
                     stats.consecutive_overruns += 1
+                    if stats.consecutive_overruns > stats.max_consecutive_overruns:
+                        stats.max_consecutive_overruns = stats.consecutive_overruns
                     if stats.consecutive_overruns >= self.overrun_fault_count and not self._fault:
                         self._fault = True
                         self.fault_reason = (

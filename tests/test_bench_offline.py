@@ -20,7 +20,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bench import commands, metrics, paths, plots, report
+from bench import commands, metrics, paths, report
 from bench.plant import Plant, PlantParams
 from bench.scenario import ScenarioError, available, load_scenario, scenario_from_dict
 from dbc import load_database
@@ -33,8 +33,20 @@ from safety.kinematics import body_to_tracks
 CFG = TurnerConfig()
 B = CFG.machine.track_gauge_m
 T0_UNIX = 1_700_000_000.0  # wall-clock time of scenario time 0 in the synthetic runs
-TRUTH_HEADER = ("t_s", "x_m", "y_m", "yaw_rad", "left_mps", "right_mps", "drum_rps",
-                "left_cmd_mps", "right_cmd_mps", "mcu_mode", "unix_s", "extra_col")
+TRUTH_HEADER = (
+    "t_s",
+    "x_m",
+    "y_m",
+    "yaw_rad",
+    "left_mps",
+    "right_mps",
+    "drum_rps",
+    "left_cmd_mps",
+    "right_cmd_mps",
+    "mcu_mode",
+    "unix_s",
+    "extra_col",
+)
 
 
 # -- synthetic run files -------------------------------------------------------
@@ -54,22 +66,45 @@ class BusWriter:
             can.Message(timestamp=t_unix, arbitration_id=frame_id, data=data, is_extended_id=False)
         )
 
-    def drive_command(self, t_unix: float, left: float, right: float, drum: float = 0.0,
-                      mode: Mode = Mode.AUTO, remote: bool = True) -> None:
-        raw = self.drive.encode({
-            "E2E_CRC": 0, "E2E_Counter": 0, "RemoteRequest": int(remote), "PlcMode": int(mode),
-            "LeftTrackSetpoint": left, "RightTrackSetpoint": right, "DrumSetpoint": drum,
-            "Reserved": 0,
-        })
+    def drive_command(
+        self,
+        t_unix: float,
+        left: float,
+        right: float,
+        drum: float = 0.0,
+        mode: Mode = Mode.AUTO,
+        remote: bool = True,
+    ) -> None:
+        raw = self.drive.encode(
+            {
+                "E2E_CRC": 0,
+                "E2E_Counter": 0,
+                "RemoteRequest": int(remote),
+                "PlcMode": int(mode),
+                "LeftTrackSetpoint": left,
+                "RightTrackSetpoint": right,
+                "DrumSetpoint": drum,
+                "Reserved": 0,
+            }
+        )
         self._write(0x100, self.drive_e2e.protect(raw), t_unix)
 
-    def mcu_status(self, t_unix: float, mode: McuMode, left: float = 0.0, right: float = 0.0,
-                   drum: float = 0.0) -> None:
-        raw = self.status.encode({
-            "E2E_CRC": 0, "E2E_Counter": 0, "McuMode": int(mode), "EStopActive": 0,
-            "RemoteReady": 1, "LeftTrackSpeed": left, "RightTrackSpeed": right,
-            "DrumSpeed": drum, "FaultCode": 0,
-        })
+    def mcu_status(
+        self, t_unix: float, mode: McuMode, left: float = 0.0, right: float = 0.0, drum: float = 0.0
+    ) -> None:
+        raw = self.status.encode(
+            {
+                "E2E_CRC": 0,
+                "E2E_Counter": 0,
+                "McuMode": int(mode),
+                "EStopActive": 0,
+                "RemoteReady": 1,
+                "LeftTrackSpeed": left,
+                "RightTrackSpeed": right,
+                "DrumSpeed": drum,
+                "FaultCode": 0,
+            }
+        )
         self._write(0x180, self.status_e2e.protect(raw), t_unix)
 
     def raw(self, t_unix: float, frame_id: int, data: bytes) -> None:
@@ -107,9 +142,22 @@ def offset_run(tmp_path: Path, path: paths.TargetPath, offset_m: float, speed_mp
         v = speed_mps if moving else 0.0
         left, right = body_to_tracks(v, v * k, B)
         mode = "REMOTE"
-        rows.append((f"{t + 1.0:.4f}", f"{x:.5f}", f"{y:.5f}", f"{h:.6f}", f"{left:.5f}",
-                     f"{right:.5f}", "0.0", f"{left:.5f}", f"{right:.5f}", mode,
-                     f"{T0_UNIX + t + 0.0003:.6f}", "ignored"))
+        rows.append(
+            (
+                f"{t + 1.0:.4f}",
+                f"{x:.5f}",
+                f"{y:.5f}",
+                f"{h:.6f}",
+                f"{left:.5f}",
+                f"{right:.5f}",
+                "0.0",
+                f"{left:.5f}",
+                f"{right:.5f}",
+                mode,
+                f"{T0_UNIX + t + 0.0003:.6f}",
+                "ignored",
+            )
+        )
         bus.drive_command(T0_UNIX + t, left, right)
         if i % 2 == 0:
             bus.mcu_status(T0_UNIX + t + 0.001, McuMode.REMOTE, left, right)
@@ -137,7 +185,10 @@ def simulated_run(tmp_path: Path, scenario_name: str, disable_at_s: float | None
     left = right = 0.0
     drum = 0.0
     silent = False
-    n = int((min(arr["t_s"][-1], sc.duration_s) + 2.0) / dt)
+    end_s = min(arr["t_s"][-1], sc.duration_s) + 2.0
+    if disable_at_s is not None:
+        end_s = max(end_s, disable_at_s + 3.0)  # long enough to show the PLC silent
+    n = int(end_s / dt)
     for i in range(n):
         t = i * dt
         j = max(0, int(np.searchsorted(arr["t_s"], t, side="right")) - 1)
@@ -155,9 +206,22 @@ def simulated_run(tmp_path: Path, scenario_name: str, disable_at_s: float | None
             drum = min(drum + dt, 3.0) if drum_req else max(drum - 1.5 * dt, 0.0)
         left, right = round(left, 3), round(right, 3)
         s = plant.step(left, right, drum, dt)
-        out.append((f"{t:.4f}", f"{s.x_m:.5f}", f"{s.y_m:.5f}", f"{s.yaw_rad:.6f}",
-                    f"{s.left_mps:.5f}", f"{s.right_mps:.5f}", f"{s.drum_rps:.4f}",
-                    f"{left:.5f}", f"{right:.5f}", mcu.name, f"{T0_UNIX + t:.6f}", ""))
+        out.append(
+            (
+                f"{t:.4f}",
+                f"{s.x_m:.5f}",
+                f"{s.y_m:.5f}",
+                f"{s.yaw_rad:.6f}",
+                f"{s.left_mps:.5f}",
+                f"{s.right_mps:.5f}",
+                f"{s.drum_rps:.4f}",
+                f"{left:.5f}",
+                f"{right:.5f}",
+                mcu.name,
+                f"{T0_UNIX + t:.6f}",
+                "",
+            )
+        )
         if not silent:
             bus.drive_command(T0_UNIX + t, left, right, drum, mode, remote=mode is Mode.AUTO)
             silent = mcu is McuMode.STOCK
@@ -188,8 +252,9 @@ def test_lemniscate_is_closed_symmetric_and_sampled_by_arc_length() -> None:
     assert lem.closed and np.allclose(xy[0], xy[-1])
     assert xy[0] == pytest.approx([a, 0.0])
     # Known length of the lemniscate of Bernoulli: a * Γ(1/4)^2 / sqrt(2 pi).
-    assert lem.length_m == pytest.approx(a * math.gamma(0.25) ** 2 / math.sqrt(2 * math.pi),
-                                         rel=1e-6)
+    assert lem.length_m == pytest.approx(
+        a * math.gamma(0.25) ** 2 / math.sqrt(2 * math.pi), rel=1e-6
+    )
     # Symmetric about both axes: every mirrored vertex lies on the curve.
     for mirror in (np.array([1, -1]), np.array([-1, 1]), np.array([-1, -1])):
         assert lem.project(xy * mirror).distance_m.max() < 1e-4
@@ -234,10 +299,15 @@ def _check_within_limits(rows: list[commands.CommandRow], drum_any: bool) -> Non
     ml = CFG.limits.drum_on if drum_any else CFG.limits.drum_off
     left, right = v - w * B / 2, v + w * B / 2
     on = arr["drum"]
-    track_limit = np.where(on, CFG.limits.drum_on.max_track_speed_mps,
-                           CFG.limits.drum_off.max_track_speed_mps)
+    track_limit = np.where(
+        on, CFG.limits.drum_on.max_track_speed_mps, CFG.limits.drum_off.max_track_speed_mps
+    )
     assert np.all(np.maximum(np.abs(left), np.abs(right)) <= track_limit + 1e-9)
-    assert np.all(np.abs(w) <= CFG.limits.drum_off.max_angular_radps)
+    w_limit = np.where(
+        on, CFG.limits.drum_on.max_angular_radps, CFG.limits.drum_off.max_angular_radps
+    )
+    assert np.all(np.abs(w) <= w_limit + 1e-9)
+    assert np.all(np.abs(np.diff(w)) / np.diff(arr["t_s"]) <= ml.angular_accel_radps2 + 1e-9)
     dt = np.diff(arr["t_s"])
     assert np.all(np.abs(np.diff(v)) / dt <= ml.linear_accel_mps2 + 1e-9)
     assert np.all(np.abs(np.diff(left)) / dt <= ml.track_accel_mps2 + 1e-9)
@@ -255,6 +325,30 @@ def test_command_script_respects_limits_and_covers_the_path(name: str) -> None:
     _check_within_limits(rows, sc.drum is not None)
     driven = float(np.sum(arr["linear_mps"][:-1] * np.diff(arr["t_s"])))
     assert driven == pytest.approx(sc.target_path().length_m, abs=1e-3)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    kind=st.sampled_from(["circle", "lemniscate"]),
+    size_m=st.floats(2.0, 12.0),
+    laps=st.floats(0.05, 1.0),
+    speed=st.floats(0.2, 1.0),
+    drum=st.one_of(st.none(), st.tuples(st.floats(0.0, 30.0), st.floats(1.0, 30.0))),
+)
+def test_any_command_script_stays_inside_the_limits(
+    kind: str, size_m: float, laps: float, speed: float, drum: tuple[float, float] | None
+) -> None:
+    """Whatever the path, speed and drum phase: no row asks for a track speed
+    above the limit set in force, no step exceeds the acceleration limits,
+    the script ends at zero and drives exactly the path's length."""
+    path = paths.circle(size_m, laps) if kind == "circle" else paths.lemniscate(size_m)
+    on, off = (None, None) if drum is None else (drum[0], drum[0] + drum[1])
+    rows = commands.command_rows(path, speed, CFG, drum_on_s=on, drum_off_s=off)
+    _check_within_limits(rows, drum is not None)
+    arr = commands.script_arrays(rows)
+    driven = float(np.sum(arr["linear_mps"][:-1] * np.diff(arr["t_s"])))
+    assert driven == pytest.approx(path.length_m, abs=1e-3)
+    assert arr["linear_mps"].max() <= speed + 1e-9
 
 
 def test_omega_is_speed_times_curvature_at_the_distance_reached() -> None:
@@ -328,8 +422,10 @@ GOOD = {
         ({"path": {"kind": "circle", "radius_m": 0, "speed_mps": 0.4}}, "path.radius_m"),
         ({"path": {"kind": "circle", "radius_m": 5}}, "path.speed_mps: missing"),
         ({"path": {"kind": "square", "side_m": 3}}, "path"),
-        ({"path": {"kind": "circle", "radius_m": 5, "speed_mps": 0.4, "direction": "up"}},
-         "path.direction"),
+        (
+            {"path": {"kind": "circle", "radius_m": 5, "speed_mps": 0.4, "direction": "up"}},
+            "path.direction",
+        ),
         ({"events": [{"t_s": 1, "action": "maintenance"}]}, "events[0].value"),
         ({"events": [{"t_s": 1, "action": "kill", "target": "moon"}]}, "events[0].target"),
         ({"events": [{"t_s": 1, "action": "explode"}]}, "events[0].action"),
@@ -352,8 +448,9 @@ def test_bad_scenario_is_refused_naming_the_key(change: dict, key: str) -> None:
 
 def test_bad_scenario_file_names_file_and_key(tmp_path: Path) -> None:
     f = tmp_path / "bad.toml"
-    f.write_text('name = "bad"\nduration_s = 5\npath = {kind = "lemniscate", a_m = -8, '
-                 "speed_mps = 0.4}\n")
+    f.write_text(
+        'name = "bad"\nduration_s = 5\npath = {kind = "lemniscate", a_m = -8, speed_mps = 0.4}\n'
+    )
     with pytest.raises(ScenarioError, match=r"bad\.toml: path\.a_m"):
         load_scenario(f)
     f.write_text("name = \n")
@@ -395,7 +492,9 @@ def test_known_offset_on_the_lemniscate(tmp_path: Path) -> None:
     xy = np.column_stack([data.truth.x_m, data.truth.y_m])
     assert lem.project(xy[err.following]).distance_m.min() < 0.01  # the other branch
     progress = lem.track_progress(xy[err.following])
-    assert np.all(np.diff(progress) > -1e-3) and progress[-1] == pytest.approx(lem.length_m, abs=0.006)
+    assert np.all(np.diff(progress) > -1e-3) and progress[-1] == pytest.approx(
+        lem.length_m, abs=0.006
+    )
 
 
 def test_standstill_outside_the_window_does_not_count(tmp_path: Path) -> None:
@@ -446,15 +545,22 @@ def test_truth_tolerates_extra_columns_and_torn_rows(tmp_path: Path) -> None:
     assert t.bad_rows == 2 and len(t) > 100 and t.unix_s is not None
 
 
-def test_maintenance_run_summary_and_plots(tmp_path: Path) -> None:
-    """A clean disable in the middle of a simulated run: frames after the
-    disable are zero, the MCU ends in STOCK, summary.json has its keys and
-    checks, and the three figures are written."""
+def test_clean_disable_mid_run_metrics(tmp_path: Path) -> None:
+    """A clean disable in the middle of a simulated run: no PLC frame after
+    the MCU reported STOCK, the machine stopped, nothing above a limit."""
     disable_s = 4.0
     sc, path, rows, truth, bus = simulated_run(tmp_path, "short", disable_at_s=disable_s)
-    data = metrics.load_run(truth, bus, path=path, script=rows, scenario=sc.name,
-                            t0_unix_s=T0_UNIX, events=[(disable_s, "maintenance on")],
-                            disable_s=disable_s, first_event_s=disable_s)
+    data = metrics.load_run(
+        truth,
+        bus,
+        path=path,
+        script=rows,
+        scenario=sc.name,
+        t0_unix_s=T0_UNIX,
+        events=[(disable_s, "maintenance on")],
+        disable_s=disable_s,
+        first_event_s=disable_s,
+    )
     m = data.metrics
     assert m["final_mcu_mode"] == "STOCK"
     assert m["plc_frames_after_disable"] == 0
@@ -463,17 +569,35 @@ def test_maintenance_run_summary_and_plots(tmp_path: Path) -> None:
     assert m["stopped_after_event_s"] < 3.0
     assert m["limit_violations"] == 0
     assert m["max_2d_error_m"] < 0.05  # open loop through the real plant model (drive lag)
-    checks = report.check_expectations(sc.expect, m)
-    out = report.write_summary(tmp_path, m, checks, extra={"description": sc.description})
-    summary = json.loads(out.read_text())
+
+
+def _assert_pngs(files: dict[str, Path]) -> None:
+    assert set(files) == {"trajectory", "velocities", "error"}
+    for f in files.values():
+        assert f.exists() and f.stat().st_size > 20_000
+        assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize(("name", "disable_s"), [("maintenance", 15.0), ("short", 8.0)])
+def test_report_run_writes_summary_and_plots(tmp_path: Path, name: str, disable_s: float) -> None:
+    """The runner's one call: summary.json with its keys and the scenario's
+    checks all passed, and the three figures. The maintenance run is
+    disabled by its switch at 15 s, the short one by the runner at its end."""
+    sc, _path, _rows, truth, bus = simulated_run(tmp_path, name, disable_at_s=disable_s)
+    summary = report.report_run(tmp_path, sc, truth, bus, t0_unix_s=T0_UNIX)
+    assert summary == json.loads((tmp_path / "summary.json").read_text())
     for key in report.REQUIRED_KEYS:
         assert key in summary
-    assert summary["scenario"] == "short" and summary["passed"] is True
-    assert {c["check"] for c in summary["checks"]} >= {"limit_violations", "final_mcu_mode"}
-    files = plots.plot_run(tmp_path, data)
-    for name in ("trajectory", "velocities", "error"):
-        assert files[name].exists() and files[name].stat().st_size > 20_000
-        assert files[name].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert summary["scenario"] == name
+    assert summary["disable_s"] == disable_s
+    checks = {c["check"]: c for c in summary["checks"]}
+    assert {"limit_violations", "final_mcu_mode", "plc_frames_after_disable"} <= set(checks)
+    if name == "maintenance":
+        assert {"silent_after_s", "stopped_after_s"} <= set(checks)
+    assert summary["passed"] is True, summary["checks"]
+    _assert_pngs({k: tmp_path / v for k, v in summary["plots"].items()})
+    text = report.format_summary(summary)
+    assert name in text and "FAIL" not in text
 
 
 def test_frames_after_disable_are_counted(tmp_path: Path) -> None:
@@ -481,15 +605,22 @@ def test_frames_after_disable_are_counted(tmp_path: Path) -> None:
     bus = BusWriter(tmp_path / "bus.log")
     for i in range(300):
         t = T0_UNIX + i * 0.01
-        bus.drive_command(t, 0.0, 0.0, mode=Mode.DISABLING if i >= 100 else Mode.AUTO,
-                          remote=i < 100)
+        bus.drive_command(
+            t, 0.0, 0.0, mode=Mode.DISABLING if i >= 100 else Mode.AUTO, remote=i < 100
+        )
         if i % 2 == 0:
             bus.mcu_status(t + 0.002, McuMode.STOCK if i >= 120 else McuMode.REMOTE)
     bus.close()
-    write_truth(tmp_path / "truth.csv", [("0.0", 0, 0, 0, 0, 0, 0, 0, 0, "STOCK",
-                                          f"{T0_UNIX:.6f}", "")])
-    data = metrics.load_run(tmp_path / "truth.csv", tmp_path / "bus.log", t0_unix_s=T0_UNIX,
-                            disable_s=1.0, first_event_s=1.0)
+    write_truth(
+        tmp_path / "truth.csv", [("0.0", 0, 0, 0, 0, 0, 0, 0, 0, "STOCK", f"{T0_UNIX:.6f}", "")]
+    )
+    data = metrics.load_run(
+        tmp_path / "truth.csv",
+        tmp_path / "bus.log",
+        t0_unix_s=T0_UNIX,
+        disable_s=1.0,
+        first_event_s=1.0,
+    )
     m = data.metrics
     assert m["disable_to_stock_s"] == pytest.approx(0.202, abs=1e-3)
     # Frames after 1.202 s + 50 ms grace: i = 126 .. 299.
@@ -498,12 +629,20 @@ def test_frames_after_disable_are_counted(tmp_path: Path) -> None:
     modes = metrics.plc_mode_intervals(data)
     assert [label for *_, label in modes] == ["AUTO", "DISABLING"]
     checks = report.check_expectations(
-        scenario_from_dict({**GOOD, "events": [{"t_s": 1, "action": "disable"}],
-                            "expect": {"silent_after_s": 1.0, "final_mcu_mode": "STOCK"}}).expect,
+        scenario_from_dict(
+            {
+                **GOOD,
+                "events": [{"t_s": 1, "action": "disable"}],
+                "expect": {"silent_after_s": 1.0, "final_mcu_mode": "STOCK"},
+            }
+        ).expect,
         m,
     )
     assert {c["check"]: c["passed"] for c in checks} == {
-        "limit_violations": True, "final_mcu_mode": True, "silent_after_s": False,
+        "limit_violations": True,
+        "final_mcu_mode": True,
+        "plc_frames_after_disable": False,
+        "silent_after_s": False,
     }
 
 

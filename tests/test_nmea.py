@@ -7,6 +7,7 @@ import math
 import socket
 import time
 
+import numpy as np
 import pynmea2
 import pytest
 from hypothesis import given, settings
@@ -159,7 +160,7 @@ def test_stream_framing_and_garbage():
     stream = (
         f"{gga}\r\n".encode()
         + b"\xff\xfe garbage\r\n"
-        + b"$" + b"X" * 500 + b"\r\n"  # runaway line
+        + (b"$" + b"X" * 500 + b"\r\n")  # runaway line
         + f"{hdt}\r\n".encode()
     )
     msgs = []
@@ -173,9 +174,7 @@ def test_stream_framing_and_garbage():
 @settings(max_examples=100)
 def test_chunking_does_not_matter(cuts):
     """However the TCP stream is split into chunks, the parser yields the same messages."""
-    lines = [format_gga(t, 48.0 + t * 1e-6, 16.0, 200.0, 4) for t in range(3)] + [
-        format_hdt(12.5)
-    ]
+    lines = [format_gga(t, 48.0 + t * 1e-6, 16.0, 200.0, 4) for t in range(3)] + [format_hdt(12.5)]
     stream = "".join(f"{x}\r\n" for x in lines).encode()
     whole = NmeaParser().feed(stream)
     parser = NmeaParser()
@@ -196,7 +195,11 @@ def test_utc_age_across_midnight():
 
 def test_simulator_sentences_parse_back_to_the_truth():
     frame = LocalFrame(48.2082, 16.3738, 171.0)
-    sim = GnssSimulator(GnssSimParams(rtk_sigma_m=0.0, heading_sigma_deg=0.0), frame, seed=3)
+    sim = GnssSimulator(
+        GnssSimParams(rtk_sigma_m=0.0, heading_sigma_deg=0.0, rtk_loss_rate_per_s=0.0),
+        frame,
+        seed=3,
+    )
     parser = NmeaParser()
     truth = TrueState(t_s=0.0, x_m=123.456, y_m=-78.9, yaw_rad=2.5)
     lines = []
@@ -213,7 +216,7 @@ def test_simulator_sentences_parse_back_to_the_truth():
 async def test_tcp_server_to_nav_source():
     """The simulator's TCP port on 127.0.0.1 (free port) to the nav side's reader."""
     frame = LocalFrame(48.0, 16.0, 0.0)
-    sim = GnssSimulator(GnssSimParams(), frame, seed=1)
+    sim = GnssSimulator(GnssSimParams(rtk_loss_rate_per_s=0.0), frame, seed=1)
     with NmeaTcpServer("127.0.0.1", 0) as server:
         source = NmeaTcpSource("127.0.0.1", server.port)
         received: list = []
@@ -264,3 +267,67 @@ def test_tcp_server_drops_a_stalled_client():
             assert server.clients == 0
         finally:
             stalled.close()
+
+
+# -- the GNSS simulator's model ----------------------------------------------------------
+
+
+def _epochs(params: GnssSimParams, duration_s: float, seed: int = 0, truth_xy=(0.0, 0.0)):
+    frame = LocalFrame(48.0, 16.0, 0.0)
+    sim = GnssSimulator(params, frame, seed)
+    out = []
+    for k in range(round(duration_s / 0.01)):
+        out += sim.due(TrueState(k * 0.01, truth_xy[0], truth_xy[1], 0.0))
+    return out, sim
+
+
+def test_gnss_rate_latency_and_rtk_noise():
+    gp = GnssSimParams(rtk_loss_rate_per_s=0.0)
+    epochs, _ = _epochs(gp, 200.0)
+    assert len(epochs) == pytest.approx(2000, abs=2)  # 10 Hz
+    t = np.array([m.t_s for m in epochs])
+    assert np.allclose(np.diff(t), 0.1, atol=1e-6)
+    lat = np.array([m.deliver_s - m.t_s for m in epochs])
+    assert lat.min() >= gp.latency_s and lat.max() <= gp.latency_s + gp.latency_jitter_s
+    e = np.array([m.e_m for m in epochs])
+    n = np.array([m.n_m for m in epochs])
+    assert np.std(e) == pytest.approx(gp.rtk_sigma_m, rel=0.1)
+    assert np.std(n) == pytest.approx(gp.rtk_sigma_m, rel=0.1)
+    yaw = np.array([heading_deg_to_yaw(m.heading_deg) for m in epochs])
+    assert np.degrees(np.std(yaw)) == pytest.approx(gp.heading_sigma_deg, rel=0.1)
+    assert all(m.quality == FixQuality.RTK_FIXED for m in epochs)
+
+
+def test_gnss_occasional_rtk_loss():
+    """Loss events at 1/20 s lasting 3 s on average: about 13 % of epochs not fixed,
+    some float, some with no fix at all (no position, empty heading)."""
+    gp = GnssSimParams(rtk_loss_rate_per_s=1 / 20, rtk_loss_mean_s=3.0)
+    epochs, _ = _epochs(gp, 600.0, seed=5)
+    q = [m.quality for m in epochs]
+    lost = sum(x != FixQuality.RTK_FIXED for x in q) / len(q)
+    assert 0.05 < lost < 0.25  # expected 3 / (20 + 3) = 0.13
+    assert FixQuality.RTK_FLOAT in q and FixQuality.INVALID in q
+    none = next(m for m in epochs if m.quality == FixQuality.INVALID)
+    assert none.e_m is None and none.heading_deg is None
+    gga, hdt = none.sentences()
+    assert NmeaParser().feed_line(gga).has_position is False
+    assert NmeaParser().feed_line(hdt) is None
+    floats = [m for m in epochs if m.quality == FixQuality.RTK_FLOAT]
+    err = np.hypot([m.e_m for m in floats], [m.n_m for m in floats])
+    assert 0.05 < float(np.sqrt(np.mean(err**2))) < 1.5  # ~0.3 m per axis, correlated
+
+
+def test_gnss_scripted_outage_and_offset_are_repeatable():
+    gp = GnssSimParams(outages=((1.0, 2.0),), rtk_loss_rate_per_s=0.0)
+    a, sim = _epochs(gp, 3.0, seed=9)
+    b, _ = _epochs(gp, 3.0, seed=9)
+    assert a == b  # seeded
+    in_outage = [m for m in a if 1.0 <= m.t_s < 2.0]
+    assert len(in_outage) == 10 and all(m.quality == FixQuality.INVALID for m in in_outage)
+    frame = LocalFrame(48.0, 16.0, 0.0)
+    sim = GnssSimulator(gp, frame, 0)
+    sim.inject_offset(5.0, -2.0, epochs=1)
+    first = sim.measure(TrueState(0.0, 0.0, 0.0, 0.0))
+    second = sim.measure(TrueState(0.1, 0.0, 0.0, 0.0))
+    assert (first.e_m, first.n_m) == (pytest.approx(5.0, abs=0.05), pytest.approx(-2.0, abs=0.05))
+    assert math.hypot(second.e_m, second.n_m) < 0.05

@@ -373,3 +373,44 @@ def test_heartbeat_accepts_only_uint32(value: object, vtype: ua.VariantType) -> 
     assert (reason is None) == ok
     if ok:
         assert accepted == value
+
+
+async def test_a_write_storm_is_throttled_per_connection(
+    shared_gateway: OpcUaGateway, pki: Pki
+) -> None:
+    """A client above the per-connection rate waits; another client is not slowed."""
+    import asyncio
+
+    gw = shared_gateway
+    storm = await connect(gw, pki)
+    nav = await connect(gw, pki)
+    try:
+        ids = await command_ids(storm)
+        bad = command_dvs(math.nan, 0.0, False, 1)
+        before = gw.counters
+        sent = 0
+        stop_at = time.monotonic() + 1.0
+
+        async def worker() -> None:
+            nonlocal sent
+            while time.monotonic() < stop_at:
+                await storm.uaclient.write_attributes(ids, bad, ua.AttributeIds.Value)
+                sent += 1
+
+        storm_tasks = [asyncio.create_task(worker()) for _ in range(8)]
+        accepted = 0
+        while time.monotonic() < stop_at:
+            hb = scan(gw).nav.heartbeat + 1
+            if await write(nav, ids, command_dvs(0.1, 0.0, False, hb)) == [GOOD] * 4:
+                accepted += 1
+            await asyncio.sleep(0.02)
+        await asyncio.gather(*storm_tasks)
+        d = delta(gw, before)
+        assert d["throttled"] > 0
+        assert d["refused_nan"] == sent
+        # rate 250/s with a burst of 100: generous bound over ~1 s
+        assert sent < 250 * 1.5 + 100
+        assert accepted >= 20  # ~45 at 50 Hz minus round trips; generous
+    finally:
+        await storm.disconnect()
+        await nav.disconnect()

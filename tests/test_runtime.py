@@ -85,6 +85,7 @@ def test_consecutive_overruns_latch_the_fault_until_reset() -> None:
     task.run(max_scans=20)  # good scans again: the latch holds
     stats = task.stats
     assert task.overrun_fault and stats.consecutive_overruns == 0 and stats.overruns == 3
+    assert stats.max_consecutive_overruns == 3
     task.reset_overrun_fault()
     assert not task.overrun_fault and task.fault_reason == ""
     task.run(max_scans=5)
@@ -230,6 +231,7 @@ def test_schedule_matches_the_grid_model(exec_sixteenths: list[int], n_fault: in
     assert stats.overruns == overruns
     assert stats.skipped_deadlines == skipped
     assert stats.consecutive_overruns == run_len
+    assert (stats.max_consecutive_overruns >= n_fault) == latched
     assert task.overrun_fault == latched
 
 
@@ -330,3 +332,17 @@ def test_perf_dispatcher_reports_a_missing_benchmark(monkeypatch, capsys) -> Non
     perf.configure(parser)
     assert perf.run(parser.parse_args(["nothing", "--json"])) == 2
     assert "not available yet" in capsys.readouterr().err
+
+
+def test_rt_priority_is_applied_in_the_scan_thread_or_reported_refused() -> None:
+    """SCHED_FIFO where the OS allows it (root here), a clear False where not;
+    either way the task scans, and the caller's thread keeps its policy."""
+    import os
+
+    before = os.sched_getscheduler(0)
+    task = ScanTask(0.002, lambda now_s: None, MonotonicClock(), rt_priority=5)
+    task.start(max_scans=20)
+    assert task.join(20.0)
+    assert task.stats.scans == 20
+    assert isinstance(task.rt_applied, bool)
+    assert os.sched_getscheduler(0) == before

@@ -1,0 +1,216 @@
+"""The whole stack as real processes on a loopback CAN bus, in one run folder.
+
+hub (python-can-remote, virtual backend, candump log of every frame) ->
+MCU simulator with the plant (truth CSV) -> IO/operator panel -> PLC (CAN
+link + OPC-UA server) -> navigation (`turner nav --script`). Each process
+logs to `<run_dir>/<name>.log`; `bus.log` is the hub's record of the bus,
+written by a listener that is not the PLC, so "no frame from the PLC after
+the disable" is checked on an independent log.
+
+Used by `turner bench`, the fault campaign and the cross-process tests. The
+stack talks to its processes only through their stdin control lines, CAN
+(via the processes) and OPC-UA (operator methods): never through Python
+state.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import subprocess
+import sys
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from bench.procs import ManagedProcess, ProcessGroup, free_port, spawn, start_hub
+
+READY_TIMEOUT_S = 30.0
+
+
+def _merge(base: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in extra.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = _merge(dict(out[key]), value)
+        else:
+            out[key] = value
+    return out
+
+
+def ensure_pki(pki_dir: Path, log_path: Path) -> None:
+    """Certificates, trust list and users, created once per folder."""
+    if (pki_dir / "users.toml").exists() and (pki_dir / "passwords.toml").exists():
+        return
+    with open(log_path, "ab") as log:
+        subprocess.run(
+            [sys.executable, "-m", "plc.cli", "certs", "--pki-dir", str(pki_dir)],
+            check=True,
+            stdout=log,
+            stderr=log,
+            timeout=120,
+        )
+
+
+class Stack:
+    """Start with `with Stack(run_dir) as stack:`; everything stops on exit."""
+
+    def __init__(
+        self,
+        run_dir: str | Path,
+        config: Mapping[str, Any] | None = None,
+        start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        mcu_args: list[str] | None = None,
+        pki_dir: str | Path | None = None,
+        maintenance: str = "off",
+    ) -> None:
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.pki_dir = Path(pki_dir) if pki_dir else self.run_dir / "pki"
+        self.extra_config = dict(config or {})
+        self.start_pose = start_pose
+        self.mcu_args = list(mcu_args or [])
+        self.maintenance = maintenance
+        self.group = ProcessGroup()
+        self.procs: dict[str, ManagedProcess] = {}
+        self.channel = ""
+        self.endpoint = ""
+        self.config_path = self.run_dir / "turner.toml"
+        self.bus_log = self.run_dir / "bus.log"
+        self.truth_log = self.run_dir / "truth.csv"
+        self.t0_monotonic = 0.0
+
+    # -- lifecycle ------------------------------------------------------------------
+
+    def __enter__(self) -> Stack:
+        self.group.__enter__()
+        try:
+            self.start()
+        except BaseException:
+            self.group.__exit__(*sys.exc_info())
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+        self.group.__exit__(*exc)
+
+    def start(self) -> None:
+        ensure_pki(self.pki_dir, self.run_dir / "certs.log")
+        hub, self.channel = start_hub(self.run_dir / "hub.log", can_log_path=self.bus_log)
+        self.group.add(hub)
+        self.procs["hub"] = hub
+        port = free_port()
+        self.endpoint = f"opc.tcp://127.0.0.1:{port}"
+        config = _merge(
+            {
+                "can": {
+                    "interface": "remote",
+                    "channel": self.channel,
+                    "log_dir": str(self.run_dir),
+                },
+                "opcua": {
+                    "endpoint": self.endpoint,
+                    "pki_dir": str(self.pki_dir),
+                    "users_file": str(self.pki_dir / "users.toml"),
+                },
+            },
+            self.extra_config,
+        )
+        self.config_path.write_text(tomli_w.dumps(config))
+        can = ["--can-interface", "remote", "--can-channel", self.channel]
+        x0, y0, yaw0 = self.start_pose
+        self._spawn(
+            "mcu-sim",
+            [
+                "mcu-sim",
+                *can,
+                "--config",
+                str(self.config_path),
+                "--truth-log",
+                str(self.truth_log),
+                "--x0",
+                repr(x0),
+                "--y0",
+                repr(y0),
+                "--yaw0",
+                repr(yaw0),
+                *self.mcu_args,
+            ],
+        )
+        self._spawn(
+            "panel",
+            ["panel", *can, "--config", str(self.config_path), "--maintenance", self.maintenance],
+        )
+        self._spawn(
+            "plc",
+            [
+                "plc",
+                "--config",
+                str(self.config_path),
+                "--can-log",
+                str(self.run_dir / "plc-can.log"),
+            ],
+        )
+        self.t0_monotonic = time.monotonic()
+
+    def _spawn(self, name: str, args: list[str], ready: str = r"READY") -> ManagedProcess:
+        proc = spawn(args, self.run_dir / f"{name}.log", name=name)
+        self.group.add(proc)
+        self.procs[name] = proc
+        try:
+            proc.wait_for_line(ready, READY_TIMEOUT_S)
+        except Exception as err:
+            raise RuntimeError(f"{name} did not start: {err}; log tail:\n{proc.tail()}") from err
+        return proc
+
+    def stop(self) -> None:
+        """Stop in the order a person would: nav, PLC (clean disable), panel, MCU, hub."""
+        for name in ("nav", "plc", "panel", "mcu-sim", "hub"):
+            proc = self.procs.get(name)
+            if proc is not None:
+                proc.terminate(timeout_s=8.0)
+
+    # -- actions ----------------------------------------------------------------------
+
+    def start_nav(
+        self,
+        script: str | Path,
+        arm: bool = True,
+        extra: list[str] | None = None,
+        ready: str | None = None,
+    ) -> ManagedProcess:
+        args = ["nav", "--script", str(script), "--config", str(self.config_path)]
+        if arm:
+            args.append("--arm")
+        proc = spawn([*args, *(extra or [])], self.run_dir / "nav.log", name="nav")
+        self.group.add(proc)
+        self.procs["nav"] = proc
+        if ready:
+            proc.wait_for_line(ready, READY_TIMEOUT_S)
+        return proc
+
+    def operator(self, action: str, timeout_s: float = 15.0) -> None:
+        """Operator method over OPC-UA: "arm", "disable" or "reset"."""
+        from gateway.users import read_password
+        from nav.client import call_operator
+
+        password = read_password(self.pki_dir / "passwords.toml", "operator")
+        asyncio.run(
+            asyncio.wait_for(
+                call_operator(self.endpoint, self.pki_dir, "operator", password, action),
+                timeout_s,
+            )
+        )
+
+    def control(self, name: str, line: str) -> None:
+        """A stdin control line to the MCU simulator or the panel."""
+        self.procs[name].send(line)
+
+    def kill(self, name: str) -> None:
+        self.procs[name].kill()
+
+    def elapsed_s(self) -> float:
+        return time.monotonic() - self.t0_monotonic

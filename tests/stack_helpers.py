@@ -1,0 +1,152 @@
+"""Helpers for the tests that run the whole stack as real processes."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import socket
+import threading
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+
+from bench.metrics import BusLog, read_bus_log
+from bench.stack import Stack
+from dbc import load_database
+from plc.image import Mode
+from safety.e2e import E2EStatus, crc8
+
+DRIVE_ID = 0x100
+STATUS_ID = 0x180
+HUB_FLUSH_S = 0.6  # the hub flushes its candump log every 0.2 s
+
+
+def write_script(path: Path, rows: list[tuple[float, float, float, bool]]) -> Path:
+    lines = []
+    for t, v, w, drum in rows:
+        lines += [
+            "[[step]]",
+            f"t_s = {t}",
+            f"linear_mps = {v}",
+            f"angular_radps = {w}",
+            f"drum = {'true' if drum else 'false'}",
+            "",
+        ]
+    path.write_text("\n".join(lines))
+    return path
+
+
+def cruise_script(path: Path, speed_mps: float = 0.5, duration_s: float = 120.0) -> Path:
+    return write_script(path, [(0.0, speed_mps, 0.0, False), (duration_s, 0.0, 0.0, False)])
+
+
+def start_driving(stack: Stack, script: Path, settle_s: float = 2.5) -> None:
+    """Arm through the operator, wait for AUTO, let the tracks reach speed."""
+    stack.start_nav(script, arm=True)
+    stack.procs["plc"].wait_for_line(r"mode=AUTO", 20.0)
+    time.sleep(settle_s)
+
+
+def bus(stack: Stack) -> BusLog:
+    time.sleep(HUB_FLUSH_S)
+    return read_bus_log(stack.bus_log)
+
+
+def raw_frames(path: Path, frame_id: int) -> list[can.Message]:
+    return [m for m in can.LogReader(str(path)) if m.arbitration_id == frame_id]
+
+
+def first_bad_status(path: Path) -> tuple[float, str] | None:
+    """Time and kind of the first MCU_Status that fails its E2E check."""
+    db = load_database()
+    length = db.get_message_by_frame_id(STATUS_ID).length
+    last_counter = None
+    for m in raw_frames(path, STATUS_ID):
+        data = bytes(m.data)
+        if len(data) != length:
+            return m.timestamp, E2EStatus.WRONG_LENGTH.value
+        if crc8(STATUS_ID, data[1:]) != data[0]:
+            return m.timestamp, E2EStatus.WRONG_CRC.value
+        counter = data[1] & 0x0F
+        if counter == last_counter:
+            return m.timestamp, E2EStatus.REPEATED.value
+        last_counter = counter
+    return None
+
+
+def first_drive_frame(
+    log: BusLog, after_s: float, mode: Mode | None = None, zero: bool = False
+) -> float | None:
+    d = log.drive
+    mask = d.t_s >= after_s
+    if mode is not None:
+        mask &= d.plc_mode == int(mode)
+    if zero:
+        mask &= (d.left_mps == 0.0) & (d.right_mps == 0.0)
+    idx = np.flatnonzero(mask)
+    return float(d.t_s[idx[0]]) if idx.size else None
+
+
+def wait_until(predicate, timeout_s: float, poll_s: float = 0.05) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(poll_s)
+    return predicate()
+
+
+class TcpLinkCutter:
+    """A loopback TCP relay between navigation and the PLC's OPC-UA server.
+
+    `cut()` closes every relayed connection on the server side (the PLC sees
+    its socket closed) while new connections are still accepted, so the
+    client can reconnect. Used for the "link cut" watchdog test.
+    """
+
+    def __init__(self, target_host: str, target_port: int) -> None:
+        self.target = (target_host, target_port)
+        self.listener = socket.create_server(("127.0.0.1", 0))
+        self.port = self.listener.getsockname()[1]
+        self._loop = asyncio.new_event_loop()
+        self._writers: list[asyncio.StreamWriter] = []
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        asyncio.set_event_loop(self._loop)
+        self._loop.run_until_complete(self._serve())
+
+    async def _serve(self) -> None:
+        server = await asyncio.start_server(self._handle, sock=self.listener)
+        async with server:
+            await server.serve_forever()
+
+    async def _handle(self, reader, writer) -> None:
+        up_reader, up_writer = await asyncio.open_connection(*self.target)
+        self._writers += [writer, up_writer]
+
+        async def pump(src, dst):
+            with contextlib.suppress(Exception):
+                while data := await src.read(65536):
+                    dst.write(data)
+                    await dst.drain()
+            with contextlib.suppress(Exception):
+                dst.close()
+
+        await asyncio.gather(pump(reader, up_writer), pump(up_reader, writer))
+
+    def cut(self) -> None:
+        def close_all():
+            for w in self._writers:
+                with contextlib.suppress(Exception):
+                    w.transport.abort()
+            self._writers.clear()
+
+        self._loop.call_soon_threadsafe(close_all)
+
+    def close(self) -> None:
+        self.cut()
+        self._loop.call_soon_threadsafe(self._loop.stop)

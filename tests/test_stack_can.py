@@ -1,0 +1,148 @@
+"""The MCU handoff and the CAN fault reactions across real processes.
+
+hub + MCU simulator + panel + PLC + navigation, each its own process, on the
+python-can-remote loopback bus; every check is made on the hub's bus log
+(an independent listener, not the PLC's own log). Reaction times are
+printed (run with -s to see them); the asserted bounds are generous safety
+bounds because these shared machines stall for tens of milliseconds.
+"""
+
+from __future__ import annotations
+
+import time
+
+import can
+import numpy as np
+import pytest
+
+from bench.stack import Stack
+from plc.config import TurnerConfig
+from plc.image import McuMode, Mode
+from tests.stack_helpers import (
+    bus,
+    cruise_script,
+    first_bad_status,
+    first_drive_frame,
+    start_driving,
+    write_script,
+)
+
+pytestmark = pytest.mark.bench
+CFG = TurnerConfig()
+SLACK_S = 0.5  # generous: the machines here pause for up to ~80 ms
+
+
+def test_handoff_stock_arming_auto_clean_disable_stock(tmp_path):
+    script = write_script(
+        tmp_path / "drive.toml",
+        [
+            (0.0, 0.0, 0.0, False),
+            (0.5, 0.5, 0.1, False),
+            (4.0, 0.0, 0.0, False),
+            (6.0, 0.0, 0.0, False),
+        ],
+    )
+    with Stack(tmp_path / "run") as stack:
+        nav = stack.start_nav(script, arm=True, extra=["--disable"])
+        assert nav.popen.wait(timeout=60) == 0, nav.tail()
+        plc = stack.procs["plc"]
+        for mode in ("ARMING", "AUTO", "DISABLING", "STOCK"):
+            plc.wait_for_line(rf"mode={mode}", 10.0)
+        time.sleep(2.0)  # the bus goes on: the MCU alone
+        log = bus(stack)
+    drive, status = log.drive, log.status
+    assert set(np.unique(drive.plc_mode)) >= {int(Mode.ARMING), int(Mode.AUTO), int(Mode.DISABLING)}
+    assert drive.left_mps.max() > 0.3  # it really drove
+    last_plc_s = drive.t_s[-1]
+    assert not drive.remote_request[-1]
+    assert drive.left_mps[-1] == drive.right_mps[-1] == 0.0
+    after = status.t_s > last_plc_s + 0.1
+    assert after.sum() >= 50  # >= 1 s of MCU status with no PLC frame at all
+    assert np.all(status.mode[after] == int(McuMode.STOCK))
+    assert status.t_s[-1] - last_plc_s > 1.5
+    limit = CFG.limits.drum_off.max_track_speed_mps
+    assert np.abs(drive.left_mps).max() <= limit and np.abs(drive.right_mps).max() <= limit
+    print(
+        f"\nhandoff: {len(drive.t_s)} PLC frames, silent for "
+        f"{status.t_s[-1] - last_plc_s:.2f} s after the disable, MCU in STOCK"
+    )
+
+
+def test_plc_killed_mid_motion_mcu_stops_by_itself(tmp_path):
+    with Stack(tmp_path / "run") as stack:
+        start_driving(stack, cruise_script(tmp_path / "cruise.toml"))
+        stack.kill("plc")
+        time.sleep(1.5)
+        log = bus(stack)
+    last_plc_s = log.drive.t_s[-1]
+    assert log.drive.left_mps[-1] > 0.3  # killed while driving
+    s = log.status
+    stock = np.flatnonzero((s.t_s > last_plc_s) & (s.mode == int(McuMode.STOCK)))
+    assert stock.size
+    reaction_s = s.t_s[stock[0]] - last_plc_s
+    print(f"\nPLC killed: MCU in STOCK {reaction_s * 1e3:.0f} ms after the last PLC frame")
+    assert reaction_s <= 0.1 + 0.02 + SLACK_S
+    # and its drives stop: the actual speeds fall to zero
+    assert abs(s.left_mps[-1]) < 0.01 and abs(s.right_mps[-1]) < 0.01
+
+
+@pytest.mark.parametrize(
+    "fault,control",
+    [
+        ("mcu_silent", "silent on"),
+        ("bad_crc", "bad-crc on"),
+        ("frozen_counter", "freeze-counter on"),
+        ("wrong_dlc", "wrong-dlc on"),
+    ],
+)
+def test_mcu_fault_makes_the_plc_safe_stop(tmp_path, fault, control):
+    with Stack(tmp_path / "run") as stack:
+        start_driving(stack, cruise_script(tmp_path / "cruise.toml"))
+        stack.control("mcu-sim", control)
+        stack.procs["plc"].wait_for_line(r"mode=SAFE_STOP", 5.0)
+        time.sleep(2.5)
+        log = bus(stack)
+    if fault == "mcu_silent":
+        onset_s = float(log.status.t_s[-1])  # the MCU stays silent from its last status on
+        kind = "silence"
+    else:
+        onset_s, kind = first_bad_status(stack.bus_log)
+    stop_s = first_drive_frame(log, onset_s, mode=Mode.SAFE_STOP)
+    assert stop_s is not None
+    reaction_s = stop_s - onset_s
+    zero_s = first_drive_frame(log, onset_s, zero=True)
+    print(
+        f"\n{fault}: first {kind} -> SAFE_STOP frame {reaction_s * 1e3:.0f} ms; "
+        f"setpoints zero after {(zero_s - onset_s):.2f} s"
+    )
+    bound = CFG.watchdog.mcu_status_timeout_s if fault == "mcu_silent" else 0.06
+    assert reaction_s <= bound + 0.01 + SLACK_S
+    assert zero_s is not None
+    # the ramp down was at the deceleration limit, never a jump
+    after = log.drive.t_s >= stop_s
+    left = log.drive.left_mps[after]
+    assert np.all(np.diff(left) <= 1e-9)
+
+
+def test_flood_of_unknown_ids_does_not_disturb_auto(tmp_path):
+    with Stack(tmp_path / "run") as stack:
+        start_driving(stack, cruise_script(tmp_path / "cruise.toml"))
+        t0 = time.time()
+        with can.Bus(interface="remote", channel=stack.channel) as flooder:
+            for i in range(5000):
+                flooder.send(
+                    can.Message(
+                        arbitration_id=0x700 + (i % 0xFF), data=b"\xaa" * 8, is_extended_id=False
+                    )
+                )
+        t1 = time.time()
+        time.sleep(1.0)
+        log = bus(stack)
+    during = (log.drive.t_s >= t0) & (log.drive.t_s <= t1 + 0.5)
+    assert during.sum() > 10
+    assert np.all(log.drive.plc_mode[during] == int(Mode.AUTO))
+    gaps = np.diff(log.drive.t_s[during])
+    print(
+        f"\nflood: 5000 unknown frames in {t1 - t0:.2f} s; PLC stayed AUTO, drive-frame "
+        f"gap p50 {np.median(gaps) * 1e3:.1f} ms max {gaps.max() * 1e3:.1f} ms"
+    )
