@@ -287,15 +287,26 @@ def read_bus_log(path: str | Path) -> BusLog:
 
 
 # -- computing -----------------------------------------------------------------
-def body_velocity(truth: Truth) -> tuple[np.ndarray, np.ndarray]:
+def body_velocity(truth: Truth, half_window: int = 5) -> tuple[np.ndarray, np.ndarray]:
     """True body speed (m/s, signed along the heading) and yaw rate (rad/s)
-    from the pose, so slip shows as the real motion, not the track speeds."""
-    if len(truth) < 2:
-        return np.zeros(len(truth)), np.zeros(len(truth))
-    vx = np.gradient(truth.x_m, truth.t_s)
-    vy = np.gradient(truth.y_m, truth.t_s)
+    from the pose, so slip shows as the real motion, not the track speeds.
+
+    Central differences over +-half_window samples (0.1 s at 100 Hz): the
+    simulator's log times jitter with the machine's stalls, and a one-sample
+    derivative turns that jitter into spikes."""
+    n = len(truth)
+    if n < 2:
+        return np.zeros(n), np.zeros(n)
+    k = max(1, min(half_window, (n - 1) // 2))
+    hi = np.minimum(np.arange(n) + k, n - 1)
+    lo = np.maximum(np.arange(n) - k, 0)
+    dt = truth.t_s[hi] - truth.t_s[lo]
+    dt = np.where(dt > 0, dt, np.inf)
+    yaw = np.unwrap(truth.yaw_rad)
+    vx = (truth.x_m[hi] - truth.x_m[lo]) / dt
+    vy = (truth.y_m[hi] - truth.y_m[lo]) / dt
     v = vx * np.cos(truth.yaw_rad) + vy * np.sin(truth.yaw_rad)
-    w = np.gradient(np.unwrap(truth.yaw_rad), truth.t_s)
+    w = (yaw[hi] - yaw[lo]) / dt
     return v, w
 
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import sys
+import time
 from pathlib import Path
 
 from asyncua import ua
@@ -101,6 +102,8 @@ async def _run(args: argparse.Namespace, endpoint: str, pki_dir: Path) -> int:
                 )
         loop = asyncio.get_running_loop()
         t0 = loop.time()
+        # The bench aligns the script's time 0 with the bus log and the truth log.
+        print(f"SCRIPT START unix_s={time.time():.6f}", flush=True)
         next_print = 0.0
         while True:
             t = loop.time() - t0

@@ -1,0 +1,163 @@
+"""`turner bench SCENARIO [--out DIR]` and `turner bench faults [--out DIR]`.
+
+A scenario run starts the whole stack as real processes (bench/stack.py),
+replays the scenario's command script through `turner nav` over OPC-UA,
+performs the scenario's events at their times (maintenance switch, e-stop,
+kills, MCU fault injections, operator actions), disables at the end, stops
+everything, and writes the run folder: every process's log, the bus log,
+the truth CSV, summary.json and the plots.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import time
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from bench.stack import Stack
+
+PROGRESS_EVERY_S = 2.0
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "scenario",
+        help="a shipped scenario name (circle, lemniscate, maintenance, nav_crash, short), "
+        "a scenario file, or 'faults' for the fault campaign",
+    )
+    parser.add_argument("--out", metavar="DIR", help="run folder (default: runs/<name>-<time>)")
+    parser.add_argument("--only", metavar="NAMES",
+                        help="faults: comma-separated subset of fault names")
+    parser.add_argument("--list", action="store_true", help="faults: list the faults and exit")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.scenario == "faults":
+        from bench.faults import run_campaign
+
+        return run_campaign(args)
+    from bench.scenario import ScenarioError, load_scenario
+
+    try:
+        scenario = load_scenario(args.scenario)
+        config = scenario.turner_config()
+    except (ScenarioError, ValueError) as err:
+        print(f"turner bench: {err}", file=sys.stderr)
+        return 2
+    out = Path(args.out or Path("runs") / time.strftime(f"{scenario.name}-%Y%m%d-%H%M%S"))
+    try:
+        summary = run_scenario(scenario, config, out)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; every process stopped; partial run in {out}", file=sys.stderr)
+        return 130
+    from bench.report import format_summary
+
+    print(format_summary(summary))
+    print(f"run folder: {out.resolve()}")
+    for name in sorted(summary.get("plots", {}).values()):
+        print(f"  plot: {(out / name).resolve()}")
+    return 0 if summary.get("passed", True) else 1
+
+
+def run_scenario(scenario: Any, config: Any, out: Path) -> dict[str, Any]:
+    """Run one scenario end to end; returns the summary written to summary.json."""
+    from bench import commands
+    from bench.report import report_run
+
+    out.mkdir(parents=True, exist_ok=True)
+    if scenario.script:
+        script_path = Path(scenario.script)
+        rows = commands.read_script(script_path)
+    else:
+        rows = commands.rows_for_scenario(scenario, config)
+        # Navigation keeps its heartbeat (at standstill) until the runner disables.
+        hold_s = scenario.duration_s + 5.0
+        if rows and rows[-1].t_s < hold_s:
+            rows.append(commands.CommandRow(hold_s, 0.0, 0.0, False))
+        script_path = out / "script.csv"
+        commands.write_script(rows, script_path)
+    overrides = tomllib.loads(Path(scenario.config).read_text()) if scenario.config else {}
+    mcu_args = []
+    for key, flag in (("left_slip", "--left-slip"), ("right_slip", "--right-slip"),
+                      ("yaw_slip", "--yaw-slip"), ("track_tau_s", "--track-tau-s")):
+        value = getattr(scenario.plant, key)
+        if value is not None:
+            mcu_args += [flag, repr(value)]
+    event_times: list[float] = []
+    disable_s = None
+    t0_unix = None
+    print(f"bench {scenario.name}: {scenario.description}", flush=True)
+    with Stack(out, config=overrides, start_pose=scenario.start_pose(), mcu_args=mcu_args) as st:
+        print(f"  stack up: hub {st.channel}, OPC-UA {st.endpoint}", flush=True)
+        nav = st.start_nav(script_path, arm=scenario.arm_at_start)
+        m = nav.wait_for_line(r"SCRIPT START unix_s=(\S+)", 30.0)
+        t0_unix = float(m.group(1))
+        t0 = time.monotonic() - (time.time() - t0_unix)
+        pending = list(scenario.events)
+        next_progress = 0.0
+        while True:
+            t = time.monotonic() - t0
+            while pending and pending[0].t_s <= t:
+                event = pending.pop(0)
+                event_times.append(time.time() - t0_unix)
+                perform(st, event)
+                print(f"  t={t:6.1f} s  event: {event.action} {event.value or ''} "
+                      f"{event.target or ''}", flush=True)
+            if t >= scenario.duration_s:
+                break
+            if t >= next_progress:
+                mode = _last_mode(st)
+                print(f"  t={t:6.1f}/{scenario.duration_s:.0f} s  PLC {mode}", flush=True)
+                next_progress += PROGRESS_EVERY_S
+            time.sleep(0.02)
+        if scenario.disable_at_end:
+            disable_s = time.time() - t0_unix
+            try:
+                st.operator("disable")
+            except Exception as err:  # a PLC killed by the scenario cannot be disabled
+                print(f"  disable at the end: {err}", flush=True)
+        time.sleep(2.0)  # the bus log shows the PLC silent, the MCU alone
+    return report_run(
+        out, scenario, st.truth_log, st.bus_log, script=rows, config=config,
+        t0_unix_s=t0_unix, event_times_s=event_times or None, disable_s=disable_s,
+    )
+
+
+def _last_mode(stack: Stack) -> str:
+    mode = "STOCK"
+    for line in stack.procs["plc"].lines:
+        if line.startswith("EVENT "):
+            mode = line.split("mode=", 1)[1].split()[0]
+    return mode
+
+
+def perform(stack: Stack, event: Any) -> None:
+    """Carry out one scenario event on the running stack."""
+    action, value, target = event.action, event.value, event.target
+    if action in ("maintenance", "estop"):
+        stack.control("panel", f"{action} {value}")
+    elif action == "reset" and target != "opcua":
+        stack.control("panel", "reset")
+    elif action in ("reset", "arm", "disable"):
+        stack.operator(action)
+    elif action in ("kill", "freeze", "thaw"):
+        name = {"mcu": "mcu-sim"}.get(target, target)
+        proc = stack.procs[name]
+        sig = {"kill": signal.SIGKILL, "freeze": signal.SIGSTOP, "thaw": signal.SIGCONT}[action]
+        os.killpg(proc.popen.pid, sig)
+    elif action == "mcu":
+        stack.control("mcu-sim", value)
+    elif action == "panel":
+        stack.control("panel", value)
+    else:
+        raise ValueError(f"unknown event action {action!r}")
+
+
+def write_json(path: Path, data: Any) -> None:
+    path.write_text(json.dumps(data, indent=2) + "\n")
