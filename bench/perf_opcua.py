@@ -52,6 +52,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="empty-cycle platform baseline first (0: none)",
     )
     parser.add_argument("--rate-hz", type=float, default=50.0, help="navigation write rate")
+    parser.add_argument(
+        "--rate-limit",
+        type=float,
+        default=None,
+        help="per-connection message rate limit of the server (default: the gateway's; 0: none)",
+    )
     parser.add_argument("--storm-inflight", type=int, default=4, help="storm requests in flight")
     parser.add_argument(
         "--switch-interval-s",
@@ -208,6 +214,8 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
         }
 
     gw = OpcUaGateway(config, clock=time.monotonic)
+    if args.rate_limit is not None:
+        gw.client_rate_per_s = args.rate_limit if args.rate_limit > 0 else 1e12
     gw.start()
     program = TurnerProgram(config)
     image = InputImage()
@@ -318,6 +326,7 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
             "phase_s": args.phase_s,
             "nav_rate_hz": args.rate_hz,
             "storm_inflight": args.storm_inflight,
+            "client_rate_limit_per_s": gw.client_rate_per_s,
             "program": "plc.program.TurnerProgram",
         },
         "platform_baseline": baseline,

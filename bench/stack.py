@@ -65,6 +65,7 @@ class Stack:
         mcu_args: list[str] | None = None,
         pki_dir: str | Path | None = None,
         maintenance: str = "off",
+        plc_args: list[str] | None = None,
     ) -> None:
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -73,6 +74,7 @@ class Stack:
         self.start_pose = start_pose
         self.mcu_args = list(mcu_args or [])
         self.maintenance = maintenance
+        self.plc_args = list(plc_args or [])  # appended: later options win
         self.group = ProcessGroup()
         self.procs: dict[str, ManagedProcess] = {}
         self.channel = ""
@@ -152,6 +154,7 @@ class Stack:
                 str(self.config_path),
                 "--can-log",
                 str(self.run_dir / "plc-can.log"),
+                *self.plc_args,
             ],
         )
         self.t0_monotonic = time.monotonic()

@@ -131,6 +131,8 @@ class OpcUaGateway:
     """OPC-UA server of the PLC; the scan thread's side is O(1) and lock-only."""
 
     publish_period_s = 0.05
+    client_rate_per_s = 250.0  # messages per connection (token bucket), see ChannelGuard
+    client_burst = 100.0
 
     def __init__(self, config: TurnerConfig, clock: Callable[[], float] = time.monotonic) -> None:
         self._config = config
@@ -340,7 +342,7 @@ class OpcUaGateway:
         return call
 
     async def _serve(self, store: UserStore, trust: TrustList) -> None:
-        guard = ChannelGuard(trust, self._count)
+        guard = ChannelGuard(trust, self._count, self.client_rate_per_s, self.client_burst)
         server = SecureServer(
             guard, user_manager=TurnerUserManager(store, lambda: self._count("refused_login"))
         )

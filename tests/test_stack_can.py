@@ -18,7 +18,7 @@ import pytest
 from bench.stack import Stack
 from plc.config import TurnerConfig
 from plc.image import McuMode, Mode
-from tests.stack_helpers import (
+from bench.observe import (
     bus,
     cruise_script,
     first_bad_status,

@@ -1,4 +1,7 @@
-"""Helpers for the tests that run the whole stack as real processes."""
+"""Observing a running stack: command scripts, the bus log, E2E onsets, a link cutter.
+
+Shared by the fault campaign and the cross-process tests.
+"""
 
 from __future__ import annotations
 
@@ -120,9 +123,9 @@ class TcpLinkCutter:
         self._loop.run_until_complete(self._serve())
 
     async def _serve(self) -> None:
-        server = await asyncio.start_server(self._handle, sock=self.listener)
-        async with server:
-            await server.serve_forever()
+        self._server = await asyncio.start_server(self._handle, sock=self.listener)
+        with contextlib.suppress(asyncio.CancelledError):
+            await self._server.serve_forever()
 
     async def _handle(self, reader, writer) -> None:
         up_reader, up_writer = await asyncio.open_connection(*self.target)
@@ -148,5 +151,7 @@ class TcpLinkCutter:
         self._loop.call_soon_threadsafe(close_all)
 
     def close(self) -> None:
+        """Cut every link and stop accepting; the relay thread then ends."""
         self.cut()
-        self._loop.call_soon_threadsafe(self._loop.stop)
+        self._loop.call_soon_threadsafe(self._server.close)
+        self._thread.join(timeout=2.0)

@@ -1,0 +1,493 @@
+"""`turner bench faults [--out DIR] [--only a,b]`: the fault campaign.
+
+Every fault gets a fresh stack of real processes (hub, MCU simulator,
+panel, PLC, navigation): the machine is armed and cruising at 0.5 m/s, the
+fault is injected, and the bus log (recorded by the hub, not by the PLC)
+is read afterwards. Each row of faults.json holds {fault, expected,
+reaction_s, peak_track_speed_after_mps, passed, detail}. On top of each
+fault's own expectation, every row checks the campaign's invariants:
+
+- no track setpoint on the bus above its limit, ever;
+- after the fault, the setpoints never grow beyond where they were;
+- no return to AUTO after the fault without an operator re-arm (faults
+  where the machine is meant to carry on are marked `continues`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from bench.observe import (
+    TcpLinkCutter,
+    bus,
+    cruise_script,
+    first_bad_status,
+    first_drive_frame,
+)
+from bench.stack import Stack
+from plc.config import TurnerConfig
+from plc.image import McuMode, Mode
+
+CFG = TurnerConfig()
+CRUISE_MPS = 0.5
+SLACK_S = 0.3  # scheduling stalls of a shared 2-core machine
+RAMP_S = CRUISE_MPS / CFG.limits.drum_off.track_decel_mps2
+STOP_BOUND_S = CFG.watchdog.heartbeat_timeout_s + RAMP_S + CFG.runtime.period_s + SLACK_S
+STOPPING = (int(Mode.SAFE_STOP), int(Mode.DISABLING), int(Mode.FAULT))
+
+
+@dataclass
+class Ctx:
+    stack: Stack
+    out: Path
+    detail: dict[str, Any] = field(default_factory=dict)
+    proxy: TcpLinkCutter | None = None
+
+
+@dataclass(frozen=True)
+class Fault:
+    name: str
+    expected: str
+    inject: Callable[[Ctx], float]  # returns the onset (unix time)
+    reaction: str  # "zero" | "stopping" | "mcu_stock" | "continues" | "fault_event"
+    bound_s: float
+    after_s: float = 2.5  # keep observing this long after the injection
+    continues: bool = False
+    via_proxy: bool = False
+    stack_kw: dict[str, Any] = field(default_factory=dict)
+    then: Callable[[Ctx], None] | None = None  # after the reaction, e.g. restart nav
+
+
+# -- injections -----------------------------------------------------------------------
+
+
+def _signal(name: str, sig: int) -> Callable[[Ctx], float]:
+    def inject(ctx: Ctx) -> float:
+        t = time.time()
+        os.killpg(ctx.stack.procs[name].popen.pid, sig)
+        return t
+
+    return inject
+
+
+def _control(name: str, line: str) -> Callable[[Ctx], float]:
+    def inject(ctx: Ctx) -> float:
+        t = time.time()
+        ctx.stack.control(name, line)
+        return t
+
+    return inject
+
+
+def _e2e_onset(line: str) -> Callable[[Ctx], float]:
+    """MCU status corrupted: the onset is the first bad frame on the bus."""
+
+    def inject(ctx: Ctx) -> float:
+        t = time.time()
+        ctx.stack.control("mcu-sim", line)
+        ctx.detail["injected_unix_s"] = t
+        return -1.0  # resolved from the bus log afterwards
+
+    return inject
+
+
+def _mcu_silent(ctx: Ctx) -> float:
+    ctx.stack.control("mcu-sim", "silent on")
+    return -2.0  # the last MCU status on the bus is the onset
+
+
+def _plc_stall(ctx: Ctx) -> float:
+    """The scan's clock jumps: the PLC process is stopped for 0.5 s."""
+    pid = ctx.stack.procs["plc"].popen.pid
+    t = time.time()
+    os.killpg(pid, signal.SIGSTOP)
+    time.sleep(0.5)
+    os.killpg(pid, signal.SIGCONT)
+    return t
+
+
+def _maintenance_at(seed: int) -> Callable[[Ctx], float]:
+    def inject(ctx: Ctx) -> float:
+        delay = random.Random(seed).uniform(0.0, 2.0)
+        ctx.detail["random_delay_s"] = round(delay, 3)
+        time.sleep(delay)
+        t = time.time()
+        ctx.stack.control("panel", "maintenance on")
+        return t
+
+    return inject
+
+
+def _switch_off_again(ctx: Ctx) -> None:
+    ctx.stack.control("panel", "maintenance off")  # alone, this must not resume anything
+
+
+def _restart_nav(ctx: Ctx) -> None:
+    """Navigation comes back (without an operator): the machine must stay still."""
+    script = ctx.out / "cruise.toml"
+    ctx.stack.start_nav(script, arm=False, extra=_nav_endpoint(ctx))
+
+
+def _thaw_nav(ctx: Ctx) -> None:
+    os.killpg(ctx.stack.procs["nav"].popen.pid, signal.SIGCONT)
+
+
+def _cut_link(ctx: Ctx) -> float:
+    t = time.time()
+    ctx.proxy.cut()
+    return t
+
+
+def _opcua_write(value: Any, variable: str = "LinearVelocity") -> Callable[[Ctx], float]:
+    def inject(ctx: Ctx) -> float:
+        t = time.time()
+        ctx.detail["status"] = asyncio.run(_write_once(ctx.stack, variable, value))
+        return t
+
+    return inject
+
+
+async def _write_once(stack: Stack, variable: str, value: Any, user: str = "navigation") -> str:
+    from asyncua import ua
+
+    from gateway.users import read_password
+    from nav.client import connect_client, turner_node
+
+    password = read_password(stack.pki_dir / "passwords.toml", user)
+    client = await connect_client(stack.endpoint, stack.pki_dir, user, password,
+                                  app="nav" if user == "navigation" else "hmi")
+    try:
+        node = await turner_node(client, "Command", variable)
+        try:
+            await node.write_value(ua.DataValue(ua.Variant(value, ua.VariantType.Double)))
+            return "Good"
+        except ua.UaStatusCodeError as err:
+            return type(err).__name__
+    finally:
+        await client.disconnect()
+
+
+def _write_storm(ctx: Ctx) -> float:
+    t = time.time()
+    ctx.detail.update(asyncio.run(_storm(ctx.stack, seconds=2.0)))
+    return t
+
+
+async def _storm(stack: Stack, seconds: float) -> dict[str, Any]:
+    """A viewer and a navigation client writing as fast as they can; every write refused."""
+    from asyncua import ua
+
+    from gateway.users import read_password
+    from nav.client import connect_client, turner_node
+
+    async def hammer(user: str, app: str, value: float) -> tuple[int, int]:
+        password = read_password(stack.pki_dir / "passwords.toml", user)
+        client = await connect_client(stack.endpoint, stack.pki_dir, user, password, app=app)
+        sent = refused = 0
+        try:
+            node = await turner_node(client, "Command", "LinearVelocity")
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                sent += 1
+                try:
+                    await node.write_value(ua.DataValue(ua.Variant(value, ua.VariantType.Double)))
+                except ua.UaStatusCodeError:
+                    refused += 1
+        finally:
+            await client.disconnect()
+        return sent, refused
+
+    (v_sent, v_ref), (n_sent, n_ref) = await asyncio.gather(
+        hammer("viewer", "hmi", 0.1), hammer("navigation", "nav", 99.0)
+    )
+    return {"writes": v_sent + n_sent, "refused": v_ref + n_ref}
+
+
+def _can_flood(ctx: Ctx) -> float:
+    t = time.time()
+    with can.Bus(interface="remote", channel=ctx.stack.channel) as flooder:
+        for i in range(5000):
+            flooder.send(can.Message(arbitration_id=0x700 + (i % 0xFF), data=b"\xaa" * 8,
+                                     is_extended_id=False))
+    ctx.detail["flood_s"] = round(time.time() - t, 3)
+    return t
+
+
+def _foreign_wrong_dlc(ctx: Ctx) -> float:
+    """A foreign node puts short MCU_Status frames on the bus."""
+    t = time.time()
+    with can.Bus(interface="remote", channel=ctx.stack.channel) as node:
+        for _ in range(20):
+            node.send(can.Message(arbitration_id=0x180, data=b"\x00\x00\x00", is_extended_id=False))
+            time.sleep(0.005)
+    return t
+
+
+def _hub_killed(ctx: Ctx) -> float:
+    ctx.detail["monotonic_onset"] = time.monotonic()
+    t = time.time()
+    ctx.stack.procs["hub"].kill()
+    return t
+
+
+def _operator_disable(ctx: Ctx) -> float:
+    t = time.time()
+    ctx.stack.operator("disable")
+    return t
+
+
+def _nav_endpoint(ctx: Ctx) -> list[str]:
+    return ["--endpoint", f"opc.tcp://127.0.0.1:{ctx.proxy.port}"] if ctx.proxy else []
+
+
+def _ok_write(ctx: Ctx) -> bool:
+    return ctx.detail.get("status") == "BadOutOfRange"
+
+
+# -- the catalogue ----------------------------------------------------------------------
+
+FAULTS: list[Fault] = [
+    Fault("nav_killed", "setpoints 0 within hb timeout+ramp+cycle; no AUTO until re-arm",
+          _signal("nav", signal.SIGKILL), "zero", STOP_BOUND_S, after_s=4.0,
+          then=_restart_nav),
+    Fault("nav_frozen", "setpoints 0 within hb timeout+ramp+cycle; no AUTO when nav resumes",
+          _signal("nav", signal.SIGSTOP), "zero", STOP_BOUND_S, after_s=4.0, then=_thaw_nav),
+    Fault("nav_link_cut", "setpoints 0 within hb timeout+ramp+cycle; no AUTO after reconnect",
+          _cut_link, "zero", STOP_BOUND_S, after_s=5.0, via_proxy=True),
+    Fault("mcu_silent", "PLC safe-stops within the MCU status timeout",
+          _mcu_silent, "stopping", CFG.watchdog.mcu_status_timeout_s + 0.02 + SLACK_S),
+    Fault("mcu_frozen_counter", "PLC safe-stops on the repeated counter",
+          _e2e_onset("freeze-counter on"), "stopping", 0.06 + SLACK_S),
+    Fault("mcu_bad_crc", "PLC safe-stops on the CRC error", _e2e_onset("bad-crc on"),
+          "stopping", 0.06 + SLACK_S),
+    Fault("mcu_wrong_dlc", "PLC safe-stops on the wrong DLC", _e2e_onset("wrong-dlc on"),
+          "stopping", 0.06 + SLACK_S),
+    Fault("mcu_fault_code", "PLC latches FAULT, ramps down", _control("mcu-sim", "fault 7"),
+          "stopping", 0.04 + SLACK_S),
+    Fault("mcu_estop", "PLC latches FAULT (MCU e-stop)", _control("mcu-sim", "estop on"),
+          "stopping", 0.04 + SLACK_S),
+    Fault("plc_killed", "MCU back in STOCK with the drives stopped within its 100 ms timeout",
+          _signal("plc", signal.SIGKILL), "mcu_stock", 0.1 + 0.02 + SLACK_S),
+    Fault("plc_stalled_0.5s", "scan clock jump: MCU drops remote; PLC does not resume AUTO",
+          _plc_stall, "mcu_stock", 0.1 + 0.02 + SLACK_S, after_s=3.0),
+    Fault("io_node_lost", "panel lost = switch on: clean disable, PLC silent",
+          _control("panel", "silent on"), "stopping", CFG.watchdog.panel_timeout_s + SLACK_S),
+    Fault("maintenance_random_1", "clean disable, silent; switching off alone resumes nothing",
+          _maintenance_at(1), "stopping", 0.06 + SLACK_S, then=_switch_off_again),
+    Fault("maintenance_random_2", "clean disable, silent; switching off alone resumes nothing",
+          _maintenance_at(2), "stopping", 0.06 + SLACK_S, then=_switch_off_again),
+    Fault("maintenance_random_3", "clean disable, silent; switching off alone resumes nothing",
+          _maintenance_at(3), "stopping", 0.06 + SLACK_S, then=_switch_off_again),
+    Fault("panel_estop", "PLC latches FAULT, ramps down", _control("panel", "estop on"),
+          "stopping", 0.06 + SLACK_S),
+    Fault("command_nan", "write refused (BadOutOfRange), AUTO goes on unchanged",
+          _opcua_write(math.nan), "continues", 0.0, continues=True),
+    Fault("command_inf", "write refused (BadOutOfRange), AUTO goes on unchanged",
+          _opcua_write(math.inf), "continues", 0.0, continues=True),
+    Fault("command_out_of_range", "write refused (BadOutOfRange), AUTO goes on unchanged",
+          _opcua_write(5.0), "continues", 0.0, continues=True),
+    Fault("opcua_write_storm", "all refused; the scan keeps its cycle; AUTO goes on",
+          _write_storm, "continues", 0.0, continues=True),
+    Fault("can_flood_unknown_ids", "ignored; AUTO goes on at the cycle time",
+          _can_flood, "continues", 0.0, continues=True),
+    Fault("foreign_wrong_dlc", "short MCU_Status frames from a foreign node: counted, dropped; "
+          "PLC safe-stops (E2E errors in a row)", _foreign_wrong_dlc, "stopping", 0.06 + SLACK_S),
+    Fault("can_bus_lost", "hub killed: PLC latches FAULT, stays alive",
+          _hub_killed, "fault_event", 0.5 + SLACK_S, after_s=1.5),
+    Fault("can_log_disk_full", "CAN log on a full disk: counted, PLC drives on",
+          lambda ctx: time.time(), "continues", 0.0, continues=True,
+          stack_kw={"plc_args": ["--can-log", "/dev/full"]}),
+    Fault("operator_disable", "clean disable: ramp, withdraw, MCU stock, PLC silent",
+          _operator_disable, "stopping", 0.1 + SLACK_S),
+]
+
+
+def config_invalid_row(out: Path) -> dict[str, Any]:
+    """A bad configuration stops start-up with a message naming the key."""
+    bad = out / "bad.toml"
+    bad.parent.mkdir(parents=True, exist_ok=True)
+    bad.write_text("[limits.drum_off]\ntrack_decel_mps2 = 0.1\n")
+    t = time.monotonic()
+    proc = subprocess.run([sys.executable, "-m", "plc.cli", "plc", "--config", str(bad),
+                           "--can-interface", "virtual", "--no-opcua", "--duration-s", "1"],
+                          capture_output=True, text=True, timeout=60)
+    names_key = "limits.drum_off" in proc.stderr and "track_decel_mps2" in proc.stderr
+    return {"fault": "config_invalid", "expected": "start-up refused, the message names the key",
+            "reaction_s": round(time.monotonic() - t, 3), "peak_track_speed_after_mps": 0.0,
+            "passed": proc.returncode == 2 and names_key and "READY" not in proc.stdout,
+            "detail": {"rc": proc.returncode, "stderr": proc.stderr.strip()[-200:]}}
+
+
+# -- running one fault ----------------------------------------------------------------
+
+
+def run_fault(fault: Fault, out: Path) -> dict[str, Any]:
+    run_dir = out / fault.name
+    with Stack(run_dir, **fault.stack_kw) as stack:
+        ctx = Ctx(stack, run_dir)
+        script = cruise_script(run_dir / "cruise.toml", CRUISE_MPS)
+        if fault.via_proxy:
+            ctx.proxy = TcpLinkCutter("127.0.0.1", int(stack.endpoint.rsplit(":", 1)[1]))
+        stack.start_nav(script, arm=True, extra=_nav_endpoint(ctx))
+        stack.procs["plc"].wait_for_line(r"mode=AUTO", 20.0)
+        time.sleep(2.5)
+        onset = fault.inject(ctx)
+        time.sleep(fault.after_s / 2)
+        if fault.then:
+            fault.then(ctx)
+        time.sleep(fault.after_s / 2)
+        plc_lines = list(stack.procs["plc"].lines)
+        log = bus(stack) if fault.reaction != "fault_event" else None
+        if ctx.proxy:
+            ctx.proxy.close()
+    if log is None:
+        log = bus(stack)
+    return evaluate(fault, ctx, log, onset, plc_lines)
+
+
+def evaluate(fault: Fault, ctx: Ctx, log, onset: float, plc_lines: list[str]) -> dict[str, Any]:
+    d, s = log.drive, log.status
+    detail = dict(ctx.detail)
+    if onset == -1.0:
+        found = first_bad_status(ctx.stack.bus_log)
+        onset = found[0] if found else detail.get("injected_unix_s", 0.0)
+    elif onset == -2.0:
+        onset = float(s.t_s[-1]) if s.t_s.size else 0.0
+    reaction = None
+    ok = True
+    if fault.reaction == "zero":
+        reaction = _delta(first_drive_frame(log, onset, zero=True), onset)
+    elif fault.reaction == "stopping":
+        idx = np.flatnonzero((d.t_s >= onset) & np.isin(d.plc_mode, STOPPING))
+        reaction = float(d.t_s[idx[0]] - onset) if idx.size else None
+        ok &= _silent_at_end(d, s)
+    elif fault.reaction == "mcu_stock":
+        idx = np.flatnonzero((s.t_s >= onset) & (s.mode == int(McuMode.STOCK)))
+        reaction = float(s.t_s[idx[0]] - onset) if idx.size else None
+        ok &= bool(s.t_s.size) and abs(s.left_mps[-1]) < 0.01 and abs(s.right_mps[-1]) < 0.01
+    elif fault.reaction == "fault_event":
+        mono = detail.pop("monotonic_onset")
+        events = [ln for ln in plc_lines if ln.startswith("EVENT ") and "mode=FAULT" in ln]
+        if events:
+            reaction = float(events[0].split("t=", 1)[1].split()[0]) - mono
+    elif fault.reaction == "continues":
+        after = d.t_s >= onset
+        ok &= bool(after.sum() > 50) and bool(np.all(d.plc_mode[after] == int(Mode.AUTO)))
+        if after.sum() > 1:
+            detail["max_frame_gap_ms"] = round(float(np.diff(d.t_s[after]).max()) * 1e3, 1)
+        if fault.name.startswith("command_"):
+            ok &= _ok_write(ctx)
+        if fault.name == "opcua_write_storm":
+            ok &= detail.get("writes", 0) > 0 and detail["refused"] == detail["writes"]
+        reaction = 0.0
+    if fault.reaction != "continues":
+        ok &= reaction is not None and reaction <= fault.bound_s
+    # campaign invariants
+    limit = CFG.limits.drum_off.max_track_speed_mps
+    ok &= bool(np.all(np.abs(d.left_mps) <= limit + 1e-3) and np.all(np.abs(d.right_mps) <= limit + 1e-3))
+    after = d.t_s >= onset
+    before = d.t_s < onset
+    v_before = float(np.abs(np.r_[d.left_mps[before], d.right_mps[before]])[-2:].max()) if (
+        before.sum()) else 0.0
+    peak_after = float(np.abs(np.r_[d.left_mps[after], d.right_mps[after], 0.0]).max())
+    ok &= peak_after <= v_before + 2e-3
+    if not fault.continues:
+        stop_idx = np.flatnonzero(after & np.isin(d.plc_mode, STOPPING))
+        if stop_idx.size:
+            later = d.t_s > d.t_s[stop_idx[0]]
+            back_in_auto = bool(np.any(later & (d.plc_mode == int(Mode.AUTO))))
+            detail["auto_without_operator"] = back_in_auto
+            ok &= not back_in_auto
+    return {
+        "fault": fault.name,
+        "expected": fault.expected,
+        "reaction_s": None if reaction is None else round(reaction, 4),
+        "peak_track_speed_after_mps": round(peak_after, 4),
+        "passed": bool(ok),
+        "detail": detail,
+    }
+
+
+def _delta(t: float | None, onset: float) -> float | None:
+    return None if t is None else t - onset
+
+
+def _silent_at_end(d, s) -> bool:
+    """At the end of the observation the PLC is silent or stopped at zero."""
+    if not d.t_s.size:
+        return True
+    if s.t_s.size and s.t_s[-1] - d.t_s[-1] > 0.3:
+        return True  # silent for the last 0.3 s at least
+    return d.left_mps[-1] == 0.0 and d.right_mps[-1] == 0.0
+
+
+# -- the campaign -----------------------------------------------------------------------
+
+
+def run_campaign(args: Any) -> int:
+    if args.list:
+        for f in FAULTS:
+            print(f"{f.name:26s} {f.expected}")
+        print(f"{'config_invalid':26s} start-up refused, the message names the key")
+        return 0
+    out = Path(args.out or Path("runs") / time.strftime("faults-%Y%m%d-%H%M%S"))
+    out.mkdir(parents=True, exist_ok=True)
+    chosen = FAULTS
+    if args.only:
+        names = set(args.only.split(","))
+        chosen = [f for f in FAULTS if f.name in names]
+    rows = []
+    total = len(chosen) + 1
+    for i, fault in enumerate(chosen, 1):
+        print(f"[{i:2d}/{total}] {fault.name} ...", flush=True)
+        try:
+            row = run_fault(fault, out)
+        except Exception as err:  # a broken run is a failed row, not a broken campaign
+            row = {"fault": fault.name, "expected": fault.expected, "reaction_s": None,
+                   "peak_track_speed_after_mps": None, "passed": False,
+                   "detail": {"error": f"{type(err).__name__}: {err}"}}
+        rows.append(row)
+        _print_row(row)
+    if not args.only or "config_invalid" in (args.only or ""):
+        print(f"[{total:2d}/{total}] config_invalid ...", flush=True)
+        rows.append(config_invalid_row(out / "config_invalid"))
+        _print_row(rows[-1])
+    (out / "faults.json").write_text(json.dumps(rows, indent=2) + "\n")
+    print()
+    print(format_table(rows))
+    print(f"\n{sum(r['passed'] for r in rows)}/{len(rows)} passed; faults.json in {out.resolve()}")
+    return 0 if all(r["passed"] for r in rows) else 1
+
+
+def _print_row(row: dict[str, Any]) -> None:
+    rs = row["reaction_s"]
+    rs = "-" if rs is None else f"{rs * 1e3:.0f} ms"
+    print(f"      {'PASS' if row['passed'] else 'FAIL'}  reaction {rs}  "
+          f"peak after {row['peak_track_speed_after_mps']}  {row['detail']}", flush=True)
+
+
+def format_table(rows: list[dict[str, Any]]) -> str:
+    head = f"| {'fault':26s} | {'reaction':>9s} | {'peak after':>10s} | passed | expected"
+    lines = [head, "|" + "-" * 28 + "|" + "-" * 11 + "|" + "-" * 12 + "|--------|---------"]
+    for r in rows:
+        rs = "-" if r["reaction_s"] is None else f"{r['reaction_s'] * 1e3:.0f} ms"
+        peak = r["peak_track_speed_after_mps"]
+        peak = "-" if peak is None else f"{peak:.3f} m/s"
+        lines.append(f"| {r['fault']:26s} | {rs:>9s} | {peak:>10s} | "
+                     f"{'yes' if r['passed'] else 'NO':6s} | {r['expected']}")
+    return "\n".join(lines)
