@@ -28,6 +28,7 @@ import contextlib
 import json
 import os
 import platform
+import shutil
 import signal
 import socket
 import subprocess
@@ -310,6 +311,7 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
     offset = total - len(jitter)  # ring start in absolute scan index
     nav_data = json.loads(nav_out.read_text())
     storm_data = json.loads(storm_out.read_text())
+    shutil.rmtree(work, ignore_errors=True)
     sent = dict(zip(nav_data["hb"], nav_data["t"], strict=True))
     seen = {seen_hb[i]: (seen_scan[i], seen_recv[i]) for i in range(n_seen) if seen_hb[i] in sent}
 
