@@ -71,6 +71,7 @@ class Fault:
     via_proxy: bool = False
     stack_kw: dict[str, Any] = field(default_factory=dict)
     then: Callable[[Ctx], None] | None = None  # after the reaction, e.g. restart nav
+    rearm: bool = False  # finally the operator re-arms: the machine must drive again
 
 
 # -- injections -----------------------------------------------------------------------
@@ -264,11 +265,11 @@ def _ok_write(ctx: Ctx) -> bool:
 FAULTS: list[Fault] = [
     Fault("nav_killed", "setpoints 0 within hb timeout+ramp+cycle; no AUTO until re-arm",
           _signal("nav", signal.SIGKILL), "zero", STOP_BOUND_S, after_s=4.0,
-          then=_restart_nav),
+          then=_restart_nav, rearm=True),
     Fault("nav_frozen", "setpoints 0 within hb timeout+ramp+cycle; no AUTO when nav resumes",
-          _signal("nav", signal.SIGSTOP), "zero", STOP_BOUND_S, after_s=4.0, then=_thaw_nav),
+          _signal("nav", signal.SIGSTOP), "zero", STOP_BOUND_S, after_s=4.0, then=_thaw_nav, rearm=True),
     Fault("nav_link_cut", "setpoints 0 within hb timeout+ramp+cycle; no AUTO after reconnect",
-          _cut_link, "zero", STOP_BOUND_S, after_s=5.0, via_proxy=True),
+          _cut_link, "zero", STOP_BOUND_S, after_s=5.0, via_proxy=True, rearm=True),
     Fault("mcu_silent", "PLC safe-stops within the MCU status timeout",
           _mcu_silent, "stopping", CFG.watchdog.mcu_status_timeout_s + 0.02 + SLACK_S),
     Fault("mcu_frozen_counter", "PLC safe-stops on the repeated counter",
@@ -351,6 +352,15 @@ def run_fault(fault: Fault, out: Path) -> dict[str, Any]:
         if fault.then:
             fault.then(ctx)
         time.sleep(fault.after_s / 2)
+        if fault.rearm:
+            ctx.detail["rearm_unix_s"] = time.time()
+            stack.operator("arm")
+            try:
+                stack.procs["plc"].wait_for_line(r"mode=AUTO", 10.0)
+                ctx.detail["rearmed_to_auto"] = True
+            except (TimeoutError, RuntimeError):
+                ctx.detail["rearmed_to_auto"] = False
+            time.sleep(1.0)
         plc_lines = list(stack.procs["plc"].lines)
         log = bus(stack) if fault.reaction != "fault_event" else None
         if ctx.proxy:
@@ -406,10 +416,12 @@ def evaluate(fault: Fault, ctx: Ctx, log, onset: float, plc_lines: list[str]) ->
         before.sum()) else 0.0
     peak_after = float(np.abs(np.r_[d.left_mps[after], d.right_mps[after], 0.0]).max())
     ok &= peak_after <= v_before + 2e-3
+    if fault.rearm:
+        ok &= bool(detail.get("rearmed_to_auto"))
     if not fault.continues:
         stop_idx = np.flatnonzero(after & np.isin(d.plc_mode, STOPPING))
         if stop_idx.size:
-            later = d.t_s > d.t_s[stop_idx[0]]
+            later = (d.t_s > d.t_s[stop_idx[0]]) & (d.t_s < detail.get("rearm_unix_s", np.inf))
             back_in_auto = bool(np.any(later & (d.plc_mode == int(Mode.AUTO))))
             detail["auto_without_operator"] = back_in_auto
             ok &= not back_in_auto

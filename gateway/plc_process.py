@@ -52,7 +52,15 @@ class PlcProcess:
         self.can = CanLink(self.bus, config, clock=time.monotonic, log_path=can_log_path)
         self.opcua = None
         if opcua:
+            from gateway.certs import create_pki
             from gateway.opcua_server import OpcUaGateway
+
+            users_file = Path(config.opcua.users_file)
+            if not users_file.exists():
+                # First run: certificates, trust list and users, as `turner certs` makes them.
+                create_pki(config.opcua.pki_dir, users_file)
+                log.info("first run: created the PKI in %s (passwords in %s/passwords.toml)",
+                         config.opcua.pki_dir, config.opcua.pki_dir)
 
             self.opcua = OpcUaGateway(config, clock=time.monotonic)
         self.task = ScanTask(
