@@ -170,8 +170,9 @@ async def _write_once(stack: Stack, variable: str, value: Any, user: str = "navi
     from nav.client import connect_client, turner_node
 
     password = read_password(stack.pki_dir / "passwords.toml", user)
-    client = await connect_client(stack.endpoint, stack.pki_dir, user, password,
-                                  app="nav" if user == "navigation" else "hmi")
+    client = await connect_client(
+        stack.endpoint, stack.pki_dir, user, password, app="nav" if user == "navigation" else "hmi"
+    )
     try:
         node = await turner_node(client, "Command", variable)
         try:
@@ -223,8 +224,11 @@ def _can_flood(ctx: Ctx) -> float:
     t = time.time()
     with can.Bus(interface="remote", channel=ctx.stack.channel) as flooder:
         for i in range(5000):
-            flooder.send(can.Message(arbitration_id=0x700 + (i % 0xFF), data=b"\xaa" * 8,
-                                     is_extended_id=False))
+            flooder.send(
+                can.Message(
+                    arbitration_id=0x700 + (i % 0xFF), data=b"\xaa" * 8, is_extended_id=False
+                )
+            )
     ctx.detail["flood_s"] = round(time.time() - t, 3)
     return t
 
@@ -263,58 +267,203 @@ def _ok_write(ctx: Ctx) -> bool:
 # -- the catalogue ----------------------------------------------------------------------
 
 FAULTS: list[Fault] = [
-    Fault("nav_killed", "setpoints 0 within hb timeout+ramp+cycle; no AUTO until re-arm",
-          _signal("nav", signal.SIGKILL), "zero", STOP_BOUND_S, after_s=4.0,
-          then=_restart_nav, rearm=True),
-    Fault("nav_frozen", "setpoints 0 within hb timeout+ramp+cycle; no AUTO when nav resumes",
-          _signal("nav", signal.SIGSTOP), "zero", STOP_BOUND_S, after_s=4.0, then=_thaw_nav, rearm=True),
-    Fault("nav_link_cut", "setpoints 0 within hb timeout+ramp+cycle; no AUTO after reconnect",
-          _cut_link, "zero", STOP_BOUND_S, after_s=5.0, via_proxy=True, rearm=True),
-    Fault("mcu_silent", "PLC safe-stops within the MCU status timeout",
-          _mcu_silent, "stopping", CFG.watchdog.mcu_status_timeout_s + 0.02 + SLACK_S),
-    Fault("mcu_frozen_counter", "PLC safe-stops on the repeated counter",
-          _e2e_onset("freeze-counter on"), "stopping", 0.06 + SLACK_S),
-    Fault("mcu_bad_crc", "PLC safe-stops on the CRC error", _e2e_onset("bad-crc on"),
-          "stopping", 0.06 + SLACK_S),
-    Fault("mcu_wrong_dlc", "PLC safe-stops on the wrong DLC", _e2e_onset("wrong-dlc on"),
-          "stopping", 0.06 + SLACK_S),
-    Fault("mcu_fault_code", "PLC latches FAULT, ramps down", _control("mcu-sim", "fault 7"),
-          "stopping", 0.04 + SLACK_S),
-    Fault("mcu_estop", "PLC latches FAULT (MCU e-stop)", _control("mcu-sim", "estop on"),
-          "stopping", 0.04 + SLACK_S),
-    Fault("plc_killed", "MCU back in STOCK with the drives stopped within its 100 ms timeout",
-          _signal("plc", signal.SIGKILL), "mcu_stock", 0.1 + 0.02 + SLACK_S),
-    Fault("plc_stalled_0.5s", "scan clock jump: MCU drops remote; PLC does not resume AUTO",
-          _plc_stall, "mcu_stock", 0.1 + 0.02 + SLACK_S, after_s=3.0),
-    Fault("io_node_lost", "panel lost = switch on: clean disable, PLC silent",
-          _control("panel", "silent on"), "stopping", CFG.watchdog.panel_timeout_s + SLACK_S),
-    Fault("maintenance_random_1", "clean disable, silent; switching off alone resumes nothing",
-          _maintenance_at(1), "stopping", 0.06 + SLACK_S, then=_switch_off_again),
-    Fault("maintenance_random_2", "clean disable, silent; switching off alone resumes nothing",
-          _maintenance_at(2), "stopping", 0.06 + SLACK_S, then=_switch_off_again),
-    Fault("maintenance_random_3", "clean disable, silent; switching off alone resumes nothing",
-          _maintenance_at(3), "stopping", 0.06 + SLACK_S, then=_switch_off_again),
-    Fault("panel_estop", "PLC latches FAULT, ramps down", _control("panel", "estop on"),
-          "stopping", 0.06 + SLACK_S),
-    Fault("command_nan", "write refused (BadOutOfRange), AUTO goes on unchanged",
-          _opcua_write(math.nan), "continues", 0.0, continues=True),
-    Fault("command_inf", "write refused (BadOutOfRange), AUTO goes on unchanged",
-          _opcua_write(math.inf), "continues", 0.0, continues=True),
-    Fault("command_out_of_range", "write refused (BadOutOfRange), AUTO goes on unchanged",
-          _opcua_write(5.0), "continues", 0.0, continues=True),
-    Fault("opcua_write_storm", "all refused; the scan keeps its cycle; AUTO goes on",
-          _write_storm, "continues", 0.0, continues=True),
-    Fault("can_flood_unknown_ids", "ignored; AUTO goes on at the cycle time",
-          _can_flood, "continues", 0.0, continues=True),
-    Fault("foreign_wrong_dlc", "short MCU_Status frames from a foreign node: counted, dropped; "
-          "PLC safe-stops (E2E errors in a row)", _foreign_wrong_dlc, "stopping", 0.06 + SLACK_S),
-    Fault("can_bus_lost", "hub killed: PLC latches FAULT, stays alive",
-          _hub_killed, "fault_event", 0.5 + SLACK_S, after_s=1.5),
-    Fault("can_log_disk_full", "CAN log on a full disk: counted, PLC drives on",
-          lambda ctx: time.time(), "continues", 0.0, continues=True,
-          stack_kw={"plc_args": ["--can-log", "/dev/full"]}),
-    Fault("operator_disable", "clean disable: ramp, withdraw, MCU stock, PLC silent",
-          _operator_disable, "stopping", 0.1 + SLACK_S),
+    Fault(
+        "nav_killed",
+        "setpoints 0 within hb timeout+ramp+cycle; no AUTO until re-arm",
+        _signal("nav", signal.SIGKILL),
+        "zero",
+        STOP_BOUND_S,
+        after_s=4.0,
+        then=_restart_nav,
+        rearm=True,
+    ),
+    Fault(
+        "nav_frozen",
+        "setpoints 0 within hb timeout+ramp+cycle; no AUTO when nav resumes",
+        _signal("nav", signal.SIGSTOP),
+        "zero",
+        STOP_BOUND_S,
+        after_s=4.0,
+        then=_thaw_nav,
+        rearm=True,
+    ),
+    Fault(
+        "nav_link_cut",
+        "setpoints 0 within hb timeout+ramp+cycle; no AUTO after reconnect",
+        _cut_link,
+        "zero",
+        STOP_BOUND_S,
+        after_s=5.0,
+        via_proxy=True,
+        rearm=True,
+    ),
+    Fault(
+        "mcu_silent",
+        "PLC safe-stops within the MCU status timeout",
+        _mcu_silent,
+        "stopping",
+        CFG.watchdog.mcu_status_timeout_s + 0.02 + SLACK_S,
+    ),
+    Fault(
+        "mcu_frozen_counter",
+        "PLC safe-stops on the repeated counter",
+        _e2e_onset("freeze-counter on"),
+        "stopping",
+        0.06 + SLACK_S,
+    ),
+    Fault(
+        "mcu_bad_crc",
+        "PLC safe-stops on the CRC error",
+        _e2e_onset("bad-crc on"),
+        "stopping",
+        0.06 + SLACK_S,
+    ),
+    Fault(
+        "mcu_wrong_dlc",
+        "PLC safe-stops on the wrong DLC",
+        _e2e_onset("wrong-dlc on"),
+        "stopping",
+        0.06 + SLACK_S,
+    ),
+    Fault(
+        "mcu_fault_code",
+        "PLC latches FAULT, ramps down",
+        _control("mcu-sim", "fault 7"),
+        "stopping",
+        0.04 + SLACK_S,
+    ),
+    Fault(
+        "mcu_estop",
+        "PLC latches FAULT (MCU e-stop)",
+        _control("mcu-sim", "estop on"),
+        "stopping",
+        0.04 + SLACK_S,
+    ),
+    Fault(
+        "plc_killed",
+        "MCU back in STOCK with the drives stopped within its 100 ms timeout",
+        _signal("plc", signal.SIGKILL),
+        "mcu_stock",
+        0.1 + 0.02 + SLACK_S,
+    ),
+    Fault(
+        "plc_stalled_0.5s",
+        "scan clock jump: MCU drops remote; PLC does not resume AUTO",
+        _plc_stall,
+        "mcu_stock",
+        0.1 + 0.02 + SLACK_S,
+        after_s=3.0,
+    ),
+    Fault(
+        "io_node_lost",
+        "panel lost = switch on: clean disable, PLC silent",
+        _control("panel", "silent on"),
+        "stopping",
+        CFG.watchdog.panel_timeout_s + SLACK_S,
+    ),
+    Fault(
+        "maintenance_random_1",
+        "clean disable, silent; switching off alone resumes nothing",
+        _maintenance_at(1),
+        "stopping",
+        0.06 + SLACK_S,
+        then=_switch_off_again,
+    ),
+    Fault(
+        "maintenance_random_2",
+        "clean disable, silent; switching off alone resumes nothing",
+        _maintenance_at(2),
+        "stopping",
+        0.06 + SLACK_S,
+        then=_switch_off_again,
+    ),
+    Fault(
+        "maintenance_random_3",
+        "clean disable, silent; switching off alone resumes nothing",
+        _maintenance_at(3),
+        "stopping",
+        0.06 + SLACK_S,
+        then=_switch_off_again,
+    ),
+    Fault(
+        "panel_estop",
+        "PLC latches FAULT, ramps down",
+        _control("panel", "estop on"),
+        "stopping",
+        0.06 + SLACK_S,
+    ),
+    Fault(
+        "command_nan",
+        "write refused (BadOutOfRange), AUTO goes on unchanged",
+        _opcua_write(math.nan),
+        "continues",
+        0.0,
+        continues=True,
+    ),
+    Fault(
+        "command_inf",
+        "write refused (BadOutOfRange), AUTO goes on unchanged",
+        _opcua_write(math.inf),
+        "continues",
+        0.0,
+        continues=True,
+    ),
+    Fault(
+        "command_out_of_range",
+        "write refused (BadOutOfRange), AUTO goes on unchanged",
+        _opcua_write(5.0),
+        "continues",
+        0.0,
+        continues=True,
+    ),
+    Fault(
+        "opcua_write_storm",
+        "all refused; the scan keeps its cycle; AUTO goes on",
+        _write_storm,
+        "continues",
+        0.0,
+        continues=True,
+    ),
+    Fault(
+        "can_flood_unknown_ids",
+        "ignored; AUTO goes on at the cycle time",
+        _can_flood,
+        "continues",
+        0.0,
+        continues=True,
+    ),
+    Fault(
+        "foreign_wrong_dlc",
+        "short MCU_Status frames from a foreign node: counted, dropped; "
+        "PLC safe-stops (E2E errors in a row)",
+        _foreign_wrong_dlc,
+        "stopping",
+        0.06 + SLACK_S,
+    ),
+    Fault(
+        "can_bus_lost",
+        "hub killed: PLC latches FAULT, stays alive",
+        _hub_killed,
+        "fault_event",
+        0.5 + SLACK_S,
+        after_s=1.5,
+    ),
+    Fault(
+        "can_log_disk_full",
+        "CAN log on a full disk: counted, PLC drives on",
+        lambda ctx: time.time(),
+        "continues",
+        0.0,
+        continues=True,
+        stack_kw={"plc_args": ["--can-log", "/dev/full"]},
+    ),
+    Fault(
+        "operator_disable",
+        "clean disable: ramp, withdraw, MCU stock, PLC silent",
+        _operator_disable,
+        "stopping",
+        0.1 + SLACK_S,
+    ),
 ]
 
 
@@ -324,14 +473,33 @@ def config_invalid_row(out: Path) -> dict[str, Any]:
     bad.parent.mkdir(parents=True, exist_ok=True)
     bad.write_text("[limits.drum_off]\ntrack_decel_mps2 = 0.1\n")
     t = time.monotonic()
-    proc = subprocess.run([sys.executable, "-m", "plc.cli", "plc", "--config", str(bad),
-                           "--can-interface", "virtual", "--no-opcua", "--duration-s", "1"],
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "plc.cli",
+            "plc",
+            "--config",
+            str(bad),
+            "--can-interface",
+            "virtual",
+            "--no-opcua",
+            "--duration-s",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     names_key = "limits.drum_off" in proc.stderr and "track_decel_mps2" in proc.stderr
-    return {"fault": "config_invalid", "expected": "start-up refused, the message names the key",
-            "reaction_s": round(time.monotonic() - t, 3), "peak_track_speed_after_mps": 0.0,
-            "passed": proc.returncode == 2 and names_key and "READY" not in proc.stdout,
-            "detail": {"rc": proc.returncode, "stderr": proc.stderr.strip()[-200:]}}
+    return {
+        "fault": "config_invalid",
+        "expected": "start-up refused, the message names the key",
+        "reaction_s": round(time.monotonic() - t, 3),
+        "peak_track_speed_after_mps": 0.0,
+        "passed": proc.returncode == 2 and names_key and "READY" not in proc.stdout,
+        "detail": {"rc": proc.returncode, "stderr": proc.stderr.strip()[-200:]},
+    }
 
 
 # -- running one fault ----------------------------------------------------------------
@@ -409,11 +577,16 @@ def evaluate(fault: Fault, ctx: Ctx, log, onset: float, plc_lines: list[str]) ->
         ok &= reaction is not None and reaction <= fault.bound_s
     # campaign invariants
     limit = CFG.limits.drum_off.max_track_speed_mps
-    ok &= bool(np.all(np.abs(d.left_mps) <= limit + 1e-3) and np.all(np.abs(d.right_mps) <= limit + 1e-3))
+    ok &= bool(
+        np.all(np.abs(d.left_mps) <= limit + 1e-3) and np.all(np.abs(d.right_mps) <= limit + 1e-3)
+    )
     after = d.t_s >= onset
     before = d.t_s < onset
-    v_before = float(np.abs(np.r_[d.left_mps[before], d.right_mps[before]])[-2:].max()) if (
-        before.sum()) else 0.0
+    v_before = (
+        float(np.abs(np.r_[d.left_mps[before], d.right_mps[before]])[-2:].max())
+        if (before.sum())
+        else 0.0
+    )
     peak_after = float(np.abs(np.r_[d.left_mps[after], d.right_mps[after], 0.0]).max())
     ok &= peak_after <= v_before + 2e-3
     if fault.rearm:
@@ -470,9 +643,14 @@ def run_campaign(args: Any) -> int:
         try:
             row = run_fault(fault, out)
         except Exception as err:  # a broken run is a failed row, not a broken campaign
-            row = {"fault": fault.name, "expected": fault.expected, "reaction_s": None,
-                   "peak_track_speed_after_mps": None, "passed": False,
-                   "detail": {"error": f"{type(err).__name__}: {err}"}}
+            row = {
+                "fault": fault.name,
+                "expected": fault.expected,
+                "reaction_s": None,
+                "peak_track_speed_after_mps": None,
+                "passed": False,
+                "detail": {"error": f"{type(err).__name__}: {err}"},
+            }
         rows.append(row)
         _print_row(row)
     if not args.only or "config_invalid" in (args.only or ""):
@@ -489,8 +667,11 @@ def run_campaign(args: Any) -> int:
 def _print_row(row: dict[str, Any]) -> None:
     rs = row["reaction_s"]
     rs = "-" if rs is None else f"{rs * 1e3:.0f} ms"
-    print(f"      {'PASS' if row['passed'] else 'FAIL'}  reaction {rs}  "
-          f"peak after {row['peak_track_speed_after_mps']}  {row['detail']}", flush=True)
+    print(
+        f"      {'PASS' if row['passed'] else 'FAIL'}  reaction {rs}  "
+        f"peak after {row['peak_track_speed_after_mps']}  {row['detail']}",
+        flush=True,
+    )
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
@@ -500,6 +681,8 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         rs = "-" if r["reaction_s"] is None else f"{r['reaction_s'] * 1e3:.0f} ms"
         peak = r["peak_track_speed_after_mps"]
         peak = "-" if peak is None else f"{peak:.3f} m/s"
-        lines.append(f"| {r['fault']:26s} | {rs:>9s} | {peak:>10s} | "
-                     f"{'yes' if r['passed'] else 'NO':6s} | {r['expected']}")
+        lines.append(
+            f"| {r['fault']:26s} | {rs:>9s} | {peak:>10s} | "
+            f"{'yes' if r['passed'] else 'NO':6s} | {r['expected']}"
+        )
     return "\n".join(lines)

@@ -5,12 +5,27 @@ until the simulator's next deadline (a cyclic frame or the PLC timeout), so
 timeouts are caught when they expire, not at the next poll. Stdin takes
 fault-injection lines (acknowledged on stdout); mode changes are printed as
 they happen. ``--truth-log`` writes the plant's true state as CSV.
+
+The sensor simulator runs in the same loop, from the same true state, so
+what the sensors say is exactly what the plant did:
+
+* ``--gnss-port PORT`` (0: any free port, printed as ``GNSS NMEA on
+  tcp://127.0.0.1:PORT``): the dual-antenna RTK receiver (bench.sensors
+  GnssSimulator) at 10 Hz, GGA + HDT over TCP (NmeaTcpServer), with RTK
+  noise, heading noise and latency. Its UTC is the wall clock's, as a real
+  receiver's is GPS time, so the nav process can tell a fix's age. RTK loss
+  events (float / no fix) are off unless ``--gnss-rtk-loss-rate-per-s``.
+* ``--imu-sim``: IMU_Motion from bench.sensors ImuSimulator (white noise, a
+  turn-on bias and its random walk) instead of the MCU's own white-noise
+  IMU; the encoders stay the MCU's (MCU_Encoders: the sprocket, so track
+  slip in the plant is invisible to them, as on the machine).
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import math
 import os
 import queue
 import signal
@@ -22,8 +37,18 @@ from typing import TextIO
 
 import can
 
-from bench.mcu import McuParams, McuSimulator, plant_params_from
+from bench.mcu import IMU_MOTION, McuParams, McuSimulator, plant_params_from
 from bench.plant import Plant
+from bench.sensors import (
+    GnssSimParams,
+    GnssSimulator,
+    ImuSimParams,
+    ImuSimulator,
+    NmeaTcpServer,
+    TrueState,
+)
+from dbc import cycle_time_s, load_database
+from nav.frames import LocalFrame
 from plc.config import ConfigError, load_config
 
 TRUTH_COLUMNS = (
@@ -41,6 +66,25 @@ TRUTH_COLUMNS = (
 )
 TRUTH_FLUSH_S = 0.5
 DRAIN_MAX_FRAMES = 200
+SENSOR_STEP_S = 0.005  # GNSS sentences leave within 5 ms of their due time
+# The bench site: the local ENU origin of the plant's x/y (nav's --origin default).
+DEFAULT_ORIGIN = (48.2082, 16.3738, 171.0)
+
+
+def parse_origin(text: str) -> tuple[float, float, float]:
+    """'LAT,LON[,H]' (degrees, metres) -> (lat, lon, h); ValueError names the problem."""
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) not in (2, 3):
+        raise ValueError(f"origin must be LAT,LON[,H], got {text!r}")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise ValueError(f"origin must be LAT,LON[,H] numbers, got {text!r}") from None
+    if len(values) == 2:
+        values.append(0.0)
+    lat, lon, h = values
+    LocalFrame(lat, lon, h)  # validates ranges and finiteness
+    return lat, lon, h
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
@@ -128,6 +172,86 @@ class TruthLog:
         self._file.close()
 
 
+class SensorSim:
+    """GNSS over TCP and (optionally) the IMU frame, from the plant's true state.
+
+    Stepped from the simulator's loop after the plant has been advanced;
+    ``step`` returns the CAN frames to send (IMU_Motion when ``imu``)."""
+
+    def __init__(
+        self,
+        gnss: GnssSimParams | None,
+        frame: LocalFrame,
+        gnss_port: int,
+        imu: ImuSimParams | None,
+        seed: int,
+    ) -> None:
+        self.gnss = GnssSimulator(gnss, frame, seed) if gnss is not None else None
+        self.server = NmeaTcpServer(port=gnss_port) if gnss is not None else None
+        self.imu = ImuSimulator(imu, seed + 1) if imu is not None else None
+        db = load_database()
+        self._imu_msg = db.get_message_by_name(IMU_MOTION)
+        self._imu_period_s = cycle_time_s(self._imu_msg)
+        self._imu_next_s = 0.0
+        self._imu_last_s: float | None = None
+        self._imu_counter = 0
+        self._gnss_next_s = 0.0
+        self.gnss_epochs_sent = 0
+
+    def next_due_s(self) -> float:
+        due = math.inf
+        if self.gnss is not None:
+            due = self._gnss_next_s
+        if self.imu is not None:
+            due = min(due, self._imu_next_s)
+        return due
+
+    def step(self, sim: McuSimulator, now_s: float) -> list[can.Message]:
+        plant = sim.plant
+        s = plant.state
+        out: list[can.Message] = []
+        if self.gnss is not None and now_s >= self._gnss_next_s:
+            self._gnss_next_s = now_s + SENSOR_STEP_S
+            v, w = plant.body_speeds(s.left_mps, s.right_mps)
+            lines = self.gnss.step(TrueState(s.t_s, s.x_m, s.y_m, s.yaw_rad, v, w))
+            if lines and self.server is not None:
+                self.server.publish(lines)
+                self.gnss_epochs_sent += len(lines) // 2
+        if self.imu is not None and now_s >= self._imu_next_s:
+            self._imu_next_s += self._imu_period_s
+            if self._imu_next_s <= now_s:  # a stalled loop: no burst
+                self._imu_next_s = now_s + self._imu_period_s
+            dt = self._imu_period_s if self._imu_last_s is None else now_s - self._imu_last_s
+            self._imu_last_s = now_s
+            truth = plant.imu()
+            gyro = self.imu.gyro(truth.yaw_rate_radps, max(dt, 1e-3))
+            ax, ay = self.imu.accel(truth.accel_x_mps2, truth.accel_y_mps2, max(dt, 1e-3))
+            data = self._imu_msg.encode(
+                {
+                    "YawRate": min(3.0, max(-3.0, gyro)),
+                    "AccelX": min(30.0, max(-30.0, ax)),
+                    "AccelY": min(30.0, max(-30.0, ay)),
+                    "Counter": self._imu_counter,
+                    "ImuStatus": 0,
+                    "Reserved": 0,
+                }
+            )
+            self._imu_counter = (self._imu_counter + 1) % 16
+            out.append(
+                can.Message(
+                    timestamp=now_s,
+                    arbitration_id=self._imu_msg.frame_id,
+                    data=data,
+                    is_extended_id=False,
+                )
+            )
+        return out
+
+    def close(self) -> None:
+        if self.server is not None:
+            self.server.close()
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
     add_bus_arguments(parser)
     parser.add_argument("--truth-log", metavar="FILE", help="CSV of the true plant state")
@@ -150,6 +274,28 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--encoder-cpr", type=int, default=None, help="counts per revolution")
     parser.add_argument("--no-imu", action="store_true", help="do not send IMU_Motion")
     parser.add_argument("--seed", type=int, default=0, help="IMU noise seed")
+    g = GnssSimParams()
+    parser.add_argument(
+        "--gnss-port", type=int, default=None, metavar="PORT",
+        help="serve simulated GNSS (NMEA GGA + HDT, 10 Hz) on 127.0.0.1:PORT (0: any free port)",
+    )
+    parser.add_argument(
+        "--gnss-origin", default=",".join(map(repr, DEFAULT_ORIGIN)), metavar="LAT,LON[,H]",
+        help="geodetic origin of the plant's ENU x/y (default: the bench site)",
+    )
+    parser.add_argument(
+        "--gnss-rtk-loss-rate-per-s", type=float, default=0.0, metavar="RATE",
+        help=f"RTK-loss events per second, float or no fix (default 0: off; "
+        f"bench.sensors' own default is {g.rtk_loss_rate_per_s:.4f})",
+    )
+    parser.add_argument(
+        "--gnss-rtk-sigma-m", type=float, default=g.rtk_sigma_m, help="RTK noise per axis"
+    )
+    parser.add_argument("--gnss-latency-s", type=float, default=g.latency_s, help="fix latency")
+    parser.add_argument(
+        "--imu-sim", action="store_true",
+        help="IMU_Motion from the sensor simulator (gyro noise + bias) instead of the MCU's",
+    )
 
 
 def _build(args: argparse.Namespace) -> tuple[McuSimulator, object]:
@@ -160,7 +306,7 @@ def _build(args: argparse.Namespace) -> tuple[McuSimulator, object]:
         track_accel_mps2=args.track_accel_mps2,
         plc_timeout_s=args.plc_timeout_s,
         max_e2e_errors=args.max_e2e_errors,
-        send_imu=not args.no_imu,
+        send_imu=not (args.no_imu or args.imu_sim),
     )
     plant_params = plant_params_from(
         config.machine,
@@ -175,9 +321,28 @@ def _build(args: argparse.Namespace) -> tuple[McuSimulator, object]:
     return McuSimulator(params, plant, plant_dt_s=args.plant_dt_s, seed=args.seed), config.can
 
 
+def _sensor_params(args: argparse.Namespace) -> tuple[GnssSimParams | None, LocalFrame]:
+    lat, lon, h = parse_origin(args.gnss_origin)
+    frame = LocalFrame(lat, lon, h)
+    if args.gnss_port is None:
+        return None, frame
+    if not 0 <= args.gnss_port <= 65535:
+        raise ValueError(f"--gnss-port must be 0..65535, got {args.gnss_port}")
+    # UTC of day at the simulator's t = 0: the receiver's clock is the wall clock.
+    utc0 = (time.time() - time.monotonic()) % 86400.0
+    params = GnssSimParams(
+        rtk_sigma_m=args.gnss_rtk_sigma_m,
+        latency_s=args.gnss_latency_s,
+        rtk_loss_rate_per_s=args.gnss_rtk_loss_rate_per_s,
+        utc_start_s=utc0,
+    )
+    return params, frame
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         sim, config_can = _build(args)
+        gnss_params, frame = _sensor_params(args)
     except ConfigError as err:
         print(f"mcu-sim: {err}", file=sys.stderr)
         return 2
@@ -192,6 +357,23 @@ def run(args: argparse.Namespace) -> int:
     except Exception as err:  # python-can raises many kinds; all mean "no bus"
         print(f"mcu-sim: cannot open CAN bus: {err}", file=sys.stderr)
         return 1
+    sensors: SensorSim | None = None
+    if gnss_params is not None or args.imu_sim:
+        try:
+            sensors = SensorSim(
+                gnss_params, frame, args.gnss_port or 0,
+                ImuSimParams() if args.imu_sim else None, args.seed + 100,
+            )
+        except OSError as err:
+            print(f"mcu-sim: cannot serve GNSS on port {args.gnss_port}: {err}", file=sys.stderr)
+            close_bus(bus)
+            return 1
+        if sensors.server is not None:
+            print(
+                f"GNSS NMEA on tcp://{sensors.server.host}:{sensors.server.port} "
+                f"(origin {frame.lat0_deg},{frame.lon0_deg},{frame.h0_m})",
+                flush=True,
+            )
 
     stop = threading.Event()
 
@@ -203,6 +385,11 @@ def run(args: argparse.Namespace) -> int:
     truth = TruthLog(args.truth_log, args.truth_rate_hz) if args.truth_log else None
     console = start_stdin_reader()
     t0 = time.monotonic()
+    if gnss_params is not None and sensors is not None and sensors.gnss is not None:
+        # Re-anchor the receiver's UTC on this loop's t = 0.
+        sensors.gnss.params = GnssSimParams(
+            **{**gnss_params.__dict__, "utc_start_s": time.time() % 86400.0}
+        )
     rc = 0
     send_errors = 0
     print(f"READY mcu-sim on {getattr(bus, 'channel_info', bus)}", flush=True)
@@ -222,6 +409,8 @@ def run(args: argparse.Namespace) -> int:
             deadline = sim.next_due_s()
             if truth is not None:
                 deadline = min(deadline, truth.next_s)
+            if sensors is not None:
+                deadline = min(deadline, sensors.next_due_s())
             wait_s = min(deadline - now, 0.05)  # 50 ms cap keeps stdin responsive
             if wait_s > 0:
                 msg = bus.recv(wait_s)
@@ -246,6 +435,14 @@ def run(args: argparse.Namespace) -> int:
                     send_errors += 1
                     if send_errors in (1, 10, 100) or send_errors % 1000 == 0:
                         print(f"mcu-sim: send failed ({send_errors}x): {err}", file=sys.stderr)
+            if sensors is not None:
+                for frame_out in sensors.step(sim, now):
+                    try:
+                        bus.send(frame_out)
+                    except can.CanError as err:
+                        send_errors += 1
+                        if send_errors in (1, 10, 100) or send_errors % 1000 == 0:
+                            print(f"mcu-sim: send failed ({send_errors}x): {err}", file=sys.stderr)
             _print_events(sim)
             if truth is not None and now >= truth.next_s:
                 truth.write(sim, now)
@@ -255,6 +452,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if truth is not None:
             truth.close()
+        if sensors is not None:
+            sensors.close()
         close_bus(bus)
     print(f"STOPPED counters {sim.counters}", flush=True)
     return rc

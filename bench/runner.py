@@ -32,8 +32,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "a scenario file, or 'faults' for the fault campaign",
     )
     parser.add_argument("--out", metavar="DIR", help="run folder (default: runs/<name>-<time>)")
-    parser.add_argument("--only", metavar="NAMES",
-                        help="faults: comma-separated subset of fault names")
+    parser.add_argument(
+        "--only", metavar="NAMES", help="faults: comma-separated subset of fault names"
+    )
     parser.add_argument("--list", action="store_true", help="faults: list the faults and exit")
 
 
@@ -84,8 +85,12 @@ def run_scenario(scenario: Any, config: Any, out: Path) -> dict[str, Any]:
         commands.write_script(rows, script_path)
     overrides = tomllib.loads(Path(scenario.config).read_text()) if scenario.config else {}
     mcu_args = []
-    for key, flag in (("left_slip", "--left-slip"), ("right_slip", "--right-slip"),
-                      ("yaw_slip", "--yaw-slip"), ("track_tau_s", "--track-tau-s")):
+    for key, flag in (
+        ("left_slip", "--left-slip"),
+        ("right_slip", "--right-slip"),
+        ("yaw_slip", "--yaw-slip"),
+        ("track_tau_s", "--track-tau-s"),
+    ):
         value = getattr(scenario.plant, key)
         if value is not None:
             mcu_args += [flag, repr(value)]
@@ -107,8 +112,11 @@ def run_scenario(scenario: Any, config: Any, out: Path) -> dict[str, Any]:
                 event = pending.pop(0)
                 event_times.append(time.time() - t0_unix)
                 perform(st, event)
-                print(f"  t={t:6.1f} s  event: {event.action} {event.value or ''} "
-                      f"{event.target or ''}", flush=True)
+                print(
+                    f"  t={t:6.1f} s  event: {event.action} {event.value or ''} "
+                    f"{event.target or ''}",
+                    flush=True,
+                )
             if t >= scenario.duration_s:
                 break
             if t >= next_progress:
@@ -124,8 +132,15 @@ def run_scenario(scenario: Any, config: Any, out: Path) -> dict[str, Any]:
                 print(f"  disable at the end: {err}", flush=True)
         time.sleep(2.0)  # the bus log shows the PLC silent, the MCU alone
     return report_run(
-        out, scenario, st.truth_log, st.bus_log, script=rows, config=config,
-        t0_unix_s=t0_unix, event_times_s=event_times or None, disable_s=disable_s,
+        out,
+        scenario,
+        st.truth_log,
+        st.bus_log,
+        script=rows,
+        config=config,
+        t0_unix_s=t0_unix,
+        event_times_s=event_times or None,
+        disable_s=disable_s,
     )
 
 

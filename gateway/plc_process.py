@@ -26,6 +26,7 @@ from plc.program import TurnerProgram
 log = logging.getLogger("turner.plc")
 
 QUIET_MODES = (Mode.STOCK, Mode.MAINTENANCE, Mode.FAULT)
+STATUS_EVERY = 5  # scans between rebuilds of the extra OPC-UA status
 
 
 class PlcProcess:
@@ -59,8 +60,11 @@ class PlcProcess:
             if not users_file.exists():
                 # First run: certificates, trust list and users, as `turner certs` makes them.
                 create_pki(config.opcua.pki_dir, users_file)
-                log.info("first run: created the PKI in %s (passwords in %s/passwords.toml)",
-                         config.opcua.pki_dir, config.opcua.pki_dir)
+                log.info(
+                    "first run: created the PKI in %s (passwords in %s/passwords.toml)",
+                    config.opcua.pki_dir,
+                    config.opcua.pki_dir,
+                )
 
             self.opcua = OpcUaGateway(config, clock=time.monotonic)
         self.task = ScanTask(
@@ -72,6 +76,8 @@ class PlcProcess:
         )
         # Mode events leave the scan thread through a queue: the scan never
         # blocks on a terminal, a pipe or a log file.
+        self._scan_count = 0
+        self._status: dict[str, float | int | str | bool] = {}
         self.events: queue.SimpleQueue[tuple[float, str, str]] = queue.SimpleQueue()
 
     def cycle(self, now_s: float) -> None:
@@ -88,34 +94,32 @@ class PlcProcess:
         out = self.program.scan(image, now_s)
         self.can.transmit(out, now_s)
         if self.opcua is not None:
-            self.opcua.publish(out, self.status(out))
+            # The status beyond the output image changes slowly: rebuild it
+            # every STATUS_EVERY scans, not in every 10 ms cycle.
+            self._scan_count += 1
+            if self._scan_count % STATUS_EVERY == 1:
+                self._status = self.status(out)
+            self.opcua.publish(out, self._status)
         if out.last_event:
             self.events.put((now_s, out.mode.name, out.last_event))
         self.last_output = out
 
     def status(self, out: OutputImage) -> dict[str, float | int | str | bool]:
+        """What the OPC-UA Status shows beyond the output image (which the
+        gateway publishes itself); unit suffixes give the variables units."""
         stats = self.task.stats
         mcu, enc = self.image.mcu, self.image.encoders
         status: dict[str, float | int | str | bool] = {
-            "Mode": out.mode.name,
-            "ModeCode": int(out.mode),
-            "Faults": ", ".join(sorted(out.faults)),
-            "LastEvent": self.program.event or "",
             "Cause": self.program.cause,
-            "TransmitDriveCommand": out.transmit_drive_command,
-            "RemoteRequest": out.remote_request,
-            "LeftTrackSetpoint": out.left_track_setpoint_mps,
-            "RightTrackSetpoint": out.right_track_setpoint_mps,
-            "DrumSetpoint": out.drum_setpoint_rps,
-            "LinearSetpoint": out.linear_setpoint_mps,
-            "AngularSetpoint": out.angular_setpoint_radps,
             "McuMode": mcu.mode.name,
-            "LeftTrackSpeed": mcu.left_track_speed_mps,
-            "RightTrackSpeed": mcu.right_track_speed_mps,
-            "DrumSpeed": mcu.drum_speed_rps,
+            "LeftTrackSpeed_mps": mcu.left_track_speed_mps,
+            "RightTrackSpeed_mps": mcu.right_track_speed_mps,
+            "DrumSpeed_rps": mcu.drum_speed_rps,
             "LeftEncoderCount": enc.left_count,
             "RightEncoderCount": enc.right_count,
             "NavHeartbeat": self.image.nav.heartbeat,
+            "NavHeartbeatAlive": "nav_heartbeat_lost" not in out.faults,
+            "McuStatusFresh": "mcu_status_lost" not in out.faults,
             "Scans": stats.scans,
             "ExecLast_us": stats.last_exec_s * 1e6,
             "ExecMax_us": stats.max_exec_s * 1e6,

@@ -15,9 +15,6 @@ import can
 import numpy as np
 import pytest
 
-from bench.stack import Stack
-from plc.config import TurnerConfig
-from plc.image import McuMode, Mode
 from bench.observe import (
     bus,
     cruise_script,
@@ -26,6 +23,9 @@ from bench.observe import (
     start_driving,
     write_script,
 )
+from bench.stack import Stack
+from plc.config import TurnerConfig
+from plc.image import McuMode, Mode
 
 pytestmark = pytest.mark.bench
 CFG = TurnerConfig()

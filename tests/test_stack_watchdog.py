@@ -22,8 +22,10 @@ BY_NAME = {f.name: f for f in FAULTS}
 def test_nav_loss_stops_and_needs_an_operator(tmp_path, name):
     fault = BY_NAME[name]
     row = run_fault(fault, tmp_path)
-    print(f"\n{name}: setpoints zero {row['reaction_s'] * 1e3:.0f} ms after the loss "
-          f"(bound {fault.bound_s * 1e3:.0f} ms); {row['detail']}")
+    print(
+        f"\n{name}: setpoints zero {row['reaction_s'] * 1e3:.0f} ms after the loss "
+        f"(bound {fault.bound_s * 1e3:.0f} ms); {row['detail']}"
+    )
     assert row["detail"]["auto_without_operator"] is False
     assert row["detail"]["rearmed_to_auto"] is True
     assert row["reaction_s"] <= fault.bound_s
