@@ -10,9 +10,12 @@ Bernoulli lemniscate a = 8 m, cruise 0.4 m/s. Scenarios:
 
 - ``nominal``: true pose, no slip;
 - ``offset``: starts 0.3 m left of the path (robustness to a start error);
-- ``slip``: 2 % slip on both tracks, not in either controller's model;
+- ``slip``: 2 % longitudinal slip on both tracks and the turn 2 % short of
+  the kinematic model (``PlantParams.yaw_slip``, as skid steering does): in
+  neither controller's model. (Equal track slip alone keeps the curvature
+  and only slows the machine: it costs neither controller anything.)
 - ``sensors``: the EKF's estimate from bench/sensors.py (RTK 1 cm, heading
-  0.15 deg, gyro bias, encoder noise, 50 ms GNSS latency) plus 2 % slip.
+  0.15 deg, gyro bias, encoder noise, 50 ms GNSS latency) plus that slip.
 
 Per run: cross-track error of the true pose (max, RMS) after the first 5 s
 (20 s for ``offset``: the approach is reported apart, time to 1 cm and
@@ -53,7 +56,7 @@ from nav.mpc import MpcParams, MpcTracker
 from nav.nmea import GgaFix, HdtHeading, NmeaParser, utc_age_s
 from nav.path import Path
 from nav.tracker import PathTracker, TrackerState, oscillation_metrics
-from safety.kinematics import body_to_tracks, tracks_to_body
+from safety.kinematics import body_to_tracks
 from safety.limiter import MotionLimiter
 from safety.params import Limits, Machine
 
@@ -101,6 +104,7 @@ def simulate(
     *,
     offset_m: float = 0.0,
     slip: float = 0.0,
+    yaw_slip: float = 0.0,
     delay_s: float = 0.03,
     sensors: bool = False,
     seed: int = 11,
@@ -116,7 +120,13 @@ def simulate(
     x0 = p0.x_m - offset_m * math.sin(p0.heading_rad)
     y0 = p0.y_m + offset_m * math.cos(p0.heading_rad)
     plant = Plant(
-        PlantParams(track_gauge_m=gauge, track_tau_s=tau_s, left_slip=slip, right_slip=slip),
+        PlantParams(
+            track_gauge_m=gauge,
+            track_tau_s=tau_s,
+            left_slip=slip,
+            right_slip=slip,
+            yaw_slip=yaw_slip,
+        ),
         x0,
         y0,
         p0.heading_rad,
@@ -272,6 +282,7 @@ def compare(
                     hz,
                     offset_m=0.3 if scenario == "offset" else 0.0,
                     slip=0.02 if scenario in ("slip", "sensors") else 0.0,
+                    yaw_slip=0.02 if scenario in ("slip", "sensors") else 0.0,
                     sensors=scenario == "sensors",
                     seed=seed,
                 )

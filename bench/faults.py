@@ -33,11 +33,14 @@ import can
 import numpy as np
 
 from bench.observe import (
+    SpuriousStop,
     TcpLinkCutter,
     bus,
     cruise_script,
     first_bad_status,
     first_drive_frame,
+    retry_spurious,
+    start_driving,
 )
 from bench.stack import Stack
 from plc.config import TurnerConfig
@@ -220,16 +223,29 @@ async def _storm(stack: Stack, seconds: float) -> dict[str, Any]:
     return {"writes": v_sent + n_sent, "refused": v_ref + n_ref}
 
 
-def _can_flood(ctx: Ctx) -> float:
-    t = time.time()
-    with can.Bus(interface="remote", channel=ctx.stack.channel) as flooder:
-        for i in range(5000):
+FLOOD_FRAMES = 5000
+FLOOD_RATE_HZ = 3000  # ~80 % of a 500 kbit/s bus: what a real bus could carry at all
+
+
+def can_flood(channel: str, frames: int = FLOOD_FRAMES, rate_hz: float = FLOOD_RATE_HZ) -> float:
+    """Unknown IDs (0x700-0x7FE) at a bus-realistic rate; returns the seconds it took."""
+    t0 = time.monotonic()
+    with can.Bus(interface="remote", channel=channel) as flooder:
+        for i in range(frames):
             flooder.send(
                 can.Message(
                     arbitration_id=0x700 + (i % 0xFF), data=b"\xaa" * 8, is_extended_id=False
                 )
             )
-    ctx.detail["flood_s"] = round(time.time() - t, 3)
+            ahead = t0 + (i + 1) / rate_hz - time.monotonic()
+            if ahead > 0.002:
+                time.sleep(ahead)
+    return time.monotonic() - t0
+
+
+def _can_flood(ctx: Ctx) -> float:
+    t = time.time()
+    ctx.detail["flood_s"] = round(can_flood(ctx.stack.channel), 3)
     return t
 
 
@@ -505,37 +521,66 @@ def config_invalid_row(out: Path) -> dict[str, Any]:
 # -- running one fault ----------------------------------------------------------------
 
 
-def run_fault(fault: Fault, out: Path) -> dict[str, Any]:
-    run_dir = out / fault.name
-    with Stack(run_dir, **fault.stack_kw) as stack:
+def run_fault(fault: Fault, out: Path, stack_kw: dict[str, Any] | None = None) -> dict[str, Any]:
+    """One fault on a fresh stack; repeated (at most twice) after a spurious stop.
+
+    `stack_kw` goes to the Stack (the tests pass more tolerant link timeouts)."""
+    spurious: list[str] = []
+
+    def attempt(i: int) -> dict[str, Any]:
+        try:
+            run_dir = out / (fault.name if i == 0 else f"{fault.name}.{i}")
+            return _run_fault_once(fault, run_dir, stack_kw or {})
+        except SpuriousStop as err:
+            spurious.append(str(err))
+            raise
+
+    row = retry_spurious(attempt)
+    if spurious:
+        row["detail"]["spurious_stops_before_injection"] = spurious
+    return row
+
+
+def _run_fault_once(fault: Fault, run_dir: Path, stack_kw: dict[str, Any]) -> dict[str, Any]:
+    kw = {**stack_kw, **fault.stack_kw}
+    if "FULL_DISK" in kw.get("plc_args", ()):
+        # a CAN log whose every write fails with ENOSPC, as on a full disk
+        run_dir.mkdir(parents=True, exist_ok=True)
+        full = run_dir / "plc-can-full.log"
+        full.unlink(missing_ok=True)
+        full.symlink_to("/dev/full")
+        kw["plc_args"] = [str(full) if a == "FULL_DISK" else a for a in kw["plc_args"]]
+    with Stack(run_dir, **kw) as stack:
         ctx = Ctx(stack, run_dir)
         script = cruise_script(run_dir / "cruise.toml", CRUISE_MPS)
         if fault.via_proxy:
             ctx.proxy = TcpLinkCutter("127.0.0.1", int(stack.endpoint.rsplit(":", 1)[1]))
-        stack.start_nav(script, arm=True, extra=_nav_endpoint(ctx))
-        stack.procs["plc"].wait_for_line(r"mode=AUTO", 20.0)
-        time.sleep(2.5)
-        onset = fault.inject(ctx)
-        time.sleep(fault.after_s / 2)
-        if fault.then:
-            fault.then(ctx)
-        time.sleep(fault.after_s / 2)
-        if fault.rearm:
-            ctx.detail["rearm_unix_s"] = time.time()
-            stack.operator("arm")
-            try:
-                stack.procs["plc"].wait_for_line(r"mode=AUTO", 10.0)
-                ctx.detail["rearmed_to_auto"] = True
-            except (TimeoutError, RuntimeError):
-                ctx.detail["rearmed_to_auto"] = False
-            time.sleep(1.0)
-        plc_lines = list(stack.procs["plc"].lines)
-        log = bus(stack) if fault.reaction != "fault_event" else None
-        if ctx.proxy:
-            ctx.proxy.close()
-    if log is None:
-        log = bus(stack)
-    return evaluate(fault, ctx, log, onset, plc_lines)
+        try:
+            start_driving(stack, script, nav_args=_nav_endpoint(ctx))
+            onset = fault.inject(ctx)
+            time.sleep(fault.after_s / 2)
+            if fault.then:
+                fault.then(ctx)
+            time.sleep(fault.after_s / 2)
+            if fault.rearm:
+                _rearm(ctx)
+            plc_lines = list(stack.procs["plc"].lines)
+        finally:
+            if ctx.proxy:
+                ctx.proxy.close()
+    return evaluate(fault, ctx, bus(stack), onset, plc_lines)
+
+
+def _rearm(ctx: Ctx) -> None:
+    """The operator re-arms: only this may bring AUTO back."""
+    ctx.detail["rearm_unix_s"] = time.time()
+    ctx.stack.operator("arm")
+    try:
+        ctx.stack.procs["plc"].wait_for_line(r"mode=AUTO", 10.0)
+        ctx.detail["rearmed_to_auto"] = True
+    except (TimeoutError, RuntimeError):
+        ctx.detail["rearmed_to_auto"] = False
+    time.sleep(1.0)
 
 
 def evaluate(fault: Fault, ctx: Ctx, log, onset: float, plc_lines: list[str]) -> dict[str, Any]:

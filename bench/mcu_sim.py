@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import math
 import os
 import queue
@@ -196,6 +197,7 @@ class SensorSim:
         self._imu_last_s: float | None = None
         self._imu_counter = 0
         self._gnss_next_s = 0.0
+        self._epoch_next_s = 0.0
         self.gnss_epochs_sent = 0
 
     def next_due_s(self) -> float:
@@ -206,14 +208,44 @@ class SensorSim:
             due = min(due, self._imu_next_s)
         return due
 
-    def step(self, sim: McuSimulator, now_s: float) -> list[can.Message]:
+    def set_clock(self, utc_start_s: float) -> None:
+        """UTC of day at the loop's t = 0 (the receiver's clock is the wall clock)."""
+        if self.gnss is not None:
+            self.gnss.params = dataclasses.replace(self.gnss.params, utc_start_s=utc_start_s)
+
+    def _gnss_step(self, sim: McuSimulator) -> list[str]:
+        """Epochs at whole 0.1 s of plant time, the state moved back to them exactly
+        (the plant steps in 5 ms, the loop may be late): GGA's UTC is the epoch's."""
+        assert self.gnss is not None
         plant = sim.plant
         s = plant.state
+        v, w = plant.body_speeds(s.left_mps, s.right_mps)
+        rate = self.gnss.params.rate_hz
+        lines: list[str] = []
+        if s.t_s >= self._epoch_next_s - 1e-9:
+            back = s.t_s - self._epoch_next_s
+            if 0.0 <= back < 0.05:
+                yaw = s.yaw_rad - w * back
+                mid = s.yaw_rad - 0.5 * w * back
+                truth = TrueState(
+                    self._epoch_next_s,
+                    s.x_m - v * back * math.cos(mid),
+                    s.y_m - v * back * math.sin(mid),
+                    yaw,
+                    v,
+                    w,
+                )
+                lines += self.gnss.step(truth)
+            self._epoch_next_s = (math.floor(s.t_s * rate + 1e-9) + 1) / rate
+        lines += self.gnss.step(TrueState(s.t_s, s.x_m, s.y_m, s.yaw_rad, v, w))
+        return lines
+
+    def step(self, sim: McuSimulator, now_s: float) -> list[can.Message]:
+        plant = sim.plant
         out: list[can.Message] = []
         if self.gnss is not None and now_s >= self._gnss_next_s:
             self._gnss_next_s = now_s + SENSOR_STEP_S
-            v, w = plant.body_speeds(s.left_mps, s.right_mps)
-            lines = self.gnss.step(TrueState(s.t_s, s.x_m, s.y_m, s.yaw_rad, v, w))
+            lines = self._gnss_step(sim)
             if lines and self.server is not None:
                 self.server.publish(lines)
                 self.gnss_epochs_sent += len(lines) // 2
@@ -276,15 +308,23 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="IMU noise seed")
     g = GnssSimParams()
     parser.add_argument(
-        "--gnss-port", type=int, default=None, metavar="PORT",
+        "--gnss-port",
+        type=int,
+        default=None,
+        metavar="PORT",
         help="serve simulated GNSS (NMEA GGA + HDT, 10 Hz) on 127.0.0.1:PORT (0: any free port)",
     )
     parser.add_argument(
-        "--gnss-origin", default=",".join(map(repr, DEFAULT_ORIGIN)), metavar="LAT,LON[,H]",
+        "--gnss-origin",
+        default=",".join(map(repr, DEFAULT_ORIGIN)),
+        metavar="LAT,LON[,H]",
         help="geodetic origin of the plant's ENU x/y (default: the bench site)",
     )
     parser.add_argument(
-        "--gnss-rtk-loss-rate-per-s", type=float, default=0.0, metavar="RATE",
+        "--gnss-rtk-loss-rate-per-s",
+        type=float,
+        default=0.0,
+        metavar="RATE",
         help=f"RTK-loss events per second, float or no fix (default 0: off; "
         f"bench.sensors' own default is {g.rtk_loss_rate_per_s:.4f})",
     )
@@ -293,7 +333,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--gnss-latency-s", type=float, default=g.latency_s, help="fix latency")
     parser.add_argument(
-        "--imu-sim", action="store_true",
+        "--imu-sim",
+        action="store_true",
         help="IMU_Motion from the sensor simulator (gyro noise + bias) instead of the MCU's",
     )
 
@@ -328,13 +369,10 @@ def _sensor_params(args: argparse.Namespace) -> tuple[GnssSimParams | None, Loca
         return None, frame
     if not 0 <= args.gnss_port <= 65535:
         raise ValueError(f"--gnss-port must be 0..65535, got {args.gnss_port}")
-    # UTC of day at the simulator's t = 0: the receiver's clock is the wall clock.
-    utc0 = (time.time() - time.monotonic()) % 86400.0
     params = GnssSimParams(
         rtk_sigma_m=args.gnss_rtk_sigma_m,
         latency_s=args.gnss_latency_s,
         rtk_loss_rate_per_s=args.gnss_rtk_loss_rate_per_s,
-        utc_start_s=utc0,
     )
     return params, frame
 
@@ -361,8 +399,11 @@ def run(args: argparse.Namespace) -> int:
     if gnss_params is not None or args.imu_sim:
         try:
             sensors = SensorSim(
-                gnss_params, frame, args.gnss_port or 0,
-                ImuSimParams() if args.imu_sim else None, args.seed + 100,
+                gnss_params,
+                frame,
+                args.gnss_port or 0,
+                ImuSimParams() if args.imu_sim else None,
+                args.seed + 100,
             )
         except OSError as err:
             print(f"mcu-sim: cannot serve GNSS on port {args.gnss_port}: {err}", file=sys.stderr)
@@ -385,11 +426,13 @@ def run(args: argparse.Namespace) -> int:
     truth = TruthLog(args.truth_log, args.truth_rate_hz) if args.truth_log else None
     console = start_stdin_reader()
     t0 = time.monotonic()
-    if gnss_params is not None and sensors is not None and sensors.gnss is not None:
-        # Re-anchor the receiver's UTC on this loop's t = 0.
-        sensors.gnss.params = GnssSimParams(
-            **{**gnss_params.__dict__, "utc_start_s": time.time() % 86400.0}
-        )
+    if sensors is not None:
+        # t = 0 on a whole 10 ms of the wall clock: epochs at whole 0.1 s of
+        # plant time then carry exact UTC stamps (GGA has centiseconds).
+        wall, mono = time.time(), time.monotonic()
+        frac = wall % 0.01
+        t0 = mono - frac
+        sensors.set_clock(round((wall - frac) % 86400.0, 2))
     rc = 0
     send_errors = 0
     print(f"READY mcu-sim on {getattr(bus, 'channel_info', bus)}", flush=True)

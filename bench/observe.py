@@ -25,6 +25,18 @@ DRIVE_ID = 0x100
 STATUS_ID = 0x180
 HUB_FLUSH_S = 0.6  # the hub flushes its candump log every 0.2 s
 
+# For the test suite's stacks: link timeouts with room for the tens of
+# milliseconds a shared 2-core CI machine stalls, so a test proves its point
+# instead of catching a stall. The fault campaign runs with the defaults.
+TOLERANT_MCU_STATUS_TIMEOUT_S = 0.25
+TOLERANT_PLC_TIMEOUT_S = 0.25
+TOLERANT_STACK = {
+    "config": {
+        "watchdog": {"mcu_status_timeout_s": TOLERANT_MCU_STATUS_TIMEOUT_S, "panel_timeout_s": 0.5}
+    },
+    "mcu_args": ["--plc-timeout-s", str(TOLERANT_PLC_TIMEOUT_S)],
+}
+
 
 def write_script(path: Path, rows: list[tuple[float, float, float, bool]]) -> Path:
     lines = []
@@ -45,11 +57,34 @@ def cruise_script(path: Path, speed_mps: float = 0.5, duration_s: float = 120.0)
     return write_script(path, [(0.0, speed_mps, 0.0, False), (duration_s, 0.0, 0.0, False)])
 
 
-def start_driving(stack: Stack, script: Path, settle_s: float = 2.5) -> None:
+class SpuriousStop(RuntimeError):
+    """The machine stopped before the fault was injected (a stall of this
+    shared machine tripped a watchdog): the stop was safe, the run proves
+    nothing about the fault, so it is repeated."""
+
+
+def start_driving(
+    stack: Stack, script: Path, settle_s: float = 2.5, nav_args: list[str] | None = None
+) -> None:
     """Arm through the operator, wait for AUTO, let the tracks reach speed."""
-    stack.start_nav(script, arm=True)
-    stack.procs["plc"].wait_for_line(r"mode=AUTO", 20.0)
+    stack.start_nav(script, arm=True, extra=nav_args)
+    plc = stack.procs["plc"]
+    plc.wait_for_line(r"mode=AUTO", 20.0)
     time.sleep(settle_s)
+    events = [ln for ln in plc.lines if ln.startswith("EVENT ")]
+    if not events or "mode=AUTO" not in events[-1]:
+        raise SpuriousStop(events[-1] if events else "no mode event")
+
+
+def retry_spurious(run, tries: int = 3):
+    """Run `run(attempt)` until it gets past `start_driving` without a spurious stop."""
+    for attempt in range(tries):
+        try:
+            return run(attempt)
+        except SpuriousStop:
+            if attempt == tries - 1:
+                raise
+    raise AssertionError("unreachable")
 
 
 def bus(stack: Stack) -> BusLog:

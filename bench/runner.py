@@ -72,7 +72,10 @@ def run_scenario(scenario: Any, config: Any, out: Path) -> dict[str, Any]:
     from bench.report import report_run
 
     out.mkdir(parents=True, exist_ok=True)
-    if scenario.script:
+    follower = scenario.driver == "follower"
+    if follower:  # closed loop: navigation follows the path itself (nav/follow.py)
+        rows, script_path = None, _write_follow_plan(scenario, out)
+    elif scenario.script:
         script_path = Path(scenario.script)
         rows = commands.read_script(script_path)
     else:
@@ -98,10 +101,20 @@ def run_scenario(scenario: Any, config: Any, out: Path) -> dict[str, Any]:
     disable_s = None
     t0_unix = None
     print(f"bench {scenario.name}: {scenario.description}", flush=True)
-    with Stack(out, config=overrides, start_pose=scenario.start_pose(), mcu_args=mcu_args) as st:
+    with Stack(
+        out,
+        config=overrides,
+        start_pose=scenario.start_pose(),
+        mcu_args=mcu_args,
+        gnss=follower,
+    ) as st:
         print(f"  stack up: hub {st.channel}, OPC-UA {st.endpoint}", flush=True)
-        nav = st.start_nav(script_path, arm=scenario.arm_at_start)
-        m = nav.wait_for_line(r"SCRIPT START unix_s=(\S+)", 30.0)
+        if follower:
+            nav = st.start_nav(follow=script_path, arm=scenario.arm_at_start)
+            print(f"  nav follows the path; GNSS on port {st.gnss_port}", flush=True)
+        else:
+            nav = st.start_nav(script_path, arm=scenario.arm_at_start)
+        m = nav.wait_for_line(r"SCRIPT START unix_s=(\S+)", 60.0 if follower else 30.0)
         t0_unix = float(m.group(1))
         t0 = time.monotonic() - (time.time() - t0_unix)
         pending = list(scenario.events)
@@ -131,6 +144,9 @@ def run_scenario(scenario: Any, config: Any, out: Path) -> dict[str, Any]:
             except Exception as err:  # a PLC killed by the scenario cannot be disabled
                 print(f"  disable at the end: {err}", flush=True)
         time.sleep(2.0)  # the bus log shows the PLC silent, the MCU alone
+    extra = None
+    if follower:
+        rows, extra = _follow_results(out, st.truth_log)
     return report_run(
         out,
         scenario,
@@ -141,7 +157,43 @@ def run_scenario(scenario: Any, config: Any, out: Path) -> dict[str, Any]:
         t0_unix_s=t0_unix,
         event_times_s=event_times or None,
         disable_s=disable_s,
+        extra=extra,
     )
+
+
+def _write_follow_plan(scenario: Any, out: Path) -> Path:
+    """The scenario's path and drum phase as the plan `turner nav --follow` reads."""
+    import tomli_w
+
+    plan: dict[str, Any] = {"name": scenario.name, "path": scenario.path.model_dump()}
+    if scenario.drum is not None:
+        plan["drum"] = {k: v for k, v in scenario.drum.model_dump().items() if v is not None}
+    path = out / "follow.toml"
+    path.write_text(tomli_w.dumps(plan))
+    return path
+
+
+def _follow_results(out: Path, truth_csv: Path) -> tuple[list[Any] | None, dict[str, Any]]:
+    """From nav's follow log: its commands (for the plots) and the follower's figures
+    (oscillation of the angular command, estimated cross-track, estimate vs truth)."""
+    import numpy as np
+
+    from bench import commands
+    from bench.metrics import read_truth
+    from nav.follow import analyse_log, follow_commands, read_log
+
+    log_path = out / "nav-follow.csv"
+    if not log_path.exists():
+        return None, {"follower": {"error": "no nav-follow.csv"}}
+    log = read_log(log_path)
+    truth = read_truth(truth_csv)
+    arrays = None
+    if truth.unix_s is not None and len(truth):
+        offset = float(np.median(truth.unix_s - truth.t_s))
+        arrays = (truth.t_s + offset, truth.x_m, truth.y_m)
+    figures = analyse_log(log, arrays)
+    rows = [commands.CommandRow(*row) for row in follow_commands(log)] or None
+    return rows, {"follower": figures}
 
 
 def _last_mode(stack: Stack) -> str:

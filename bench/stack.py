@@ -1,8 +1,10 @@
 """The whole stack as real processes on a loopback CAN bus, in one run folder.
 
 hub (python-can-remote, virtual backend, candump log of every frame) ->
-MCU simulator with the plant (truth CSV) -> IO/operator panel -> PLC (CAN
-link + OPC-UA server) -> navigation (`turner nav --script`). Each process
+MCU simulator with the plant (truth CSV; with ``gnss=True`` also the sensor
+simulator: GNSS NMEA on a TCP port and the IMU with bias) -> IO/operator
+panel -> PLC (CAN link + OPC-UA server) -> navigation (`turner nav --script`,
+or `--follow` closed loop on the simulated sensors). Each process
 logs to `<run_dir>/<name>.log`; `bus.log` is the hub's record of the bus,
 written by a listener that is not the PLC, so "no frame from the PLC after
 the disable" is checked on an independent log.
@@ -16,6 +18,7 @@ state.
 from __future__ import annotations
 
 import asyncio
+import re
 import subprocess
 import sys
 import time
@@ -28,6 +31,7 @@ import tomli_w
 from bench.procs import ManagedProcess, ProcessGroup, free_port, spawn, start_hub
 
 READY_TIMEOUT_S = 30.0
+_GNSS_LINE = re.compile(r"GNSS NMEA on tcp://127\.0\.0\.1:(\d+)")
 
 
 def _merge(base: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
@@ -66,6 +70,8 @@ class Stack:
         pki_dir: str | Path | None = None,
         maintenance: str = "off",
         plc_args: list[str] | None = None,
+        gnss: bool = False,
+        gnss_args: list[str] | None = None,
     ) -> None:
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -75,6 +81,9 @@ class Stack:
         self.mcu_args = list(mcu_args or [])
         self.maintenance = maintenance
         self.plc_args = list(plc_args or [])  # appended: later options win
+        self.gnss = gnss  # the MCU simulator also runs the sensor simulator
+        self.gnss_args = list(gnss_args or [])  # more mcu-sim --gnss-* options
+        self.gnss_port: int | None = None  # its NMEA port, once started
         self.group = ProcessGroup()
         self.procs: dict[str, ManagedProcess] = {}
         self.channel = ""
@@ -124,7 +133,8 @@ class Stack:
         self.config_path.write_text(tomli_w.dumps(config))
         can = ["--can-interface", "remote", "--can-channel", self.channel]
         x0, y0, yaw0 = self.start_pose
-        self._spawn(
+        sensors = ["--gnss-port", "0", "--imu-sim", *self.gnss_args] if self.gnss else []
+        mcu = self._spawn(
             "mcu-sim",
             [
                 "mcu-sim",
@@ -140,8 +150,14 @@ class Stack:
                 "--yaw0",
                 repr(yaw0),
                 *self.mcu_args,
+                *sensors,
             ],
         )
+        if self.gnss:
+            found = [m for m in map(_GNSS_LINE.search, mcu.lines) if m]
+            if not found:
+                raise RuntimeError(f"mcu-sim did not report its GNSS port:\n{mcu.tail()}")
+            self.gnss_port = int(found[0].group(1))
         self._spawn(
             "panel",
             ["panel", *can, "--config", str(self.config_path), "--maintenance", self.maintenance],
@@ -180,12 +196,33 @@ class Stack:
 
     def start_nav(
         self,
-        script: str | Path,
+        script: str | Path | None = None,
         arm: bool = True,
         extra: list[str] | None = None,
         ready: str | None = None,
+        follow: str | Path | None = None,
     ) -> ManagedProcess:
-        args = ["nav", "--script", str(script), "--config", str(self.config_path)]
+        """`turner nav --script SCRIPT`, or with ``follow`` (a plan file) the closed
+        loop on this stack's simulated sensors (needs ``gnss=True``), logging
+        every control tick to ``nav-follow.csv`` in the run folder."""
+        if (script is None) == (follow is None):
+            raise ValueError("start_nav needs a script or a plan to follow (not both)")
+        if follow is not None:
+            if self.gnss_port is None:
+                raise RuntimeError("start_nav(follow=...) needs Stack(..., gnss=True)")
+            args = [
+                "nav",
+                "--follow",
+                str(follow),
+                "--config",
+                str(self.config_path),
+                "--gnss-port",
+                str(self.gnss_port),
+                "--log",
+                str(self.run_dir / "nav-follow.csv"),
+            ]
+        else:
+            args = ["nav", "--script", str(script), "--config", str(self.config_path)]
         if arm:
             args.append("--arm")
         proc = spawn([*args, *(extra or [])], self.run_dir / "nav.log", name="nav")

@@ -72,3 +72,16 @@ def bus_load(bitrate_bps: int = BITRATE_BPS) -> dict[str, float]:
         out[msg.name] = 100.0 * bits_per_s / bitrate_bps
     out["total"] = sum(out.values())
     return out
+
+
+def receive_filters(node: str) -> list[dict[str, int | bool]]:
+    """python-can `can_filters` for the messages `node` receives per the DBC.
+
+    On SocketCAN these are kernel filters; through the python-can-remote hub
+    the hub's per-client bus applies them, so a flood of foreign IDs never
+    reaches the node's process."""
+    return [
+        {"can_id": m.frame_id, "can_mask": 0x7FF, "extended": False}
+        for m in load_database().messages
+        if node in m.receivers
+    ]

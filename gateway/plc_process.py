@@ -49,7 +49,12 @@ class PlcProcess:
         self._lock = threading.Lock()
         self._disable_pulse = 0
         apply_switch_interval(config.runtime.switch_interval_s)
-        self.bus = open_bus(config.can, interface=can_interface, channel=can_channel)
+        from dbc import receive_filters
+
+        self.bus = open_bus(
+            config.can, interface=can_interface, channel=can_channel,
+            can_filters=receive_filters("PLC"),
+        )
         self.can = CanLink(self.bus, config, clock=time.monotonic, log_path=can_log_path)
         self.opcua = None
         if opcua:

@@ -1,8 +1,16 @@
-"""`turner nav`: replay a command script to the PLC over OPC-UA, or operator actions.
+"""`turner nav`: follow a path closed-loop, replay a command script, or operator actions.
 
+    turner nav --follow bench/scenarios/circle_follow.toml --gnss-port 5018 --arm
     turner nav --script bench/scenarios/example_nav.toml --arm --disable
     turner nav --reset            # operator: ResetFault
     turner nav --arm              # operator: Arm (navigation must be writing)
+
+With --follow (nav/follow.py), navigation reads IMU and encoders from the CAN
+bus (--can-interface/--can-channel, else the configuration's [can]) and GNSS
+NMEA from --gnss-host:--gnss-port, fuses them (EKF) in the local ENU frame of
+--origin, follows the plan's path and sends (V, omega) to the PLC; it prints
+``SCRIPT START unix_s=...`` when it starts to follow, the cross-track error
+every second, and logs every control tick to --log.
 
 With --script, --reset and --arm run after navigation is connected and
 writing (the PLC arms only with a live heartbeat), --disable after the
@@ -16,8 +24,10 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import math
 import sys
 import time
+from collections.abc import Awaitable, Callable
 from pathlib import Path
 
 from asyncua import ua
@@ -49,6 +59,30 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--wait-auto-s", type=float, default=5.0, help="after --arm, wait this long for AUTO"
     )
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    f = parser.add_argument_group("closed-loop following (--follow)")
+    f.add_argument(
+        "--follow",
+        metavar="PLAN",
+        help="follow a path: a scenario or path TOML (its path table) or a CSV of x_m,y_m",
+    )
+    f.add_argument("--speed-mps", type=float, help="cruise speed (default: the plan's)")
+    f.add_argument("--gnss-host", default="127.0.0.1", help="GNSS receiver's NMEA TCP host")
+    f.add_argument("--gnss-port", type=int, help="GNSS receiver's NMEA TCP port")
+    f.add_argument(
+        "--origin",
+        default=None,
+        metavar="LAT,LON[,H]",
+        help="local ENU origin (default: the bench site)",
+    )
+    f.add_argument("--can-interface", help="python-can interface (default: config / env)")
+    f.add_argument("--can-channel", help="python-can channel (default: config / env)")
+    f.add_argument("--log", metavar="FILE", help="CSV of every control tick")
+    f.add_argument(
+        "--settle-s",
+        type=float,
+        default=2.0,
+        help="standstill before following, to learn the gyro bias (default 2)",
+    )
 
 
 def _fmt_status(status: dict[str, object]) -> str:
@@ -69,6 +103,8 @@ async def _run(args: argparse.Namespace, endpoint: str, pki_dir: Path) -> int:
         await call_operator(endpoint, pki_dir, args.operator_user, password, action)
         print(f"operator {action}: ok")
 
+    if args.follow:
+        return await _follow(args, endpoint, pki_dir, pw_file, operator)
     if not args.script:
         for action in ("reset", "arm", "disable"):
             if getattr(args, action):
@@ -134,24 +170,82 @@ async def _run(args: argparse.Namespace, endpoint: str, pki_dir: Path) -> int:
     return 1 if s["writes_refused"] else 0
 
 
+async def _follow(
+    args: argparse.Namespace,
+    endpoint: str,
+    pki_dir: Path,
+    pw_file: Path,
+    operator: Callable[[str], Awaitable[None]],
+) -> int:
+    from nav.follow import DEFAULT_ORIGIN, FollowSettings, load_plan, parse_origin, run_follow
+
+    config = args.loaded_config
+    plan = load_plan(args.follow, args.speed_mps)
+    settings = FollowSettings(
+        plan=plan,
+        origin=parse_origin(args.origin) if args.origin else DEFAULT_ORIGIN,
+        gnss_host=args.gnss_host,
+        gnss_port=args.gnss_port,
+        can_interface=args.can_interface,
+        can_channel=args.can_channel,
+        log_path=args.log,
+        settle_s=args.settle_s,
+        quiet=args.quiet,
+    )
+    password = read_password(pw_file, args.user)
+    return await run_follow(
+        settings,
+        config,
+        lambda: NavClient(endpoint, pki_dir, args.user, password, args.rate_hz),
+        operator,
+        arm=args.arm,
+        reset=args.reset,
+        disable=args.disable,
+        wait_auto_s=max(args.wait_auto_s, 10.0),
+    )
+
+
+def _follow_errors(args: argparse.Namespace) -> tuple[type[Exception], ...]:
+    """FollowError, imported only when following (--script stays light)."""
+    if not args.follow:
+        return ()
+    from nav.follow import FollowError
+
+    return (FollowError,)
+
+
 def run(args: argparse.Namespace) -> int:
-    if not (args.script or args.arm or args.reset or args.disable):
+    if not (args.script or args.follow or args.arm or args.reset or args.disable):
         print(
-            "turner nav: nothing to do: give --script FILE and/or --arm/--reset/--disable "
-            "(closed-loop navigation is not part of this command yet)",
+            "turner nav: nothing to do: give --follow PLAN, --script FILE and/or "
+            "--arm/--reset/--disable",
             file=sys.stderr,
         )
+        return 2
+    if args.script and args.follow:
+        print("turner nav: --script and --follow exclude each other", file=sys.stderr)
+        return 2
+    if args.follow and args.gnss_port is None:
+        print("turner nav: --follow needs --gnss-port (the receiver's NMEA port)", file=sys.stderr)
+        return 2
+    if (
+        args.follow
+        and args.speed_mps is not None
+        and not (math.isfinite(args.speed_mps) and args.speed_mps > 0)
+    ):
+        print("turner nav: --speed-mps must be > 0", file=sys.stderr)
         return 2
     try:
         config = load_config(args.config)
     except ConfigError as err:
         print(err, file=sys.stderr)
         return 2
+    args.loaded_config = config
     endpoint = args.endpoint or config.opcua.endpoint
     pki_dir = Path(args.pki_dir or config.opcua.pki_dir)
     try:
         return asyncio.run(_run(args, endpoint, pki_dir))
-    except (ScriptError, UsersFileError, NavClientError) as err:
+    except (ScriptError, UsersFileError, NavClientError, *_follow_errors(args)) as err:
         print(f"turner nav: {err}", file=sys.stderr)
         return 2
     except ua.UaError as err:

@@ -62,6 +62,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve, solve_triangular
 from scipy.optimize import nnls
+from threadpoolctl import ThreadpoolController
 
 from nav.path import Path, Projection
 from nav.tracker import PathTracker, PoseLike, TrackerParams, TrackerState
@@ -70,17 +71,38 @@ from safety.params import Limits, Machine, MotionLimits
 
 NX, NU = 5, 2  # state (x, y, yaw, v, omega), input (v_cmd, omega_cmd)
 
+_blas: ThreadpoolController | None = None
+
+
+def _single_thread_blas():
+    """A scope with one BLAS thread. The QP's matrices are tiny (140 x 40): a
+    second OpenBLAS thread gains nothing, and on a busy 2-core machine waiting
+    for it stretched a 1 ms solve to tens of ms (p99 14 ms -> 1 ms measured)."""
+    global _blas
+    if _blas is None:
+        _blas = ThreadpoolController()
+    return _blas.limit(limits=1, user_api="blas")
+
 
 @dataclass(frozen=True)
 class MpcParams:
+    """Horizon, model, weights (SI: cost per m^2, rad^2, (m/s)^2 per node) and limits' margins.
+
+    The weights come from the comparison (bench/compare_mpc.py): heading at
+    0.4 of the lateral weight and a terminal weight of 10 bring the machine
+    onto the path from a 0.3 m offset without overshoot (a heading weight of
+    0.04 overshot by 5 cm); the angular-rate penalty trades reaction to
+    sensor noise against tracking.
+    """
+
     horizon_steps: int = 20  # N
     horizon_step_s: float = 0.1  # h: node spacing after the first (which is dt_s)
     drive_lag_s: float = 0.15  # first-order lag of the drives in the model; 0 = none
     command_delay_s: float = 0.03  # dead time command -> drives (PLC scan + CAN)
     q_along_per_m2: float = 20.0
-    q_lateral_per_m2: float = 400.0
-    q_heading_per_rad2: float = 40.0
-    terminal_weight: float = 5.0  # Q multiplier at the last node
+    q_lateral_per_m2: float = 1000.0
+    q_heading_per_rad2: float = 400.0
+    terminal_weight: float = 10.0  # Q multiplier at the last node
     r_linear_s2pm2: float = 1.0  # on (v - v_ref)^2
     r_angular_s2prad2: float = 2.0  # on (omega - omega_ref)^2
     rate_linear_s2pm2: float = 20.0  # on (v_k - v_k-1)^2
@@ -96,7 +118,9 @@ class MpcParams:
 
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon_steps, int) and 2 <= self.horizon_steps <= 200):
-            raise ValueError(f"horizon_steps must be an int in [2, 200], got {self.horizon_steps!r}")
+            raise ValueError(
+                f"horizon_steps must be an int in [2, 200], got {self.horizon_steps!r}"
+            )
         for name in (
             "horizon_step_s",
             "q_along_per_m2",
@@ -149,9 +173,13 @@ class MpcStatus:
 def _margined(limits: Limits, speed: float, accel: float) -> Limits:
     def scale(ml: MotionLimits) -> MotionLimits:
         d = ml.model_dump()
-        return MotionLimits(**{k: v * (speed if k.startswith("max_") else accel) for k, v in d.items()})
+        return MotionLimits(
+            **{k: v * (speed if k.startswith("max_") else accel) for k, v in d.items()}
+        )
 
-    return limits.model_copy(update={"drum_off": scale(limits.drum_off), "drum_on": scale(limits.drum_on)})
+    return limits.model_copy(
+        update={"drum_off": scale(limits.drum_off), "drum_on": scale(limits.drum_on)}
+    )
 
 
 def _lag_factors(tau_s: float, h: float) -> tuple[float, float]:
@@ -325,7 +353,8 @@ class MpcTracker:
             v_t, w_t = 0.0, 0.0
             self._plan = None
         else:
-            v_t, w_t, solved, n_active, reaches_end = self._solve(horizon0, dt_s)
+            with _single_thread_blas():
+                v_t, w_t, solved, n_active, reaches_end = self._solve(horizon0, dt_s)
             self._state = TrackerState.STOPPING if reaches_end else TrackerState.FOLLOWING
         return self._out(v_t, w_t, dt_s, proj, e_psi, profile, solved, n_active)
 
@@ -339,12 +368,23 @@ class MpcTracker:
         s = np.empty(n + 1)
         s[0] = s0
         v = v0
+        tp = self._planner.params
         for k in range(n):
-            v = min(float(np.interp(s[k], self._S, self._profile)), v + a_up * taus[k])
-            v = max(v, 0.0)
+            # The tracker's profile and its final stop law (v = k_stop * remaining,
+            # at least the creep speed): the reference slows onto the end, as the
+            # tracker does, instead of arriving at the profile's sqrt ramp.
+            target = min(
+                float(np.interp(s[k], self._S, self._profile)),
+                max(tp.stop_gain_per_s * (length - s[k]), tp.creep_speed_mps),
+            )
+            v = max(min(target, v + a_up * taus[k]), 0.0)
             s[k + 1] = min(length, s[k] + v * taus[k])
         ref = np.column_stack(
-            [np.interp(s, self._S, self._X), np.interp(s, self._S, self._Y), np.interp(s, self._S, self._H)]
+            [
+                np.interp(s, self._S, self._X),
+                np.interp(s, self._S, self._Y),
+                np.interp(s, self._S, self._H),
+            ]
         )
         ref[:, 2] += 2.0 * math.pi * round((yaw0 - ref[0, 2]) / (2.0 * math.pi))
         u_ref = np.column_stack([np.diff(s) / taus, np.diff(ref[:, 2]) / taus])
@@ -381,7 +421,16 @@ class MpcTracker:
         ml, n, h = self._active, self.params.horizon_steps, self.params.horizon_step_s
         track = ml.max_track_speed_mps
         b_abs = np.tile(
-            [ml.max_linear_mps, 0.0, ml.max_angular_radps, ml.max_angular_radps, track, track, track, track],
+            [
+                ml.max_linear_mps,
+                0.0,
+                ml.max_angular_radps,
+                ml.max_angular_radps,
+                track,
+                track,
+                track,
+                track,
+            ],
             n,
         )
         # Change u_k - u_k-1 happens after u_k-1 was held: dt_s for k = 0, 1; h after.
@@ -471,7 +520,9 @@ class MpcTracker:
         z_bar = u_bar.ravel()
         dev = xs[1:, :3] - ref[1:]
         f_trk = np.einsum("kij,kjm->kim", rot, g_mat[1:]) * wq[:, :, None]
-        off = np.einsum("kij,kj->ki", rot[:, :, :3], dev) - np.einsum("kim,m->ki", f_trk / wq[:, :, None], z_bar)
+        off = np.einsum("kij,kj->ki", rot[:, :, :3], dev) - np.einsum(
+            "kim,m->ki", f_trk / wq[:, :, None], z_bar
+        )
         g_trk = -(off * wq).ravel()
         f_trk = f_trk.reshape(3 * n, NU * n)
         w_in = np.tile(self._w_in, n)
@@ -489,13 +540,11 @@ class MpcTracker:
         b_vec = self._bounds(dt_s, u_prev)
         slack = b_vec - a_mat @ z_star
         solved, n_active = True, 0
-        if slack.min() >= 0.0:
-            z = z_star
-        else:
-            z = self._least_distance(chol[0], a_mat, slack, z_star)
-            if z is None or float((a_mat @ z - b_vec).max()) > 1e-7:
+        z: np.ndarray | None = z_star
+        if slack.min() < 0.0:
+            z = self._constrained(chol[0], a_mat, b_vec, slack, z_star)
+            if z is None:
                 solved = False
-                z = None
             else:
                 n_active = int(np.count_nonzero(b_vec - a_mat @ z < 1e-9))
         if z is None:
@@ -507,6 +556,34 @@ class MpcTracker:
         self._plan_dt = (dt_s, h)
         self._predicted = xs + np.einsum("kim,m->ki", g_mat, z - z_bar)
         return float(plan[0, 0]), float(plan[0, 1]), solved, n_active, reaches_end
+
+    @classmethod
+    def _constrained(
+        cls,
+        chol_lower: np.ndarray,
+        a_mat: np.ndarray,
+        b_vec: np.ndarray,
+        slack: np.ndarray,
+        z_star: np.ndarray,
+    ) -> np.ndarray | None:
+        """The QP's solution, on a working set of constraints grown until none is violated.
+
+        Dropping constraints that are inactive at the optimum does not move it
+        (convex problem), so the least-distance problem is solved over the
+        violated and nearly active ones only (tens, not 320), then checked
+        against all; the violated ones join the set and it is solved again.
+        """
+        work = slack < 1e-6 * (1.0 + np.abs(b_vec))
+        for _ in range(20):
+            idx = np.flatnonzero(work)
+            z = cls._least_distance(chol_lower, a_mat[idx], slack[idx], z_star)
+            if z is None:
+                return None  # infeasible already on the subset
+            viol = a_mat @ z - b_vec > 1e-9
+            if not viol[~work].any():
+                return z if float((a_mat @ z - b_vec).max()) <= 1e-7 else None
+            work |= viol
+        return None
 
     @staticmethod
     def _least_distance(

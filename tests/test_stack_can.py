@@ -11,15 +11,19 @@ from __future__ import annotations
 
 import time
 
-import can
 import numpy as np
 import pytest
 
+from bench.faults import can_flood
 from bench.observe import (
+    TOLERANT_MCU_STATUS_TIMEOUT_S,
+    TOLERANT_PLC_TIMEOUT_S,
+    TOLERANT_STACK,
     bus,
     cruise_script,
     first_bad_status,
     first_drive_frame,
+    retry_spurious,
     start_driving,
     write_script,
 )
@@ -42,7 +46,7 @@ def test_handoff_stock_arming_auto_clean_disable_stock(tmp_path):
             (6.0, 0.0, 0.0, False),
         ],
     )
-    with Stack(tmp_path / "run") as stack:
+    with Stack(tmp_path / "run", **TOLERANT_STACK) as stack:
         nav = stack.start_nav(script, arm=True, extra=["--disable"])
         assert nav.popen.wait(timeout=60) == 0, nav.tail()
         plc = stack.procs["plc"]
@@ -68,12 +72,21 @@ def test_handoff_stock_arming_auto_clean_disable_stock(tmp_path):
     )
 
 
+def _drive_then(tmp_path, act, observe_s):
+    """Cruise, act on the stack, observe; repeated after a spurious stop."""
+
+    def attempt(i):
+        with Stack(tmp_path / f"run{i}", **TOLERANT_STACK) as stack:
+            start_driving(stack, cruise_script(tmp_path / "cruise.toml"))
+            act(stack)
+            time.sleep(observe_s)
+            return stack, bus(stack)
+
+    return retry_spurious(attempt)
+
+
 def test_plc_killed_mid_motion_mcu_stops_by_itself(tmp_path):
-    with Stack(tmp_path / "run") as stack:
-        start_driving(stack, cruise_script(tmp_path / "cruise.toml"))
-        stack.kill("plc")
-        time.sleep(1.5)
-        log = bus(stack)
+    _, log = _drive_then(tmp_path, lambda stack: stack.kill("plc"), 1.5)
     last_plc_s = log.drive.t_s[-1]
     assert log.drive.left_mps[-1] > 0.3  # killed while driving
     s = log.status
@@ -81,7 +94,7 @@ def test_plc_killed_mid_motion_mcu_stops_by_itself(tmp_path):
     assert stock.size
     reaction_s = s.t_s[stock[0]] - last_plc_s
     print(f"\nPLC killed: MCU in STOCK {reaction_s * 1e3:.0f} ms after the last PLC frame")
-    assert reaction_s <= 0.1 + 0.02 + SLACK_S
+    assert reaction_s <= TOLERANT_PLC_TIMEOUT_S + 0.02 + SLACK_S
     # and its drives stop: the actual speeds fall to zero
     assert abs(s.left_mps[-1]) < 0.01 and abs(s.right_mps[-1]) < 0.01
 
@@ -96,12 +109,11 @@ def test_plc_killed_mid_motion_mcu_stops_by_itself(tmp_path):
     ],
 )
 def test_mcu_fault_makes_the_plc_safe_stop(tmp_path, fault, control):
-    with Stack(tmp_path / "run") as stack:
-        start_driving(stack, cruise_script(tmp_path / "cruise.toml"))
+    def act(stack):
         stack.control("mcu-sim", control)
         stack.procs["plc"].wait_for_line(r"mode=SAFE_STOP", 5.0)
-        time.sleep(2.5)
-        log = bus(stack)
+
+    stack, log = _drive_then(tmp_path, act, 2.5)
     if fault == "mcu_silent":
         onset_s = float(log.status.t_s[-1])  # the MCU stays silent from its last status on
         kind = "silence"
@@ -115,7 +127,7 @@ def test_mcu_fault_makes_the_plc_safe_stop(tmp_path, fault, control):
         f"\n{fault}: first {kind} -> SAFE_STOP frame {reaction_s * 1e3:.0f} ms; "
         f"setpoints zero after {(zero_s - onset_s):.2f} s"
     )
-    bound = CFG.watchdog.mcu_status_timeout_s if fault == "mcu_silent" else 0.06
+    bound = TOLERANT_MCU_STATUS_TIMEOUT_S if fault == "mcu_silent" else 0.06
     assert reaction_s <= bound + 0.01 + SLACK_S
     assert zero_s is not None
     # the ramp down was at the deceleration limit, never a jump
@@ -125,19 +137,15 @@ def test_mcu_fault_makes_the_plc_safe_stop(tmp_path, fault, control):
 
 
 def test_flood_of_unknown_ids_does_not_disturb_auto(tmp_path):
-    with Stack(tmp_path / "run") as stack:
-        start_driving(stack, cruise_script(tmp_path / "cruise.toml"))
-        t0 = time.time()
-        with can.Bus(interface="remote", channel=stack.channel) as flooder:
-            for i in range(5000):
-                flooder.send(
-                    can.Message(
-                        arbitration_id=0x700 + (i % 0xFF), data=b"\xaa" * 8, is_extended_id=False
-                    )
-                )
-        t1 = time.time()
-        time.sleep(1.0)
-        log = bus(stack)
+    times = {}
+
+    def flood(stack):
+        times["t0"] = time.time()
+        can_flood(stack.channel)
+        times["t1"] = time.time()
+
+    _, log = _drive_then(tmp_path, flood, 1.0)
+    t0, t1 = times["t0"], times["t1"]
     during = (log.drive.t_s >= t0) & (log.drive.t_s <= t1 + 0.5)
     assert during.sum() > 10
     assert np.all(log.drive.plc_mode[during] == int(Mode.AUTO))

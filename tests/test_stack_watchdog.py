@@ -13,6 +13,7 @@ from __future__ import annotations
 import pytest
 
 from bench.faults import FAULTS, run_fault
+from bench.observe import TOLERANT_STACK
 
 pytestmark = pytest.mark.bench
 BY_NAME = {f.name: f for f in FAULTS}
@@ -21,7 +22,7 @@ BY_NAME = {f.name: f for f in FAULTS}
 @pytest.mark.parametrize("name", ["nav_killed", "nav_frozen", "nav_link_cut"])
 def test_nav_loss_stops_and_needs_an_operator(tmp_path, name):
     fault = BY_NAME[name]
-    row = run_fault(fault, tmp_path)
+    row = run_fault(fault, tmp_path, TOLERANT_STACK)
     print(
         f"\n{name}: setpoints zero {row['reaction_s'] * 1e3:.0f} ms after the loss "
         f"(bound {fault.bound_s * 1e3:.0f} ms); {row['detail']}"

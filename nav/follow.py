@@ -1,0 +1,927 @@
+"""Closed-loop navigation: sensors -> EKF -> path tracker -> (V, omega) to the PLC over OPC-UA.
+
+The nav process of the design, as ``turner nav --follow PLAN``:
+
+* IMU_Motion and MCU_Encoders from the CAN bus (a listener: it never sends),
+  decoded with the DBC, read by a thread; the hub filters the two IDs for it.
+* GNSS as NMEA (GGA + HDT) from the receiver's TCP port, parsed strictly
+  (nav.nmea); positions go into a local ENU frame with a configurable origin.
+* ``SensorFusion`` feeds ``PoseEkf`` in time order: every IMU frame predicts
+  (gyro + the latest encoder speed), a fix updates with its age (the
+  receiver's UTC against this computer's clock, both GPS/NTP time on a
+  machine), standing still updates the gyro bias.
+* A 50 Hz control loop steps ``PathTracker`` on the pose brought forward to
+  now and hands (V, omega, drum) to ``NavClient``, which writes it with the
+  heartbeat. Cross-track error is printed every second and logged per tick.
+
+Phases: wait for a fix and a heading (the filter initialises from them),
+settle at standstill (the gyro bias is learned; meanwhile the operator arms
+and the PLC reaches AUTO), then follow: ``SCRIPT START unix_s=...`` is printed
+at that instant (the bench runner aligns its time axis on it, as for
+``--script``). At the path's end the tracker holds zero; if the PLC leaves
+AUTO while following (safe stop, disable, maintenance switch) navigation
+stops following and commands zero: resuming is an operator act.
+
+The plan file: a TOML with a ``path`` table as in the bench scenarios
+(``{kind = "circle", radius_m, speed_mps, laps, direction}``,
+``{kind = "lemniscate", a_m, speed_mps}``, or ``{kind = "waypoints", points
+= [[x, y], ...], corner_radius_m, speed_mps}``) and an optional ``drum =
+{on_s, off_s}``; other keys (a whole scenario file) are ignored. Or a CSV of
+``x_m,y_m`` points. Coordinates are local ENU metres around the origin.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import csv
+import dataclasses
+import math
+import signal
+import sys
+import threading
+import time
+import tomllib
+from collections import deque
+from collections.abc import Awaitable, Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path as FilePath
+from typing import Any, TextIO
+
+import can
+import numpy as np
+
+from dbc import load_database
+from nav.ekf import EkfParams, PoseEkf
+from nav.frames import LocalFrame, Pose2D, wrap_angle
+from nav.nmea import FixQuality, GgaFix, HdtHeading, NmeaTcpSource, utc_age_s
+from nav.path import Path
+from nav.tracker import PathTracker, TrackerParams, TrackerState, oscillation_metrics
+
+# The bench site, the default local ENU origin (bench/mcu_sim.py has the same).
+DEFAULT_ORIGIN = (48.2082, 16.3738, 171.0)
+IMU_MOTION = "IMU_Motion"
+MCU_ENCODERS = "MCU_Encoders"
+CONTROL_RATE_HZ = 50.0
+STANDSTILL_MPS = 1e-3  # both tracks slower than this: standing (zero-rate update)
+MAX_PREDICT_GAP_S = 0.2  # an IMU gap longer than this is counted (dead reckoning goes on)
+MAX_FIX_AGE_S = 1.0  # older fixes are stale: dropped
+LOG_COLUMNS = (
+    "t_s",
+    "unix_s",
+    "phase",
+    "x_m",
+    "y_m",
+    "yaw_rad",
+    "sigma_xy_m",
+    "speed_mps",
+    "gyro_bias_radps",
+    "speed_scale",
+    "cross_track_m",
+    "heading_error_rad",
+    "s_m",
+    "curvature_1pm",
+    "linear_mps",
+    "angular_radps",
+    "drum",
+    "tracker",
+    "plc_mode",
+    "fix",
+)
+
+
+class FollowError(ValueError):
+    """A plan or a setting that cannot be followed (the message names the key)."""
+
+
+# -- the plan ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FollowPlan:
+    """What to follow: the path, its cruise speed, the drum phase (follow time)."""
+
+    name: str
+    path: Path
+    speed_mps: float
+    drum_on_s: float | None = None
+    drum_off_s: float | None = None
+
+    def drum_at(self, t_s: float) -> bool:
+        if self.drum_on_s is None or t_s < self.drum_on_s:
+            return False
+        return self.drum_off_s is None or t_s < self.drum_off_s
+
+
+def _num(where: str, table: Mapping[str, Any], key: str, default: float | None = None) -> float:
+    value = table.get(key, default)
+    if value is None:
+        raise FollowError(f"{where}.{key}: missing")
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise FollowError(f"{where}.{key}: expected a finite number, got {value!r}")
+    return float(value)
+
+
+def _positive(where: str, table: Mapping[str, Any], key: str, default: float | None = None):
+    value = _num(where, table, key, default)
+    if value <= 0.0:
+        raise FollowError(f"{where}.{key}: must be > 0, got {value!r}")
+    return value
+
+
+def path_from_spec(spec: Mapping[str, Any], where: str = "path") -> tuple[Path, float]:
+    """(path, cruise speed) from a ``path`` table; the bench's geometry exactly:
+    the circle starts at the origin heading east, the lemniscate at (a, 0) heading north."""
+    kind = spec.get("kind")
+    speed = _positive(where, spec, "speed_mps")
+    try:
+        if kind == "circle":
+            r = _positive(where, spec, "radius_m")
+            laps = _positive(where, spec, "laps", 1.0)
+            direction = spec.get("direction", "left")
+            if direction not in ("left", "right"):
+                raise FollowError(f"{where}.direction: 'left' or 'right', got {direction!r}")
+            left = direction == "left"
+            centre = (0.0, r if left else -r)
+            start = -math.pi / 2.0 if left else math.pi / 2.0
+            return Path.circle(r, centre, start, laps, ccw=left), speed
+        if kind == "lemniscate":
+            a = _positive(where, spec, "a_m")
+            return Path.lemniscate(a, laps=_positive(where, spec, "laps", 1.0)), speed
+        if kind == "waypoints":
+            points = spec.get("points")
+            if not isinstance(points, list) or len(points) < 2:
+                raise FollowError(f"{where}.points: a list of at least two [x, y] points")
+            radius = _num(where, spec, "corner_radius_m", 0.0)
+            return Path.from_waypoints(points, corner_radius_m=radius), speed
+    except (ValueError, TypeError) as err:
+        if isinstance(err, FollowError):
+            raise
+        raise FollowError(f"{where}: {err}") from None
+    raise FollowError(f"{where}.kind: 'circle', 'lemniscate' or 'waypoints', got {kind!r}")
+
+
+def load_plan(file: str | FilePath, speed_mps: float | None = None) -> FollowPlan:
+    """A plan from a TOML (scenario or path file) or a CSV of ``x_m,y_m`` points."""
+    file = FilePath(file)
+    try:
+        text = file.read_text()
+    except OSError as err:
+        raise FollowError(f"cannot read {file}: {err.strerror}") from None
+    if file.suffix.lower() == ".csv":
+        rows = list(csv.DictReader(text.splitlines()))
+        try:
+            points = [(float(r["x_m"]), float(r["y_m"])) for r in rows]
+        except (KeyError, TypeError, ValueError):
+            raise FollowError(f"{file}: needs numeric columns x_m,y_m") from None
+        if speed_mps is None:
+            raise FollowError(f"{file}: a CSV path needs --speed-mps")
+        try:
+            path = Path.resampled(np.array(points, dtype=float))
+        except ValueError as err:
+            raise FollowError(f"{file}: {err}") from None
+        return FollowPlan(file.stem, path, speed_mps)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise FollowError(f"{file}: not valid TOML: {err}") from None
+    spec = data.get("path")
+    if not isinstance(spec, dict):
+        raise FollowError(f'{file}: path: missing (a table such as {{kind = "circle", ...}})')
+    path, speed = path_from_spec(spec, f"{file}: path")
+    drum = data.get("drum")
+    on = off = None
+    if drum is not None:
+        if not isinstance(drum, dict):
+            raise FollowError(f"{file}: drum: must be a table {{on_s, off_s}}")
+        on = _num(f"{file}: drum", drum, "on_s")
+        off = drum.get("off_s")
+        off = None if off is None else _num(f"{file}: drum", drum, "off_s")
+    name = str(data.get("name", file.stem))
+    return FollowPlan(name, path, speed_mps or speed, on, off)
+
+
+def parse_origin(text: str) -> tuple[float, float, float]:
+    """'LAT,LON[,H]' -> (lat_deg, lon_deg, h_m); FollowError names the problem."""
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        values = [float(p) for p in parts]
+        if len(values) not in (2, 3):
+            raise ValueError
+    except ValueError:
+        raise FollowError(
+            f"--origin: expected LAT,LON[,H] in degrees and metres, got {text!r}"
+        ) from None
+    if len(values) == 2:
+        values.append(0.0)
+    try:
+        LocalFrame(*values)
+    except ValueError as err:
+        raise FollowError(f"--origin: {err}") from None
+    return values[0], values[1], values[2]
+
+
+# -- sensor input ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class ImuSample:
+    t: float  # unix s, when the frame was on the bus
+    yaw_rate_radps: float
+
+
+@dataclass(frozen=True, slots=True)
+class EncoderSample:
+    t: float
+    left_radps: float
+    right_radps: float
+
+
+@dataclass(frozen=True, slots=True)
+class GnssSample:
+    t: float  # unix s, received
+    message: GgaFix | HdtHeading
+
+
+Sample = ImuSample | EncoderSample | GnssSample
+
+
+@dataclass
+class InputCounters:
+    imu_frames: int = 0
+    encoder_frames: int = 0
+    bad_frames: int = 0  # wrong length / undecodable: dropped
+    gga: int = 0
+    hdt: int = 0
+    gnss_connects: int = 0
+
+
+class Inbox:
+    """Samples from the reader thread and the GNSS task, drained by the control loop."""
+
+    def __init__(self) -> None:
+        self._q: deque[Sample] = deque()
+
+    def put(self, sample: Sample) -> None:
+        self._q.append(sample)  # deque.append is atomic: safe from any thread
+
+    def drain(self) -> list[Sample]:
+        out = []
+        while True:
+            try:
+                out.append(self._q.popleft())
+            except IndexError:
+                break
+        out.sort(key=lambda s: s.t)  # stable: same-time samples keep their order
+        return out
+
+
+def sensor_filters() -> list[dict[str, Any]]:
+    """python-can filters for the two sensor frames (the remote hub applies them)."""
+    db = load_database()
+    return [
+        {"can_id": db.get_message_by_name(n).frame_id, "can_mask": 0x7FF, "extended": False}
+        for n in (IMU_MOTION, MCU_ENCODERS)
+    ]
+
+
+class CanReader:
+    """A thread that reads IMU_Motion and MCU_Encoders and puts samples in the inbox."""
+
+    def __init__(self, bus: can.BusABC, inbox: Inbox, counters: InputCounters) -> None:
+        db = load_database()
+        self._imu = db.get_message_by_name(IMU_MOTION)
+        self._enc = db.get_message_by_name(MCU_ENCODERS)
+        self.bus, self.inbox, self.counters = bus, inbox, counters
+        self.error: str = ""
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="nav-can", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+    def _stamp(self, msg: can.Message) -> float:
+        """The bus's timestamp when it is wall-clock time (hub, socketcan), else now."""
+        now = time.time()
+        return msg.timestamp if abs(msg.timestamp - now) < 1.0 else now
+
+    def _run(self) -> None:
+        c = self.counters
+        while not self._stop.is_set():
+            try:
+                msg = self.bus.recv(0.2)
+            except Exception as err:  # noqa: BLE001 - the hub went away: report, end
+                self.error = f"{type(err).__name__}: {err}"
+                return
+            if msg is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
+                continue
+            data = bytes(msg.data)[: msg.dlc]
+            try:
+                if msg.arbitration_id == self._imu.frame_id:
+                    if len(data) != self._imu.length:
+                        raise ValueError("wrong DLC")
+                    sig = self._imu.decode(data, decode_choices=False)
+                    if int(sig["ImuStatus"]) != 0:
+                        raise ValueError("IMU not healthy")
+                    self.inbox.put(ImuSample(self._stamp(msg), float(sig["YawRate"])))
+                    c.imu_frames += 1
+                elif msg.arbitration_id == self._enc.frame_id:
+                    if len(data) != self._enc.length:
+                        raise ValueError("wrong DLC")
+                    sig = self._enc.decode(data, decode_choices=False)
+                    self.inbox.put(
+                        EncoderSample(
+                            self._stamp(msg),
+                            float(sig["LeftSprocketSpeed"]),
+                            float(sig["RightSprocketSpeed"]),
+                        )
+                    )
+                    c.encoder_frames += 1
+            except Exception:  # noqa: BLE001 - cantools raises several kinds: count, drop
+                c.bad_frames += 1
+
+
+async def read_gnss(
+    host: str, port: int, inbox: Inbox, counters: InputCounters, source: NmeaTcpSource
+) -> None:
+    """Messages from the receiver's port into the inbox; reconnects with backoff."""
+    backoff = 0.1
+    while True:
+        try:
+            source.host, source.port = host, port
+            counters.gnss_connects += 1
+            async for message in source.messages():
+                backoff = 0.1
+                if isinstance(message, GgaFix):
+                    counters.gga += 1
+                else:
+                    counters.hdt += 1
+                inbox.put(GnssSample(time.time(), message))
+        except (OSError, TimeoutError):
+            pass
+        await asyncio.sleep(backoff)
+        backoff = min(2.0 * backoff, 2.0)
+
+
+# -- fusion ---------------------------------------------------------------------------
+
+
+@dataclass
+class FusionCounters:
+    predictions: int = 0
+    imu_gaps: int = 0
+    out_of_order: int = 0
+    stale_fixes: int = 0
+    no_fix: int = 0
+
+
+class SensorFusion:
+    """Applies samples to the EKF in time order; the filter's time is the last IMU frame's."""
+
+    def __init__(self, ekf: PoseEkf, frame: LocalFrame, sprocket_radius_m: float) -> None:
+        self.ekf = ekf
+        self.frame = frame
+        self.sprocket_radius_m = sprocket_radius_m
+        self.counters = FusionCounters()
+        self.t: float | None = None  # unix time of the filter's state
+        self.speed_mps = 0.0  # encoder body speed (sprocket surface speed)
+        self.standing = True
+        self.standstill_s = 0.0  # time standing since the filter started
+        self.fix_quality = FixQuality.INVALID
+        self._last_epoch: float | None = None
+
+    @property
+    def ready(self) -> bool:
+        return self.ekf.initialized and self.t is not None
+
+    def apply(self, sample: Sample) -> None:
+        if isinstance(sample, ImuSample):
+            self._imu(sample)
+        elif isinstance(sample, EncoderSample):
+            r = self.sprocket_radius_m
+            self.speed_mps = 0.5 * r * (sample.left_radps + sample.right_radps)
+            self.standing = max(abs(sample.left_radps), abs(sample.right_radps)) * r < (
+                STANDSTILL_MPS
+            )
+        elif isinstance(sample.message, GgaFix):
+            self._gga(sample.t, sample.message)
+        else:
+            self._hdt(sample.message)
+
+    def _imu(self, s: ImuSample) -> None:
+        if self.t is None or not self.ekf.initialized:
+            self.t = s.t
+            return
+        dt = s.t - self.t
+        if dt <= 0.0:
+            self.counters.out_of_order += 1
+            return
+        if dt > MAX_PREDICT_GAP_S:
+            self.counters.imu_gaps += 1
+        self.ekf.predict(dt, s.yaw_rate_radps, self.speed_mps)
+        self.counters.predictions += 1
+        self.t = s.t
+        if self.standing:
+            self.ekf.update_standstill()
+            self.standstill_s += dt
+
+    def _gga(self, t_rx: float, fix: GgaFix) -> None:
+        self.fix_quality = fix.quality
+        if fix.utc_s is None:
+            self._last_epoch = None
+            return
+        epoch = t_rx - utc_age_s(fix.utc_s, t_rx % 86400.0)
+        self._last_epoch = epoch
+        if not fix.has_position or fix.h_m is None:
+            self.counters.no_fix += 1
+            return
+        age = (self.t if self.t is not None else t_rx) - epoch
+        if not -0.2 < age < MAX_FIX_AGE_S:
+            self.counters.stale_fixes += 1
+            return
+        e, n, _ = self.frame.to_enu(fix.lat_deg, fix.lon_deg, fix.h_m)  # type: ignore[arg-type]
+        self.ekf.update_position(e, n, fix.quality, age)
+
+    def _hdt(self, hdt: HdtHeading) -> None:
+        if self._last_epoch is None or self.fix_quality == FixQuality.INVALID:
+            return  # a heading without its epoch's fix: no time stamp to trust
+        age = (self.t if self.t is not None else self._last_epoch) - self._last_epoch
+        if not -0.2 < age < MAX_FIX_AGE_S:
+            return
+        self.ekf.update_heading(hdt.yaw_rad, age)
+
+    def pose_at(self, t: float) -> Pose2D:
+        """The estimate moved along its arc from the filter's time to ``t`` (<= 0.1 s)."""
+        est = self.ekf.estimate()
+        dt = min(max(0.0, t - (self.t or t)), 0.1)
+        mid = est.yaw_rad + 0.5 * est.yaw_rate_radps * dt
+        return Pose2D(
+            est.x_m + est.speed_mps * dt * math.cos(mid),
+            est.y_m + est.speed_mps * dt * math.sin(mid),
+            wrap_angle(est.yaw_rad + est.yaw_rate_radps * dt),
+        )
+
+
+# -- the follower ---------------------------------------------------------------------
+
+
+@dataclass
+class FollowSettings:
+    plan: FollowPlan
+    origin: tuple[float, float, float] = DEFAULT_ORIGIN
+    gnss_host: str = "127.0.0.1"
+    gnss_port: int = 0
+    can_interface: str | None = None
+    can_channel: str | None = None
+    log_path: str | None = None
+    settle_s: float = 2.0  # standstill before following: the gyro bias is learned
+    init_timeout_s: float = 20.0  # no fix + heading within this: give up
+    rate_hz: float = CONTROL_RATE_HZ
+    quiet: bool = False
+    tracker: TrackerParams = field(default_factory=TrackerParams)
+
+
+class FollowLog:
+    """CSV of every control tick (a ``--log`` file), flushed every second."""
+
+    def __init__(self, path: str | None) -> None:
+        self._file: TextIO | None = None
+        if path:
+            FilePath(path).parent.mkdir(parents=True, exist_ok=True)
+            self._file = open(path, "w", newline="")  # noqa: SIM115
+            self._csv = csv.writer(self._file)
+            self._csv.writerow(LOG_COLUMNS)
+        self._last_flush = time.monotonic()
+
+    def write(self, row: tuple[object, ...]) -> None:
+        if self._file is None:
+            return
+        self._csv.writerow(row)
+        now = time.monotonic()
+        if now - self._last_flush > 1.0:
+            self._file.flush()
+            self._last_flush = now
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+class Follower:
+    """The control loop's state: phases, tracker, what was last commanded."""
+
+    def __init__(self, settings: FollowSettings, config: Any, fusion: SensorFusion) -> None:
+        self.settings = settings
+        self.plan = settings.plan
+        params = settings.tracker
+        if params.cruise_speed_mps != self.plan.speed_mps:
+            params = dataclasses.replace(params, cruise_speed_mps=self.plan.speed_mps)
+        self.tracker = PathTracker(
+            self.plan.path, config.limits, config.machine.track_gauge_m, params
+        )
+        self.fusion = fusion
+        self.phase = "wait_fix"  # wait_fix -> settle -> follow -> done | aborted
+        self.start_unix: float | None = None
+        self.start_requested = False
+        self.plc_mode = ""
+        self.status = None
+        self.command = (0.0, 0.0, False)
+        self.reason = ""
+        self.max_abs_cross_track_m = 0.0
+        self._sum_e2 = 0.0
+        self._n_e = 0
+
+    @property
+    def rms_cross_track_m(self) -> float:
+        return math.sqrt(self._sum_e2 / self._n_e) if self._n_e else 0.0
+
+    def tick(self, now: float, dt_s: float) -> tuple[float, float, bool]:
+        """One control step at unix time ``now``: the command to send."""
+        f = self.fusion
+        if self.phase == "wait_fix" and f.ready:
+            self.phase = "settle"
+            f.standstill_s = 0.0
+        if self.phase == "settle" and self.start_requested and self.can_start():
+            self.phase = "follow"
+            self.start_unix = now
+            self.tracker.reset()
+        if self.phase == "follow" and self.plc_mode not in ("AUTO", ""):
+            self.phase = "aborted"
+            self.reason = f"PLC left AUTO ({self.plc_mode})"
+        if self.phase != "follow":
+            self.command = (0.0, 0.0, False)
+            if f.ready:
+                self.status = self.tracker_status(now)
+            return self.command
+        t = now - (self.start_unix or now)
+        drum = self.plan.drum_at(t)
+        if drum != self.tracker.drum_on:
+            self.tracker.set_drum(drum)
+        v, w, status = self.tracker.step(f.pose_at(now), dt_s)
+        self.status = status
+        if status.state in (TrackerState.FOLLOWING, TrackerState.STOPPING):
+            e = abs(status.cross_track_m)
+            self.max_abs_cross_track_m = max(self.max_abs_cross_track_m, e)
+            self._sum_e2 += e * e
+            self._n_e += 1
+        if status.state == TrackerState.DONE:
+            self.phase = "done"
+        elif status.state == TrackerState.OFF_PATH:
+            self.phase = "aborted"
+            self.reason = f"off the path ({status.cross_track_m:+.3f} m)"
+        self.command = (v, w, drum and self.phase == "follow")
+        return self.command
+
+    def tracker_status(self, now: float):
+        """Where the machine is on the path, without stepping the tracker."""
+        pose = self.fusion.pose_at(now)
+        return self.plan.path.project(pose.x_m, pose.y_m, 0.0, 0.5, 1.5)
+
+    def can_start(self) -> bool:
+        f = self.fusion
+        return f.ready and f.standstill_s >= self.settings.settle_s and self.plc_mode == "AUTO"
+
+    def log_row(self, now: float) -> tuple[object, ...]:
+        f = self.fusion
+        t = now - self.start_unix if self.start_unix is not None else float("nan")
+        if not f.ready:
+            nan = float("nan")
+            est_row: tuple[object, ...] = (nan,) * 7
+        else:
+            est = f.ekf.estimate()
+            pose = f.pose_at(now)
+            est_row = (
+                f"{pose.x_m:.5f}",
+                f"{pose.y_m:.5f}",
+                f"{pose.yaw_rad:.6f}",
+                f"{math.hypot(est.sigma_x_m, est.sigma_y_m):.5f}",
+                f"{est.speed_mps:.5f}",
+                f"{est.gyro_bias_radps:.6f}",
+                f"{est.speed_scale:.5f}",
+            )
+        st = self.status
+        if st is None:
+            path_row: tuple[object, ...] = ("", "", "", "")
+            state = ""
+        elif hasattr(st, "state"):
+            path_row = (
+                f"{st.cross_track_m:.5f}",
+                f"{st.heading_error_rad:.6f}",
+                f"{st.s_m:.4f}",
+                f"{st.curvature_1pm:.5f}",
+            )
+            state = st.state.value
+        else:  # a projection while not following
+            path_row = (f"{st.cross_track_m:.5f}", "", f"{st.s_m:.4f}", f"{st.curvature_1pm:.5f}")
+            state = ""
+        v, w, drum = self.command
+        return (
+            f"{t:.4f}",
+            f"{now:.6f}",
+            self.phase,
+            *est_row,
+            *path_row,
+            f"{v:.5f}",
+            f"{w:.6f}",
+            int(drum),
+            state,
+            self.plc_mode,
+            f.fix_quality.name,
+        )
+
+
+def open_can(settings: FollowSettings, can_config: Any, filters: list[dict[str, Any]]):
+    from gateway.can_bus import open_bus
+
+    return open_bus(can_config, settings.can_interface, settings.can_channel, can_filters=filters)
+
+
+async def run_follow(
+    settings: FollowSettings,
+    config: Any,
+    make_client: Callable[[], Any],
+    operator: Callable[[str], Awaitable[None]],
+    arm: bool = False,
+    reset: bool = False,
+    disable: bool = False,
+    wait_auto_s: float = 10.0,
+) -> int:
+    """The nav process's closed loop; returns the exit code (0: followed to the end)."""
+    from gateway.can_bus import CanBusOpenError, close_bus
+
+    out = (lambda *a: None) if settings.quiet else (lambda *a: print(*a, flush=True))
+    counters = InputCounters()
+    inbox = Inbox()
+    frame = LocalFrame(*settings.origin)
+    fusion = SensorFusion(PoseEkf(EkfParams()), frame, config.machine.sprocket_radius_m)
+    follower = Follower(settings, config, fusion)
+    plan = settings.plan
+    log = FollowLog(settings.log_path)
+    try:
+        bus = open_can(settings, config.can, sensor_filters())
+    except CanBusOpenError as err:
+        print(f"turner nav: {err}", file=sys.stderr)
+        return 1
+    reader = CanReader(bus, inbox, counters)
+    reader.start()
+    source = NmeaTcpSource(settings.gnss_host, settings.gnss_port)
+    gnss_task = asyncio.create_task(
+        read_gnss(settings.gnss_host, settings.gnss_port, inbox, counters, source), name="gnss"
+    )
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, stop.set)
+    nav = make_client()
+    nav_task = nav.start()
+    out(
+        f"follow {plan.name}: {plan.path.length_m:.2f} m at up to {plan.speed_mps:.2f} m/s; "
+        f"GNSS {settings.gnss_host}:{settings.gnss_port}, origin {settings.origin}"
+    )
+    control = asyncio.create_task(_control_loop(settings, follower, inbox, nav, log, stop, out))
+    rc = 0
+    try:
+        if not await _first(nav.wait_connected(10.0), stop, control):
+            if nav_task.done() and nav_task.exception() is not None:
+                raise nav_task.exception()  # type: ignore[misc]
+            print(
+                f"cannot connect to {nav.endpoint}: {nav.last_error or 'timeout'}", file=sys.stderr
+            )
+            return 1
+        out(f"connected to {nav.endpoint}")
+        await asyncio.sleep(0.2)
+        if reset:
+            await operator("reset")
+        if arm:
+            await operator("arm")
+            if not await nav.wait_status("Mode", lambda m: m == "AUTO", wait_auto_s):
+                print(f"warning: PLC not in AUTO after {wait_auto_s} s", file=sys.stderr)
+        deadline = time.monotonic() + settings.init_timeout_s
+        while not fusion.ready and not stop.is_set():
+            if time.monotonic() > deadline:
+                print(
+                    f"turner nav: no GNSS fix and heading within {settings.init_timeout_s} s "
+                    f"({counters.gga} GGA, {counters.hdt} HDT, {counters.imu_frames} IMU frames)",
+                    file=sys.stderr,
+                )
+                return 1
+            await asyncio.sleep(0.05)
+        follower.start_requested = True
+        while follower.phase in ("wait_fix", "settle") and not stop.is_set():
+            if control.done():
+                break
+            await asyncio.sleep(0.01)
+        if follower.start_unix is not None:
+            est = fusion.ekf.estimate()
+            out(
+                f"following from x={est.x_m:+.3f} y={est.y_m:+.3f} m, "
+                f"yaw={math.degrees(est.yaw_rad):+.2f} deg, gyro bias "
+                f"{est.gyro_bias_radps * 1e3:+.3f} mrad/s"
+            )
+        done_at: float | None = None
+        while not stop.is_set() and not control.done():
+            if follower.phase in ("done", "aborted") and done_at is None:
+                done_at = time.monotonic()
+                out(_summary_line(follower))
+                if disable and follower.phase == "done":
+                    await asyncio.sleep(1.0)
+                    await operator("disable")
+            if done_at is not None and follower.plc_mode not in ("AUTO", "ARMING", ""):
+                break  # disabled or stopped: nothing left to hold
+            await asyncio.sleep(0.05)
+        if control.done() and control.exception() is not None:
+            raise control.exception()  # type: ignore[misc]
+        rc = 0 if follower.phase == "done" else 1
+    finally:
+        stop.set()
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await asyncio.wait_for(control, 2.0)
+        gnss_task.cancel()
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await gnss_task
+        await nav.stop()
+        reader.stop()
+        close_bus(bus)
+        log.close()
+        c, e, n = counters, fusion.ekf.counters, source.parser.counters
+        why = f" ({follower.reason})" if follower.reason else ""
+        out(
+            f"done: phase {follower.phase}{why};"
+            f" {nav.stats['writes_ok']} writes ok, {nav.stats['writes_refused']} refused; "
+            f"IMU {c.imu_frames}, encoders {c.encoder_frames}, bad frames {c.bad_frames}"
+            f"{', CAN: ' + reader.error if reader.error else ''}; "
+            f"GGA {c.gga}, HDT {c.hdt}, NMEA checksum errors {n.checksum_errors}, "
+            f"malformed {n.malformed}; EKF position used {e.position_accepted}, gated "
+            f"{e.position_gated}, heading used {e.heading_accepted}, gated {e.heading_gated}, "
+            f"resets {e.resets}; stale fixes {fusion.counters.stale_fixes}, IMU gaps "
+            f"{fusion.counters.imu_gaps}"
+        )
+    if nav.stats["writes_refused"]:
+        rc = 1
+    return rc
+
+
+def _summary_line(f: Follower) -> str:
+    where = f"FOLLOW {'DONE' if f.phase == 'done' else 'ABORTED: ' + f.reason}"
+    return (
+        f"{where}; cross-track error (estimated) max {f.max_abs_cross_track_m * 1e3:.1f} mm, "
+        f"rms {f.rms_cross_track_m * 1e3:.1f} mm"
+    )
+
+
+async def _first(aw: Awaitable[bool], stop: asyncio.Event, control: asyncio.Task) -> bool:
+    """``aw``'s result, or False when stopped (or the control loop failed) first."""
+    task = asyncio.ensure_future(aw)
+    stopper = asyncio.create_task(stop.wait())
+    await asyncio.wait({task, stopper, control}, return_when=asyncio.FIRST_COMPLETED)
+    stopper.cancel()
+    if not task.done():
+        task.cancel()
+        return False
+    return bool(task.result())
+
+
+async def _control_loop(
+    settings: FollowSettings,
+    follower: Follower,
+    inbox: Inbox,
+    nav: Any,
+    log: FollowLog,
+    stop: asyncio.Event,
+    out: Callable[..., None],
+) -> None:
+    """Drain the sensors into the filter, step the follower, hand the command on: 50 Hz."""
+    loop = asyncio.get_running_loop()
+    period = 1.0 / settings.rate_hz
+    deadline = loop.time()
+    last = time.time()
+    next_print = 0.0
+    started = False
+    fusion = follower.fusion
+    while not stop.is_set():
+        for sample in inbox.drain():
+            fusion.apply(sample)
+        now = time.time()
+        follower.plc_mode = str(nav.status.get("Mode", "")) if nav.connected else follower.plc_mode
+        try:
+            v, w, drum = follower.tick(now, min(max(now - last, 1e-3), 0.1))
+        except ValueError as err:  # a non-finite pose: never drive on it
+            follower.phase, follower.reason = "aborted", f"bad estimate: {err}"
+            v, w, drum = 0.0, 0.0, False
+            follower.command = (v, w, drum)
+        last = now
+        nav.set_command(v, w, drum)
+        if follower.start_unix is not None and not started:
+            started = True
+            # The bench aligns its time axis on this line (as for --script).
+            print(f"SCRIPT START unix_s={follower.start_unix:.6f}", flush=True)
+        log.write(follower.log_row(now))
+        if follower.phase == "follow" and follower.start_unix is not None:
+            t = now - follower.start_unix
+            if t >= next_print:
+                out(_progress(follower, t))
+                next_print = math.floor(t) + 1.0
+        deadline += period
+        delay = deadline - loop.time()
+        if delay < -period:  # far behind (a stalled process): no burst
+            deadline = loop.time()
+            delay = 0.0
+        if delay > 0:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), delay)
+    nav.set_command(0.0, 0.0, False)
+
+
+def _progress(f: Follower, t: float) -> str:
+    st = f.status
+    v, w, drum = f.command
+    est = f.fusion.ekf.estimate()
+    sigma = math.hypot(est.sigma_x_m, est.sigma_y_m)
+    if st is None or not hasattr(st, "state"):
+        return f"t={t:6.1f} s  {f.phase}"
+    return (
+        f"t={t:6.1f} s  s={st.s_m:6.2f}/{f.plan.path.length_m:.2f} m  "
+        f"e_y={st.cross_track_m * 1e3:+6.1f} mm  e_psi={math.degrees(st.heading_error_rad):+6.2f} "
+        f"deg  V={v:+.3f} m/s  w={w:+.4f} rad/s  drum={'on ' if drum else 'off'}  "
+        f"sigma={sigma * 1e3:.1f} mm  fix={f.fusion.fix_quality.name}  PLC {f.plc_mode}"
+    )
+
+
+# -- the log, afterwards ------------------------------------------------------------------
+
+
+def read_log(path: str | FilePath) -> dict[str, np.ndarray]:
+    """The follow log's columns as arrays (numbers as float, the rest as str)."""
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    out: dict[str, np.ndarray] = {}
+    text = {"phase", "tracker", "plc_mode", "fix"}
+    for col in LOG_COLUMNS:
+        values = [r.get(col, "") or "" for r in rows]
+        if col in text:
+            out[col] = np.array(values, dtype=str)
+        else:
+            out[col] = np.array([float(v) if v not in ("", "nan") else math.nan for v in values])
+    return out
+
+
+def follow_commands(log: Mapping[str, np.ndarray]) -> list[tuple[float, float, float, bool]]:
+    """(t_s, V, omega, drum) of every tick from the follow start on."""
+    t = log["t_s"]
+    keep = np.isfinite(t) & (t >= 0.0)
+    return [
+        (float(a), float(b), float(c), bool(d))
+        for a, b, c, d in zip(
+            t[keep],
+            log["linear_mps"][keep],
+            log["angular_radps"][keep],
+            log["drum"][keep] > 0,
+            strict=True,
+        )
+    ]
+
+
+def analyse_log(
+    log: Mapping[str, np.ndarray],
+    truth: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    dt_s: float = 1.0 / CONTROL_RATE_HZ,
+) -> dict[str, Any]:
+    """Figures of a follow run from its log, for summary.json.
+
+    ``oscillation``: nav.tracker.oscillation_metrics of the commanded omega
+    against the path's own yaw rate (V * curvature at the machine), resampled
+    to a uniform ``dt_s``, over the ticks where the tracker followed;
+    ``estimated_cross_track_*``: what the nav saw; with ``truth`` (unix_s,
+    x_m, y_m arrays of the true pose), ``estimate_error_*``: how far the
+    filter's position was from the true one."""
+    following = np.isin(log["tracker"], ["following", "stopping"]) & (log["phase"] == "follow")
+    out: dict[str, Any] = {"follow_ticks": int(following.sum())}
+    if following.sum() < 32:
+        return out
+    t = log["t_s"][following]
+    grid = np.arange(t[0], t[-1], dt_s)
+    w = np.interp(grid, t, log["angular_radps"][following])
+    ref = np.interp(grid, t, log["linear_mps"][following] * log["curvature_1pm"][following])
+    out["oscillation"] = oscillation_metrics(w, ref, dt_s)
+    e = np.abs(log["cross_track_m"][following])
+    out["estimated_cross_track_max_m"] = float(np.max(e))
+    out["estimated_cross_track_rms_m"] = float(np.sqrt(np.mean(e * e)))
+    late = np.diff(log["unix_s"][following])
+    out["control_period_p99_s"] = float(np.percentile(late, 99)) if len(late) else None
+    if truth is not None:
+        tu, tx, ty = (np.asarray(a, dtype=float) for a in truth)
+        u = log["unix_s"][following]
+        inside = (u >= tu[0]) & (u <= tu[-1])
+        if inside.any():
+            dx = log["x_m"][following][inside] - np.interp(u[inside], tu, tx)
+            dy = log["y_m"][following][inside] - np.interp(u[inside], tu, ty)
+            d = np.hypot(dx, dy)
+            out["estimate_error_max_m"] = float(np.max(d))
+            out["estimate_error_rms_m"] = float(np.sqrt(np.mean(d * d)))
+    return out
