@@ -22,7 +22,8 @@ Per run: cross-track error of the true pose (max, RMS) after the first 5 s
 overshoot), the final distance to the path's end, the oscillation metrics of
 ``nav.tracker.oscillation_metrics`` over the cruise (excess reversals of
 omega, largest spectral line of omega - v*kappa), the controller's step time
-(p50/p99/max, perf_counter), QP fallbacks, and the PLC check: every command
+(p50/p99/max; wall clock, and the thread's CPU time, which other processes
+on a shared machine do not inflate), QP fallbacks, and the PLC check: every command
 through the PLC's own limiter at 10 ms scans, counting the ones it had to
 clip, and the commands outside the PLC's envelope.
 """
@@ -36,7 +37,7 @@ import statistics
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -82,19 +83,31 @@ class Run:
     s: np.ndarray
     states: list[TrackerState]
     step_s: list[float]  # wall time of each controller step
+    step_cpu_s: list[float]  # CPU time of this thread in each step (load-insensitive)
     fallbacks: int
+    net_clipped: int  # MPC: steps whose QP command its own final limiter changed
     final_tracks: tuple[float, float]
     end_error_m: float
     dt_s: float
     extra: dict = field(default_factory=dict)
 
 
+CONTROLLERS = ("tracker", "mpc", "mpc-kinematic")
+
+
 def make_controller(kind: str, path: Path, limits: Limits, gauge_m: float, mpc: MpcParams | None):
+    """``tracker`` (Stanley), ``mpc`` (lag + dead time in the model), ``mpc-kinematic``
+    (the paper's model: no lag, no dead time; otherwise the same MPC)."""
     if kind == "tracker":
         return PathTracker(path, limits, gauge_m)
     if kind == "mpc":
         return MpcTracker(path, limits, gauge_m, mpc)
-    raise ValueError(f"unknown controller {kind!r} (tracker, mpc)")
+    if kind == "mpc-kinematic":
+        base = mpc or MpcParams()
+        return MpcTracker(
+            path, limits, gauge_m, replace(base, drive_lag_s=0.0, command_delay_s=0.0)
+        )
+    raise ValueError(f"unknown controller {kind!r} ({', '.join(CONTROLLERS)})")
 
 
 def simulate(
@@ -143,8 +156,8 @@ def simulate(
         age = 0.0
     queue: deque = deque()
     cl = cr = 0.0
-    rows, states, step_s = [], [], []
-    fallbacks = 0
+    rows, states, step_s, step_cpu_s = [], [], [], []
+    fallbacks = net_clipped = 0
     hint, done_t, k = 0.0, None, 0
     while k * SIM_STEP_S < max_t_s:
         t = k * SIM_STEP_S
@@ -163,10 +176,12 @@ def simulate(
                     ekf.update_heading(msg.yaw_rad, age)
         if k % every == 0:
             pose = ekf.estimate() if sensors else Pose2D(st.x_m, st.y_m, st.yaw_rad)
-            t0 = time.perf_counter()
+            c0, t0 = time.thread_time(), time.perf_counter()
             v, w, status = controller.step(pose, dt)
             step_s.append(time.perf_counter() - t0)
+            step_cpu_s.append(time.thread_time() - c0)
             fallbacks += not getattr(status, "solved", True)
+            net_clipped += getattr(status, "clipped", False)
             states.append(status.state)
             queue.append((t + delay_s, body_to_tracks(v, w, gauge)))
             pr = path.project(st.x_m, st.y_m, hint)
@@ -191,7 +206,9 @@ def simulate(
         s=a[:, 7],
         states=states,
         step_s=step_s,
+        step_cpu_s=step_cpu_s,
         fallbacks=fallbacks,
+        net_clipped=net_clipped,
         final_tracks=(st.left_mps, st.right_mps),
         end_error_m=math.hypot(st.x_m - end.x_m, st.y_m - end.y_m),
         dt_s=dt,
@@ -249,7 +266,9 @@ def metrics(run: Run, path: Path, scenario: str, limits: Limits) -> dict:
         "peak_omega_line_mradps": round(osc["peak_amplitude_radps"] * 1e3, 3),
         "peak_omega_line_hz": round(osc["peak_frequency_hz"], 3),
         "step": _percentiles_us(run.step_s),
+        "step_cpu": _percentiles_us(run.step_cpu_s),
         "fallbacks": run.fallbacks,
+        "net_clipped": run.net_clipped,
         **plc_check(run, limits),
     }
     if scenario == "offset":
@@ -268,13 +287,15 @@ def compare(
     mpc_hz: float,
     mpc_params: MpcParams | None = None,
     seed: int = 11,
+    controllers: tuple[str, ...] = CONTROLLERS,
 ) -> list[dict]:
     limits, gauge = Limits(), Machine().track_gauge_m
     rows = []
     for name in paths:
         path = PATHS[name]()
         for scenario in scenarios:
-            for kind, hz in (("tracker", tracker_hz), ("mpc", mpc_hz)):
+            for kind in controllers:
+                hz = tracker_hz if kind == "tracker" else mpc_hz
                 ctrl = make_controller(kind, path, limits, gauge, mpc_params)
                 run = simulate(
                     ctrl,
@@ -305,6 +326,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--scenarios", default=",".join(SCENARIOS), help=f"comma list: {', '.join(SCENARIOS)}"
     )
+    parser.add_argument(
+        "--controllers", default=",".join(CONTROLLERS), help=f"comma list: {', '.join(CONTROLLERS)}"
+    )
     parser.add_argument("--tracker-hz", type=float, default=50.0, help="tracker rate (50)")
     parser.add_argument("--mpc-hz", type=float, default=20.0, help="MPC rate (20)")
     parser.add_argument("--horizon", type=int, default=None, help="MPC horizon steps (20)")
@@ -314,17 +338,29 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def _table(rows: list[dict]) -> str:
     head = (
-        f"{'path':<11}{'scenario':<9}{'ctrl':<8}{'Hz':>4}{'max mm':>8}{'rms mm':>8}"
-        f"{'end mm':>8}{'rev/s':>7}{'line':>7}{'p50 us':>8}{'p99 us':>8}{'clip':>5}"
+        f"{'path':<11}{'scenario':<9}{'ctrl':<14}{'Hz':>4}{'max mm':>8}{'rms mm':>8}"
+        f"{'end mm':>8}{'rev/s':>7}{'line':>7}{'p50 us':>8}{'p99 us':>8}{'cpu99':>7}{'clip':>5}"
+        f"{'to 1cm s':>9}{'over mm':>8}"
     )
-    lines = [head]
+    lines = [
+        head,
+        "(max/rms: cross-track of the true pose after 5 s, offset runs after 20 s; rev/s: "
+        "excess reversals of omega; line: largest spectral line of omega - v*kappa, mrad/s; "
+        "p50/p99: step wall time, cpu99: step CPU time p99; "
+        "clip: commands the PLC's limiter had to change)",
+    ]
     for r in rows:
         lines.append(
-            f"{r['path']:<11}{r['scenario']:<9}{r['controller']:<8}{r['rate_hz']:>4.0f}"
+            f"{r['path']:<11}{r['scenario']:<9}{r['controller']:<14}{r['rate_hz']:>4.0f}"
             f"{r['max_cross_track_mm']:>8.2f}{r['rms_cross_track_mm']:>8.2f}"
             f"{r['end_error_mm']:>8.1f}{r['excess_reversals_per_s']:>7.3f}"
             f"{r['peak_omega_line_mradps']:>7.3f}{r['step']['p50_us']:>8.0f}"
-            f"{r['step']['p99_us']:>8.0f}{r['plc_clipped']:>5d}"
+            f"{r['step']['p99_us']:>8.0f}{r['step_cpu']['p99_us']:>7.0f}{r['plc_clipped']:>5d}"
+            + (
+                f"{r['time_to_1cm_s'] or math.nan:>9.2f}{r['overshoot_mm']:>8.2f}"
+                if "overshoot_mm" in r
+                else ""
+            )
         )
     return "\n".join(lines)
 
@@ -338,9 +374,13 @@ def run(args: argparse.Namespace) -> int:
     for s in scenarios:
         if s not in SCENARIOS:
             raise SystemExit(f"--scenarios: unknown {s!r} (choose from {', '.join(SCENARIOS)})")
+    controllers = tuple(c.strip() for c in args.controllers.split(",") if c.strip())
+    for c in controllers:
+        if c not in CONTROLLERS:
+            raise SystemExit(f"--controllers: unknown {c!r} (choose from {', '.join(CONTROLLERS)})")
     mpc = MpcParams() if args.horizon is None else MpcParams(horizon_steps=args.horizon)
-    rows = compare(paths, scenarios, args.tracker_hz, args.mpc_hz, mpc, args.seed)
-    result = {"benchmark": "mpc", "mpc_params": mpc.__dict__, "runs": rows}
+    rows = compare(paths, scenarios, args.tracker_hz, args.mpc_hz, mpc, args.seed, controllers)
+    result = {"benchmark": "mpc", "mpc_params": asdict(mpc), "runs": rows}
     if args.json:
         print(json.dumps(result))
     else:

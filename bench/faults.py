@@ -471,7 +471,7 @@ FAULTS: list[Fault] = [
         "continues",
         0.0,
         continues=True,
-        stack_kw={"plc_args": ["--can-log", "/dev/full"]},
+        stack_kw={"plc_args": ["--can-log", "FULL_DISK"]},
     ),
     Fault(
         "operator_disable",
@@ -565,21 +565,27 @@ def _run_fault_once(fault: Fault, run_dir: Path, stack_kw: dict[str, Any]) -> di
             if fault.rearm:
                 _rearm(ctx)
             plc_lines = list(stack.procs["plc"].lines)
+            log = bus(stack)  # before the stack's own clean shutdown reaches the bus
         finally:
             if ctx.proxy:
                 ctx.proxy.close()
-    return evaluate(fault, ctx, bus(stack), onset, plc_lines)
+    return evaluate(fault, ctx, log, onset, plc_lines)
 
 
-def _rearm(ctx: Ctx) -> None:
-    """The operator re-arms: only this may bring AUTO back."""
+def _rearm(ctx: Ctx, tries: int = 5) -> None:
+    """The operator re-arms: only this may bring AUTO back. Like an operator,
+    try again while the PLC refuses (navigation still reconnecting)."""
     ctx.detail["rearm_unix_s"] = time.time()
-    ctx.stack.operator("arm")
-    try:
-        ctx.stack.procs["plc"].wait_for_line(r"mode=AUTO", 10.0)
+    ctx.detail["rearmed_to_auto"] = False
+    for attempt in range(1, tries + 1):
+        ctx.stack.operator("arm")
+        try:
+            ctx.stack.procs["plc"].wait_for_line(r"mode=AUTO", 2.0)
+        except (TimeoutError, RuntimeError):
+            continue
         ctx.detail["rearmed_to_auto"] = True
-    except (TimeoutError, RuntimeError):
-        ctx.detail["rearmed_to_auto"] = False
+        ctx.detail["arm_attempts"] = attempt
+        break
     time.sleep(1.0)
 
 

@@ -18,6 +18,7 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "opcua": ("bench.perf_opcua", "OPC-UA write -> program input latency, jitter under writes"),
     "nav": ("bench.perf_nav", "EKF update and path-tracker step times"),
     "can": ("bench.perf_can", "cantools encode/decode rates with E2E, bus load at the cycle times"),
+    "mpc": ("bench.compare_mpc", "MPC vs path tracker on the simulated closed loop"),
 }
 
 

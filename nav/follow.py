@@ -239,8 +239,12 @@ class EncoderSample:
 
 @dataclass(frozen=True, slots=True)
 class GnssSample:
+    """A sentence as received. HDT carries no time: ``epoch_utc_s`` is the UTC of the
+    GGA before it on the stream (the receiver sends an epoch's GGA, then its HDT)."""
+
     t: float  # unix s, received
     message: GgaFix | HdtHeading
+    epoch_utc_s: float | None = None
 
 
 Sample = ImuSample | EncoderSample | GnssSample
@@ -351,6 +355,7 @@ async def read_gnss(
     """Messages from the receiver's port into the inbox; reconnects with backoff."""
     backoff = 0.1
     while True:
+        epoch_utc: float | None = None
         try:
             source.host, source.port = host, port
             counters.gnss_connects += 1
@@ -358,9 +363,10 @@ async def read_gnss(
                 backoff = 0.1
                 if isinstance(message, GgaFix):
                     counters.gga += 1
+                    epoch_utc = message.utc_s
                 else:
                     counters.hdt += 1
-                inbox.put(GnssSample(time.time(), message))
+                inbox.put(GnssSample(time.time(), message, epoch_utc))
         except (OSError, TimeoutError):
             pass
         await asyncio.sleep(backoff)
@@ -377,6 +383,7 @@ class FusionCounters:
     out_of_order: int = 0
     stale_fixes: int = 0
     no_fix: int = 0
+    untimed_headings: int = 0  # HDT with no GGA before it: not used
 
 
 class SensorFusion:
@@ -392,7 +399,6 @@ class SensorFusion:
         self.standing = True
         self.standstill_s = 0.0  # time standing since the filter started
         self.fix_quality = FixQuality.INVALID
-        self._last_epoch: float | None = None
 
     @property
     def ready(self) -> bool:
@@ -410,7 +416,7 @@ class SensorFusion:
         elif isinstance(sample.message, GgaFix):
             self._gga(sample.t, sample.message)
         else:
-            self._hdt(sample.message)
+            self._hdt(sample.t, sample.message, sample.epoch_utc_s)
 
     def _imu(self, s: ImuSample) -> None:
         if self.t is None or not self.ekf.initialized:
@@ -432,10 +438,8 @@ class SensorFusion:
     def _gga(self, t_rx: float, fix: GgaFix) -> None:
         self.fix_quality = fix.quality
         if fix.utc_s is None:
-            self._last_epoch = None
             return
         epoch = t_rx - utc_age_s(fix.utc_s, t_rx % 86400.0)
-        self._last_epoch = epoch
         if not fix.has_position or fix.h_m is None:
             self.counters.no_fix += 1
             return
@@ -446,10 +450,12 @@ class SensorFusion:
         e, n, _ = self.frame.to_enu(fix.lat_deg, fix.lon_deg, fix.h_m)  # type: ignore[arg-type]
         self.ekf.update_position(e, n, fix.quality, age)
 
-    def _hdt(self, hdt: HdtHeading) -> None:
-        if self._last_epoch is None or self.fix_quality == FixQuality.INVALID:
-            return  # a heading without its epoch's fix: no time stamp to trust
-        age = (self.t if self.t is not None else self._last_epoch) - self._last_epoch
+    def _hdt(self, t_rx: float, hdt: HdtHeading, epoch_utc_s: float | None) -> None:
+        if epoch_utc_s is None:
+            self.counters.untimed_headings += 1
+            return  # a heading without its epoch's GGA: no time stamp to trust
+        epoch = t_rx - utc_age_s(epoch_utc_s, t_rx % 86400.0)
+        age = (self.t if self.t is not None else t_rx) - epoch
         if not -0.2 < age < MAX_FIX_AGE_S:
             return
         self.ekf.update_heading(hdt.yaw_rad, age)

@@ -64,6 +64,7 @@ from scipy.linalg import cho_factor, cho_solve, solve_triangular
 from scipy.optimize import nnls
 from threadpoolctl import ThreadpoolController
 
+from nav.frames import wrap_angle
 from nav.path import Path, Projection
 from nav.tracker import PathTracker, PoseLike, TrackerParams, TrackerState
 from safety.limiter import MotionLimiter
@@ -74,14 +75,19 @@ NX, NU = 5, 2  # state (x, y, yaw, v, omega), input (v_cmd, omega_cmd)
 _blas: ThreadpoolController | None = None
 
 
+def _blas_controller() -> ThreadpoolController:
+    """Found once (it scans the loaded libraries: ~60 ms, not for a control step)."""
+    global _blas
+    if _blas is None:
+        _blas = ThreadpoolController()
+    return _blas
+
+
 def _single_thread_blas():
     """A scope with one BLAS thread. The QP's matrices are tiny (140 x 40): a
     second OpenBLAS thread gains nothing, and on a busy 2-core machine waiting
     for it stretched a 1 ms solve to tens of ms (p99 14 ms -> 1 ms measured)."""
-    global _blas
-    if _blas is None:
-        _blas = ThreadpoolController()
-    return _blas.limit(limits=1, user_api="blas")
+    return _blas_controller().limit(limits=1, user_api="blas")
 
 
 @dataclass(frozen=True)
@@ -258,7 +264,8 @@ class MpcTracker:
         d = np.eye(NU * n)
         d[NU:, :-NU] -= np.eye(NU * (n - 1))
         self._diff = d  # (u_k - u_k-1) for k >= 1; row block 0 is u_0 (minus u_prev in g)
-        self._a_cache: dict[tuple[float, bool], np.ndarray] = {}
+        self._a_mat = self._constraint_matrix()
+        _blas_controller()
         self.set_drum(drum_on)
         self.reset()
 
@@ -279,6 +286,7 @@ class MpcTracker:
         self._history: deque[tuple[float, float, float]] = deque()  # (t issued, v, omega)
         self._lag = (0.0, 0.0)  # model's actual (v, omega) at self._t
         self._plan: np.ndarray | None = None  # (N, 2) last solution
+        self._last_active: np.ndarray | None = None  # its active constraint rows
         self._plan_dt: tuple[float, float] = (0.0, 0.0)  # its first interval, h
         self._predicted: np.ndarray | None = None
 
@@ -339,7 +347,7 @@ class MpcTracker:
 
         proj = self.path.project(x, y, self._s_hint, p.window_back_m, p.window_ahead_m)
         self._s_hint = proj.s_m
-        e_psi = math.remainder(yaw - proj.heading_rad, 2.0 * math.pi)
+        e_psi = wrap_angle(yaw - proj.heading_rad)
         remaining = proj.remaining_m - proj.past_end_m
         profile = float(np.interp(proj.s_m, self._S, self._profile))
 
@@ -351,7 +359,7 @@ class MpcTracker:
                 self._state = TrackerState.DONE
         if self._state in (TrackerState.DONE, TrackerState.OFF_PATH):
             v_t, w_t = 0.0, 0.0
-            self._plan = None
+            self._plan = self._last_active = None
         else:
             with _single_thread_blas():
                 v_t, w_t, solved, n_active, reaches_end = self._solve(horizon0, dt_s)
@@ -390,17 +398,14 @@ class MpcTracker:
         u_ref = np.column_stack([np.diff(s) / taus, np.diff(ref[:, 2]) / taus])
         return ref, u_ref, bool(s[-1] >= length - 1e-9)
 
-    def _constraints(self, dt_s: float) -> np.ndarray:
-        """A of A z <= b (cached per dt_s and drum state): bounds, tracks, rates."""
-        key = (dt_s, self.drum_on)
-        a = self._a_cache.get(key)
-        if a is not None:
-            return a
+    def _constraint_matrix(self) -> np.ndarray:
+        """A of A z <= b, the same every step (``_bounds`` gives b): per stage 8 rows on
+        the inputs (speed bounds, each track's speed), then 8 on their change."""
         n, half = self.params.horizon_steps, 0.5 * self.track_gauge_m
         rows_per = np.array(
             [
                 [1.0, 0.0],  # v <= max
-                [-1.0, 0.0],  # -v <= 0
+                [-1.0, 0.0],  # -v <= 0: forward only
                 [0.0, 1.0],  # omega <= max
                 [0.0, -1.0],
                 [1.0, half],  # right track
@@ -409,13 +414,8 @@ class MpcTracker:
                 [-1.0, half],
             ]
         )
-        a_abs = np.kron(np.eye(n), rows_per)
-        a_rate = np.kron(np.eye(n), rows_per[[0, 1, 2, 3, 4, 5, 6, 7]]) @ self._diff
-        a = np.vstack([a_abs, a_rate])
-        if len(self._a_cache) > 8:
-            self._a_cache.clear()
-        self._a_cache[key] = a
-        return a
+        per_stage = np.kron(np.eye(n), rows_per)
+        return np.vstack([per_stage, per_stage @ self._diff])
 
     def _bounds(self, dt_s: float, u_prev: tuple[float, float]) -> np.ndarray:
         ml, n, h = self._active, self.params.horizon_steps, self.params.horizon_step_s
@@ -536,17 +536,17 @@ class MpcTracker:
         hess[np.diag_indices_from(hess)] += 1e-9
         chol = cho_factor(hess, lower=True)
         z_star = cho_solve(chol, f.T @ g)
-        a_mat = self._constraints(dt_s)
+        a_mat = self._a_mat
         b_vec = self._bounds(dt_s, u_prev)
         slack = b_vec - a_mat @ z_star
-        solved, n_active = True, 0
         z: np.ndarray | None = z_star
+        active = None
         if slack.min() < 0.0:
             z = self._constrained(chol[0], a_mat, b_vec, slack, z_star)
-            if z is None:
-                solved = False
-            else:
-                n_active = int(np.count_nonzero(b_vec - a_mat @ z < 1e-9))
+            if z is not None:
+                active = b_vec - a_mat @ z < 1e-9
+        self._last_active = active
+        n_active = 0 if active is None else int(np.count_nonzero(active))
         if z is None:
             self._plan = None
             self._predicted = None
@@ -555,11 +555,10 @@ class MpcTracker:
         self._plan = plan
         self._plan_dt = (dt_s, h)
         self._predicted = xs + np.einsum("kim,m->ki", g_mat, z - z_bar)
-        return float(plan[0, 0]), float(plan[0, 1]), solved, n_active, reaches_end
+        return float(plan[0, 0]), float(plan[0, 1]), True, n_active, reaches_end
 
-    @classmethod
     def _constrained(
-        cls,
+        self,
         chol_lower: np.ndarray,
         a_mat: np.ndarray,
         b_vec: np.ndarray,
@@ -569,14 +568,22 @@ class MpcTracker:
         """The QP's solution, on a working set of constraints grown until none is violated.
 
         Dropping constraints that are inactive at the optimum does not move it
-        (convex problem), so the least-distance problem is solved over the
-        violated and nearly active ones only (tens, not 320), then checked
-        against all; the violated ones join the set and it is solved again.
+        (convex problem), so the least-distance problem is solved over a
+        working set only (tens of rows, not 320), then checked against all;
+        violated ones join the set and it is solved again. The set starts from
+        the rows violated at z* and the last solution's active rows, shifted
+        one stage (the receding horizon): usually one or two rounds.
         """
         work = slack < 1e-6 * (1.0 + np.abs(b_vec))
+        if self._last_active is not None and len(self._last_active) == len(work):
+            per = 8  # rows per stage, in both the bound and the rate block
+            n = len(work) // (2 * per)
+            last = self._last_active.reshape(2, n, per)
+            shifted = np.concatenate([last[:, 1:], last[:, -1:]], axis=1).reshape(-1)
+            work |= shifted | self._last_active
         for _ in range(20):
             idx = np.flatnonzero(work)
-            z = cls._least_distance(chol_lower, a_mat[idx], slack[idx], z_star)
+            z = self._least_distance(chol_lower, a_mat[idx], slack[idx], z_star)
             if z is None:
                 return None  # infeasible already on the subset
             viol = a_mat @ z - b_vec > 1e-9
@@ -617,6 +624,7 @@ class MpcTracker:
         solved: bool,
         n_active: int,
     ) -> tuple[float, float, MpcStatus]:
+        v = v if v > 0.0 else 0.0  # forward only; the QP's -1e-14 is rounding
         cmd = self._limiter.step(v, omega, self.drum_on, dt_s)
         clipped = abs(cmd.linear_mps - v) > 1e-6 or abs(cmd.angular_radps - omega) > 1e-6
         self._history.append((self._t, cmd.linear_mps, cmd.angular_radps))

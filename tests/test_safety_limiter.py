@@ -540,7 +540,8 @@ def test_limiter_settles_on_the_commanded_curvature(limits, machine, v_cmd, w_cm
     out = lim.step(v_cmd, w_cmd, drum_on, 2000.0)
     goal = feasible_tracks(v_cmd, w_cmd, ml, machine.track_gauge_m)
     assert (out.left_mps, out.right_mps) == goal
-    if v_cmd and w_cmd and out.linear_mps and out.angular_radps:
+    # The ratio is only meaningful where V is not float noise of the track sum.
+    if abs(v_cmd) > 1e-6 and w_cmd and abs(out.linear_mps) > 1e-9 and out.angular_radps:
         assert out.angular_radps / out.linear_mps == pytest.approx(w_cmd / v_cmd, rel=1e-6)
 
 

@@ -1,0 +1,332 @@
+"""Closed-loop navigation (nav/follow.py): the plan, the fusion, the sensor simulator's
+process, and one short closed-loop bench run across real processes.
+
+The fusion test drives SensorFusion with the bench's own sensor models
+(bench/sensors.py: GNSS as NMEA text through the real parser, gyro with bias,
+encoders) on a known trajectory; the process tests use `turner hub`,
+`turner mcu-sim --gnss-port` and, for the bench run, the whole stack via
+`turner bench FILE`.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import random
+import socket
+import subprocess
+import sys
+import time
+
+import can
+import numpy as np
+import pytest
+
+from bench import mcu_sim
+from bench.paths import circle as bench_circle
+from bench.paths import lemniscate as bench_lemniscate
+from bench.procs import ProcessGroup, start_hub
+from bench.sensors import GnssSimParams, GnssSimulator, ImuSimParams, ImuSimulator, TrueState
+from dbc import load_database
+from nav.ekf import PoseEkf
+from nav.follow import (
+    DEFAULT_ORIGIN,
+    EncoderSample,
+    FollowError,
+    GnssSample,
+    ImuSample,
+    Inbox,
+    SensorFusion,
+    analyse_log,
+    load_plan,
+    path_from_spec,
+)
+from nav.frames import LocalFrame, angle_diff
+from nav.nmea import GgaFix, NmeaParser
+
+# -- the plan -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("spec", "bench_path"),
+    [
+        ({"kind": "circle", "radius_m": 5.0, "speed_mps": 0.4}, bench_circle(5.0)),
+        (
+            {
+                "kind": "circle",
+                "radius_m": 4.0,
+                "speed_mps": 0.3,
+                "laps": 0.7,
+                "direction": "right",
+            },
+            bench_circle(4.0, 0.7, "right"),
+        ),
+        ({"kind": "lemniscate", "a_m": 8.0, "speed_mps": 0.4}, bench_lemniscate(8.0)),
+    ],
+)
+def test_plan_path_is_the_bench_path(spec, bench_path):
+    """The path nav follows lies on the path the bench measures against (< 0.01 mm)."""
+    path, speed = path_from_spec(spec)
+    assert speed == spec["speed_mps"]
+    assert path.length_m == pytest.approx(bench_path.length_m, abs=1e-3)
+    assert np.max(bench_path.project(path.points).distance_m) < 1e-5
+    x0, y0, yaw0 = bench_path.start_pose
+    p0 = path.sample(0.0)
+    assert math.hypot(p0.x_m - x0, p0.y_m - y0) < 1e-9
+    assert abs(angle_diff(p0.heading_rad, yaw0)) < 1e-3
+
+
+def test_plan_from_a_scenario_file_with_drum_and_from_csv(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text(
+        'name = "x"\nduration_s = 10\ndriver = "follower"\n'
+        'path = {kind = "waypoints", points = [[0, 0], [5, 0], [5, 5]], corner_radius_m = 2, '
+        "speed_mps = 0.3}\ndrum = {on_s = 2.0, off_s = 6.0}\n[expect]\nlimit_violations = 0\n"
+    )
+    plan = load_plan(f)
+    assert plan.name == "x" and plan.speed_mps == 0.3
+    assert [plan.drum_at(t) for t in (1.0, 2.0, 5.9, 6.0)] == [False, True, True, False]
+    assert plan.path.length_m == pytest.approx(10.0 - 4.0 + math.pi, abs=0.05)
+    c = tmp_path / "p.csv"
+    c.write_text("x_m,y_m\n0,0\n3,0\n3,4\n")
+    assert load_plan(c, speed_mps=0.2).path.length_m == pytest.approx(7.0, abs=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("text", "key"),
+    [
+        ('path = {kind = "spiral", speed_mps = 0.4}', "path.kind"),
+        ('path = {kind = "circle", radius_m = 5}', "path.speed_mps: missing"),
+        ('path = {kind = "circle", radius_m = -5, speed_mps = 0.4}', "path.radius_m"),
+        ('path = {kind = "circle", radius_m = 5, speed_mps = 0.4, direction = "up"}', "direction"),
+        ('name = "no path"', "path: missing"),
+        ("path = [", "not valid TOML"),
+    ],
+)
+def test_bad_plans_are_refused_naming_the_key(tmp_path, text, key):
+    f = tmp_path / "bad.toml"
+    f.write_text(text + "\n")
+    with pytest.raises(FollowError, match=key.replace(".", r"\.")):
+        load_plan(f)
+
+
+def test_default_origin_is_the_simulators():
+    assert mcu_sim.DEFAULT_ORIGIN == DEFAULT_ORIGIN
+    assert mcu_sim.parse_origin(",".join(map(str, DEFAULT_ORIGIN))) == DEFAULT_ORIGIN
+
+
+# -- fusion against simulated truth --------------------------------------------------------
+
+
+def test_fusion_tracks_the_truth_from_shuffled_timestamped_samples():
+    """IMU (100 Hz, bias), encoders (50 Hz) and GNSS NMEA (10 Hz, 50 ms latency) as the
+    nav process receives them, each stamped on arrival and handed over in shuffled
+    batches (a GGA and its HDT share a stamp): after a standstill that learns the bias, the estimate stays within 1 cm
+    of the truth along a 5 m circle, and the bias is found within 0.5 mrad/s."""
+    frame = LocalFrame(*DEFAULT_ORIGIN)
+    unix0 = 1_800_000_000.0
+    gp = GnssSimParams(rtk_loss_rate_per_s=0.0, utc_start_s=unix0 % 86400.0)
+    gnss = GnssSimulator(gp, frame, seed=3)
+    imu = ImuSimulator(ImuSimParams(gyro_bias_radps=0.004), seed=4)
+    parser = NmeaParser()
+    fusion = SensorFusion(PoseEkf(), frame, sprocket_radius_m=0.3)
+    inbox = Inbox()
+    rng = random.Random(5)
+    radius, v_cruise = 5.0, 0.4
+    x = y = yaw = 0.0
+    errors = []
+    dt = 0.005
+    pending: list = []
+    epoch_utc = None
+    for k in range(int(25.0 / dt)):
+        t = k * dt
+        v = 0.0 if t < 3.0 else min(v_cruise, 0.3 * (t - 3.0))
+        w = v / radius
+        x += v * dt * math.cos(yaw + 0.5 * w * dt)
+        y += v * dt * math.sin(yaw + 0.5 * w * dt)
+        yaw += w * dt
+        stamp = unix0 + t + 0.0005 + 0.002 * rng.random()  # hub latency and jitter
+        if k % 2 == 0:
+            pending.append(ImuSample(stamp, imu.gyro(w, 0.01)))
+        if k % 4 == 0:
+            wheel = (v - 1.65 * w) / 0.3, (v + 1.65 * w) / 0.3
+            pending.append(EncoderSample(stamp, *wheel))
+        for line in gnss.step(TrueState(t, x, y, yaw, v, w)):
+            msg = parser.feed_line(line)
+            assert msg is not None
+            if isinstance(msg, GgaFix):  # as read_gnss does: HDT gets its GGA's epoch
+                epoch_utc = msg.utc_s
+            pending.append(GnssSample(unix0 + t + 0.001, msg, epoch_utc))
+        if k % 4 == 3:  # the 50 Hz control tick: a shuffled batch
+            rng.shuffle(pending)
+            for s in pending:
+                inbox.put(s)
+            pending = []
+            for s in inbox.drain():
+                fusion.apply(s)
+            if fusion.ready and t > 4.0:
+                p = fusion.pose_at(unix0 + t)
+                errors.append(math.hypot(p.x_m - x, p.y_m - y))
+    assert fusion.ready
+    e = np.array(errors)
+    print(f"\nfusion: max {e.max() * 1e3:.1f} mm, rms {np.sqrt(np.mean(e**2)) * 1e3:.1f} mm")
+    assert e.max() < 0.01
+    assert fusion.ekf.estimate().gyro_bias_radps == pytest.approx(imu.gyro_bias_radps, abs=5e-4)
+    assert fusion.counters.stale_fixes == 0 and fusion.counters.untimed_headings == 0
+    assert fusion.ekf.counters.position_accepted > 200
+    assert fusion.ekf.counters.heading_gated <= 3  # every heading compared at its own epoch
+
+
+def test_fix_without_position_and_stale_fix_are_not_used():
+    frame = LocalFrame(*DEFAULT_ORIGIN)
+    fusion = SensorFusion(PoseEkf(), frame, 0.3)
+    now = 1_800_000_000.0
+    utc = now % 86400.0
+    no_fix = GgaFix(utc, None, None, None, 0, 0, None, None)
+    fusion.apply(GnssSample(now, no_fix))
+    assert fusion.counters.no_fix == 1 and not fusion.ready
+    lat, lon, h = frame.to_geodetic(1.0, 2.0, 0.0)
+    stale = GgaFix(utc - 5.0, lat, lon, h, 4, 16, 0.8, 1.0)
+    fusion.apply(GnssSample(now, stale))
+    assert fusion.counters.stale_fixes == 1
+
+
+# -- the log analysis ----------------------------------------------------------------------
+
+
+def _log(omega: np.ndarray, dt: float = 0.02) -> dict[str, np.ndarray]:
+    n = len(omega)
+    t = np.arange(n) * dt
+    return {
+        "t_s": t,
+        "unix_s": 1e9 + t,
+        "phase": np.array(["follow"] * n),
+        "tracker": np.array(["following"] * n),
+        "linear_mps": np.full(n, 0.4),
+        "curvature_1pm": np.full(n, 0.2),
+        "angular_radps": omega,
+        "cross_track_m": np.zeros(n),
+        "x_m": np.zeros(n),
+        "y_m": np.zeros(n),
+    }
+
+
+def test_log_analysis_tells_a_weave_from_noise():
+    """A 0.3 Hz, 6 mrad/s weave on the angular command is a spectral line; noise of the
+    same size, spread over the band, is not."""
+    rng = np.random.default_rng(1)
+    t = np.arange(3000) * 0.02
+    weave = analyse_log(_log(0.08 + 0.006 * np.sin(2 * math.pi * 0.3 * t)))["oscillation"]
+    noise = analyse_log(_log(0.08 + 0.006 * rng.standard_normal(len(t))))["oscillation"]
+    assert weave["peak_amplitude_radps"] == pytest.approx(0.006, rel=0.1)
+    assert weave["peak_frequency_hz"] == pytest.approx(0.3, abs=0.02)
+    assert noise["peak_amplitude_radps"] < 0.001
+
+
+# -- the sensor simulator as a process ------------------------------------------------------
+
+
+@pytest.mark.bench
+def test_mcu_sim_serves_gnss_with_wall_clock_utc_and_the_imu_frame(tmp_path):
+    """`turner mcu-sim --gnss-port 0 --imu-sim`: NMEA on TCP at the start pose, UTC
+    the wall clock's (so nav can age the fix), epochs on whole 0.1 s; IMU_Motion
+    from the sensor simulator with its bias."""
+    db = load_database()
+    imu_id = db.get_message_by_name("IMU_Motion").frame_id
+    frame = LocalFrame(*DEFAULT_ORIGIN)
+    with ProcessGroup() as group:
+        hub, channel = start_hub(tmp_path / "hub.log")
+        group.add(hub)
+        mcu = group.spawn(
+            ["mcu-sim", "--can-interface", "remote", "--can-channel", channel]
+            + ["--x0", "12.5", "--y0", "-3.25", "--yaw0", "0.5"]
+            + ["--gnss-port", "0", "--imu-sim"],
+            tmp_path / "mcu.log",
+            name="mcu-sim",
+        )
+        m = mcu.wait_for_line(r"GNSS NMEA on tcp://127\.0\.0\.1:(\d+)", 15.0)
+        mcu.wait_for_line(r"^READY", 15.0)
+        parser = NmeaParser()
+        fixes = []
+        with socket.create_connection(("127.0.0.1", int(m.group(1))), timeout=5.0) as sock:
+            end = time.monotonic() + 5.0
+            while len(fixes) < 8 and time.monotonic() < end:
+                for msg in parser.feed(sock.recv(4096)):
+                    if isinstance(msg, GgaFix):
+                        fixes.append((time.time(), msg))
+        bus = can.Bus(interface="remote", channel=channel)
+        try:
+            yaw_rates = []
+            end = time.monotonic() + 3.0
+            while len(yaw_rates) < 50 and time.monotonic() < end:
+                msg = bus.recv(0.1)
+                if msg is not None and msg.arbitration_id == imu_id:
+                    yaw_rates.append(db.decode_message(imu_id, msg.data)["YawRate"])
+        finally:
+            bus.shutdown()
+    assert len(fixes) >= 8, mcu.tail()
+    for received, fix in fixes:
+        e, n, _ = frame.to_enu(fix.lat_deg, fix.lon_deg, fix.h_m)
+        assert math.hypot(e - 12.5, n + 3.25) < 0.06  # RTK noise 1 cm per axis
+        age = (received % 86400.0) - fix.utc_s
+        assert 0.03 < age < 0.5  # 50 ms latency plus scheduling, never from the future
+        assert round(fix.utc_s * 10) == pytest.approx(fix.utc_s * 10, abs=1e-6)
+    assert parser.counters.checksum_errors == 0 and parser.counters.malformed == 0
+    assert len(yaw_rates) >= 50
+    assert abs(np.mean(yaw_rates)) > 1e-5  # standing still: what the gyro says is its bias
+
+
+# -- the closed loop, end to end -------------------------------------------------------------
+
+SHORT_FOLLOW = """\
+name = "short_follow"
+description = "a 6.3 m arc of a 5 m circle at 0.4 m/s, closed loop"
+driver = "follower"
+duration_s = 21
+path = {kind = "circle", radius_m = 5.0, speed_mps = 0.4, laps = 0.2, direction = "left"}
+
+[expect]
+final_mcu_mode = "STOCK"
+max_2d_error_m = 0.02
+rms_2d_error_m = 0.01
+limit_violations = 0
+"""
+
+
+@pytest.mark.bench
+@pytest.mark.timeout(120)
+def test_closed_loop_bench_run_stays_within_2cm(tmp_path):
+    """`turner bench` with driver = "follower": sensor sim -> GNSS NMEA over TCP + IMU and
+    encoders on CAN -> nav (EKF -> tracker) -> OPC-UA -> PLC -> CAN -> MCU/plant, all
+    real processes. The true path error (summary.json) is max < 2 cm, RMS < 1 cm; the
+    angular command has no spectral line above 2 mrad/s; nav followed to the end."""
+    scenario = tmp_path / "short_follow.toml"
+    scenario.write_text(SHORT_FOLLOW)
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "plc.cli", "bench", str(scenario), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=110,
+    )
+    nav_log = (out / "nav.log").read_text() if (out / "nav.log").exists() else ""
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:] + nav_log[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    print(
+        f"\nclosed loop: 2D error max {summary['max_2d_error_m'] * 1e3:.2f} mm, rms "
+        f"{summary['rms_2d_error_m'] * 1e3:.2f} mm; follower {summary['follower']}"
+    )
+    assert summary["driver"] == "follower"
+    assert summary["max_2d_error_m"] < 0.02
+    assert summary["rms_2d_error_m"] < 0.01
+    assert summary["limit_violations"] == 0
+    assert summary["final_mcu_mode"] == "STOCK"
+    assert summary["final_position_error_m"] < 0.03  # stopped on the path's end
+    assert summary["follower"]["oscillation"]["peak_amplitude_radps"] < 2e-3
+    assert "FOLLOW DONE" in nav_log
+    assert "e_y=" in nav_log  # cross-track error reported while following
+    rows = list(csv.DictReader((out / "nav-follow.csv").open()))
+    assert {"settle", "follow", "done"} <= {r["phase"] for r in rows}
+    for name in ("trajectory.png", "velocities.png", "error.png"):
+        assert (out / name).stat().st_size > 20_000, name
