@@ -122,8 +122,10 @@ def test_default_origin_is_the_simulators():
 def test_fusion_tracks_the_truth_from_shuffled_timestamped_samples():
     """IMU (100 Hz, bias), encoders (50 Hz) and GNSS NMEA (10 Hz, 50 ms latency) as the
     nav process receives them, each stamped on arrival and handed over in shuffled
-    batches (a GGA and its HDT share a stamp): after a standstill that learns the bias, the estimate stays within 1 cm
-    of the truth along a 5 m circle, and the bias is found within 0.5 mrad/s."""
+    batches (a GGA and its HDT share a stamp): after a standstill that learns the
+    bias, the estimate stays within 1 cm of the truth along a 5 m circle, within
+    5 mm across the track (what path following needs; along the track the speed
+    scale takes a few seconds to settle), and the bias is found within 0.5 mrad/s."""
     frame = LocalFrame(*DEFAULT_ORIGIN)
     unix0 = 1_800_000_000.0
     gp = GnssSimParams(rtk_loss_rate_per_s=0.0, utc_start_s=unix0 % 86400.0)
@@ -167,11 +169,16 @@ def test_fusion_tracks_the_truth_from_shuffled_timestamped_samples():
                 fusion.apply(s)
             if fusion.ready and t > 4.0:
                 p = fusion.pose_at(unix0 + t)
-                errors.append(math.hypot(p.x_m - x, p.y_m - y))
+                dx, dy = p.x_m - x, p.y_m - y
+                errors.append((math.hypot(dx, dy), -dx * math.sin(yaw) + dy * math.cos(yaw)))
     assert fusion.ready
-    e = np.array(errors)
-    print(f"\nfusion: max {e.max() * 1e3:.1f} mm, rms {np.sqrt(np.mean(e**2)) * 1e3:.1f} mm")
+    e, cross = np.abs(np.array(errors)).T
+    print(
+        f"\nfusion: 2D max {e.max() * 1e3:.1f} mm, rms {np.sqrt(np.mean(e**2)) * 1e3:.1f} mm; "
+        f"cross-track max {cross.max() * 1e3:.1f} mm"
+    )
     assert e.max() < 0.01
+    assert cross.max() < 0.005
     assert fusion.ekf.estimate().gyro_bias_radps == pytest.approx(imu.gyro_bias_radps, abs=5e-4)
     assert fusion.counters.stale_fixes == 0 and fusion.counters.untimed_headings == 0
     assert fusion.ekf.counters.position_accepted > 200
