@@ -25,12 +25,13 @@ Modes (see README for the diagram):
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 
 from transitions import Machine
 
 from plc.blocks import R_TRIG
 from plc.config import TurnerConfig
-from plc.image import InputImage, McuMode, Mode, OutputImage, SwitchState
+from plc.image import InputImage, McuMode, McuStatus, Mode, OutputImage, SwitchState
 from safety.limiter import MotionLimiter, limit_drum
 from safety.plausibility import check_nav_command
 from safety.watchdog import FreshnessMonitor, HeartbeatWatchdog
@@ -64,6 +65,22 @@ TRANSITIONS = [
     },
     {"trigger": "reset", "source": _S.FAULT.name, "dest": _S.STOCK.name},
 ]
+
+
+@dataclass(slots=True)
+class Conditions:
+    """Everything the mode machine decides on, evaluated once per scan."""
+
+    nav_alive: bool
+    nav_fault: str | None
+    mcu_ok: bool
+    switch_on: bool
+    switch_off: bool
+    arm: bool
+    disable: bool
+    reset: bool
+    hard_fault: str
+
 
 # Longest scan interval the rate limiters integrate over; a longer gap is a
 # runtime overrun, handled by the runtime's watchdog, not by a big step.
@@ -147,31 +164,24 @@ class TurnerProgram:
         # the panel has been on the bus (a PLC with no panel yet cannot arm).
         switch_on = not switch_off and (self.panel_seen or panel_ok)
         estop = (panel_ok and panel.estop is not SwitchState.OFF) or (mcu_ok and mcu.estop_active)
-        arm = self.arm_edge(CLK=image.operator.arm)
-        disable = self.disable_edge(CLK=image.operator.disable)
-        reset = self.reset_edge(CLK=image.operator.reset or (panel_ok and panel.reset_button))
-
-        hard_fault = self._hard_fault(
-            health.runtime_overrun_fault,
-            health.can_bus_error,
-            estop,
-            mcu_ok and mcu.mode is McuMode.FAULT,
+        c = Conditions(
+            nav_alive=nav_alive,
+            nav_fault=nav_fault,
+            mcu_ok=mcu_ok,
+            switch_on=switch_on,
+            switch_off=switch_off,
+            arm=self.arm_edge(CLK=image.operator.arm),
+            disable=self.disable_edge(CLK=image.operator.disable),
+            reset=self.reset_edge(CLK=image.operator.reset or (panel_ok and panel.reset_button)),
+            hard_fault=self._hard_fault(
+                health.runtime_overrun_fault,
+                health.can_bus_error,
+                estop,
+                mcu_ok and mcu.mode is McuMode.FAULT,
+            ),
         )
-
-        self._decide(
-            now_s,
-            nav_alive,
-            nav_fault,
-            mcu_ok,
-            mcu,
-            switch_on,
-            switch_off,
-            arm,
-            disable,
-            reset,
-            hard_fault,
-        )
-        return self._outputs(image, now_s, dt_s, mcu_ok, nav_alive, switch_on, hard_fault)
+        self._decide(now_s, c, mcu)
+        return self._outputs(image, now_s, dt_s, c)
 
     @staticmethod
     def _hard_fault(overrun: bool, bus_error: bool, estop: bool, mcu_fault: bool) -> str:
@@ -185,44 +195,31 @@ class TurnerProgram:
             return "MCU reports fault"
         return ""
 
-    def _decide(
-        self,
-        now_s,
-        nav_alive,
-        nav_fault,
-        mcu_ok,
-        mcu,
-        switch_on,
-        switch_off,
-        arm,
-        disable,
-        reset,
-        hard_fault,
-    ) -> None:
+    def _decide(self, now_s: float, c: Conditions, mcu: McuStatus) -> None:
         mode = self.mode
         if mode is Mode.FAULT:
-            if reset and not hard_fault:
+            if c.reset and not c.hard_fault:
                 self._go("reset", now_s, "operator reset")
             return
-        if hard_fault and mode is not Mode.MAINTENANCE:
+        if c.hard_fault and mode is not Mode.MAINTENANCE:
             # MAINTENANCE is already silent; it is left only by switch off + reset
             # (and then a still-active fault latches FAULT on the next scan).
-            self._go("fault", now_s, hard_fault)
+            self._go("fault", now_s, c.hard_fault)
             return
         in_time = now_s - self.entered_s
         handoff = self.config.handoff
 
         if mode is Mode.STOCK:
-            if switch_on:
+            if c.switch_on:
                 self._go("to_maintenance", now_s, "maintenance switch on")
-            elif arm:
-                refusal = self._arm_refusal(nav_alive, nav_fault, mcu_ok, mcu, switch_off)
+            elif c.arm:
+                refusal = self._arm_refusal(c, mcu)
                 if refusal:
                     self.event = f"arm refused: {refusal}"
                 else:
                     self._go("arm", now_s, "operator arm")
         elif mode is Mode.ARMING:
-            why = self._stop_reason(nav_alive, nav_fault, mcu_ok, switch_on, disable)
+            why = self._stop_reason(c, c.disable)
             if why:
                 self._go("disable", now_s, why)
             elif (
@@ -234,12 +231,12 @@ class TurnerProgram:
             elif in_time > handoff.ack_timeout_s:
                 self._go("disable", now_s, "MCU acknowledgement timeout")
         elif mode is Mode.AUTO:
-            why = self._stop_reason(nav_alive, nav_fault, mcu_ok, switch_on, False)
+            why = self._stop_reason(c, False)
             if not why and mcu.mode is not McuMode.REMOTE:
                 why = f"MCU left remote mode ({mcu.mode.name})"
             if why:
                 self._go("safe_stop", now_s, why)
-            elif disable:
+            elif c.disable:
                 self._go("disable", now_s, "operator disable")
         elif mode is Mode.SAFE_STOP:
             if self._at_standstill():
@@ -247,40 +244,40 @@ class TurnerProgram:
         elif mode is Mode.DISABLING:
             if self.withdrawn_s is None:
                 return
-            if mcu_ok and mcu.mode is McuMode.STOCK and mcu.received_s > self.withdrawn_s:
-                if switch_on:
+            if c.mcu_ok and mcu.mode is McuMode.STOCK and mcu.received_s > self.withdrawn_s:
+                if c.switch_on:
                     self._go("to_maintenance", now_s, "clean disable done, switch on")
                 else:
                     self._go("released", now_s, "clean disable done, MCU in stock mode")
             elif now_s - self.withdrawn_s > handoff.disable_timeout_s:
                 self._go("fault", now_s, "MCU did not return to stock mode")
-        elif mode is Mode.MAINTENANCE and reset and switch_off:
+        elif mode is Mode.MAINTENANCE and c.reset and c.switch_off:
             self._go("leave_maintenance", now_s, "switch off and operator reset")
 
     @staticmethod
-    def _arm_refusal(nav_alive, nav_fault, mcu_ok, mcu, switch_off) -> str:
-        if not switch_off:
+    def _arm_refusal(c: Conditions, mcu: McuStatus) -> str:
+        if not c.switch_off:
             return "maintenance switch not known to be off"
-        if not mcu_ok:
+        if not c.mcu_ok:
             return "no valid MCU status"
         if mcu.mode is not McuMode.STOCK:
             return f"MCU not in stock mode ({mcu.mode.name})"
-        if not nav_alive:
+        if not c.nav_alive:
             return "navigation heartbeat not alive"
-        if nav_fault:
-            return f"navigation command implausible: {nav_fault}"
+        if c.nav_fault:
+            return f"navigation command implausible: {c.nav_fault}"
         return ""
 
     @staticmethod
-    def _stop_reason(nav_alive, nav_fault, mcu_ok, switch_on, disable) -> str:
-        if switch_on:
+    def _stop_reason(c: Conditions, disable: bool) -> str:
+        if c.switch_on:
             return "maintenance switch on"
-        if not mcu_ok:
+        if not c.mcu_ok:
             return "MCU status lost or invalid"
-        if not nav_alive:
+        if not c.nav_alive:
             return "navigation heartbeat lost"
-        if nav_fault:
-            return f"navigation command implausible: {nav_fault}"
+        if c.nav_fault:
+            return f"navigation command implausible: {c.nav_fault}"
         if disable:
             return "operator disable"
         return ""
@@ -291,7 +288,7 @@ class TurnerProgram:
 
     # -- outputs -------------------------------------------------------------------
 
-    def _outputs(self, image, now_s, dt_s, mcu_ok, nav_alive, switch_on, hard_fault) -> OutputImage:
+    def _outputs(self, image: InputImage, now_s: float, dt_s: float, c: Conditions) -> OutputImage:
         mode = self.mode
         limits = self.config.limits
         out = OutputImage(mode=mode, last_event=self.event)
@@ -317,7 +314,7 @@ class TurnerProgram:
                 # stop and drop remote; silence once it reports stock, or at
                 # the latest when the ramp and the disable timeout are over.
                 standstill_stock = (
-                    self._at_standstill() and mcu_ok and (image.mcu.mode is McuMode.STOCK)
+                    self._at_standstill() and c.mcu_ok and (image.mcu.mode is McuMode.STOCK)
                 )
                 out.transmit_drive_command = not standstill_stock and (
                     now_s - self.entered_s <= self.fault_grace_s
@@ -338,18 +335,18 @@ class TurnerProgram:
         out.linear_setpoint_mps = cmd.linear_mps
         out.angular_setpoint_radps = cmd.angular_radps
         out.drum_setpoint_rps = self.drum_rps
-        out.faults = self._active_faults(mcu_ok, nav_alive, switch_on, hard_fault, mode)
+        out.faults = self._active_faults(c, mode)
         return out
 
-    def _active_faults(self, mcu_ok, nav_alive, switch_on, hard_fault, mode) -> frozenset[str]:
+    def _active_faults(self, c: Conditions, mode: Mode) -> frozenset[str]:
         faults = []
-        if hard_fault:
-            faults.append(hard_fault)
-        if not mcu_ok:
+        if c.hard_fault:
+            faults.append(c.hard_fault)
+        if not c.mcu_ok:
             faults.append("mcu_status_lost")
-        if not nav_alive:
+        if not c.nav_alive:
             faults.append("nav_heartbeat_lost")
-        if switch_on:
+        if c.switch_on:
             faults.append("maintenance_switch_on")
         if mode in (Mode.FAULT, Mode.SAFE_STOP) and self.cause:
             faults.append(self.cause)
