@@ -427,12 +427,12 @@ def run(args: argparse.Namespace) -> int:
     console = start_stdin_reader()
     t0 = time.monotonic()
     if sensors is not None:
-        # t = 0 on a whole 10 ms of the wall clock: epochs at whole 0.1 s of
-        # plant time then carry exact UTC stamps (GGA has centiseconds).
+        # t = 0 on a whole 0.1 s of the wall clock: epochs at whole 0.1 s of
+        # plant time then are whole 0.1 s of UTC, as a receiver's epochs are.
         wall, mono = time.time(), time.monotonic()
-        frac = wall % 0.01
+        frac = wall % 0.1
         t0 = mono - frac
-        sensors.set_clock(round((wall - frac) % 86400.0, 2))
+        sensors.set_clock(round((wall - frac) % 86400.0, 1))
     rc = 0
     send_errors = 0
     print(f"READY mcu-sim on {getattr(bus, 'channel_info', bus)}", flush=True)

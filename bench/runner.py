@@ -147,7 +147,7 @@ def run_scenario(scenario: Any, config: Any, out: Path) -> dict[str, Any]:
     extra = None
     if follower:
         rows, extra = _follow_results(out, st.truth_log)
-    return report_run(
+    summary = report_run(
         out,
         scenario,
         st.truth_log,
@@ -159,6 +159,7 @@ def run_scenario(scenario: Any, config: Any, out: Path) -> dict[str, Any]:
         disable_s=disable_s,
         extra=extra,
     )
+    return _follower_checks(out, summary) if follower else summary
 
 
 def _write_follow_plan(scenario: Any, out: Path) -> Path:
@@ -171,6 +172,38 @@ def _write_follow_plan(scenario: Any, out: Path) -> Path:
     path = out / "follow.toml"
     path.write_text(tomli_w.dumps(plan))
     return path
+
+
+# The largest spectral line of the angular command beyond the path's own yaw rate
+# that still counts as no sustained oscillation (nav.tracker.oscillation_metrics):
+# the tracker's closed-loop tests use it; the paper's point-to-point weave is > 5 mrad/s.
+FOLLOWER_MAX_OSCILLATION_RADPS = 2e-3
+
+
+def _follower_checks(out: Path, summary: dict[str, Any]) -> dict[str, Any]:
+    """Two checks a closed-loop run adds to summary.json: navigation followed the
+    path to its end (a run cut short by a safe stop would otherwise pass on a
+    short error window), and no sustained oscillation of the angular command."""
+    figures = summary.get("follower", {})
+    peak = figures.get("oscillation", {}).get("peak_amplitude_radps")
+    rows = [
+        {
+            "check": "follower_reached_end",
+            "expected": True,
+            "actual": bool(figures.get("completed")),
+            "passed": bool(figures.get("completed")),
+        },
+        {
+            "check": "angular_oscillation_peak_radps",
+            "expected": f"<= {FOLLOWER_MAX_OSCILLATION_RADPS:g}",
+            "actual": peak,
+            "passed": peak is not None and peak <= FOLLOWER_MAX_OSCILLATION_RADPS,
+        },
+    ]
+    summary["checks"] = [*summary.get("checks", []), *rows]
+    summary["passed"] = all(c["passed"] for c in summary["checks"])
+    write_json(out / "summary.json", summary)
+    return summary
 
 
 def _follow_results(out: Path, truth_csv: Path) -> tuple[list[Any] | None, dict[str, Any]]:
@@ -190,7 +223,7 @@ def _follow_results(out: Path, truth_csv: Path) -> tuple[list[Any] | None, dict[
     arrays = None
     if truth.unix_s is not None and len(truth):
         offset = float(np.median(truth.unix_s - truth.t_s))
-        arrays = (truth.t_s + offset, truth.x_m, truth.y_m)
+        arrays = (truth.t_s + offset, truth.x_m, truth.y_m, truth.yaw_rad)
     figures = analyse_log(log, arrays)
     rows = [commands.CommandRow(*row) for row in follow_commands(log)] or None
     return rows, {"follower": figures}

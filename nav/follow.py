@@ -2,14 +2,10 @@
 
 The nav process of the design, as ``turner nav --follow PLAN``:
 
-* IMU_Motion and MCU_Encoders from the CAN bus (a listener: it never sends),
-  decoded with the DBC, read by a thread; the hub filters the two IDs for it.
-* GNSS as NMEA (GGA + HDT) from the receiver's TCP port, parsed strictly
-  (nav.nmea); positions go into a local ENU frame with a configurable origin.
-* ``SensorFusion`` feeds ``PoseEkf`` in time order: every IMU frame predicts
-  (gyro + the latest encoder speed), a fix updates with its age (the
-  receiver's UTC against this computer's clock, both GPS/NTP time on a
-  machine), standing still updates the gyro bias.
+* Sensor input and fusion (nav/fusion.py): IMU_Motion and MCU_Encoders from
+  the CAN bus (a listener: it never sends; the hub filters the two IDs for
+  it), GNSS NMEA from the receiver's TCP port into a local ENU frame with a
+  configurable origin, all applied to ``PoseEkf`` in time order.
 * A 50 Hz control loop steps ``PathTracker`` on the pose brought forward to
   now and hands (V, omega, drum) to ``NavClient``, which writes it with the
   heartbeat. Cross-track error is printed every second and logged per tick.
@@ -39,33 +35,25 @@ import dataclasses
 import math
 import signal
 import sys
-import threading
 import time
 import tomllib
-from collections import deque
 from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path as FilePath
 from typing import Any, TextIO
 
-import can
 import numpy as np
 
-from dbc import load_database
 from nav.ekf import EkfParams, PoseEkf
-from nav.frames import LocalFrame, Pose2D, wrap_angle
-from nav.nmea import FixQuality, GgaFix, HdtHeading, NmeaTcpSource, utc_age_s
+from nav.frames import LocalFrame
+from nav.fusion import CanReader, Inbox, InputCounters, SensorFusion, read_gnss, sensor_filters
+from nav.nmea import NmeaTcpSource
 from nav.path import Path
 from nav.tracker import PathTracker, TrackerParams, TrackerState, oscillation_metrics
 
 # The bench site, the default local ENU origin (bench/mcu_sim.py has the same).
 DEFAULT_ORIGIN = (48.2082, 16.3738, 171.0)
-IMU_MOTION = "IMU_Motion"
-MCU_ENCODERS = "MCU_Encoders"
 CONTROL_RATE_HZ = 50.0
-STANDSTILL_MPS = 1e-3  # both tracks slower than this: standing (zero-rate update)
-MAX_PREDICT_GAP_S = 0.2  # an IMU gap longer than this is counted (dead reckoning goes on)
-MAX_FIX_AGE_S = 1.0  # older fixes are stale: dropped
 LOG_COLUMNS = (
     "t_s",
     "unix_s",
@@ -221,257 +209,6 @@ def parse_origin(text: str) -> tuple[float, float, float]:
     return values[0], values[1], values[2]
 
 
-# -- sensor input ---------------------------------------------------------------------
-
-
-@dataclass(frozen=True, slots=True)
-class ImuSample:
-    t: float  # unix s, when the frame was on the bus
-    yaw_rate_radps: float
-
-
-@dataclass(frozen=True, slots=True)
-class EncoderSample:
-    t: float
-    left_radps: float
-    right_radps: float
-
-
-@dataclass(frozen=True, slots=True)
-class GnssSample:
-    """A sentence as received. HDT carries no time: ``epoch_utc_s`` is the UTC of the
-    GGA before it on the stream (the receiver sends an epoch's GGA, then its HDT)."""
-
-    t: float  # unix s, received
-    message: GgaFix | HdtHeading
-    epoch_utc_s: float | None = None
-
-
-Sample = ImuSample | EncoderSample | GnssSample
-
-
-@dataclass
-class InputCounters:
-    imu_frames: int = 0
-    encoder_frames: int = 0
-    bad_frames: int = 0  # wrong length / undecodable: dropped
-    gga: int = 0
-    hdt: int = 0
-    gnss_connects: int = 0
-
-
-class Inbox:
-    """Samples from the reader thread and the GNSS task, drained by the control loop."""
-
-    def __init__(self) -> None:
-        self._q: deque[Sample] = deque()
-
-    def put(self, sample: Sample) -> None:
-        self._q.append(sample)  # deque.append is atomic: safe from any thread
-
-    def drain(self) -> list[Sample]:
-        out = []
-        while True:
-            try:
-                out.append(self._q.popleft())
-            except IndexError:
-                break
-        out.sort(key=lambda s: s.t)  # stable: same-time samples keep their order
-        return out
-
-
-def sensor_filters() -> list[dict[str, Any]]:
-    """python-can filters for the two sensor frames (the remote hub applies them)."""
-    db = load_database()
-    return [
-        {"can_id": db.get_message_by_name(n).frame_id, "can_mask": 0x7FF, "extended": False}
-        for n in (IMU_MOTION, MCU_ENCODERS)
-    ]
-
-
-class CanReader:
-    """A thread that reads IMU_Motion and MCU_Encoders and puts samples in the inbox."""
-
-    def __init__(self, bus: can.BusABC, inbox: Inbox, counters: InputCounters) -> None:
-        db = load_database()
-        self._imu = db.get_message_by_name(IMU_MOTION)
-        self._enc = db.get_message_by_name(MCU_ENCODERS)
-        self.bus, self.inbox, self.counters = bus, inbox, counters
-        self.error: str = ""
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="nav-can", daemon=True)
-
-    def start(self) -> None:
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-
-    def _stamp(self, msg: can.Message) -> float:
-        """The bus's timestamp when it is wall-clock time (hub, socketcan), else now."""
-        now = time.time()
-        return msg.timestamp if abs(msg.timestamp - now) < 1.0 else now
-
-    def _run(self) -> None:
-        c = self.counters
-        while not self._stop.is_set():
-            try:
-                msg = self.bus.recv(0.2)
-            except Exception as err:  # noqa: BLE001 - the hub went away: report, end
-                self.error = f"{type(err).__name__}: {err}"
-                return
-            if msg is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
-                continue
-            data = bytes(msg.data)[: msg.dlc]
-            try:
-                if msg.arbitration_id == self._imu.frame_id:
-                    if len(data) != self._imu.length:
-                        raise ValueError("wrong DLC")
-                    sig = self._imu.decode(data, decode_choices=False)
-                    if int(sig["ImuStatus"]) != 0:
-                        raise ValueError("IMU not healthy")
-                    self.inbox.put(ImuSample(self._stamp(msg), float(sig["YawRate"])))
-                    c.imu_frames += 1
-                elif msg.arbitration_id == self._enc.frame_id:
-                    if len(data) != self._enc.length:
-                        raise ValueError("wrong DLC")
-                    sig = self._enc.decode(data, decode_choices=False)
-                    self.inbox.put(
-                        EncoderSample(
-                            self._stamp(msg),
-                            float(sig["LeftSprocketSpeed"]),
-                            float(sig["RightSprocketSpeed"]),
-                        )
-                    )
-                    c.encoder_frames += 1
-            except Exception:  # noqa: BLE001 - cantools raises several kinds: count, drop
-                c.bad_frames += 1
-
-
-async def read_gnss(
-    host: str, port: int, inbox: Inbox, counters: InputCounters, source: NmeaTcpSource
-) -> None:
-    """Messages from the receiver's port into the inbox; reconnects with backoff."""
-    backoff = 0.1
-    while True:
-        epoch_utc: float | None = None
-        try:
-            source.host, source.port = host, port
-            counters.gnss_connects += 1
-            async for message in source.messages():
-                backoff = 0.1
-                if isinstance(message, GgaFix):
-                    counters.gga += 1
-                    epoch_utc = message.utc_s
-                else:
-                    counters.hdt += 1
-                inbox.put(GnssSample(time.time(), message, epoch_utc))
-        except (OSError, TimeoutError):
-            pass
-        await asyncio.sleep(backoff)
-        backoff = min(2.0 * backoff, 2.0)
-
-
-# -- fusion ---------------------------------------------------------------------------
-
-
-@dataclass
-class FusionCounters:
-    predictions: int = 0
-    imu_gaps: int = 0
-    out_of_order: int = 0
-    stale_fixes: int = 0
-    no_fix: int = 0
-    untimed_headings: int = 0  # HDT with no GGA before it: not used
-
-
-class SensorFusion:
-    """Applies samples to the EKF in time order; the filter's time is the last IMU frame's."""
-
-    def __init__(self, ekf: PoseEkf, frame: LocalFrame, sprocket_radius_m: float) -> None:
-        self.ekf = ekf
-        self.frame = frame
-        self.sprocket_radius_m = sprocket_radius_m
-        self.counters = FusionCounters()
-        self.t: float | None = None  # unix time of the filter's state
-        self.speed_mps = 0.0  # encoder body speed (sprocket surface speed)
-        self.standing = True
-        self.standstill_s = 0.0  # time standing since the filter started
-        self.fix_quality = FixQuality.INVALID
-
-    @property
-    def ready(self) -> bool:
-        return self.ekf.initialized and self.t is not None
-
-    def apply(self, sample: Sample) -> None:
-        if isinstance(sample, ImuSample):
-            self._imu(sample)
-        elif isinstance(sample, EncoderSample):
-            r = self.sprocket_radius_m
-            self.speed_mps = 0.5 * r * (sample.left_radps + sample.right_radps)
-            self.standing = max(abs(sample.left_radps), abs(sample.right_radps)) * r < (
-                STANDSTILL_MPS
-            )
-        elif isinstance(sample.message, GgaFix):
-            self._gga(sample.t, sample.message)
-        else:
-            self._hdt(sample.t, sample.message, sample.epoch_utc_s)
-
-    def _imu(self, s: ImuSample) -> None:
-        if self.t is None or not self.ekf.initialized:
-            self.t = s.t
-            return
-        dt = s.t - self.t
-        if dt <= 0.0:
-            self.counters.out_of_order += 1
-            return
-        if dt > MAX_PREDICT_GAP_S:
-            self.counters.imu_gaps += 1
-        self.ekf.predict(dt, s.yaw_rate_radps, self.speed_mps)
-        self.counters.predictions += 1
-        self.t = s.t
-        if self.standing:
-            self.ekf.update_standstill()
-            self.standstill_s += dt
-
-    def _gga(self, t_rx: float, fix: GgaFix) -> None:
-        self.fix_quality = fix.quality
-        if fix.utc_s is None:
-            return
-        epoch = t_rx - utc_age_s(fix.utc_s, t_rx % 86400.0)
-        if not fix.has_position or fix.h_m is None:
-            self.counters.no_fix += 1
-            return
-        age = (self.t if self.t is not None else t_rx) - epoch
-        if not -0.2 < age < MAX_FIX_AGE_S:
-            self.counters.stale_fixes += 1
-            return
-        e, n, _ = self.frame.to_enu(fix.lat_deg, fix.lon_deg, fix.h_m)  # type: ignore[arg-type]
-        self.ekf.update_position(e, n, fix.quality, age)
-
-    def _hdt(self, t_rx: float, hdt: HdtHeading, epoch_utc_s: float | None) -> None:
-        if epoch_utc_s is None:
-            self.counters.untimed_headings += 1
-            return  # a heading without its epoch's GGA: no time stamp to trust
-        epoch = t_rx - utc_age_s(epoch_utc_s, t_rx % 86400.0)
-        age = (self.t if self.t is not None else t_rx) - epoch
-        if not -0.2 < age < MAX_FIX_AGE_S:
-            return
-        self.ekf.update_heading(hdt.yaw_rad, age)
-
-    def pose_at(self, t: float) -> Pose2D:
-        """The estimate moved along its arc from the filter's time to ``t`` (<= 0.1 s)."""
-        est = self.ekf.estimate()
-        dt = min(max(0.0, t - (self.t or t)), 0.1)
-        mid = est.yaw_rad + 0.5 * est.yaw_rate_radps * dt
-        return Pose2D(
-            est.x_m + est.speed_mps * dt * math.cos(mid),
-            est.y_m + est.speed_mps * dt * math.sin(mid),
-            wrap_angle(est.yaw_rad + est.yaw_rate_radps * dt),
-        )
-
-
 # -- the follower ---------------------------------------------------------------------
 
 
@@ -535,6 +272,7 @@ class Follower:
         self.start_unix: float | None = None
         self.start_requested = False
         self.plc_mode = ""
+        self.seen_auto = False
         self.status = None
         self.command = (0.0, 0.0, False)
         self.reason = ""
@@ -556,9 +294,13 @@ class Follower:
             self.phase = "follow"
             self.start_unix = now
             self.tracker.reset()
-        if self.phase == "follow" and self.plc_mode not in ("AUTO", ""):
+        if self.plc_mode == "AUTO":
+            self.seen_auto = True
+        left_auto = self.seen_auto and self.plc_mode not in ("AUTO", "")
+        if self.phase in ("wait_fix", "settle", "follow") and left_auto:
+            # A safe stop, a fault, a disable: resuming is an operator act.
+            self.reason = f"PLC left AUTO ({self.plc_mode}) while {self.phase.replace('_', ' ')}"
             self.phase = "aborted"
-            self.reason = f"PLC left AUTO ({self.plc_mode})"
         if self.phase != "follow":
             self.command = (0.0, 0.0, False)
             if f.ready:
@@ -895,7 +637,7 @@ def follow_commands(log: Mapping[str, np.ndarray]) -> list[tuple[float, float, f
 
 def analyse_log(
     log: Mapping[str, np.ndarray],
-    truth: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    truth: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
     dt_s: float = 1.0 / CONTROL_RATE_HZ,
 ) -> dict[str, Any]:
     """Figures of a follow run from its log, for summary.json.
@@ -903,11 +645,17 @@ def analyse_log(
     ``oscillation``: nav.tracker.oscillation_metrics of the commanded omega
     against the path's own yaw rate (V * curvature at the machine), resampled
     to a uniform ``dt_s``, over the ticks where the tracker followed;
-    ``estimated_cross_track_*``: what the nav saw; with ``truth`` (unix_s,
-    x_m, y_m arrays of the true pose), ``estimate_error_*``: how far the
-    filter's position was from the true one."""
+    ``angular_residual_rms_radps``: the RMS of that difference (noise);
+    ``estimated_cross_track_*``: what the nav saw; ``completed``: it followed
+    to the end; with ``truth`` (unix_s, x_m, y_m, yaw_rad arrays of the true
+    pose), ``estimate_error_*`` and ``estimate_cross_track_error_*``: how far
+    the filter's position was from the true one (in all, and across the
+    track: along it, a few ms of clock offset between logs show as mm)."""
     following = np.isin(log["tracker"], ["following", "stopping"]) & (log["phase"] == "follow")
-    out: dict[str, Any] = {"follow_ticks": int(following.sum())}
+    out: dict[str, Any] = {
+        "follow_ticks": int(following.sum()),
+        "completed": bool(np.any(log["phase"] == "done")),
+    }
     if following.sum() < 32:
         return out
     t = log["t_s"][following]
@@ -920,14 +668,20 @@ def analyse_log(
     out["estimated_cross_track_rms_m"] = float(np.sqrt(np.mean(e * e)))
     late = np.diff(log["unix_s"][following])
     out["control_period_p99_s"] = float(np.percentile(late, 99)) if len(late) else None
+    resid = w - ref
+    out["angular_residual_rms_radps"] = float(np.sqrt(np.mean((resid - resid.mean()) ** 2)))
     if truth is not None:
-        tu, tx, ty = (np.asarray(a, dtype=float) for a in truth)
+        tu, tx, ty, tyaw = (np.asarray(a, dtype=float) for a in truth)
         u = log["unix_s"][following]
         inside = (u >= tu[0]) & (u <= tu[-1])
         if inside.any():
             dx = log["x_m"][following][inside] - np.interp(u[inside], tu, tx)
             dy = log["y_m"][following][inside] - np.interp(u[inside], tu, ty)
+            yaw = np.interp(u[inside], tu, np.unwrap(tyaw))
             d = np.hypot(dx, dy)
+            cross = np.abs(-dx * np.sin(yaw) + dy * np.cos(yaw))
             out["estimate_error_max_m"] = float(np.max(d))
             out["estimate_error_rms_m"] = float(np.sqrt(np.mean(d * d)))
+            out["estimate_cross_track_error_max_m"] = float(np.max(cross))
+            out["estimate_cross_track_error_rms_m"] = float(np.sqrt(np.mean(cross * cross)))
     return out

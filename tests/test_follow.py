@@ -30,19 +30,9 @@ from bench.procs import ProcessGroup, start_hub
 from bench.sensors import GnssSimParams, GnssSimulator, ImuSimParams, ImuSimulator, TrueState
 from dbc import load_database
 from nav.ekf import PoseEkf
-from nav.follow import (
-    DEFAULT_ORIGIN,
-    EncoderSample,
-    FollowError,
-    GnssSample,
-    ImuSample,
-    Inbox,
-    SensorFusion,
-    analyse_log,
-    load_plan,
-    path_from_spec,
-)
+from nav.follow import DEFAULT_ORIGIN, FollowError, analyse_log, load_plan, path_from_spec
 from nav.frames import LocalFrame, angle_diff
+from nav.fusion import EncoderSample, GnssSample, ImuSample, Inbox, SensorFusion
 from nav.nmea import GgaFix, NmeaParser
 
 # -- the plan -----------------------------------------------------------------------------
@@ -290,7 +280,7 @@ SHORT_FOLLOW = """\
 name = "short_follow"
 description = "a 6.3 m arc of a 5 m circle at 0.4 m/s, closed loop"
 driver = "follower"
-duration_s = 21
+duration_s = 24
 path = {kind = "circle", radius_m = 5.0, speed_mps = 0.4, laps = 0.2, direction = "left"}
 
 [expect]
@@ -325,6 +315,7 @@ def test_closed_loop_bench_run_stays_within_2cm(tmp_path):
         f"{summary['rms_2d_error_m'] * 1e3:.2f} mm; follower {summary['follower']}"
     )
     assert summary["driver"] == "follower"
+    assert summary["passed"], summary["checks"]
     assert summary["max_2d_error_m"] < 0.02
     assert summary["rms_2d_error_m"] < 0.01
     assert summary["limit_violations"] == 0
