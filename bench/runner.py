@@ -36,6 +36,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--only", metavar="NAMES", help="faults: comma-separated subset of fault names"
     )
     parser.add_argument("--list", action="store_true", help="faults: list the faults and exit")
+    parser.add_argument("--can-interface", help="use this existing bus instead of a loopback hub "
+                        "(e.g. socketcan), with --can-channel (e.g. vcan0)")
+    parser.add_argument("--can-channel", default="vcan0", help="channel with --can-interface")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -53,7 +56,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     out = Path(args.out or Path("runs") / time.strftime(f"{scenario.name}-%Y%m%d-%H%M%S"))
     try:
-        summary = run_scenario(scenario, config, out)
+        can_bus = (args.can_interface, args.can_channel) if args.can_interface else None
+        summary = run_scenario(scenario, config, out, can_bus)
     except KeyboardInterrupt:
         print(f"\ninterrupted; every process stopped; partial run in {out}", file=sys.stderr)
         return 130
@@ -66,7 +70,9 @@ def run(args: argparse.Namespace) -> int:
     return 0 if summary.get("passed", True) else 1
 
 
-def run_scenario(scenario: Any, config: Any, out: Path) -> dict[str, Any]:
+def run_scenario(
+    scenario: Any, config: Any, out: Path, can_bus: tuple[str, str] | None = None
+) -> dict[str, Any]:
     """Run one scenario end to end; returns the summary written to summary.json."""
     from bench import commands
     from bench.report import report_run
@@ -107,8 +113,9 @@ def run_scenario(scenario: Any, config: Any, out: Path) -> dict[str, Any]:
         start_pose=scenario.start_pose(),
         mcu_args=mcu_args,
         gnss=follower,
+        can_bus=can_bus,
     ) as st:
-        print(f"  stack up: hub {st.channel}, OPC-UA {st.endpoint}", flush=True)
+        print(f"  stack up: CAN {st.channel}, OPC-UA {st.endpoint}", flush=True)
         if follower:
             nav = st.start_nav(follow=script_path, arm=scenario.arm_at_start)
             print(f"  nav follows the path; GNSS on port {st.gnss_port}", flush=True)

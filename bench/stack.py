@@ -72,8 +72,12 @@ class Stack:
         plc_args: list[str] | None = None,
         gnss: bool = False,
         gnss_args: list[str] | None = None,
+        can_bus: tuple[str, str] | None = None,
     ) -> None:
         self.run_dir = Path(run_dir)
+        # (interface, channel) of a bus that exists already, e.g. ("socketcan",
+        # "vcan0"); None: start a python-can-remote hub on loopback.
+        self.can_bus = can_bus
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.pki_dir = Path(pki_dir) if pki_dir else self.run_dir / "pki"
         self.extra_config = dict(config or {})
@@ -110,15 +114,22 @@ class Stack:
 
     def start(self) -> None:
         ensure_pki(self.pki_dir, self.run_dir / "certs.log")
-        hub, self.channel = start_hub(self.run_dir / "hub.log", can_log_path=self.bus_log)
-        self.group.add(hub)
-        self.procs["hub"] = hub
+        if self.can_bus is None:
+            hub, self.channel = start_hub(self.run_dir / "hub.log", can_log_path=self.bus_log)
+            self.group.add(hub)
+            self.procs["hub"] = hub
+            interface = "remote"
+        else:
+            interface, self.channel = self.can_bus
+            # No hub to witness the bus: an independent listen-only recorder does.
+            self._spawn("canlog", ["canlog", "--can-interface", interface, "--can-channel",
+                                   self.channel, "--log", str(self.bus_log)])
         port = free_port()
         self.endpoint = f"opc.tcp://127.0.0.1:{port}"
         config = _merge(
             {
                 "can": {
-                    "interface": "remote",
+                    "interface": interface,
                     "channel": self.channel,
                     "log_dir": str(self.run_dir),
                 },
@@ -131,7 +142,7 @@ class Stack:
             self.extra_config,
         )
         self.config_path.write_text(tomli_w.dumps(config))
-        can = ["--can-interface", "remote", "--can-channel", self.channel]
+        can = ["--can-interface", interface, "--can-channel", self.channel]
         x0, y0, yaw0 = self.start_pose
         sensors = ["--gnss-port", "0", "--imu-sim", *self.gnss_args] if self.gnss else []
         mcu = self._spawn(
@@ -187,7 +198,7 @@ class Stack:
 
     def stop(self) -> None:
         """Stop in the order a person would: nav, PLC (clean disable), panel, MCU, hub."""
-        for name in ("nav", "plc", "panel", "mcu-sim", "hub"):
+        for name in ("nav", "plc", "panel", "mcu-sim", "canlog", "hub"):
             proc = self.procs.get(name)
             if proc is not None:
                 proc.terminate(timeout_s=8.0)
