@@ -303,7 +303,7 @@ class Follower:
             self.phase = "aborted"
         if self.phase != "follow":
             self.command = (0.0, 0.0, False)
-            if f.ready:
+            if f.ready and self.start_unix is None:  # before the start: where it stands
                 self.status = self.tracker_status(now)
             return self.command
         t = now - (self.start_unix or now)
@@ -639,12 +639,15 @@ def analyse_log(
     log: Mapping[str, np.ndarray],
     truth: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
     dt_s: float = 1.0 / CONTROL_RATE_HZ,
+    cruise_after_s: float = 5.0,
 ) -> dict[str, Any]:
     """Figures of a follow run from its log, for summary.json.
 
     ``oscillation``: nav.tracker.oscillation_metrics of the commanded omega
     against the path's own yaw rate (V * curvature at the machine), resampled
-    to a uniform ``dt_s``, over the ticks where the tracker followed;
+    to a uniform ``dt_s``, while cruising: from ``cruise_after_s`` after the
+    start to the final stop ramp (the start's turn-in and the stop are
+    transients, not a weave; the tracker's tests use the same window);
     ``angular_residual_rms_radps``: the RMS of that difference (noise);
     ``estimated_cross_track_*``: what the nav saw; ``completed``: it followed
     to the end; with ``truth`` (unix_s, x_m, y_m, yaw_rad arrays of the true
@@ -658,18 +661,21 @@ def analyse_log(
     }
     if following.sum() < 32:
         return out
-    t = log["t_s"][following]
-    grid = np.arange(t[0], t[-1], dt_s)
-    w = np.interp(grid, t, log["angular_radps"][following])
-    ref = np.interp(grid, t, log["linear_mps"][following] * log["curvature_1pm"][following])
-    out["oscillation"] = oscillation_metrics(w, ref, dt_s)
+    cruise = (log["tracker"] == "following") & (log["phase"] == "follow")
+    cruise &= log["t_s"] >= cruise_after_s
+    if cruise.sum() >= 32:
+        t = log["t_s"][cruise]
+        grid = np.arange(t[0], t[-1], dt_s)
+        w = np.interp(grid, t, log["angular_radps"][cruise])
+        ref = np.interp(grid, t, log["linear_mps"][cruise] * log["curvature_1pm"][cruise])
+        out["oscillation"] = oscillation_metrics(w, ref, dt_s)
+        resid = w - ref
+        out["angular_residual_rms_radps"] = float(np.sqrt(np.mean((resid - resid.mean()) ** 2)))
     e = np.abs(log["cross_track_m"][following])
     out["estimated_cross_track_max_m"] = float(np.max(e))
     out["estimated_cross_track_rms_m"] = float(np.sqrt(np.mean(e * e)))
     late = np.diff(log["unix_s"][following])
     out["control_period_p99_s"] = float(np.percentile(late, 99)) if len(late) else None
-    resid = w - ref
-    out["angular_residual_rms_radps"] = float(np.sqrt(np.mean((resid - resid.mean()) ** 2)))
     if truth is not None:
         tu, tx, ty, tyaw = (np.asarray(a, dtype=float) for a in truth)
         u = log["unix_s"][following]
