@@ -25,16 +25,23 @@ DRIVE_ID = 0x100
 STATUS_ID = 0x180
 HUB_FLUSH_S = 0.6  # the hub flushes its candump log every 0.2 s
 
-# For the test suite's stacks: link timeouts with room for the tens of
-# milliseconds a shared 2-core CI machine stalls, so a test proves its point
-# instead of catching a stall. The fault campaign runs with the defaults.
-TOLERANT_MCU_STATUS_TIMEOUT_S = 0.25
-TOLERANT_PLC_TIMEOUT_S = 0.25
-TOLERANT_STACK = {
-    "config": {
-        "watchdog": {"mcu_status_timeout_s": TOLERANT_MCU_STATUS_TIMEOUT_S, "panel_timeout_s": 0.5}
-    },
-    "mcu_args": ["--plc-timeout-s", str(TOLERANT_PLC_TIMEOUT_S)],
+# This machine kind pauses every process at once for 60-300 ms now and then
+# (seen with an empty loop pinned to each core). The production link
+# timeouts (100 ms) then trip although nothing was lost. Scenario runs and the
+# test suite's stacks therefore use these pause-tolerant timeouts; the fault
+# campaign measures the production defaults.
+TOLERANT_MCU_STATUS_TIMEOUT_S = 0.4
+TOLERANT_PLC_TIMEOUT_S = 0.4
+PAUSE_TOLERANT_CONFIG = {
+    "watchdog": {"mcu_status_timeout_s": TOLERANT_MCU_STATUS_TIMEOUT_S, "panel_timeout_s": 0.6},
+    "runtime": {"overrun_fault_count": 25},
+}
+PAUSE_TOLERANT_MCU_ARGS = ["--plc-timeout-s", str(TOLERANT_PLC_TIMEOUT_S)]
+TOLERANT_STACK = {"config": PAUSE_TOLERANT_CONFIG, "mcu_args": PAUSE_TOLERANT_MCU_ARGS}
+# Scenario runs also give navigation's heartbeat ros2 diff_drive's 0.5 s.
+BENCH_PROFILE = {
+    "watchdog": {**PAUSE_TOLERANT_CONFIG["watchdog"], "heartbeat_timeout_s": 0.5},
+    "runtime": PAUSE_TOLERANT_CONFIG["runtime"],
 }
 
 

@@ -20,7 +20,8 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from bench.stack import Stack
+from bench.observe import BENCH_PROFILE, PAUSE_TOLERANT_MCU_ARGS
+from bench.stack import Stack, _merge
 
 PROGRESS_EVERY_S = 2.0
 
@@ -36,8 +37,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--only", metavar="NAMES", help="faults: comma-separated subset of fault names"
     )
     parser.add_argument("--list", action="store_true", help="faults: list the faults and exit")
-    parser.add_argument("--can-interface", help="use this existing bus instead of a loopback hub "
-                        "(e.g. socketcan), with --can-channel (e.g. vcan0)")
+    parser.add_argument(
+        "--can-interface",
+        help="use this existing bus instead of a loopback hub "
+        "(e.g. socketcan), with --can-channel (e.g. vcan0)",
+    )
     parser.add_argument("--can-channel", default="vcan0", help="channel with --can-interface")
 
 
@@ -92,8 +96,13 @@ def run_scenario(
             rows.append(commands.CommandRow(hold_s, 0.0, 0.0, False))
         script_path = out / "script.csv"
         commands.write_script(rows, script_path)
-    overrides = tomllib.loads(Path(scenario.config).read_text()) if scenario.config else {}
-    mcu_args = []
+    # Pause-tolerant link timeouts for this kind of host (see bench/observe.py);
+    # a scenario's own configuration file wins over them.
+    overrides = _merge(
+        BENCH_PROFILE,
+        tomllib.loads(Path(scenario.config).read_text()) if scenario.config else {},
+    )
+    mcu_args = list(PAUSE_TOLERANT_MCU_ARGS)
     for key, flag in (
         ("left_slip", "--left-slip"),
         ("right_slip", "--right-slip"),
@@ -151,9 +160,15 @@ def run_scenario(
             except Exception as err:  # a PLC killed by the scenario cannot be disabled
                 print(f"  disable at the end: {err}", flush=True)
         time.sleep(2.0)  # the bus log shows the PLC silent, the MCU alone
-    extra = None
+    extra = {
+        "link_timeouts": {
+            **overrides.get("watchdog", {}),
+            "mcu_plc_timeout_s": float(PAUSE_TOLERANT_MCU_ARGS[1]),
+        }
+    }
     if follower:
-        rows, extra = _follow_results(out, st.truth_log)
+        rows, follow_extra = _follow_results(out, st.truth_log)
+        extra.update(follow_extra or {})
     summary = report_run(
         out,
         scenario,

@@ -122,8 +122,18 @@ class Stack:
         else:
             interface, self.channel = self.can_bus
             # No hub to witness the bus: an independent listen-only recorder does.
-            self._spawn("canlog", ["canlog", "--can-interface", interface, "--can-channel",
-                                   self.channel, "--log", str(self.bus_log)])
+            self._spawn(
+                "canlog",
+                [
+                    "canlog",
+                    "--can-interface",
+                    interface,
+                    "--can-channel",
+                    self.channel,
+                    "--log",
+                    str(self.bus_log),
+                ],
+            )
         port = free_port()
         self.endpoint = f"opc.tcp://127.0.0.1:{port}"
         config = _merge(

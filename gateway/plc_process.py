@@ -52,7 +52,9 @@ class PlcProcess:
         from dbc import receive_filters
 
         self.bus = open_bus(
-            config.can, interface=can_interface, channel=can_channel,
+            config.can,
+            interface=can_interface,
+            channel=can_channel,
             can_filters=receive_filters("PLC"),
         )
         self.can = CanLink(self.bus, config, clock=time.monotonic, log_path=can_log_path)
