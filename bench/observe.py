@@ -168,6 +168,11 @@ class TcpLinkCutter:
         self._server = await asyncio.start_server(self._handle, sock=self.listener)
         with contextlib.suppress(asyncio.CancelledError):
             await self._server.serve_forever()
+        # End the relay tasks of links still open, so none is destroyed pending.
+        tasks = [t for t in asyncio.all_tasks() if t is not asyncio.current_task()]
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
 
     async def _handle(self, reader, writer) -> None:
         up_reader, up_writer = await asyncio.open_connection(*self.target)
@@ -181,7 +186,9 @@ class TcpLinkCutter:
             with contextlib.suppress(Exception):
                 dst.close()
 
-        await asyncio.gather(pump(reader, up_writer), pump(up_reader, writer))
+        # Cancelled at close: end quietly (the stream callback reads the result).
+        with contextlib.suppress(asyncio.CancelledError):
+            await asyncio.gather(pump(reader, up_writer), pump(up_reader, writer))
 
     def cut(self) -> None:
         def close_all():

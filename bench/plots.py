@@ -213,7 +213,7 @@ def plot_velocities(data: RunData, out: Path) -> Path:
             _step(axes[2], sc["t_s"], sc["linear_mps"] - sc["angular_radps"] * b / 2, TARGET)
             _step(axes[3], sc["t_s"], sc["linear_mps"] + sc["angular_radps"] * b / 2, TARGET)
             drum_target = np.where(sc["drum"], data.config.limits.drum_speed_rps, 0.0)
-            _step(axes[4], sc["t_s"], drum_target, {**TARGET, "label": "request (nav)"})
+            _step(axes[4], sc["t_s"], drum_target, TARGET)
         for ax, y in zip(
             axes[:5], (v_sp, w_sp, dr.left_mps, dr.right_mps, dr.drum_rps), strict=True
         ):
