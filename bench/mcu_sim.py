@@ -33,6 +33,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import TextIO
 
@@ -129,6 +130,26 @@ def start_stdin_reader() -> queue.Queue[str]:
 
     threading.Thread(target=read, name="stdin", daemon=True).start()
     return lines
+
+
+def serve_console(
+    console: queue.Queue[str],
+    control: Callable[[str, float], str],
+    now_s: float,
+    stop: threading.Event,
+) -> None:
+    """Answer the console lines queued so far: ``quit`` sets ``stop``, a refused
+    command prints ``ERR`` and the loop goes on."""
+    while not console.empty():
+        line = console.get_nowait()
+        if line.split()[0].lower() == "quit":
+            print("OK quit", flush=True)
+            stop.set()
+            return
+        try:
+            print(control(line, now_s), flush=True)
+        except ValueError as err:
+            print(f"ERR {err}", flush=True)
 
 
 class TruthLog:
@@ -439,16 +460,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         while not stop.is_set():
             now = time.monotonic() - t0
-            while not console.empty():
-                line = console.get_nowait()
-                if line.split()[0].lower() == "quit":
-                    print("OK quit", flush=True)
-                    stop.set()
-                    break
-                try:
-                    print(sim.control(line, now), flush=True)
-                except ValueError as err:
-                    print(f"ERR {err}", flush=True)
+            serve_console(console, sim.control, now, stop)
             deadline = sim.next_due_s()
             if truth is not None:
                 deadline = min(deadline, truth.next_s)

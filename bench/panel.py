@@ -19,7 +19,13 @@ import can
 import cantools
 
 from bench.mcu import IO_PANEL, protected_id
-from bench.mcu_sim import add_bus_arguments, close_bus, open_bus, start_stdin_reader
+from bench.mcu_sim import (
+    add_bus_arguments,
+    close_bus,
+    open_bus,
+    serve_console,
+    start_stdin_reader,
+)
 from dbc import cycle_time_s, load_database
 from plc.config import ConfigError, load_config
 from plc.image import SwitchState
@@ -120,16 +126,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         while not stop.is_set():
             now = time.monotonic() - t0
-            while not console.empty():
-                line = console.get_nowait()
-                if line.split()[0].lower() == "quit":
-                    print("OK quit", flush=True)
-                    stop.set()
-                    break
-                try:
-                    print(node.control(line, now), flush=True)
-                except ValueError as err:
-                    print(f"ERR {err}", flush=True)
+            serve_console(console, node.control, now, stop)
             if now >= next_s:
                 frame = node.frame(now)
                 if frame is not None:
