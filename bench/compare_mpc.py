@@ -37,7 +37,7 @@ import statistics
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -51,12 +51,14 @@ from bench.sensors import (
     ImuSimulator,
     TrueState,
 )
+from nav.controller import CONTROLLERS
+from nav.controller import make_controller as _make_controller
 from nav.ekf import PoseEkf
 from nav.frames import LocalFrame, Pose2D
-from nav.mpc import MpcParams, MpcTracker
+from nav.mpc import MpcParams
 from nav.nmea import GgaFix, HdtHeading, NmeaParser, utc_age_s
 from nav.path import Path
-from nav.tracker import PathTracker, TrackerState, oscillation_metrics
+from nav.tracker import TrackerState, oscillation_metrics
 from safety.kinematics import body_to_tracks
 from safety.limiter import MotionLimiter
 from safety.params import Limits, Machine
@@ -92,22 +94,9 @@ class Run:
     extra: dict = field(default_factory=dict)
 
 
-CONTROLLERS = ("tracker", "mpc", "mpc-kinematic")
-
-
 def make_controller(kind: str, path: Path, limits: Limits, gauge_m: float, mpc: MpcParams | None):
-    """``tracker`` (Stanley), ``mpc`` (lag + dead time in the model), ``mpc-kinematic``
-    (the paper's model: no lag, no dead time; otherwise the same MPC)."""
-    if kind == "tracker":
-        return PathTracker(path, limits, gauge_m)
-    if kind == "mpc":
-        return MpcTracker(path, limits, gauge_m, mpc)
-    if kind == "mpc-kinematic":
-        base = mpc or MpcParams()
-        return MpcTracker(
-            path, limits, gauge_m, replace(base, drive_lag_s=0.0, command_delay_s=0.0)
-        )
-    raise ValueError(f"unknown controller {kind!r} ({', '.join(CONTROLLERS)})")
+    """``tracker``, ``mpc`` or ``mpc-kinematic`` (nav.controller), with the MPC's params."""
+    return _make_controller(kind, path, limits, gauge_m, mpc=mpc)
 
 
 def simulate(

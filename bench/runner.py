@@ -188,7 +188,11 @@ def _write_follow_plan(scenario: Any, out: Path) -> Path:
     """The scenario's path and drum phase as the plan `turner nav --follow` reads."""
     import tomli_w
 
-    plan: dict[str, Any] = {"name": scenario.name, "path": scenario.path.model_dump()}
+    plan: dict[str, Any] = {
+        "name": scenario.name,
+        "controller": scenario.controller,
+        "path": scenario.path.model_dump(),
+    }
     if scenario.drum is not None:
         plan["drum"] = {k: v for k, v in scenario.drum.model_dump().items() if v is not None}
     path = out / "follow.toml"

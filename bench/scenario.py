@@ -181,6 +181,9 @@ class Scenario(_Strict):
     path: PathSpec | None = None
     script: str | None = Field(default=None, description="nav script file instead of the path's")
     driver: Literal["script", "follower"] = "script"
+    controller: Literal["tracker", "mpc", "mpc-kinematic"] = Field(
+        default="tracker", description="the follower's path controller (nav.controller)"
+    )
     start: StartPose | None = None
     drum: DrumPhase | None = None
     events: list[Event] = Field(default_factory=list)

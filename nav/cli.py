@@ -66,6 +66,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="follow a path: a scenario or path TOML (its path table) or a CSV of x_m,y_m",
     )
     f.add_argument("--speed-mps", type=float, help="cruise speed (default: the plan's)")
+    f.add_argument(
+        "--controller",
+        choices=("tracker", "mpc", "mpc-kinematic"),
+        help="path follower (default: the plan's controller key, else tracker)",
+    )
+    f.add_argument(
+        "--control-rate-hz",
+        type=float,
+        help="control loop rate (default: 50 for the tracker, 20 for the MPC)",
+    )
     f.add_argument("--gnss-host", default="127.0.0.1", help="GNSS receiver's NMEA TCP host")
     f.add_argument("--gnss-port", type=int, help="GNSS receiver's NMEA TCP port")
     f.add_argument(
@@ -191,6 +201,8 @@ async def _follow(
         log_path=args.log,
         settle_s=args.settle_s,
         quiet=args.quiet,
+        controller=args.controller,
+        rate_hz=args.control_rate_hz,
     )
     password = read_password(pw_file, args.user)
     return await run_follow(

@@ -6,7 +6,9 @@ The nav process of the design, as ``turner nav --follow PLAN``:
   the CAN bus (a listener: it never sends; the hub filters the two IDs for
   it), GNSS NMEA from the receiver's TCP port into a local ENU frame with a
   configurable origin, all applied to ``PoseEkf`` in time order.
-* A 50 Hz control loop steps ``PathTracker`` on the pose brought forward to
+* A control loop (50 Hz; 20 Hz for the MPC) steps the controller (nav.controller:
+  ``PathTracker`` by default, ``MpcTracker`` with ``controller = "mpc"`` in the plan
+  or ``--controller mpc``) on the pose brought forward to
   now and hands (V, omega, drum) to ``NavClient``, which writes it with the
   heartbeat. Cross-track error is printed every second and logged per tick.
 
@@ -31,7 +33,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import csv
-import dataclasses
 import math
 import signal
 import sys
@@ -44,12 +45,13 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from nav.controller import CONTROLLER_RATE_HZ, CONTROLLERS, make_controller
 from nav.ekf import EkfParams, PoseEkf
 from nav.frames import LocalFrame
 from nav.fusion import CanReader, Inbox, InputCounters, SensorFusion, read_gnss, sensor_filters
 from nav.nmea import NmeaTcpSource
 from nav.path import Path
-from nav.tracker import PathTracker, TrackerParams, TrackerState, oscillation_metrics
+from nav.tracker import TrackerParams, TrackerState, oscillation_metrics
 
 # The bench site, the default local ENU origin (bench/mcu_sim.py has the same).
 DEFAULT_ORIGIN = (48.2082, 16.3738, 171.0)
@@ -94,6 +96,7 @@ class FollowPlan:
     speed_mps: float
     drum_on_s: float | None = None
     drum_off_s: float | None = None
+    controller: str = "tracker"  # nav.controller.CONTROLLERS
 
     def drum_at(self, t_s: float) -> bool:
         if self.drum_on_s is None or t_s < self.drum_on_s:
@@ -185,8 +188,13 @@ def load_plan(file: str | FilePath, speed_mps: float | None = None) -> FollowPla
         on = _num(f"{file}: drum", drum, "on_s")
         off = drum.get("off_s")
         off = None if off is None else _num(f"{file}: drum", drum, "off_s")
+    controller = data.get("controller", "tracker")
+    if controller not in CONTROLLERS:
+        raise FollowError(
+            f"{file}: controller: expected one of {', '.join(CONTROLLERS)}, got {controller!r}"
+        )
     name = str(data.get("name", file.stem))
-    return FollowPlan(name, path, speed_mps or speed, on, off)
+    return FollowPlan(name, path, speed_mps or speed, on, off, controller)
 
 
 def parse_origin(text: str) -> tuple[float, float, float]:
@@ -223,9 +231,26 @@ class FollowSettings:
     log_path: str | None = None
     settle_s: float = 2.0  # standstill before following: the gyro bias is learned
     init_timeout_s: float = 20.0  # no fix + heading within this: give up
-    rate_hz: float = CONTROL_RATE_HZ
+    rate_hz: float | None = None  # None: the controller's own (CONTROLLER_RATE_HZ)
     quiet: bool = False
     tracker: TrackerParams = field(default_factory=TrackerParams)
+    controller: str | None = None  # None: the plan's
+
+    def __post_init__(self) -> None:
+        if self.controller is not None and self.controller not in CONTROLLERS:
+            raise FollowError(
+                f"--controller: expected one of {', '.join(CONTROLLERS)}, got {self.controller!r}"
+            )
+        if self.rate_hz is not None and not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise FollowError(f"--control-rate-hz: must be finite and > 0, got {self.rate_hz!r}")
+
+    @property
+    def controller_kind(self) -> str:
+        return self.controller or self.plan.controller
+
+    @property
+    def control_rate_hz(self) -> float:
+        return self.rate_hz or CONTROLLER_RATE_HZ[self.controller_kind]
 
 
 class FollowLog:
@@ -261,11 +286,13 @@ class Follower:
     def __init__(self, settings: FollowSettings, config: Any, fusion: SensorFusion) -> None:
         self.settings = settings
         self.plan = settings.plan
-        params = settings.tracker
-        if params.cruise_speed_mps != self.plan.speed_mps:
-            params = dataclasses.replace(params, cruise_speed_mps=self.plan.speed_mps)
-        self.tracker = PathTracker(
-            self.plan.path, config.limits, config.machine.track_gauge_m, params
+        self.tracker = make_controller(
+            settings.controller_kind,
+            self.plan.path,
+            config.limits,
+            config.machine.track_gauge_m,
+            cruise_speed_mps=self.plan.speed_mps,
+            tracker=settings.tracker,
         )
         self.fusion = fusion
         self.phase = "wait_fix"  # wait_fix -> settle -> follow -> done | aborted
@@ -429,7 +456,8 @@ async def run_follow(
     nav = make_client()
     nav_task = nav.start()
     out(
-        f"follow {plan.name}: {plan.path.length_m:.2f} m at up to {plan.speed_mps:.2f} m/s; "
+        f"follow {plan.name}: {plan.path.length_m:.2f} m at up to {plan.speed_mps:.2f} m/s "
+        f"with the {settings.controller_kind} at {settings.control_rate_hz:g} Hz; "
         f"GNSS {settings.gnss_host}:{settings.gnss_port}, origin {settings.origin}"
     )
     control = asyncio.create_task(_control_loop(settings, follower, inbox, nav, log, stop, out))
@@ -546,7 +574,7 @@ async def _control_loop(
 ) -> None:
     """Drain the sensors into the filter, step the follower, hand the command on: 50 Hz."""
     loop = asyncio.get_running_loop()
-    period = 1.0 / settings.rate_hz
+    period = 1.0 / settings.control_rate_hz
     deadline = loop.time()
     last = time.time()
     next_print = 0.0

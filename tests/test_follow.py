@@ -30,10 +30,21 @@ from bench.procs import ProcessGroup, start_hub
 from bench.sensors import GnssSimParams, GnssSimulator, ImuSimParams, ImuSimulator, TrueState
 from dbc import load_database
 from nav.ekf import PoseEkf
-from nav.follow import DEFAULT_ORIGIN, FollowError, analyse_log, load_plan, path_from_spec
+from nav.follow import (
+    DEFAULT_ORIGIN,
+    Follower,
+    FollowError,
+    FollowSettings,
+    analyse_log,
+    load_plan,
+    path_from_spec,
+)
 from nav.frames import LocalFrame, angle_diff
 from nav.fusion import EncoderSample, GnssSample, ImuSample, Inbox, SensorFusion
+from nav.mpc import MpcTracker
 from nav.nmea import GgaFix, NmeaParser
+from nav.tracker import PathTracker
+from plc.config import TurnerConfig
 
 # -- the plan -----------------------------------------------------------------------------
 
@@ -98,6 +109,32 @@ def test_bad_plans_are_refused_naming_the_key(tmp_path, text, key):
     f = tmp_path / "bad.toml"
     f.write_text(text + "\n")
     with pytest.raises(FollowError, match=key.replace(".", r"\.")):
+        load_plan(f)
+
+
+def test_plan_chooses_the_controller_and_a_bad_one_is_refused(tmp_path):
+    """The plan's ``controller`` key picks the path follower; the command line
+    overrides it; an unknown name stops start-up naming the key."""
+    f = tmp_path / "mpc.toml"
+    f.write_text('controller = "mpc"\npath = {kind = "circle", radius_m = 5, speed_mps = 0.3}\n')
+    plan = load_plan(f)
+    assert plan.controller == "mpc"
+    settings = FollowSettings(plan=plan)
+    assert settings.controller_kind == "mpc" and settings.control_rate_hz == 20.0
+    cfg = TurnerConfig()
+    follower = Follower(settings, cfg, fusion=None)
+    assert isinstance(follower.tracker, MpcTracker)
+    assert follower.tracker.params.cruise_speed_mps == 0.3
+    tracker = Follower(FollowSettings(plan=plan, controller="tracker"), cfg, fusion=None)
+    assert isinstance(tracker.tracker, PathTracker)
+    assert FollowSettings(plan=plan, controller="tracker").control_rate_hz == 50.0
+    assert FollowSettings(plan=plan, rate_hz=10.0).control_rate_hz == 10.0
+    with pytest.raises(FollowError, match="--controller"):
+        FollowSettings(plan=plan, controller="pid")
+    with pytest.raises(FollowError, match="--control-rate-hz"):
+        FollowSettings(plan=plan, rate_hz=math.nan)
+    f.write_text('controller = "pid"\npath = {kind = "circle", radius_m = 5, speed_mps = 0.3}\n')
+    with pytest.raises(FollowError, match="controller: expected one of tracker, mpc"):
         load_plan(f)
 
 
