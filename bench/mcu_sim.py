@@ -14,7 +14,9 @@ what the sensors say is exactly what the plant did:
   GnssSimulator) at 10 Hz, GGA + HDT over TCP (NmeaTcpServer), with RTK
   noise, heading noise and latency. Its UTC is the wall clock's, as a real
   receiver's is GPS time, so the nav process can tell a fix's age. RTK loss
-  events (float / no fix) are off unless ``--gnss-rtk-loss-rate-per-s``.
+  events (float / no fix) are off unless ``--gnss-rtk-loss-rate-per-s``;
+  the console's ``gnss-outage SECONDS`` and ``gnss-float SECONDS`` script
+  them (a scenario's ``mcu`` event).
 * ``--imu-sim``: IMU_Motion from bench.sensors ImuSimulator (white noise, a
   turn-on bias and its random walk) instead of the MCU's own white-noise
   IMU; the encoders stay the MCU's (MCU_Encoders: the sprocket, so track
@@ -51,6 +53,7 @@ from bench.sensors import (
 )
 from dbc import cycle_time_s, load_database
 from nav.frames import LocalFrame
+from nav.nmea import FixQuality
 from plc.config import ConfigError, load_config
 
 TRUTH_COLUMNS = (
@@ -228,6 +231,28 @@ class SensorSim:
         if self.imu is not None:
             due = min(due, self._imu_next_s)
         return due
+
+    def control(self, line: str, now_s: float) -> str | None:
+        """A sensor console line, or None when the line is not for the sensors.
+
+        ``gnss-outage SECONDS``: no fix (GGA quality 0, no heading) from now on
+        for SECONDS; ``gnss-float SECONDS``: an RTK float solution (decimetres,
+        slowly wandering) instead of the fix. Plant time is the loop's time."""
+        words = line.split()
+        cmd = words[0].lower() if words else ""
+        kinds = {"gnss-outage": FixQuality.INVALID, "gnss-float": FixQuality.RTK_FLOAT}
+        if cmd not in kinds:
+            return None
+        if self.gnss is None:
+            raise ValueError(f"{cmd}: no GNSS simulator (start with --gnss-port)")
+        try:
+            duration_s = float(words[1]) if len(words) == 2 else math.nan
+        except ValueError:
+            duration_s = math.nan
+        if not (math.isfinite(duration_s) and duration_s > 0.0):
+            raise ValueError(f"usage: {cmd} SECONDS (finite, > 0)")
+        self.gnss.force_quality(now_s, now_s + duration_s, kinds[cmd])
+        return f"OK {cmd} {duration_s:g} s from t={now_s:.2f} s"
 
     def set_clock(self, utc_start_s: float) -> None:
         """UTC of day at the loop's t = 0 (the receiver's clock is the wall clock)."""
@@ -454,13 +479,19 @@ def run(args: argparse.Namespace) -> int:
         frac = wall % 0.1
         t0 = mono - frac
         sensors.set_clock(round((wall - frac) % 86400.0, 1))
+
+    def control(line: str, now_s: float) -> str:
+        """The sensors' console lines first, then the MCU's."""
+        reply = sensors.control(line, now_s) if sensors is not None else None
+        return reply if reply is not None else sim.control(line, now_s)
+
     rc = 0
     send_errors = 0
     print(f"READY mcu-sim on {getattr(bus, 'channel_info', bus)}", flush=True)
     try:
         while not stop.is_set():
             now = time.monotonic() - t0
-            serve_console(console, sim.control, now, stop)
+            serve_console(console, control, now, stop)
             deadline = sim.next_due_s()
             if truth is not None:
                 deadline = min(deadline, truth.next_s)

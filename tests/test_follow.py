@@ -42,7 +42,7 @@ from nav.follow import (
 from nav.frames import LocalFrame, angle_diff
 from nav.fusion import EncoderSample, GnssSample, ImuSample, Inbox, SensorFusion
 from nav.mpc import MpcTracker
-from nav.nmea import GgaFix, NmeaParser
+from nav.nmea import FixQuality, GgaFix, NmeaParser
 from nav.tracker import PathTracker
 from plc.config import TurnerConfig
 
@@ -136,6 +136,38 @@ def test_plan_chooses_the_controller_and_a_bad_one_is_refused(tmp_path):
     f.write_text('controller = "pid"\npath = {kind = "circle", radius_m = 5, speed_mps = 0.3}\n')
     with pytest.raises(FollowError, match="controller: expected one of tracker, mpc"):
         load_plan(f)
+
+
+def test_sensor_console_scripts_a_gnss_outage_and_a_float_solution():
+    """The MCU simulator's console can take the fix away for a while (a scenario's
+    ``mcu`` event): no position and no heading in the outage, a float fix after;
+    bad durations are refused, other lines are left to the MCU."""
+    frame = LocalFrame(*DEFAULT_ORIGIN)
+    sensors = mcu_sim.SensorSim(GnssSimParams(rtk_loss_rate_per_s=0.0), frame, 0, None, seed=3)
+    try:
+        assert sensors.control("bad-crc on", 0.0) is None
+        assert sensors.control("gnss-outage 5", 10.0).startswith("OK gnss-outage 5 s")
+        assert sensors.control("gnss-float 2.5", 20.0).startswith("OK gnss-float 2.5 s")
+        for bad in ("gnss-outage", "gnss-outage -1", "gnss-outage nan", "gnss-float x"):
+            with pytest.raises(ValueError, match="usage"):
+                sensors.control(bad, 0.0)
+        gnss = sensors.gnss
+
+        def fix_at(t_s):
+            return gnss.measure(TrueState(t_s, 1.0, 2.0, 0.3, 0.4, 0.0))
+
+        assert fix_at(9.9).quality == FixQuality.RTK_FIXED
+        out = fix_at(12.0)
+        assert out.quality == FixQuality.INVALID and out.e_m is None
+        assert out.heading_deg is None
+        assert fix_at(15.0).quality == FixQuality.RTK_FIXED
+        assert fix_at(21.0).quality == FixQuality.RTK_FLOAT
+        assert fix_at(22.5).quality == FixQuality.RTK_FIXED
+    finally:
+        sensors.close()
+    no_gnss = mcu_sim.SensorSim(None, frame, 0, None, seed=3)
+    with pytest.raises(ValueError, match="no GNSS simulator"):
+        no_gnss.control("gnss-outage 5", 0.0)
 
 
 def test_default_origin_is_the_simulators():
