@@ -114,6 +114,31 @@ def _time_axis(ax: Axes, data: RunData) -> None:
         ax.set_xlim(t0 - pad, t1 + pad)
 
 
+def _magnified_deviation(data: RunData) -> tuple[float, np.ndarray] | None:
+    """Millimetres on a 10 m path are invisible at scale: the true trajectory with
+    its deviation from the path's nearest point magnified k times (k a round
+    number up to 1000, the largest deviation drawn as up to 4 % of the path's extent)."""
+    err, tr, path = data.error, data.truth, data.path
+    if err is None or path is None or not len(tr) or len(err.s_m) != len(tr):
+        return None
+    mask = err.following & np.isfinite(err.s_m)
+    if mask.sum() < 2:
+        return None
+    xy = np.column_stack([tr.x_m[mask], tr.y_m[mask]])
+    foot = np.asarray(path.point_at(err.s_m[mask]), dtype=float).reshape(-1, 2)
+    dev = xy - foot
+    worst = float(np.max(np.hypot(dev[:, 0], dev[:, 1])))
+    extent = float(np.ptp(path.xy_m, axis=0).max())
+    if worst <= 0.0 or worst > 0.01 * extent:
+        return None  # nothing to see, or already visible at scale
+    raw = 0.04 * extent / worst
+    if raw < 10.0:
+        return None
+    # 10, 20, 50, ... 1000: beyond, sub-0.1 mm noise would be drawn as a shape.
+    k = max(x for x in (10, 20, 50, 100, 200, 500, 1000) if x <= raw)
+    return float(k), foot + k * dev
+
+
 def plot_trajectory(data: RunData, out: Path) -> Path:
     """Target path vs true trajectory in the x-y plane (equal aspect)."""
     import matplotlib as mpl
@@ -161,6 +186,17 @@ def plot_trajectory(data: RunData, out: Path) -> Path:
                     "lw": 2,
                     "mutation_scale": 22,
                 },
+            )
+        magnified = _magnified_deviation(data)
+        if magnified is not None:
+            k, xy = magnified
+            ax.plot(
+                xy[:, 0],
+                xy[:, 1],
+                color="#9467bd",
+                linewidth=1.2,
+                zorder=3,
+                label=f"actual, deviation from the path x{k:g}",
             )
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("x (east), m")

@@ -20,7 +20,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bench import commands, metrics, paths, report
+from bench import commands, metrics, paths, plots, report
 from bench.plant import Plant, PlantParams
 from bench.scenario import ScenarioError, available, load_scenario, scenario_from_dict
 from dbc import load_database
@@ -476,6 +476,25 @@ def test_known_offset_gives_known_error(tmp_path: Path, offset_m: float) -> None
     assert m["limit_violations"] == 0
     assert m["final_mcu_mode"] == "REMOTE"
     assert m["malformed_bus_frames"] == 0
+
+
+@pytest.mark.parametrize(("offset_m", "k"), [(0.003, 100.0), (-0.015, 20.0), (0.3, None)])
+def test_trajectory_plot_magnifies_a_small_deviation(tmp_path: Path, offset_m, k) -> None:
+    """Millimetres are drawn magnified by a round factor, on the side they are
+    (a 3 mm offset shown x100 is 0.3 m left of the circle); a deviation that is
+    visible at scale is not magnified."""
+    c = paths.circle(5.0)
+    truth, bus = offset_run(tmp_path, c, offset_m)
+    data = metrics.load_run(truth, bus, path=c, t0_unix_s=T0_UNIX, scenario="offset")
+    got = plots._magnified_deviation(data)
+    if k is None:
+        assert got is None
+        return
+    factor, xy = got
+    assert factor == k
+    radius = np.hypot(xy[:, 0] - 0.0, xy[:, 1] - 5.0)  # the circle's centre is (0, 5)
+    assert np.allclose(radius, 5.0 - factor * offset_m, atol=factor * 5e-5)
+    assert plots.plot_trajectory(data, tmp_path / "t.png").stat().st_size > 20_000
 
 
 def test_known_offset_on_the_lemniscate(tmp_path: Path) -> None:
