@@ -51,8 +51,7 @@ from bench.sensors import (
     ImuSimulator,
     TrueState,
 )
-from nav.controller import CONTROLLERS
-from nav.controller import make_controller as _make_controller
+from nav.controller import CONTROLLERS, make_controller
 from nav.ekf import PoseEkf
 from nav.frames import LocalFrame, Pose2D
 from nav.mpc import MpcParams
@@ -92,11 +91,6 @@ class Run:
     end_error_m: float
     dt_s: float
     extra: dict = field(default_factory=dict)
-
-
-def make_controller(kind: str, path: Path, limits: Limits, gauge_m: float, mpc: MpcParams | None):
-    """``tracker``, ``mpc`` or ``mpc-kinematic`` (nav.controller), with the MPC's params."""
-    return _make_controller(kind, path, limits, gauge_m, mpc=mpc)
 
 
 def simulate(
@@ -285,7 +279,7 @@ def compare(
         for scenario in scenarios:
             for kind in controllers:
                 hz = tracker_hz if kind == "tracker" else mpc_hz
-                ctrl = make_controller(kind, path, limits, gauge, mpc_params)
+                ctrl = make_controller(kind, path, limits, gauge, mpc=mpc_params)
                 run = simulate(
                     ctrl,
                     path,

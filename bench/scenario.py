@@ -37,6 +37,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from nav.controller import CONTROLLERS
+
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
 
 PROCESSES = ("nav", "plc", "mcu", "panel", "sensors")
@@ -182,7 +184,7 @@ class Scenario(_Strict):
     path: PathSpec | None = None
     script: str | None = Field(default=None, description="nav script file instead of the path's")
     driver: Literal["script", "follower"] = "script"
-    controller: Literal["tracker", "mpc", "mpc-kinematic"] = Field(
+    controller: str = Field(
         default="tracker", description="the follower's path controller (nav.controller)"
     )
     start: StartPose | None = None
@@ -198,6 +200,10 @@ class Scenario(_Strict):
     def _consistent(self) -> Scenario:
         if self.path is None and self.script is None:
             raise ValueError("path: a scenario needs a path (or a script)")
+        if self.controller not in CONTROLLERS:
+            raise ValueError(
+                f"controller: expected one of {', '.join(CONTROLLERS)}, got {self.controller!r}"
+            )
         if self.driver == "follower" and self.path is None:
             raise ValueError("path: driver 'follower' needs a path to follow")
         for i, ev in enumerate(self.events):

@@ -34,6 +34,7 @@ from asyncua import ua
 
 from gateway.users import UsersFileError, read_password
 from nav.client import NavClient, NavClientError, call_operator
+from nav.controller import CONTROLLERS
 from nav.script import ScriptError, load_script
 from plc.config import ConfigError, load_config
 
@@ -68,7 +69,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     f.add_argument("--speed-mps", type=float, help="cruise speed (default: the plan's)")
     f.add_argument(
         "--controller",
-        choices=("tracker", "mpc", "mpc-kinematic"),
+        choices=CONTROLLERS,
         help="path follower (default: the plan's controller key, else tracker)",
     )
     f.add_argument(

@@ -55,7 +55,6 @@ from nav.tracker import TrackerParams, TrackerState, oscillation_metrics
 
 # The bench site, the default local ENU origin (bench/mcu_sim.py has the same).
 DEFAULT_ORIGIN = (48.2082, 16.3738, 171.0)
-CONTROL_RATE_HZ = 50.0
 LOG_COLUMNS = (
     "t_s",
     "unix_s",
@@ -572,7 +571,8 @@ async def _control_loop(
     stop: asyncio.Event,
     out: Callable[..., None],
 ) -> None:
-    """Drain the sensors into the filter, step the follower, hand the command on: 50 Hz."""
+    """Drain the sensors into the filter, step the follower, hand the command on,
+    at the controller's rate."""
     loop = asyncio.get_running_loop()
     period = 1.0 / settings.control_rate_hz
     deadline = loop.time()
@@ -666,7 +666,7 @@ def follow_commands(log: Mapping[str, np.ndarray]) -> list[tuple[float, float, f
 def analyse_log(
     log: Mapping[str, np.ndarray],
     truth: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
-    dt_s: float = 1.0 / CONTROL_RATE_HZ,
+    dt_s: float = 1.0 / max(CONTROLLER_RATE_HZ.values()),  # the fastest loop's grid
     cruise_after_s: float = 5.0,
 ) -> dict[str, Any]:
     """Figures of a follow run from its log, for summary.json.
