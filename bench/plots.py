@@ -129,11 +129,11 @@ def _magnified_deviation(data: RunData) -> tuple[float, np.ndarray] | None:
     dev = xy - foot
     worst = float(np.max(np.hypot(dev[:, 0], dev[:, 1])))
     extent = float(np.ptp(path.xy_m, axis=0).max())
-    if worst <= 0.0 or worst > 0.01 * extent:
-        return None  # nothing to see, or already visible at scale
+    if worst <= 0.0:
+        return None
     raw = 0.04 * extent / worst
     if raw < 10.0:
-        return None
+        return None  # visible at scale (over 4 mm on a 10 m path)
     # 10, 20, 50, ... 1000: beyond, sub-0.1 mm noise would be drawn as a shape.
     k = max(x for x in (10, 20, 50, 100, 200, 500, 1000) if x <= raw)
     return float(k), foot + k * dev
