@@ -110,6 +110,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "and [filter] (noise = correlated|white); default: the turner's (nav/sensor_specs.py)",
     )
     f.add_argument(
+        "--compost-probe",
+        action="store_true",
+        help="read the compost probe (CANopen) on the bus, tag each reading with the fused "
+        "pose and send it to the PLC's compost method",
+    )
+    f.add_argument(
+        "--compost-windrows",
+        metavar="GEOJSON",
+        help="detected windrows (turner windrows detect) that name each reading's windrow",
+    )
+    f.add_argument(
         "--settle-s",
         type=float,
         default=2.0,
@@ -242,8 +253,16 @@ async def _follow(
         controller=args.controller,
         rate_hz=args.control_rate_hz,
         sensors=sensors,
+        compost_probe=args.compost_probe,
+        compost_windrows=args.compost_windrows,
     )
     password = read_own_password(pw_file, args.user)
+
+    def make_forwarder():  # type: ignore[no-untyped-def]
+        from nav.compost import ReadingForwarder
+
+        return ReadingForwarder(endpoint, pki_dir, args.user, password)
+
     return await run_follow(
         settings,
         config,
@@ -253,6 +272,7 @@ async def _follow(
         reset=args.reset,
         disable=args.disable,
         wait_auto_s=max(args.wait_auto_s, 10.0),
+        make_forwarder=make_forwarder,
     )
 
 
@@ -290,6 +310,12 @@ def run(args: argparse.Namespace) -> int:
             "operator acts need the operator's own user",
             file=sys.stderr,
         )
+        return 2
+    if args.compost_windrows and not args.compost_probe:
+        print("turner nav: --compost-windrows needs --compost-probe", file=sys.stderr)
+        return 2
+    if args.compost_probe and not args.follow:
+        print("turner nav: --compost-probe needs --follow (the fused pose)", file=sys.stderr)
         return 2
     if args.follow and args.gnss_port is None:
         print("turner nav: --follow needs --gnss-port (the receiver's NMEA port)", file=sys.stderr)

@@ -28,6 +28,7 @@ import contextlib
 import datetime as dt
 import json
 import logging
+import math
 import threading
 import time
 import uuid
@@ -397,6 +398,85 @@ def tag(
         ch4_pct_vol=ch4,
         core_temperature_c=temp,
         probe_status=sample.status,
+    )
+
+
+class ProbeTagger:
+    """Tags the probe's samples with navigation's fused pose, on navigation's loop.
+
+    The reader's callbacks (canopen's notifier thread) only append to a deque
+    and note the measured drum speed; ``flush`` runs on the loop that owns the
+    filter, so the pose is never read while the filter is half updated. A
+    sample waits at most one flush period (the pose then is up to that much
+    newer than the sample: 0.1 s at 0.5 m/s is 5 cm, inside an RTK-guided
+    windrow's metre-wide core). Samples that arrive before the filter has a
+    pose are counted and dropped: a reading without a position is no
+    measurement of a windrow.
+    """
+
+    def __init__(
+        self,
+        put: Callable[[CompostReading], None],
+        pose: Callable[[], TaggedPose | None],
+        windrows: WindrowMap | None = None,
+        drum_on_rps: float = DRUM_ON_RPS,
+        max_waiting: int = 10_000,
+    ) -> None:
+        self._put = put
+        self._pose = pose
+        self.windrows = windrows
+        self.drum_on_rps = drum_on_rps
+        self._waiting: deque[ProbeSample] = deque(maxlen=max_waiting)
+        self._drum_rps = 0.0
+        self.counters = {"tagged": 0, "no_pose": 0, "in_windrow": 0, "drum_on": 0}
+
+    def on_sample(self, sample: ProbeSample) -> None:
+        """Any thread: one sample (or mark) from the reader."""
+        self._waiting.append(sample)
+
+    def on_drum_speed(self, drum_rps: float) -> None:
+        """Any thread: the MCU's measured drum speed."""
+        self._drum_rps = drum_rps
+
+    @property
+    def drum_on(self) -> bool:
+        return abs(self._drum_rps) > self.drum_on_rps
+
+    def flush(self) -> int:
+        """Tag and hand on every waiting sample; returns how many were tagged."""
+        if not self._waiting:
+            return 0
+        pose = self._pose()
+        n = 0
+        while self._waiting:
+            sample = self._waiting.popleft()
+            if pose is None:
+                self.counters["no_pose"] += 1
+                continue
+            utc = dt.datetime.fromtimestamp(sample.t_s, dt.UTC)
+            reading = tag(sample, pose, utc, self.drum_on, self.windrows)
+            self._put(reading)
+            n += 1
+            self.counters["in_windrow"] += reading.windrow_id is not None
+            self.counters["drum_on"] += reading.drum_on
+        self.counters["tagged"] += n
+        return n
+
+
+def pose_of(x: Any, P: Any, ix: int, iy: int, iyaw: int) -> TaggedPose:
+    """A TaggedPose from a filter's state vector and covariance (their indices)."""
+    return TaggedPose(
+        x_m=float(x[ix]),
+        y_m=float(x[iy]),
+        yaw_rad=math.remainder(float(x[iyaw]), math.tau),
+        cov=(
+            float(P[ix, ix]),
+            float(P[ix, iy]),
+            float(P[ix, iyaw]),
+            float(P[iy, iy]),
+            float(P[iy, iyaw]),
+            float(P[iyaw, iyaw]),
+        ),
     )
 
 

@@ -395,6 +395,8 @@ class FollowSettings:
     tracker: TrackerParams = field(default_factory=TrackerParams)
     controller: str | None = None  # None: the plan's
     sensors: SensorConfig = field(default_factory=SensorConfig)
+    compost_probe: bool = False  # read the compost probe on the bus, tag, forward
+    compost_windrows: str | None = None  # detected windrows (GeoJSON) to name a reading's
 
     def __post_init__(self) -> None:
         if self.controller is not None and self.controller not in CONTROLLERS:
@@ -593,6 +595,83 @@ class Follower:
         )
 
 
+class CompostTagging:
+    """The compost probe inside the nav process: reader -> tagger -> forwarder."""
+
+    def __init__(
+        self,
+        settings: FollowSettings,
+        config: Any,
+        fusion: SensorFusion,
+        make_forwarder: Callable[[], Any] | None,
+        out: Callable[..., None],
+        flush_s: float = 0.1,
+    ) -> None:
+        from nav.compost import ProbeReader, ProbeTagger, WindrowMap
+
+        if make_forwarder is None:
+            raise FollowError("compost probe: no forwarder to the PLC")
+        windrows = None
+        if settings.compost_windrows:
+            try:
+                windrows = WindrowMap.load(settings.compost_windrows)
+            except (OSError, ValueError, KeyError) as err:
+                raise FollowError(f"--compost-windrows {settings.compost_windrows}: {err}") from err
+        self.fusion = fusion
+        self.forwarder = make_forwarder()
+        self.tagger = ProbeTagger(self.forwarder.put, self._pose, windrows)
+        self.bus = open_can(settings, config.can, [])
+        self.reader = ProbeReader(
+            self.bus, self.tagger.on_sample, on_drum_speed=self.tagger.on_drum_speed
+        )
+        self.flush_s = flush_s
+        self.out = out
+        self._tasks: list[asyncio.Task] = []
+
+    def _pose(self):  # type: ignore[no-untyped-def]
+        from nav.compost import pose_of
+        from nav.ekf import YAW, X, Y
+
+        ekf = self.fusion.ekf
+        if not self.fusion.ready:
+            return None
+        return pose_of(ekf.x, ekf.P, X, Y, YAW)
+
+    def start(self) -> None:
+        self.reader.start()
+        self._tasks = [
+            asyncio.create_task(self.forwarder.run(), name="compost-forwarder"),
+            asyncio.create_task(self._flush_loop(), name="compost-tagger"),
+        ]
+
+    async def _flush_loop(self) -> None:
+        while True:
+            self.tagger.flush()
+            await asyncio.sleep(self.flush_s)
+
+    async def stop(self, drain_s: float = 3.0) -> None:
+        from gateway.can_bus import close_bus
+
+        self.reader.stop()
+        self.tagger.flush()
+        await self.forwarder.drain(drain_s)
+        self.forwarder.stop()
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+        close_bus(self.bus)
+
+    def summary(self) -> str:
+        t, f, r = self.tagger.counters, self.forwarder.stats, self.reader.counters
+        return (
+            f"compost: {r['samples']} samples ({r['ok']} ok), {t['tagged']} tagged "
+            f"({t['in_windrow']} in a windrow, {t['drum_on']} drum on, {t['no_pose']} before "
+            f"a pose), {f['submitted']} submitted, {self.forwarder.pending} waiting"
+        )
+
+
 def open_can(settings: FollowSettings, can_config: Any, filters: list[dict[str, Any]]):
     from gateway.can_bus import open_bus
 
@@ -608,8 +687,15 @@ async def run_follow(
     reset: bool = False,
     disable: bool = False,
     wait_auto_s: float = 10.0,
+    make_forwarder: Callable[[], Any] | None = None,
 ) -> int:
-    """The nav process's closed loop; returns the exit code (0: followed to the end)."""
+    """The nav process's closed loop; returns the exit code (0: followed to the end).
+
+    With ``settings.compost_probe`` it also reads the compost probe (its own
+    connection to the bus: canopen runs its own notifier), tags each sample with
+    the fused pose and forwards it through ``make_forwarder()`` (a
+    nav.compost.ReadingForwarder) to the PLC's compost method.
+    """
     from gateway.can_bus import CanBusOpenError, close_bus
 
     out = (lambda *a: None) if settings.quiet else (lambda *a: print(*a, flush=True))
@@ -628,6 +714,15 @@ async def run_follow(
         return 1
     reader = CanReader(bus, inbox, counters)
     reader.start()
+    compost = None
+    if settings.compost_probe:
+        try:
+            compost = CompostTagging(settings, config, fusion, make_forwarder, out)
+        except CanBusOpenError as err:
+            reader.stop()
+            close_bus(bus)
+            print(f"turner nav: compost probe: {err}", file=sys.stderr)
+            return 1
     source = NmeaTcpSource(settings.gnss_host, settings.gnss_port)
     gnss_task = asyncio.create_task(
         read_gnss(settings.gnss_host, settings.gnss_port, inbox, counters, source), name="gnss"
@@ -645,6 +740,8 @@ async def run_follow(
         f"GNSS {settings.gnss_host}:{settings.gnss_port}, origin {settings.origin}"
     )
     control = asyncio.create_task(_control_loop(settings, follower, inbox, nav, log, stop, out))
+    if compost is not None:
+        compost.start()
     rc = 0
     try:
         if not await _first(nav.wait_connected(10.0), stop, control):
@@ -702,6 +799,8 @@ async def run_follow(
         stop.set()
         with contextlib.suppress(asyncio.CancelledError, Exception):
             await asyncio.wait_for(control, 2.0)
+        if compost is not None:
+            await compost.stop()
         gnss_task.cancel()
         with contextlib.suppress(asyncio.CancelledError, Exception):
             await gnss_task
@@ -709,6 +808,8 @@ async def run_follow(
         reader.stop()
         close_bus(bus)
         log.close()
+        if compost is not None:
+            out(compost.summary())
         c, e, n = counters, fusion.ekf.counters, source.parser.counters
         why = f" ({follower.reason})" if follower.reason else ""
         out(
