@@ -45,7 +45,7 @@ def plot_route_run(
         ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8, frameon=False)
         ax.grid(False)
         fig.tight_layout()
-        return _save(fig, out)
+        return _save(fig, out, tight=True)
 
 
 def plot_drum(
