@@ -34,15 +34,20 @@ PROGRESS_EVERY_S = 2.0
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "scenario",
+        nargs="?",
         help="a shipped scenario name (circle, lemniscate, circle_ideal, circle_replay, "
-        "maintenance, ...: bench/scenarios/), a scenario file, 'faults' for the fault "
+        "maintenance, ...: `turner bench --list`), a scenario file, 'faults' for the fault "
         "campaign, 'windrow' for scenario 3 or 'compost' for the compost season",
     )
     parser.add_argument("--out", metavar="DIR", help="run folder (default: runs/<name>-<time>)")
     parser.add_argument(
         "--only", metavar="NAMES", help="faults: comma-separated subset of fault names"
     )
-    parser.add_argument("--list", action="store_true", help="faults: list the faults and exit")
+    parser.add_argument(
+        "--list",
+        action="store_true",
+        help="list the scenarios with their descriptions (with 'faults': the faults) and exit",
+    )
     parser.add_argument(
         "--can-interface",
         help="use this existing bus instead of a loopback hub "
@@ -60,7 +65,37 @@ def configure(parser: argparse.ArgumentParser) -> None:
     configure_windrow(parser)
 
 
+SPECIAL = {
+    "faults": "the fault campaign (`turner bench faults --list` names its rows)",
+    "windrow": "scenario 3: survey, map, detect, plan and turn the selected windrows",
+    "compost": "a compost season: probe, uplink with outages, plant server and page",
+}
+
+
+def list_scenarios() -> str:
+    from bench.scenario import describe
+
+    rows = [*describe(), *SPECIAL.items()]
+    width = max(len(n) for n, _ in rows)
+    return "\n".join(f"{n:<{width}}  {d}" for n, d in rows)
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.scenario is None or (args.list and args.scenario != "faults"):
+        if args.list and args.scenario is None:
+            print(list_scenarios())
+            return 0
+        if args.list:
+            print(
+                f"turner bench: --list goes alone (the scenarios) or with 'faults' (its rows), "
+                f"not with {args.scenario!r}",
+                file=sys.stderr,
+            )
+        else:
+            print(
+                "turner bench: name a scenario; `turner bench --list` shows them", file=sys.stderr
+            )
+        return 2
     if args.scenario == "faults":
         from bench.faults import run_campaign
 

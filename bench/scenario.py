@@ -356,12 +356,33 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
 
 
 def resolve(name_or_path: str | Path) -> Path:
-    """A scenario file: an existing path, else ``bench/scenarios/NAME.toml``."""
+    """A scenario file: a shipped name first (``circle`` is bench/scenarios/circle.toml
+    even beside a folder called circle), else a path to a file."""
     p = Path(name_or_path)
-    if p.exists() or p.suffix == ".toml" or len(p.parts) > 1:
-        return p
-    packaged = resources.files("bench").joinpath("scenarios", f"{p.name}.toml")
-    return Path(str(packaged))
+    if p.suffix != ".toml" and "/" not in str(name_or_path):
+        packaged = Path(str(resources.files("bench").joinpath("scenarios", f"{p.name}.toml")))
+        if packaged.is_file():
+            return packaged
+        if not p.is_file():
+            raise ScenarioError(
+                f"no scenario {p.name!r}; shipped scenarios: {', '.join(available())} "
+                "(or a scenario file; `turner bench --list` describes them)"
+            )
+    if p.is_dir():
+        raise ScenarioError(f"{p} is a folder, not a scenario file")
+    return p
+
+
+def describe() -> list[tuple[str, str]]:
+    """(name, description) of every shipped scenario."""
+    out = []
+    for name in available():
+        try:
+            data = _read(SCENARIO_DIR / f"{name}.toml")
+        except ScenarioError:
+            continue
+        out.append((name, str(data.get("description", "")).strip()))
+    return out
 
 
 def available() -> list[str]:
