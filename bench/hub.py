@@ -11,6 +11,7 @@ so a killed run still leaves its log.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import signal
 import sys
@@ -19,11 +20,15 @@ import time
 from pathlib import Path
 
 import can
+import can_remote.server
 from can_remote import DEFAULT_PORT, RemoteServer
 
 HOST = "127.0.0.1"
 VIRTUAL_CHANNEL = "vcan0"  # the name the candump log shows; purely a label here
 FLUSH_INTERVAL_S = 0.2
+
+
+_log = logging.getLogger("turner.hub")
 
 
 class FlushingLogWriter(can.Listener):
@@ -70,11 +75,73 @@ class FlushingLogWriter(can.Listener):
             self._writer.stop()
 
 
+class _ClientSession(can_remote.server.RemoteServerProtocol):
+    """python-can-remote's per-client session, quiet when a client goes away.
+
+    A bench process that exits (or is killed) closes its socket mid-frame:
+    the stock session then prints BrokenPipeError / ConnectionResetError
+    tracebacks from two threads and leaves its virtual bus to the garbage
+    collector ("VirtualBus was not properly shut down"). That is a normal
+    end of a client, so it is logged as one line and the bus is shut down.
+    """
+
+    def terminate(self, exc: BaseException) -> None:
+        with contextlib.suppress(OSError):  # the peer is gone already: nothing to tell it
+            super().terminate(exc)
+
+    def _send_to_client(self) -> None:
+        try:
+            while self.running:
+                msg = self.bus.recv(0.5)
+                if msg is not None:
+                    self.send_msg(msg)
+        except OSError as err:
+            _log.info("client gone while sending: %s", err)
+            self.running = False
+        finally:
+            self.bus.shutdown()
+
+
+class _ClientHandler(can_remote.server.ClientRequestHandler):
+    """The stock websocket upgrade (python-can-remote 0.3), with ``_ClientSession``."""
+
+    def start_websocket(self) -> None:
+        from can_remote.websocket import WebSocket, get_accept_key
+
+        self.send_response(101)
+        self.send_header("Upgrade", "WebSocket")
+        self.send_header("Connection", "Upgrade")
+        self.send_header("Sec-WebSocket-Accept", get_accept_key(self.headers["Sec-WebSocket-Key"]))
+        offered = [p.strip() for p in self.headers.get("Sec-WebSocket-Protocol", "").split(",")]
+        protocol = "can.binary+json.v1" if "can.binary+json.v1" in offered else "can.json.v1"
+        self.send_header("Sec-WebSocket-Protocol", protocol)
+        self.end_headers()
+        session = _ClientSession(self.server.config, WebSocket(None, protocol, sock=self.request))
+        self.server.clients.append(session)
+        try:
+            session.run()
+        finally:
+            self.server.clients.remove(session)
+
+
+class _QuietServer(RemoteServer):
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        self.RequestHandlerClass = _ClientHandler
+
+    def handle_error(self, request: object, client_address: object) -> None:
+        err = sys.exc_info()[1]
+        if isinstance(err, OSError):
+            _log.info("client %s went away: %s", client_address, err)
+            return
+        super().handle_error(request, client_address)  # type: ignore[arg-type]
+
+
 class Hub:
     """The hub as an object, so tests and the bench runner can also host it."""
 
     def __init__(self, port: int = DEFAULT_PORT, log_path: str | Path | None = None) -> None:
-        self.server = RemoteServer(HOST, port, interface="virtual", channel=VIRTUAL_CHANNEL)
+        self.server = _QuietServer(HOST, port, interface="virtual", channel=VIRTUAL_CHANNEL)
         self.port: int = self.server.server_port
         self.channel = f"ws://{HOST}:{self.port}/"
         self._log: FlushingLogWriter | None = None

@@ -37,6 +37,9 @@ def test_short_scenario_run_folder_and_summary(tmp_path):
     assert summary["final_mcu_mode"] == "STOCK"
     assert summary["plc_frames_after_disable"] == 0
     assert summary["max_2d_error_m"] < 0.05
+    # A run that passed ends quietly: clients leaving the hub are no tracebacks.
+    for log in out.glob("*.log"):
+        assert "Traceback" not in log.read_text(errors="replace"), log.name
     for name in ("trajectory.png", "velocities.png", "error.png"):
         assert (out / name).stat().st_size > 20_000, name
     for log in (
