@@ -24,7 +24,7 @@ import can_remote.server
 from can_remote import DEFAULT_PORT, RemoteServer
 
 HOST = "127.0.0.1"
-VIRTUAL_CHANNEL = "vcan0"  # the name the candump log shows; purely a label here
+VIRTUAL_CHANNEL = "hub0"  # the name the candump log shows: the hub, no kernel vcan
 FLUSH_INTERVAL_S = 0.2
 
 

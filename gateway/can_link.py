@@ -578,9 +578,12 @@ class CanLink:
 
 
 def _log_channel_name(bus: can.BusABC) -> str:
-    """A candump-style channel name: the bus's own for socketcan (vcan0, can0),
-    'can0' for backends whose channel is a URL or an object."""
+    """A candump-style channel name: the bus's own for socketcan (vcan0, can0);
+    what the bus is for backends whose channel is a URL or an object ('hub0' for
+    the bench's python-can-remote hub), never a kernel name it is not."""
     channel = getattr(bus, "channel", None)
     if isinstance(channel, str) and re.fullmatch(r"[A-Za-z][A-Za-z0-9_]{0,15}", channel):
         return channel
-    return "can0"
+    if type(bus).__module__.startswith("can_remote"):
+        return "hub0"
+    return re.sub(r"[^a-z0-9]", "", type(bus).__name__.lower().removesuffix("bus")) + "0"

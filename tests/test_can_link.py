@@ -778,3 +778,21 @@ def test_own_echo_and_foreign_frames_through_the_hub(hub, clean_can_env):
         link.close()
         bus.shutdown()
         other.shutdown()
+
+
+def test_can_log_names_the_bus_it_is_on_not_a_kernel_interface():
+    """The PLC's CAN log says hub0 for the bench hub (a URL channel), the bus's own name
+    for socketcan-style channels, never can0 for a bus that is no kernel interface."""
+    from gateway.can_link import _log_channel_name
+
+    class FakeRemote:  # stands in for can_remote's RemoteBus: only its type is read
+        channel = "ws://127.0.0.1:1/"
+
+    FakeRemote.__module__ = "can_remote.client"
+    assert _log_channel_name(FakeRemote()) == "hub0"  # type: ignore[arg-type]
+    class FakeSocketcan:  # a SocketCAN bus carries its interface name as channel
+        channel = "vcan0"
+
+    assert _log_channel_name(FakeSocketcan()) == "vcan0"  # type: ignore[arg-type]
+    with can.Bus(interface="virtual", channel="x") as bus:
+        assert _log_channel_name(bus) == "virtual0"
