@@ -111,14 +111,18 @@ def format_summary(summary: Mapping[str, Any]) -> str:
             "n/a" if v is None else (f"{v:{fmt}}{unit}" if isinstance(v, float) else f"{v}{unit}")
         )
 
+    def mm(key: str) -> str:
+        v = summary.get(key)
+        return "n/a" if not isinstance(v, int | float) else f"{v * 1e3:.1f} mm"
+
     what = ""
     if summary.get("loop"):
         what = f" ({summary['loop']} loop"
         what += f", {summary['sensors']} sensors)" if summary.get("sensors") else ")"
     lines = [
         f"scenario {summary.get('scenario')}{what}: {f('duration_s', ' s', '.1f')}",
-        f"  2D error max {f('max_2d_error_m', ' m')}  rms {f('rms_2d_error_m', ' m')}"
-        f"  p95 {f('p95_2d_error_m', ' m')}",
+        f"  2D error max {mm('max_2d_error_m')}  rms {mm('rms_2d_error_m')}"
+        f"  p95 {mm('p95_2d_error_m')}",
         f"  limit violations {f('limit_violations')}  final MCU mode {f('final_mcu_mode')}",
     ]
     for c in summary.get("checks", []):

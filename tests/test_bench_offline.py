@@ -626,6 +626,7 @@ def test_report_run_writes_summary_and_plots(tmp_path: Path, name: str, disable_
     _assert_pngs({k: tmp_path / v for k, v in summary["plots"].items()})
     text = report.format_summary(summary)
     assert name in text and "FAIL" not in text
+    assert f"2D error max {summary['max_2d_error_m'] * 1e3:.1f} mm" in text  # as the plots
 
 
 def test_frames_after_disable_are_counted(tmp_path: Path) -> None:
