@@ -107,6 +107,17 @@ def _events(ax: Axes, data: RunData, label: bool) -> None:
             )
 
 
+def _end_of_following(ax: Axes, metrics: dict) -> None:
+    t = metrics.get("following_end_s")
+    if isinstance(t, int | float):
+        ax.axvline(t, color="#404040", linestyle="-.", linewidth=1.0, label="end of following")
+
+
+def _mode_label(mode: str) -> str:
+    """Legend text of a mode lane entry: a PLC without frames is not 'SILENT' mode."""
+    return "PLC silent (STOCK, MAINTENANCE or FAULT)" if mode == "SILENT" else mode
+
+
 def _time_axis(ax: Axes, data: RunData) -> None:
     """The run's span (the script may go on after the run was cut short)."""
     t0, t1 = run_span(data)
@@ -227,7 +238,10 @@ def plot_velocities(data: RunData, out: Path) -> Path:
 
     b = data.config.machine.track_gauge_m
     tr, dr = data.truth, data.bus.drive
-    v_act, w_act = body_velocity(tr)
+    # The body's motion from the true pose over +-0.25 s: slip shows, the bumps of
+    # the yard (the antenna-free pose still pitches and rolls) average out instead
+    # of reading as an overshoot of the limits that the tracks never made.
+    v_act, w_act = body_velocity(tr, half_window=25)
     v_sp, w_sp = (dr.left_mps + dr.right_mps) / 2.0, (dr.right_mps - dr.left_mps) / b
     sc = data.script
     with mpl.rc_context(RC):
@@ -262,6 +276,7 @@ def plot_velocities(data: RunData, out: Path) -> Path:
         err = data.error
         if err is not None and len(err.t_s):
             _error_line(axes[5], err)
+            _end_of_following(axes[5], data.metrics)
         else:
             axes[5].text(0.5, 0.5, "no target path", transform=axes[5].transAxes, ha="center")
         for i, ax in enumerate(axes):
@@ -339,6 +354,11 @@ def plot_error(data: RunData, out: Path) -> Path:
                     label=f"RMS {_mm(rms)}",
                 )
             ax.set_ylim(bottom=0)
+            if err.following.any() and not err.following.all():
+                # The scale is the following's: drift after the end would squash it.
+                top = float(np.nanmax(1000 * err.error_m[err.following]))
+                ax.set_ylim(0, 1.25 * top if top > 0 else 1.0)
+            _end_of_following(ax, m)
         else:
             ax.text(0.5, 0.5, "no target path", transform=ax.transAxes, ha="center")
         _events(ax, data, label=True)
@@ -354,8 +374,8 @@ def plot_error(data: RunData, out: Path) -> Path:
         _events(strip, data, label=False)
         seen = list(dict.fromkeys(label for a, b, label in plc + mcu if b - a > 0.05))
         strip.legend(
-            [Patch(color=MODE_COLOURS.get(s, "#ffffff"), label=s) for s in seen],
-            seen,
+            [Patch(color=MODE_COLOURS.get(s, "#ffffff"), label=_mode_label(s)) for s in seen],
+            [_mode_label(s) for s in seen],
             loc="upper center",
             bbox_to_anchor=(0.5, -0.55),
             ncols=min(len(seen), 8),
