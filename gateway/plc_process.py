@@ -180,7 +180,8 @@ class PlcProcess:
         finally:
             self._shutdown(stop, thread)
             self._report_events()
-        return 0
+        # A PLC that stops latched in FAULT tells its supervisor (systemd) so.
+        return 1 if self.last_output.mode is Mode.FAULT else 0
 
     def _report_events(self) -> None:
         """Print mode events and the OPC-UA audit trail in time order, on stdout for

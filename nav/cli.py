@@ -1,8 +1,8 @@
 """`turner nav`: follow a path closed-loop, replay a command script, or operator actions.
 
     turner nav --follow bench/scenarios/circle.toml --gnss-port 5018
-    turner nav --script bench/scenarios/example_nav.toml \
-        --arm --disable --operator-password-file pki/credentials/operator.toml
+    turner nav --script bench/scenarios/example_nav.toml --arm --disable \\
+        --operator-password-file pki/credentials/operator.toml
     turner nav --reset --operator-password-file FILE   # operator: ResetFault
     turner nav --arm --operator-password-file FILE     # operator: Arm (navigation commanding)
 

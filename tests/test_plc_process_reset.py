@@ -61,3 +61,17 @@ def test_a_held_panel_button_does_not_clear_the_runtime_latch_until_released(tmp
     finally:
         sender.shutdown()
         process.can.close()
+
+
+def test_a_plc_that_stops_in_fault_exits_non_zero(tmp_path):
+    """systemd (or the bench) sees a PLC that ended latched in FAULT by its exit code;
+    one that ends quietly in STOCK/MAINTENANCE exits 0."""
+    import threading
+
+    for fault, expected in ((True, 1), (False, 0)):
+        channel = f"exit-{uuid.uuid4().hex}"
+        config = config_from_dict({"can": {"interface": "virtual", "channel": channel}})
+        process = PlcProcess(config, opcua=False, can_log_path=tmp_path / f"plc-{fault}.log")
+        process.task._fault = fault  # the runtime's latch (N consecutive overruns)
+        assert process.run(threading.Event(), duration_s=0.5) == expected
+        assert (process.last_output.mode is Mode.FAULT) is fault

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import sys
 
 from turner import __version__
@@ -32,6 +33,14 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
+EXIT_CODES = (
+    "exit codes: 0 done as asked; 1 a failure at run time (a check failed, a peer\n"
+    "unreachable, the PLC ended in FAULT); 2 bad usage or configuration (nothing done);\n"
+    "130 interrupted (Ctrl-C)."
+)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     parser = argparse.ArgumentParser(prog="turner", description=__doc__.splitlines()[0])
@@ -44,9 +53,27 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     name = argv[0]
     module = importlib.import_module(COMMANDS[name][0])
-    cmd_parser = argparse.ArgumentParser(prog=f"turner {name}", description=COMMANDS[name][1])
+    cmd_parser = argparse.ArgumentParser(
+        prog=f"turner {name}",
+        description=COMMANDS[name][1],
+        # The module's docstring is the command's manual page, examples included.
+        epilog=(module.__doc__ or "").strip() + "\n\n" + EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     module.configure(cmd_parser)
+    cmd_parser.add_argument(
+        "--log-level",
+        choices=LOG_LEVELS,
+        help="log messages from this level on (default: the command's own, mostly INFO)",
+    )
     args = cmd_parser.parse_args(argv[1:])
+    if args.log_level:
+        # Set before the command configures logging: its own basicConfig is then a no-op.
+        logging.basicConfig(
+            level=args.log_level,
+            stream=sys.stderr,
+            format="%(asctime)s %(name)s %(levelname)s %(message)s",
+        )
     return int(module.run(args) or 0)
 
 
