@@ -790,6 +790,7 @@ def test_can_log_names_the_bus_it_is_on_not_a_kernel_interface():
 
     FakeRemote.__module__ = "can_remote.client"
     assert _log_channel_name(FakeRemote()) == "hub0"  # type: ignore[arg-type]
+
     class FakeSocketcan:  # a SocketCAN bus carries its interface name as channel
         channel = "vcan0"
 
