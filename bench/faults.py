@@ -49,8 +49,8 @@ from bench.observe import (
 )
 from bench.stack import Stack
 from dbc import e2e_profile, load_database
+from dbc.contract import DRIVE_COMMAND, FOREIGN_SENDER, McuMode, Mode
 from plc.config import TurnerConfig
-from plc.image import McuMode, Mode
 from safety.e2e import E2ESender
 
 CFG = TurnerConfig()
@@ -354,7 +354,9 @@ def _foreign_wrong_dlc(ctx: Ctx) -> float:
     t = time.time()
     with can.Bus(interface="remote", channel=ctx.stack.channel) as node:
         for _ in range(20):
-            node.send(can.Message(arbitration_id=0x180, data=b"\x00\x00\x00", is_extended_id=False))
+            node.send(
+                can.Message(arbitration_id=STATUS_ID, data=b"\x00\x00\x00", is_extended_id=False)
+            )
             time.sleep(0.005)
     return t
 
@@ -424,7 +426,7 @@ def _foreign_drive_commands(ctx: Ctx) -> float:
     """Another node sends well-formed PLC_DriveCommand frames (valid E2E,
     RemoteRequest 1, zero setpoints, PlcMode STOCK) while the PLC is in STOCK."""
     db = load_database()
-    drive = db.get_message_by_name("PLC_DriveCommand")
+    drive = db.get_message_by_name(DRIVE_COMMAND)
     profile = e2e_profile(drive)
     sender = E2ESender(profile["data_id"], profile["ext_bit"])
     raw = drive.encode({sig.name: 0 for sig in drive.signals} | {"RemoteRequest": 1})
@@ -713,7 +715,7 @@ FAULTS: list[Fault] = [
     Fault(
         "foreign_drive_command_stock",
         "another node sends PLC_DriveCommand while the PLC is in STOCK: FAULT latched, "
-        "'foreign sender on 0x100' in Status.Faults, no frame from the PLC",
+        f"'{FOREIGN_SENDER}' in Status.Faults, no frame from the PLC",
         _foreign_drive_commands,
         "fault_latched",
         0.1 + SLACK_S,
@@ -914,8 +916,8 @@ def evaluate(fault: Fault, ctx: Ctx, log, onset: float, plc_lines: list[str]) ->
         if events:
             reaction = float(events[0].split("t=", 1)[1].split()[0]) - mono
             detail["event"] = events[0]
-        ok &= bool(events) and "foreign sender on 0x100" in events[0]
-        ok &= "foreign sender on 0x100" in (detail.get("status_faults") or [])
+        ok &= bool(events) and FOREIGN_SENDER in events[0]
+        ok &= FOREIGN_SENDER in (detail.get("status_faults") or [])
         plc_frames = int(np.sum(d.plc_mode != int(Mode.STOCK)))  # the foreign ones say STOCK
         detail["plc_frames"] = plc_frames
         ok &= plc_frames == 0

@@ -39,14 +39,16 @@ import numpy as np
 
 from bench.plant import Plant, PlantParams
 from dbc import cycle_time_s, e2e_profile, load_database
-from plc.image import McuMode, SwitchState
+from dbc.contract import (
+    DRIVE_COMMAND,
+    IMU_MOTION,
+    IO_PANEL,
+    MCU_ENCODERS,
+    MCU_STATUS,
+    McuMode,
+    SwitchState,
+)
 from safety.e2e import ACCEPTED, E2EReceiver, E2ESender, E2EState, E2EStatus, protect
-
-DRIVE_COMMAND = "PLC_DriveCommand"
-MCU_STATUS = "MCU_Status"
-MCU_ENCODERS = "MCU_Encoders"
-IMU_MOTION = "IMU_Motion"
-IO_PANEL = "IO_Panel"
 
 
 def protected(msg: cantools.database.can.Message) -> dict:

@@ -60,6 +60,7 @@ from bench.sensors import (
 )
 from bench.terrain import Flat, Ground, track_attitude
 from dbc import cycle_time_s, load_database
+from dbc.contract import IMU_ATTITUDE
 from nav.frames import LocalFrame
 from nav.nmea import FixQuality
 from plc.config import ConfigError, load_config
@@ -80,7 +81,6 @@ TRUTH_COLUMNS = (
     "roll_rad",
     "pitch_rad",
 )
-IMU_ATTITUDE = "IMU_Attitude"
 TRUTH_FLUSH_S = 0.5
 DRAIN_MAX_FRAMES = 200
 SENSOR_STEP_S = 0.005  # GNSS sentences leave within 5 ms of their due time

@@ -50,12 +50,10 @@ import numpy as np
 from bench.commands import CommandRow, read_script, script_arrays
 from bench.paths import TargetPath
 from dbc import load_database
+from dbc.contract import DRIVE_COMMAND_ID, MCU_STATUS_ID, McuMode, Mode
 from plc.config import TurnerConfig
-from plc.image import McuMode, Mode
 
 TRUTH_REQUIRED = ("t_s", "x_m", "y_m", "yaw_rad", "left_mps", "right_mps", "drum_rps")
-DRIVE_COMMAND_ID = 0x100
-MCU_STATUS_ID = 0x180
 FRAME_GAP_S = 0.1  # no frame for this long: the sender counts as silent
 DISABLE_GRACE_S = 0.05  # one PLC scan plus hub latency and scheduling slack
 TRACK_TOLERANCE_MPS = 0.0005  # half the DBC step of a track setpoint

@@ -18,11 +18,11 @@ import numpy as np
 from bench.metrics import BusLog, read_bus_log
 from bench.stack import Stack
 from dbc import e2e_profile, load_database
-from plc.image import Mode
+from dbc.contract import DRIVE_COMMAND_ID, MCU_STATUS_ID, Mode
 from safety.e2e import E2EStatus, check_frame, sequence_of
 
-DRIVE_ID = 0x100
-STATUS_ID = 0x180
+DRIVE_ID = DRIVE_COMMAND_ID
+STATUS_ID = MCU_STATUS_ID
 HUB_FLUSH_S = 0.6  # the hub flushes its candump log every 0.2 s
 
 # This machine kind pauses every process at once for 60-300 ms now and then

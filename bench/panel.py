@@ -27,8 +27,8 @@ from bench.mcu_sim import (
     start_stdin_reader,
 )
 from dbc import cycle_time_s, load_database
+from dbc.contract import SwitchState
 from plc.config import ConfigError, load_config
-from plc.image import SwitchState
 from safety.e2e import E2ESender
 
 RESET_PULSE_S = 0.2

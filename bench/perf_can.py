@@ -39,8 +39,9 @@ from typing import Any
 import can
 
 from dbc import BITRATE_BPS, bus_load, e2e_profile, frame_bits_worst_case, load_database
+from dbc.contract import DRIVE_COMMAND, MCU_STATUS, Mode
 from plc.config import TurnerConfig
-from plc.image import InputImage, Mode, OutputImage
+from plc.image import InputImage, OutputImage
 from safety.e2e import E2EReceiver, E2ESender, E2EStatus, protect
 
 BUS_LOAD_BUDGET_PCT = 30.0
@@ -82,12 +83,12 @@ def codec_rates(n: int) -> dict[str, dict[str, float]]:
     out: dict[str, dict[str, float]] = {}
     for name, values in (
         (
-            "PLC_DriveCommand",
+            DRIVE_COMMAND,
             {"RemoteRequest": 1, "PlcMode": 2, "LeftTrackSetpoint": 0.4,
              "RightTrackSetpoint": -0.25, "DrumSetpoint": 3.0},
         ),
         (
-            "MCU_Status",
+            MCU_STATUS,
             {"McuMode": 1, "LeftTrackSpeed": 0.39, "RightTrackSpeed": -0.24, "DrumSpeed": 2.98},
         ),
     ):  # fmt: skip
@@ -168,7 +169,7 @@ def scan_side_cost(scans: int) -> dict[str, Any]:
     link = CanLink(link_bus, TurnerConfig())
     link.start()
     stop = threading.Event()
-    mcu = db.get_message_by_name("MCU_Status")
+    mcu = db.get_message_by_name(MCU_STATUS)
     profile = e2e_profile(mcu)
     sender = E2ESender(profile["data_id"], profile["ext_bit"])
 
@@ -241,7 +242,7 @@ def link_fault_reactions() -> dict[str, Any]:
 
     db = load_database()
     cfg = TurnerConfig()
-    mcu = db.get_message_by_name("MCU_Status")
+    mcu = db.get_message_by_name(MCU_STATUS)
     profile = e2e_profile(mcu)
     data_id, ext_bit = profile["data_id"], profile["ext_bit"]
     cycle_s = mcu.cycle_time / 1000.0

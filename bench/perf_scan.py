@@ -42,9 +42,10 @@ from typing import Any
 
 import numpy as np
 
+from dbc.contract import McuMode, Mode, SwitchState
 from plc.blocks import R_TRIG, RAMP, TON
 from plc.config import ConfigError, TurnerConfig, load_config
-from plc.image import InputImage, McuMode, Mode, OutputImage, SwitchState
+from plc.image import InputImage, OutputImage
 from plc.runtime import (
     MonotonicClock,
     ScanTask,

@@ -16,8 +16,6 @@ from cantools.database.can import Database, Message
 
 DBC_PATH: Path = Path(__file__).with_name("turner.dbc")
 
-BITRATE_BPS = 500_000
-
 
 @functools.cache
 def load_database() -> Database:
@@ -25,6 +23,20 @@ def load_database() -> Database:
     db = cantools.database.load_file(str(DBC_PATH), strict=True)
     assert isinstance(db, Database)
     return db
+
+
+def bitrate_bps() -> int:
+    """The bus's bit rate: the DBC's Baudrate attribute (its definition's default)."""
+    dbc = load_database().dbc
+    if dbc is None or "Baudrate" not in dbc.attribute_definitions:
+        raise ValueError(f"{DBC_PATH.name} defines no Baudrate")
+    attr = dbc.attributes.get("Baudrate")
+    return int(
+        attr.value if attr is not None else dbc.attribute_definitions["Baudrate"].default_value
+    )
+
+
+BITRATE_BPS = bitrate_bps()
 
 
 def _attribute(message: Message, name: str) -> int | None:

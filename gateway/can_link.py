@@ -59,21 +59,12 @@ import can
 from cantools.database.can import Database, Message
 
 from dbc import cycle_time_s, e2e_profile, load_database
+from dbc.contract import DRIVE_COMMAND, IO_PANEL, MCU_ENCODERS, MCU_STATUS, McuMode, SwitchState
 from plc.config import TurnerConfig
-from plc.image import (
-    Encoders,
-    InputImage,
-    McuMode,
-    McuStatus,
-    OutputImage,
-    PanelInputs,
-    SwitchState,
-)
+from plc.image import Encoders, InputImage, McuStatus, OutputImage, PanelInputs
 from safety.e2e import ACCEPTED, E2EReceiver, E2ESender, E2EState, E2EStatus
 
 log = logging.getLogger(__name__)
-
-DRIVE_COMMAND = "PLC_DriveCommand"
 
 # Counter names every CanLink reports (totals; per message in counters_by_message).
 COUNTER_NAMES = (
@@ -139,9 +130,9 @@ def _decode_encoders(values: dict[str, Any], now: float) -> Encoders:
 # message name -> (image slot, decoder); messages the PLC receives but does not
 # use (IMU_Motion: navigation's) get only their checks.
 _SLOTS: dict[str, tuple[str, Callable[[dict[str, Any], float], Any]]] = {
-    "MCU_Status": ("mcu", _decode_mcu),
-    "IO_Panel": ("panel", _decode_panel),
-    "MCU_Encoders": ("encoders", _decode_encoders),
+    MCU_STATUS: ("mcu", _decode_mcu),
+    IO_PANEL: ("panel", _decode_panel),
+    MCU_ENCODERS: ("encoders", _decode_encoders),
 }
 
 

@@ -42,6 +42,7 @@ from asyncua.crypto.permission_rules import User, UserRole
 from asyncua.server.address_space import AttributeService
 from asyncua.server.internal_session import SessionState
 
+from dbc.contract import Mode
 from gateway.certs import CLIENT_APPS, SERVER_APP_URI, PkiLayout, ensure_server_certificate
 from gateway.opcua_audit import AuditLog, AuditRecord
 from gateway.opcua_authority import CommandAuthority, Holder
@@ -63,7 +64,7 @@ from gateway.opcua_validation import (
 )
 from gateway.users import TurnerUser, TurnerUserManager, UsersFileError, UserStore
 from plc.config import TurnerConfig
-from plc.image import InputImage, Mode, OutputImage
+from plc.image import InputImage, OutputImage
 
 _log = logging.getLogger(__name__)
 

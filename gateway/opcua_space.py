@@ -30,9 +30,9 @@ from typing import Any
 
 from asyncua import Node, Server, ua
 
+from dbc.contract import Mode
 from gateway.opcua_contract import COMMAND, NAMESPACE_URI, SET_COMMAND, STATUS, TURNER, node_id
 from gateway.opcua_validation import CommandField
-from plc.image import Mode
 
 UNECE_NAMESPACE = "http://www.opcfoundation.org/UA/units/un/cefact"
 

@@ -19,8 +19,9 @@ import threading
 import time
 from pathlib import Path
 
+from dbc.contract import Mode
 from plc.config import ConfigError, TurnerConfig, load_config
-from plc.image import InputImage, Mode, OutputImage
+from plc.image import InputImage, OutputImage
 from plc.program import TurnerProgram
 
 log = logging.getLogger("turner.plc")

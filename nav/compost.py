@@ -59,6 +59,7 @@ from dbc.compost_probe import (
     load_probe_od,
     quantity,
 )
+from dbc.contract import MCU_STATUS
 from gateway.compost_record import (
     MAX_READINGS_PER_SUBMIT,
     CompostReading,
@@ -150,7 +151,7 @@ class ProbeReader:
         }
         self._on_drum_speed = on_drum_speed
         if on_drum_speed is not None:
-            self._mcu = load_database().get_message_by_name("MCU_Status")
+            self._mcu = load_database().get_message_by_name(MCU_STATUS)
             self.network.subscribe(self._mcu.frame_id, self._on_mcu_status)
 
     # ----------------------------------------------------------------- API

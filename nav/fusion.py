@@ -33,14 +33,11 @@ from typing import Any
 import can
 
 from dbc import load_database
+from dbc.contract import IMU_ATTITUDE, IMU_MOTION, MCU_ENCODERS, MCU_STATUS
 from nav.ekf import PoseEkf
 from nav.frames import LocalFrame, Pose2D, wrap_angle
 from nav.nmea import FixQuality, GgaFix, HdtHeading, NmeaTcpSource, utc_age_s
 
-IMU_MOTION = "IMU_Motion"
-IMU_ATTITUDE = "IMU_Attitude"
-MCU_ENCODERS = "MCU_Encoders"
-MCU_STATUS = "MCU_Status"
 DRUM_ON_RPS = 0.5  # the drum counts as turning (vibration, load) above this
 STANDSTILL_MPS = 1e-3  # both tracks slower than this: standing (zero-rate update)
 MAX_PREDICT_GAP_S = 0.2  # an IMU gap longer than this is counted (dead reckoning goes on)

@@ -15,6 +15,7 @@ from typing import Any
 from pydantic import Field, ValidationError, model_validator
 
 from dbc import cycle_time_s, signal_range
+from dbc.contract import BITRATE_BPS, DRIVE_COMMAND, IO_PANEL, MCU_STATUS
 from safety.params import E2E, Limits, Machine, Stop, Strict, Supervision, Watchdogs
 
 
@@ -47,7 +48,7 @@ class Runtime(Strict):
 class Can(Strict):
     interface: str = Field(default="remote", description="python-can interface")
     channel: str = Field(default="ws://127.0.0.1:54701/", description="python-can channel")
-    bitrate: int = Field(default=500_000, gt=0)
+    bitrate: int = Field(default=BITRATE_BPS, gt=0)
     log_dir: str = Field(default="runs/can", description="where each run's CAN log goes")
 
 
@@ -187,7 +188,7 @@ def cross_check(cfg: TurnerConfig) -> list[str]:
         )
     # Limits inside the DBC's signal ranges: a track clamped alone at transmit
     # would lose the curvature.
-    lo, hi = signal_range("PLC_DriveCommand", "LeftTrackSetpoint")
+    lo, hi = signal_range(DRIVE_COMMAND, "LeftTrackSetpoint")
     track = min(-lo, hi)
     off = lim.drum_off
     if off.max_track_speed_mps > track:
@@ -195,14 +196,14 @@ def cross_check(cfg: TurnerConfig) -> list[str]:
             f"limits.drum_off.max_track_speed_mps ({off.max_track_speed_mps}) exceeds the DBC "
             f"range of PLC_DriveCommand.LeftTrackSetpoint (+-{track})"
         )
-    _, drum_hi = signal_range("PLC_DriveCommand", "DrumSetpoint")
+    _, drum_hi = signal_range(DRIVE_COMMAND, "DrumSetpoint")
     if lim.max_drum_speed_rps > drum_hi:
         problems.append(
             f"limits.max_drum_speed_rps ({lim.max_drum_speed_rps}) exceeds the DBC range of "
             f"PLC_DriveCommand.DrumSetpoint ({drum_hi})"
         )
     # The measured values must be able to show a runaway beyond limit + band.
-    mlo, mhi = signal_range("MCU_Status", "LeftTrackSpeed")
+    mlo, mhi = signal_range(MCU_STATUS, "LeftTrackSpeed")
     band = cfg.supervision.track_band_mps
     if off.max_track_speed_mps + band > min(-mlo, mhi):
         problems.append(
@@ -217,8 +218,8 @@ def cross_check(cfg: TurnerConfig) -> list[str]:
     # E2E tolerances must not outlast the freshness timeouts they protect.
     e2e, wd = cfg.e2e, cfg.watchdog
     for message, timeout_key in (
-        ("MCU_Status", "mcu_status_timeout_s"),
-        ("IO_Panel", "panel_timeout_s"),
+        (MCU_STATUS, "mcu_status_timeout_s"),
+        (IO_PANEL, "panel_timeout_s"),
     ):
         cycle = cycle_time_s(message)
         timeout = getattr(wd, timeout_key)

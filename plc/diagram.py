@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from transitions.extensions import GraphMachine
 
-from plc.image import Mode
+from dbc.contract import Mode
 from plc.program import TRANSITIONS
 
 

@@ -8,38 +8,11 @@ A receive time of ``None`` means "never received".
 
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass, field
 
+from dbc.contract import McuMode, Mode, SwitchState
 
-class Mode(enum.IntEnum):
-    """PLC operating mode (also the value of PLC_DriveCommand.PlcMode on CAN)."""
-
-    STOCK = 0
-    ARMING = 1
-    AUTO = 2
-    SAFE_STOP = 3
-    DISABLING = 4
-    MAINTENANCE = 5
-    FAULT = 6
-
-
-class McuMode(enum.IntEnum):
-    """What the manufacturer's control unit reports (MCU_Status.McuMode)."""
-
-    STOCK = 0
-    REMOTE = 1
-    FAULT = 2
-    NOT_AVAILABLE = 3
-
-
-class SwitchState(enum.IntEnum):
-    """Two-bit switch encoding in the J1939 manner (IO_Panel signals)."""
-
-    OFF = 0
-    ON = 1
-    ERROR = 2
-    NOT_AVAILABLE = 3
+__all__ = ["McuMode", "Mode", "SwitchState"]  # the CAN contract's, used in the image
 
 
 @dataclass

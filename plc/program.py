@@ -45,9 +45,10 @@ from dataclasses import dataclass
 
 from transitions import Machine
 
+from dbc.contract import FOREIGN_SENDER, McuMode, Mode, SwitchState
 from plc.blocks import F_TRIG, R_TRIG, TON
 from plc.config import TurnerConfig
-from plc.image import InputImage, McuMode, McuStatus, Mode, OutputImage, SwitchState
+from plc.image import InputImage, McuStatus, OutputImage
 from safety.limiter import MotionLimiter, limit_drum
 from safety.plausibility import check_nav_command
 from safety.watchdog import CommandWatchdog, FreshnessMonitor
@@ -93,7 +94,6 @@ SILENT_MODES = (Mode.STOCK, Mode.MAINTENANCE)
 STOP_MODES = (Mode.SAFE_STOP, Mode.DISABLING, Mode.FAULT)
 RUNTIME_FAULT = "scan overrun watchdog"
 STOCK_CONFIRMATIONS = 2  # MCU stock reports after the withdrawal that end a clean disable
-FOREIGN_SENDER = "foreign sender on 0x100"
 
 
 @dataclass(slots=True)

@@ -15,8 +15,9 @@ import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 
+from dbc.contract import McuMode, Mode, SwitchState
 from plc.config import TurnerConfig
-from plc.image import InputImage, McuMode, Mode, OutputImage, SwitchState
+from plc.image import InputImage, OutputImage
 from plc.program import TurnerProgram
 
 

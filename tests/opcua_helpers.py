@@ -136,7 +136,8 @@ class ScanLoop:
     """
 
     def __init__(self, gw: OpcUaGateway, clock: FakeClock, config: TurnerConfig) -> None:
-        from plc.image import InputImage, McuMode, OutputImage, SwitchState
+        from dbc.contract import McuMode, SwitchState
+        from plc.image import InputImage, OutputImage
         from plc.program import TurnerProgram
 
         self.gw, self.clock, self.config = gw, clock, config

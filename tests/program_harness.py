@@ -15,8 +15,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from dbc.contract import McuMode, Mode, SwitchState
 from plc.config import TurnerConfig
-from plc.image import InputImage, McuMode, Mode, OutputImage, SwitchState
+from plc.image import InputImage, OutputImage
 from plc.program import TurnerProgram
 
 

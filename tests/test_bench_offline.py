@@ -24,9 +24,9 @@ from bench import commands, metrics, paths, plots, report
 from bench.plant import Plant, PlantParams
 from bench.scenario import ScenarioError, available, load_scenario, scenario_from_dict
 from dbc import e2e_profile, load_database
+from dbc.contract import McuMode, Mode
 from nav.script import load_script
 from plc.config import TurnerConfig
-from plc.image import McuMode, Mode
 from safety.e2e import E2ESender
 from safety.kinematics import body_to_tracks
 

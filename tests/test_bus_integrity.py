@@ -14,10 +14,11 @@ import can
 import pytest
 
 from dbc import e2e_profile, load_database
+from dbc.contract import McuMode, Mode
 from gateway.can_link import CanLink
 from gateway.plc_process import PlcProcess
 from plc.config import TurnerConfig
-from plc.image import InputImage, McuMode, Mode, OutputImage
+from plc.image import InputImage, OutputImage
 from plc.runtime import ScanTask, VirtualClock
 from safety.e2e import SEQUENCE_MODULO, protect
 

@@ -26,10 +26,11 @@ import can
 import pytest
 
 from dbc import DBC_PATH, e2e_profile, load_database
+from dbc.contract import McuMode, Mode, SwitchState
 from gateway.can_bus import CanBusOpenError, close_bus, open_bus, resolve_bus_config
 from gateway.can_link import COUNTER_NAMES, CanLink
 from plc.config import Can, TurnerConfig, config_from_dict
-from plc.image import InputImage, McuMode, Mode, OutputImage, SwitchState
+from plc.image import InputImage, OutputImage
 from safety.e2e import SEQUENCE_MODULO, E2EReceiver, E2EStatus, protect
 
 DB = load_database()

@@ -142,7 +142,7 @@ def test_enums_have_value_tables(msg: Message):
 
 
 def test_enum_tables_match_the_process_image():
-    from plc.image import McuMode, Mode, SwitchState
+    from dbc.contract import McuMode, Mode, SwitchState
 
     def table(msg: str, sig: str) -> dict[int, str]:
         s = DB.get_message_by_name(msg).get_signal_by_name(sig)
@@ -220,3 +220,41 @@ def test_cantools_dump_runs():
     for msg in MESSAGES:
         assert msg.name in result.stdout
     assert "E2E_Counter" in result.stdout
+
+
+def test_the_can_contract_has_one_owner():
+    """No module outside dbc/ spells a DBC message name or a frame id of its own:
+    they import dbc.contract, whose names are checked against the DBC at import."""
+    import ast
+    import re
+    from pathlib import Path
+
+    import dbc.contract as contract
+
+    names = {m.name for m in DB.messages}
+    ids = {m.frame_id for m in DB.messages}
+    root = Path(__file__).resolve().parents[1]
+    found = []
+    for pkg in ("plc", "gateway", "safety", "nav", "bench", "server", "turner"):
+        for path in (root / pkg).rglob("*.py"):
+            text = path.read_text()
+            lines = text.splitlines()
+            for node in ast.walk(ast.parse(text)):
+                if not isinstance(node, ast.Constant):
+                    continue
+                if isinstance(node.value, str) and node.value in names:
+                    found.append(f"{path.relative_to(root)}:{node.lineno} {node.value!r}")
+                hex_id = re.search(r"\b0x[0-9A-Fa-f]{3}\b", lines[node.lineno - 1])
+                if type(node.value) is int and node.value in ids and hex_id:
+                    found.append(f"{path.relative_to(root)}:{node.lineno} {hex(node.value)}")
+    assert not found, "copies of the CAN contract:\n" + "\n".join(found)
+    assert DB.dbc.attribute_definitions["Baudrate"].default_value == contract.BITRATE_BPS
+    assert DB.get_message_by_name(contract.MCU_STATUS).frame_id == contract.MCU_STATUS_ID
+
+
+def test_a_contract_name_the_dbc_lacks_stops_the_import(monkeypatch):
+    import dbc.contract as contract
+
+    monkeypatch.setattr(contract, "MCU_STATUS", "MCU_Stat")
+    with pytest.raises(ImportError, match="MCU_Stat"):
+        contract._check_names()

@@ -95,7 +95,8 @@ for mod in sys.argv[2].split(","):
 
 @pytest.mark.parametrize("extras", list(DEPLOYMENTS), ids=lambda e: "+".join(e) or "core")
 def test_deployment_imports_only_its_own_dependencies(extras):
-    everything = _requirements(tuple(PYPROJECT["optional-dependencies"]))
+    # The test tools are nobody's deployment (and some are others' dependencies).
+    everything = _requirements(("all",))
     allowed = _requirements(extras)
     blocked = _import_names(everything - allowed) - _import_names(allowed)
     assert blocked, "no distribution of another extra found installed"

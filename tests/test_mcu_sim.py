@@ -19,7 +19,7 @@ from bench.mcu import McuParams, McuSimulator
 from bench.plant import Plant, PlantParams
 from bench.procs import ProcessGroup, start_hub
 from dbc import cycle_time_s, e2e_profile, load_database
-from plc.image import McuMode, SwitchState
+from dbc.contract import McuMode, SwitchState
 from safety.e2e import ACCEPTED, E2EReceiver, E2ESender, E2EStatus, protect
 
 DB = load_database()

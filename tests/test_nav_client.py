@@ -13,11 +13,12 @@ from pathlib import Path
 import pytest
 from asyncua import ua
 
+from dbc.contract import Mode
 from gateway.opcua_server import OpcUaGateway
 from gateway.users import UsersFileError, read_password
 from nav.client import NavClient, NavClientError, call_operator, connect_client
 from nav.script import ScriptError, load_script
-from plc.image import InputImage, Mode, OutputImage
+from plc.image import InputImage, OutputImage
 from tests.opcua_helpers import FakeClock, Pki, delta, free_port, make_config, wait_for
 
 pytest_plugins = ["tests.opcua_fixtures"]

@@ -17,9 +17,10 @@ from asyncua import Client, ua
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from dbc.contract import Mode
 from gateway.opcua_authority import CommandAuthority
 from gateway.opcua_server import OpcUaGateway
-from plc.image import InputImage, Mode, OutputImage
+from plc.image import InputImage, OutputImage
 from tests.opcua_helpers import (
     FakeClock,
     Pki,

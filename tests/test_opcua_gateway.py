@@ -16,10 +16,11 @@ from asyncua import ua
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from dbc.contract import Mode
 from gateway.opcua_server import OpcUaGateway
 from gateway.opcua_validation import ARGUMENT_CODES, REFUSAL_CODES, check_variant, command_fields
 from plc.config import TurnerConfig
-from plc.image import InputImage, Mode, OutputImage
+from plc.image import InputImage, OutputImage
 from tests.opcua_helpers import (
     FakeClock,
     Pki,

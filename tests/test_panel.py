@@ -11,7 +11,7 @@ import pytest
 from bench.panel import RESET_PULSE_S, PanelNode
 from bench.procs import ProcessGroup, start_hub
 from dbc import e2e_profile, load_database
-from plc.image import SwitchState
+from dbc.contract import SwitchState
 from safety.e2e import E2EReceiver, E2EStatus
 
 DB = load_database()

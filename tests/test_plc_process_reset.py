@@ -10,9 +10,9 @@ import uuid
 import can
 
 from bench.panel import PanelNode
+from dbc.contract import Mode
 from gateway.plc_process import PlcProcess
 from plc.config import config_from_dict
-from plc.image import Mode
 
 
 def _wait_panel(

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
+from dbc.contract import McuMode, Mode, SwitchState
 from plc.config import TurnerConfig, config_from_dict
-from plc.image import McuMode, Mode, SwitchState
 from plc.program import TRANSITIONS, TurnerProgram
 from tests.program_harness import Harness
 

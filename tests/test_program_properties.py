@@ -24,8 +24,9 @@ from dataclasses import dataclass
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from dbc.contract import McuMode, Mode, SwitchState
 from plc.config import Handoff, TurnerConfig
-from plc.image import InputImage, McuMode, Mode, OutputImage, SwitchState
+from plc.image import InputImage, OutputImage
 from plc.program import TurnerProgram
 from safety.params import Machine, Stop, Supervision, Watchdogs
 from tests.strategies import valid_limits

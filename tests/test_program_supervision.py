@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import pytest
 
+from dbc.contract import McuMode, Mode, SwitchState
 from plc.config import ConfigError, config_from_dict
-from plc.image import McuMode, Mode, SwitchState
 from tests.program_harness import Harness
 
 

@@ -30,8 +30,8 @@ from bench.observe import (
     write_script,
 )
 from bench.stack import Stack
+from dbc.contract import McuMode, Mode
 from plc.config import TurnerConfig
-from plc.image import McuMode, Mode
 
 pytestmark = pytest.mark.bench
 CFG = TurnerConfig()
