@@ -15,6 +15,7 @@ import threading
 from pathlib import Path
 
 from bench.procs import ManagedProcess, spawn
+from gateway.opcua_contract import STATUS
 
 _READY = re.compile(r"READY url=(https://\S+)")
 
@@ -290,7 +291,7 @@ class CompostChain:
         try:
             out = {}
             for name in names:
-                node = await turner_node(client, "Status", *name.split("."))
+                node = await turner_node(client, STATUS, *name.split("."))
                 out[name] = await node.read_value()
             return out
         finally:

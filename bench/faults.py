@@ -50,6 +50,7 @@ from bench.observe import (
 from bench.stack import Stack
 from dbc import e2e_profile, load_database
 from dbc.contract import DRIVE_COMMAND, FOREIGN_SENDER, McuMode, Mode
+from gateway.opcua_contract import CLIENT_APPS, SET_COMMAND, STATUS
 from plc.config import TurnerConfig
 from safety.e2e import E2ESender
 
@@ -192,7 +193,7 @@ async def _read_status(stack: Stack, variable: str) -> Any:
     password = read_password(stack.credentials("viewer"), "viewer")
     client = await connect_client(stack.endpoint, stack.pki_dir, "viewer", password, app="hmi")
     try:
-        node = await turner_node(client, "Status", variable)
+        node = await turner_node(client, STATUS, variable)
         return await node.read_value()
     finally:
         await client.disconnect()
@@ -278,13 +279,14 @@ def _second_writer_refused(detail: dict[str, Any], plc: list[str]) -> bool:
     w = detail.get("writer", {})
     codes = w.get("codes", {})
     audited = any(
-        "audit: SetCommand refused (locked)" in ln and "user=navigation app=urn:turner:nav" in ln
+        f"audit: {SET_COMMAND} refused (locked)" in ln
+        and f"user=navigation app={CLIENT_APPS['nav']}" in ln
         for ln in plc
     )
     detail["audited"] = audited
     return (
         set(codes) == {"write:BadNotWritable", "call:BadLocked"}
-        and w.get("holder") == "urn:turner:nav"
+        and w.get("holder") == CLIENT_APPS["nav"]
         and audited
     )
 

@@ -39,8 +39,8 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import rsa
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-SERVER_APP_URI = "urn:turner:plc"
-CLIENT_APPS: dict[str, str] = {"nav": "urn:turner:nav", "hmi": "urn:turner:hmi"}
+from gateway.opcua_contract import CLIENT_APPS, SERVER_APP_URI
+
 CERT_VALIDITY_DAYS = 5 * 365
 _RENEW_BEFORE = datetime.timedelta(days=30)
 

@@ -35,14 +35,15 @@ from gateway.compost_record import (
     RecordError,
     parse_readings,
 )
+from gateway.opcua_contract import COMPOST, SUBMIT_READINGS
 from gateway.opcua_security import CURRENT_CALLER
 from gateway.opcua_space import TurnerSpace
 from gateway.uplink import UPLINK_NICE, StoreFull, lower_thread_priority
 
 _log = logging.getLogger(__name__)
 
-COMPOST_OBJECT = "Compost"
-SUBMIT_METHOD = "SubmitReadings"
+COMPOST_OBJECT = COMPOST
+SUBMIT_METHOD = SUBMIT_READINGS
 MAX_SUBMIT_BYTES = 512 * 1024
 COUNTERS = (
     "calls",

@@ -13,6 +13,12 @@ from __future__ import annotations
 
 NAMESPACE_URI = "urn:turner:plc"
 
+# Application instance URIs, as in each certificate's subjectAltName: a client's
+# session must announce the one of its certificate.
+SERVER_APP_URI = "urn:turner:plc"
+CLIENT_APPS: dict[str, str] = {"nav": "urn:turner:nav", "hmi": "urn:turner:hmi"}
+PRODUCT_URI = "urn:turner"
+
 TURNER = "Turner"
 COMMAND = "Command"
 STATUS = "Status"
@@ -36,6 +42,11 @@ OPERATOR_METHODS: dict[str, str] = {"arm": "Arm", "disable": "Disable", "reset":
 # URI (from its certificate), user, session id, grant number (0: none), held or not.
 AUTHORITY_FOLDER = "Authority"
 AUTHORITY_VARIABLES: tuple[str, ...] = ("Holder", "User", "Session", "Grant", "Held")
+
+
+# Turner/Compost/SubmitReadings(Readings: String JSON) -> (Accepted, New): navigation only.
+COMPOST = "Compost"
+SUBMIT_READINGS = "SubmitReadings"
 
 
 def node_id(*path: str) -> str:

@@ -43,10 +43,18 @@ from asyncua.server.address_space import AttributeService
 from asyncua.server.internal_session import SessionState
 
 from dbc.contract import Mode
-from gateway.certs import CLIENT_APPS, SERVER_APP_URI, PkiLayout, ensure_server_certificate
+from gateway.certs import PkiLayout, ensure_server_certificate
 from gateway.opcua_audit import AuditLog, AuditRecord
 from gateway.opcua_authority import CommandAuthority, Holder
-from gateway.opcua_contract import AUTHORITY_FOLDER, AUTHORITY_VARIABLES, OPERATOR_METHODS
+from gateway.opcua_contract import (
+    AUTHORITY_FOLDER,
+    AUTHORITY_VARIABLES,
+    CLIENT_APPS,
+    OPERATOR_METHODS,
+    PRODUCT_URI,
+    SERVER_APP_URI,
+    SET_COMMAND,
+)
 from gateway.opcua_security import (
     CURRENT_CALLER,
     Caller,
@@ -371,9 +379,9 @@ class OpcUaGateway:
         self.audit.refusal(
             self._clock(),
             self._mode_name(),
-            "SetCommand",
+            SET_COMMAND,
             reason,
-            f"SetCommand refused ({reason}): {detail}",
+            f"{SET_COMMAND} refused ({reason}): {detail}",
             caller,
         )
         return ua.CallMethodResult(
@@ -506,7 +514,7 @@ class OpcUaGateway:
         await server.init()
         server.set_endpoint(f"opc.tcp://{self._host}:{self._port}")
         server.set_server_name("turner PLC")
-        server.product_uri = "urn:turner"
+        server.product_uri = PRODUCT_URI
         server.manufacturer_name = "turner"
         await server.set_application_uri(SERVER_APP_URI)
         server.set_security_policy([ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt])
@@ -522,7 +530,7 @@ class OpcUaGateway:
         space = await build_space(server, self._fields)
         for extension in self.extensions:
             await extension(server, space)
-        self._method_ids["SetCommand"] = await add_set_command(
+        self._method_ids[SET_COMMAND] = await add_set_command(
             space, self._fields, self._set_command
         )
         for pulse, name in OPERATOR_METHODS.items():

@@ -30,8 +30,9 @@ from typing import Any
 from asyncua import Client, Node, ua
 from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
 
-from gateway.certs import CLIENT_APPS, PkiLayout, ensure_client_certificate
+from gateway.certs import PkiLayout, ensure_client_certificate
 from gateway.opcua_contract import (
+    CLIENT_APPS,
     COMMAND,
     NAMESPACE_URI,
     OPERATOR_METHODS,

@@ -544,7 +544,8 @@ class ReadingForwarder:
     async def run(self) -> None:
         from asyncua import ua
 
-        from nav.client import _LINK_ERRORS, NAMESPACE_URI, connect_client, turner_node
+        from gateway.opcua_contract import COMPOST, NAMESPACE_URI, SUBMIT_READINGS
+        from nav.client import _LINK_ERRORS, connect_client, turner_node
 
         backoff = 0.2
         while not self._stop.is_set():
@@ -553,9 +554,9 @@ class ReadingForwarder:
                 client = await connect_client(
                     self.endpoint, self.pki_dir, self.user, self._password
                 )
-                compost = await turner_node(client, "Compost")
+                compost = await turner_node(client, COMPOST)
                 ns = await client.get_namespace_index(NAMESPACE_URI)
-                method = f"{ns}:SubmitReadings"
+                method = f"{ns}:{SUBMIT_READINGS}"
                 backoff = 0.2
                 while not self._stop.is_set():
                     with self._lock:

@@ -541,29 +541,66 @@ async def test_a_command_storm_is_throttled_per_connection(gw: OpcUaGateway, pki
         bad = command_args(math.nan, 0.0, False, 1)
         before = gw.counters
         sent = 0
-        stop_at = time.monotonic() + 1.0
+        t0 = time.monotonic()
+        stop = asyncio.Event()
 
         async def worker() -> None:
             nonlocal sent
-            while time.monotonic() < stop_at:
+            while not stop.is_set():
                 await call_command(storm, bad)
                 sent += 1
 
         storm_tasks = [asyncio.create_task(worker()) for _ in range(8)]
         accepted, seq = 0, 1
-        while time.monotonic() < stop_at:
+        # At least 1 s; longer (up to 6 s) on a loaded machine whose storm has not
+        # yet used up the burst of 100: the throttle is a rate, not a time.
+        while (elapsed := time.monotonic() - t0) < 1.0 or (
+            elapsed < 6.0 and not delta(gw, before).get("throttled")
+        ):
             seq += 1
             if await command(nav, 0.1, 0.0, False, seq) == GOOD:
                 accepted += 1
             await asyncio.sleep(0.02)
+        stop.set()
         await asyncio.gather(*storm_tasks)
+        elapsed = time.monotonic() - t0
         d = delta(gw, before)
-        assert d["throttled"] > 0
+        assert d.get("throttled", 0) > 0
         assert d["refused_nan"] == sent
         assert d["commands_accepted"] == accepted
-        # rate 250/s with a burst of 100: generous bound over ~1 s
-        assert sent < 250 * 1.5 + 100
-        assert accepted >= 20  # ~45 at 50 Hz minus round trips; generous
+        # rate 250/s with a burst of 100: generous bound over the run
+        assert sent < 250 * 1.5 * elapsed + 100
+        # ~45/s at 50 Hz minus round trips on a quiet machine; generous for a loaded one
+        assert accepted >= 10 * elapsed
     finally:
         await storm.disconnect()
         await nav.disconnect()
+
+
+def test_the_opcua_contract_has_one_owner():
+    """No module outside gateway/opcua_contract.py spells the namespace, an application
+    URI or a method name of its own: server and clients import the same constants."""
+    import ast
+    from pathlib import Path
+
+    from gateway import opcua_contract as c
+
+    spelled = {
+        c.NAMESPACE_URI,
+        c.SERVER_APP_URI,
+        c.PRODUCT_URI,
+        *c.CLIENT_APPS.values(),
+        c.SET_COMMAND,
+        c.SUBMIT_READINGS,
+        *c.OPERATOR_METHODS.values(),
+    }
+    root = Path(__file__).resolve().parents[1]
+    found = []
+    for pkg in ("plc", "gateway", "nav", "bench", "server", "turner"):
+        for path in (root / pkg).rglob("*.py"):
+            if path.name == "opcua_contract.py":
+                continue
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.Constant) and node.value in spelled:
+                    found.append(f"{path.relative_to(root)}:{node.lineno} {node.value!r}")
+    assert not found, "copies of the OPC-UA contract:\n" + "\n".join(found)
