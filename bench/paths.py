@@ -1,5 +1,11 @@
 """Target paths of the bench scenarios as dense polylines sampled by arc length.
 
+This is the bench's independent oracle of the path, written apart from
+navigation's own (nav/path.py) on purpose: the metrics measure the machine
+against this one, so an error in navigation's path cannot hide itself in
+the figures. Keep the two separate; a test compares them
+(tests/test_follow.py::test_plan_path_is_the_bench_path).
+
 A path carries, per vertex, its arc length, heading and signed curvature
 (positive = turning left), so the command script can read the curvature at
 the distance driven and the metrics can measure how far the machine is from

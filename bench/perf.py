@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import sys
 
 # name -> (module, one-line help)
 BENCHMARKS: dict[str, tuple[str, str]] = {
@@ -38,16 +37,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     module_name, help_text = BENCHMARKS[args.bench]
-    try:
-        module = importlib.import_module(module_name)
-    except ModuleNotFoundError as err:
-        if err.name != module_name:
-            raise
-        print(
-            f"turner perf {args.bench}: not available yet ({module_name} is missing)",
-            file=sys.stderr,
-        )
-        return 2
+    module = importlib.import_module(module_name)
     parser = argparse.ArgumentParser(prog=f"turner perf {args.bench}", description=help_text)
     module.configure(parser)
     return int(module.run(parser.parse_args(args.bench_args)) or 0)

@@ -18,7 +18,7 @@ from turner import __version__
 COMMANDS: dict[str, tuple[str, str]] = {
     "plc": ("gateway.plc_process", "run the PLC (scan cycle, CAN link, OPC-UA server)"),
     "config": ("plc.cli_config", "print or check the configuration"),
-    "perf": ("bench.perf", "benchmarks that print JSON (scan, opcua, nav)"),
+    "perf": ("bench.perf", "benchmarks that print JSON (scan, opcua, can, nav, compost, ...)"),
     "hub": ("bench.hub", "run the loopback CAN hub (python-can-remote, virtual backend)"),
     "canlog": ("bench.canlog", "record any python-can bus (vcan0, can0) to a candump log"),
     "mcu-sim": ("bench.mcu_sim", "run the MCU simulator with the tracked-vehicle plant"),
