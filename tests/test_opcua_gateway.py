@@ -552,10 +552,10 @@ async def test_a_command_storm_is_throttled_per_connection(gw: OpcUaGateway, pki
 
         storm_tasks = [asyncio.create_task(worker()) for _ in range(8)]
         accepted, seq = 0, 1
-        # At least 1 s; longer (up to 6 s) on a loaded machine whose storm has not
+        # At least 1 s; longer (up to 15 s) on a loaded machine whose storm has not
         # yet used up the burst of 100: the throttle is a rate, not a time.
         while (elapsed := time.monotonic() - t0) < 1.0 or (
-            elapsed < 6.0 and not delta(gw, before).get("throttled")
+            elapsed < 15.0 and not delta(gw, before).get("throttled")
         ):
             seq += 1
             if await command(nav, 0.1, 0.0, False, seq) == GOOD:

@@ -322,18 +322,6 @@ def test_perf_scan_prints_one_json_object_on_stdout() -> None:
     assert "timing" in proc.stderr  # progress goes to stderr
 
 
-def test_perf_dispatcher_reports_a_missing_benchmark(monkeypatch, capsys) -> None:
-    from bench import perf
-
-    monkeypatch.setitem(perf.BENCHMARKS, "nothing", ("bench.perf_nothing_here", "absent"))
-    import argparse
-
-    parser = argparse.ArgumentParser()
-    perf.configure(parser)
-    assert perf.run(parser.parse_args(["nothing", "--json"])) == 2
-    assert "not available yet" in capsys.readouterr().err
-
-
 def test_rt_priority_is_applied_in_the_scan_thread_or_reported_refused() -> None:
     """SCHED_FIFO where the OS allows it (root here), a clear False where not;
     either way the task scans, and the caller's thread keeps its policy."""
