@@ -187,6 +187,9 @@ class OpcUaGateway:
         self._method_ids: dict[str, ua.NodeId] = {}
         self._audit_events: dict[str, Any] = {}
         self._mirrored: tuple[Any, ...] | None = None
+        # Called (loop thread) after every accepted command, operator act and change of
+        # authority: the communication process hands them on at once (comm_image.py).
+        self.on_input: Callable[[], None] | None = None
 
     # ----------------------------------------------------------- scan side
     def update_inputs(self, image: InputImage) -> None:
@@ -435,7 +438,13 @@ class OpcUaGateway:
             self._accepted_s = now
             self._grant = grant
             self._counters["commands_accepted"] += 1
+        self._input_changed()
         return _OK
+
+    def _input_changed(self) -> None:
+        hook = self.on_input
+        if hook is not None:
+            hook()
 
     def _authority_changed(self, kind: str, holder: Holder, why: str) -> None:
         with self._lock:
@@ -454,6 +463,7 @@ class OpcUaGateway:
             holder.caller,
         )
         _log.info("command authority %s (grant %d): %s", kind, holder.grant, why)
+        self._input_changed()
 
     def _connection_closed(self, session: Any) -> None:
         """A client connection ended: its session can send no command any more."""
@@ -483,6 +493,7 @@ class OpcUaGateway:
             with self._lock:
                 self._pulse[pulse] = True
                 self._counters[f"calls_{pulse}"] += 1
+            self._input_changed()
             self.audit.record(
                 self._clock(), self._mode_name(), name, True, f"operator {name}", caller
             )

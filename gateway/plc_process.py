@@ -11,7 +11,9 @@ the drives by itself when the PLC's frames stop.
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
+import os
 import queue
 import signal
 import sys
@@ -61,6 +63,10 @@ class PlcProcess:
         )
         self.can = CanLink(self.bus, config, clock=time.monotonic, log_path=can_log_path)
         self.opcua = None
+        self.north = None  # the shared process image with the communication process
+        self.supervisor = None
+        self.uplink = self.compost = None
+        self._comm_lines: queue.SimpleQueue[tuple[float, str]] = queue.SimpleQueue()
         if opcua:
             from gateway.certs import create_pki
             from gateway.opcua_server import OpcUaGateway
@@ -76,11 +82,24 @@ class PlcProcess:
                     config.opcua.pki_dir,
                 )
 
-            self.opcua = OpcUaGateway(config, clock=time.monotonic)
-        # Compost readings: OPC-UA method -> uplink queue on disk -> plant server.
-        from gateway.compost_setup import compost_for
+            if config.comm.process:
+                # Freedom from interference: OPC-UA and the uplink in a process of
+                # their own; the scan meets them only in shared memory.
+                from gateway.comm_image import ScanSide
+                from gateway.comm_supervisor import CommSupervisor
 
-        self.uplink, self.compost = compost_for(config, self.opcua)
+                self.north = ScanSide()
+                self.supervisor = CommSupervisor(
+                    config, self.north, lambda t, text: self._comm_lines.put((t, text))
+                )
+            else:
+                self.opcua = OpcUaGateway(config, clock=time.monotonic)
+        if self.north is None:
+            # Compost readings: OPC-UA method -> uplink queue on disk -> plant server
+            # (in the communication process when there is one).
+            from gateway.compost_setup import compost_for
+
+            self.uplink, self.compost = compost_for(config, self.opcua)
         self.task = ScanTask(
             config.runtime.period_s,
             self.cycle,
@@ -97,7 +116,10 @@ class PlcProcess:
     def cycle(self, now_s: float) -> None:
         image = self.image
         self.can.update_inputs(image)
-        if self.opcua is not None:
+        north = self.north
+        if north is not None:
+            north.update_inputs(image)
+        elif self.opcua is not None:
             self.opcua.update_inputs(image)
         if self._disable_pulse:
             image.operator.disable = self._disable_pulse % 2 == 1
@@ -109,7 +131,12 @@ class PlcProcess:
             # reset, or ResetFault called every scan, clears nothing more.
             self.task.reset_overrun_fault()
         self.can.transmit(out, now_s)
-        if self.opcua is not None:
+        if north is not None:
+            north.publish(out, now_s)
+            self._scan_count += 1
+            if self._scan_count % STATUS_EVERY == 1:
+                self._status = self.status(out)  # the main thread sends it on
+        elif self.opcua is not None:
             # The status beyond the output image changes slowly: rebuild it
             # every STATUS_EVERY scans, not in every 10 ms cycle.
             self._scan_count += 1
@@ -156,23 +183,52 @@ class PlcProcess:
         """Operator disable as a one-scan pulse (used on SIGTERM)."""
         self._disable_pulse = 2
 
-    def run(self, shutdown: threading.Event, duration_s: float | None = None) -> int:
-        """Scan until `shutdown` is set (or duration_s passes), then stop cleanly."""
+    def run(
+        self,
+        shutdown: threading.Event,
+        duration_s: float | None = None,
+        stats_every_s: float = 0.0,
+    ) -> int:
+        """Scan until `shutdown` is set (or duration_s passes), then stop cleanly.
+
+        ``stats_every_s > 0`` prints a ``STATS`` line that often (the scan's jitter
+        over that window, for the fault campaign)."""
+        next_stats = time.monotonic() + stats_every_s
+        self._stats_mark = 0
         stop = threading.Event()
         self.can.start()
+        if self.supervisor is not None:
+            from gateway.comm_supervisor import CommStartError
+
+            try:
+                self.supervisor.start()
+            except CommStartError as err:
+                self._report_events()
+                print(f"turner plc: cannot start: {err}", file=sys.stderr)
+                self.can.close()
+                return 2
         if self.opcua is not None:
             self.opcua.start()
         if self.uplink is not None:
             self.uplink.start()
-        thread = threading.Thread(
-            target=self.task.run, kwargs={"stop": stop}, name="scan", daemon=True
-        )
+        thread = threading.Thread(target=self._scan_thread, args=(stop,), name="scan", daemon=True)
+        if self.config.comm.gc_freeze:
+            # Everything built so far (DBC, program, CAN link) is permanent: no
+            # collection needs to walk it again while the scan runs.
+            gc.collect()
+            gc.freeze()
         thread.start()
         print(f"READY mode={self.program.mode.name}", flush=True)
         deadline = None if duration_s is None else time.monotonic() + duration_s
         try:
             while not shutdown.wait(0.05):
+                if self.north is not None:
+                    self.north.publish_status(self.last_output, self._status)
+                    self.supervisor.check()  # type: ignore[union-attr]
                 self._report_events()
+                if stats_every_s and time.monotonic() >= next_stats:
+                    next_stats += stats_every_s
+                    self._print_stats()
                 if deadline is not None and time.monotonic() >= deadline:
                     break
         except KeyboardInterrupt:
@@ -181,6 +237,31 @@ class PlcProcess:
             self._shutdown(stop, thread)
             self._report_events()
         return 0
+
+    def _scan_thread(self, stop: threading.Event) -> None:
+        cpu = self.config.comm.scan_cpu
+        if cpu >= 0:
+            try:
+                os.sched_setaffinity(0, {cpu})  # this thread only (Linux: 0 = caller)
+            except (OSError, ValueError) as err:
+                log.warning("comm.scan_cpu %d refused: %s", cpu, err)
+        self.task.run(stop=stop)
+
+    def _print_stats(self) -> None:
+        """``STATS t=.. scans=.. jitter_p99_us=.. jitter_max_us=.. overruns=..`` over the
+        scans since the last line (at most the task's history)."""
+        stats = self.task.stats
+        n = stats.scans - self._stats_mark
+        self._stats_mark = stats.scans
+        window = sorted(self.task.recent_jitter_s()[-n:]) if n > 0 else []
+        p99 = window[min(len(window) - 1, int(0.99 * len(window)))] if window else 0.0
+        top = window[-1] if window else 0.0
+        print(
+            f"STATS t={time.monotonic():.3f} scans={n} jitter_p99_us={p99 * 1e6:.0f} "
+            f"jitter_max_us={top * 1e6:.0f} overruns={stats.overruns} "
+            f"plc={self.last_output.mode.name}",
+            flush=True,
+        )
 
     def _report_events(self) -> None:
         """Print mode events and the OPC-UA audit trail in time order, on stdout for
@@ -192,6 +273,13 @@ class PlcProcess:
             for rec in self.opcua.drain_audit():
                 log.info("audit: %s %s (PLC %s)", rec.text, rec.who, rec.mode)
                 lines.append((rec.t_s, f"EVENT t={rec.t_s:.3f} {rec.line()} plc={rec.mode}"))
+        while True:
+            try:
+                t, text = self._comm_lines.get_nowait()
+            except queue.Empty:
+                break
+            log.info("%s", text)
+            lines.append((t, f"EVENT t={t:.3f} {text}"))
         while True:
             try:
                 t, mode, text = self.events.get_nowait()
@@ -213,6 +301,10 @@ class PlcProcess:
                 self._report_events()
         stop.set()
         thread.join(timeout=2.0)
+        if self.supervisor is not None:
+            self.supervisor.stop()
+        if self.north is not None:
+            self.north.close()
         if self.opcua is not None:
             self.opcua.stop()
         if self.uplink is not None:
@@ -244,6 +336,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--opcua-endpoint", help="override opcua.endpoint")
     parser.add_argument("--pki-dir", help="override opcua.pki_dir")
     parser.add_argument("--duration-s", type=float, help="stop after this many seconds")
+    parser.add_argument(
+        "--stats-s",
+        type=float,
+        default=0.0,
+        help="print a STATS line (scan jitter p99/max, overruns) this often (0: never)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -291,4 +389,4 @@ def run(args: argparse.Namespace) -> int:
     shutdown = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: shutdown.set())
     signal.signal(signal.SIGINT, lambda *_: shutdown.set())
-    return process.run(shutdown, args.duration_s)
+    return process.run(shutdown, args.duration_s, stats_every_s=max(args.stats_s, 0.0))

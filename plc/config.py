@@ -138,6 +138,37 @@ class Operator(Strict):
     )
 
 
+class Comm(Strict):
+    """The communication process (OPC-UA server, uplink) beside the scan process."""
+
+    process: bool = Field(
+        default=True,
+        description="run the OPC-UA server and the uplink in a process of their own, "
+        "supervised by the scan process (false: threads in the scan process)",
+    )
+    hang_timeout_s: float = Field(
+        default=1.0,
+        gt=0,
+        le=60,
+        allow_inf_nan=False,
+        description="no heartbeat from the communication process this long: killed, restarted",
+    )
+    start_timeout_s: float = Field(
+        default=60.0, gt=0, allow_inf_nan=False, description="to listen after a (re)start"
+    )
+    restart_backoff_max_s: float = Field(
+        default=5.0, gt=0, allow_inf_nan=False, description="longest wait between restarts"
+    )
+    scan_cpu: int = Field(
+        default=-1, ge=-1, description="pin the scan process to this CPU (-1: no affinity)"
+    )
+    gc_freeze: bool = Field(
+        default=True,
+        description="gc.freeze() in the scan process after start (no collection walks "
+        "the start-up objects)",
+    )
+
+
 class TurnerConfig(Strict):
     machine: Machine = Field(default_factory=Machine)
     limits: Limits = Field(default_factory=Limits)
@@ -150,6 +181,7 @@ class TurnerConfig(Strict):
     runtime: Runtime = Field(default_factory=Runtime)
     can: Can = Field(default_factory=Can)
     opcua: OpcUa = Field(default_factory=OpcUa)
+    comm: Comm = Field(default_factory=Comm)
     uplink: Uplink = Field(default_factory=Uplink)
     lidar: Lidar = Field(default_factory=Lidar)
     route: Route = Field(default_factory=Route)

@@ -16,6 +16,10 @@ from turner import __version__
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "plc": ("gateway.plc_process", "run the PLC (scan cycle, CAN link, OPC-UA server)"),
+    "plc-comm": (
+        "gateway.comm_process",
+        "the PLC's communication process (OPC-UA, uplink); started by `turner plc`",
+    ),
     "config": ("plc.cli_config", "print or check the configuration"),
     "perf": ("bench.perf", "benchmarks that print JSON (scan, opcua, nav)"),
     "hub": ("bench.hub", "run the loopback CAN hub (python-can-remote, virtual backend)"),

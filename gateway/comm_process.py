@@ -1,0 +1,126 @@
+"""`turner plc-comm`: the PLC's communication process (OPC-UA server, uplink).
+
+Started and supervised by `turner plc` (gateway/comm_supervisor.py), never by
+hand: it inherits the three shared-memory records of the process image
+(gateway/comm_image.py) as file descriptors and reads its configuration as
+JSON on stdin. Its stdout and stderr are the PLC's: audit lines appear there
+as ``EVENT t=.. audit: ...`` as before. A bridge thread copies the scan's
+output and status to the gateway at 50 Hz and writes the heartbeat; commands
+and operator acts go to the scan at once, from the server's loop.
+
+If the scan process dies, this process gets SIGKILL from the kernel
+(PR_SET_PDEATHSIG): no OPC-UA server without a PLC behind it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+
+log = logging.getLogger("turner.plc-comm")
+
+BRIDGE_PERIOD_S = 0.02
+AUDIT_PERIOD_S = 0.05
+_PR_SET_PDEATHSIG = 1
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--fds", required=True, help="command,output,status record fds")
+    parser.add_argument("--generation", type=int, default=1, help="restart count + 1")
+    parser.add_argument("--parent-pid", type=int, default=0, help="the scan process")
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL))
+    except OSError:
+        return
+    if parent_pid and os.getppid() != parent_pid:
+        os._exit(3)  # the parent died before the death signal was armed
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(
+        level=logging.INFO,
+        stream=sys.stderr,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )
+    _die_with_parent(args.parent_pid)
+    from gateway.comm_image import CommSide
+    from gateway.compost_setup import compost_for
+    from gateway.opcua_server import GatewayError, OpcUaGateway
+    from plc.config import ConfigError, TurnerConfig
+
+    try:
+        config = TurnerConfig.model_validate_json(sys.stdin.read())
+        fds = tuple(int(x) for x in args.fds.split(","))
+        if len(fds) != 3:
+            raise ValueError(f"--fds needs three descriptors, got {args.fds!r}")
+        gateway = OpcUaGateway(config, clock=time.monotonic)
+        uplink, compost = compost_for(config, gateway)
+        side = CommSide(fds, args.generation, gateway)  # type: ignore[arg-type]
+    except (ConfigError, GatewayError, ValueError, OSError) as err:
+        print(f"turner plc: cannot start the communication process: {err}", file=sys.stderr)
+        return 2
+
+    def extra_status() -> dict[str, object]:
+        extra: dict[str, object] = {}
+        if uplink is not None:
+            extra.update({f"Uplink.{k}": v for k, v in uplink.status().items()})
+        if compost is not None:
+            extra.update({f"Compost.{k}": v for k, v in compost.counters.items()})
+        return extra
+
+    side.extra_status = extra_status
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    gateway.on_input = side.push
+    side.push()  # heartbeat while starting (not ready yet)
+    beat = threading.Thread(target=_bridge, args=(side, stop), name="bridge", daemon=True)
+    beat.start()
+    try:
+        gateway.start()
+    except GatewayError as err:
+        print(f"turner plc: cannot start: {err}", file=sys.stderr)
+        stop.set()
+        return 2
+    if uplink is not None:
+        uplink.start()
+    side.ready = True
+    side.push()
+    log.info("communication process ready (generation %d, pid %d)", args.generation, os.getpid())
+    try:
+        while not stop.wait(AUDIT_PERIOD_S):
+            _report_audit(gateway)
+    finally:
+        stop.set()
+        beat.join(1.0)
+        gateway.stop()
+        if uplink is not None:
+            uplink.stop()
+        _report_audit(gateway)
+    return 0
+
+
+def _bridge(side: object, stop: threading.Event) -> None:
+    """Status to the gateway and the heartbeat to the scan, every BRIDGE_PERIOD_S."""
+    while not stop.wait(BRIDGE_PERIOD_S):
+        try:
+            side.tick()  # type: ignore[attr-defined]
+        except Exception:  # a bad status must not stop the heartbeat for good
+            log.exception("bridge tick failed")
+
+
+def _report_audit(gateway: object) -> None:
+    """The audit trail on stdout, as the PLC printed it in one process."""
+    for rec in gateway.drain_audit():  # type: ignore[attr-defined]
+        log.info("audit: %s %s (PLC %s)", rec.text, rec.who, rec.mode)
+        print(f"EVENT t={rec.t_s:.3f} {rec.line()} plc={rec.mode}", flush=True)
