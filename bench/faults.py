@@ -33,6 +33,7 @@ from typing import Any
 import can
 import numpy as np
 
+from bench import faults_comm
 from bench.observe import (
     DRIVE_ID,
     STATUS_ID,
@@ -756,6 +757,33 @@ FAULTS: list[Fault] = [
         0.0,
         continues=True,
         stack_kw={"plc_args": ["--can-log", "FULL_DISK"]},
+    ),
+    Fault(
+        "opcua_process_killed",
+        "communication process SIGKILLed: the scan keeps its cycle (jitter in the row), "
+        "setpoints 0 within hb timeout+ramp+cycle, restarted; no AUTO until re-arm",
+        faults_comm.kill_comm,
+        "zero",
+        STOP_BOUND_S,
+        after_s=4.0,
+        then=faults_comm.wait_restarted,
+        rearm=True,
+        stack_kw=faults_comm.STACK_KW,
+        check=faults_comm.scan_kept_its_cycle,
+    ),
+    Fault(
+        "opcua_process_stopped",
+        "communication process SIGSTOPped for 2 s: the scan keeps its cycle (jitter in "
+        "the row), setpoints 0 within hb timeout+ramp+cycle, killed and restarted; no "
+        "AUTO until re-arm",
+        faults_comm.stop_comm,
+        "zero",
+        STOP_BOUND_S,
+        after_s=4.0,
+        then=faults_comm.wait_restarted,
+        rearm=True,
+        stack_kw=faults_comm.STACK_KW,
+        check=faults_comm.scan_kept_its_cycle,
     ),
     Fault(
         "operator_disable",
