@@ -28,6 +28,7 @@ import argparse
 import asyncio
 import contextlib
 import json
+import math
 import os
 import platform
 import shutil
@@ -47,12 +48,28 @@ import numpy as np
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print only the JSON object")
     parser.add_argument("--config", metavar="FILE", help="TOML configuration (default: built-in)")
-    parser.add_argument("--phase-s", type=float, default=20.0, help="length of each phase (s)")
     parser.add_argument(
-        "--baseline-s",
-        type=float,
-        default=10.0,
-        help="empty-cycle platform baseline first (0: none)",
+        "--layout",
+        choices=("process", "thread"),
+        default="process",
+        help="process: OPC-UA in the communication process, as `turner plc` runs it; "
+        "thread: the gateway in the scan's process (the layout before issue 17)",
+    )
+    parser.add_argument("--rounds", type=int, default=4, help="rounds of the four phases")
+    parser.add_argument("--block-s", type=float, default=5.0, help="length of one phase block")
+    parser.add_argument(
+        "--settle-s", type=float, default=0.5, help="unmeasured time after each switch"
+    )
+    parser.add_argument("--scan-cpu", type=int, default=None, help="pin the scan thread to a CPU")
+    parser.add_argument("--rt-priority", type=int, default=0, help="SCHED_FIFO for the scan")
+    parser.add_argument(
+        "--comm-rt-priority",
+        type=int,
+        default=0,
+        help="SCHED_FIFO for the communication process (layout process)",
+    )
+    parser.add_argument(
+        "--gc-freeze", action="store_true", help="gc.collect() + gc.freeze() before the scan"
     )
     parser.add_argument("--rate-hz", type=float, default=50.0, help="navigation write rate")
     parser.add_argument(
@@ -144,12 +161,15 @@ async def _storm_role(args: argparse.Namespace) -> None:
     )
     count = 0
     t0 = time.monotonic()
+    ready = Path(args.out + ".ready")
 
     async def worker() -> None:
         nonlocal count
         while not stop.is_set():
             await client.uaclient.call([request])
             count += 1
+            if count == 10:
+                ready.write_text("storming\n")
 
     tasks = [asyncio.create_task(worker()) for _ in range(args.storm_inflight)]
     await stop.wait()
@@ -185,9 +205,82 @@ def _log(quiet: bool, msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
 
+PHASES = ("floor", "idle", "nav", "nav_storm")
+
+
+def _pin(cpu: int | None) -> bool:
+    """Pin the calling thread to ``cpu`` (Linux: pid 0 is the calling thread)."""
+    if cpu is None or cpu < 0:
+        return False
+    try:
+        os.sched_setaffinity(0, {cpu})
+    except (OSError, ValueError) as err:
+        print(f"perf opcua: affinity to CPU {cpu} refused: {err}", file=sys.stderr)
+        return False
+    return True
+
+
+class _North:
+    """The north side of the scan as `turner plc` has it: the OpcUaGateway in this
+    process (layout "thread", the code before issue 17) or the communication
+    process behind shared memory (layout "process")."""
+
+    def __init__(self, layout: str, config: Any, rate_limit: float | None) -> None:
+        self.layout = layout
+        self.gw = None
+        self.side = None
+        self.supervisor = None
+        self.comm_lines: list[str] = []
+        if layout == "thread":
+            from gateway.opcua_server import OpcUaGateway
+
+            self.gw = OpcUaGateway(config, clock=time.monotonic)
+            if rate_limit is not None:
+                self.gw.client_rate_per_s = rate_limit if rate_limit > 0 else 1e12
+        else:
+            from gateway.comm_image import ScanSide
+            from gateway.comm_supervisor import CommSupervisor
+
+            if rate_limit is not None:
+                raise SystemExit("perf opcua: --rate-limit needs --layout thread")
+            self.side = ScanSide()
+            self.supervisor = CommSupervisor(
+                config,
+                self.side,
+                lambda t, text: self.comm_lines.append(text),
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+
+    def start(self) -> None:
+        if self.gw is not None:
+            self.gw.start()
+        else:
+            self.supervisor.start()  # type: ignore[union-attr]
+
+    def stop(self) -> dict[str, int]:
+        if self.gw is not None:
+            counters = self.gw.counters
+            self.gw.stop()
+            return counters
+        self.supervisor.stop()  # type: ignore[union-attr]
+        return {}
+
+    @property
+    def client_rate_per_s(self) -> float | None:
+        return self.gw.client_rate_per_s if self.gw is not None else None
+
+    def sequence(self) -> int:
+        if self.gw is not None:
+            return self.gw.counters["commands_accepted"]
+        rec = self.side.read_command()  # type: ignore[union-attr]
+        return 0 if rec is None else rec[3]
+
+
 def _bench(args: argparse.Namespace) -> dict[str, Any]:
+    import gc
+
     from gateway.certs import create_pki
-    from gateway.opcua_server import OpcUaGateway
     from plc.config import load_config
     from plc.image import InputImage
     from plc.program import TurnerProgram
@@ -212,39 +305,37 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
             )
         }
     )
+    config = config.model_copy(
+        update={"comm": config.comm.model_copy(update={"rt_priority": args.comm_rt_priority})}
+    )
     interval = args.switch_interval_s or config.runtime.switch_interval_s
     apply_switch_interval(interval)
 
-    baseline = None
-    if args.baseline_s > 0:
-        _log(quiet, f"platform baseline (empty cycle, no server): {args.baseline_s:.0f} s")
-        empty = ScanTask(config.runtime.period_s, lambda _now: None, MonotonicClock(), 3, 1 << 16)
-        empty.start()
-        time.sleep(args.baseline_s)
-        empty.stop()
-        baseline = {
-            "scans": empty.stats.scans,
-            "overruns": empty.stats.overruns,
-            "jitter_s": _pct(empty.recent_jitter_s()),
-        }
-
-    gw = OpcUaGateway(config, clock=time.monotonic)
-    if args.rate_limit is not None:
-        gw.client_rate_per_s = args.rate_limit if args.rate_limit > 0 else 1e12
-    gw.start()
+    north = _North(args.layout, config, args.rate_limit)
+    north.start()
     program = TurnerProgram(config)
     image = InputImage()
-    n_max = int(3 * args.phase_s / config.runtime.period_s) + 2000
+    period = config.runtime.period_s
+    block_scans = int(args.block_s / period) + 50
+    n_max = args.rounds * len(PHASES) * block_scans + 2000
     seen_hb = array("q", bytes(8 * n_max))
     seen_scan = array("d", bytes(8 * n_max))
     seen_recv = array("d", bytes(8 * n_max))
     n_seen = 0
     last_hb = -1
     task: ScanTask | None = None
+    empty = [True]  # the floor: the same task with an empty cycle
+    status: dict[str, Any] = {}
+    gw, side = north.gw, north.side
 
     def cycle(now_s: float) -> None:
-        nonlocal n_seen, last_hb
-        gw.update_inputs(image)
+        nonlocal n_seen, last_hb, status
+        if empty[0]:
+            return
+        if gw is not None:
+            gw.update_inputs(image)
+        else:
+            side.update_inputs(image)  # type: ignore[union-attr]
         hb = image.nav.sequence
         if hb != last_hb and n_seen < n_max:
             last_hb = hb
@@ -254,70 +345,120 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
             n_seen += 1
         out = program.scan(image, now_s)
         st = task.stats  # type: ignore[union-attr]
-        gw.publish(
-            out,
-            {
-                "cycle.scans": st.scans,
-                "cycle.last_exec_s": st.last_exec_s,
-                "cycle.max_jitter_s": st.max_jitter_s,
-                "cycle.overruns": st.overruns,
-            },
-        )
+        if gw is not None:
+            gw.publish(
+                out,
+                {
+                    "cycle.scans": st.scans,
+                    "cycle.last_exec_s": st.last_exec_s,
+                    "cycle.max_jitter_s": st.max_jitter_s,
+                    "cycle.overruns": st.overruns,
+                },
+            )
+        else:
+            side.publish(out, now_s)  # type: ignore[union-attr]
+            if st.scans % 5 == 0:
+                status = {
+                    "cycle.scans": st.scans,
+                    "cycle.last_exec_s": st.last_exec_s,
+                    "cycle.max_jitter_s": st.max_jitter_s,
+                    "cycle.overruns": st.overruns,
+                }
 
     task = ScanTask(
-        config.runtime.period_s,
+        period,
         cycle,
         MonotonicClock(),
         config.runtime.overrun_fault_count,
         history=n_max,
+        rt_priority=args.rt_priority,
     )
     procs: list[subprocess.Popen[bytes]] = []
-    marks: dict[str, tuple[int, int, float, float]] = {}
-    overruns: dict[str, int] = {}
+    # per phase: list of (scan index from, to, t0, t1, overruns) blocks
+    blocks: dict[str, list[tuple[int, int, float, float, int]]] = {p: [] for p in PHASES}
 
     def child(role: str, out: Path) -> subprocess.Popen[bytes]:
         cmd = [sys.executable, "-m", "bench.perf_opcua", "--role", role]
-        cmd += ["--endpoint", gw.endpoint, "--pki-dir", str(pki), "--out", str(out)]
+        cmd += ["--endpoint", config.opcua.endpoint, "--pki-dir", str(pki), "--out", str(out)]
         cmd += ["--rate-hz", str(args.rate_hz), "--storm-inflight", str(args.storm_inflight)]
         p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
         procs.append(p)
         return p
 
-    def phase(name: str) -> None:
-        s0, o0, t0 = task.stats.scans, task.stats.overruns, time.monotonic()
-        _log(quiet, f"phase {name}: {args.phase_s:.0f} s")
-        time.sleep(args.phase_s)
-        s1, o1 = task.stats.scans, task.stats.overruns
-        marks[name] = (s0, s1, t0, time.monotonic())
-        overruns[name] = o1 - o0
+    def wait_for(what: str, ok: Any, timeout_s: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not ok():
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"perf opcua: {what} did not start within {timeout_s} s")
+            time.sleep(0.05)
 
+    def publish_for(seconds: float) -> None:
+        """Sleep, sending the slow status on at 20 Hz as the PLC's main thread does."""
+        end = time.monotonic() + seconds
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                return
+            time.sleep(min(0.05, left))
+            if side is not None and program is not None:
+                side.publish_status(program_out[0], status)
+
+    from plc.image import OutputImage
+
+    program_out = [OutputImage()]
     nav_out, storm_out = work / "nav.json", work / "storm.json"
+    if args.gc_freeze:
+        gc.collect()
+        gc.freeze()
+
+    def scan_thread_main(stop: Any) -> None:
+        _pin(args.scan_cpu)
+        task.run(stop=stop)  # type: ignore[union-attr]
+
+    import threading
+
+    stop_scan = threading.Event()
+    thread = threading.Thread(target=scan_thread_main, args=(stop_scan,), name="scan", daemon=True)
     try:
-        task.start()
-        phase("idle")
+        thread.start()
         nav = child("nav", nav_out)
-        deadline = time.monotonic() + 20
-        while gw.counters["commands_accepted"] < 10 and time.monotonic() < deadline:
-            time.sleep(0.05)
-        phase("nav")
-        before = gw.counters["refused_nan"]
+        wait_for("navigation", lambda: north.sequence() >= 10)
         storm = child("storm", storm_out)
-        deadline = time.monotonic() + 20
-        while gw.counters["refused_nan"] - before < 10 and time.monotonic() < deadline:
-            time.sleep(0.05)
-        phase("nav_storm")
+        wait_for("the storm", lambda: Path(str(storm_out) + ".ready").exists())
+        clients = {"nav": nav, "storm": storm}
+        running = {"nav": True, "storm": True}
+
+        def clients_for(phase: str) -> None:
+            want = {"nav": phase in ("nav", "nav_storm"), "storm": phase == "nav_storm"}
+            for name, p in clients.items():
+                if want[name] != running[name]:
+                    p.send_signal(signal.SIGCONT if want[name] else signal.SIGSTOP)
+                    running[name] = want[name]
+
+        for r in range(args.rounds):
+            for phase in PHASES:
+                _log(quiet, f"round {r + 1}/{args.rounds}: {phase} {args.block_s:.1f} s")
+                clients_for(phase)
+                empty[0] = phase == "floor"
+                publish_for(args.settle_s)  # the switch itself is not measured
+                s0, o0, t0 = task.stats.scans, task.stats.overruns, time.monotonic()
+                publish_for(args.block_s)
+                st = task.stats
+                blocks[phase].append((s0, st.scans, t0, time.monotonic(), st.overruns - o0))
+        clients_for("nav_storm")
         for p in (storm, nav):
             p.send_signal(signal.SIGTERM)
         for p in (storm, nav):
-            p.wait(20)
+            p.wait(30)
     finally:
-        task.stop()
+        stop_scan.set()
+        thread.join(5.0)
         for p in procs:
             if p.poll() is None:
+                p.send_signal(signal.SIGCONT)
                 p.kill()
                 p.wait()
-        counters = gw.counters
-        gw.stop()
+        counters = north.stop()
 
     jitter = task.recent_jitter_s()
     execs = task.recent_exec_s()
@@ -337,30 +478,57 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
             "cpus": os.cpu_count(),
         },
         "config": {
-            "period_s": config.runtime.period_s,
+            "layout": args.layout,
+            "period_s": period,
             "switch_interval_s": interval,
-            "phase_s": args.phase_s,
+            "rounds": args.rounds,
+            "block_s": args.block_s,
+            "settle_s": args.settle_s,
+            "order": list(PHASES),
             "nav_rate_hz": args.rate_hz,
             "storm_inflight": args.storm_inflight,
-            "client_rate_limit_per_s": gw.client_rate_per_s,
+            "client_rate_limit_per_s": north.client_rate_per_s,
+            "scan_cpu": args.scan_cpu,
+            "rt_priority": args.rt_priority
+            if task.rt_applied or not args.rt_priority
+            else f"{args.rt_priority} (refused)",
+            "gc_freeze": bool(args.gc_freeze),
+            "comm_rt_priority": args.comm_rt_priority,
             "program": "plc.program.TurnerProgram",
         },
-        "platform_baseline": baseline,
         "phases": {},
         "gateway_counters": counters,
         "nav_client": nav_data["stats"],
+        "storm_requests": storm_data["requests"],
     }
-    for name in ("idle", "nav", "nav_storm"):
-        s0, s1, t0, t1 = marks[name]
-        lo, hi = max(s0 - offset, 0), max(s1 - offset, 0)
+
+    def pooled(phase: str) -> tuple[list[float], list[float], list[float]]:
+        js: list[float] = []
+        es: list[float] = []
+        p99s: list[float] = []
+        for s0, s1, _t0, _t1, _o in blocks[phase]:
+            lo, hi = max(s0 - offset, 0), max(s1 - offset, 0)
+            js += jitter[lo:hi]
+            es += execs[lo:hi]
+            if hi > lo:
+                p99s.append(float(np.percentile(jitter[lo:hi], 99)))
+        return js, es, p99s
+
+    for name in PHASES:
+        js, es, p99s = pooled(name)
         entry: dict[str, Any] = {
-            "scans": s1 - s0,
-            "overruns": overruns[name],
-            "jitter_s": _pct(jitter[lo:hi]),
-            "exec_s": _pct(execs[lo:hi]),
+            "scans": sum(b[1] - b[0] for b in blocks[name]),
+            "overruns": sum(b[4] for b in blocks[name]),
+            "jitter_s": _pct(js),
+            "jitter_p99_per_block_s": p99s,
+            "exec_s": _pct(es) if name != "floor" else None,
         }
-        if name != "idle":
-            sends = [(hb, t) for hb, t in sent.items() if t0 <= t < t1]
+        if name in ("nav", "nav_storm"):
+            sends = [
+                (hb, t)
+                for hb, t in sent.items()
+                if any(t0 <= t < t1 for _a, _b, t0, t1, _o in blocks[name])
+            ]
             to_prog = [seen[hb][0] - t for hb, t in sends if hb in seen]
             to_gw = [seen[hb][1] - t for hb, t in sends if hb in seen]
             entry["writes"] = len(sends)
@@ -368,19 +536,35 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
             entry["latency_write_to_program_s"] = _pct(to_prog)
             entry["latency_write_to_gateway_s"] = _pct(to_gw)
         if name == "nav_storm":
-            entry["storm_requests_per_s"] = storm_data["requests"] / max(
-                storm_data["elapsed_s"], 1e-9
-            )
+            secs = sum(b[3] - b[2] for b in blocks[name])
+            entry["storm_seconds"] = round(secs, 1)
         result["phases"][name] = entry
+    floor_p99 = (result["phases"]["floor"]["jitter_s"] or {}).get("p99") or float("nan")
+    result["floor_jitter_p99_s"] = floor_p99
+    result["ratio_to_floor"] = {
+        name: round(result["phases"][name]["jitter_s"]["p99"] / floor_p99, 3)
+        for name in ("idle", "nav", "nav_storm")
+        if result["phases"][name]["jitter_s"]
+    }
+    lat = result["phases"]["nav"].get("latency_write_to_program_s") or {}
+    lat_s = result["phases"]["nav_storm"].get("latency_write_to_program_s") or {}
+    result["targets"] = {
+        "jitter_p99_within_1.5x_floor": all(
+            result["ratio_to_floor"].get(k, math.inf) <= 1.5 for k in ("nav", "nav_storm")
+        ),
+        "overruns": sum(result["phases"][k]["overruns"] for k in ("idle", "nav", "nav_storm")),
+        "write_to_program_p99_s": max(lat.get("p99", math.inf), lat_s.get("p99", math.inf)),
+        "write_to_program_p99_within_period_plus_2ms": max(
+            lat.get("p99", math.inf), lat_s.get("p99", math.inf)
+        )
+        <= period + 0.002,
+    }
     return result
 
 
 def _human(result: dict[str, Any]) -> str:
     lines = []
-    phases = dict(result["phases"])
-    if result.get("platform_baseline"):
-        phases = {"baseline": result["platform_baseline"], **phases}
-    for name, ph in phases.items():
+    for name, ph in result["phases"].items():
         j = ph["jitter_s"] or {}
         line = (
             f"{name:10s} scans={ph['scans']:5d} overruns={ph['overruns']} "
@@ -394,9 +578,8 @@ def _human(result: dict[str, Any]) -> str:
                 f" | write->program p50={lat['p50'] * 1e3:.2f} p99={lat['p99'] * 1e3:.2f} "
                 f"max={lat['max'] * 1e3:.2f} ms"
             )
-        if "storm_requests_per_s" in ph:
-            line += f" | storm {ph['storm_requests_per_s']:.0f} req/s"
         lines.append(line)
+    lines.append(f"ratio_to_floor {result['ratio_to_floor']}  targets {result['targets']}")
     return "\n".join(lines)
 
 

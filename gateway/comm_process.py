@@ -79,6 +79,11 @@ def run(args: argparse.Namespace) -> int:
         return extra
 
     side.extra_status = extra_status
+    if config.comm.rt_priority > 0:
+        from plc.runtime import set_realtime_priority
+
+        # Before any thread starts: they all inherit it.
+        set_realtime_priority(config.comm.rt_priority)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())

@@ -40,8 +40,12 @@ class CommSupervisor:
         side: ScanSide,
         report: Callable[[float, str], None],
         clock: Callable[[], float] = time.monotonic,
+        stdout: int | None = None,
+        stderr: int | None = None,
     ) -> None:
         self.config = config
+        self._stdout = stdout  # None: the PLC's own (its audit lines join the PLC's)
+        self._stderr = stderr
         self.side = side
         self.report = report  # (monotonic time, text) -> the PLC's event log
         self.clock = clock
@@ -74,7 +78,13 @@ class CommSupervisor:
         ]
         for fd in self.side.fds:
             os.set_inheritable(fd, True)
-        proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, pass_fds=self.side.fds)
+        proc = subprocess.Popen(
+            cmd,
+            stdin=subprocess.PIPE,
+            stdout=self._stdout,
+            stderr=self._stderr,
+            pass_fds=self.side.fds,
+        )
         assert proc.stdin is not None
         try:
             proc.stdin.write(self.config.model_dump_json().encode())

@@ -40,7 +40,11 @@ class Runtime(Strict):
         default=0.0005, gt=0, le=0.1, allow_inf_nan=False, description="sys.setswitchinterval"
     )
     rt_priority: int = Field(
-        default=0, ge=0, le=99, description="SCHED_FIFO priority of the scan thread (0: normal)"
+        default=20,
+        ge=0,
+        le=99,
+        description="SCHED_FIFO priority of the scan thread where the OS permits it "
+        "(0: normal; refused: a warning, normal scheduling)",
     )
 
 
@@ -161,6 +165,13 @@ class Comm(Strict):
     )
     scan_cpu: int = Field(
         default=-1, ge=-1, description="pin the scan process to this CPU (-1: no affinity)"
+    )
+    rt_priority: int = Field(
+        default=0,
+        ge=0,
+        le=99,
+        description="SCHED_FIFO priority of the communication process (0: normal); keep "
+        "it below runtime.rt_priority",
     )
     gc_freeze: bool = Field(
         default=True,
