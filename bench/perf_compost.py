@@ -288,7 +288,7 @@ def measure_scan(args: argparse.Namespace) -> dict[str, Any]:
 
         def phase(label: str, cycle) -> None:
             _log(f"scan phase {label} ({args.phase_s:.0f} s)")
-            result, _ = measure_runtime(cycle, config, args.phase_s, clock, 0, label)
+            result, _floor, _ = measure_runtime(cycle, config, args.phase_s, clock, 0, label)
             phases.append(
                 {
                     "phase": label,

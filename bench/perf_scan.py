@@ -12,12 +12,11 @@ Two measurements, one JSON object on stdout (progress on stderr):
    MonotonicClock at the configured period for ``--duration-s``: jitter
    (actual start - deadline), overruns, and the cycle's execution time.
 
-``platform_baseline`` runs the same task with an empty cycle first: the
-jitter the machine itself gives (a virtual machine's vCPU pauses show up
-there), to read the runtime's figures against. ``--gil-load`` adds a thread
-that decodes DBC frames with cantools without pause, as a busy gateway
-would, to show what the GIL switch interval does to jitter; ``--rt-priority``
-puts the scan thread under SCHED_FIFO (other processes then cannot delay it).
+``platform_baseline`` is the same task with an empty cycle, interleaved with
+the runtime in blocks of about ``--block-s`` (floor, runtime, floor, runtime,
+... in one ScanTask): the jitter the machine itself gives (a virtual
+machine's vCPU pauses show up there) at the same minutes as the runtime's;
+``ratio_to_floor`` is the runtime's jitter p99 over the floor's.
 
 The runtime's ``exec_us`` covers the whole cycle: the scripted input update
 and the program's scan, as a host's cycle covers reading inputs and writing
@@ -63,7 +62,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--duration-s", type=float, default=60.0, help="real-time run of the runtime (s)"
     )
     parser.add_argument(
-        "--baseline-s", type=float, default=10.0, help="empty-cycle baseline run first (0: none)"
+        "--baseline-s",
+        type=float,
+        default=10.0,
+        help="empty-cycle floor in all, interleaved with the runtime (0: none)",
     )
     parser.add_argument(
         "--program",
@@ -88,6 +90,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=0,
         help="SCHED_FIFO priority of the scan thread (0: normal scheduling)",
+    )
+    parser.add_argument(
+        "--block-s",
+        type=float,
+        default=5.0,
+        help="interleave: the floor and the runtime alternate in blocks of about this length",
     )
     parser.add_argument(
         "--gil-load", action="store_true", help="a thread decoding CAN frames without pause"
@@ -317,47 +325,98 @@ def measure_runtime(
     clock: MonotonicClock,
     rt_priority: int,
     label: str,
-) -> tuple[dict[str, Any], bool]:
-    """Run ``cycle`` in a real ScanTask thread for ``duration_s``."""
+    baseline_s: float = 0.0,
+    block_s: float = 5.0,
+) -> tuple[dict[str, Any], dict[str, Any] | None, bool]:
+    """Run ``cycle`` in a real ScanTask thread for ``duration_s`` in blocks of
+    ``block_s``, each preceded by a block of the empty-cycle floor (``baseline_s``
+    in all) in the same task: floor, runtime, floor, runtime, ...; returns the
+    runtime's figures, the floor's (None without a baseline) and whether the
+    priority was applied."""
     period = config.runtime.period_s
+    rounds = max(1, math.ceil(duration_s / block_s))
+    run_block, floor_block = duration_s / rounds, baseline_s / rounds
+    empty = [False]
+
+    def dispatch(now_s: float) -> None:
+        if not empty[0]:
+            cycle(now_s)
+
+    total_s = duration_s + baseline_s
     task = ScanTask(
         period,
-        cycle,
+        dispatch,
         clock,
         config.runtime.overrun_fault_count,
-        history=int(duration_s / period) + 16,
+        history=int(total_s / period) + 64 * rounds + 16,
         name=f"perf-{label}",
         rt_priority=rt_priority,
     )
+    blocks: dict[str, list[tuple[int, int, int, int, float]]] = {"floor": [], "runtime": []}
     cpu0 = time.process_time()
     t0 = time.monotonic()
-    task.start(until_s=clock.now() + duration_s)
-    while not task.join(5.0):
-        st = task.stats
-        print(
-            f"perf scan [{label}]: {time.monotonic() - t0:5.1f}/{duration_s:.0f} s, "
-            f"{st.scans} scans, {st.overruns} overruns, max jitter "
-            f"{st.max_jitter_s * 1e3:.2f} ms",
-            file=sys.stderr,
-            flush=True,
-        )
+    task.start()
+    try:
+        for r in range(rounds):
+            for name, length in (("floor", floor_block), ("runtime", run_block)):
+                if length <= 0:
+                    continue
+                empty[0] = name == "floor"
+                st = task.stats
+                b0 = (st.scans, st.overruns, st.skipped_deadlines, time.monotonic())
+                time.sleep(length)
+                st = task.stats
+                blocks[name].append(
+                    (b0[0], st.scans, st.overruns - b0[1], st.skipped_deadlines - b0[2], b0[3])
+                )
+            st = task.stats
+            print(
+                f"perf scan [{label}]: round {r + 1}/{rounds}, {time.monotonic() - t0:5.1f} s, "
+                f"{st.scans} scans, {st.overruns} overruns, max jitter "
+                f"{st.max_jitter_s * 1e3:.2f} ms",
+                file=sys.stderr,
+                flush=True,
+            )
+    finally:
+        task.stop()
     cpu_s = time.process_time() - cpu0
     st = task.stats
-    result = {
-        "scans": st.scans,
-        "duration_s": round(time.monotonic() - t0, 2),
-        "overruns": st.overruns,
-        "skipped_deadlines": st.skipped_deadlines,
-        "max_consecutive_overruns": st.max_consecutive_overruns,
-        "overrun_fault": task.overrun_fault,
-        "cycle_errors": st.errors,
-        "jitter_us": _us(task.recent_jitter_s()),
-        "exec_us": _us(task.recent_exec_s()),
-        "process_cpu_s": round(cpu_s, 2),
-    }
+    jitter, execs = task.recent_jitter_s(), task.recent_exec_s()
+    offset = st.scans - len(jitter)
+
+    def pooled(name: str) -> tuple[list[float], list[float]]:
+        js: list[float] = []
+        es: list[float] = []
+        for s0, s1, *_ in blocks[name]:
+            js += jitter[max(s0 - offset, 0) : max(s1 - offset, 0)]
+            es += execs[max(s0 - offset, 0) : max(s1 - offset, 0)]
+        return js, es
+
+    def figures(name: str) -> dict[str, Any]:
+        js, es = pooled(name)
+        return {
+            "scans": sum(b[1] - b[0] for b in blocks[name]),
+            "blocks": len(blocks[name]),
+            "overruns": sum(b[2] for b in blocks[name]),
+            "skipped_deadlines": sum(b[3] for b in blocks[name]),
+            "jitter_us": _us(js),
+            "exec_us": _us(es),
+        }
+
+    result = figures("runtime")
+    result.update(
+        {
+            "duration_s": round(time.monotonic() - t0, 2),
+            "max_consecutive_overruns": st.max_consecutive_overruns,
+            "overrun_fault": task.overrun_fault,
+            "cycle_errors": st.errors,
+            "process_cpu_s": round(cpu_s, 2),
+        }
+    )
     if task.last_error is not None:
         result["last_error"] = repr(task.last_error)
-    return result, task.rt_applied or rt_priority <= 0
+    floor = figures("floor") if blocks["floor"] else None
+    return result, floor, task.rt_applied or rt_priority <= 0
 
 
 def run(args: argparse.Namespace) -> int:
@@ -387,14 +446,16 @@ def run(args: argparse.Namespace) -> int:
         load = threading.Thread(target=_gil_load, args=(load_stop,), name="gil-load", daemon=True)
         load.start()
     try:
-        baseline = None
-        if args.baseline_s > 0:
-            baseline, _ = measure_runtime(
-                lambda now_s: None, config, args.baseline_s, clock, args.rt_priority, "baseline"
-            )
         cycle = ScriptedCycle(factory(config))
-        runtime, rt_ok = measure_runtime(
-            cycle, config, args.duration_s, clock, args.rt_priority, "runtime"
+        runtime, baseline, rt_ok = measure_runtime(
+            cycle,
+            config,
+            args.duration_s,
+            clock,
+            args.rt_priority,
+            "runtime",
+            baseline_s=args.baseline_s,
+            block_s=args.block_s,
         )
         runtime["scans_per_mode"] = dict(sorted(cycle.modes.items()))
     finally:
@@ -410,6 +471,12 @@ def run(args: argparse.Namespace) -> int:
         "program": program,
         "runtime": runtime,
         "platform_baseline": baseline,
+        # The runtime's jitter p99 over the empty-task floor's, interleaved in one run.
+        "ratio_to_floor": (
+            {"runtime": round(runtime["jitter_us"]["p99"] / baseline["jitter_us"]["p99"], 3)}
+            if baseline and baseline["jitter_us"]["p99"] > 0
+            else None
+        ),
         "settings": {
             "clock": "MonotonicClock",
             "spin_us": round(clock.spin_s * 1e6, 1),
