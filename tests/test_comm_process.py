@@ -1,0 +1,216 @@
+"""The scan process and the communication process (issue 17): the process image
+in shared memory, and the supervisor that restarts a dead or hung OPC-UA process.
+
+Real components: the asyncua server (OpcUaGateway) on loopback, real clients,
+real `turner plc-comm` processes, a python-can virtual bus.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import uuid
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from bench.opcua_attacks import _args, _call, _close, _connect
+from gateway.comm_image import COMMAND_FMT, GRANT_BITS, CommSide, ScanSide
+from gateway.opcua_server import OpcUaGateway
+from nav.client import call_operator
+from plc.image import InputImage, Mode, OutputImage
+from plc.shm import SharedRecord
+from tests.opcua_helpers import free_port, make_config
+
+pytest_plugins = ["tests.opcua_fixtures"]
+
+
+def _dup(fds: tuple[int, int, int]) -> tuple[int, int, int]:
+    """The other side's own descriptors (each side closes its own)."""
+    return tuple(os.dup(fd) for fd in fds)  # type: ignore[return-value]
+
+
+def test_a_command_crosses_whole_with_its_sequence_stamp_and_authority(gateway, pki, clock):
+    """SetCommand over a real secure channel -> gateway -> shared memory -> the
+    scan's image: the values, the sequence and the gateway's accepted time arrive
+    unchanged (the watchdog measures the age of the whole command), and an
+    operator act is one pulse, exactly once."""
+    scan = ScanSide()
+    comm = CommSide(_dup(scan.fds), 3, gateway)
+    gateway.on_input = comm.push
+    image = InputImage()
+    try:
+
+        async def command_while_connected() -> str:
+            client = await _connect(gateway.endpoint, pki.root, "navigation")
+            try:
+                status = await _call(client, _args(0.3, -0.1, False, 1))
+                scan.update_inputs(image)  # the scan, while the session holds the authority
+                return status
+            finally:
+                await _close(client)
+
+        assert asyncio.run(command_while_connected()) == "Good"
+        assert (image.nav.linear_mps, image.nav.angular_radps) == (0.3, -0.1)
+        assert image.nav.sequence == 1
+        assert image.nav.accepted_s == clock.t
+        assert image.nav.authority >> GRANT_BITS == 3 and image.nav.authority & 0xFFFFF >= 1
+        _wait(lambda: scan.read_command()[5] == 0, 10.0, "the authority was not released")
+        scan.update_inputs(image)
+        assert image.nav.authority == 0  # the connection closed: no session holds it
+        assert image.nav.sequence == 1  # the last whole command stays, ageing
+        assert not image.operator.arm
+        asyncio.run(
+            call_operator(gateway.endpoint, pki.root, "operator", pki.passwords["operator"], "arm")
+        )
+        scan.update_inputs(image)
+        assert image.operator.arm  # one pulse ...
+        scan.update_inputs(image)
+        assert not image.operator.arm  # ... for one scan
+        # The scan's output goes the other way, to the gateway's Status.
+        scan.publish(OutputImage(mode=Mode.ARMING, remote_request=True), 1.0)
+        comm.pull()
+        assert gateway._mode is Mode.ARMING
+    finally:
+        gateway.on_input = None
+        comm.close()
+        scan.close()
+
+
+def test_a_restarted_communication_process_replays_nothing(pki):
+    """A new generation continues the operator counters (no arm pulse replayed),
+    starts without a command (stale: dead for the watchdog) and without authority."""
+    config = make_config(pki, free_port())
+    scan = ScanSide()
+    first = CommSide(_dup(scan.fds), 1, OpcUaGateway(config))
+    image = InputImage()
+    try:
+        first.gateway._pulse["arm"] = True  # what an accepted Arm call leaves
+        first.push()
+        scan.update_inputs(image)
+        assert image.operator.arm
+        first.close()  # killed
+        second = CommSide(_dup(scan.fds), 2, OpcUaGateway(config))
+        second.push()
+        scan.update_inputs(image)
+        assert not image.operator.arm
+        assert image.nav.accepted_s is None and image.nav.authority == 0
+        assert scan.heartbeat()[0] == 2
+        second.close()
+    finally:
+        scan.close()
+
+
+_finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    linear=_finite,
+    angular=_finite,
+    drum=st.booleans(),
+    sequence=st.integers(0, 2**64 - 1),
+    accepted=st.one_of(st.none(), _finite),
+    grant=st.integers(0, 2**GRANT_BITS - 1),
+    generation=st.integers(1, 2**12 - 1),
+)
+def test_the_command_record_reaches_the_image_unchanged(
+    linear, angular, drum, sequence, accepted, grant, generation
+):
+    """Whatever whole command the communication side publishes reaches the scan's
+    image unchanged; the authority is 0 exactly when no grant is held, and the
+    same grant number of two generations is two different authorities."""
+    scan = ScanSide()
+    try:
+        writer = SharedRecord.attach(COMMAND_FMT, os.dup(scan.command.fd))
+        stamp = math.nan if accepted is None else accepted
+        writer.write(linear, angular, drum, sequence, stamp, grant, generation, 0, 0, 0, 1.0, 1)
+        image = InputImage()
+        scan.update_inputs(image)
+        nav = image.nav
+        assert (nav.linear_mps, nav.angular_radps, nav.drum_request) == (linear, angular, drum)
+        assert nav.sequence == sequence and nav.accepted_s == accepted
+        assert (nav.authority == 0) == (grant == 0)
+        if grant:
+            writer.write(
+                linear, angular, drum, sequence, stamp, grant, generation + 1, 0, 0, 0, 1, 1
+            )
+            before = nav.authority
+            scan.update_inputs(image)
+            assert image.nav.authority != before
+        writer.close()
+    finally:
+        scan.close()
+
+
+def _wait(predicate, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what} within {timeout_s} s")
+        time.sleep(0.05)
+
+
+def test_the_scan_keeps_scanning_while_the_opcua_process_is_killed_or_stopped(pki):
+    """`turner plc`'s supervisor restarts a SIGKILLed communication process and
+    kills and restarts a SIGSTOPped one; the scan never stops meanwhile (its scans
+    go on, no runtime fault latched)."""
+    from gateway.plc_process import PlcProcess
+
+    config = make_config(
+        pki,
+        free_port(),
+        can={"interface": "virtual", "channel": f"comm-{uuid.uuid4().hex}"},
+        comm={"hang_timeout_s": 0.5},
+    )
+    process = PlcProcess(config)
+    shutdown = threading.Event()
+    runner = threading.Thread(target=process.run, args=(shutdown,), daemon=True)
+    runner.start()
+    sup = process.supervisor
+    try:
+        _wait(lambda: sup._ready, 90.0, "the communication process did not listen")
+        for sig, gen in ((signal.SIGKILL, 2), (signal.SIGSTOP, 3)):
+            scans0 = process.task.stats.scans
+            t0 = time.monotonic()
+            os.kill(sup.pid, sig)
+            _wait(lambda g=gen: sup.generation == g and sup._ready, 120.0, f"no generation {gen}")
+            elapsed = time.monotonic() - t0
+            scans = process.task.stats.scans - scans0
+            assert scans >= 0.5 * elapsed / config.runtime.period_s  # it went on scanning
+            assert not process.task.overrun_fault
+        assert sup.restarts == 2
+    finally:
+        shutdown.set()
+        runner.join(30.0)
+    assert sup.proc.poll() is not None  # stopped with the PLC
+
+
+def test_a_communication_process_that_cannot_listen_stops_start_up_with_a_message(pki, tmp_path):
+    """The OPC-UA port in use: `turner plc` exits 2 naming the endpoint, no READY."""
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        toml = tmp_path / "turner.toml"
+        toml.write_text(
+            f'[opcua]\nendpoint = "opc.tcp://127.0.0.1:{port}"\npki_dir = "{pki.root}"\n'
+            f'users_file = "{pki.users_file}"\n[can]\ninterface = "virtual"\n'
+            f'channel = "busy-{uuid.uuid4().hex}"\nlog_dir = "{tmp_path}"\n'
+        )
+        proc = subprocess.run(
+            [sys.executable, "-m", "turner", "plc", "--config", str(toml), "--duration-s", "5"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    assert proc.returncode == 2
+    assert "READY" not in proc.stdout
+    assert "already in use" in proc.stderr and "cannot start" in proc.stderr
