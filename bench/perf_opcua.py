@@ -1,26 +1,32 @@
 """`turner perf opcua`: OPC-UA command -> program input latency, and the scan's jitter
 while navigation commands at 50 Hz and a second client storms the server.
 
-In this process: an OpcUaGateway (its own thread and loop, as in `turner
-plc`) and the real 10 ms ScanTask (MonotonicClock) running the PLC program
-(plc.program.TurnerProgram) with update_inputs/publish each scan. In real
-subprocesses: a NavClient calling SetCommand at 50 Hz (it holds the command
-authority), then a storm client (a second navigation session calling
-SetCommand with NaN arguments, which the gateway must decrypt, decode, check
-and refuse, with several requests in flight, as fast as the server answers).
+In this process: the real 10 ms ScanTask (MonotonicClock) running the PLC
+program (plc.program.TurnerProgram) and, by ``--layout``, its north side as
+`turner plc` has it: ``process`` (default) the communication process
+(`turner plc-comm`, OPC-UA server) behind the shared-memory process image,
+supervised as in the PLC; ``thread`` the OpcUaGateway in this process, the
+layout before issue 17. In real subprocesses: a NavClient calling SetCommand
+at 50 Hz (it holds the command authority) and a storm client (a second
+navigation session calling SetCommand with NaN arguments, which the gateway
+must decrypt, decode, check and refuse, several requests in flight, as fast
+as the server answers).
 
-First a platform baseline (the same task with an empty cycle, no server:
-the jitter the machine itself gives; a virtual machine's vCPU pauses show
-there). Then three phases of ``--phase-s`` each: ``idle`` (server up, no client), ``nav``
-(50 Hz commands), ``nav_storm`` (50 Hz commands + storm). Latency: the nav
-process stamps time.monotonic() just before each SetCommand call and writes
-the sequence -> send-time map to a file (CLOCK_MONOTONIC is system-wide on
-Linux); the scan records the first scan start at which the program saw each
-sequence (``write_to_program``: what the program waits, including up to one
-period until the next scan) and the gateway's accept time from
-``accepted_s`` (``write_to_gateway``: wire, decrypt, decode, check,
-authority). The key names keep "write" so results compare with earlier runs.
-"""
+Phases, interleaved in short blocks (``--rounds`` x floor, idle, nav,
+nav_storm, ``--block-s`` each after ``--settle-s`` unmeasured): ``floor`` the
+same task with an empty cycle and both clients stopped (SIGSTOP): the jitter
+the machine itself gives at those minutes; ``idle`` the full cycle, clients
+stopped; ``nav`` with the 50 Hz commands; ``nav_storm`` with the storm too.
+``ratio_to_floor`` is each phase's jitter p99 over the floor's; ``targets``
+checks 1.5x floor, 0 overruns and write -> program p99 <= period + 2 ms.
+
+Latency: the nav process stamps time.monotonic() just before each SetCommand
+call and writes the sequence -> send-time map to a file (CLOCK_MONOTONIC is
+system-wide on Linux); the scan records the first scan start at which the
+program saw each sequence (``write_to_program``: what the program waits,
+including up to one period until the next scan) and the gateway's accept time
+from ``accepted_s`` (``write_to_gateway``: wire, decrypt, decode, check,
+authority)."""
 
 from __future__ import annotations
 
@@ -69,6 +75,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="SCHED_FIFO for the communication process (layout process)",
     )
     parser.add_argument(
+        "--nav-rt-priority",
+        type=int,
+        default=0,
+        help="SCHED_FIFO for the navigation client (it stands for another computer; "
+        "the storm client never gets it)",
+    )
+    parser.add_argument(
         "--gc-freeze", action="store_true", help="gc.collect() + gc.freeze() before the scan"
     )
     parser.add_argument("--rate-hz", type=float, default=50.0, help="navigation write rate")
@@ -106,6 +119,10 @@ def _password(pki_dir: str, user: str) -> str:
 
 async def _nav_role(args: argparse.Namespace) -> None:
     from nav.client import NavClient
+    from plc.runtime import set_realtime_priority
+
+    if args.nav_rt_priority > 0:
+        set_realtime_priority(args.nav_rt_priority)
 
     sent_hb = array("q")
     sent_t = array("d")
@@ -381,6 +398,8 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
         cmd = [sys.executable, "-m", "bench.perf_opcua", "--role", role]
         cmd += ["--endpoint", config.opcua.endpoint, "--pki-dir", str(pki), "--out", str(out)]
         cmd += ["--rate-hz", str(args.rate_hz), "--storm-inflight", str(args.storm_inflight)]
+        if role == "nav":
+            cmd += ["--nav-rt-priority", str(args.nav_rt_priority)]
         p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
         procs.append(p)
         return p
@@ -494,6 +513,7 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
             else f"{args.rt_priority} (refused)",
             "gc_freeze": bool(args.gc_freeze),
             "comm_rt_priority": args.comm_rt_priority,
+            "nav_rt_priority": args.nav_rt_priority,
             "program": "plc.program.TurnerProgram",
         },
         "phases": {},
