@@ -328,6 +328,11 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
     interval = args.switch_interval_s or config.runtime.switch_interval_s
     apply_switch_interval(interval)
 
+    from plc.runtime import set_normal_priority, set_realtime_priority
+
+    if args.rt_priority > 1 and args.layout == "process":
+        # As `turner plc` does: this process's other threads one below the scan.
+        set_realtime_priority(args.rt_priority - 1)
     north = _North(args.layout, config, args.rate_limit)
     north.start()
     program = TurnerProgram(config)
@@ -401,6 +406,7 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
         if role == "nav":
             cmd += ["--nav-rt-priority", str(args.nav_rt_priority)]
         p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
+        set_normal_priority(p.pid)  # the clients never inherit this process's SCHED_FIFO
         procs.append(p)
         return p
 

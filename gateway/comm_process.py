@@ -53,6 +53,9 @@ def run(args: argparse.Namespace) -> int:
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
     _die_with_parent(args.parent_pid)
+    from plc.runtime import set_normal_priority
+
+    set_normal_priority()  # never the scan process's SCHED_FIFO (comm.rt_priority below)
     from gateway.comm_image import CommSide
     from gateway.compost_setup import compost_for
     from gateway.opcua_server import GatewayError, OpcUaGateway

@@ -85,6 +85,14 @@ class CommSupervisor:
             stderr=self._stderr,
             pass_fds=self.side.fds,
         )
+        # It must not inherit the scan process's SCHED_FIFO (its main thread, before it
+        # starts threads of its own; it also resets itself at start).
+        from plc.runtime import set_normal_priority, set_realtime_priority
+
+        if self.config.comm.rt_priority > 0:
+            set_realtime_priority(self.config.comm.rt_priority, proc.pid)
+        else:
+            set_normal_priority(proc.pid)
         assert proc.stdin is not None
         try:
             proc.stdin.write(self.config.model_dump_json().encode())

@@ -372,6 +372,15 @@ def run(args: argparse.Namespace) -> int:
         from plc.simulate import print_trace
 
         return print_trace(config)
+    if config.runtime.rt_priority > 1 and config.comm.process:
+        # Every thread of the scan process (CAN link, supervision) at one below the
+        # scan: none of them can be preempted by another process while it holds the
+        # interpreter lock the scan waits for (priority inversion through the GIL).
+        # The threads started from here on inherit it; the communication process
+        # is set back to normal scheduling.
+        from plc.runtime import set_realtime_priority
+
+        set_realtime_priority(config.runtime.rt_priority - 1)
     can_log = args.can_log or str(Path(config.can.log_dir) / time.strftime("plc-%Y%m%d-%H%M%S.log"))
     Path(can_log).parent.mkdir(parents=True, exist_ok=True)
     try:

@@ -41,6 +41,7 @@ __all__ = [
     "ScanTask",
     "VirtualClock",
     "apply_switch_interval",
+    "set_normal_priority",
     "set_realtime_priority",
 ]
 
@@ -366,16 +367,31 @@ def apply_switch_interval(interval_s: float) -> float:
     return previous
 
 
-def set_realtime_priority(priority: int) -> bool:
-    """Linux: put the calling thread under SCHED_FIFO at ``priority`` (1-99),
-    so other processes cannot delay a due scan (they still can through the
-    GIL: see ``apply_switch_interval``). Call it from the scan thread. Returns
-    False (and changes nothing) where not permitted or not supported."""
+def set_realtime_priority(priority: int, tid: int = 0) -> bool:
+    """Linux: put the calling thread (or thread ``tid``) under SCHED_FIFO at
+    ``priority`` (1-99), so other processes cannot delay a due scan (they still
+    can through the GIL: see ``apply_switch_interval``). Call it from the scan
+    thread. Threads it starts afterwards inherit it, and so do child processes
+    (``set_normal_priority`` undoes that). Returns False (and changes nothing)
+    where not permitted or not supported."""
     if not hasattr(os, "sched_setscheduler"):
         return False
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(int(priority)))
     except (OSError, ValueError) as err:
         log.warning("SCHED_FIFO priority %s refused: %s", priority, err)
+        return False
+    return True
+
+
+def set_normal_priority(tid: int = 0) -> bool:
+    """Linux: SCHED_OTHER for the calling thread (or thread ``tid``, e.g. a child
+    process's main thread right after it started, before it starts threads of its
+    own): what a process started by a real-time thread must not inherit."""
+    if not hasattr(os, "sched_setscheduler"):
+        return False
+    try:
+        os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, ValueError):
         return False
     return True
