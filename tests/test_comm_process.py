@@ -18,6 +18,7 @@ import threading
 import time
 import uuid
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -214,3 +215,32 @@ def test_a_communication_process_that_cannot_listen_stops_start_up_with_a_messag
     assert proc.returncode == 2
     assert "READY" not in proc.stdout
     assert "already in use" in proc.stderr and "cannot start" in proc.stderr
+
+
+def test_a_child_of_a_realtime_thread_is_set_back_to_normal_scheduling():
+    """What the scan process starts (the communication process) never keeps the
+    scan process's SCHED_FIFO: a flooded server must not run above every normal
+    process. Skipped where SCHED_FIFO is not permitted."""
+    from plc.runtime import set_normal_priority, set_realtime_priority
+
+    result: dict[str, int] = {}
+
+    def realtime_parent() -> None:
+        if not set_realtime_priority(5):
+            return
+        child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(5)"])
+        try:
+            result["inherited"] = os.sched_getscheduler(child.pid)
+            set_normal_priority(child.pid)
+            result["after"] = os.sched_getscheduler(child.pid)
+        finally:
+            child.kill()
+            child.wait()
+
+    thread = threading.Thread(target=realtime_parent)
+    thread.start()
+    thread.join(30.0)
+    if not result:
+        pytest.skip("SCHED_FIFO not permitted here")
+    assert result["inherited"] == os.SCHED_FIFO
+    assert result["after"] == os.SCHED_OTHER
