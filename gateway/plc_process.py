@@ -1,11 +1,21 @@
-"""`turner plc`: the PLC process: scan task, CAN link (south), OPC-UA (north).
+"""`turner plc`: the PLC's scan process: scan task, CAN link (south), and the
+supervisor of its communication process (OPC-UA server and uplink, north).
 
-The scan thread owns the program; the gateways run their own threads and
-meet the scan only in `update_inputs` / `transmit` / `publish`, which copy
-under a lock and never wait on the network. SIGTERM or Ctrl-C first
-performs a clean disable (ramp to zero, withdraw the remote request, wait
-for the MCU to report stock) and then exits; SIGKILL leaves the MCU to stop
-the drives by itself when the PLC's frames stop.
+The scan thread owns the program; the CAN link runs its own threads and meets
+the scan only in `update_inputs` / `transmit`, which copy under a lock and
+never wait on the bus. The OPC-UA server and the uplink run in another
+process (`turner plc-comm`, gateway/comm_process.py) and meet the scan only in
+the shared-memory process image (gateway/comm_image.py): nothing they do,
+die of or hang on takes the scan's interpreter lock (freedom from
+interference). The main thread publishes the slow status, supervises and
+restarts the communication process (gateway/comm_supervisor.py) and prints
+the event log. With ``comm.process = false`` the server runs as a thread
+here instead, as before issue 17.
+
+SIGTERM or Ctrl-C first performs a clean disable (ramp to zero, withdraw the
+remote request, wait for the MCU to report stock) and then exits; SIGKILL
+leaves the MCU to stop the drives by itself when the PLC's frames stop (the
+communication process dies with it).
 """
 
 from __future__ import annotations
