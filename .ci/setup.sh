@@ -28,13 +28,20 @@ need=()
 [ -x /usr/lib/postgresql/15/bin/initdb ] || ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || need+=(postgresql)
 command -v chromium >/dev/null 2>&1 || need+=(chromium)
 command -v chromedriver >/dev/null 2>&1 || need+=(chromium-driver)
+# The vcan bench in a small VM (issue 18): qemu, a static busybox for its initramfs,
+# cpio and kmod to build it, can-utils for candump (the bus's independent witness).
+command -v qemu-system-x86_64 >/dev/null 2>&1 || need+=(qemu-system-x86)
+[ -x /bin/busybox ] || [ -x /usr/bin/busybox ] || need+=(busybox-static)
+command -v cpio >/dev/null 2>&1 || need+=(cpio)
+command -v modprobe >/dev/null 2>&1 || [ -x /sbin/modprobe ] || need+=(kmod)
+command -v candump >/dev/null 2>&1 || need+=(can-utils)
 if [ ${#need[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ]; then
-    echo "setup: installing ${need[*]} (PostgreSQL and headless browser for the tests)"
+    echo "setup: installing ${need[*]} (PostgreSQL, headless browser, VM for the vcan bench)"
     export DEBIAN_FRONTEND=noninteractive
     apt-get update -qq >/dev/null && apt-get install -y -qq "${need[@]}" >/dev/null
   else
-    echo "setup: the storage and page tests need: sudo apt-get install -y ${need[*]}" >&2
+    echo "setup: the storage, page and vcan VM tests need: sudo apt-get install -y ${need[*]}" >&2
   fi
 fi
 

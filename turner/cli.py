@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "server": ("turner.server", "run the plant server (compost data, database, web page)"),
     "windrows": ("turner.windrows", "map the plant from LiDAR scans; detect its windrows"),
     "route": ("turner.route", "plan the route through selected windrows"),
+    "vm": ("bench.vm", "run a command in a small VM whose kernel has vcan0 (SocketCAN bench)"),
     "gnss-model": ("turner.gnss_model", "plot the GNSS error model beside its published figures"),
 }
 

@@ -1,0 +1,505 @@
+"""`turner vm run [--writable DIR] -- CMD...`: run CMD in a small VM whose kernel has vcan.
+
+Why: this machine kind's kernel has no CAN (no AF_CAN, no vcan module), so the
+bench's SocketCAN paths (kernel receive filters, error frames, ENOBUFS on a
+full transmit queue, kernel timestamps) cannot run on it. Debian's own kernel
+can: the VM boots it under qemu with a tiny busybox initramfs, mounts the
+host's root read-only over 9p, chroots into it (so the checkout, its .venv
+and can-utils are the host's own), brings up ``lo`` and ``vcan0``, runs CMD
+in the same working directory and powers off. CMD's stdout and stderr come
+back as they are written, its exit status is ``turner vm run``'s.
+
+``--writable DIR`` shares DIR read-write at the same path (a second 9p share);
+everything else is read-only, ``/tmp`` is a tmpfs of the guest.
+
+The kernel and the initramfs are built once into the cache folder
+(``$TURNER_VM_CACHE``, default ``~/.cache/turner/vm``) by ``turner vm build``
+(``.ci/setup.sh`` runs it) or on first use: ``apt-get download`` of the
+package ``linux-image-amd64`` depends on, ``dpkg-deb -x``, the modules in
+``modprobe --show-depends`` order, busybox-static. KVM is tried first with a
+short boot timeout (on nested hosts a KVM guest can hang right after "Probing
+EDD"); if the guest does not report its boot in time, it runs under TCG
+(software emulation, several times slower: the guest sees
+``TURNER_VM_ACCEL=tcg`` and the bench scales its start-up timeouts,
+``bench.vm.time_scale``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import lzma
+import os
+import platform
+import shlex
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+# Top-level modules the guest needs; modprobe --show-depends adds what they need.
+MODULES = ("virtio_pci", "9pnet_virtio", "9p", "vcan", "can-raw")
+INIT_VERSION = "3"  # bump when the init script changes: the cache is rebuilt
+KVM_BOOT_TIMEOUT_S = 15.0
+TCG_BOOT_TIMEOUT_S = 120.0
+BOOTED = "TURNER-VM-BOOTED"
+TCG_TIME_SCALE = 4.0  # start-up timeouts under software emulation (see time_scale)
+MEMORY_MIB = 2048
+# Environment passed into the guest (everything else starts clean).
+PASS_ENV = ("TERM", "LANG", "LC_ALL", "PYTHONPATH", "PYTHONHASHSEED", "TZ")
+PASS_ENV_PREFIXES = ("TURNER_", "CAN_", "PYTEST_", "HYPOTHESIS_")
+
+INIT = r"""#!/bin/busybox sh
+/bin/busybox --install -s /bin
+export PATH=/bin
+mount -t proc proc /proc
+mount -t sysfs sysfs /sys
+mount -t devtmpfs devtmpfs /dev
+for m in $(cat /modules); do insmod /lib/modules/$m.ko || echo "turner-vm: insmod $m failed"; done
+param() { sed -n "s/.*turner\.$1=\([^ ]*\).*/\1/p" /proc/cmdline; }
+die() { echo "turner-vm: $*"; poweroff -f; }
+OPTS=trans=virtio,version=9p2000.L,msize=262144
+mkdir -p /host
+mount -t 9p -o $OPTS,ro hostroot /host || die "cannot mount the host's root"
+mount -t proc proc /host/proc
+mount -t sysfs sysfs /host/sys
+mount -o bind /dev /host/dev
+mkdir -p /host/dev/pts /host/dev/shm
+mount -t devpts devpts /host/dev/pts
+mount -t tmpfs tmpfs /host/dev/shm
+mount -t tmpfs tmpfs /host/tmp
+mount -t tmpfs tmpfs /host/run
+# The shares after the tmpfs mounts: a folder under /tmp stays the host's.
+JOB=$(param job)
+WRITABLE=$(param writable)
+mkdir -p /host$JOB 2>/dev/null
+mount -t 9p -o $OPTS job /host$JOB || die "cannot mount the job folder $JOB"
+if [ -n "$WRITABLE" ]; then
+  mkdir -p /host$WRITABLE 2>/dev/null
+  mount -t 9p -o $OPTS writable /host$WRITABLE || die "cannot mount $WRITABLE"
+fi
+ip link set lo up
+ip link add dev vcan0 type vcan || die "cannot create vcan0"
+ip link set up vcan0
+echo TURNER-VM-BOOTED
+chroot /host /bin/sh $JOB/job.sh >/host$JOB/stdout 2>/host$JOB/stderr
+echo $? >/host$JOB/rc
+sync
+poweroff -f
+"""
+
+
+class VmError(RuntimeError):
+    """The VM could not be built or booted; the message says what to do."""
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("TURNER_VM_CACHE") or Path.home() / ".cache" / "turner" / "vm")
+
+
+def time_scale() -> float:
+    """How much longer start-up waits should be here: 1 on real hardware and
+    under KVM, ``TCG_TIME_SCALE`` in a guest under software emulation."""
+    return TCG_TIME_SCALE if os.environ.get("TURNER_VM_ACCEL") == "tcg" else 1.0
+
+
+def missing_tools() -> list[str]:
+    """Debian packages whose tools the VM needs and that are not installed."""
+    need = {
+        "qemu-system-x86_64": "qemu-system-x86",
+        "cpio": "cpio",
+        "depmod": "kmod",
+        "candump": "can-utils",
+    }
+    path = os.environ.get("PATH", "") + ":/usr/sbin:/sbin"
+    missing = [pkg for tool, pkg in need.items() if shutil.which(tool, path=path) is None]
+    if _busybox() is None:
+        missing.append("busybox-static")
+    return missing
+
+
+def _busybox() -> Path | None:
+    for p in (Path("/bin/busybox"), Path("/usr/bin/busybox")):
+        if p.exists() and b"interpreter" not in _file_header(p):
+            return p
+    return None
+
+
+def _file_header(path: Path) -> bytes:
+    """A static binary has no PT_INTERP; a cheap check without `file`."""
+    with open(path, "rb") as f:
+        head = f.read(4096)
+    return b"interpreter" if b"/lib64/ld-linux" in head or b"/lib/ld-" in head else b""
+
+
+def available() -> str | None:
+    """None if the VM can run here, else why not (for skips and messages)."""
+    if platform.machine() != "x86_64" or sys.platform != "linux":
+        return "the VM bench needs an x86_64 Linux host"
+    missing = missing_tools()
+    if missing:
+        return f"missing packages: sudo apt-get install -y {' '.join(missing)}"
+    return None
+
+
+# -- build ------------------------------------------------------------------------------
+
+
+def _run(cmd: list[str], **kw: object) -> subprocess.CompletedProcess[str]:
+    try:
+        return subprocess.run(cmd, check=True, capture_output=True, text=True, **kw)  # type: ignore[call-overload]
+    except FileNotFoundError as err:
+        raise VmError(f"{cmd[0]} not found: {available() or err}") from err
+    except subprocess.CalledProcessError as err:
+        raise VmError(f"{' '.join(cmd)} failed: {err.stderr.strip()[-400:]}") from err
+
+
+def kernel_package() -> str:
+    """The versioned kernel package the metapackage linux-image-amd64 points to."""
+    wanted = os.environ.get("TURNER_VM_KERNEL_PACKAGE")
+    if wanted:
+        return wanted
+    out = _run(["apt-cache", "depends", "linux-image-amd64"]).stdout
+    for line in out.splitlines():
+        line = line.strip()
+        if line.startswith("Depends: linux-image-"):
+            return line.split()[1]
+    raise VmError("apt-cache knows no linux-image-amd64 (apt-get update first?)")
+
+
+def built(cache: Path | None = None) -> bool:
+    cache = cache or cache_dir()
+    try:
+        meta = json.loads((cache / "kernel.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return (
+        meta.get("init_version") == INIT_VERSION
+        and (cache / "vmlinuz").exists()
+        and (cache / "initramfs.img").exists()
+    )
+
+
+def build(cache: Path | None = None, force: bool = False, say=print) -> Path:
+    """Fetch the kernel package and build the initramfs into ``cache`` (once)."""
+    cache = cache or cache_dir()
+    if built(cache) and not force:
+        return cache
+    why = available()
+    if why:
+        raise VmError(f"cannot build the VM: {why}")
+    package = kernel_package()
+    say(f"turner vm: building the VM once into {cache}: apt-get download {package} (~70 MB)")
+    cache.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="turner-vm-build-", dir=cache) as tmp:
+        work = Path(tmp)
+        os.chmod(work, 0o755)  # apt-get download as root drops to _apt
+        _run(["apt-get", "download", "-q", package], cwd=work)
+        debs = sorted(work.glob("linux-image-*.deb"))
+        if not debs:
+            raise VmError(f"apt-get download {package} left no .deb in {work}")
+        root = work / "root"
+        _run(["dpkg-deb", "-x", str(debs[0]), str(root)])
+        versions = sorted(p.name for p in (root / "lib" / "modules").iterdir())
+        if not versions:
+            raise VmError(f"{package} holds no modules")
+        kver = versions[-1]
+        _run(["depmod", "-b", str(root), kver])
+        order: list[Path] = []
+        for module in MODULES:
+            out = _run(
+                ["modprobe", "-d", str(root), "-S", kver, "--show-depends", module]
+            ).stdout
+            for line in out.splitlines():
+                parts = line.split()
+                if parts and parts[0] == "insmod" and Path(parts[1]) not in order:
+                    order.append(Path(parts[1]))
+        initrd = work / "initrd"
+        for sub in ("bin", "dev", "proc", "sys", "lib/modules"):
+            (initrd / sub).mkdir(parents=True, exist_ok=True)
+        shutil.copy2(_busybox(), initrd / "bin" / "busybox")
+        names = []
+        for ko in order:
+            name = ko.name.split(".ko")[0]
+            data = ko.read_bytes()
+            if ko.name.endswith(".xz"):
+                data = lzma.decompress(data)
+            elif ko.name.endswith(".zst"):
+                import zstandard
+
+                data = zstandard.ZstdDecompressor().decompress(data, max_output_size=64 << 20)
+            (initrd / "lib" / "modules" / f"{name}.ko").write_bytes(data)
+            names.append(name)
+        (initrd / "modules").write_text("\n".join(names) + "\n")
+        init = initrd / "init"
+        init.write_text(INIT)
+        init.chmod(0o755)
+        files = sorted(str(p.relative_to(initrd)) for p in initrd.rglob("*"))
+        listing = ("\n".join(["."] + files) + "\n").encode()
+        proc = subprocess.run(
+            ["cpio", "-o", "-H", "newc", "--quiet", "-R", "0:0"],
+            input=listing,
+            cwd=initrd,
+            capture_output=True,
+        )
+        if proc.returncode != 0:
+            raise VmError(f"cpio failed: {proc.stderr.decode(errors='replace')[-400:]}")
+        (cache / "initramfs.img.new").write_bytes(proc.stdout)
+        shutil.copy2(root / "boot" / f"vmlinuz-{kver}", cache / "vmlinuz.new")
+        os.replace(cache / "initramfs.img.new", cache / "initramfs.img")
+        os.replace(cache / "vmlinuz.new", cache / "vmlinuz")
+        meta = {
+            "package": package,
+            "kernel": kver,
+            "modules": names,
+            "init_version": INIT_VERSION,
+        }
+        (cache / "kernel.json").write_text(json.dumps(meta, indent=2) + "\n")
+    say(f"turner vm: kernel {kver} and initramfs ready in {cache}")
+    return cache
+
+
+# -- run --------------------------------------------------------------------------------
+
+
+def _kvm_usable(cache: Path) -> bool:
+    if not os.access("/dev/kvm", os.R_OK | os.W_OK):
+        return False
+    marker = cache / "kvm-hangs"
+    return not (marker.exists() and marker.read_text().strip() == platform.release())
+
+
+def _guest_env(accel: str) -> dict[str, str]:
+    env = {
+        "PATH": os.environ.get("PATH", "/usr/local/bin:/usr/bin:/bin") + ":/usr/sbin:/sbin",
+        "HOME": "/tmp/home",
+        "PYTHONDONTWRITEBYTECODE": "1",  # the checkout is read-only in the guest
+        "MPLCONFIGDIR": "/tmp/matplotlib",
+        "TURNER_VM_ACCEL": accel,
+    }
+    for key, value in os.environ.items():
+        if key in PASS_ENV or key.startswith(PASS_ENV_PREFIXES):
+            env.setdefault(key, value)
+    env["TURNER_VM_ACCEL"] = accel
+    return env
+
+
+def _write_job(job: Path, cmd: list[str], cwd: Path, accel: str) -> None:
+    exports = "\n".join(
+        f"export {k}={shlex.quote(v)}" for k, v in sorted(_guest_env(accel).items())
+    )
+    (job / "job.sh").write_text(
+        f"{exports}\nmkdir -p \"$HOME\"\ncd {shlex.quote(str(cwd))} || exit 125\n"
+        f"exec {shlex.join(cmd)}\n"
+    )
+    for name in ("stdout", "stderr", "rc", "console.log"):
+        (job / name).unlink(missing_ok=True)
+
+
+def _qemu_args(cache: Path, job: Path, writable: Path | None, accel: str) -> list[str]:
+    append = f"console=ttyS0 quiet panic=-1 edd=off turner.job={job}"
+    shares = [
+        "-virtfs",
+        "local,path=/,mount_tag=hostroot,security_model=passthrough,readonly=on,id=hostroot",
+        "-virtfs",
+        f"local,path={job},mount_tag=job,security_model=passthrough,id=job",
+    ]
+    if writable is not None:
+        append += f" turner.writable={writable}"
+        shares += [
+            "-virtfs",
+            f"local,path={writable},mount_tag=writable,security_model=passthrough,id=writable",
+        ]
+    cpu = ["-accel", "kvm", "-cpu", "host"] if accel == "kvm" else ["-accel", "tcg,thread=multi", "-cpu", "max"]
+    return [
+        "qemu-system-x86_64",
+        *cpu,
+        "-m",
+        str(MEMORY_MIB),
+        "-smp",
+        str(min(2, os.cpu_count() or 1)),
+        "-nodefaults",
+        "-no-reboot",
+        "-display",
+        "none",
+        "-serial",
+        f"file:{job / 'console.log'}",
+        "-kernel",
+        str(cache / "vmlinuz"),
+        "-initrd",
+        str(cache / "initramfs.img"),
+        "-append",
+        append,
+        *shares,
+    ]
+
+
+class _Relay(threading.Thread):
+    """Copies what the guest writes to the job's stdout/stderr files to ours."""
+
+    def __init__(self, job: Path, out, err) -> None:
+        super().__init__(name="vm-relay", daemon=True)
+        self._files = [(job / "stdout", out), (job / "stderr", err)]
+        self._offsets = [0, 0]
+        self.done = threading.Event()
+
+    def run(self) -> None:
+        while not self.done.wait(0.1):
+            self.pump()
+        self.pump()
+
+    def pump(self) -> None:
+        for i, (path, sink) in enumerate(self._files):
+            try:
+                with open(path, "rb") as f:
+                    f.seek(self._offsets[i])
+                    data = f.read()
+            except OSError:
+                continue
+            if data:
+                self._offsets[i] += len(data)
+                sink.write(data)
+                sink.flush()
+
+
+def _booted(console: Path) -> bool:
+    try:
+        return BOOTED.encode() in console.read_bytes()
+    except OSError:
+        return False
+
+
+def _console_tail(job: Path, n: int = 25) -> str:
+    try:
+        lines = (job / "console.log").read_text(errors="replace").splitlines()
+    except OSError:
+        return "(no console output)"
+    return "\n".join(lines[-n:])
+
+
+def run_in_vm(
+    cmd: list[str],
+    writable: Path | None = None,
+    cwd: Path | None = None,
+    accel: str = "auto",
+    timeout_s: float | None = None,
+    out=None,
+    err=None,
+    say=None,
+) -> int:
+    """Boot the VM, run ``cmd`` in it, return its exit status (see the module doc).
+
+    ``out``/``err`` receive the command's output as bytes (default: ours).
+    Raises ``VmError`` if the VM cannot be built or does not boot."""
+    say = say or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    out = out or sys.stdout.buffer
+    err = err or sys.stderr.buffer
+    cache = build(say=say)
+    cwd = (cwd or Path.cwd()).resolve()
+    if writable is not None:
+        writable = writable.resolve()
+        writable.mkdir(parents=True, exist_ok=True)
+        if any(c.isspace() for c in str(writable)):
+            raise VmError(f"--writable {writable}: the path must not contain whitespace")
+    jobs = cache / "jobs"
+    jobs.mkdir(parents=True, exist_ok=True)
+    job = Path(tempfile.mkdtemp(prefix=f"{os.getpid()}-", dir=jobs))
+    os.chmod(job, 0o755)
+    tries = ["tcg"] if accel == "tcg" else ["kvm"] if accel == "kvm" else []
+    if not tries:
+        tries = ["kvm", "tcg"] if _kvm_usable(cache) else ["tcg"]
+    try:
+        for i, how in enumerate(tries):
+            _write_job(job, cmd, cwd, how)
+            qemu = subprocess.Popen(
+                _qemu_args(cache, job, writable, how),
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=open(job / "qemu.err", "wb"),  # noqa: SIM115 - closed with the process
+            )
+            boot_timeout = KVM_BOOT_TIMEOUT_S if how == "kvm" else TCG_BOOT_TIMEOUT_S
+            t0 = time.monotonic()
+            while not _booted(job / "console.log"):
+                if qemu.poll() is not None or time.monotonic() - t0 > boot_timeout:
+                    break
+                time.sleep(0.1)
+            if not _booted(job / "console.log"):
+                qemu.kill()
+                qemu.wait()
+                qemu_err = (job / "qemu.err").read_text(errors="replace").strip()
+                if how == "kvm" and i + 1 < len(tries):
+                    say(
+                        f"turner vm: the KVM guest did not boot within {boot_timeout:.0f} s; "
+                        "using TCG (software emulation, slower) from now on"
+                    )
+                    (cache / "kvm-hangs").write_text(platform.release() + "\n")
+                    continue
+                raise VmError(
+                    f"the VM ({how}) did not boot within {boot_timeout:.0f} s.\n"
+                    f"qemu: {qemu_err[-400:]}\nconsole:\n{_console_tail(job)}"
+                )
+            say(f"turner vm: booted ({how}) in {time.monotonic() - t0:.1f} s; running {shlex.join(cmd)}")
+            relay = _Relay(job, out, err)
+            relay.start()
+            try:
+                qemu.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                qemu.kill()
+                qemu.wait()
+                relay.done.set()
+                relay.join()
+                raise VmError(f"the command did not end within {timeout_s:.0f} s; VM stopped")
+            finally:
+                relay.done.set()
+                relay.join()
+            try:
+                return int((job / "rc").read_text().strip())
+            except (OSError, ValueError):
+                raise VmError(
+                    f"the VM ended without the command's exit status.\nconsole:\n"
+                    f"{_console_tail(job)}"
+                ) from None
+        raise VmError("no accelerator left to try")
+    finally:
+        shutil.rmtree(job, ignore_errors=True)
+
+
+# -- command line -----------------------------------------------------------------------
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
+    b = sub.add_parser("build", help="fetch the kernel and build the initramfs (once)")
+    b.add_argument("--force", action="store_true", help="rebuild even if cached")
+    r = sub.add_parser("run", help="run CMD in the VM with vcan0 up: turner vm run -- CMD...")
+    r.add_argument("--writable", type=Path, metavar="DIR", help="share DIR read-write")
+    r.add_argument(
+        "--accel", choices=("auto", "kvm", "tcg"), default="auto", help="default: KVM, else TCG"
+    )
+    r.add_argument("--timeout-s", type=float, help="stop the VM after this long")
+    r.add_argument("cmd", nargs=argparse.REMAINDER, help="the command (after --)")
+    sub.add_parser("status", help="print what is cached and whether the VM can run here")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        if args.action == "build":
+            build(force=args.force)
+            return 0
+        if args.action == "status":
+            cache = cache_dir()
+            meta = (cache / "kernel.json").read_text() if built(cache) else "{}"
+            print(json.dumps({"cache": str(cache), "built": built(cache),
+                              "unavailable": available(), "kernel": json.loads(meta)}, indent=2))
+            return 0
+        cmd = args.cmd[1:] if args.cmd[:1] == ["--"] else args.cmd
+        if not cmd:
+            print("turner vm run: no command (turner vm run -- CMD...)", file=sys.stderr)
+            return 2
+        return run_in_vm(cmd, writable=args.writable, accel=args.accel, timeout_s=args.timeout_s)
+    except VmError as err:
+        print(f"turner vm: {err}", file=sys.stderr)
+        return 125
