@@ -2,30 +2,64 @@
 
 The bench's independent witness of the bus where there is no hub to do it
 (SocketCAN vcan0 or a real interface): a listen-only node that writes every
-frame, flushed often so a killed run still has its log.
+frame, flushed often so a killed run still has its log. With ``--candump``
+(socketcan only) the witness is can-utils' ``candump -L CHANNEL`` instead, a
+recorder that shares no code with the project at all (it flushes every line).
 """
 
 from __future__ import annotations
 
 import argparse
+import shutil
 import signal
+import subprocess
 import sys
 import threading
-
-import can
-
-from bench.hub import FlushingLogWriter
-from gateway.can_bus import CanBusOpenError, close_bus, open_bus
-from plc.config import Can
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--can-interface", help="python-can interface (e.g. socketcan)")
     parser.add_argument("--can-channel", help="python-can channel (e.g. vcan0)")
     parser.add_argument("--log", required=True, metavar="FILE", help="candump .log to write")
+    parser.add_argument(
+        "--candump", action="store_true", help="record with can-utils' candump -L (socketcan)"
+    )
+
+
+def _run_candump(channel: str, log_path: str) -> int:
+    """candump -L CHANNEL > FILE until SIGTERM; its errors go to our stderr."""
+    exe = shutil.which("candump")
+    if exe is None:
+        print("turner canlog: candump not found (apt-get install can-utils)", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    with open(log_path, "wb") as log:
+        proc = subprocess.Popen([exe, "-L", channel], stdout=log, stdin=subprocess.DEVNULL)
+        if stop.wait(0.3) or proc.poll() is not None:  # bound to the socket by then
+            proc.terminate()
+            return proc.wait() or 2
+        print(f"READY canlog candump -L {channel} -> {log_path}", flush=True)
+        while not stop.wait(0.2):
+            if proc.poll() is not None:
+                print(f"turner canlog: candump ended (rc={proc.returncode})", file=sys.stderr)
+                return 1
+        proc.terminate()
+        proc.wait(5.0)
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.candump:
+        return _run_candump(args.can_channel or "vcan0", args.log)
+    # here, not at the top: the candump witness starts without python-can's imports
+    import can
+
+    from bench.hub import FlushingLogWriter
+    from gateway.can_bus import CanBusOpenError, close_bus, open_bus
+    from plc.config import Can
+
     try:
         bus = open_bus(Can(), interface=args.can_interface, channel=args.can_channel)
     except CanBusOpenError as err:

@@ -27,6 +27,7 @@ from typing import Any
 
 from bench.observe import BENCH_PROFILE, PAUSE_TOLERANT_MCU_ARGS
 from bench.stack import Stack, _merge
+from bench.vm import time_scale
 
 PROGRESS_EVERY_S = 2.0
 
@@ -186,7 +187,9 @@ def run_scenario(
             )
         else:
             nav = st.start_nav(script_path, arm=scenario.arm_at_start)
-        m = nav.wait_for_line(r"SCRIPT START unix_s=(\S+)", 60.0 if follower else 30.0)
+        m = nav.wait_for_line(
+            r"SCRIPT START unix_s=(\S+)", (60.0 if follower else 30.0) * time_scale()
+        )
         t0_unix = float(m.group(1))
         t0 = time.monotonic() - (time.time() - t0_unix)
         pending = list(scenario.events)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import re
+import shutil
 import subprocess
 import sys
 import time
@@ -29,6 +30,7 @@ from typing import Any
 import tomli_w
 
 from bench.procs import ManagedProcess, ProcessGroup, free_port, spawn, start_hub
+from bench.vm import time_scale
 
 READY_TIMEOUT_S = 30.0
 _GNSS_LINE = re.compile(r"GNSS NMEA on tcp://127\.0\.0\.1:(\d+)")
@@ -60,7 +62,7 @@ def ensure_pki(pki_dir: Path, log_path: Path) -> None:
             check=True,
             stdout=log,
             stderr=log,
-            timeout=120,
+            timeout=120 * time_scale(),
         )
 
 
@@ -96,6 +98,7 @@ class Stack:
         self.gnss_port: int | None = None  # its NMEA port, once started
         self.group = ProcessGroup()
         self.procs: dict[str, ManagedProcess] = {}
+        self._ready: dict[str, tuple[str, float]] = {}  # name -> (READY regex, timeout)
         self.channel = ""
         self.endpoint = ""
         self.config_path = self.run_dir / "turner.toml"
@@ -127,7 +130,9 @@ class Stack:
             interface = "remote"
         else:
             interface, self.channel = self.can_bus
-            # No hub to witness the bus: an independent listen-only recorder does.
+            # No hub to witness the bus: an independent listen-only recorder does;
+            # on SocketCAN can-utils' candump -L, where it is installed.
+            witness = ["--candump"] if interface == "socketcan" and shutil.which("candump") else []
             self._spawn(
                 "canlog",
                 [
@@ -138,7 +143,9 @@ class Stack:
                     self.channel,
                     "--log",
                     str(self.bus_log),
+                    *witness,
                 ],
+                ready_timeout_s=READY_TIMEOUT_S * time_scale(),
             )
         port = free_port()
         self.endpoint = f"opc.tcp://127.0.0.1:{port}"
@@ -161,6 +168,8 @@ class Stack:
         can = ["--can-interface", interface, "--can-channel", self.channel]
         x0, y0, yaw0 = self.start_pose
         sensors = ["--gnss-port", "0", "--imu-sim", *self.gnss_args] if self.gnss else []
+        # The nodes start together and are then awaited one by one: their imports
+        # overlap (on two cores, and a lot under an emulated CPU, bench/vm.py).
         mcu = self._spawn(
             "mcu-sim",
             [
@@ -179,15 +188,12 @@ class Stack:
                 *self.mcu_args,
                 *sensors,
             ],
+            wait=False,
         )
-        if self.gnss:
-            found = [m for m in map(_GNSS_LINE.search, mcu.lines) if m]
-            if not found:
-                raise RuntimeError(f"mcu-sim did not report its GNSS port:\n{mcu.tail()}")
-            self.gnss_port = int(found[0].group(1))
         self._spawn(
             "panel",
             ["panel", *can, "--config", str(self.config_path), "--maintenance", self.maintenance],
+            wait=False,
         )
         self._spawn(
             "plc",
@@ -199,18 +205,40 @@ class Stack:
                 str(self.run_dir / "plc-can.log"),
                 *self.plc_args,
             ],
+            wait=False,
         )
+        for name in ("mcu-sim", "panel", "plc"):
+            self._wait_ready(name)
+        if self.gnss:
+            found = [m for m in map(_GNSS_LINE.search, mcu.lines) if m]
+            if not found:
+                raise RuntimeError(f"mcu-sim did not report its GNSS port:\n{mcu.tail()}")
+            self.gnss_port = int(found[0].group(1))
         self.t0_monotonic = time.monotonic()
 
-    def _spawn(self, name: str, args: list[str], ready: str = r"READY") -> ManagedProcess:
+    def _spawn(
+        self,
+        name: str,
+        args: list[str],
+        ready: str = r"READY",
+        ready_timeout_s: float | None = None,
+        wait: bool = True,
+    ) -> ManagedProcess:
         proc = spawn(args, self.run_dir / f"{name}.log", name=name)
         self.group.add(proc)
         self.procs[name] = proc
+        self._ready[name] = (ready, ready_timeout_s or READY_TIMEOUT_S * time_scale())
+        if wait:
+            self._wait_ready(name)
+        return proc
+
+    def _wait_ready(self, name: str) -> None:
+        proc = self.procs[name]
+        ready, timeout_s = self._ready[name]
         try:
-            proc.wait_for_line(ready, READY_TIMEOUT_S)
+            proc.wait_for_line(ready, timeout_s)
         except Exception as err:
             raise RuntimeError(f"{name} did not start: {err}; log tail:\n{proc.tail()}") from err
-        return proc
 
     def stop(self) -> None:
         """Stop in the order a person would: nav, PLC (clean disable), panel, MCU, hub."""
@@ -258,7 +286,7 @@ class Stack:
         self.group.add(proc)
         self.procs["nav"] = proc
         if ready:
-            proc.wait_for_line(ready, READY_TIMEOUT_S)
+            proc.wait_for_line(ready, READY_TIMEOUT_S * time_scale())
         return proc
 
     def credentials(self, user: str) -> Path:

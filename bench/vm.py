@@ -42,7 +42,7 @@ from pathlib import Path
 
 # Top-level modules the guest needs; modprobe --show-depends adds what they need.
 MODULES = ("virtio_pci", "9pnet_virtio", "9p", "vcan", "can-raw")
-INIT_VERSION = "3"  # bump when the init script changes: the cache is rebuilt
+INIT_VERSION = "4"  # bump when the init script changes: the cache is rebuilt
 KVM_BOOT_TIMEOUT_S = 15.0
 TCG_BOOT_TIMEOUT_S = 120.0
 BOOTED = "TURNER-VM-BOOTED"
@@ -61,9 +61,9 @@ mount -t devtmpfs devtmpfs /dev
 for m in $(cat /modules); do insmod /lib/modules/$m.ko || echo "turner-vm: insmod $m failed"; done
 param() { sed -n "s/.*turner\.$1=\([^ ]*\).*/\1/p" /proc/cmdline; }
 die() { echo "turner-vm: $*"; poweroff -f; }
-OPTS=trans=virtio,version=9p2000.L,msize=262144
+OPTS=trans=virtio,version=9p2000.L,msize=524288
 mkdir -p /host
-mount -t 9p -o $OPTS,ro hostroot /host || die "cannot mount the host's root"
+mount -t 9p -o $OPTS,ro,cache=loose hostroot /host || die "cannot mount the host's root"
 mount -t proc proc /host/proc
 mount -t sysfs sysfs /host/sys
 mount -o bind /dev /host/dev
@@ -210,9 +210,7 @@ def build(cache: Path | None = None, force: bool = False, say=print) -> Path:
         _run(["depmod", "-b", str(root), kver])
         order: list[Path] = []
         for module in MODULES:
-            out = _run(
-                ["modprobe", "-d", str(root), "-S", kver, "--show-depends", module]
-            ).stdout
+            out = _run(["modprobe", "-d", str(root), "-S", kver, "--show-depends", module]).stdout
             for line in out.splitlines():
                 parts = line.split()
                 if parts and parts[0] == "insmod" and Path(parts[1]) not in order:
@@ -292,7 +290,7 @@ def _write_job(job: Path, cmd: list[str], cwd: Path, accel: str) -> None:
         f"export {k}={shlex.quote(v)}" for k, v in sorted(_guest_env(accel).items())
     )
     (job / "job.sh").write_text(
-        f"{exports}\nmkdir -p \"$HOME\"\ncd {shlex.quote(str(cwd))} || exit 125\n"
+        f'{exports}\nmkdir -p "$HOME"\ncd {shlex.quote(str(cwd))} || exit 125\n'
         f"exec {shlex.join(cmd)}\n"
     )
     for name in ("stdout", "stderr", "rc", "console.log"):
@@ -313,7 +311,11 @@ def _qemu_args(cache: Path, job: Path, writable: Path | None, accel: str) -> lis
             "-virtfs",
             f"local,path={writable},mount_tag=writable,security_model=passthrough,id=writable",
         ]
-    cpu = ["-accel", "kvm", "-cpu", "host"] if accel == "kvm" else ["-accel", "tcg,thread=multi", "-cpu", "max"]
+    cpu = (
+        ["-accel", "kvm", "-cpu", "host"]
+        if accel == "kvm"
+        else ["-accel", "tcg,thread=multi", "-cpu", "max"]
+    )
     return [
         "qemu-system-x86_64",
         *cpu,
@@ -441,7 +443,10 @@ def run_in_vm(
                     f"the VM ({how}) did not boot within {boot_timeout:.0f} s.\n"
                     f"qemu: {qemu_err[-400:]}\nconsole:\n{_console_tail(job)}"
                 )
-            say(f"turner vm: booted ({how}) in {time.monotonic() - t0:.1f} s; running {shlex.join(cmd)}")
+            say(
+                f"turner vm: booted ({how}) in {time.monotonic() - t0:.1f} s; "
+                f"running {shlex.join(cmd)}"
+            )
             relay = _Relay(job, out, err)
             relay.start()
             try:
@@ -449,9 +454,9 @@ def run_in_vm(
             except subprocess.TimeoutExpired:
                 qemu.kill()
                 qemu.wait()
-                relay.done.set()
-                relay.join()
-                raise VmError(f"the command did not end within {timeout_s:.0f} s; VM stopped")
+                raise VmError(
+                    f"the command did not end within {timeout_s:.0f} s; VM stopped"
+                ) from None
             finally:
                 relay.done.set()
                 relay.join()
@@ -492,8 +497,17 @@ def run(args: argparse.Namespace) -> int:
         if args.action == "status":
             cache = cache_dir()
             meta = (cache / "kernel.json").read_text() if built(cache) else "{}"
-            print(json.dumps({"cache": str(cache), "built": built(cache),
-                              "unavailable": available(), "kernel": json.loads(meta)}, indent=2))
+            print(
+                json.dumps(
+                    {
+                        "cache": str(cache),
+                        "built": built(cache),
+                        "unavailable": available(),
+                        "kernel": json.loads(meta),
+                    },
+                    indent=2,
+                )
+            )
             return 0
         cmd = args.cmd[1:] if args.cmd[:1] == ["--"] else args.cmd
         if not cmd:
