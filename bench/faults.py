@@ -36,6 +36,7 @@ import numpy as np
 from bench.observe import (
     DRIVE_ID,
     STATUS_ID,
+    TOLERANT_STACK,
     SpuriousStop,
     TcpLinkCutter,
     bus,
@@ -48,6 +49,7 @@ from bench.observe import (
     write_script,
 )
 from bench.stack import Stack
+from bench.vm import time_scale
 from dbc import e2e_profile, load_database
 from plc.config import TurnerConfig
 from plc.image import McuMode, Mode
@@ -87,6 +89,8 @@ class Fault:
     script: Callable[[Path], Path] | None = None  # nav's command script (default: cruise)
     # The fault's own pass condition on top of the reaction: (detail, PLC stdout) -> ok
     check: Callable[[dict[str, Any], list[str]], bool] | None = None
+    # The bus kind the row needs ("socketcan": bench/faults_socketcan.py); None: any
+    bus: str | None = None
 
 
 # -- injections -----------------------------------------------------------------------
@@ -1026,7 +1030,21 @@ def run_campaign(args: Any) -> int:
         return 0
     out = Path(args.out or Path("runs") / time.strftime("faults-%Y%m%d-%H%M%S"))
     out.mkdir(parents=True, exist_ok=True)
-    chosen = FAULTS
+    interface = getattr(args, "can_interface", None)
+    stack_kw: dict[str, Any] = {}
+    if interface:
+        # An existing bus (vcan0): its own rows by default; the hub's rows inject
+        # through the hub and are chosen only by name (--only).
+        stack_kw["can_bus"] = (interface, args.can_channel)
+        chosen = [f for f in FAULTS if f.bus == interface]
+    else:
+        chosen = [f for f in FAULTS if f.bus is None]
+    if getattr(args, "pki_dir", None):
+        stack_kw["pki_dir"] = args.pki_dir
+    if time_scale() > 1.0:
+        # Under an emulated CPU (bench/vm.py, TCG) the production link timeouts
+        # trip on the emulation's stalls: the pause-tolerant ones of the bench.
+        stack_kw.update(TOLERANT_STACK)
     if args.only:
         names = set(args.only.split(","))
         chosen = [f for f in FAULTS if f.name in names]
@@ -1035,7 +1053,7 @@ def run_campaign(args: Any) -> int:
     for i, fault in enumerate(chosen, 1):
         print(f"[{i:2d}/{total}] {fault.name} ...", flush=True)
         try:
-            row = run_fault(fault, out)
+            row = run_fault(fault, out, stack_kw)
         except Exception as err:  # a broken run is a failed row, not a broken campaign
             row = {
                 "fault": fault.name,
@@ -1047,7 +1065,7 @@ def run_campaign(args: Any) -> int:
             }
         rows.append(row)
         _print_row(row)
-    if not args.only or "config_invalid" in (args.only or ""):
+    if (not args.only and not interface) or "config_invalid" in (args.only or ""):
         print(f"[{total:2d}/{total}] config_invalid ...", flush=True)
         rows.append(config_invalid_row(out / "config_invalid"))
         _print_row(rows[-1])
@@ -1080,3 +1098,9 @@ def format_table(rows: list[dict[str, Any]]) -> str:
             f"{'yes' if r['passed'] else 'NO':6s} | {r['expected']}"
         )
     return "\n".join(lines)
+
+
+# Rows kept in their own modules (appended here, so each registry merges alone).
+from bench.faults_socketcan import SOCKETCAN_FAULTS  # noqa: E402
+
+FAULTS += SOCKETCAN_FAULTS

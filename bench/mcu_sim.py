@@ -60,6 +60,7 @@ from bench.sensors import (
 )
 from bench.terrain import Flat, Ground, track_attitude
 from dbc import cycle_time_s, load_database
+from gateway.can_bus import recv_tolerant
 from nav.frames import LocalFrame
 from nav.nmea import FixQuality
 from plc.config import ConfigError, load_config
@@ -625,7 +626,7 @@ def run(args: argparse.Namespace) -> int:
                 deadline = min(deadline, sensors.next_due_s())
             wait_s = min(deadline - now, 0.05)  # 50 ms cap keeps stdin responsive
             if wait_s > 0:
-                msg = bus.recv(wait_s)
+                msg = recv_tolerant(bus, wait_s)
                 if msg is not None:
                     sim.on_frame(msg, time.monotonic() - t0)
                     _print_events(sim)
@@ -635,7 +636,7 @@ def run(args: argparse.Namespace) -> int:
             # meanwhile prove the PLC was alive. Bounded, so a flood cannot
             # starve the cyclic frames.
             for _ in range(DRAIN_MAX_FRAMES):
-                msg = bus.recv(0)
+                msg = recv_tolerant(bus, 0)
                 if msg is None:
                     break
                 sim.on_frame(msg, time.monotonic() - t0)

@@ -27,6 +27,7 @@ from bench.mcu_sim import (
     start_stdin_reader,
 )
 from dbc import cycle_time_s, load_database
+from gateway.can_bus import is_transient, recv_tolerant
 from plc.config import ConfigError, load_config
 from plc.image import SwitchState
 from safety.e2e import E2ESender
@@ -123,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, _on_signal)
     console = start_stdin_reader()
     rc = 0
+    send_errors = 0
     t0 = time.monotonic()
     next_s = 0.0
     print(f"READY panel on {getattr(bus, 'channel_info', bus)}", flush=True)
@@ -133,12 +135,19 @@ def run(args: argparse.Namespace) -> int:
             if now >= next_s:
                 frame = node.frame(now)
                 if frame is not None:
-                    bus.send(frame)
+                    try:
+                        bus.send(frame)
+                    except can.CanError as err:  # vcan0 down, queue full: ride it out
+                        if not is_transient(err):
+                            raise
+                        send_errors += 1
+                        if send_errors in (1, 10, 100):
+                            print(f"panel: send failed ({send_errors}x): {err}", file=sys.stderr)
                 next_s += node.period_s
                 if next_s <= now:
                     next_s = now + node.period_s
             # Drain what others send (a remote bus queues it otherwise) while waiting.
-            bus.recv(max(0.0, min(next_s - (time.monotonic() - t0), 0.05)))
+            recv_tolerant(bus, max(0.0, min(next_s - (time.monotonic() - t0), 0.05)))
     except Exception as err:  # the bus went away
         print(f"panel: CAN bus lost: {err!r}", file=sys.stderr)
         rc = 1

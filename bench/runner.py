@@ -50,6 +50,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "(e.g. socketcan), with --can-channel (e.g. vcan0)",
     )
     parser.add_argument("--can-channel", default="vcan0", help="channel with --can-interface")
+    parser.add_argument(
+        "--pki-dir",
+        metavar="DIR",
+        help="certificates and users made earlier by `turner certs --pki-dir DIR` "
+        "(default: made in the run folder; slow under an emulated CPU)",
+    )
     parser.add_argument("--days", type=int, default=150, help="compost: days of the season")
     parser.add_argument("--windrow-count", type=int, default=4, help="compost: number of windrows")
     parser.add_argument("--database", help="compost: plant server database URL (default SQLite)")
@@ -83,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out or Path("runs") / time.strftime(f"{scenario.name}-%Y%m%d-%H%M%S"))
     try:
         can_bus = (args.can_interface, args.can_channel) if args.can_interface else None
-        summary = run_scenario(scenario, config, out, can_bus)
+        summary = run_scenario(scenario, config, out, can_bus, pki_dir=args.pki_dir)
     except KeyboardInterrupt:
         print(f"\ninterrupted; every process stopped; partial run in {out}", file=sys.stderr)
         return 130
@@ -120,7 +126,11 @@ def _run_compost(args: argparse.Namespace) -> int:
 
 
 def run_scenario(
-    scenario: Any, config: Any, out: Path, can_bus: tuple[str, str] | None = None
+    scenario: Any,
+    config: Any,
+    out: Path,
+    can_bus: tuple[str, str] | None = None,
+    pki_dir: str | Path | None = None,
 ) -> dict[str, Any]:
     """Run one scenario end to end; returns the summary written to summary.json."""
     from bench import commands
@@ -172,6 +182,7 @@ def run_scenario(
         gnss=follower,
         gnss_args=gnss_args,
         can_bus=can_bus,
+        pki_dir=pki_dir,
     ) as st:
         print(f"  stack up: CAN {st.channel}, OPC-UA {st.endpoint}", flush=True)
         if follower:

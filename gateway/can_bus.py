@@ -25,7 +25,9 @@ The same code serves ``virtual`` (in-process tests), ``remote``
 
 from __future__ import annotations
 
+import errno
 import logging
+import time
 from typing import Any
 
 import can
@@ -98,3 +100,28 @@ def close_bus(bus: can.BusABC) -> None:
     except Exception as err:  # noqa: BLE001 - closing a dead bus must not fail
         log.warning("CAN bus shutdown failed (%s: %s); marking it closed", type(err).__name__, err)
         can.BusABC.shutdown(bus)
+
+
+# SocketCAN errors a node rides out: the interface went down (ENETDOWN; it may come
+# up again), the transmit queue is full (ENOBUFS), the device vanished (ENXIO/ENODEV).
+TRANSIENT_ERRNOS = frozenset({errno.ENETDOWN, errno.ENOBUFS, errno.ENXIO, errno.ENODEV})
+
+
+def is_transient(err: BaseException) -> bool:
+    """True for a python-can error with one of ``TRANSIENT_ERRNOS``."""
+    code = getattr(err, "error_code", None)
+    if code is None and isinstance(err.__cause__, OSError):
+        code = err.__cause__.errno
+    return code in TRANSIENT_ERRNOS
+
+
+def recv_tolerant(bus: can.BusABC, timeout_s: float) -> can.Message | None:
+    """``bus.recv`` that returns None (after waiting ``timeout_s``, at most 50 ms)
+    instead of raising on a transient SocketCAN error; anything else raises."""
+    try:
+        return bus.recv(timeout_s)
+    except can.CanError as err:
+        if not is_transient(err):
+            raise
+        time.sleep(min(max(timeout_s, 0.0), 0.05))
+        return None

@@ -59,6 +59,7 @@ import can
 from cantools.database.can import Database, Message
 
 from dbc import cycle_time_s, e2e_profile, load_database
+from gateway import socketcan
 from plc.config import TurnerConfig
 from plc.image import (
     Encoders,
@@ -95,6 +96,7 @@ COUNTER_NAMES = (
     "stale_timestamp",  # receive timestamp implausible: arrival time used instead
     "setpoint_clamped",  # a setpoint outside the DBC range (or not finite) was limited
     "log_errors",
+    "bus_off",  # SocketCAN error frame of class bus-off: the controller cannot send
 )
 
 _RX_BACKOFF_MIN_S = 0.02
@@ -239,6 +241,10 @@ class CanLink:
             )
             slot, decoder = _SLOTS.get(msg.name, (None, None))
             self._rx[msg.frame_id] = _RxMessage(msg, slot, decoder, e2e)
+        # SocketCAN: the DBC's receive IDs (and the PLC's own) as kernel filters
+        self.socketcan: dict[str, Any] | None = None
+        if socketcan.is_socketcan(bus):
+            self.socketcan = socketcan.tune(bus, [*self._rx, *own_ids])
         self._snapshots: dict[str, Any] = {}
         self._e2e_flag = {"mcu": False, "panel": False}  # current state
         self._e2e_latch = {"mcu": False, "panel": False}  # seen since last scan
@@ -446,6 +452,12 @@ class CanLink:
                 self._probe_tx()
             if msg.is_error_frame:
                 counters["error_frames"] += 1
+                if msg.arbitration_id & socketcan.CAN_ERR_BUSOFF:
+                    # the controller went bus-off: nothing the PLC sends arrives
+                    counters["bus_off"] += 1
+                    self._bus_error_latch = True
+                    self._tx_broken = True
+                    self._rx_after_tx_failure = False
                 return
             if msg.is_remote_frame:
                 counters["remote_frames"] += 1

@@ -1,0 +1,180 @@
+"""The fault campaign's SocketCAN rows: what only a kernel CAN stack can do.
+
+They run on ``turner bench faults --can-interface socketcan --can-channel vcan0``
+(in the VM of bench/vm.py where the host kernel has no CAN) and are skipped on
+the hub. The injections act on the interface itself, with iproute2, as the
+kernel would see a real controller do it:
+
+- ``socketcan_txqueue_full``: ``ip link set vcan0 txqueuelen 1`` and a qdisc
+  that holds one frame (netem, 10 s delay, limit 1), like a controller that
+  cannot get a frame out: every further ``send`` fails with ENOBUFS. The PLC
+  latches FAULT (CAN bus error) and stays alive; once the queue drains (qdisc
+  removed) an operator reset and re-arm drive again, without a restart.
+- ``socketcan_link_down_up``: ``ip link set vcan0 down``, 1 s, ``up``: sends
+  fail with ENETDOWN, the same FAULT, the same recovery.
+- ``socketcan_foreign_own_id``: another socket sends well-formed
+  PLC_DriveCommand frames (and unknown IDs) while the PLC is in STOCK: the
+  kernel's receive filters (from the DBC) pass the PLC's own ID, so the
+  foreign sender is seen (FAULT, 'foreign sender on 0x100'), and keep the
+  unknown IDs out (the PLC's unknown_id counter stays 0).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import subprocess
+import time
+from typing import Any
+
+import can
+
+from bench.faults import SLACK_S, Ctx, Fault, _read_status
+from bench.observe import DRIVE_ID
+from dbc import e2e_profile, load_database
+from safety.e2e import E2ESender
+
+UNKNOWN_ID = 0x7F0  # not in the DBC: the kernel filter drops it
+
+
+def _ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True, text=True, timeout=10)
+
+
+def _tc(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(["tc", *args], capture_output=True, text=True, timeout=10)
+
+
+def _socketcan_bus(ctx: Ctx) -> can.BusABC:
+    interface, channel = ctx.stack.can_bus or ("socketcan", "vcan0")
+    return can.Bus(interface=interface, channel=channel)
+
+
+def _channel(ctx: Ctx) -> str:
+    return (ctx.stack.can_bus or ("socketcan", "vcan0"))[1]
+
+
+def _txqueue_full(ctx: Ctx) -> float:
+    ch = _channel(ctx)
+    ctx.detail["monotonic_onset"] = time.monotonic()
+    t = time.time()
+    _ip("link", "set", ch, "txqueuelen", "1")
+    tc = _tc("qdisc", "replace", "dev", ch, "root", "netem", "delay", "10s", "limit", "1")
+    ctx.detail["qdisc"] = tc.stderr.strip() or "netem delay 10s limit 1"
+    return t
+
+
+def _txqueue_drains(ctx: Ctx) -> None:
+    ch = _channel(ctx)
+    _tc("qdisc", "del", "dev", ch, "root")
+    _ip("link", "set", ch, "txqueuelen", "10")
+    _reset_when_frames_flow(ctx)
+
+
+def _link_down(ctx: Ctx) -> float:
+    ch = _channel(ctx)
+    ctx.detail["monotonic_onset"] = time.monotonic()
+    t = time.time()
+    _ip("link", "set", ch, "down")
+    return t
+
+
+def _link_up(ctx: Ctx) -> None:
+    _ip("link", "set", _channel(ctx), "up")
+    _reset_when_frames_flow(ctx)
+
+
+def _reset_when_frames_flow(ctx: Ctx) -> None:
+    """The operator resets once the bus is back (frames arrive again)."""
+    time.sleep(1.0)
+    ctx.stack.operator("reset")
+    plc = ctx.stack.procs["plc"]
+    try:
+        plc.wait_for_line(r"EVENT .*mode=STOCK", 5.0)
+        ctx.detail["reset_to_stock"] = True
+    except (TimeoutError, RuntimeError):
+        ctx.detail["reset_to_stock"] = False
+
+
+def _send_error_seen(text: str):
+    def check(detail: dict[str, Any], plc_lines: list[str]) -> bool:
+        event = next((ln for ln in plc_lines if "mode=FAULT" in ln), "")
+        detail["event"] = event
+        detail["send_error"] = text
+        # python-can's socketcan send error goes to the PLC's log (stderr), the
+        # FAULT's reason to stdout
+        return "CAN bus error" in event and bool(detail.get("reset_to_stock"))
+
+    return check
+
+
+def _foreign_own_id(ctx: Ctx) -> float:
+    db = load_database()
+    drive = db.get_message_by_name("PLC_DriveCommand")
+    profile = e2e_profile(drive)
+    sender = E2ESender(profile["data_id"], profile["ext_bit"])
+    raw = drive.encode({sig.name: 0 for sig in drive.signals} | {"RemoteRequest": 1})
+    ctx.detail["unknown_id_before"] = asyncio.run(_read_status(ctx.stack, "Can_unknown_id"))
+    ctx.detail["monotonic_onset"] = time.monotonic()
+    t = time.time()
+    with _socketcan_bus(ctx) as node:
+        for _ in range(30):
+            node.send(
+                can.Message(arbitration_id=UNKNOWN_ID, data=b"\xaa" * 8, is_extended_id=False)
+            )
+            node.send(
+                can.Message(arbitration_id=DRIVE_ID, data=sender.protect(raw), is_extended_id=False)
+            )
+            time.sleep(0.01)
+    return t
+
+
+def _filters_kept_unknown_out(detail: dict[str, Any], _plc: list[str]) -> bool:
+    return detail.get("unknown_id_before") == 0 and detail.get("unknown_id_after") == 0
+
+
+def _read_unknown_after(ctx: Ctx) -> None:
+    ctx.detail["unknown_id_after"] = asyncio.run(_read_status(ctx.stack, "Can_unknown_id"))
+
+
+SOCKETCAN_FAULTS: list[Fault] = [
+    Fault(
+        "socketcan_txqueue_full",
+        "txqueuelen 1, queue held: send fails with ENOBUFS; PLC latches FAULT "
+        "(CAN bus error), stays alive; after the queue drains reset and re-arm drive again",
+        _txqueue_full,
+        "fault_event",
+        0.1 + SLACK_S,
+        after_s=3.0,
+        then=_txqueue_drains,
+        rearm=True,
+        check=_send_error_seen("ENOBUFS"),
+        bus="socketcan",
+    ),
+    Fault(
+        "socketcan_link_down_up",
+        "vcan0 down for 1 s: send fails with ENETDOWN; PLC latches FAULT, stays alive; "
+        "after up reset and re-arm drive again",
+        _link_down,
+        "fault_event",
+        0.1 + SLACK_S,
+        after_s=3.0,
+        then=_link_up,
+        rearm=True,
+        check=_send_error_seen("ENETDOWN"),
+        bus="socketcan",
+    ),
+    Fault(
+        "socketcan_foreign_own_id",
+        "another socket sends PLC_DriveCommand (and unknown IDs) in STOCK: the kernel "
+        "filters pass 0x100 -> FAULT 'foreign sender on 0x100', no frame from the PLC; "
+        "the unknown IDs never reach the PLC",
+        _foreign_own_id,
+        "fault_latched",
+        0.1 + SLACK_S,
+        after_s=1.5,
+        drive=False,
+        then=_read_unknown_after,
+        check=_filters_kept_unknown_out,
+        bus="socketcan",
+    ),
+]
