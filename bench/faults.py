@@ -1100,7 +1100,5 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-# Rows kept in their own modules (appended here, so each registry merges alone).
-from bench.faults_socketcan import SOCKETCAN_FAULTS  # noqa: E402
-
-FAULTS += SOCKETCAN_FAULTS
+# Rows kept in their own modules append themselves to FAULTS when imported.
+import bench.faults_socketcan  # noqa: E402, F401

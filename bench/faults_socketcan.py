@@ -28,6 +28,7 @@ from typing import Any
 
 import can
 
+from bench import faults
 from bench.faults import SLACK_S, Ctx, Fault, _read_status
 from bench.observe import DRIVE_ID
 from dbc import e2e_profile, load_database
@@ -178,3 +179,5 @@ SOCKETCAN_FAULTS: list[Fault] = [
         bus="socketcan",
     ),
 ]
+if not any(f.bus == "socketcan" for f in faults.FAULTS):
+    faults.FAULTS += SOCKETCAN_FAULTS
