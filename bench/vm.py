@@ -40,9 +40,10 @@ import threading
 import time
 from pathlib import Path
 
-# Top-level modules the guest needs; modprobe --show-depends adds what they need.
-MODULES = ("virtio_pci", "9pnet_virtio", "9p", "vcan", "can-raw")
-INIT_VERSION = "4"  # bump when the init script changes: the cache is rebuilt
+# Top-level modules the guest needs (sch_netem: a transmit queue that holds frames,
+# for the ENOBUFS checks); modprobe --show-depends adds what they need.
+MODULES = ("virtio_pci", "9pnet_virtio", "9p", "vcan", "can-raw", "sch_netem")
+INIT_VERSION = "5"  # bump when the init script changes: the cache is rebuilt
 KVM_BOOT_TIMEOUT_S = 15.0
 TCG_BOOT_TIMEOUT_S = 120.0
 BOOTED = "TURNER-VM-BOOTED"
