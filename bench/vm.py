@@ -27,6 +27,7 @@ EDD"); if the guest does not report its boot in time, it runs under TCG
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import lzma
 import os
@@ -43,7 +44,6 @@ from pathlib import Path
 # Top-level modules the guest needs (sch_netem: a transmit queue that holds frames,
 # for the ENOBUFS checks); modprobe --show-depends adds what they need.
 MODULES = ("virtio_pci", "9pnet_virtio", "9p", "vcan", "can-raw", "sch_netem")
-INIT_VERSION = "5"  # bump when the init script changes: the cache is rebuilt
 KVM_BOOT_TIMEOUT_S = 15.0
 TCG_BOOT_TIMEOUT_S = 120.0
 BOOTED = "TURNER-VM-BOOTED"
@@ -91,6 +91,10 @@ echo $? >/host$JOB/rc
 sync
 poweroff -f
 """
+
+
+# The cache is rebuilt when the init script or the module list changes.
+INIT_VERSION = hashlib.sha256((INIT + " ".join(MODULES)).encode()).hexdigest()[:12]
 
 
 class VmError(RuntimeError):
@@ -383,6 +387,14 @@ def _console_tail(job: Path, n: int = 25) -> str:
     return "\n".join(lines[-n:])
 
 
+def _remove_stale_jobs(jobs: Path) -> None:
+    """Job folders of runs whose process is gone (killed before its cleanup)."""
+    for folder in jobs.iterdir():
+        pid = folder.name.split("-", 1)[0]
+        if pid.isdigit() and not Path(f"/proc/{pid}").exists():
+            shutil.rmtree(folder, ignore_errors=True)
+
+
 def run_in_vm(
     cmd: list[str],
     writable: Path | None = None,
@@ -409,6 +421,7 @@ def run_in_vm(
             raise VmError(f"--writable {writable}: the path must not contain whitespace")
     jobs = cache / "jobs"
     jobs.mkdir(parents=True, exist_ok=True)
+    _remove_stale_jobs(jobs)
     job = Path(tempfile.mkdtemp(prefix=f"{os.getpid()}-", dir=jobs))
     os.chmod(job, 0o755)
     tries = ["tcg"] if accel == "tcg" else ["kvm"] if accel == "kvm" else []
