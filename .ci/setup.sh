@@ -35,6 +35,7 @@ command -v qemu-system-x86_64 >/dev/null 2>&1 || need+=(qemu-system-x86)
 command -v cpio >/dev/null 2>&1 || need+=(cpio)
 command -v modprobe >/dev/null 2>&1 || [ -x /sbin/modprobe ] || need+=(kmod)
 command -v candump >/dev/null 2>&1 || need+=(can-utils)
+command -v tc >/dev/null 2>&1 || [ -x /sbin/tc ] || need+=(iproute2)
 if [ ${#need[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ]; then
     echo "setup: installing ${need[*]} (PostgreSQL, headless browser, VM for the vcan bench)"
@@ -56,5 +57,10 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   .venv/bin/python -m pip install -q --upgrade pip
   .venv/bin/python -m pip install -q -e '.[test]'
   echo "$want" > "$stamp"
+fi
+# The vcan bench's VM (issue 18): Debian's kernel and a busybox initramfs, built once
+# into ~/.cache/turner/vm (apt-get download of the kernel package, ~70 MB).
+if command -v qemu-system-x86_64 >/dev/null 2>&1; then
+  .venv/bin/turner vm build || echo "setup: the vcan VM could not be built (above); the vm tests say why" >&2
 fi
 echo "setup: ready (.venv/bin/turner)"
