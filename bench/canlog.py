@@ -36,7 +36,8 @@ def _run_candump(channel: str, log_path: str) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     with open(log_path, "wb") as log:
-        proc = subprocess.Popen([exe, "-L", channel], stdout=log, stdin=subprocess.DEVNULL)
+        # -D: keep recording when the interface goes down and up again (a fault row)
+        proc = subprocess.Popen([exe, "-L", "-D", channel], stdout=log, stdin=subprocess.DEVNULL)
         if stop.wait(0.3) or proc.poll() is not None:  # bound to the socket by then
             proc.terminate()
             return proc.wait() or 2
