@@ -879,7 +879,7 @@ def _rearm(ctx: Ctx, tries: int = 5) -> None:
     for attempt in range(1, tries + 1):
         ctx.stack.operator("arm")
         try:
-            ctx.stack.procs["plc"].wait_for_line(r"mode=AUTO", 2.0)
+            ctx.stack.procs["plc"].wait_for_line(r"mode=AUTO", 2.0 * time_scale())
         except (TimeoutError, RuntimeError):
             continue
         ctx.detail["rearmed_to_auto"] = True

@@ -31,6 +31,7 @@ import can
 from bench import faults
 from bench.faults import SLACK_S, Ctx, Fault, _read_status
 from bench.observe import DRIVE_ID
+from bench.vm import time_scale
 from dbc import e2e_profile, load_database
 from safety.e2e import E2ESender
 
@@ -90,7 +91,7 @@ def _reset_when_frames_flow(ctx: Ctx) -> None:
     ctx.stack.operator("reset")
     plc = ctx.stack.procs["plc"]
     try:
-        plc.wait_for_line(r"EVENT .*mode=STOCK", 5.0)
+        plc.wait_for_line(r"EVENT .*mode=STOCK", 5.0 * time_scale())
         ctx.detail["reset_to_stock"] = True
     except (TimeoutError, RuntimeError):
         ctx.detail["reset_to_stock"] = False

@@ -17,6 +17,7 @@ import numpy as np
 
 from bench.metrics import BusLog, read_bus_log
 from bench.stack import Stack
+from bench.vm import time_scale
 from dbc import e2e_profile, load_database
 from plc.image import Mode
 from safety.e2e import E2EStatus, check_frame, sequence_of
@@ -83,7 +84,8 @@ def start_driving(
     # The handoff itself can meet a stall of this machine (a scan gap, a lost
     # heartbeat): the PLC then stops safely before AUTO, which proves nothing.
     m = plc.wait_for_line(
-        r"EVENT .*mode=(AUTO|FAULT|DISABLING|SAFE_STOP|MAINTENANCE|STOCK arm refused)", 20.0
+        r"EVENT .*mode=(AUTO|FAULT|DISABLING|SAFE_STOP|MAINTENANCE|STOCK arm refused)",
+        20.0 * time_scale(),
     )
     if m.group(1) != "AUTO":
         raise SpuriousStop(m.string)

@@ -304,7 +304,7 @@ class Stack:
         asyncio.run(
             asyncio.wait_for(
                 call_operator(self.endpoint, self.pki_dir, "operator", password, action),
-                timeout_s,
+                timeout_s * time_scale(),
             )
         )
 

@@ -47,7 +47,7 @@ MODULES = ("virtio_pci", "9pnet_virtio", "9p", "vcan", "can-raw", "sch_netem")
 KVM_BOOT_TIMEOUT_S = 15.0
 TCG_BOOT_TIMEOUT_S = 120.0
 BOOTED = "TURNER-VM-BOOTED"
-TCG_TIME_SCALE = 4.0  # start-up timeouts under software emulation (see time_scale)
+TCG_TIME_SCALE = 10.0  # waits under software emulation on a shared host (time_scale)
 MEMORY_MIB = 2048
 # Environment passed into the guest (everything else starts clean).
 PASS_ENV = ("TERM", "LANG", "LC_ALL", "PYTHONPATH", "PYTHONHASHSEED", "TZ")
