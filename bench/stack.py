@@ -207,8 +207,9 @@ class Stack:
             ],
             wait=False,
         )
-        for name in ("mcu-sim", "panel", "plc"):
-            self._wait_ready(name)
+        together = ("mcu-sim", "panel", "plc")
+        for name in together:
+            self._wait_ready(name, share=len(together))  # they share the CPU
         if self.gnss:
             found = [m for m in map(_GNSS_LINE.search, mcu.lines) if m]
             if not found:
@@ -232,11 +233,11 @@ class Stack:
             self._wait_ready(name)
         return proc
 
-    def _wait_ready(self, name: str) -> None:
+    def _wait_ready(self, name: str, share: int = 1) -> None:
         proc = self.procs[name]
         ready, timeout_s = self._ready[name]
         try:
-            proc.wait_for_line(ready, timeout_s)
+            proc.wait_for_line(ready, timeout_s * share)
         except Exception as err:
             raise RuntimeError(f"{name} did not start: {err}; log tail:\n{proc.tail()}") from err
 
