@@ -32,6 +32,7 @@ import json
 import lzma
 import os
 import platform
+import resource
 import shlex
 import shutil
 import subprocess
@@ -372,6 +373,11 @@ class _Relay(threading.Thread):
                 sink.flush()
 
 
+def _children_cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
 def _booted(console: Path) -> bool:
     try:
         return BOOTED.encode() in console.read_bytes()
@@ -385,6 +391,23 @@ def _console_tail(job: Path, n: int = 25) -> str:
     except OSError:
         return "(no console output)"
     return "\n".join(lines[-n:])
+
+
+def _compile_checkout(cwd: Path) -> None:
+    """Byte-compile the checkout's packages on the host first: the guest sees
+    them read-only and would otherwise compile every changed module in every
+    process, at emulated speed."""
+    if not (cwd / "pyproject.toml").exists():
+        return
+    packages = [str(p.parent) for p in cwd.glob("*/__init__.py")]
+    if packages:
+        subprocess.run(
+            [sys.executable, "-m", "compileall", "-q", "-j0", *packages],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            env={k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"},
+            check=False,
+        )
 
 
 def _remove_stale_jobs(jobs: Path) -> None:
@@ -414,6 +437,7 @@ def run_in_vm(
     err = err or sys.stderr.buffer
     cache = build(say=say)
     cwd = (cwd or Path.cwd()).resolve()
+    _compile_checkout(cwd)
     if writable is not None:
         writable = writable.resolve()
         writable.mkdir(parents=True, exist_ok=True)
@@ -463,8 +487,15 @@ def run_in_vm(
             )
             relay = _Relay(job, out, err)
             relay.start()
+            cpu0 = _children_cpu_s()
+            t_run = time.monotonic()
             try:
                 qemu.wait(timeout=timeout_s)
+                # qemu's CPU time: the emulation's cost whatever else loads the host
+                say(
+                    f"turner vm: command ended after {time.monotonic() - t_run:.1f} s wall, "
+                    f"qemu used {_children_cpu_s() - cpu0:.1f} s CPU"
+                )
             except subprocess.TimeoutExpired:
                 qemu.kill()
                 qemu.wait()
