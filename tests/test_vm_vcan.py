@@ -26,10 +26,12 @@ import pytest
 
 from bench import vm
 
-pytestmark = [pytest.mark.vm, pytest.mark.timeout(1200)]
+pytestmark = [pytest.mark.vm, pytest.mark.timeout(2400)]
 
 ROOT = Path(__file__).resolve().parents[1]
-VM_TIMEOUT_S = 900.0  # a generous safety bound: the run takes a few minutes
+# A generous safety bound only: the run takes a few minutes on an idle 2-core machine,
+# far longer when other jobs starve the emulation (see the CPU time it reports).
+VM_TIMEOUT_S = 2000.0
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +59,8 @@ def vm_run(tmp_path_factory):
     )
     t0 = time.monotonic()
     proc = subprocess.run(
-        [py, "-m", "turner", "vm", "run", "--writable", str(out), "--", "sh", str(script)],
+        [py, "-m", "turner", "vm", "run", "--writable", str(out), "--timeout-s", str(VM_TIMEOUT_S)]
+        + ["--", "sh", str(script)],
         cwd=ROOT,
         capture_output=True,
         text=True,
