@@ -1049,7 +1049,8 @@ def run_campaign(args: Any) -> int:
         names = set(args.only.split(","))
         chosen = [f for f in FAULTS if f.name in names]
     rows = []
-    total = len(chosen) + 1
+    with_config_row = (not args.only and not interface) or "config_invalid" in (args.only or "")
+    total = len(chosen) + int(with_config_row)
     for i, fault in enumerate(chosen, 1):
         print(f"[{i:2d}/{total}] {fault.name} ...", flush=True)
         try:
@@ -1065,7 +1066,7 @@ def run_campaign(args: Any) -> int:
             }
         rows.append(row)
         _print_row(row)
-    if (not args.only and not interface) or "config_invalid" in (args.only or ""):
+    if with_config_row:
         print(f"[{total:2d}/{total}] config_invalid ...", flush=True)
         rows.append(config_invalid_row(out / "config_invalid"))
         _print_row(rows[-1])
