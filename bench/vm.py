@@ -440,9 +440,9 @@ def run_in_vm(
     _compile_checkout(cwd)
     if writable is not None:
         writable = writable.resolve()
-        writable.mkdir(parents=True, exist_ok=True)
         if any(c.isspace() for c in str(writable)):
             raise VmError(f"--writable {writable}: the path must not contain whitespace")
+        writable.mkdir(parents=True, exist_ok=True)
     jobs = cache / "jobs"
     jobs.mkdir(parents=True, exist_ok=True)
     _remove_stale_jobs(jobs)
