@@ -17,8 +17,10 @@ The kernel and the initramfs are built once into the cache folder
 (``.ci/setup.sh`` runs it) or on first use: ``apt-get download`` of the
 package ``linux-image-amd64`` depends on, ``dpkg-deb -x``, the modules in
 ``modprobe --show-depends`` order, busybox-static. KVM is tried first with a
-short boot timeout (on nested hosts a KVM guest can hang right after "Probing
-EDD"); if the guest does not report its boot in time, it runs under TCG
+short boot timeout, except where /dev/kvm is PVM (``kvm_pvm``: these machines'
+nested virtualisation, which runs only PVM-enabled guest kernels; Debian's
+hangs right after "Probing EDD"); if the guest does not report its boot in
+time, it runs under TCG
 (software emulation, several times slower: the guest sees
 ``TURNER_VM_ACCEL=tcg`` and the bench scales its start-up timeouts,
 ``bench.vm.time_scale``).
@@ -271,6 +273,11 @@ def build(cache: Path | None = None, force: bool = False, say=print) -> Path:
 
 def _kvm_usable(cache: Path) -> bool:
     if not os.access("/dev/kvm", os.R_OK | os.W_OK):
+        return False
+    if Path("/sys/module/kvm_pvm").exists():
+        # These hosts' /dev/kvm is PVM (kvm_pvm, nested virtualisation without
+        # VMX): it runs only PVM-enabled guest kernels, Debian's hangs after
+        # "Probing EDD".
         return False
     marker = cache / "kvm-hangs"
     return not (marker.exists() and marker.read_text().strip() == platform.release())
