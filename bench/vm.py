@@ -314,7 +314,8 @@ def _qemu_args(cache: Path, job: Path, writable: Path | None, accel: str) -> lis
     append = f"console=ttyS0 quiet panic=-1 edd=off turner.job={job}"
     shares = [
         "-virtfs",
-        "local,path=/,mount_tag=hostroot,security_model=passthrough,readonly=on,id=hostroot",
+        "local,path=/,mount_tag=hostroot,security_model=passthrough,readonly=on,"
+        "multidevs=remap,id=hostroot",
         "-virtfs",
         f"local,path={job},mount_tag=job,security_model=passthrough,id=job",
     ]
