@@ -48,7 +48,7 @@ from pathlib import Path
 # for the ENOBUFS checks); modprobe --show-depends adds what they need.
 MODULES = ("virtio_pci", "9pnet_virtio", "9p", "vcan", "can-raw", "sch_netem")
 KVM_BOOT_TIMEOUT_S = 15.0
-TCG_BOOT_TIMEOUT_S = 120.0
+TCG_BOOT_TIMEOUT_S = 600.0  # a safety bound: boots in ~5-20 s idle, minutes on a starved host
 BOOTED = "TURNER-VM-BOOTED"
 TCG_TIME_SCALE = 10.0  # waits under software emulation on a shared host (time_scale)
 MEMORY_MIB = 2048
