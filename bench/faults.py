@@ -37,6 +37,7 @@ from bench import faults_comm
 from bench.observe import (
     DRIVE_ID,
     STATUS_ID,
+    TOLERANT_STACK,
     SpuriousStop,
     TcpLinkCutter,
     bus,
@@ -49,6 +50,7 @@ from bench.observe import (
     write_script,
 )
 from bench.stack import Stack
+from bench.vm import time_scale
 from dbc import e2e_profile, load_database
 from dbc.contract import DRIVE_COMMAND, FOREIGN_SENDER, McuMode, Mode
 from gateway.opcua_contract import CLIENT_APPS, SET_COMMAND, STATUS
@@ -89,6 +91,8 @@ class Fault:
     script: Callable[[Path], Path] | None = None  # nav's command script (default: cruise)
     # The fault's own pass condition on top of the reaction: (detail, PLC stdout) -> ok
     check: Callable[[dict[str, Any], list[str]], bool] | None = None
+    # The bus kind the row needs ("socketcan": bench/faults_socketcan.py); None: any
+    bus: str | None = None
 
 
 # -- injections -----------------------------------------------------------------------
@@ -907,7 +911,7 @@ def _rearm(ctx: Ctx, tries: int = 5) -> None:
     for attempt in range(1, tries + 1):
         ctx.stack.operator("arm")
         try:
-            ctx.stack.procs["plc"].wait_for_line(r"mode=AUTO", 2.0)
+            ctx.stack.procs["plc"].wait_for_line(r"mode=AUTO", 2.0 * time_scale())
         except (TimeoutError, RuntimeError):
             continue
         ctx.detail["rearmed_to_auto"] = True
@@ -1058,16 +1062,31 @@ def run_campaign(args: Any) -> int:
         return 0
     out = Path(args.out or Path("runs") / time.strftime("faults-%Y%m%d-%H%M%S"))
     out.mkdir(parents=True, exist_ok=True)
-    chosen = FAULTS
+    interface = getattr(args, "can_interface", None)
+    stack_kw: dict[str, Any] = {}
+    if interface:
+        # An existing bus (vcan0): its own rows by default; the hub's rows inject
+        # through the hub and are chosen only by name (--only).
+        stack_kw["can_bus"] = (interface, args.can_channel)
+        chosen = [f for f in FAULTS if f.bus == interface]
+    else:
+        chosen = [f for f in FAULTS if f.bus is None]
+    if getattr(args, "pki_dir", None):
+        stack_kw["pki_dir"] = args.pki_dir
+    if time_scale() > 1.0:
+        # Under an emulated CPU (bench/vm.py, TCG) the production link timeouts
+        # trip on the emulation's stalls: the pause-tolerant ones of the bench.
+        stack_kw.update(TOLERANT_STACK)
     if args.only:
         names = set(args.only.split(","))
         chosen = [f for f in FAULTS if f.name in names]
     rows = []
-    total = len(chosen) + 1
+    with_config_row = (not args.only and not interface) or "config_invalid" in (args.only or "")
+    total = len(chosen) + int(with_config_row)
     for i, fault in enumerate(chosen, 1):
         print(f"[{i:2d}/{total}] {fault.name} ...", flush=True)
         try:
-            row = run_fault(fault, out)
+            row = run_fault(fault, out, stack_kw)
         except Exception as err:  # a broken run is a failed row, not a broken campaign
             row = {
                 "fault": fault.name,
@@ -1079,7 +1098,7 @@ def run_campaign(args: Any) -> int:
             }
         rows.append(row)
         _print_row(row)
-    if not args.only or "config_invalid" in (args.only or ""):
+    if with_config_row:
         print(f"[{total:2d}/{total}] config_invalid ...", flush=True)
         rows.append(config_invalid_row(out / "config_invalid"))
         _print_row(rows[-1])
@@ -1112,3 +1131,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
             f"{'yes' if r['passed'] else 'NO':6s} | {r['expected']}"
         )
     return "\n".join(lines)
+
+
+# Rows kept in their own modules append themselves to FAULTS when imported.
+import bench.faults_socketcan  # noqa: E402, F401

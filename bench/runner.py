@@ -27,6 +27,7 @@ from typing import Any
 
 from bench.observe import BENCH_PROFILE, PAUSE_TOLERANT_MCU_ARGS
 from bench.stack import Stack, _merge
+from bench.vm import time_scale
 
 PROGRESS_EVERY_S = 2.0
 
@@ -54,6 +55,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "(e.g. socketcan), with --can-channel (e.g. vcan0)",
     )
     parser.add_argument("--can-channel", default="vcan0", help="channel with --can-interface")
+    parser.add_argument(
+        "--pki-dir",
+        metavar="DIR",
+        help="certificates and users made earlier by `turner certs --pki-dir DIR` "
+        "(default: made in the run folder; slow under an emulated CPU)",
+    )
     parser.add_argument("--days", type=int, default=150, help="compost: days of the season")
     parser.add_argument("--windrow-count", type=int, default=4, help="compost: number of windrows")
     parser.add_argument("--database", help="compost: plant server database URL (default SQLite)")
@@ -117,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out or Path("runs") / time.strftime(f"{scenario.name}-%Y%m%d-%H%M%S"))
     try:
         can_bus = (args.can_interface, args.can_channel) if args.can_interface else None
-        summary = run_scenario(scenario, config, out, can_bus)
+        summary = run_scenario(scenario, config, out, can_bus, pki_dir=args.pki_dir)
     except KeyboardInterrupt:
         print(f"\ninterrupted; every process stopped; partial run in {out}", file=sys.stderr)
         return 130
@@ -154,7 +161,11 @@ def _run_compost(args: argparse.Namespace) -> int:
 
 
 def run_scenario(
-    scenario: Any, config: Any, out: Path, can_bus: tuple[str, str] | None = None
+    scenario: Any,
+    config: Any,
+    out: Path,
+    can_bus: tuple[str, str] | None = None,
+    pki_dir: str | Path | None = None,
 ) -> dict[str, Any]:
     """Run one scenario end to end; returns the summary written to summary.json."""
     from bench import commands
@@ -206,6 +217,7 @@ def run_scenario(
         gnss=follower,
         gnss_args=gnss_args,
         can_bus=can_bus,
+        pki_dir=pki_dir,
     ) as st:
         print(f"  stack up: CAN {st.channel}, OPC-UA {st.endpoint}", flush=True)
         if follower:
@@ -221,7 +233,9 @@ def run_scenario(
             )
         else:
             nav = st.start_nav(script_path, arm=scenario.arm_at_start)
-        m = nav.wait_for_line(r"SCRIPT START unix_s=(\S+)", 60.0 if follower else 30.0)
+        m = nav.wait_for_line(
+            r"SCRIPT START unix_s=(\S+)", (60.0 if follower else 30.0) * time_scale()
+        )
         t0_unix = float(m.group(1))
         t0 = time.monotonic() - (time.time() - t0_unix)
         pending = list(scenario.events)
