@@ -10,7 +10,7 @@ Two threads meet here and share only a few references under one lock:
   (encodes and sends ``PLC_DriveCommand`` when it is due).
 
 Checks on what arrives: unknown identifiers are ignored and counted;
-E2E-protected frames (MCU_Status, IO_Panel) go through an ``E2EReceiver``
+E2E-protected frames (MCU_Status, IO_Panel, Guard_Status) go through an ``E2EReceiver``
 (AUTOSAR Profile 11 header plus the counter extension, and the E2E state
 machine); only an accepted frame reaches the image, so only accepted frames
 refresh freshness. Unprotected ones (encoders, IMU) get a length check. A frame
@@ -62,6 +62,8 @@ from dbc import cycle_time_s, e2e_profile, load_database
 from plc.config import TurnerConfig
 from plc.image import (
     Encoders,
+    GuardInputs,
+    GuardState,
     InputImage,
     McuMode,
     McuStatus,
@@ -136,12 +138,23 @@ def _decode_encoders(values: dict[str, Any], now: float) -> Encoders:
     )
 
 
+def _decode_guard(values: dict[str, Any], now: float) -> GuardInputs:
+    return GuardInputs(
+        state=GuardState(int(values["GuardState"])),
+        object_distance_m=float(values["ObjectDistance"]),
+        field_length_m=float(values["FieldLength"]),
+        frame_counter=int(values["FrameCounter"]),
+        received_s=now,
+    )
+
+
 # message name -> (image slot, decoder); messages the PLC receives but does not
 # use (IMU_Motion: navigation's) get only their checks.
 _SLOTS: dict[str, tuple[str, Callable[[dict[str, Any], float], Any]]] = {
     "MCU_Status": ("mcu", _decode_mcu),
     "IO_Panel": ("panel", _decode_panel),
     "MCU_Encoders": ("encoders", _decode_encoders),
+    "Guard_Status": ("guard", _decode_guard),
 }
 
 
@@ -240,8 +253,8 @@ class CanLink:
             slot, decoder = _SLOTS.get(msg.name, (None, None))
             self._rx[msg.frame_id] = _RxMessage(msg, slot, decoder, e2e)
         self._snapshots: dict[str, Any] = {}
-        self._e2e_flag = {"mcu": False, "panel": False}  # current state
-        self._e2e_latch = {"mcu": False, "panel": False}  # seen since last scan
+        self._e2e_flag = {"mcu": False, "panel": False, "guard": False}  # current state
+        self._e2e_latch = {"mcu": False, "panel": False, "guard": False}  # since last scan
 
         # health
         self._rx_broken = False
@@ -307,16 +320,20 @@ class CanLink:
                 image.panel = snaps["panel"]
             if "encoders" in snaps:
                 image.encoders = snaps["encoders"]
+            if "guard" in snaps:
+                image.guard = snaps["guard"]
             health = image.health
             health.can_bus_error = (
                 self._bus_error_latch or self._rx_broken or self._tx_broken or self._closed
             )
             health.mcu_e2e_error = self._e2e_latch["mcu"] or self._e2e_flag["mcu"]
             health.panel_e2e_error = self._e2e_latch["panel"] or self._e2e_flag["panel"]
+            health.guard_e2e_error = self._e2e_latch["guard"] or self._e2e_flag["guard"]
             health.foreign_sender = self._foreign_latch
             self._bus_error_latch = False
             self._foreign_latch = False
-            self._e2e_latch["mcu"] = self._e2e_latch["panel"] = False
+            for slot in self._e2e_latch:
+                self._e2e_latch[slot] = False
 
     def transmit(self, out: OutputImage, now_s: float) -> None:
         """Send PLC_DriveCommand if the program wants it and it is due.

@@ -138,6 +138,59 @@ class Operator(Strict):
     )
 
 
+class Guard(Strict):
+    """The protective field guard (`turner guard`) and how the PLC treats its
+    Guard_Status frame: a safety input like a safety scanner's OSSD."""
+
+    enabled: bool = Field(
+        default=False,
+        description="the PLC needs a valid, fresh Guard_Status to arm and to stay in AUTO",
+    )
+    timeout_s: float = Field(
+        default=0.2, gt=0, allow_inf_nan=False, description="Guard_Status must arrive within this"
+    )
+    frame_period_s: float = Field(
+        default=0.1, gt=0, le=1.0, allow_inf_nan=False, description="the LiDAR's frame period"
+    )
+    frame_timeout_s: float = Field(
+        default=0.3, gt=0, allow_inf_nan=False, description="guard: no LiDAR frame this long: FAULT"
+    )
+    reaction_time_s: float = Field(
+        default=0.5,
+        gt=0,
+        allow_inf_nan=False,
+        description="t_react: object appears -> the stop ramp acts (frames, CAN, scan, drives)",
+    )
+    margin_m: float = Field(
+        default=0.5, ge=0, allow_inf_nan=False, description="added to the stopping distance"
+    )
+    min_length_m: float = Field(
+        default=0.8, gt=0, allow_inf_nan=False, description="protective field length at standstill"
+    )
+    width_margin_m: float = Field(
+        default=0.3,
+        ge=0,
+        allow_inf_nan=False,
+        description="each side, beyond machine.outer_width_m",
+    )
+    warning_time_s: float = Field(
+        default=4.0, gt=0, allow_inf_nan=False, description="warning field: this much travel beyond"
+    )
+    warning_min_m: float = Field(
+        default=3.0, gt=0, allow_inf_nan=False, description="warning field at least this long"
+    )
+    warning_speed_mps: float = Field(
+        default=0.3, gt=0, allow_inf_nan=False, description="PLC speed limit while WARNING"
+    )
+    min_object_height_m: float = Field(
+        default=0.2, gt=0, allow_inf_nan=False, description="above the surface: an object"
+    )
+    min_points: int = Field(default=4, ge=1, description="returns in one cell that make an object")
+    memory_s: float = Field(
+        default=30.0, gt=0, allow_inf_nan=False, description="an object seen stays known this long"
+    )
+
+
 class TurnerConfig(Strict):
     machine: Machine = Field(default_factory=Machine)
     limits: Limits = Field(default_factory=Limits)
@@ -153,6 +206,7 @@ class TurnerConfig(Strict):
     uplink: Uplink = Field(default_factory=Uplink)
     lidar: Lidar = Field(default_factory=Lidar)
     route: Route = Field(default_factory=Route)
+    guard: Guard = Field(default_factory=Guard)
 
     @model_validator(mode="after")
     def _cross_checks(self) -> TurnerConfig:
@@ -236,11 +290,62 @@ def cross_check(cfg: TurnerConfig) -> list[str]:
             problems.append(
                 f"watchdog.{timeout_key} ({timeout}) must exceed the {message} cycle ({cycle})"
             )
+    problems += _guard_checks(cfg)
     # The scan period below the largest scan step the program accepts.
     if cfg.runtime.period_s >= wd.max_scan_gap_s:
         problems.append(
             f"runtime.period_s ({cfg.runtime.period_s}) must be below watchdog.max_scan_gap_s "
             f"({wd.max_scan_gap_s})"
+        )
+    return problems
+
+
+def _guard_checks(cfg: TurnerConfig) -> list[str]:
+    """The guard's timeouts against its frame's cycle, its reaction time against
+    the chain it stands for, its speed limit against the limits."""
+    problems: list[str] = []
+    g, e2e = cfg.guard, cfg.e2e
+    cycle = cycle_time_s("Guard_Status")
+    if g.timeout_s <= cycle:
+        problems.append(
+            f"guard.timeout_s ({g.timeout_s}) must exceed the Guard_Status cycle ({cycle})"
+        )
+    for key, frames in (
+        ("max_counter_delta", e2e.max_counter_delta),
+        ("max_consecutive_errors", e2e.max_consecutive_errors),
+        ("max_no_new_or_repeated", e2e.max_no_new_or_repeated + 1),
+    ):
+        if frames * cycle > g.timeout_s + 1e-9:
+            problems.append(
+                f"e2e.{key} ({getattr(e2e, key)}): {frames} frames of Guard_Status "
+                f"({frames * cycle * 1e3:.0f} ms) outlast guard.timeout_s ({g.timeout_s})"
+            )
+    # Worst case: an object appears just after a frame (one period until the
+    # next), that frame is judged (at most one period), the verdict waits for
+    # its cycle, then a scan and a drive command.
+    chain = 2 * g.frame_period_s + cycle + 2 * cfg.runtime.period_s
+    if g.reaction_time_s < chain - 1e-9:
+        problems.append(
+            f"guard.reaction_time_s ({g.reaction_time_s}) is below the detection chain "
+            f"({chain:.3f} s: 2 x guard.frame_period_s + Guard_Status cycle + 2 x runtime.period_s)"
+        )
+    if g.frame_timeout_s < 2 * g.frame_period_s:
+        problems.append(
+            f"guard.frame_timeout_s ({g.frame_timeout_s}) must be at least two "
+            f"guard.frame_period_s ({g.frame_period_s})"
+        )
+    if g.warning_speed_mps > cfg.limits.drum_off.max_linear_mps:
+        problems.append(
+            f"guard.warning_speed_mps ({g.warning_speed_mps}) exceeds "
+            f"limits.drum_off.max_linear_mps ({cfg.limits.drum_off.max_linear_mps})"
+        )
+    _, max_len = signal_range("Guard_Status", "FieldLength")
+    v = cfg.limits.drum_off.max_linear_mps
+    longest = v * g.reaction_time_s + v * v / (2 * cfg.stop.decel_mps2) + g.margin_m
+    if max(longest, g.min_length_m) > max_len:
+        problems.append(
+            f"guard: the protective field at limits.drum_off.max_linear_mps ({longest:.2f} m) "
+            f"exceeds the DBC range of Guard_Status.FieldLength ({max_len})"
         )
     return problems
 

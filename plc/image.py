@@ -42,6 +42,15 @@ class SwitchState(enum.IntEnum):
     NOT_AVAILABLE = 3
 
 
+class GuardState(enum.IntEnum):
+    """The protective field guard's verdict (Guard_Status.GuardState)."""
+
+    CLEAR = 0
+    WARNING = 1
+    PROTECTIVE_STOP = 2
+    FAULT = 3
+
+
 @dataclass
 class NavCommand:
     """The last whole command the OPC-UA gateway accepted from navigation.
@@ -108,12 +117,24 @@ class Encoders:
 
 
 @dataclass
+class GuardInputs:
+    """Latest E2E-valid Guard_Status frame: the protective field's OSSD."""
+
+    state: GuardState = GuardState.FAULT
+    object_distance_m: float = 40.95
+    field_length_m: float = 0.0
+    frame_counter: int = 0
+    received_s: float | None = None
+
+
+@dataclass
 class LinkHealth:
     """What the gateways report about their links; any True is a fault."""
 
     can_bus_error: bool = False
     mcu_e2e_error: bool = False
     panel_e2e_error: bool = False
+    guard_e2e_error: bool = False
     runtime_overrun_fault: bool = False
     foreign_sender: bool = False  # a PLC_DriveCommand the PLC did not send (bus integrity)
 
@@ -125,6 +146,7 @@ class InputImage:
     mcu: McuStatus = field(default_factory=McuStatus)
     panel: PanelInputs = field(default_factory=PanelInputs)
     encoders: Encoders = field(default_factory=Encoders)
+    guard: GuardInputs = field(default_factory=GuardInputs)
     health: LinkHealth = field(default_factory=LinkHealth)
 
 

@@ -47,7 +47,17 @@ from transitions import Machine
 
 from plc.blocks import F_TRIG, R_TRIG, TON
 from plc.config import TurnerConfig
-from plc.image import InputImage, McuMode, McuStatus, Mode, OutputImage, SwitchState
+from plc.image import (
+    GuardInputs,
+    GuardState,
+    InputImage,
+    LinkHealth,
+    McuMode,
+    McuStatus,
+    Mode,
+    OutputImage,
+    SwitchState,
+)
 from safety.limiter import MotionLimiter, limit_drum
 from safety.plausibility import check_nav_command
 from safety.watchdog import CommandWatchdog, FreshnessMonitor
@@ -115,6 +125,8 @@ class Conditions:
     integrity_fault: str  # latches FAULT from every mode
     standstill: bool  # measured, for limits.standstill_time_s
     supervision: str  # a measured speed left its band for its time
+    guard_stop: str  # the protective field guard stops the machine ("" : clear or not enabled)
+    guard_warning: bool  # an object in the warning field: the PLC limits speed
 
 
 class TurnerProgram:
@@ -129,6 +141,7 @@ class TurnerProgram:
         self.command_age = CommandWatchdog(wd.heartbeat_timeout_s)
         self.mcu_fresh = FreshnessMonitor(wd.mcu_status_timeout_s)
         self.panel_fresh = FreshnessMonitor(wd.panel_timeout_s)
+        self.guard_fresh = FreshnessMonitor(config.guard.timeout_s)
         self.arm_edge = R_TRIG()
         self.disable_edge = R_TRIG()
         # Resets act on the release (ISO 13849-1 5.2.2): the panel's button
@@ -245,6 +258,7 @@ class TurnerProgram:
         panel_released = self.panel_release(CLK=panel_held) and panel_ok
         self._reset_level, self._panel_held = reset_level, panel_held
         mode = self.mode
+        guard_stop, guard_warning = self._guard(image.guard, health, now_s)
         c = Conditions(
             nav_alive=not nav_lost,
             nav_lost=nav_lost,
@@ -276,6 +290,8 @@ class TurnerProgram:
                 now_s=now_s,
             ),
             supervision=self._supervise(mcu, mcu_ok, mode, now_s),
+            guard_stop=guard_stop,
+            guard_warning=guard_warning,
         )
         self._decide(now_s, c, mcu)
         return self._outputs(image, now_s, dt_s, c)
@@ -284,6 +300,22 @@ class TurnerProgram:
         if received_s is None or received_s <= self.trust_after_s:
             return False
         return monitor.fresh(received_s, now_s)
+
+    def _guard(self, guard: GuardInputs, health: LinkHealth, now_s: float) -> tuple[str, bool]:
+        """The protective field's OSSD: (why it stops the machine, warning field
+        occupied). Lost, late, E2E-invalid or FAULT stops as a violation does."""
+        if not self.config.guard.enabled:
+            return "", False
+        if not self._fresh(self.guard_fresh, guard.received_s, now_s) or health.guard_e2e_error:
+            return "guard frame lost or invalid", False
+        if guard.state is GuardState.FAULT:
+            return "guard fault: the protective field cannot be judged", False
+        if guard.state is GuardState.PROTECTIVE_STOP:
+            return (
+                f"protective field violated (object {guard.object_distance_m:.2f} m ahead, "
+                f"field {guard.field_length_m:.2f} m)"
+            ), False
+        return "", guard.state is GuardState.WARNING
 
     def _nav_lost(self, fresh: bool, authority: int) -> str:
         if not fresh:
@@ -492,6 +524,8 @@ class TurnerProgram:
             )
         if not mcu.remote_ready:
             return "MCU not ready for remote (RemoteReady 0)"
+        if c.guard_stop:
+            return c.guard_stop
         if not c.nav_alive:
             return f"no fresh navigation command ({c.nav_lost})"
         if c.nav_fault:
@@ -504,6 +538,8 @@ class TurnerProgram:
             return "maintenance switch on"
         if not c.mcu_ok:
             return "MCU status lost or invalid"
+        if c.guard_stop:
+            return c.guard_stop
         if not c.nav_alive:
             return c.nav_lost
         if c.nav_fault:
@@ -534,7 +570,14 @@ class TurnerProgram:
         if mode is Mode.AUTO:
             nav = image.nav
             drum_on = drum_on or nav.drum_request
-            cmd = self.limiter.step(nav.linear_mps, nav.angular_radps, drum_on, dt_s)
+            linear, angular = nav.linear_mps, nav.angular_radps
+            slow = self.config.guard.warning_speed_mps
+            if c.guard_warning and abs(linear) > slow:
+                # Warning field occupied: slower, on the same curvature; the
+                # limiter brakes to it at its normal deceleration.
+                k = slow / abs(linear)
+                linear, angular = linear * k, angular * k
+            cmd = self.limiter.step(linear, angular, drum_on, dt_s)
             drum_target = 0.0
             # The drum only starts once the body and both tracks are within the
             # drum-on envelope (a reversing machine too).
@@ -608,6 +651,10 @@ class TurnerProgram:
             faults.append("nav_command_lost")
         if c.switch_on:
             faults.append("maintenance_switch_on")
+        if c.guard_stop:
+            faults.append(c.guard_stop)
+        if c.guard_warning:
+            faults.append("guard_warning_field")
         if mode in (Mode.FAULT, Mode.SAFE_STOP) and self.cause:
             faults.append(self.cause)
         return frozenset(faults)

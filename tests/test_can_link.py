@@ -299,6 +299,30 @@ def test_panel_e2e_error_flags_the_panel_only(link, peer):
     assert health.panel_e2e_error is True and health.mcu_e2e_error is False
 
 
+def test_guard_status_fills_the_image_and_its_e2e_errors_flag_the_guard_only(link, peer, clock):
+    """Guard_Status (the protective field's OSSD) is E2E-checked on its own
+    stream: accepted frames reach image.guard, a frozen counter flags
+    health.guard_e2e_error and nothing else."""
+    from plc.image import GuardState
+
+    prime(peer, link, "Guard_Status", upto=3)
+    peer.send(frame("Guard_Status", counter=3, GuardState=2, ObjectDistance=1.25, FieldLength=1.5))
+    wait_for(lambda: inputs(link).guard.received_s is not None, what="guard frame")
+    image = inputs(link)
+    assert image.guard.state is GuardState.PROTECTIVE_STOP
+    assert image.guard.object_distance_m == pytest.approx(1.25)
+    assert image.guard.field_length_m == pytest.approx(1.5)
+    assert not image.health.guard_e2e_error
+    before = link.counters["rx_frames"]
+    for _ in range(3):
+        peer.send(frame("Guard_Status", counter=3, GuardState=0))  # frozen
+    wait_for(lambda: link.counters["rx_frames"] == before + 3)
+    health = inputs(link).health
+    assert health.guard_e2e_error and not health.mcu_e2e_error and not health.panel_e2e_error
+    assert inputs(link).guard.state is GuardState.PROTECTIVE_STOP  # the frozen CLEAR never got in
+    assert link.counters_by_message["Guard_Status"]["repeated"] >= 2
+
+
 def test_a_short_error_burst_is_seen_by_the_next_scan(link, peer):
     """An E2E error state that clears again before the next scan is still
     reported once (two repeated frames make the stream INVALID; it then

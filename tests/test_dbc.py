@@ -25,7 +25,7 @@ from safety.e2e import E2EReceiver, E2EStatus, check_frame, protect
 DB = load_database()
 MESSAGES = DB.messages
 COUNTER_SIGNALS = {"E2E_Counter", "Counter", "E2E_CounterExt", "E2E_DataIDNibble"}
-PROTECTED = {"PLC_DriveCommand", "MCU_Status", "IO_Panel"}
+PROTECTED = {"PLC_DriveCommand", "MCU_Status", "IO_Panel", "Guard_Status"}
 
 
 def _base_value(sig: Signal) -> float:
@@ -64,6 +64,7 @@ def test_loads_strict_and_cached():
         "IMU_Motion",
         "IMU_Attitude",
         "IO_Panel",
+        "Guard_Status",
         "Compost_Gas",
         "Compost_Temperature",
         "Compost_Heartbeat",
@@ -134,6 +135,7 @@ def test_enums_have_value_tables(msg: Message):
         "IMU_Motion": {"ImuStatus"},
         "IMU_Attitude": {"AttitudeStatus"},
         "IO_Panel": {"MaintenanceSwitch", "EStop", "ResetButton"},
+        "Guard_Status": {"GuardState"},
         "Compost_Gas": {"ProbeStatus"},
         "Compost_Temperature": {"ProbeStatus"},
         "Compost_Heartbeat": {"NmtState"},
@@ -142,7 +144,7 @@ def test_enums_have_value_tables(msg: Message):
 
 
 def test_enum_tables_match_the_process_image():
-    from plc.image import McuMode, Mode, SwitchState
+    from plc.image import GuardState, McuMode, Mode, SwitchState
 
     def table(msg: str, sig: str) -> dict[int, str]:
         s = DB.get_message_by_name(msg).get_signal_by_name(sig)
@@ -152,6 +154,7 @@ def test_enum_tables_match_the_process_image():
     assert table("MCU_Status", "McuMode") == {m.value: m.name for m in McuMode}
     for sig in ("MaintenanceSwitch", "EStop"):
         assert table("IO_Panel", sig) == {m.value: m.name for m in SwitchState}
+    assert table("Guard_Status", "GuardState") == {m.value: m.name for m in GuardState}
 
 
 @pytest.mark.parametrize("msg", MESSAGES, ids=lambda m: m.name)
