@@ -189,6 +189,9 @@ class Guard(Strict):
     memory_s: float = Field(
         default=30.0, gt=0, allow_inf_nan=False, description="an object seen stays known this long"
     )
+    lidar_fov_down_deg: float = Field(
+        default=-22.5, ge=-90, lt=0, allow_inf_nan=False, description="the LiDAR's lowest beam"
+    )
 
 
 class TurnerConfig(Strict):

@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "perf": ("bench.perf", "benchmarks that print JSON (scan, opcua, nav)"),
     "hub": ("bench.hub", "run the loopback CAN hub (python-can-remote, virtual backend)"),
     "canlog": ("bench.canlog", "record any python-can bus (vcan0, can0) to a candump log"),
+    "guard": ("turner.guard", "run the protective field guard (LiDAR frames -> Guard_Status)"),
     "mcu-sim": ("bench.mcu_sim", "run the MCU simulator with the tracked-vehicle plant"),
     "panel": ("bench.panel", "run the IO/operator panel node (maintenance switch, e-stop)"),
     "certs": ("gateway.certs", "create OPC-UA certificates, trust list and users"),

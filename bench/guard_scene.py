@@ -1,0 +1,358 @@
+"""Live LiDAR frames for the protective field guard (issue 15), on the bench.
+
+The windrow bench's LiDAR (bench/lidar.py: the plant's meshes in one
+raycasting scene, the sensor's mount and tilt from ``[lidar]``) cast at
+10 Hz from the machine's *true* pose, with moving objects and dust:
+
+* ``GuardScript``: what moves in the scene, scripted against the machine's
+  true pose so each scenario meets the machine where it means to:
+  ``person`` (a person walks in from the side and stands in the path while
+  the machine turns a windrow), ``loader`` (a wheel loader crosses the road
+  during the approach and stops across it), ``hidden`` (a person lies on the
+  ground just beyond the far end of the windrow being turned, behind its
+  cap) and ``none`` (scenario 3 as it is: ground, windrows, dust).
+* dust: a few dozen returns per frame within 10 m come back early, from the
+  air along their ray (``DUST_RETURNS``), as a turned windrow throws up.
+* ``FrameServer``: the frames as a binary stream on a TCP port on loopback
+  (one client, the guard): per frame a header ``<4sIdI`` (b"TLF1", frame
+  counter, capture time as Unix seconds, number of returns) and the returns
+  as float32 x, y, z in the *sensor frame*, as a sensor's driver delivers
+  them.
+* ``objects.csv``: per frame the true distance from the machine's footprint
+  (``machine.length_m`` x ``machine.outer_width_m``, centred on the drum) to
+  each object's (shapely), the scenario's ``min_object_distance_m``.
+
+It runs as a thread of ``turner mcu-sim`` (``--lidar-port``), because that
+process holds the plant's true state; the guard itself is its own process
+(`turner guard`) and sees only the frames and the CAN bus.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import socket
+import struct
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from bench.lidar import Lidar, MovingObject, Scene, box_mesh, pose_on_ground
+
+FRAME_MAGIC = b"TLF1"
+FRAME_HEADER = struct.Struct("<4sIdI")
+DUST_RETURNS = 40  # mean stray returns per frame
+SCRIPTS = ("none", "person", "loader", "hidden")
+
+PERSON_STANDING = box_mesh(0.35, 0.5, 1.75)
+PERSON_LYING = box_mesh(1.8, 0.5, 0.3)
+WHEEL_LOADER = box_mesh(6.5, 2.5, 3.0)
+
+
+def machine_footprint(x_m: float, y_m: float, yaw_rad: float, length_m: float, width_m: float):
+    import shapely
+
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    hl, hw = 0.5 * length_m, 0.5 * width_m
+    corners = [(hl, hw), (-hl, hw), (-hl, -hw), (hl, -hw)]
+    return shapely.Polygon([(x_m + c * a - s * b, y_m + s * a + c * b) for a, b in corners])
+
+
+def object_outline(ob: MovingObject):
+    import shapely
+
+    return shapely.MultiPoint(ob.world().vertices[:, :2]).convex_hull
+
+
+@dataclass
+class _Mover:
+    name: str
+    mesh: object
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    vx_mps: float = 0.0
+    vy_mps: float = 0.0
+    stop_after_s: float = math.inf  # moving time, then standing
+    moving_s: float = 0.0
+
+
+@dataclass
+class GuardScript:
+    """Objects of one scenario, placed when the machine's true pose triggers them."""
+
+    kind: str
+    plant: object
+    front_x_m: float = 2.5
+    movers: list[_Mover] = field(default_factory=list)
+    triggered_s: float | None = None
+    _start_xy: tuple[float, float] | None = None
+    _on_windrow_since: float | None = None
+    log: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if self.kind not in SCRIPTS:
+            raise ValueError(f"guard script: expected one of {', '.join(SCRIPTS)}, got {self.kind}")
+
+    def _windrow_under(self, x_m: float, y_m: float):
+        import shapely
+
+        p = shapely.Point(x_m, y_m)
+        for w in self.plant.windrows:
+            if w.footprint().contains(p):
+                return w
+        return None
+
+    def step(self, t_s: float, x_m: float, y_m: float, yaw_rad: float, dt_s: float) -> None:
+        for m in self.movers:
+            if m.moving_s < m.stop_after_s:
+                m.x_m += m.vx_mps * dt_s
+                m.y_m += m.vy_mps * dt_s
+                m.moving_s += dt_s
+        if self.triggered_s is not None or self.kind == "none":
+            return
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        if self._start_xy is None:
+            self._start_xy = (x_m, y_m)
+        on = self._windrow_under(x_m, y_m)
+        if on is None:
+            self._on_windrow_since = None
+        elif self._on_windrow_since is None:
+            self._on_windrow_since = t_s
+        if self.kind == "loader":
+            travelled = math.hypot(x_m - self._start_xy[0], y_m - self._start_xy[1])
+            if on is None and travelled >= 3.0:
+                # 9 m ahead of the front, coming from 9 m to the left, 1.5 m/s,
+                # stops across the road (its centre on the path) for good.
+                ahead, side, speed = self.front_x_m + 9.0, 9.0, 1.5
+                px, py = x_m + c * ahead - s * side, y_m + s * ahead + c * side
+                self.movers.append(
+                    _Mover(
+                        "wheel_loader", WHEEL_LOADER, px, py, yaw_rad - math.pi / 2,
+                        vx_mps=s * speed, vy_mps=-c * speed, stop_after_s=side / speed,
+                    )
+                )  # fmt: skip
+                self._fire(t_s, "wheel loader crossing the road ahead")
+        elif self.kind == "person" and on is not None and t_s - self._on_windrow_since >= 6.0:
+            ahead, side, speed = self.front_x_m + 6.0, 5.0, 1.0
+            px, py = x_m + c * ahead + s * side, y_m + s * ahead - c * side
+            self.movers.append(
+                _Mover(
+                    "person", PERSON_STANDING, px, py, yaw_rad + math.pi / 2,
+                    vx_mps=-s * speed, vy_mps=c * speed, stop_after_s=side / speed,
+                )
+            )  # fmt: skip
+            self._fire(t_s, "person steps in front of the machine")
+        elif self.kind == "hidden" and on is not None:
+            tips = on.tips_m()
+            ahead = [tp for tp in tips if (tp[0] - x_m) * c + (tp[1] - y_m) * s > 0]
+            tip = max(ahead, key=lambda tp: math.hypot(tp[0] - x_m, tp[1] - y_m))
+            px, py = tip[0] + 0.8 * c, tip[1] + 0.8 * s  # lying across, just past the cap
+            self.movers.append(_Mover("person_lying", PERSON_LYING, px, py, yaw_rad + math.pi / 2))
+            self._fire(t_s, "person lying hidden behind the windrow's end")
+
+    def _fire(self, t_s: float, what: str) -> None:
+        self.triggered_s = t_s
+        self.log.append(what)
+
+    def objects(self) -> list[MovingObject]:
+        out = []
+        for m in self.movers:
+            z = float(self.plant.surface_height_m(np.array([m.x_m]), np.array([m.y_m]))[0])
+            out.append(MovingObject(m.mesh, m.x_m, m.y_m, z, m.yaw_rad, m.name))
+        return out
+
+
+def dust(rng: np.random.Generator, points_sensor_m: np.ndarray, n_mean: int = DUST_RETURNS):
+    """Dust thrown up by the drum: some returns within 10 m come back early,
+    from a random point of their ray in the air (so above whatever surface
+    the ray would have hit), as a dust cloud's returns do."""
+    pts = np.array(points_sensor_m, dtype=float)
+    r = np.linalg.norm(pts, axis=1)
+    near = np.flatnonzero((r > 1.0) & (r < 10.0))
+    n = min(int(rng.poisson(n_mean)), len(near))
+    if n:
+        idx = rng.choice(near, n, replace=False)
+        pts[idx] *= rng.uniform(0.15, 0.95, n)[:, None]
+    return pts
+
+
+class FrameServer:
+    """One client at a time on 127.0.0.1:port; a frame that finds no client is dropped."""
+
+    def __init__(self, port: int = 0) -> None:
+        self._sock = socket.create_server(("127.0.0.1", port))
+        self.port = self._sock.getsockname()[1]
+        self._client: socket.socket | None = None
+        self._lock = threading.Lock()
+        self._sock.settimeout(0.2)
+        self._closed = False
+        threading.Thread(target=self._accept, name="lidar-accept", daemon=True).start()
+
+    def _accept(self) -> None:
+        while not self._closed:
+            try:
+                conn, _ = self._sock.accept()
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            with self._lock:
+                if self._client is not None:
+                    self._client.close()
+                self._client = conn
+
+    def send(self, counter: int, t_unix: float, points_sensor_m: np.ndarray) -> bool:
+        data = np.ascontiguousarray(points_sensor_m, dtype="<f4").tobytes()
+        header = FRAME_HEADER.pack(FRAME_MAGIC, counter & 0xFFFFFFFF, t_unix, len(points_sensor_m))
+        with self._lock:
+            conn = self._client
+            if conn is None:
+                return False
+            try:
+                conn.sendall(header + data)
+            except OSError:
+                conn.close()
+                self._client = None
+                return False
+        return True
+
+    def close(self) -> None:
+        self._closed = True
+        with self._lock:
+            if self._client is not None:
+                self._client.close()
+        self._sock.close()
+
+
+def read_frame(sock_file) -> tuple[int, float, np.ndarray] | None:
+    """One frame from the stream (None at its end); a bad header raises ValueError."""
+    header = sock_file.read(FRAME_HEADER.size)
+    if len(header) < FRAME_HEADER.size:
+        return None
+    magic, counter, t_unix, n = FRAME_HEADER.unpack(header)
+    if magic != FRAME_MAGIC or n > 10_000_000:
+        raise ValueError(f"not a LiDAR frame (magic {magic!r}, {n} returns)")
+    body = sock_file.read(12 * n)
+    if len(body) < 12 * n:
+        return None
+    return counter, t_unix, np.frombuffer(body, dtype="<f4").reshape(n, 3).astype(np.float64)
+
+
+class GuardLidar:
+    """The 10 Hz frame loop: pose -> objects -> ray cast + dust -> stream + objects.csv."""
+
+    def __init__(
+        self,
+        plant,
+        script: GuardScript,
+        lidar: Lidar,
+        pose: Callable[[], tuple[float, float, float]],
+        server: FrameServer,
+        objects_log: Path | None,
+        machine,
+        rate_hz: float = 10.0,
+        seed: int = 0,
+    ) -> None:
+        self.plant, self.script, self.lidar, self.pose = plant, script, lidar, pose
+        self.server, self.machine, self.period_s = server, machine, 1.0 / rate_hz
+        self._rng = np.random.default_rng(seed + 15)
+        self._stop = threading.Event()
+        self._log = open(objects_log, "w", buffering=1) if objects_log else None  # noqa: SIM115
+        if self._log:
+            self._log.write("t_unix,t_s,x_m,y_m,yaw_rad,object,ox_m,oy_m,distance_m\n")
+        self.frames = 0
+        self.scene = Scene(plant)  # the BVH, once (1-2 s)
+        self._thread = threading.Thread(target=self._loop, name="guard-lidar", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _loop(self) -> None:
+        t0 = time.monotonic()
+        k = 0
+        while not self._stop.is_set():
+            due = t0 + k * self.period_s
+            wait = due - time.monotonic()
+            if wait > 0 and self._stop.wait(wait):
+                break
+            if time.monotonic() - due > 1.0:  # a long stall: restart the schedule
+                t0, k = time.monotonic(), 0
+            k += 1
+            self.frame(time.monotonic() - t0, time.time())
+
+    def frame(self, t_s: float, t_unix: float) -> np.ndarray:
+        x, y, yaw = self.pose()
+        self.script.step(t_s, x, y, yaw, self.period_s)
+        objects = self.script.objects()
+        position, attitude = pose_on_ground(
+            self.plant, x, y, yaw, self.machine.length_m, self.machine.track_gauge_m
+        )
+        scan = self.lidar.scan(self.scene, position, attitude, objects)
+        points = dust(self._rng, scan.points_m)
+        self.server.send(self.frames, t_unix, points)
+        self.frames += 1
+        if self._log is not None:
+            fp = machine_footprint(x, y, yaw, self.machine.length_m, self.machine.outer_width_m)
+            rows = [(ob.name, ob.x_m, ob.y_m, fp.distance(object_outline(ob))) for ob in objects]
+            for name, ox, oy, dist in rows or [("", math.nan, math.nan, math.inf)]:
+                self._log.write(
+                    f"{t_unix:.3f},{t_s:.3f},{x:.3f},{y:.3f},{yaw:.4f},{name},"
+                    f"{ox:.3f},{oy:.3f},{dist:.3f}\n"
+                )
+        return points
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(2.0)
+        self.server.close()
+        if self._log:
+            self._log.close()
+
+
+# -- the mcu-sim hook ---------------------------------------------------------------------
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("LiDAR for the protective field guard")
+    g.add_argument(
+        "--lidar-port", type=int, default=None, metavar="PORT",
+        help="stream live LiDAR frames (10 Hz) on 127.0.0.1:PORT (0: any free port)",
+    )  # fmt: skip
+    g.add_argument("--lidar-plant", default="demo:1", metavar="LAYOUT:SEED", help="the plant")
+    g.add_argument("--lidar-script", default="none", choices=SCRIPTS, help="moving objects")
+    g.add_argument("--lidar-objects-log", metavar="FILE", help="CSV: objects and their distance")
+
+
+def start(args: argparse.Namespace, config, pose: Callable[[], tuple[float, float, float]]):
+    """The frame loop for `turner mcu-sim --lidar-port`, or None without it."""
+    if args.lidar_port is None:
+        return None
+    from bench.plants import generate
+    from nav.windrows.mapping import Mount
+
+    layout, _, seed = args.lidar_plant.partition(":")
+    plant = generate(int(seed or 1), layout)
+    script = GuardScript(args.lidar_script, plant, front_x_m=0.5 * config.machine.length_m)
+    lidar = Lidar(mount=Mount.from_config(config.lidar), seed=plant.seed + 7)
+    server = FrameServer(args.lidar_port)
+    loop = GuardLidar(
+        plant,
+        script,
+        lidar,
+        pose,
+        server,
+        Path(args.lidar_objects_log) if args.lidar_objects_log else None,
+        config.machine,
+        rate_hz=1.0 / config.guard.frame_period_s,
+        seed=plant.seed,
+    )
+    loop.start()
+    print(f"LIDAR frames on tcp://127.0.0.1:{server.port} (script {script.kind})", flush=True)
+    return loop

@@ -1,0 +1,311 @@
+"""The protective field: what a safety laser scanner checks, on a 3D LiDAR frame.
+
+Pure and deterministic: points in the body frame (x forward, y left, z up,
+origin on the ground between the tracks under the drum) and the machine's
+motion in, a verdict out. No clock, no I/O; the guard process
+(turner/guard.py) does the wiring.
+
+Geometry. The field lies ahead of the machine's front along the arc of the
+commanded curvature (omega / V), as wide as the machine plus a margin each
+side. Its length is the stopping distance at the current speed,
+``v * t_react + v^2 / (2 * a_stop) + margin`` (never below ``min_length_m``);
+the warning field continues beyond it (``warning_time_s`` of travel, at least
+``warning_min_m``). Points are judged in arc coordinates: ``s`` along the
+path from the front, ``d`` across it.
+
+What counts as an object. The ground and the windrow being turned both run
+*along* the path, while a person or a loader is a bump on whatever it stands
+or lies on. In each column of cells along the path (0.25 m across) the
+surface reference of a cell is the larger of the lowest return within
+``envelope_m`` behind it and the lowest within ``envelope_m`` ahead of it (a
+one-sided opening): a slope, a windrow's rising or falling end, a dip, all
+give a reference at the surface itself, and only something that rises and
+falls again within a few metres along the path (a person, a wheel, a
+heap crossed sideways) stands above it. A cell with at least ``min_points``
+returns more than ``min_object_height_m`` above its reference is an object;
+single stray returns (dust) never are.
+
+Blind zone. A LiDAR mounted high and tilted sees the ground only some metres
+ahead of the front; a low object that was seen there is still there when it
+enters the protective field unseen. ``ObjectMemory`` keeps object cells seen
+in the frames before and moves them with the machine's measured motion while
+they lie in the zone the sensor cannot see (``blind_m`` ahead of the front);
+in the zone it sees, the current frame alone decides.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+_DEBUG: dict = {}
+NO_OBJECT_M = 40.95  # Guard_Status.ObjectDistance when nothing is in either field
+
+
+class Verdict(enum.IntEnum):
+    """Values of Guard_Status.GuardState (dbc/turner.dbc)."""
+
+    CLEAR = 0
+    WARNING = 1
+    PROTECTIVE_STOP = 2
+    FAULT = 3
+
+
+@dataclass(frozen=True)
+class FieldParams:
+    reaction_time_s: float = 0.5
+    decel_mps2: float = 0.8
+    margin_m: float = 0.5
+    min_length_m: float = 0.8
+    half_width_m: float = 2.5  # machine outer width / 2 + margin
+    front_x_m: float = 2.5  # the machine's front in the body frame
+    warning_time_s: float = 4.0
+    warning_min_m: float = 3.0
+    min_object_height_m: float = 0.2
+    min_points: int = 4
+    cell_m: float = 0.25  # along the path
+    cell_across_m: float = 0.125  # across it (a windrow's flank spans less height in one)
+    confirm_m: float = 0.4  # an object cell needs one within this in the frame before
+    envelope_m: float = 4.0
+    blind_m: float = 3.0  # ahead of the front: the sensor sees no low object nearer
+    surface_slope: float = 0.2  # the surface may rise or fall this much along the path
+    max_flank_m: float = 0.4  # the most a cell's flank may add to the height threshold
+    max_curvature_1pm: float = 0.5
+    min_returns: int = 200  # fewer in the whole frame: the sensor is blind (FAULT)
+
+    def __post_init__(self) -> None:
+        for name in ("reaction_time_s", "decel_mps2", "min_length_m", "cell_m", "envelope_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+        if self.half_width_m <= 0 or self.min_points < 1 or self.margin_m < 0:
+            raise ValueError("half_width_m must be > 0, min_points >= 1, margin_m >= 0")
+
+
+def protective_length_m(speed_mps: float, p: FieldParams) -> float:
+    """Stopping distance plus margin at this speed (the protective field's length)."""
+    v = abs(speed_mps) if math.isfinite(speed_mps) else 0.0
+    return max(p.min_length_m, v * p.reaction_time_s + v * v / (2.0 * p.decel_mps2) + p.margin_m)
+
+
+def warning_length_m(speed_mps: float, p: FieldParams) -> float:
+    """Protective plus warning field, from the front."""
+    v = abs(speed_mps) if math.isfinite(speed_mps) else 0.0
+    return max(p.warning_min_m, protective_length_m(v, p) + v * p.warning_time_s)
+
+
+def curvature_1pm(linear_mps: float, angular_radps: float, p: FieldParams) -> float:
+    """The path's curvature the field follows (0 when nearly standing: a turn on
+    the spot sweeps no field ahead), clamped to ``max_curvature_1pm``."""
+    if not (math.isfinite(linear_mps) and math.isfinite(angular_radps)) or abs(linear_mps) < 0.05:
+        return 0.0
+    k = angular_radps / linear_mps
+    return max(-p.max_curvature_1pm, min(p.max_curvature_1pm, k))
+
+
+def arc_coordinates(xy: np.ndarray, k: float) -> tuple[np.ndarray, np.ndarray]:
+    """(s, d) of body-frame points on the arc of curvature k through the body
+    origin, heading +x: s along it (arc length), d across it (+ left)."""
+    x, y = xy[:, 0], xy[:, 1]
+    if abs(k) < 1e-6:
+        return x.copy(), y.copy()
+    r = 1.0 / abs(k)
+    ym = y if k > 0 else -y  # mirror a right turn onto a left one
+    dx, dy = x, r - ym  # from the turn centre (0, r) to the point, seen rotated
+    theta = np.arctan2(dx, dy)
+    s = r * theta
+    d = r - np.hypot(dx, dy)
+    return s, (d if k > 0 else -d)
+
+
+def from_arc(s: np.ndarray, d: np.ndarray, k: float) -> np.ndarray:
+    """Body-frame (x, y) of arc coordinates (the inverse of ``arc_coordinates``)."""
+    if abs(k) < 1e-6:
+        return np.column_stack([s, d])
+    r = 1.0 / abs(k)
+    dm = d if k > 0 else -d
+    theta = s / r
+    rho = r - dm
+    x = rho * np.sin(theta)
+    y = r - rho * np.cos(theta)
+    return np.column_stack([x, y if k > 0 else -y])
+
+
+@dataclass
+class FieldVerdict:
+    verdict: Verdict
+    object_distance_m: float  # nearest object in either field, from the front along the path
+    protective_length_m: float
+    warning_length_m: float
+    curvature_1pm: float
+    object_cells: int  # cells judged an object in this frame (either field)
+    remembered_cells: int  # of which from the blind-zone memory
+    returns: int
+    objects_xy_m: np.ndarray = field(repr=False, default_factory=lambda: np.empty((0, 2)))
+
+
+def object_cells(
+    points_body_m: np.ndarray, k: float, length_m: float, p: FieldParams
+) -> tuple[np.ndarray, np.ndarray]:
+    """Arc coordinates (s, d) of the centres of the object cells within
+    ``length_m`` ahead of the front and the field's width (see the module doc)."""
+    pts = np.asarray(points_body_m, dtype=float)
+    if len(pts) == 0:
+        return np.empty(0), np.empty(0)
+    s, d = arc_coordinates(pts[:, :2], k)
+    z = pts[:, 2]
+    front = p.front_x_m
+    far = front + length_m + p.envelope_m  # the envelope looks beyond the field
+    wide = p.half_width_m + p.cell_across_m
+    roi = (s >= front - p.envelope_m * 0.25) & (s < far) & (np.abs(d) <= wide) & np.isfinite(z)
+    s, d, z = s[roi], d[roi], z[roi]
+    if len(s) == 0:
+        return np.empty(0), np.empty(0)
+    c, ca = p.cell_m, p.cell_across_m
+    s0 = front - p.envelope_m * 0.25
+    n_s = int(math.ceil((far - s0) / c)) + 1
+    n_d = int(math.ceil(2 * wide / ca)) + 1
+    i_s = np.clip(((s - s0) / c).astype(np.int64), 0, n_s - 1)
+    i_d = np.clip(((d + wide) / ca).astype(np.int64), 0, n_d - 1)
+    cell = i_d * n_s + i_s  # columns along the path are contiguous
+    low = np.full(n_s * n_d, np.inf)
+    np.minimum.at(low, cell, z)
+    low = low.reshape(n_d, n_s)
+    w = max(1, int(round(p.envelope_m / c)))
+    g = p.surface_slope * c  # the surface may rise or fall this much per cell
+    behind = np.full_like(low, np.inf)
+    ahead = np.full_like(low, np.inf)
+    for k_shift in range(1, w + 1):  # one-sided sliding minima along the path
+        behind[:, k_shift:] = np.minimum(behind[:, k_shift:], low[:, :-k_shift] + g * k_shift)
+        ahead[:, :-k_shift] = np.minimum(ahead[:, :-k_shift], low[:, k_shift:] + g * k_shift)
+    ref = np.maximum(
+        np.where(np.isfinite(behind), behind, -np.inf), np.where(np.isfinite(ahead), ahead, -np.inf)
+    )
+    ref = np.where(np.isfinite(ref), ref, low)  # a lone cell: its own lowest return
+    # A cell on a flank (a windrow's side) spans a height across it: allow the
+    # smaller of the steps to its neighbours across the path.
+    with np.errstate(invalid="ignore"):
+        step = np.abs(np.diff(low, axis=0))
+    up = np.vstack([step, np.full((1, n_s), np.nan)])
+    down = np.vstack([np.full((1, n_s), np.nan), step])
+    allow = np.nan_to_num(np.fmin(up, down), nan=0.0, posinf=0.0)
+    threshold = ref + p.min_object_height_m + np.minimum(allow, p.max_flank_m)
+    above = z > threshold.ravel()[cell]
+    counts = np.bincount(cell[above], minlength=n_s * n_d)
+    _DEBUG.update(low=low, ref=ref, thr=threshold, s0=s0, wide=wide, n_s=n_s, counts=counts)
+    hit = np.flatnonzero(counts >= p.min_points)
+    if len(hit) == 0:
+        return np.empty(0), np.empty(0)
+    hs = s0 + (hit % n_s + 0.5) * c
+    hd = (hit // n_s + 0.5) * ca - wide
+    keep = (hs >= front) & (hs <= front + length_m) & (np.abs(hd) <= p.half_width_m + 0.5 * ca)
+    return hs[keep], hd[keep]
+
+
+@dataclass
+class ObjectMemory:
+    """What the frames before saw: object cells (body-frame x, y) kept while
+    the sensor cannot see them, and the last frame's unconfirmed cells."""
+
+    xy_m: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
+    seen_s: np.ndarray = field(default_factory=lambda: np.empty(0))
+    candidates_xy_m: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
+
+    def move(self, linear_mps: float, angular_radps: float, dt_s: float) -> None:
+        """Carry the cells with the machine's motion over dt (they stay in the
+        world, the body moves): the body advances by V dt and turns by omega dt."""
+        if dt_s <= 0 or not (math.isfinite(linear_mps) and math.isfinite(angular_radps)):
+            return
+        dyaw = angular_radps * dt_s
+        if abs(dyaw) < 1e-9:
+            dx, dy = linear_mps * dt_s, 0.0
+        else:
+            r = linear_mps / angular_radps
+            dx, dy = r * math.sin(dyaw), r * (1.0 - math.cos(dyaw))
+        c, s = math.cos(dyaw), math.sin(dyaw)
+
+        def moved(xy: np.ndarray) -> np.ndarray:
+            px, py = xy[:, 0] - dx, xy[:, 1] - dy
+            return np.column_stack([c * px + s * py, -s * px + c * py])
+
+        if len(self.xy_m):
+            self.xy_m = moved(self.xy_m)
+        if len(self.candidates_xy_m):
+            self.candidates_xy_m = moved(self.candidates_xy_m)
+
+    def confirm(self, xy_m: np.ndarray, radius_m: float) -> np.ndarray:
+        """Which of this frame's cells the frame before saw too (within radius);
+        this frame's become the next one's candidates."""
+        cand, self.candidates_xy_m = self.candidates_xy_m, xy_m
+        if len(xy_m) == 0 or len(cand) == 0:
+            return np.zeros(len(xy_m), dtype=bool)
+        d2 = ((xy_m[:, None, :] - cand[None, :, :]) ** 2).sum(axis=2)
+        return d2.min(axis=1) <= radius_m * radius_m
+
+    def forget(self, now_s: float, p: FieldParams, keep_s: float) -> None:
+        """Drop what the sensor can see again (the current frame decides there),
+        what fell behind the front, and what is older than keep_s."""
+        if len(self.xy_m) == 0:
+            return
+        x = self.xy_m[:, 0]
+        keep = (x >= p.front_x_m - 0.5) & (x < p.front_x_m + p.blind_m)
+        keep &= now_s - self.seen_s <= keep_s
+        self.xy_m, self.seen_s = self.xy_m[keep], self.seen_s[keep]
+
+    def add(self, seen_xy_m: np.ndarray, now_s: float) -> None:
+        self.xy_m = np.vstack([self.xy_m, seen_xy_m])
+        self.seen_s = np.concatenate([self.seen_s, np.full(len(seen_xy_m), now_s)])
+
+    def clear(self) -> None:
+        self.xy_m = np.empty((0, 2))
+        self.seen_s = np.empty(0)
+        self.candidates_xy_m = np.empty((0, 2))
+
+
+def judge(
+    points_body_m: np.ndarray,
+    linear_mps: float,
+    angular_radps: float,
+    p: FieldParams,
+    memory: ObjectMemory | None = None,
+    now_s: float = 0.0,
+    keep_s: float = 30.0,
+) -> FieldVerdict:
+    """One frame's verdict. ``linear_mps`` sets the length (use the larger of
+    the commanded and the measured speed), ``angular_radps / linear_mps`` the
+    curvature. With a ``memory`` (already moved to this frame's pose) an
+    object cell counts only if the frame before had one near it, and object
+    cells in the blind zone from earlier frames count too."""
+    n = len(points_body_m)
+    k = curvature_1pm(linear_mps, angular_radps, p)
+    lp, lw = protective_length_m(linear_mps, p), warning_length_m(linear_mps, p)
+    if n < p.min_returns:
+        return FieldVerdict(Verdict.FAULT, NO_OBJECT_M, lp, lw, k, 0, 0, n)
+    hs, hd = object_cells(points_body_m, k, lw, p)
+    seen_xy = from_arc(hs, hd, k)
+    remembered = 0
+    if memory is not None:
+        # Two frames in a row: a cell of noise or dust in one frame is no object.
+        ok = memory.confirm(seen_xy, p.confirm_m)
+        hs, hd, seen_xy = hs[ok], hd[ok], seen_xy[ok]
+        memory.forget(now_s, p, keep_s)
+        old = memory.xy_m
+        if len(old):
+            os_, od = arc_coordinates(old, k)
+            inside = (
+                (os_ >= p.front_x_m) & (os_ <= p.front_x_m + lw) & (np.abs(od) <= p.half_width_m)
+            )
+            remembered = int(inside.sum())
+            hs = np.concatenate([hs, os_[inside]])
+            hd = np.concatenate([hd, od[inside]])
+        memory.add(seen_xy, now_s)
+    if len(hs) == 0:
+        return FieldVerdict(Verdict.CLEAR, NO_OBJECT_M, lp, lw, k, 0, 0, n, seen_xy)
+    dist = float(np.min(hs)) - p.front_x_m
+    verdict = Verdict.PROTECTIVE_STOP if dist <= lp else Verdict.WARNING
+    return FieldVerdict(
+        verdict, max(0.0, min(dist, NO_OBJECT_M)), lp, lw, k, len(hs), remembered, n, seen_xy
+    )

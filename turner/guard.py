@@ -1,0 +1,337 @@
+"""`turner guard`: the protective field guard as its own process (issue 15).
+
+LiDAR frames in (a TCP stream, bench/guard_scene.py's format), the verdict
+out on CAN as Guard_Status (E2E Profile 11, 50 ms cycle), like a safety
+laser scanner's OSSD. The decision is safety/protective_field.py's (pure);
+this module only wires it:
+
+* frames are read and judged as they arrive (a reader thread): sensor frame
+  -> body frame with the ``[lidar]`` mount, the field's length from the
+  larger of the commanded speed (PLC_DriveCommand) and the measured one
+  (MCU_Status), its curvature from the command, the blind-zone memory moved
+  by the measured motion. With no valid speed for ``guard.timeout_s`` the
+  field is sized for the fastest the limits allow;
+* every cycle the latest verdict goes out; a LiDAR frame older than
+  ``guard.frame_timeout_s`` (or none yet) makes it FAULT;
+* ``--log FILE``: one CSV row per frame (verdict, distances, field, the
+  detector's time);
+* stdin takes fault lines for the bench (acknowledged on stdout):
+  ``silent S`` (send nothing for S seconds), ``crc S`` (a wrong CRC),
+  ``freeze S`` (the alive counter frozen).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import socket
+import sys
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+GUARD_STATUS = "Guard_Status"
+
+
+def field_params(config):
+    """The protective field from the configuration (one source for the guard
+    and the bench): machine footprint, stop ramp, [guard], [lidar] mount."""
+    from nav.windrows.mapping import Mount
+    from safety.protective_field import FieldParams
+
+    g, m = config.guard, config.machine
+    front = 0.5 * m.length_m
+    return FieldParams(
+        reaction_time_s=g.reaction_time_s,
+        decel_mps2=config.stop.decel_mps2,
+        margin_m=g.margin_m,
+        min_length_m=g.min_length_m,
+        half_width_m=0.5 * m.outer_width_m + g.width_margin_m,
+        front_x_m=front,
+        warning_time_s=g.warning_time_s,
+        warning_min_m=g.warning_min_m,
+        min_object_height_m=g.min_object_height_m,
+        min_points=g.min_points,
+        blind_m=blind_zone_m(Mount.from_config(config.lidar), g, front),
+    )
+
+
+def blind_zone_m(mount, guard, front_x_m: float) -> float:
+    """How far ahead of the front the lowest beam, straight ahead, is still
+    above an object of ``min_object_height_m`` (plus one frame's travel at
+    full speed): nearer than this, low objects come only from the memory."""
+    el = math.radians(guard.lidar_fov_down_deg)
+    d = mount.rotation.apply([math.cos(el), 0.0, math.sin(el)])
+    lx, _, lz = mount.lever_arm_m
+    if d[2] >= -1e-6:
+        return 50.0
+    x = lx + (lz - guard.min_object_height_m) / -d[2] * d[0]
+    return max(0.0, x - front_x_m) + 0.5
+
+
+@dataclass
+class Motion:
+    linear_mps: float = 0.0
+    angular_radps: float = 0.0
+    received_s: float | None = None
+
+
+class GuardNode:
+    """The guard's state between frames; the caller hands in every time."""
+
+    def __init__(self, config) -> None:
+        from dbc import e2e_profile, load_database
+        from safety.e2e import E2ESender
+        from safety.protective_field import NO_OBJECT_M, ObjectMemory
+
+        self.config = config
+        self.params = field_params(config)
+        db = load_database()
+        self.msg = db.get_message_by_name(GUARD_STATUS)
+        profile = e2e_profile(self.msg)
+        self.sender = E2ESender(profile["data_id"], profile["ext_bit"])
+        self.mcu = db.get_message_by_name("MCU_Status")
+        self.drive = db.get_message_by_name("PLC_DriveCommand")
+        self.memory = ObjectMemory()
+        self.commanded = Motion()
+        self.measured = Motion()
+        self.lock = threading.Lock()
+        self.verdict = None  # latest FieldVerdict
+        self.frame_counter = 0
+        self.frame_s: float | None = None  # when the latest frame was judged
+        self.detect_s = 0.0
+        self._last_frame_s: float | None = None
+        self.faults: dict[str, float] = {}  # kind -> until (monotonic)
+        self.no_object_m = NO_OBJECT_M
+
+    # -- CAN in --------------------------------------------------------------------
+    def on_can(self, frame_id: int, data: bytes, now_s: float) -> None:
+        from safety.e2e import check_frame
+
+        b = self.config.machine.track_gauge_m
+        for msg, target in ((self.mcu, self.measured), (self.drive, self.commanded)):
+            if frame_id != msg.frame_id:
+                continue
+            if len(data) != msg.length or check_frame(frame_id, msg.length, data) is not None:
+                return
+            v = msg.decode(bytes(data), decode_choices=False)
+            left = v.get("LeftTrackSpeed", v.get("LeftTrackSetpoint"))
+            right = v.get("RightTrackSpeed", v.get("RightTrackSetpoint"))
+            with self.lock:
+                target.linear_mps = 0.5 * (left + right)
+                target.angular_radps = (right - left) / b
+                target.received_s = now_s
+
+    def _motion(self, now_s: float) -> tuple[float, float, float, float]:
+        """(speed for the length, V and omega for the curvature, V and omega
+        that move the memory)."""
+        timeout = self.config.guard.timeout_s
+        with self.lock:
+            cmd, meas = self.commanded, self.measured
+            cmd_ok = cmd.received_s is not None and now_s - cmd.received_s < timeout
+            meas_ok = meas.received_s is not None and now_s - meas.received_s < timeout
+            if not (cmd_ok or meas_ok):
+                v_max = self.config.limits.drum_off.max_linear_mps
+                return v_max, 0.0, 0.0, 0.0, 0.0
+            speed = max(
+                abs(cmd.linear_mps) if cmd_ok else 0.0, abs(meas.linear_mps) if meas_ok else 0.0
+            )
+            src = cmd if cmd_ok else meas
+            mv = meas if meas_ok else cmd
+            return speed, src.linear_mps, src.angular_radps, mv.linear_mps, mv.angular_radps
+
+    # -- LiDAR in ----------------------------------------------------------------
+    def on_frame(self, counter: int, points_sensor_m: np.ndarray, now_s: float):
+        from nav.windrows.mapping import Mount
+        from safety.protective_field import judge
+
+        t0 = time.perf_counter()
+        speed, v, w, mv, mw = self._motion(now_s)
+        if self._last_frame_s is not None:
+            self.memory.move(mv, mw, now_s - self._last_frame_s)
+        self._last_frame_s = now_s
+        body = Mount.from_config(self.config.lidar).to_body(points_sensor_m)
+        # The length from the larger speed, the curvature from the command.
+        scale = speed / abs(v) if abs(v) > 1e-6 else 0.0
+        fv = judge(
+            body,
+            speed if abs(v) <= 1e-6 else math.copysign(speed, v),
+            w * scale if scale else 0.0,
+            self.params,
+            self.memory,
+            now_s,
+            self.config.guard.memory_s,
+        )
+        dt = time.perf_counter() - t0
+        with self.lock:
+            self.verdict, self.frame_counter, self.frame_s, self.detect_s = fv, counter, now_s, dt
+        return fv, dt
+
+    # -- CAN out ---------------------------------------------------------------------
+    def status_frame(self, now_s: float) -> bytes | None:
+        """Guard_Status for this cycle (None while ``silent``)."""
+        from safety.protective_field import Verdict
+
+        if self.faults.get("silent", -1.0) > now_s:
+            return None
+        with self.lock:
+            fv, frame_s, counter, dt = self.verdict, self.frame_s, self.frame_counter, self.detect_s
+        late = frame_s is None or now_s - frame_s > self.config.guard.frame_timeout_s
+        state = Verdict.FAULT if late or fv is None else fv.verdict
+        values = {
+            "E2E_CRC": 0, "E2E_Counter": 0, "E2E_DataIDNibble": 0, "E2E_CounterExt": 0,
+            "GuardState": int(state), "Reserved": 0,
+            "ObjectDistance": min(fv.object_distance_m, 40.95) if fv else self.no_object_m,
+            "FieldLength": min(fv.protective_length_m, 12.75) if fv else 0.0,
+            "DetectTime": min(dt, 0.1275), "FrameCounter": counter % 4096,
+        }  # fmt: skip
+        data = bytearray(self.sender.protect(self.msg.encode(values, strict=False)))
+        if self.faults.get("freeze", -1.0) > now_s:
+            if getattr(self, "_frozen", None) is None:
+                self._frozen = bytes(data)
+            data = bytearray(self._frozen)
+        else:
+            self._frozen = None
+        if self.faults.get("crc", -1.0) > now_s:
+            data[0] ^= 0x5A
+        return bytes(data)
+
+    def control(self, line: str, now_s: float) -> str:
+        parts = line.split()
+        if len(parts) == 2 and parts[0] in ("silent", "crc", "freeze"):
+            try:
+                seconds = float(parts[1])
+            except ValueError:
+                return f"ERR {line}: expected seconds"
+            self.faults[parts[0]] = now_s + seconds
+            return f"OK {parts[0]} {seconds:g} s"
+        return f"ERR unknown command {line!r} (silent S, crc S, freeze S)"
+
+
+# -- the process ---------------------------------------------------------------------
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="FILE", help="turner TOML configuration")
+    parser.add_argument("--can-interface", help="python-can interface (default: config / env)")
+    parser.add_argument("--can-channel", help="python-can channel (default: config / env)")
+    parser.add_argument("--lidar", required=True, metavar="tcp://127.0.0.1:PORT", help="frames")
+    parser.add_argument("--log", metavar="FILE", help="CSV, one row per LiDAR frame")
+
+
+def _reader(node: GuardNode, host: str, port: int, log, stop: threading.Event, t0: float) -> None:
+    from bench.guard_scene import read_frame
+
+    while not stop.is_set():
+        try:
+            sock = socket.create_connection((host, port), timeout=2.0)
+        except OSError:
+            stop.wait(0.2)
+            continue
+        sock.settimeout(None)
+        with sock, sock.makefile("rb") as f:
+            while not stop.is_set():
+                try:
+                    got = read_frame(f)
+                except (OSError, ValueError) as err:
+                    print(f"guard: LiDAR stream: {err}", file=sys.stderr, flush=True)
+                    break
+                if got is None:
+                    break
+                counter, t_unix, pts = got
+                fv, dt = node.on_frame(counter, pts, time.monotonic() - t0)
+                if log is not None:
+                    log.write(
+                        f"{time.time():.3f},{t_unix:.3f},{counter},{fv.verdict.name},"
+                        f"{fv.object_distance_m:.3f},{fv.protective_length_m:.3f},"
+                        f"{fv.warning_length_m:.3f},{fv.curvature_1pm:.4f},{fv.object_cells},"
+                        f"{fv.remembered_cells},{fv.returns},{dt * 1e3:.2f}\n"
+                    )
+
+
+def run(args: argparse.Namespace) -> int:
+    import can
+
+    from bench.mcu_sim import close_bus, open_bus, serve_console, start_stdin_reader
+    from dbc import cycle_time_s
+    from plc.config import ConfigError, load_config
+
+    try:
+        config = load_config(args.config)
+    except ConfigError as err:
+        print(f"guard: {err}", file=sys.stderr)
+        return 2
+    target = args.lidar.removeprefix("tcp://").rstrip("/")
+    host, _, port_text = target.rpartition(":")
+    if host not in ("127.0.0.1", "localhost") or not port_text.isdigit():
+        print(f"guard: --lidar: expected tcp://127.0.0.1:PORT, got {args.lidar!r}", file=sys.stderr)
+        return 2
+    try:
+        bus = open_bus(args, config.can)
+    except Exception as err:  # python-can raises many kinds; all mean "no bus"
+        print(f"guard: cannot open CAN bus: {err}", file=sys.stderr)
+        return 1
+    from dbc import load_database
+
+    db = load_database()
+    bus.set_filters(
+        [
+            {"can_id": db.get_message_by_name(n).frame_id, "can_mask": 0x7FF, "extended": False}
+            for n in ("MCU_Status", "PLC_DriveCommand")
+        ]
+    )
+    node = GuardNode(config)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    log = open(args.log, "w", buffering=1) if args.log else None  # noqa: SIM115
+    if log is not None:
+        log.write(
+            "t_unix,capture_unix,frame,verdict,object_distance_m,protective_m,warning_m,"
+            "curvature_1pm,object_cells,remembered_cells,returns,detect_ms\n"
+        )
+    t0 = time.monotonic()
+    threading.Thread(
+        target=_reader, args=(node, host, int(port_text), log, stop, t0), daemon=True
+    ).start()
+    console = start_stdin_reader()
+    period = cycle_time_s(GUARD_STATUS)
+    next_s = 0.0
+    rc = 0
+    print(f"READY guard, field {node.params}", flush=True)
+    try:
+        while not stop.is_set():
+            now = time.monotonic() - t0
+            serve_console(console, node.control, now, stop)
+            if now >= next_s:
+                data = node.status_frame(now)
+                if data is not None:
+                    bus.send(
+                        can.Message(
+                            arbitration_id=node.msg.frame_id, data=data, is_extended_id=False
+                        )
+                    )
+                next_s += period
+                if next_s <= now:
+                    next_s = now + period
+            wait = max(0.0, min(next_s - (time.monotonic() - t0), 0.02))
+            msg = bus.recv(wait)
+            for _ in range(500):  # bounded: a flood cannot starve the cycle
+                if msg is None:
+                    break
+                if not msg.is_extended_id and not msg.is_error_frame:
+                    node.on_can(msg.arbitration_id, msg.data, time.monotonic() - t0)
+                msg = bus.recv(0)
+    except Exception as err:  # the bus went away
+        print(f"guard: CAN bus lost: {err!r}", file=sys.stderr)
+        rc = 1
+    finally:
+        stop.set()
+        close_bus(bus)
+        if log is not None:
+            log.close()
+    print("STOPPED", flush=True)
+    return rc
