@@ -28,9 +28,11 @@ single stray returns (dust) never are.
 Blind zone. A LiDAR mounted high and tilted sees the ground only some metres
 ahead of the front; a low object that was seen there is still there when it
 enters the protective field unseen. ``ObjectMemory`` keeps object cells seen
-in the frames before and moves them with the machine's measured motion while
-they lie in the zone the sensor cannot see (``blind_m`` ahead of the front);
-in the zone it sees, the current frame alone decides.
+in the frames before (with their top) and moves them with the machine's
+measured motion while the lowest beam passes above their top (``visible``);
+where the sensor sees them, the current frame alone decides. An object cell
+also needs one near it in the frame before (``confirm_m``): noise and dust
+that light up one frame are no object.
 """
 
 from __future__ import annotations
@@ -70,7 +72,9 @@ class FieldParams:
     cell_across_m: float = 0.125  # across it (a windrow's flank spans less height in one)
     confirm_m: float = 0.4  # an object cell needs one within this in the frame before
     envelope_m: float = 4.0
-    blind_m: float = 3.0  # ahead of the front: the sensor sees no low object nearer
+    sensor_x_m: float = 2.2  # the LiDAR in the body frame ...
+    sensor_z_m: float = 3.0
+    beam_down_slope: float = 0.767  # ... and its lowest beam straight ahead: drop per metre
     surface_slope: float = 0.2  # the surface may rise or fall this much along the path
     max_flank_m: float = 0.4  # the most a cell's flank may add to the height threshold
     max_curvature_1pm: float = 0.5
@@ -147,25 +151,56 @@ class FieldVerdict:
     objects_xy_m: np.ndarray = field(repr=False, default_factory=lambda: np.empty((0, 2)))
 
 
+def visible(x_m: np.ndarray, top_z_m: np.ndarray, p: FieldParams) -> np.ndarray:
+    """True where the lowest beam passes below an object's top at x: the
+    current frame sees it (or its absence) there."""
+    beam_z = p.sensor_z_m - (np.asarray(x_m) - p.sensor_x_m) * p.beam_down_slope
+    return np.asarray(top_z_m) > beam_z + 0.1
+
+
+@dataclass
+class Cells:
+    """One frame's judgement: object cells (arc s, d and top z) and the surface
+    it trusts (body x, y, z: cells with a reference from behind or remembered)."""
+
+    s_m: np.ndarray
+    d_m: np.ndarray
+    top_z_m: np.ndarray
+    surface_xy_m: np.ndarray
+    surface_z_m: np.ndarray
+
+    @classmethod
+    def empty(cls) -> Cells:
+        return cls(np.empty(0), np.empty(0), np.empty(0), np.empty((0, 2)), np.empty(0))
+
+
 def object_cells(
-    points_body_m: np.ndarray, k: float, length_m: float, p: FieldParams
-) -> tuple[np.ndarray, np.ndarray]:
-    """Arc coordinates (s, d) of the centres of the object cells within
-    ``length_m`` ahead of the front and the field's width (see the module doc)."""
+    points_body_m: np.ndarray,
+    k: float,
+    length_m: float,
+    p: FieldParams,
+    surface_xy_m: np.ndarray | None = None,
+    surface_z_m: np.ndarray | None = None,
+) -> Cells:
+    """The object cells within ``length_m`` ahead of the front and the field's
+    width (see the module doc). ``surface_*``: the surface the frame before
+    trusted (moved to this pose); it stands in for the side behind a cell
+    that the sensor cannot see (a windrow's end seen from on the windrow)."""
     pts = np.asarray(points_body_m, dtype=float)
     if len(pts) == 0:
-        return np.empty(0), np.empty(0)
+        return Cells.empty()
     s, d = arc_coordinates(pts[:, :2], k)
     z = pts[:, 2]
     front = p.front_x_m
     far = front + length_m + p.envelope_m  # the envelope looks beyond the field
     wide = p.half_width_m + p.cell_across_m
-    roi = (s >= front - p.envelope_m * 0.25) & (s < far) & (np.abs(d) <= wide) & np.isfinite(z)
+    # Nothing behind the front: the machine itself is there.
+    roi = (s >= front) & (s < far) & (np.abs(d) <= wide) & np.isfinite(z)
     s, d, z = s[roi], d[roi], z[roi]
     if len(s) == 0:
-        return np.empty(0), np.empty(0)
+        return Cells.empty()
     c, ca = p.cell_m, p.cell_across_m
-    s0 = front - p.envelope_m * 0.25
+    s0 = front
     n_s = int(math.ceil((far - s0) / c)) + 1
     n_d = int(math.ceil(2 * wide / ca)) + 1
     i_s = np.clip(((s - s0) / c).astype(np.int64), 0, n_s - 1)
@@ -184,6 +219,25 @@ def object_cells(
     ref = np.maximum(
         np.where(np.isfinite(behind), behind, -np.inf), np.where(np.isfinite(ahead), ahead, -np.inf)
     )
+    known = np.full(n_s * n_d, -np.inf)
+    if surface_xy_m is not None and len(surface_xy_m):
+        ks, kd = arc_coordinates(surface_xy_m, k)
+        inside = (ks >= s0) & (ks < s0 + n_s * c) & (np.abs(kd) < wide)
+        ki = ((kd[inside] + wide) / ca).astype(np.int64) * n_s + ((ks[inside] - s0) / c).astype(
+            np.int64
+        )
+        np.maximum.at(known, ki, surface_z_m[inside])
+    known = known.reshape(n_d, n_s)
+    # Fill a hole in the remembered surface from its neighbours (the cells of
+    # two frames do not line up).
+    pad = np.pad(known, 1, constant_values=-np.inf)
+    around = np.max(
+        [pad[1 + i : 1 + i + n_d, 1 + j : 1 + j + n_s] for i in (-1, 0, 1) for j in (-1, 0, 1)],
+        axis=0,
+    )
+    known = np.where(np.isfinite(known), known, around)
+    ref = np.maximum(ref, known)
+    trusted = (np.isfinite(behind) | np.isfinite(known)) & np.isfinite(low)
     ref = np.where(np.isfinite(ref), ref, low)  # a lone cell: its own lowest return
     # A cell on a flank (a windrow's side) spans a height across it: allow the
     # smaller of the steps to its neighbours across the path.
@@ -196,13 +250,18 @@ def object_cells(
     above = z > threshold.ravel()[cell]
     counts = np.bincount(cell[above], minlength=n_s * n_d)
     _DEBUG.update(low=low, ref=ref, thr=threshold, s0=s0, wide=wide, n_s=n_s, counts=counts)
+    ti = np.flatnonzero(trusted.ravel())
+    surface_xy = from_arc(s0 + (ti % n_s + 0.5) * c, (ti // n_s + 0.5) * ca - wide, k)
+    surface_z = ref.ravel()[ti]
     hit = np.flatnonzero(counts >= p.min_points)
     if len(hit) == 0:
-        return np.empty(0), np.empty(0)
+        return Cells(np.empty(0), np.empty(0), np.empty(0), surface_xy, surface_z)
+    top = np.full(n_s * n_d, -np.inf)
+    np.maximum.at(top, cell[above], z[above])
     hs = s0 + (hit % n_s + 0.5) * c
     hd = (hit // n_s + 0.5) * ca - wide
     keep = (hs >= front) & (hs <= front + length_m) & (np.abs(hd) <= p.half_width_m + 0.5 * ca)
-    return hs[keep], hd[keep]
+    return Cells(hs[keep], hd[keep], top[hit][keep], surface_xy, surface_z)
 
 
 @dataclass
@@ -211,8 +270,11 @@ class ObjectMemory:
     the sensor cannot see them, and the last frame's unconfirmed cells."""
 
     xy_m: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
+    top_z_m: np.ndarray = field(default_factory=lambda: np.empty(0))
     seen_s: np.ndarray = field(default_factory=lambda: np.empty(0))
     candidates_xy_m: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
+    surface_xy_m: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
+    surface_z_m: np.ndarray = field(default_factory=lambda: np.empty(0))
 
     def move(self, linear_mps: float, angular_radps: float, dt_s: float) -> None:
         """Carry the cells with the machine's motion over dt (they stay in the
@@ -235,6 +297,8 @@ class ObjectMemory:
             self.xy_m = moved(self.xy_m)
         if len(self.candidates_xy_m):
             self.candidates_xy_m = moved(self.candidates_xy_m)
+        if len(self.surface_xy_m):
+            self.surface_xy_m = moved(self.surface_xy_m)
 
     def confirm(self, xy_m: np.ndarray, radius_m: float) -> np.ndarray:
         """Which of this frame's cells the frame before saw too (within radius);
@@ -251,18 +315,26 @@ class ObjectMemory:
         if len(self.xy_m) == 0:
             return
         x = self.xy_m[:, 0]
-        keep = (x >= p.front_x_m - 0.5) & (x < p.front_x_m + p.blind_m)
+        keep = (x >= p.front_x_m - 0.5) & ~visible(x, self.top_z_m, p)
         keep &= now_s - self.seen_s <= keep_s
-        self.xy_m, self.seen_s = self.xy_m[keep], self.seen_s[keep]
+        self.xy_m, self.top_z_m, self.seen_s = (
+            self.xy_m[keep],
+            self.top_z_m[keep],
+            self.seen_s[keep],
+        )
 
-    def add(self, seen_xy_m: np.ndarray, now_s: float) -> None:
+    def add(self, seen_xy_m: np.ndarray, top_z_m: np.ndarray, now_s: float) -> None:
         self.xy_m = np.vstack([self.xy_m, seen_xy_m])
+        self.top_z_m = np.concatenate([self.top_z_m, top_z_m])
         self.seen_s = np.concatenate([self.seen_s, np.full(len(seen_xy_m), now_s)])
 
     def clear(self) -> None:
         self.xy_m = np.empty((0, 2))
         self.seen_s = np.empty(0)
+        self.top_z_m = np.empty(0)
         self.candidates_xy_m = np.empty((0, 2))
+        self.surface_xy_m = np.empty((0, 2))
+        self.surface_z_m = np.empty(0)
 
 
 def judge(
@@ -284,13 +356,18 @@ def judge(
     lp, lw = protective_length_m(linear_mps, p), warning_length_m(linear_mps, p)
     if n < p.min_returns:
         return FieldVerdict(Verdict.FAULT, NO_OBJECT_M, lp, lw, k, 0, 0, n)
-    hs, hd = object_cells(points_body_m, k, lw, p)
+    if memory is not None:
+        cells = object_cells(points_body_m, k, lw, p, memory.surface_xy_m, memory.surface_z_m)
+        memory.surface_xy_m, memory.surface_z_m = cells.surface_xy_m, cells.surface_z_m
+    else:
+        cells = object_cells(points_body_m, k, lw, p)
+    hs, hd, top = cells.s_m, cells.d_m, cells.top_z_m
     seen_xy = from_arc(hs, hd, k)
     remembered = 0
     if memory is not None:
         # Two frames in a row: a cell of noise or dust in one frame is no object.
         ok = memory.confirm(seen_xy, p.confirm_m)
-        hs, hd, seen_xy = hs[ok], hd[ok], seen_xy[ok]
+        hs, hd, top, seen_xy = hs[ok], hd[ok], top[ok], seen_xy[ok]
         memory.forget(now_s, p, keep_s)
         old = memory.xy_m
         if len(old):
@@ -301,7 +378,7 @@ def judge(
             remembered = int(inside.sum())
             hs = np.concatenate([hs, os_[inside]])
             hd = np.concatenate([hd, od[inside]])
-        memory.add(seen_xy, now_s)
+        memory.add(seen_xy, top, now_s)
     if len(hs) == 0:
         return FieldVerdict(Verdict.CLEAR, NO_OBJECT_M, lp, lw, k, 0, 0, n, seen_xy)
     dist = float(np.min(hs)) - p.front_x_m

@@ -44,6 +44,7 @@ def field_params(config):
 
     g, m = config.guard, config.machine
     front = 0.5 * m.length_m
+    sx, sz, slope = lowest_beam(Mount.from_config(config.lidar), g)
     return FieldParams(
         reaction_time_s=g.reaction_time_s,
         decel_mps2=config.stop.decel_mps2,
@@ -55,21 +56,21 @@ def field_params(config):
         warning_min_m=g.warning_min_m,
         min_object_height_m=g.min_object_height_m,
         min_points=g.min_points,
-        blind_m=blind_zone_m(Mount.from_config(config.lidar), g, front),
+        sensor_x_m=sx,
+        sensor_z_m=sz,
+        beam_down_slope=slope,
     )
 
 
-def blind_zone_m(mount, guard, front_x_m: float) -> float:
-    """How far ahead of the front the lowest beam, straight ahead, is still
-    above an object of ``min_object_height_m`` (plus one frame's travel at
-    full speed): nearer than this, low objects come only from the memory."""
+def lowest_beam(mount, guard) -> tuple[float, float, float]:
+    """The sensor's origin (body x, z) and how fast its lowest beam straight
+    ahead drops per metre (from the mount and ``guard.lidar_fov_down_deg``)."""
     el = math.radians(guard.lidar_fov_down_deg)
     d = mount.rotation.apply([math.cos(el), 0.0, math.sin(el)])
     lx, _, lz = mount.lever_arm_m
-    if d[2] >= -1e-6:
-        return 50.0
-    x = lx + (lz - guard.min_object_height_m) / -d[2] * d[0]
-    return max(0.0, x - front_x_m) + 0.5
+    if d[0] <= 1e-6 or d[2] >= -1e-6:
+        raise ValueError("the LiDAR's lowest beam does not look down ahead: no protective field")
+    return float(lx), float(lz), float(-d[2] / d[0])
 
 
 @dataclass
