@@ -47,6 +47,7 @@ FRAME_MAGIC = b"TLF1"
 FRAME_HEADER = struct.Struct("<4sIdI")
 DUST_RETURNS = 40  # mean stray returns per frame
 SCRIPTS = ("none", "person", "loader", "hidden")
+HIDDEN_BEYOND_M = 3.0  # the lying person, beyond the tip of the windrow's base
 
 PERSON_STANDING = box_mesh(0.35, 0.5, 1.75)
 PERSON_LYING = box_mesh(1.8, 0.5, 0.3)
@@ -151,7 +152,7 @@ class GuardScript:
             tips = on.tips_m()
             ahead = [tp for tp in tips if (tp[0] - x_m) * c + (tp[1] - y_m) * s > 0]
             tip = max(ahead, key=lambda tp: math.hypot(tp[0] - x_m, tp[1] - y_m))
-            px, py = tip[0] + 0.8 * c, tip[1] + 0.8 * s  # lying across, just past the cap
+            px, py = tip[0] + HIDDEN_BEYOND_M * c, tip[1] + HIDDEN_BEYOND_M * s  # lying across
             self.movers.append(_Mover("person_lying", PERSON_LYING, px, py, yaw_rad + math.pi / 2))
             self._fire(t_s, "person lying hidden behind the windrow's end")
 
@@ -295,6 +296,7 @@ class GuardLidar:
         )
         scan = self.lidar.scan(self.scene, position, attitude, objects)
         points = dust(self._rng, scan.points_m)
+        self.last_kind = scan.kind  # what each return hit (tests, diagnosis)
         self.server.send(self.frames, t_unix, points)
         self.frames += 1
         if self._log is not None:

@@ -23,7 +23,10 @@ give a reference at the surface itself, and only something that rises and
 falls again within a few metres along the path (a person, a wheel, a
 heap crossed sideways) stands above it. A cell with at least ``min_points``
 returns more than ``min_object_height_m`` above its reference is an object;
-single stray returns (dust) never are.
+single stray returns (dust) never are. A cell with ``min_points`` returns more
+than ``face_m`` above its own lowest return is a vertical face (a person
+standing, a loader), whatever is seen beyond it: a windrow's end rises over
+metres, never that steeply within one cell.
 
 Blind zone. A LiDAR mounted high and tilted sees the ground only some metres
 ahead of the front; a low object that was seen there is still there when it
@@ -68,9 +71,11 @@ class FieldParams:
     warning_min_m: float = 3.0
     min_object_height_m: float = 0.2
     min_points: int = 4
+    face_m: float = 0.6  # returns this far above their cell's lowest: a vertical face
     cell_m: float = 0.25  # along the path
     cell_across_m: float = 0.125  # across it (a windrow's flank spans less height in one)
     confirm_m: float = 0.4  # an object cell needs one within this in the frame before
+    lookahead_m: float = 4.0  # objects are looked for (and remembered) this far beyond
     envelope_m: float = 4.0
     sensor_x_m: float = 2.2  # the LiDAR in the body frame ...
     sensor_z_m: float = 3.0
@@ -219,7 +224,9 @@ def object_cells(
     ref = np.maximum(
         np.where(np.isfinite(behind), behind, -np.inf), np.where(np.isfinite(ahead), ahead, -np.inf)
     )
+    seen_behind = np.isfinite(behind)
     known = np.full(n_s * n_d, -np.inf)
+    carried_xy, carried_z = np.empty((0, 2)), np.empty(0)
     if surface_xy_m is not None and len(surface_xy_m):
         ks, kd = arc_coordinates(surface_xy_m, k)
         inside = (ks >= s0) & (ks < s0 + n_s * c) & (np.abs(kd) < wide)
@@ -227,6 +234,11 @@ def object_cells(
             np.int64
         )
         np.maximum.at(known, ki, surface_z_m[inside])
+        # A remembered sample is carried on, unchanged, while its cell has no
+        # side behind in view (never re-derived from itself: it cannot creep).
+        keep = np.zeros(len(ks), dtype=bool)
+        keep[np.flatnonzero(inside)] = ~seen_behind.ravel()[ki]
+        carried_xy, carried_z = surface_xy_m[keep], surface_z_m[keep]
     known = known.reshape(n_d, n_s)
     # Fill a hole in the remembered surface from its neighbours (the cells of
     # two frames do not line up).
@@ -236,8 +248,9 @@ def object_cells(
         axis=0,
     )
     known = np.where(np.isfinite(known), known, around)
-    ref = np.maximum(ref, known)
-    trusted = (np.isfinite(behind) | np.isfinite(known)) & np.isfinite(low)
+    # The remembered surface stands in only for a side behind that is not seen.
+    ref = np.where(seen_behind, ref, np.maximum(ref, known))
+    trusted = seen_behind & np.isfinite(low)
     ref = np.where(np.isfinite(ref), ref, low)  # a lone cell: its own lowest return
     # A cell on a flank (a windrow's side) spans a height across it: allow the
     # smaller of the steps to its neighbours across the path.
@@ -248,16 +261,24 @@ def object_cells(
     allow = np.nan_to_num(np.fmin(up, down), nan=0.0, posinf=0.0)
     threshold = ref + p.min_object_height_m + np.minimum(allow, p.max_flank_m)
     above = z > threshold.ravel()[cell]
+    # A vertical face (a person standing, a loader) stands out in its own cell
+    # even where nothing beyond it is seen to show its far side.
+    face = z > low.ravel()[cell] + p.face_m
     counts = np.bincount(cell[above], minlength=n_s * n_d)
+    faces = np.bincount(cell[face], minlength=n_s * n_d)
+    is_object = (counts >= p.min_points) | (faces >= p.min_points)
     _DEBUG.update(low=low, ref=ref, thr=threshold, s0=s0, wide=wide, n_s=n_s, counts=counts)
-    ti = np.flatnonzero(trusted.ravel())
+    ti = np.flatnonzero(trusted.ravel() & ~is_object)  # an object is no surface
     surface_xy = from_arc(s0 + (ti % n_s + 0.5) * c, (ti // n_s + 0.5) * ca - wide, k)
-    surface_z = ref.ravel()[ti]
-    hit = np.flatnonzero(counts >= p.min_points)
+    # What this frame saw, never more: the lowest return bounds the surface.
+    surface_z = np.minimum(ref, low).ravel()[ti]
+    surface_xy = np.vstack([surface_xy, carried_xy])
+    surface_z = np.concatenate([surface_z, carried_z])
+    hit = np.flatnonzero(is_object)
     if len(hit) == 0:
         return Cells(np.empty(0), np.empty(0), np.empty(0), surface_xy, surface_z)
     top = np.full(n_s * n_d, -np.inf)
-    np.maximum.at(top, cell[above], z[above])
+    np.maximum.at(top, cell[above | face], z[above | face])
     hs = s0 + (hit % n_s + 0.5) * c
     hd = (hit // n_s + 0.5) * ca - wide
     keep = (hs >= front) & (hs <= front + length_m) & (np.abs(hd) <= p.half_width_m + 0.5 * ca)
@@ -357,7 +378,11 @@ def judge(
     if n < p.min_returns:
         return FieldVerdict(Verdict.FAULT, NO_OBJECT_M, lp, lw, k, 0, 0, n)
     if memory is not None:
-        cells = object_cells(points_body_m, k, lw, p, memory.surface_xy_m, memory.surface_z_m)
+        # Beyond the warning field too: what is seen there now may be in the
+        # blind zone when it reaches the field.
+        cells = object_cells(
+            points_body_m, k, lw + p.lookahead_m, p, memory.surface_xy_m, memory.surface_z_m
+        )
         memory.surface_xy_m, memory.surface_z_m = cells.surface_xy_m, cells.surface_z_m
     else:
         cells = object_cells(points_body_m, k, lw, p)
@@ -379,6 +404,8 @@ def judge(
             hs = np.concatenate([hs, os_[inside]])
             hd = np.concatenate([hd, od[inside]])
         memory.add(seen_xy, top, now_s)
+        in_field = hs <= p.front_x_m + lw
+        hs, hd = hs[in_field], hd[in_field]
     if len(hs) == 0:
         return FieldVerdict(Verdict.CLEAR, NO_OBJECT_M, lp, lw, k, 0, 0, n, seen_xy)
     dist = float(np.min(hs)) - p.front_x_m
