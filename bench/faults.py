@@ -767,6 +767,48 @@ FAULTS: list[Fault] = [
 ]
 
 
+# The protective field guard (issue 15): its Guard_Status lost or invalid
+# stops the machine as a violated field does. The stack streams LiDAR frames
+# of the demo plant from its start pose (an empty approach ahead).
+_GUARD_POSE = (36.36766, -11.47273, 3.014469)  # bench.plants.generate(1, "demo").start_pose
+_GUARD_KW: dict[str, Any] = {"guard": "none", "guard_plant": "demo:1", "start_pose": _GUARD_POSE}
+_GUARD_E2E_S = CFG.e2e.max_consecutive_errors * 0.05  # Guard_Status frames of 50 ms
+FAULTS += [
+    Fault(
+        "guard_killed",
+        "PLC safe-stops within guard.timeout_s (the OSSD lost)",
+        _signal("guard", signal.SIGKILL),
+        "stopping",
+        CFG.guard.timeout_s + 0.05 + SLACK_S,
+        stack_kw=_GUARD_KW,
+    ),
+    Fault(
+        "guard_silent",
+        "PLC safe-stops within guard.timeout_s (no Guard_Status)",
+        _control("guard", "silent 3"),
+        "stopping",
+        CFG.guard.timeout_s + 0.05 + SLACK_S,
+        stack_kw=_GUARD_KW,
+    ),
+    Fault(
+        "guard_bad_crc",
+        "PLC safe-stops on the Guard_Status CRC error",
+        _control("guard", "crc 3"),
+        "stopping",
+        _GUARD_E2E_S + 0.05 + SLACK_S,
+        stack_kw=_GUARD_KW,
+    ),
+    Fault(
+        "guard_frozen_counter",
+        "PLC safe-stops on the repeated Guard_Status counter",
+        _control("guard", "freeze 3"),
+        "stopping",
+        _GUARD_E2E_S + 0.05 + SLACK_S,
+        stack_kw=_GUARD_KW,
+    ),
+]
+
+
 def config_invalid_row(out: Path) -> dict[str, Any]:
     """A bad configuration stops start-up with a message naming the key."""
     bad = out / "bad.toml"

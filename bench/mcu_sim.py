@@ -479,6 +479,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="the world around the sensors: a [sensors] table (bench/sensor_model.py)",
     )
+    from bench import guard_scene
+
+    guard_scene.configure(parser)
 
 
 def _build(
@@ -588,6 +591,18 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
+    from bench import guard_scene
+
+    try:
+        lidar = guard_scene.start(
+            args,
+            load_config(args.config),
+            lambda: (sim.plant.state.x_m, sim.plant.state.y_m, sim.plant.state.yaw_rad),
+        )
+    except (OSError, ValueError) as err:
+        print(f"mcu-sim: cannot start the LiDAR frames: {err}", file=sys.stderr)
+        close_bus(bus)
+        return 1
     ground = sensors.ground if sensors is not None else None
     truth = TruthLog(args.truth_log, args.truth_rate_hz, ground) if args.truth_log else None
     console = start_stdin_reader()
@@ -666,6 +681,8 @@ def run(args: argparse.Namespace) -> int:
             truth.close()
         if sensors is not None:
             sensors.close()
+        if lidar is not None:
+            lidar.close()
         close_bus(bus)
     print(f"STOPPED counters {sim.counters}", flush=True)
     return rc

@@ -36,7 +36,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "scenario",
         help="a shipped scenario name (circle, lemniscate, circle_ideal, circle_replay, "
         "maintenance, ...: bench/scenarios/), a scenario file, 'faults' for the fault "
-        "campaign, 'windrow' for scenario 3 or 'compost' for the compost season",
+        "campaign, 'windrow' for scenario 3, 'guard_person', 'guard_loader', 'guard_hidden' for the "
+        "protective field or 'compost' for the compost season",
     )
     parser.add_argument("--out", metavar="DIR", help="run folder (default: runs/<name>-<time>)")
     parser.add_argument(
@@ -67,6 +68,10 @@ def run(args: argparse.Namespace) -> int:
         return run_campaign(args)
     if args.scenario == "compost":
         return _run_compost(args)
+    if args.scenario in ("guard_person", "guard_loader", "guard_hidden"):  # issue 15
+        from bench.guard_bench import run_guard_scenario
+
+        return run_guard_scenario(args)
     if args.scenario == "windrow":  # scenario 3: map, detect, plan, turn (bench/windrow.py)
         from bench.windrow import run_windrow
 

@@ -32,6 +32,7 @@ from bench.procs import ManagedProcess, ProcessGroup, free_port, spawn, start_hu
 
 READY_TIMEOUT_S = 30.0
 _GNSS_LINE = re.compile(r"GNSS NMEA on tcp://127\.0\.0\.1:(\d+)")
+_LIDAR_LINE = re.compile(r"LIDAR frames on tcp://127\.0\.0\.1:(\d+)")
 
 
 def _merge(base: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
@@ -79,6 +80,8 @@ class Stack:
         gnss: bool = False,
         gnss_args: list[str] | None = None,
         can_bus: tuple[str, str] | None = None,
+        guard: str | None = None,
+        guard_plant: str = "demo:1",
     ) -> None:
         self.run_dir = Path(run_dir)
         # (interface, channel) of a bus that exists already, e.g. ("socketcan",
@@ -94,6 +97,14 @@ class Stack:
         self.gnss = gnss  # the MCU simulator also runs the sensor simulator
         self.gnss_args = list(gnss_args or [])  # more mcu-sim --gnss-* options
         self.gnss_port: int | None = None  # its NMEA port, once started
+        # The protective field guard (issue 15): None, or the LiDAR scene's
+        # script ("none", "person", ...): mcu-sim streams frames of the plant
+        # ``guard_plant`` (LAYOUT:SEED), `turner guard` judges them, the PLC
+        # needs its Guard_Status ([guard] enabled).
+        self.guard = guard
+        self.guard_plant = guard_plant
+        self.objects_log = self.run_dir / "objects.csv"
+        self.guard_log = self.run_dir / "guard.csv"
         self.group = ProcessGroup()
         self.procs: dict[str, ManagedProcess] = {}
         self.channel = ""
@@ -157,10 +168,17 @@ class Stack:
             },
             self.extra_config,
         )
+        if self.guard is not None:
+            config = _merge(config, {"guard": {"enabled": True}})
         self.config_path.write_text(tomli_w.dumps(config))
         can = ["--can-interface", interface, "--can-channel", self.channel]
         x0, y0, yaw0 = self.start_pose
         sensors = ["--gnss-port", "0", "--imu-sim", *self.gnss_args] if self.gnss else []
+        if self.guard is not None:
+            sensors += [
+                "--lidar-port", "0", "--lidar-plant", self.guard_plant,
+                "--lidar-script", self.guard, "--lidar-objects-log", str(self.objects_log),
+            ]  # fmt: skip
         mcu = self._spawn(
             "mcu-sim",
             [
@@ -185,6 +203,17 @@ class Stack:
             if not found:
                 raise RuntimeError(f"mcu-sim did not report its GNSS port:\n{mcu.tail()}")
             self.gnss_port = int(found[0].group(1))
+        if self.guard is not None:
+            lidar = [m for m in map(_LIDAR_LINE.search, mcu.lines) if m]
+            if not lidar:
+                raise RuntimeError(f"mcu-sim did not report its LiDAR port:\n{mcu.tail()}")
+            self._spawn(
+                "guard",
+                [
+                    "guard", *can, "--config", str(self.config_path),
+                    "--lidar", f"tcp://127.0.0.1:{lidar[0].group(1)}", "--log", str(self.guard_log),
+                ],
+            )  # fmt: skip
         self._spawn(
             "panel",
             ["panel", *can, "--config", str(self.config_path), "--maintenance", self.maintenance],
@@ -214,7 +243,7 @@ class Stack:
 
     def stop(self) -> None:
         """Stop in the order a person would: nav, PLC (clean disable), panel, MCU, hub."""
-        for name in ("nav", "plc", "panel", "mcu-sim", "canlog", "hub"):
+        for name in ("nav", "plc", "panel", "guard", "mcu-sim", "canlog", "hub"):
             proc = self.procs.get(name)
             if proc is not None:
                 proc.terminate(timeout_s=8.0)

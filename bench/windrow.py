@@ -59,6 +59,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--survey-spacing-m", type=float, default=1.0, help="windrow: one scan per this much travel"
     )
     g.add_argument("--config", metavar="FILE", help="windrow: turner TOML configuration")
+    g.add_argument(
+        "--guard",
+        nargs="?",
+        const="none",
+        default=None,
+        metavar="SCRIPT",
+        help="windrow: run the protective field guard (live LiDAR; SCRIPT: moving objects)",
+    )
 
 
 def _step(name: str, args: list[str], log: Path) -> None:
@@ -186,7 +194,9 @@ def run_windrow(args: argparse.Namespace) -> int:
         (args.can_interface, args.can_channel) if getattr(args, "can_interface", None) else None
     )
     try:
-        summary = _drive_and_report(out, plant, config, plan, selected, stage, can_bus)
+        summary = _drive_and_report(
+            out, plant, config, plan, selected, stage, can_bus, getattr(args, "guard", None)
+        )
     except KeyboardInterrupt:
         print(f"\ninterrupted; every process stopped; partial run in {out}", file=sys.stderr)
         return 130
@@ -241,7 +251,7 @@ def _write_plan(out: Path, plant, config) -> Path:
 
 
 def _drive_and_report(
-    out: Path, plant, config, plan: Path, selected, stage, can_bus
+    out: Path, plant, config, plan: Path, selected, stage, can_bus, guard: str | None = None
 ) -> dict[str, Any]:
     from bench.observe import BENCH_PROFILE, PAUSE_TOLERANT_MCU_ARGS
     from bench.stack import Stack, _merge
@@ -263,6 +273,8 @@ def _drive_and_report(
         mcu_args=mcu_args,
         gnss=True,
         can_bus=can_bus,
+        guard=guard,
+        guard_plant=f"{plant.layout}:{plant.seed}",
     ) as st:
         nav = st.start_nav(follow=plan, arm=True)
         m = nav.wait_for_line(r"SCRIPT START unix_s=(\S+)", 90.0)
@@ -275,6 +287,12 @@ def _drive_and_report(
             done = next((ln for ln in lines if ln.startswith("FOLLOW ")), "")
             if done or not nav.running:
                 break
+            if guard is not None and guard != "none":
+                from bench.guard_bench import stopped_for_object
+
+                if stopped_for_object(st):
+                    done = "GUARD protective stop: the machine stands before the object"
+                    break
             if time.monotonic() >= next_print:
                 prog = next((ln for ln in reversed(lines) if ln.startswith("t=")), "")
                 if prog:
@@ -416,6 +434,10 @@ def _report(
         "follower": follower,
         "plots": {name: Path(p).name for name, p in files.items()},
     }
+    if st.guard is not None:
+        from bench.guard_bench import guard_checks
+
+        extra["guard"] = guard_checks(st, checks, row)
     summary_path = write_summary(out, data.metrics, checks, extra)
     return json.loads(summary_path.read_text())
 

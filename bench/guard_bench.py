@@ -1,0 +1,96 @@
+"""`turner bench guard_person | guard_loader | guard_hidden`: the protective field on the bench.
+
+Each is scenario 3 (bench/windrow.py: survey, map, detect, plan, drive the
+whole stack) with the guard on (`turner guard` judging live LiDAR frames
+that mcu-sim casts from the true pose, bench/guard_scene.py) and one
+scripted object:
+
+* ``guard_person``: a person walks in from the side and stands in the path
+  while the machine turns the windrow;
+* ``guard_loader``: a wheel loader crosses the road during the approach and
+  stops across it;
+* ``guard_hidden``: a person lies on the ground beyond the far end of the
+  windrow being turned, hidden behind its cap.
+
+The run ends a few seconds after the protective stop (the machine stands
+before the object; the PLC has disabled). ``summary.json`` holds, under
+``guard``, bench/guard_metrics.py's figures, and the checks: at least one
+protective stop, ``min_object_distance_m > 0`` (no contact), no false stop.
+`turner bench windrow --guard` runs scenario 3 itself with the guard on: no
+stop at all, no false stop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import time
+from typing import Any
+
+SCENARIOS = {"guard_person": "person", "guard_loader": "loader", "guard_hidden": "hidden"}
+STAND_AFTER_STOP_S = 8.0
+_ROUTE_ONLY = ("follower_reached_end", "windrows_turned", "coverage", "lateral_error_max_m")
+_first_stop: dict[str, float] = {}
+
+
+def run_guard_scenario(args: argparse.Namespace) -> int:
+    from bench.windrow import run_windrow
+
+    args.guard = SCENARIOS[args.scenario]
+    if not args.windrows:
+        args.windrows = "2"
+    args.no_park = True
+    if not args.out:
+        args.out = time.strftime(f"runs/{args.scenario}-%Y%m%d-%H%M%S")
+    return run_windrow(args)
+
+
+def stopped_for_object(stack) -> bool:
+    """True STAND_AFTER_STOP_S after the guard first reported PROTECTIVE_STOP."""
+    key = str(stack.guard_log)
+    first = _first_stop.get(key)
+    if first is None:
+        try:
+            with open(stack.guard_log) as fh:
+                if any(row.get("verdict") == "PROTECTIVE_STOP" for row in csv.DictReader(fh)):
+                    _first_stop[key] = first = time.monotonic()
+        except OSError:
+            return False
+    return first is not None and time.monotonic() - first >= STAND_AFTER_STOP_S
+
+
+def guard_checks(stack, checks: list[dict[str, Any]], row) -> dict[str, Any]:
+    """The guard's figures; its checks added to (and, with an object, the
+    route's completion checks taken out of) ``checks``."""
+    from bench.guard_metrics import guard_summary
+
+    g = guard_summary(stack.bus_log, stack.objects_log)
+    g["script"] = stack.guard
+    g["detect_ms"] = _detect_ms(stack.guard_log)
+    if stack.guard != "none":
+        checks[:] = [c for c in checks if c["check"] not in _ROUTE_ONLY]
+        row("protective_stops", ">= 1", g["protective_stops"], g["protective_stops"] >= 1)
+        d = g["min_object_distance_m"]
+        row("min_object_distance_m", "> 0", d, d is not None and d > 0)
+    else:
+        row("protective_stops", 0, g["protective_stops"], g["protective_stops"] == 0)
+    row("false_stops", 0, g["false_stops"], g["false_stops"] == 0)
+    return g
+
+
+def _detect_ms(path) -> dict[str, float] | None:
+    import numpy as np
+
+    try:
+        with open(path) as fh:
+            ms = np.array([float(r["detect_ms"]) for r in csv.DictReader(fh)])
+    except (OSError, KeyError, ValueError):
+        return None
+    if ms.size == 0:
+        return None
+    return {
+        "frames": int(ms.size),
+        "p50": round(float(np.percentile(ms, 50)), 2),
+        "p99": round(float(np.percentile(ms, 99)), 2),
+        "max": round(float(ms.max()), 2),
+    }
