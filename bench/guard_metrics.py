@@ -65,7 +65,7 @@ def guard_summary(bus_log: Path, objects_log: Path) -> dict[str, Any]:
     finite = d_obj[np.isfinite(d_obj)]
     v_t = np.array([v[0] for v in verdicts])
     stops, false_stops, other = [], 0, 0
-    for (t0, m0), (t1, m1) in zip(modes, modes[1:], strict=False):
+    for (_t0, m0), (t1, m1) in zip(modes, modes[1:], strict=False):
         if not (m0 == 2 and m1 == 3):
             continue
         i = int(np.searchsorted(v_t, t1)) - 1

@@ -36,8 +36,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "scenario",
         help="a shipped scenario name (circle, lemniscate, circle_ideal, circle_replay, "
         "maintenance, ...: bench/scenarios/), a scenario file, 'faults' for the fault "
-        "campaign, 'windrow' for scenario 3, 'guard_person', 'guard_loader', 'guard_hidden' for the "
-        "protective field or 'compost' for the compost season",
+        "campaign, 'windrow' for scenario 3, 'guard_person', 'guard_loader', 'guard_hidden' "
+        "for the protective field or 'compost' for the compost season",
     )
     parser.add_argument("--out", metavar="DIR", help="run folder (default: runs/<name>-<time>)")
     parser.add_argument(
