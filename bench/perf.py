@@ -24,6 +24,7 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
         "plant server ingest/query on SQLite and PostgreSQL, scan jitter with the uplink",
     ),
     "windrows": ("bench.perf_windrows", "windrow detection runtime and peak memory, 1-20 M points"),
+    "guard": ("bench.perf_guard", "protective field guard: detector time per LiDAR frame"),
 }
 
 

@@ -1,0 +1,94 @@
+"""`turner perf guard [--frames N] [--json]`: the guard's time per LiDAR frame.
+
+Frames of the demo plant (bench/lidar.py, 32 x 1024 at the configured
+mount) cast from poses along windrow 2's crest, the machine turning it, with
+a person in the path in every third frame; each frame goes through what
+`turner guard` does per frame (sensor -> body, the field, the detector with
+its memory: GuardNode.on_frame). The empty baseline (the same loop around a
+no-op) runs interleaved in the same process, frame by frame (A B A B ...),
+so a VM pause shows in both. Prints p50/p99/max in milliseconds and the
+p99 as a share of the LiDAR period.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+
+import numpy as np
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--frames", type=int, default=200, help="frames to time (default 200)")
+    parser.add_argument("--json", action="store_true", help="JSON only")
+
+
+def _stats(ms: list[float]) -> dict[str, float]:
+    a = np.asarray(ms)
+    return {
+        "n": int(a.size),
+        "p50_ms": round(float(np.percentile(a, 50)), 3),
+        "p99_ms": round(float(np.percentile(a, 99)), 3),
+        "max_ms": round(float(a.max()), 3),
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    from bench.guard_scene import PERSON_STANDING, dust
+    from bench.lidar import Lidar, MovingObject, Scene, pose_on_ground
+    from bench.plants import generate
+    from nav.windrows.mapping import Mount
+    from plc.config import TurnerConfig
+    from turner.guard import GuardNode
+
+    if args.frames < 10:
+        print("turner perf guard: --frames must be >= 10")
+        return 2
+    cfg = TurnerConfig()
+    plant = generate(1, "demo")
+    w = plant.windrow(2)
+    scene = Scene(plant)
+    lidar = Lidar(mount=Mount.from_config(cfg.lidar), seed=3)
+    rng = np.random.default_rng(5)
+    c = w.centreline_m
+    frames = []
+    for i in range(args.frames):
+        k = int(len(c) * (0.1 + 0.6 * i / args.frames))
+        x, y = c[k]
+        tx, ty = c[min(k + 1, len(c) - 1)] - c[max(k - 1, 0)]
+        yaw = math.atan2(ty, tx)
+        objects = []
+        if i % 3 == 0:
+            px, py = x + 5.0 * math.cos(yaw), y + 5.0 * math.sin(yaw)
+            z = float(plant.surface_height_m(np.array([px]), np.array([py]))[0])
+            objects = [MovingObject(PERSON_STANDING, px, py, z, yaw, "person")]
+        pos, att = pose_on_ground(plant, x, y, yaw)
+        frames.append(dust(rng, lidar.scan(scene, pos, att, objects).points_m))
+    node = GuardNode(cfg)
+    node.on_can(0x180, b"", 0.0)  # nothing valid: the guard sizes the field for full speed
+    guard_ms, base_ms = [], []
+    verdicts: dict[str, int] = {}
+    for i, pts in enumerate(frames):
+        t0 = time.perf_counter()
+        fv, _ = node.on_frame(i, pts, 0.1 * i)
+        guard_ms.append((time.perf_counter() - t0) * 1e3)
+        t0 = time.perf_counter()
+        _ = (i, pts, 0.1 * i)
+        base_ms.append((time.perf_counter() - t0) * 1e3)
+        verdicts[fv.verdict.name] = verdicts.get(fv.verdict.name, 0) + 1
+    g, b = _stats(guard_ms), _stats(base_ms)
+    period_ms = cfg.guard.frame_period_s * 1e3
+    out = {
+        "benchmark": "guard",
+        "frames": len(frames),
+        "returns_per_frame": int(np.mean([len(f) for f in frames])),
+        "detector": g,
+        "baseline": b,
+        "p99_share_of_lidar_period": round(g["p99_ms"] / period_ms, 4),
+        "lidar_period_ms": period_ms,
+        "verdicts": verdicts,
+    }
+    print(json.dumps(out, indent=None if args.json else 2))
+    return 0

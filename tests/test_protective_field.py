@@ -1,0 +1,157 @@
+"""The protective field (safety/protective_field.py): geometry and the detector.
+
+Synthetic point clouds in the body frame (plain numpy: the detector's input
+is points, whoever made them); the LiDAR-based check against the real ray
+caster is in test_guard_scene's frames.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from safety.protective_field import (
+    FieldParams,
+    ObjectMemory,
+    Verdict,
+    arc_coordinates,
+    from_arc,
+    judge,
+    protective_length_m,
+    warning_length_m,
+)
+
+P = FieldParams()
+
+
+def ground(x0=2.6, x1=12.0, half=3.0, step=0.05, z=lambda x, y: 0.0 * x) -> np.ndarray:
+    xs, ys = np.meshgrid(np.arange(x0, x1, step), np.arange(-half, half, step))
+    x, y = xs.ravel(), ys.ravel()
+    return np.column_stack([x, y, z(x, y)])
+
+
+def box(x, y, length, width, height, base=0.0, step=0.04) -> np.ndarray:
+    """The surface points a sensor ahead-above would see: the top and the near face."""
+    xs, ys = np.meshgrid(
+        np.arange(x, x + length, step), np.arange(y - width / 2, y + width / 2, step)
+    )
+    top = np.column_stack([xs.ravel(), ys.ravel(), np.full(xs.size, base + height)])
+    zs, ys2 = np.meshgrid(
+        np.arange(base, base + height, step), np.arange(y - width / 2, y + width / 2, step)
+    )
+    face = np.column_stack([np.full(zs.size, x), ys2.ravel(), zs.ravel()])
+    return np.vstack([top, face])
+
+
+def windrow(x, y):
+    """A windrow 1.6 m high, 2.8 m at the base, along x under the machine."""
+    u = np.clip(np.abs(y) / 1.4, 0, 1)
+    return 1.6 * (1 - u**1.5)
+
+
+def test_length_is_the_stopping_distance_plus_margin():
+    v = 0.8
+    expected = v * P.reaction_time_s + v * v / (2 * P.decel_mps2) + P.margin_m
+    assert protective_length_m(v, P) == pytest.approx(expected)
+    assert protective_length_m(0.0, P) == P.min_length_m
+    assert warning_length_m(v, P) >= protective_length_m(v, P) + v * P.warning_time_s - 1e-9
+    assert protective_length_m(float("nan"), P) == P.min_length_m
+
+
+@given(st.floats(0.0, 1.5), st.floats(0.0, 1.5))
+def test_length_grows_with_speed(a, b):
+    """A faster machine never gets a shorter protective or warning field."""
+    lo, hi = sorted((a, b))
+    assert protective_length_m(lo, P) <= protective_length_m(hi, P)
+    assert warning_length_m(lo, P) <= warning_length_m(hi, P)
+
+
+@given(st.floats(-0.5, 0.5), st.floats(0.0, 8.0), st.floats(-2.0, 2.0))
+def test_arc_coordinates_invert(k, s, d):
+    """Arc coordinates and back give the same body point, on any curvature,
+    up to half a turn along the arc (a field never reaches further)."""
+    if abs(k) > 1e-9:
+        s = min(s, 0.95 * math.pi / abs(k))
+        d = max(min(d, 0.9 / abs(k)), -0.9 / abs(k))
+    xy = from_arc(np.array([s]), np.array([d]), k)
+    s2, d2 = arc_coordinates(xy, k)
+    assert s2[0] == pytest.approx(s, abs=1e-6) and d2[0] == pytest.approx(d, abs=1e-6)
+
+
+def test_flat_ground_and_a_windrow_are_clear():
+    for z in (lambda x, y: 0.0 * x, lambda x, y: 0.03 * x, windrow):
+        fv = judge(ground(z=z), 0.5, 0.0, P)
+        assert fv.verdict is Verdict.CLEAR, fv
+
+
+def test_person_standing_in_the_field_stops_and_beyond_it_warns():
+    person = box(3.2, 0.0, 0.35, 0.5, 1.75)
+    fv = judge(np.vstack([ground(), person]), 0.5, 0.0, P)
+    assert fv.verdict is Verdict.PROTECTIVE_STOP
+    assert fv.object_distance_m == pytest.approx(0.7, abs=0.3)
+    far = box(2.5 + protective_length_m(0.5, P) + 1.0, 0.0, 0.35, 0.5, 1.75)
+    assert judge(np.vstack([ground(), far]), 0.5, 0.0, P).verdict is Verdict.WARNING
+
+
+def test_person_lying_on_the_windrow_is_an_object():
+    lying = box(5.0, 0.0, 0.5, 1.8, 0.3, base=1.6)
+    fv = judge(np.vstack([ground(z=windrow), lying]), 0.5, 0.0, P)
+    assert fv.verdict in (Verdict.WARNING, Verdict.PROTECTIVE_STOP)
+    assert fv.object_distance_m == pytest.approx(2.5, abs=0.3)
+
+
+def test_object_beside_the_field_is_ignored_and_the_field_follows_the_curvature():
+    beside = box(4.0, 3.6, 0.5, 0.5, 1.75)  # 3.6 m left: outside the 2.5 m half width
+    assert judge(np.vstack([ground(half=5.0), beside]), 0.5, 0.0, P).verdict is Verdict.CLEAR
+    # Turning left hard (radius 2.5 m), the same object is on the path.
+    fv = judge(np.vstack([ground(half=5.0), beside]), 0.5, 0.2, P)
+    assert fv.curvature_1pm == pytest.approx(0.4)
+    assert fv.verdict is not Verdict.CLEAR
+
+
+def test_dust_returns_are_no_object():
+    rng = np.random.default_rng(3)
+    dust = np.column_stack(
+        [rng.uniform(2.6, 8, 60), rng.uniform(-2.5, 2.5, 60), rng.uniform(0.3, 2.5, 60)]
+    )
+    mem = ObjectMemory()
+    for i in range(5):
+        fv = judge(
+            np.vstack([ground(), dust + rng.normal(0, 0.3, dust.shape)]), 0.5, 0.0, P, mem, i * 0.1
+        )
+        assert fv.verdict is Verdict.CLEAR
+
+
+def test_too_few_returns_is_a_fault():
+    assert judge(np.zeros((10, 3)), 0.5, 0.0, P).verdict is Verdict.FAULT
+
+
+def test_memory_needs_two_frames_and_keeps_an_object_in_the_blind_zone():
+    """A low object seen ahead is remembered once it enters the zone the lowest
+    beam passes above, and moves with the machine into the protective field."""
+    mem = ObjectMemory()
+    lying = box(5.2, 0.0, 0.5, 1.8, 0.3)
+    first = judge(np.vstack([ground(), lying]), 0.5, 0.0, P, mem, 0.0)
+    assert first.verdict is Verdict.CLEAR  # one frame is not enough
+    second = judge(np.vstack([ground(), lying]), 0.5, 0.0, P, mem, 0.1)
+    assert second.verdict is Verdict.WARNING
+    # The machine drives 2 m on; the sensor no longer sees the object (only ground beyond).
+    t = 0.1
+    for _ in range(20):
+        mem.move(1.0, 0.0, 0.1)
+        t += 0.1
+        fv = judge(ground(x0=6.5), 0.5, 0.0, P, mem, t)
+    assert fv.verdict is Verdict.PROTECTIVE_STOP
+    assert fv.remembered_cells > 0
+    assert fv.object_distance_m == pytest.approx(5.2 - 2.0 - 2.5, abs=0.3)
+
+
+def test_params_refuse_nonsense():
+    with pytest.raises(ValueError):
+        FieldParams(decel_mps2=0.0)
+    with pytest.raises(ValueError):
+        FieldParams(reaction_time_s=math.inf)
