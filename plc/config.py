@@ -153,7 +153,10 @@ class Guard(Strict):
         default=0.1, gt=0, le=1.0, allow_inf_nan=False, description="the LiDAR's frame period"
     )
     frame_timeout_s: float = Field(
-        default=0.3, gt=0, allow_inf_nan=False, description="guard: no LiDAR frame this long: FAULT"
+        default=0.5,
+        gt=0,
+        allow_inf_nan=False,
+        description="guard: its latest LiDAR frame captured longer ago than this: FAULT",
     )
     reaction_time_s: float = Field(
         default=0.5,

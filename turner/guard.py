@@ -11,8 +11,8 @@ this module only wires it:
   (MCU_Status), its curvature from the command, the blind-zone memory moved
   by the measured motion. With no valid speed for ``guard.timeout_s`` the
   field is sized for the fastest the limits allow;
-* every cycle the latest verdict goes out; a LiDAR frame older than
-  ``guard.frame_timeout_s`` (or none yet) makes it FAULT;
+* every cycle the latest verdict goes out; a LiDAR frame captured longer
+  than ``guard.frame_timeout_s`` ago (or none yet) makes it FAULT;
 * ``--log FILE``: one CSV row per frame (verdict, distances, field, the
   detector's time);
 * stdin takes fault lines for the bench (acknowledged on stdout):
@@ -243,7 +243,9 @@ def _reader(node: GuardNode, host: str, port: int, log, stop: threading.Event, t
                 if got is None:
                     break
                 counter, t_unix, pts = got
-                fv, dt = node.on_frame(counter, pts, time.monotonic() - t0)
+                # The frame's age counts from its capture, not from its arrival.
+                age = min(max(time.time() - t_unix, 0.0), 5.0)
+                fv, dt = node.on_frame(counter, pts, time.monotonic() - t0 - age)
                 if log is not None:
                     log.write(
                         f"{time.time():.3f},{t_unix:.3f},{counter},{fv.verdict.name},"
