@@ -311,6 +311,8 @@ def _guard_checks(cfg: TurnerConfig) -> list[str]:
     the chain it stands for, its speed limit against the limits."""
     problems: list[str] = []
     g, e2e = cfg.guard, cfg.e2e
+    if not g.enabled:  # a PLC without a guard node: the keys are unused
+        return problems
     cycle = cycle_time_s("Guard_Status")
     if g.timeout_s <= cycle:
         problems.append(

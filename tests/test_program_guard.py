@@ -170,7 +170,8 @@ def test_guard_ignored_when_not_enabled():
 )
 def test_guard_config_cross_checks(guard, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
-        config_from_dict({"guard": guard})
+        config_from_dict({"guard": {"enabled": True, **guard}})
+    config_from_dict({"guard": guard})  # unused while the guard is off
 
 
 def test_default_reaction_time_covers_the_chain():
