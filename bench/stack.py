@@ -31,6 +31,7 @@ import tomli_w
 from bench.procs import ManagedProcess, ProcessGroup, free_port, spawn, start_hub
 
 READY_TIMEOUT_S = 30.0
+GUARD_BENCH = {"frame_timeout_s": 1.0, "timeout_s": 0.5, "reaction_time_s": 0.8}
 _GNSS_LINE = re.compile(r"GNSS NMEA on tcp://127\.0\.0\.1:(\d+)")
 _LIDAR_LINE = re.compile(r"LIDAR frames on tcp://127\.0\.0\.1:(\d+)")
 
@@ -169,6 +170,10 @@ class Stack:
             self.extra_config,
         )
         if self.guard is not None:
+            # Pause-tolerant like the rest of the bench profile: on a loaded
+            # 2-core VM the ray-cast frames come up to 0.5 s apart and late;
+            # a longer reaction time gives the field the length those delays need.
+            config = _merge({"guard": dict(GUARD_BENCH)}, config)
             config = _merge(config, {"guard": {"enabled": True}})
         self.config_path.write_text(tomli_w.dumps(config))
         can = ["--can-interface", interface, "--can-channel", self.channel]
