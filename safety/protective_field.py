@@ -46,7 +46,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-_DEBUG: dict = {}
 NO_OBJECT_M = 40.95  # Guard_Status.ObjectDistance when nothing is in either field
 
 
@@ -267,7 +266,6 @@ def object_cells(
     counts = np.bincount(cell[above], minlength=n_s * n_d)
     faces = np.bincount(cell[face], minlength=n_s * n_d)
     is_object = (counts >= p.min_points) | (faces >= p.min_points)
-    _DEBUG.update(low=low, ref=ref, thr=threshold, s0=s0, wide=wide, n_s=n_s, counts=counts)
     ti = np.flatnonzero(trusted.ravel() & ~is_object)  # an object is no surface
     surface_xy = from_arc(s0 + (ti % n_s + 0.5) * c, (ti // n_s + 0.5) * ca - wide, k)
     # What this frame saw, never more: the lowest return bounds the surface.
