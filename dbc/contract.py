@@ -23,6 +23,7 @@ IO_PANEL = "IO_Panel"
 COMPOST_GAS = "Compost_Gas"
 COMPOST_TEMPERATURE = "Compost_Temperature"
 COMPOST_HEARTBEAT = "Compost_Heartbeat"
+GUARD_STATUS = "Guard_Status"
 
 # -- node names ------------------------------------------------------------------------
 PLC_NODE = "PLC"
@@ -31,6 +32,7 @@ IMU_NODE = "IMU"
 PANEL_NODE = "IO_PANEL"
 COMPOST_NODE = "COMPOST"
 NAV_NODE = "NAV"
+GUARD_NODE = "GUARD"
 
 
 def _check_names() -> None:
@@ -75,3 +77,5 @@ McuMode = _value_table("McuMode", MCU_STATUS, "McuMode")
 McuMode.__doc__ = "What the manufacturer's control unit reports (MCU_Status.McuMode)."
 SwitchState = _value_table("SwitchState", IO_PANEL, "MaintenanceSwitch")
 SwitchState.__doc__ = "Two-bit switch encoding in the J1939 manner (IO_Panel switches)."
+GuardState = _value_table("GuardState", GUARD_STATUS, "GuardState")
+GuardState.__doc__ = "The protective field guard's verdict (Guard_Status.GuardState)."

@@ -29,7 +29,8 @@ import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from plc.image import InputImage, Mode, OutputImage
+from dbc.contract import Mode
+from plc.image import InputImage, OutputImage
 from plc.shm import SharedRecord
 
 # linear, angular, drum, sequence, accepted_s (NaN: never), grant, generation,

@@ -23,10 +23,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bench.opcua_attacks import _args, _call, _close, _connect
+from dbc.contract import Mode
 from gateway.comm_image import COMMAND_FMT, GRANT_BITS, CommSide, ScanSide
 from gateway.opcua_server import OpcUaGateway
 from nav.client import call_operator
-from plc.image import InputImage, Mode, OutputImage
+from plc.image import InputImage, OutputImage
 from plc.shm import SharedRecord
 from tests.opcua_helpers import free_port, make_config
 

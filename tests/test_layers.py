@@ -48,6 +48,7 @@ WHITE_BOX: dict[str, tuple[str, str]] = {
     "bench/perf_compost.py": ("plc gateway server", "benchmarks uplink, store and the scan"),
     "bench/compost_season.py": ("server", "a season's readings straight into the store"),
     "bench/socketcan_checks.py": ("plc gateway", "the CAN link's socketcan paths, white-box"),
+    "bench/perf_guard.py": ("turner", "times the guard process's detector in-process"),
 }
 
 
