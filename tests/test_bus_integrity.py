@@ -71,6 +71,7 @@ def _stamped(msg: can.Message, age_s: float = 0.0) -> can.Message:
 
 
 # ---------------------------------------------------------------- bus integrity
+@pytest.mark.hazard("H9")
 def test_foreign_drive_command_in_stock_latches_fault(process, peer):
     """Another node sends PLC_DriveCommand while the PLC is silent in STOCK:
     the production receive filter lets 0x100 in, the link reports it, the
@@ -91,6 +92,7 @@ def test_foreign_drive_command_in_stock_latches_fault(process, peer):
     assert process.can.counters["tx_frames"] == 0  # a stock machine's bus: no PLC frame
 
 
+@pytest.mark.hazard("H9")
 def test_own_echo_is_told_from_a_foreign_frame(channel):
     """On a bus that loops the PLC's frames back (receive_own_messages), its
     own frames are recognised byte for byte and only a foreign one is flagged."""
@@ -120,6 +122,7 @@ def test_own_echo_is_told_from_a_foreign_frame(channel):
 
 
 # ---------------------------------------------------------------- watchdog holes
+@pytest.mark.hazard("H14")
 def test_held_reset_does_not_keep_clearing_the_overrun_watchdog(process):
     """Reset held (panel button stuck, or ResetFault every scan) while every
     scan overruns: the overrun watchdog still latches and the PLC goes to FAULT."""
@@ -137,6 +140,7 @@ def test_held_reset_does_not_keep_clearing_the_overrun_watchdog(process):
     assert "scan overrun watchdog" in process.last_output.faults
 
 
+@pytest.mark.hazard("H14")
 def test_reset_clears_the_runtime_latch_once_on_release(process):
     clock = VirtualClock()
     plan = {"slow": True, "reset": False}
@@ -227,6 +231,7 @@ def link(channel):
     bus.shutdown()
 
 
+@pytest.mark.hazard("H11")
 def test_replayed_pair_of_recorded_frames_keeps_the_mcu_stale(link, peer):
     """Counters 5, 6, 5, 6, ...: today's receiver alternated WRONG_SEQUENCE/OK
     and kept a dead MCU looking alive. Now no replayed frame reaches the
@@ -243,6 +248,7 @@ def test_replayed_pair_of_recorded_frames_keeps_the_mcu_stale(link, peer):
     assert image.health.mcu_e2e_error is True
 
 
+@pytest.mark.hazard("H11")
 def test_a_backlog_does_not_look_fresh(link, peer):
     """Frames are stamped with the bus's receive time, not when the receive
     thread got to them: a frame that sat 0.5 s in a queue is 0.5 s old."""

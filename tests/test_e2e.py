@@ -45,6 +45,7 @@ def test_profile11_vectors_of_the_oracle():
     payload=st.binary(min_size=2, max_size=8),
     sequence=st.integers(0, 10_000),
 )
+@pytest.mark.hazard("H11")
 @settings(max_examples=400)
 def test_our_frames_pass_the_oracle(data_id, payload, sequence):
     """Every frame protect() builds passes autosar-e2e's Profile 11 check
@@ -60,6 +61,7 @@ def test_our_frames_pass_the_oracle(data_id, payload, sequence):
     payload=st.binary(min_size=2, max_size=8),
     counter=st.integers(0, 13),
 )
+@pytest.mark.hazard("H11")
 @settings(max_examples=400)
 def test_oracle_frames_pass_our_check_byte_for_byte(data_id, payload, counter):
     """A frame autosar-e2e protects (counter incremented by the oracle) is byte for
@@ -102,6 +104,7 @@ def test_dbc_messages_are_profile11_frames(name):
     assert sequence_of(frame, profile["ext_bit"]) == 37
 
 
+@pytest.mark.hazard("H11")
 @given(st.integers(0, 0xFFF), st.binary(min_size=2, max_size=8), st.integers(0, 239), st.data())
 @settings(max_examples=400)
 def test_any_single_bit_flip_is_detected(data_id, payload, sequence, data):
@@ -156,6 +159,7 @@ def test_round_trip_over_the_whole_sequence():
     assert set(statuses[REPLAY_LOOP_FRAMES:]) == {E2EStatus.OK}
 
 
+@pytest.mark.hazard("H11")
 def test_wrong_sequence_invalidates_until_sync_counter_frames_in_a_row():
     rx = _rx(sync_counter=4)
     _feed(rx, _frames(range(10)))
@@ -179,6 +183,7 @@ def test_some_lost_is_accepted_within_max_delta():
     assert _feed(rx, _frames([8])) == [(E2EStatus.WRONG_SEQUENCE, False)]
 
 
+@pytest.mark.hazard("H11")
 def test_repeated_is_no_new_data_and_too_many_invalidate():
     rx = _rx(sync_counter=1, max_no_new_or_repeated=2)
     _feed(rx, _frames([0, 1]))
@@ -216,6 +221,7 @@ def test_two_frame_replay_is_never_accepted():
     start_back=st.integers(0, 200),
     loops=st.integers(1, 20),
 )
+@pytest.mark.hazard("H11")
 @settings(max_examples=300)
 def test_a_replayed_loop_of_2_to_15_frames_is_never_accepted(live, k, start_back, loops):
     """Invariant: after a live stream, a loop of k = 2..15 recorded frames (any k

@@ -84,6 +84,7 @@ async def _drive_to_auto(loop: ScanLoop, nav: Client, operator: Client, seq: int
     raise AssertionError(f"not in AUTO: {loop.out}")
 
 
+@pytest.mark.hazard("H6")
 async def test_heartbeat_only_writes_are_refused_and_auto_ends_within_the_bound(
     plc: tuple[OpcUaGateway, ScanLoop], pki: Pki, clock: FakeClock
 ) -> None:
@@ -130,6 +131,7 @@ def scan_accepted(gw: OpcUaGateway) -> float:
     return accepted
 
 
+@pytest.mark.hazard("H6")
 async def test_a_second_navigation_session_is_locked_out(
     plc: tuple[OpcUaGateway, ScanLoop], pki: Pki
 ) -> None:
@@ -261,6 +263,7 @@ async def test_taking_the_authority_needs_the_plc_in_stock(
         await second.disconnect()
 
 
+@pytest.mark.hazard("H6")
 async def test_a_new_authority_in_auto_stops_the_program(
     plc: tuple[OpcUaGateway, ScanLoop], pki: Pki
 ) -> None:
@@ -279,6 +282,7 @@ async def test_a_new_authority_in_auto_stops_the_program(
         await operator.disconnect()
 
 
+@pytest.mark.hazard("H6")
 async def test_a_replayed_or_decreasing_sequence_is_refused(
     plc: tuple[OpcUaGateway, ScanLoop], pki: Pki
 ) -> None:

@@ -8,6 +8,7 @@ import time
 import uuid
 
 import can
+import pytest
 
 from bench.panel import PanelNode
 from gateway.plc_process import PlcProcess
@@ -32,6 +33,7 @@ def _wait_panel(
     raise AssertionError(f"panel frame with reset_button={pressed} not received")
 
 
+@pytest.mark.hazard("H14")
 def test_a_held_panel_button_does_not_clear_the_runtime_latch_until_released(tmp_path):
     channel = f"reset-{uuid.uuid4().hex}"
     config = config_from_dict({"can": {"interface": "virtual", "channel": channel}})

@@ -12,6 +12,7 @@ from plc.program import TRANSITIONS, TurnerProgram
 from tests.program_harness import Harness
 
 
+@pytest.mark.hazard("H1")
 def test_starts_in_stock_and_silent():
     h = Harness()
     out = h.scan(10)
@@ -19,6 +20,7 @@ def test_starts_in_stock_and_silent():
     assert not out.transmit_drive_command
 
 
+@pytest.mark.hazard("H1", "H5")
 def test_full_handoff_and_clean_disable():
     h = Harness()
     h.scan(30)
@@ -44,6 +46,7 @@ def test_full_handoff_and_clean_disable():
     assert withdrawn and all(o.left_track_setpoint_mps == 0.0 for o in withdrawn)
 
 
+@pytest.mark.hazard("H1")
 def test_arm_refused_without_mcu_status_panel_or_heartbeat():
     for knob in ("mcu_sends", "panel_sends", "nav_alive"):
         h = Harness(**{knob: False})
@@ -53,6 +56,7 @@ def test_arm_refused_without_mcu_status_panel_or_heartbeat():
         assert not h.out.transmit_drive_command
 
 
+@pytest.mark.hazard("H5")
 def test_ack_timeout_withdraws_request():
     h = Harness(honest_mcu=False)  # MCU stays in STOCK whatever we ask
     h.scan(30)
@@ -64,6 +68,7 @@ def test_ack_timeout_withdraws_request():
     assert "acknowledgement timeout" in h.program.cause
 
 
+@pytest.mark.hazard("H1")
 def test_stale_remote_report_is_not_an_acknowledgement():
     """An MCU that already claims REMOTE before the request is not trusted."""
     h = Harness(honest_mcu=False)
@@ -75,6 +80,7 @@ def test_stale_remote_report_is_not_an_acknowledgement():
     assert h.mode is not Mode.AUTO
 
 
+@pytest.mark.hazard("H6")
 def test_heartbeat_loss_safe_stops_and_does_not_resume():
     h = Harness()
     h.arm_to_auto()
@@ -91,6 +97,7 @@ def test_heartbeat_loss_safe_stops_and_does_not_resume():
     assert not h.out.transmit_drive_command
 
 
+@pytest.mark.hazard("H7")
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, 1e300, 5.0])
 def test_implausible_command_is_never_forwarded(bad):
     h = Harness()
@@ -105,6 +112,7 @@ def test_implausible_command_is_never_forwarded(bad):
     assert out.left_track_setpoint_mps <= before
 
 
+@pytest.mark.hazard("H10")
 def test_maintenance_switch_clean_disable_then_locked_until_reset():
     h = Harness()
     h.arm_to_auto()
@@ -124,6 +132,7 @@ def test_maintenance_switch_clean_disable_then_locked_until_reset():
     assert h.mode is Mode.STOCK
 
 
+@pytest.mark.hazard("H10")
 @pytest.mark.parametrize("state", [SwitchState.ERROR, SwitchState.NOT_AVAILABLE])
 def test_unknown_switch_state_counts_as_on(state):
     h = Harness()
@@ -133,6 +142,7 @@ def test_unknown_switch_state_counts_as_on(state):
     assert h.mode is Mode.MAINTENANCE
 
 
+@pytest.mark.hazard("H10")
 def test_lost_panel_counts_as_switch_on():
     h = Harness()
     h.arm_to_auto()
@@ -141,6 +151,7 @@ def test_lost_panel_counts_as_switch_on():
     assert h.mode is Mode.MAINTENANCE
 
 
+@pytest.mark.hazard("H14")
 def test_fault_latches_until_reset_and_goes_to_stock():
     h = Harness()
     h.arm_to_auto()
@@ -159,6 +170,7 @@ def test_fault_latches_until_reset_and_goes_to_stock():
     assert h.mode is Mode.STOCK
 
 
+@pytest.mark.hazard("H4")
 def test_fault_ramps_down_without_remote_request():
     h = Harness()
     h.arm_to_auto()
@@ -171,6 +183,7 @@ def test_fault_ramps_down_without_remote_request():
     assert 0.0 < out.left_track_setpoint_mps < 1.0
 
 
+@pytest.mark.hazard("H8")
 def test_mcu_silence_safe_stops():
     h = Harness()
     h.arm_to_auto()
@@ -181,6 +194,7 @@ def test_mcu_silence_safe_stops():
     assert h.mode is Mode.SAFE_STOP
 
 
+@pytest.mark.hazard("H12")
 def test_drum_on_limits_speed_before_the_drum_starts():
     h = Harness()
     h.arm_to_auto()
@@ -199,6 +213,7 @@ def test_drum_on_limits_speed_before_the_drum_starts():
             )
 
 
+@pytest.mark.hazard("H3")
 def test_reverse_braking_uses_decel_not_accel():
     cfg = config_from_dict(
         {
@@ -237,6 +252,7 @@ def _latched_fault(h: Harness) -> None:
     assert h.mode is Mode.FAULT
 
 
+@pytest.mark.hazard("H14")
 def test_panel_reset_takes_effect_on_the_release_of_the_button():
     """A reset button held down (stuck, or a hand on it) resets nothing; the
     reset happens when it is released."""
@@ -250,6 +266,7 @@ def test_panel_reset_takes_effect_on_the_release_of_the_button():
     assert h.mode is Mode.STOCK
 
 
+@pytest.mark.hazard("H14")
 def test_a_panel_lost_while_its_button_is_held_is_no_release():
     h = Harness()
     _latched_fault(h)
@@ -267,6 +284,7 @@ def _panel_arm_config(confirm_s: float = 2.0) -> TurnerConfig:
     return config_from_dict({"operator": {"require_panel_arm": True, "panel_confirm_s": confirm_s}})
 
 
+@pytest.mark.hazard("H1")
 def test_require_panel_arm_needs_the_panel_button_after_the_arm_call():
     h = Harness(config=_panel_arm_config())
     h.scan(30)
@@ -284,6 +302,7 @@ def test_require_panel_arm_needs_the_panel_button_after_the_arm_call():
     assert h.mode is Mode.AUTO
 
 
+@pytest.mark.hazard("H1")
 def test_require_panel_arm_request_expires_and_the_panel_alone_arms_nothing():
     h = Harness(config=_panel_arm_config(confirm_s=0.5))
     h.scan(30)
@@ -304,6 +323,7 @@ def test_require_panel_arm_request_expires_and_the_panel_alone_arms_nothing():
     assert h.mode is Mode.STOCK
 
 
+@pytest.mark.hazard("H6")
 def test_auto_is_bound_to_the_command_authority_of_the_arm():
     """A command from another authority (a take-over) stops AUTO at once, even
     while commands keep arriving; so does a released authority (0)."""

@@ -20,6 +20,7 @@ def _refusal(h: Harness) -> str:
 
 
 # ---------------------------------------------------------------- 1. measured values
+@pytest.mark.hazard("H1")
 def test_arm_refused_while_the_stock_machine_moves():
     """An operator who presses Arm while driving the stock machine at 0.8 m/s
     gets a refusal, not a zero-speed step."""
@@ -31,6 +32,7 @@ def test_arm_refused_while_the_stock_machine_moves():
     assert "measured standstill" in _refusal(h)
 
 
+@pytest.mark.hazard("H1")
 def test_arm_needs_standstill_for_the_configured_time():
     h = Harness(stock_drive=(0.8, 0.8))
     h.scan(100)
@@ -47,6 +49,7 @@ def test_arm_needs_standstill_for_the_configured_time():
     ("field", "value", "reason"),
     [("remote_ready", False, "RemoteReady 0"), ("fault_code", 9, "fault code 9")],
 )
+@pytest.mark.hazard("H1")
 def test_arm_needs_remote_ready_and_no_fault_code(field, value, reason):
     h = Harness()
     setattr(h.image.mcu, field, value)
@@ -55,6 +58,7 @@ def test_arm_needs_remote_ready_and_no_fault_code(field, value, reason):
     assert h.mode is Mode.STOCK and reason in _refusal(h)
 
 
+@pytest.mark.hazard("H3")
 def test_limiter_starts_from_the_measured_speeds():
     """Control is taken where the machine is (here creeping at 8 mm/s, inside
     the standstill threshold), not from a zero setpoint."""
@@ -74,6 +78,7 @@ def test_limiter_starts_from_the_measured_speeds():
     assert h.out.left_track_setpoint_mps == pytest.approx(measured, abs=step + 1e-9)
 
 
+@pytest.mark.hazard("H5")
 def test_disabling_withdraws_only_after_measured_standstill():
     """The request is dropped when the machine is measured standing, not when
     the setpoint reaches zero (these drives lag 0.2 s: they still roll)."""
@@ -94,6 +99,7 @@ def test_disabling_withdraws_only_after_measured_standstill():
     assert (i_withdrawn - i_zero) * h.config.runtime.period_s > 0.3
 
 
+@pytest.mark.hazard("H4", "H8")
 def test_a_stuck_track_safe_stops_then_faults():
     """A track that stops following its setpoint: SAFE_STOP after the band has
     been left for supervision.track_time_s; the stop ramp then finds it not
@@ -113,6 +119,7 @@ def test_a_stuck_track_safe_stops_then_faults():
     assert any("does not slow down" in f for f in h.out.faults)
 
 
+@pytest.mark.hazard("H8")
 def test_a_track_in_the_wrong_direction_safe_stops():
     h = Harness()
     h.arm_to_auto()
@@ -125,6 +132,7 @@ def test_a_track_in_the_wrong_direction_safe_stops():
     assert "right track" in h.program.cause
 
 
+@pytest.mark.hazard("H8")
 def test_a_drum_that_does_not_follow_safe_stops():
     h = Harness()
     h.arm_to_auto()
@@ -138,6 +146,7 @@ def test_a_drum_that_does_not_follow_safe_stops():
     assert "drum does not follow" in h.program.cause
 
 
+@pytest.mark.hazard("H8")
 def test_fault_code_in_auto_latches_fault_with_the_code():
     h = Harness()
     h.arm_to_auto()
@@ -150,6 +159,7 @@ def test_fault_code_in_auto_latches_fault_with_the_code():
 
 
 # ---------------------------------------------------------------- 3. bus integrity
+@pytest.mark.hazard("H9")
 @pytest.mark.parametrize("start", ["stock", "auto", "maintenance"])
 def test_foreign_drive_command_latches_fault_in_every_mode(start):
     h = Harness()
@@ -169,6 +179,7 @@ def test_foreign_drive_command_latches_fault_in_every_mode(start):
     assert "foreign sender on 0x100" in h.out.faults
 
 
+@pytest.mark.hazard("H9")
 def test_mcu_in_remote_without_a_request_is_a_fault():
     h = Harness(honest_mcu=False)
     h.scan(10)
@@ -188,6 +199,7 @@ def _fault_by_estop(h: Harness) -> None:
     assert h.mode is Mode.FAULT
 
 
+@pytest.mark.hazard("H14")
 def test_reset_acts_once_on_the_release_edge():
     h = Harness()
     h.arm_to_auto()
@@ -206,6 +218,7 @@ def test_reset_acts_once_on_the_release_edge():
     assert not any(resets)
 
 
+@pytest.mark.hazard("H14")
 def test_a_stuck_panel_reset_button_never_resets():
     h = Harness()
     h.arm_to_auto()
@@ -216,6 +229,7 @@ def test_a_stuck_panel_reset_button_never_resets():
     assert not any(o.reset_runtime_fault for _, o in h.history)
 
 
+@pytest.mark.hazard("H15")
 def test_one_long_scan_gap_is_a_fault_and_old_inputs_are_not_trusted():
     """A 0.3 s stall of the scan (max_scan_gap_s 0.2) is a FAULT by itself,
     and the MCU status from before it no longer counts as fresh, although it
@@ -246,6 +260,7 @@ def test_fault_entered_from_stock_transmits_nothing():
 
 
 # ---------------------------------------------------------------- 5. envelope holes
+@pytest.mark.hazard("H12")
 def test_drum_does_not_start_while_reversing_beyond_the_drum_on_envelope():
     """Reversing at -0.5 m/s with the drum requested: both tracks are at 0.5 m/s
     (inside the drum-on track limit) but V is beyond drum_on.max_reverse_mps."""
@@ -263,6 +278,7 @@ def test_drum_does_not_start_while_reversing_beyond_the_drum_on_envelope():
     assert h.out.drum_setpoint_rps > 0  # it starts once V is inside
 
 
+@pytest.mark.hazard("H4")
 def test_stop_ramps_use_the_declared_stop_deceleration():
     """With the drum on, the safe stop brakes at stop.decel_mps2 (0.8), not at
     the slower drum-on deceleration (0.6)."""
@@ -312,6 +328,7 @@ def _disabling_at_zero(h: Harness) -> None:
     assert h.mode is Mode.DISABLING and h.out.remote_request
 
 
+@pytest.mark.hazard("H5")
 def test_an_mcu_that_dropped_remote_itself_is_not_invited_back():
     """During DISABLING the MCU drops to STOCK on its own (a timeout after a
     stall): the PLC withdraws at once instead of requesting on, which an
@@ -329,6 +346,7 @@ def test_an_mcu_that_dropped_remote_itself_is_not_invited_back():
     assert h.mode is Mode.STOCK
 
 
+@pytest.mark.hazard("H5")
 def test_a_remote_report_in_flight_after_the_withdrawal_is_not_a_fault():
     """After the withdrawal one status may still say REMOTE (the MCU took a
     request sent just before it): the clean disable ends only after two stock

@@ -46,6 +46,7 @@ def test_deadlines_stay_on_the_grid_over_10000_scans() -> None:
     assert starts[-1] == pytest.approx(1000.0 + 9999 * 0.01, abs=1e-9)
 
 
+@pytest.mark.hazard("H15")
 def test_overrun_is_detected_and_missed_deadlines_are_skipped() -> None:
     clock = VirtualClock()
     starts: list[float] = []
@@ -68,6 +69,7 @@ def test_overrun_is_detected_and_missed_deadlines_are_skipped() -> None:
     assert stats.max_exec_s == pytest.approx(0.035)
 
 
+@pytest.mark.hazard("H15")
 def test_consecutive_overruns_latch_the_fault_until_reset() -> None:
     clock = VirtualClock()
     n = [0]

@@ -70,16 +70,19 @@ def test_kinematics_round_trip(v, w, gauge):
 A, D = 0.3, 0.6  # accel, decel
 
 
+@pytest.mark.hazard("H3")
 def test_forward_accelerates_at_accel_and_brakes_at_decel():
     assert rate_limit(0.0, 1.0, A, D, 0.1) == pytest.approx(0.03)
     assert rate_limit(0.8, 0.0, A, D, 0.1) == pytest.approx(0.74)
 
 
+@pytest.mark.hazard("H3")
 def test_reverse_braking_uses_decel():
     """-0.8 -> 0 is braking: |v| shrinks at decel, not at accel (ros2 bug class)."""
     assert rate_limit(-0.8, 0.0, A, D, 0.1) == pytest.approx(-0.74)
 
 
+@pytest.mark.hazard("H3")
 def test_reverse_speeding_up_uses_accel():
     assert rate_limit(0.0, -0.8, A, D, 0.1) == pytest.approx(-0.03)
     assert rate_limit(-0.5, -0.8, A, D, 0.1) == pytest.approx(-0.53)
@@ -91,6 +94,7 @@ def test_target_is_reached_exactly_and_never_overshot():
     assert rate_limit(0.5, 0.5, A, D, 0.1) == 0.5
 
 
+@pytest.mark.hazard("H3")
 @pytest.mark.parametrize("sign", [1.0, -1.0])
 def test_zero_crossing_brakes_then_accelerates(sign):
     # 0.03 m/s at decel 0.6 takes 0.05 s; the other 0.05 s accelerate at 0.3.
@@ -142,6 +146,7 @@ rates = st.tuples(st.floats(0.01, 20.0), st.floats(0.01, 20.0)).map(sorted)
 speeds = st.floats(-1e3, 1e3)
 
 
+@pytest.mark.hazard("H3")
 @given(speeds, st.one_of(speeds, commands()), rates, scan_dt_s())
 @settings(max_examples=500)
 def test_rate_limit_spends_at_most_one_step(p, t, ad, dt):
@@ -196,6 +201,7 @@ def test_clamp_body_nan_and_inf():
     assert clamp_body(-INF, -INF, OFF) == (-OFF.max_reverse_mps, -OFF.max_angular_radps)
 
 
+@pytest.mark.hazard("H2")
 @given(commands(), commands(), valid_motion_limits())
 @settings(max_examples=300)
 def test_clamp_body_lands_in_the_envelope(v, w, limits):
@@ -236,6 +242,7 @@ def test_scaling_nan_and_inf():
     assert scale_tracks_to_limit(-INF, INF, 1.0) == (-1.0, 1.0)
 
 
+@pytest.mark.hazard("H2")
 @given(commands(), commands(), st.floats(0.01, 10.0))
 @settings(max_examples=500)
 def test_scaling_respects_the_limit_and_keeps_curvature(left, right, limit):
@@ -254,6 +261,7 @@ def test_scaling_respects_the_limit_and_keeps_curvature(left, right, limit):
         assert (sl, sr) == (left, right)
 
 
+@pytest.mark.hazard("H2")
 def test_limit_tracks_scales_jointly():
     lim = MotionLimits(track_accel_mps2=0.4, track_decel_mps2=0.8, max_track_speed_mps=1.0)
     # Right would change by 0.04 (its accel limit), left only needs 0.02: both
@@ -298,12 +306,14 @@ def test_limit_tracks_respects_speed_and_rate(prev, target, limits, dt):
 # --- safe stop ----------------------------------------------------------------
 
 
+@pytest.mark.hazard("H4")
 def test_safe_stop_faster_track_at_decel_other_proportional():
     left, right = safe_stop_step((0.2, 0.8), 0.6, 0.1)
     assert right == pytest.approx(0.74)
     assert left == pytest.approx(0.2 * 0.74 / 0.8)
 
 
+@pytest.mark.hazard("H4")
 def test_safe_stop_ends_on_exact_zero():
     assert safe_stop_step((0.03, -0.05), 0.6, 0.1) == (0.0, 0.0)
 
@@ -318,6 +328,7 @@ def test_safe_stop_of_corrupt_state_is_zero():
     st.floats(0.2, 20.0),
     st.floats(0.01, 0.2),
 )
+@pytest.mark.hazard("H4")
 @settings(max_examples=300, deadline=None)
 def test_safe_stop_reaches_zero_in_bounded_steps(prev, decel, dt):
     """From any speed v the ramp reaches exactly (0, 0) within
@@ -342,6 +353,7 @@ def test_safe_stop_reaches_zero_in_bounded_steps(prev, decel, dt):
 # --- drum ---------------------------------------------------------------------
 
 
+@pytest.mark.hazard("H12")
 def test_drum_clamps_and_ramps():
     assert limit_drum(0.0, 10.0, DEFAULT, 0.1) == pytest.approx(DEFAULT.drum_accel_rps2 * 0.1)
     assert limit_drum(3.5, 10.0, DEFAULT, 0.1) == DEFAULT.max_drum_speed_rps
@@ -350,6 +362,7 @@ def test_drum_clamps_and_ramps():
     assert limit_drum(0.1, NAN, DEFAULT, 0.1) == 0.0
 
 
+@pytest.mark.hazard("H12")
 @given(st.floats(0, 10), commands(), valid_limits(), scan_dt_s())
 @settings(max_examples=300)
 def test_drum_stays_in_range(prev, target, limits, dt):
@@ -396,6 +409,7 @@ def test_limiter_holds_curvature_while_ramping_up():
         assert cmd.angular_radps / cmd.linear_mps == pytest.approx(0.4)
 
 
+@pytest.mark.hazard("H2")
 def test_limiter_drum_on_is_tighter():
     lim = _limiter()
     for _ in range(1000):
@@ -418,6 +432,7 @@ def test_limiter_drum_switched_on_at_speed_brakes_at_decel():
     assert cmd.linear_mps == pytest.approx(on.max_linear_mps)
 
 
+@pytest.mark.hazard("H3")
 def test_limiter_reverse_uses_accel_out_and_decel_back():
     lim = _limiter()
     cmd = lim.step(-1.0, 0.0, drum_on=False, dt_s=0.1)
@@ -430,6 +445,7 @@ def test_limiter_reverse_uses_accel_out_and_decel_back():
     assert cmd.linear_mps == pytest.approx(-OFF.max_reverse_mps + brake)
 
 
+@pytest.mark.hazard("H7")
 def test_limiter_nan_command_brakes_to_zero():
     lim = _limiter()
     for _ in range(100):
@@ -476,6 +492,7 @@ def test_limiter_zero_dt_repeats_and_negative_dt_is_refused():
 scan = st.tuples(commands(), commands(), st.booleans(), scan_dt_s())
 
 
+@pytest.mark.hazard("H2", "H3")
 @given(valid_limits(), valid_machines(), st.lists(scan, min_size=1, max_size=60))
 @settings(max_examples=300, deadline=None)
 def test_limiter_obeys_every_limit(limits, machine, scans):
@@ -511,6 +528,7 @@ def test_limiter_obeys_every_limit(limits, machine, scans):
         assert abs(out.angular_radps) <= off.max_angular_radps + TOL
 
 
+@pytest.mark.hazard("H2")
 @given(valid_limits(), valid_machines(), st.booleans(), st.lists(scan, max_size=60))
 @settings(max_examples=200, deadline=None)
 def test_limiter_with_fixed_drum_state_never_exceeds_track_limit(limits, machine, drum_on, scans):

@@ -57,6 +57,7 @@ def test_tiny_tolerance_for_float_noise():
         (math.nan, "x", "linear_mps is nan"),  # first fault found is reported
     ],
 )
+@pytest.mark.hazard("H7")
 def test_implausible_commands_name_the_fault(linear, angular, reason):
     assert check_nav_command(linear, angular, DEFAULT) == reason
 
@@ -73,6 +74,7 @@ def test_other_real_types():
     st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-(10**20), 10**20)),
     valid_limits(),
 )
+@pytest.mark.hazard("H7")
 @settings(max_examples=500)
 def test_plausible_means_finite_and_inside_the_envelope(v, w, limits):
     """A command passes iff both values are finite and inside the drum-off

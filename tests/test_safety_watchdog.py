@@ -21,6 +21,7 @@ def test_dead_until_a_command_was_accepted():
     assert wd.command_s == 1.0
 
 
+@pytest.mark.hazard("H6")
 def test_the_last_command_dies_timeout_after_it_was_accepted():
     wd = CommandWatchdog(0.25)
     assert wd.update(1, 1.0, 1.0)
@@ -48,6 +49,7 @@ def test_a_stamp_after_the_scan_counts_from_the_scan():
     assert not wd.update(1, 100.0, 1.25)
 
 
+@pytest.mark.hazard("H6")
 def test_only_a_new_sequence_or_stamp_is_a_new_command():
     wd = CommandWatchdog(0.25)
     assert wd.update(3, 0.0, 0.0)
@@ -56,6 +58,7 @@ def test_only_a_new_sequence_or_stamp_is_a_new_command():
     assert wd.update(4, 0.5, 0.625)
 
 
+@pytest.mark.hazard("H6")
 def test_nan_stamps_and_clocks_going_backwards_are_dead():
     wd = CommandWatchdog(TIMEOUT)
     assert not wd.update(1, math.nan, 0.0)
@@ -92,6 +95,7 @@ scans = st.lists(
 )
 
 
+@pytest.mark.hazard("H6")
 @given(st.floats(0.01, 1.0), scans)
 @settings(max_examples=400)
 def test_alive_exactly_while_the_last_command_is_younger_than_the_timeout(timeout, seq):

@@ -38,6 +38,7 @@ CFG = TurnerConfig()
 SLACK_S = 0.5  # generous: the machines here pause for up to ~80 ms
 
 
+@pytest.mark.hazard("H5")
 def test_handoff_stock_arming_auto_clean_disable_stock(tmp_path):
     script = write_script(
         tmp_path / "drive.toml",
@@ -90,6 +91,7 @@ def _drive_then(tmp_path, act, observe_s):
     return retry_spurious(attempt)
 
 
+@pytest.mark.hazard("H5")
 def test_plc_killed_mid_motion_mcu_stops_by_itself(tmp_path):
     _, log = _drive_then(tmp_path, lambda stack: stack.kill("plc"), 1.5)
     last_plc_s = log.drive.t_s[-1]
@@ -113,6 +115,7 @@ def test_plc_killed_mid_motion_mcu_stops_by_itself(tmp_path):
         ("wrong_dlc", "wrong-dlc on"),
     ],
 )
+@pytest.mark.hazard("H8")
 def test_mcu_fault_makes_the_plc_safe_stop(tmp_path, fault, control):
     def act(stack):
         stack.control("mcu-sim", control)

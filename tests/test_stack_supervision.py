@@ -32,6 +32,7 @@ BY_NAME = {f.name: f for f in FAULTS}
         "track_stuck",
     ],
 )
+@pytest.mark.hazard("H8")
 def test_supervision_across_processes(tmp_path, name):
     fault = BY_NAME[name]
     row = run_fault(fault, tmp_path, TOLERANT_STACK)

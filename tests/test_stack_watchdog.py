@@ -19,6 +19,7 @@ pytestmark = pytest.mark.bench
 BY_NAME = {f.name: f for f in FAULTS}
 
 
+@pytest.mark.hazard("H6")
 @pytest.mark.parametrize("name", ["nav_killed", "nav_frozen", "nav_link_cut"])
 def test_nav_loss_stops_and_needs_an_operator(tmp_path, name):
     fault = BY_NAME[name]

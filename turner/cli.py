@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "windrows": ("turner.windrows", "map the plant from LiDAR scans; detect its windrows"),
     "route": ("turner.route", "plan the route through selected windrows"),
     "gnss-model": ("turner.gnss_model", "plot the GNSS error model beside its published figures"),
+    "safety": ("turner.safety_case", "the safety case: report, prove, explore, mutate"),
 }
 
 
