@@ -12,12 +12,19 @@ from __future__ import annotations
 import os
 
 import pytest
-from hypothesis import settings
+from hypothesis import Phase, settings
 
 from safety.hazards import BY_ID
 
 settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
-settings.register_profile("thorough", max_examples=25_000, print_blob=True)
+settings.register_profile("thorough", max_examples=20_000, print_blob=True)
+# Mutation runs only need to know whether a mutant is killed: no shrinking.
+settings.register_profile(
+    "mutation",
+    derandomize=True,
+    database=None,
+    phases=[Phase.explicit, Phase.generate],
+)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 

@@ -1,8 +1,8 @@
 """Example counts of the safety properties, scaled from the hypothesis profile.
 
 The ``ci`` profile keeps hypothesis' default of 100 examples, so a weight of
-0.3 gives 30 examples in the suite; ``thorough`` sets 25 000, so the same
-weight gives 7 500. Read when the test module is imported, after pytest has
+0.3 gives 30 examples in the suite; ``thorough`` sets 20 000, so the same
+weight gives 6 000. Read when the test module is imported, after pytest has
 loaded the profile.
 """
 

@@ -29,6 +29,7 @@ from safety.limiter import (
     scale_tracks_to_limit,
 )
 from safety.params import Limits, Machine, MotionLimits
+from tests.safety_budget import examples
 from tests.strategies import commands, scan_dt_s, valid_limits, valid_machines, valid_motion_limits
 
 TOL = 1e-9
@@ -148,7 +149,8 @@ speeds = st.floats(-1e3, 1e3)
 
 @pytest.mark.hazard("H3")
 @given(speeds, st.one_of(speeds, commands()), rates, scan_dt_s())
-@settings(max_examples=500)
+@settings(max_examples=examples(5))
+@pytest.mark.safety
 def test_rate_limit_spends_at_most_one_step(p, t, ad, dt):
     """Going from the previous value to the output at exactly accel (|v|
     growing) and decel (|v| shrinking) takes no more than dt; the output lies
@@ -203,7 +205,8 @@ def test_clamp_body_nan_and_inf():
 
 @pytest.mark.hazard("H2")
 @given(commands(), commands(), valid_motion_limits())
-@settings(max_examples=300)
+@settings(max_examples=examples(3))
+@pytest.mark.safety
 def test_clamp_body_lands_in_the_envelope(v, w, limits):
     """Whatever the command, the clamped (V, omega) is finite and inside the
     envelope, and when both are finite and non-zero the curvature is kept."""
@@ -244,7 +247,8 @@ def test_scaling_nan_and_inf():
 
 @pytest.mark.hazard("H2")
 @given(commands(), commands(), st.floats(0.01, 10.0))
-@settings(max_examples=500)
+@settings(max_examples=examples(5))
+@pytest.mark.safety
 def test_scaling_respects_the_limit_and_keeps_curvature(left, right, limit):
     """After scaling, |track| <= limit exactly; when scaling applied to finite
     tracks, left/right is unchanged (the turn radius is kept) and the faster
@@ -282,7 +286,8 @@ def test_limit_tracks_scales_target_first():
     valid_motion_limits(),
     scan_dt_s(),
 )
-@settings(max_examples=400)
+@settings(max_examples=examples(4))
+@pytest.mark.safety
 def test_limit_tracks_respects_speed_and_rate(prev, target, limits, dt):
     """Each track's change obeys rate_limit with track accel/decel (+1e-9),
     |track| never exceeds max(limit, |previous|), and both tracks move the
@@ -329,7 +334,8 @@ def test_safe_stop_of_corrupt_state_is_zero():
     st.floats(0.01, 0.2),
 )
 @pytest.mark.hazard("H4")
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(3), deadline=None)
+@pytest.mark.safety
 def test_safe_stop_reaches_zero_in_bounded_steps(prev, decel, dt):
     """From any speed v the ramp reaches exactly (0, 0) within
     ceil(v/decel/dt)+1 steps, no track ever changes sign, the faster track
@@ -494,7 +500,8 @@ scan = st.tuples(commands(), commands(), st.booleans(), scan_dt_s())
 
 @pytest.mark.hazard("H2", "H3")
 @given(valid_limits(), valid_machines(), st.lists(scan, min_size=1, max_size=60))
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(3), deadline=None)
+@pytest.mark.safety
 def test_limiter_obeys_every_limit(limits, machine, scans):
     """Over any command sequence (NaN, inf, huge), drum toggles and scan
     times, with any valid configuration: the output is finite; each track and

@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from safety.watchdog import CommandWatchdog, FreshnessMonitor
+from tests.safety_budget import examples
 
 TIMEOUT = 0.2
 
@@ -97,7 +98,8 @@ scans = st.lists(
 
 @pytest.mark.hazard("H6")
 @given(st.floats(0.01, 1.0), scans)
-@settings(max_examples=400)
+@settings(max_examples=examples(4))
+@pytest.mark.safety
 def test_alive_exactly_while_the_last_command_is_younger_than_the_timeout(timeout, seq):
     """At every scan the watchdog says alive iff a command was ever accepted and
     the last one's age, counted from the earlier of its stamp and the scan that
@@ -160,7 +162,8 @@ def test_freshness():
     st.one_of(st.none(), st.floats(-1e6, 1e6)),
     st.floats(-1e6, 1e6),
 )
-@settings(max_examples=300)
+@settings(max_examples=examples(3))
+@pytest.mark.safety
 def test_freshness_is_age_below_timeout(timeout, received, now):
     """A message is fresh iff it was received and its age is below the
     timeout; never received is never fresh."""
