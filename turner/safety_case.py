@@ -193,7 +193,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     prove = sub.add_parser("prove", help="run the safety properties, thorough profile")
     prove.add_argument("--profile", default="thorough", help="hypothesis profile (thorough)")
     prove.add_argument("pytest_args", nargs="*", help="more pytest arguments")
-    sub.add_parser("explore", help="exhaustive exploration of the mode machine (prints JSON)")
+    explore = sub.add_parser("explore", help="exhaustive exploration of the mode machine (JSON)")
+    explore.add_argument(
+        "--alphabet", choices=("suite", "small", "full"), default="small", help="(small)"
+    )
+    explore.add_argument("--out", type=Path, help="also write mode_space.{json,mmd,dot} here")
     mutate = sub.add_parser("mutate", help="mutation testing of safety/ and plc/program.py")
     mutate.add_argument("--max-children", type=int, default=1, help="mutmut workers (1)")
 
@@ -214,11 +218,29 @@ def run(args: argparse.Namespace) -> int:
         cmd += ["-o", "timeout=0", *args.pytest_args, str(TESTS_DIR)]
         return subprocess.call(cmd, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
     if args.action == "explore":
-        from tests.mode_space import explore_and_report
-
-        return explore_and_report()
+        return _explore(args.alphabet, args.out)
     if args.action == "mutate":
         cmd = [sys.executable, str(ROOT / "bench" / "mutation.py")]
         cmd += ["--max-children", str(args.max_children)]
         return subprocess.call(cmd, cwd=ROOT)
     raise AssertionError(args.action)
+
+
+def _explore(alphabet_name: str, out_dir: Path | None) -> int:
+    import time
+
+    from plc.mode_space import ALPHABETS, dot, explore, mermaid, summary
+
+    letters = ALPHABETS[alphabet_name]()
+    start = time.perf_counter()
+    result = explore(letters=letters)
+    data = {"alphabet": alphabet_name, **summary(result, letters)}
+    data["elapsed_s"] = round(time.perf_counter() - start, 1)
+    text = json.dumps(data, indent=2) + "\n"
+    sys.stdout.write(text)
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / f"mode_space_{alphabet_name}.json").write_text(text)
+        (out_dir / f"mode_space_{alphabet_name}.mmd").write_text(mermaid(result))
+        (out_dir / f"mode_space_{alphabet_name}.dot").write_text(dot(result))
+    return 1 if result.violations or result.no_way_back else 0

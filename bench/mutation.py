@@ -1,0 +1,81 @@
+"""Mutation testing of safety/ and plc/program.py (mutmut), a separate command.
+
+``turner safety mutate`` or ``python bench/mutation.py``: runs ``mutmut run``
+(configuration in pyproject.toml, [tool.mutmut]: the relevant tests only) at
+``nice -n 10`` with one worker by default, under the hypothesis profile
+``mutation`` (derandomized, no shrinking: a mutant only needs to be killed),
+then prints one JSON object: killed / survived / other per module, the score
+(killed / (all - not checked)), the surviving mutants, and the commit it ran
+on. Equivalent mutants are listed with why in
+bench/results/2026-12-21/safety/equivalent_mutants.md. Takes tens of minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from collections import Counter, defaultdict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _mutmut(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "mutmut", *args],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+
+
+def summarise(results_text: str, commit: str) -> dict:
+    """Per-module counts from ``mutmut results --all true`` lines
+    ``    module.x_func__mutmut_3: killed``."""
+    counts: dict[str, Counter] = defaultdict(Counter)
+    survivors: dict[str, list[str]] = defaultdict(list)
+    for line in results_text.splitlines():
+        name, _, status = line.strip().rpartition(": ")
+        if not name:
+            continue
+        module = name.split(".x")[0].split(".x_")[0]
+        module = ".".join(part for part in name.split(".")[:-1]) or name
+        counts[module][status] += 1
+        if status == "survived":
+            survivors[module].append(name)
+    modules = {}
+    for module, c in sorted(counts.items()):
+        checked = sum(c.values()) - c.get("not checked", 0) - c.get("skipped", 0)
+        modules[module] = {
+            **dict(c),
+            "score": round(c.get("killed", 0) / checked, 4) if checked else None,
+            "survived_names": survivors.get(module, []),
+        }
+    return {"commit": commit, "modules": modules}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--max-children", type=int, default=1)
+    parser.add_argument("--summary-only", action="store_true", help="only read the last run")
+    args = parser.parse_args(argv)
+    env = {**os.environ, "HYPOTHESIS_PROFILE": "mutation", "PYTHONPATH": str(ROOT)}
+    if not args.summary_only:
+        cmd = ["nice", "-n", "10", sys.executable, "-m", "mutmut", "run"]
+        cmd += ["--max-children", str(args.max_children)]
+        subprocess.run(cmd, cwd=ROOT, env=env, check=False)
+    done = _mutmut("results", "--all", "true", env=env)
+    commit = subprocess.run(
+        ["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=False
+    ).stdout.strip()
+    print(json.dumps(summarise(done.stdout, commit), indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
