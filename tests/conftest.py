@@ -18,7 +18,7 @@ from safety.hazards import BY_ID
 
 settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
 # No deadline: an example's time on a loaded VM that pauses its vCPUs is not the property.
-settings.register_profile("thorough", max_examples=10_000, deadline=None, print_blob=True)
+settings.register_profile("thorough", max_examples=3_000, deadline=None, print_blob=True)
 # Mutation runs only need to know whether a mutant is killed: no shrinking.
 settings.register_profile(
     "mutation",

@@ -107,7 +107,7 @@ def test_dbc_messages_are_profile11_frames(name):
 
 @pytest.mark.hazard("H11")
 @given(st.integers(0, 0xFFF), st.binary(min_size=2, max_size=8), st.integers(0, 239), st.data())
-@settings(max_examples=examples(4, cap=10_000))
+@settings(max_examples=examples(4, cap=12_000))
 @pytest.mark.safety
 def test_any_single_bit_flip_is_detected(data_id, payload, sequence, data):
     """Flipping any one bit of a protected frame (CRC, counter, nibble, payload)
@@ -224,7 +224,7 @@ def test_two_frame_replay_is_never_accepted():
     loops=st.integers(1, 20),
 )
 @pytest.mark.hazard("H11")
-@settings(max_examples=examples(3, cap=10_000))
+@settings(max_examples=examples(3, cap=12_000))
 @pytest.mark.safety
 def test_a_replayed_loop_of_2_to_15_frames_is_never_accepted(live, k, start_back, loops):
     """Invariant: after a live stream, a loop of k = 2..15 recorded frames (any k

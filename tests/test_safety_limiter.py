@@ -149,7 +149,7 @@ speeds = st.floats(-1e3, 1e3)
 
 @pytest.mark.hazard("H3")
 @given(speeds, st.one_of(speeds, commands()), rates, scan_dt_s())
-@settings(max_examples=examples(5, cap=10_000))
+@settings(max_examples=examples(5, cap=12_000))
 @pytest.mark.safety
 def test_rate_limit_spends_at_most_one_step(p, t, ad, dt):
     """Going from the previous value to the output at exactly accel (|v|
@@ -205,7 +205,7 @@ def test_clamp_body_nan_and_inf():
 
 @pytest.mark.hazard("H2")
 @given(commands(), commands(), valid_motion_limits())
-@settings(max_examples=examples(3, cap=10_000))
+@settings(max_examples=examples(3, cap=12_000))
 @pytest.mark.safety
 def test_clamp_body_lands_in_the_envelope(v, w, limits):
     """Whatever the command, the clamped (V, omega) is finite and inside the
@@ -247,7 +247,7 @@ def test_scaling_nan_and_inf():
 
 @pytest.mark.hazard("H2")
 @given(commands(), commands(), st.floats(0.01, 10.0))
-@settings(max_examples=examples(5, cap=10_000))
+@settings(max_examples=examples(5, cap=12_000))
 @pytest.mark.safety
 def test_scaling_respects_the_limit_and_keeps_curvature(left, right, limit):
     """After scaling, |track| <= limit exactly; when scaling applied to finite
@@ -286,7 +286,7 @@ def test_limit_tracks_scales_target_first():
     valid_motion_limits(),
     scan_dt_s(),
 )
-@settings(max_examples=examples(4, cap=10_000))
+@settings(max_examples=examples(4, cap=12_000))
 @pytest.mark.safety
 def test_limit_tracks_respects_speed_and_rate(prev, target, limits, dt):
     """Each track's change obeys rate_limit with track accel/decel (+1e-9),
@@ -334,7 +334,7 @@ def test_safe_stop_of_corrupt_state_is_zero():
     st.floats(0.01, 0.2),
 )
 @pytest.mark.hazard("H4")
-@settings(max_examples=examples(3, cap=10_000), deadline=None)
+@settings(max_examples=examples(3, cap=12_000), deadline=None)
 @pytest.mark.safety
 def test_safe_stop_reaches_zero_in_bounded_steps(prev, decel, dt):
     """From any speed v the ramp reaches exactly (0, 0) within
@@ -500,7 +500,7 @@ scan = st.tuples(commands(), commands(), st.booleans(), scan_dt_s())
 
 @pytest.mark.hazard("H2", "H3")
 @given(valid_limits(), valid_machines(), st.lists(scan, min_size=1, max_size=60))
-@settings(max_examples=examples(3, cap=10_000), deadline=None)
+@settings(max_examples=examples(3, cap=12_000), deadline=None)
 @pytest.mark.safety
 def test_limiter_obeys_every_limit(limits, machine, scans):
     """Over any command sequence (NaN, inf, huge), drum toggles and scan

@@ -98,7 +98,7 @@ scans = st.lists(
 
 @pytest.mark.hazard("H6")
 @given(st.floats(0.01, 1.0), scans)
-@settings(max_examples=examples(4, cap=10_000))
+@settings(max_examples=examples(4, cap=12_000))
 @pytest.mark.safety
 def test_alive_exactly_while_the_last_command_is_younger_than_the_timeout(timeout, seq):
     """At every scan the watchdog says alive iff a command was ever accepted and
@@ -162,7 +162,7 @@ def test_freshness():
     st.one_of(st.none(), st.floats(-1e6, 1e6)),
     st.floats(-1e6, 1e6),
 )
-@settings(max_examples=examples(3, cap=10_000))
+@settings(max_examples=examples(3, cap=12_000))
 @pytest.mark.safety
 def test_freshness_is_age_below_timeout(timeout, received, now):
     """A message is fresh iff it was received and its age is below the
