@@ -51,7 +51,11 @@ HAZARDS: tuple[Hazard, ...] = (
         "Between two scans each track, V and omega change by at most accel*dt when their "
         "magnitude grows and decel*dt when it shrinks, in reverse as well as forward; a stop "
         "brakes at stop.decel_mps2 and never faster than the machine can.",
-        ("safety.limiter:rate_limit", "safety.limiter:limit_tracks", "safety.limiter:limit_body"),
+        (
+            "safety.limiter:MotionLimiter.step",
+            "safety.limiter:rate_limit",
+            "safety.limiter:MotionLimiter.stop",
+        ),
     ),
     Hazard(
         "H4",
