@@ -298,8 +298,8 @@ class TurnerProgram:
     def _hard_fault(
         overrun: bool, bus_error: bool, estop: bool, mcu_fault: bool, fault_code: int
     ) -> str:
-        if overrun:
-            return RUNTIME_FAULT
+        # The overrun latch last: it alone lets a reset through (_decide), so
+        # it must never hide another hard fault.
         if bus_error:
             return "CAN bus error"
         if estop:
@@ -308,6 +308,8 @@ class TurnerProgram:
             return "MCU reports fault"
         if fault_code:
             return f"MCU fault code {fault_code}"
+        if overrun:
+            return RUNTIME_FAULT
         return ""
 
     def _integrity_fault(self, foreign: bool, mcu_ok: bool, mcu: McuStatus, mode: Mode) -> str:

@@ -69,3 +69,26 @@ def test_estop_not_known_off_in_stock_latches_a_silent_fault(state):
     assert h.mode is Mode.FAULT
     h.scan(100)
     assert all(not out.transmit_drive_command for _, out in h.history)
+
+
+@pytest.mark.hazard("H14", "H15")
+@pytest.mark.parametrize("other", ["bus error", "e-stop", "mcu e-stop"])
+def test_a_reset_is_refused_while_another_hard_fault_shares_the_overrun_latch(other):
+    """Found by the thorough profile: with the runtime's overrun latch AND
+    another hard fault active, the reset used to be accepted (only the
+    overrun, reported first, was looked at): FAULT went to STOCK for one scan
+    and came back as a silent FAULT, cutting the stop ramp short. A reset
+    acts only when no hard fault but the overrun latch is active."""
+    h = _driving()
+    h.image.health.runtime_overrun_fault = True
+    if other == "bus error":
+        h.image.health.can_bus_error = True
+    elif other == "e-stop":
+        h.image.panel.estop = SwitchState.ON
+    else:
+        h.image.mcu.estop_active = True
+    h.scan()
+    assert h.mode is Mode.FAULT
+    h.press("reset")
+    assert h.mode is Mode.FAULT
+    assert not any(out.reset_runtime_fault for _, out in h.history)

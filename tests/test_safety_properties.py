@@ -242,7 +242,8 @@ class Checker:
             assert o.mode is Mode.FAULT, (pm, o.mode, o.last_event)
         if pm is Mode.FAULT and o.mode is not Mode.FAULT:  # H14
             assert o.mode is Mode.STOCK and released, o.last_event
-            assert not blocking and not integrity, o.last_event
+            why = (gap, seg.bus_error, estop, s.mcu_mode, mcu_ok, s.mcu_fault_code, pm)
+            assert not blocking and not integrity, (o.last_event, why)
         assert o.reset_runtime_fault == (pm is Mode.FAULT and o.mode is not Mode.FAULT)
         if pm is Mode.MAINTENANCE and o.mode is not Mode.MAINTENANCE:  # H10
             if o.mode is Mode.STOCK:
