@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from safety.watchdog import CommandWatchdog, FreshnessMonitor
+from tests.safety_budget import examples
 
 TIMEOUT = 0.2
 
@@ -21,6 +22,7 @@ def test_dead_until_a_command_was_accepted():
     assert wd.command_s == 1.0
 
 
+@pytest.mark.hazard("H6")
 def test_the_last_command_dies_timeout_after_it_was_accepted():
     wd = CommandWatchdog(0.25)
     assert wd.update(1, 1.0, 1.0)
@@ -48,6 +50,7 @@ def test_a_stamp_after_the_scan_counts_from_the_scan():
     assert not wd.update(1, 100.0, 1.25)
 
 
+@pytest.mark.hazard("H6")
 def test_only_a_new_sequence_or_stamp_is_a_new_command():
     wd = CommandWatchdog(0.25)
     assert wd.update(3, 0.0, 0.0)
@@ -56,6 +59,7 @@ def test_only_a_new_sequence_or_stamp_is_a_new_command():
     assert wd.update(4, 0.5, 0.625)
 
 
+@pytest.mark.hazard("H6")
 def test_nan_stamps_and_clocks_going_backwards_are_dead():
     wd = CommandWatchdog(TIMEOUT)
     assert not wd.update(1, math.nan, 0.0)
@@ -92,8 +96,10 @@ scans = st.lists(
 )
 
 
+@pytest.mark.hazard("H6")
 @given(st.floats(0.01, 1.0), scans)
-@settings(max_examples=400)
+@settings(max_examples=examples(4, cap=12_000))
+@pytest.mark.safety
 def test_alive_exactly_while_the_last_command_is_younger_than_the_timeout(timeout, seq):
     """At every scan the watchdog says alive iff a command was ever accepted and
     the last one's age, counted from the earlier of its stamp and the scan that
@@ -156,7 +162,8 @@ def test_freshness():
     st.one_of(st.none(), st.floats(-1e6, 1e6)),
     st.floats(-1e6, 1e6),
 )
-@settings(max_examples=300)
+@settings(max_examples=examples(3, cap=12_000))
+@pytest.mark.safety
 def test_freshness_is_age_below_timeout(timeout, received, now):
     """A message is fresh iff it was received and its age is below the
     timeout; never received is never fresh."""

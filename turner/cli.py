@@ -36,6 +36,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "route": ("turner.route", "plan the route through selected windrows"),
     "vm": ("bench.vm", "run a command in a small VM whose kernel has vcan0 (SocketCAN bench)"),
     "gnss-model": ("turner.gnss_model", "plot the GNSS error model beside its published figures"),
+    "safety": ("turner.safety_case", "the safety case: report, prove, explore, mutate"),
 }
 
 
