@@ -31,6 +31,8 @@ def test_limit_body_zero_dt_keeps_the_previous_command_and_inf_dt_is_refused():
     assert limit_body((0.3, 0.1), (1.0, 0.5), OFF, 0.0) == (0.3, 0.1)
     with pytest.raises(ValueError, match="got inf"):
         limit_body((0.0, 0.0), (1.0, 0.0), OFF, math.inf)
+    with pytest.raises(ValueError, match="got inf"):  # no rate_limit call refuses it then
+        limit_body((0.3, 0.1), (0.3, 0.1), OFF, math.inf)
 
 
 @pytest.mark.hazard("H3")
