@@ -43,13 +43,13 @@ def summarise(results_text: str, commit: str) -> dict:
         name, _, status = line.strip().rpartition(": ")
         if not name:
             continue
-        module = name.split(".x")[0].split(".x_")[0]
-        module = ".".join(part for part in name.split(".")[:-1]) or name
+        module = ".".join(name.split(".")[:-1]) or name
         counts[module][status] += 1
-        if status == "survived":
-            survivors[module].append(name)
+        if status in ("survived", "no tests"):
+            survivors[module].append(f"{name} ({status})")
     modules = {}
     for module, c in sorted(counts.items()):
+        # "no tests" counts against the score: nothing would notice the mutant.
         checked = sum(c.values()) - c.get("not checked", 0) - c.get("skipped", 0)
         modules[module] = {
             **dict(c),
