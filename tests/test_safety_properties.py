@@ -410,7 +410,10 @@ def test_maintenance_switch_silences_the_plc_and_holds_maintenance(cl, drive, ki
         + 4 * DT_MAX_S
     )
     noise_s = sum(s.scans * s.dt_s for s in noise)
-    tail = Segment(scans=math.ceil((bound_max + 0.3) / 0.02), dt_s=0.02)
+    # Long enough that the silence is checked after the bound even when the
+    # switch is only seen once the silent panel's timeout is over.
+    tail_s = bound_max + config.watchdog.panel_timeout_s + 0.3
+    tail = Segment(scans=math.ceil(tail_s / 0.02), dt_s=0.02)
     plan = [*drive, *(replace(s, **held) for s in (*noise, tail))]
     run = simulate(config, plan, lag_s)
     check_run(run)
