@@ -1066,6 +1066,7 @@ def run_campaign(args: Any) -> int:
             }
         rows.append(row)
         _print_row(row)
+        (out / "faults.json").write_text(json.dumps(rows, indent=2) + "\n")  # so far
     if with_config_row:
         print(f"[{total:2d}/{total}] config_invalid ...", flush=True)
         rows.append(config_invalid_row(out / "config_invalid"))

@@ -44,13 +44,15 @@ import threading
 import time
 from pathlib import Path
 
+from plc.emulation import ACCEL_ENV, TCG_SCALE, startup_scale
+
 # Top-level modules the guest needs (sch_netem: a transmit queue that holds frames,
 # for the ENOBUFS checks); modprobe --show-depends adds what they need.
 MODULES = ("virtio_pci", "9pnet_virtio", "9p", "vcan", "can-raw", "sch_netem")
 KVM_BOOT_TIMEOUT_S = 15.0
 TCG_BOOT_TIMEOUT_S = 600.0  # a safety bound: boots in ~5-20 s idle, minutes on a starved host
 BOOTED = "TURNER-VM-BOOTED"
-TCG_TIME_SCALE = 10.0  # waits under software emulation on a shared host (time_scale)
+TCG_TIME_SCALE = TCG_SCALE  # waits under software emulation on a shared host (time_scale)
 MEMORY_MIB = 2048
 # Environment passed into the guest (everything else starts clean).
 PASS_ENV = ("TERM", "LANG", "LC_ALL", "PYTHONPATH", "PYTHONHASHSEED", "TZ")
@@ -111,7 +113,7 @@ def cache_dir() -> Path:
 def time_scale() -> float:
     """How much longer start-up waits should be here: 1 on real hardware and
     under KVM, ``TCG_TIME_SCALE`` in a guest under software emulation."""
-    return TCG_TIME_SCALE if os.environ.get("TURNER_VM_ACCEL") == "tcg" else 1.0
+    return startup_scale()
 
 
 def missing_tools() -> list[str]:
@@ -289,12 +291,12 @@ def _guest_env(accel: str) -> dict[str, str]:
         "HOME": "/tmp/home",
         "PYTHONDONTWRITEBYTECODE": "1",  # the checkout is read-only in the guest
         "MPLCONFIGDIR": "/tmp/matplotlib",
-        "TURNER_VM_ACCEL": accel,
+        ACCEL_ENV: accel,
     }
     for key, value in os.environ.items():
         if key in PASS_ENV or key.startswith(PASS_ENV_PREFIXES):
             env.setdefault(key, value)
-    env["TURNER_VM_ACCEL"] = accel
+    env[ACCEL_ENV] = accel
     return env
 
 

@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 from plc.config import ConfigError, TurnerConfig, load_config
+from plc.emulation import startup_scale
 from plc.image import InputImage, Mode, OutputImage
 from plc.program import TurnerProgram
 
@@ -161,7 +162,7 @@ class PlcProcess:
         stop = threading.Event()
         self.can.start()
         if self.opcua is not None:
-            self.opcua.start()
+            self.opcua.start(timeout_s=30.0 * startup_scale())
         if self.uplink is not None:
             self.uplink.start()
         thread = threading.Thread(
