@@ -58,9 +58,7 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   .venv/bin/python -m pip install -q -e '.[test]'
   echo "$want" > "$stamp"
 fi
-# The vcan bench's VM (issue 18): Debian's kernel and a busybox initramfs, built once
-# into ~/.cache/turner/vm (apt-get download of the kernel package, ~70 MB).
-if command -v qemu-system-x86_64 >/dev/null 2>&1; then
-  .venv/bin/turner vm build || echo "setup: the vcan VM could not be built (above); the vm tests say why" >&2
-fi
+# The vcan bench's VM (issue 18) is built on first use (`turner vm build`: Debian's
+# kernel and a busybox initramfs into ~/.cache/turner/vm, ~70 MB); the default test
+# run leaves its tests out until they are proven on an idle machine (`pytest -m vm`).
 echo "setup: ready (.venv/bin/turner)"

@@ -33,6 +33,7 @@ from pathlib import Path
 
 from dbc.contract import Mode
 from plc.config import ConfigError, TurnerConfig, load_config
+from plc.emulation import startup_scale
 from plc.image import InputImage, OutputImage
 from plc.program import TurnerProgram
 
@@ -219,7 +220,7 @@ class PlcProcess:
                 self.can.close()
                 return 2
         if self.opcua is not None:
-            self.opcua.start()
+            self.opcua.start(timeout_s=30.0 * startup_scale())
         if self.uplink is not None:
             self.uplink.start()
         thread = threading.Thread(target=self._scan_thread, args=(stop,), name="scan", daemon=True)
