@@ -14,7 +14,7 @@ everything else is read-only, ``/tmp`` is a tmpfs of the guest.
 
 The kernel and the initramfs are built once into the cache folder
 (``$TURNER_VM_CACHE``, default ``~/.cache/turner/vm``) by ``turner vm build``
-(`turner vm build`) or on first use: ``apt-get download`` of the
+or on first use: ``apt-get download`` of the
 package ``linux-image-amd64`` depends on, ``dpkg-deb -x``, the modules in
 ``modprobe --show-depends`` order, busybox-static. KVM is tried first with a
 short boot timeout, except where /dev/kvm is PVM (``kvm_pvm``: these machines'
