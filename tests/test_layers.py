@@ -28,6 +28,8 @@ GATEWAY_CONTRACTS = (
 # The site's configuration still lives in plc/config.py (machine, limits, can,
 # opcua are read by every process): allowed, by name, until it moves out.
 SITE_CONFIG = ("plc.config",)
+# The start-up scale under emulation: the VM sets it, every process reads it.
+EMULATION = ("plc.emulation",)
 
 ALLOWED: dict[str, tuple[str, ...]] = {
     "safety": (),
@@ -36,7 +38,7 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "gateway": ("safety", "dbc", "plc"),
     "nav": ("safety", "dbc", *GATEWAY_CONTRACTS, *SITE_CONFIG),
     "server": ("gateway.compost_record",),
-    "bench": ("safety", "dbc", "nav", *GATEWAY_CONTRACTS, *SITE_CONFIG),
+    "bench": ("safety", "dbc", "nav", *GATEWAY_CONTRACTS, *SITE_CONFIG, *EMULATION),
     "turner": PACKAGES,  # the applications: wiring of every process
 }
 
