@@ -275,7 +275,7 @@ class GuardLidar:
         self._thread.start()
 
     def _loop(self) -> None:
-        t0 = time.monotonic()
+        start = t0 = time.monotonic()
         k = 0
         while not self._stop.is_set():
             due = t0 + k * self.period_s
@@ -285,7 +285,8 @@ class GuardLidar:
             if time.monotonic() - due > 1.0:  # a long stall: restart the schedule
                 t0, k = time.monotonic(), 0
             k += 1
-            self.frame(time.monotonic() - t0, time.time())
+            # Scene time never restarts (the scripts' triggers count on it).
+            self.frame(time.monotonic() - start, time.time())
 
     def frame(self, t_s: float, t_unix: float) -> np.ndarray:
         x, y, yaw = self.pose()
