@@ -47,7 +47,7 @@ from bench.observe import (
     start_driving,
     write_script,
 )
-from bench.stack import Stack
+from bench.stack import GUARD_BENCH, Stack
 from dbc import e2e_profile, load_database
 from plc.config import TurnerConfig
 from plc.image import McuMode, Mode
@@ -773,13 +773,14 @@ FAULTS: list[Fault] = [
 _GUARD_POSE = (36.36766, -11.47273, 3.014469)  # bench.plants.generate(1, "demo").start_pose
 _GUARD_KW: dict[str, Any] = {"guard": "none", "guard_plant": "demo:1", "start_pose": _GUARD_POSE}
 _GUARD_E2E_S = CFG.e2e.max_consecutive_errors * 0.05  # Guard_Status frames of 50 ms
+_GUARD_TIMEOUT_S = GUARD_BENCH["timeout_s"]  # what the bench stack configures
 FAULTS += [
     Fault(
         "guard_killed",
         "PLC safe-stops within guard.timeout_s (the OSSD lost)",
         _signal("guard", signal.SIGKILL),
         "stopping",
-        CFG.guard.timeout_s + 0.05 + SLACK_S,
+        _GUARD_TIMEOUT_S + 0.05 + SLACK_S,
         stack_kw=_GUARD_KW,
     ),
     Fault(
@@ -787,7 +788,7 @@ FAULTS += [
         "PLC safe-stops within guard.timeout_s (no Guard_Status)",
         _control("guard", "silent 3"),
         "stopping",
-        CFG.guard.timeout_s + 0.05 + SLACK_S,
+        _GUARD_TIMEOUT_S + 0.05 + SLACK_S,
         stack_kw=_GUARD_KW,
     ),
     Fault(
