@@ -2,7 +2,9 @@
 
 Frames of the demo plant (bench/lidar.py, 32 x 1024 at the configured
 mount) cast from poses along windrow 2's crest, the machine turning it, with
-a person in the path in every third frame; each frame goes through what
+a person in the path in every third frame (never two frames in a row, so
+the two-frame confirmation keeps them unconfirmed: the verdicts stay CLEAR,
+the cells are still found and checked); each frame goes through what
 `turner guard` does per frame (sensor -> body, the field, the detector with
 its memory: GuardNode.on_frame). The empty baseline (the same loop around a
 no-op) runs interleaved in the same process, frame by frame (A B A B ...),
