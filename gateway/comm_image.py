@@ -96,17 +96,7 @@ class ScanSide:
 
     def publish(self, out: OutputImage, now_s: float) -> None:
         """Mode and setpoints, every scan (a few microseconds, no allocation of note)."""
-        self.output.write(
-            now_s,
-            int(out.mode),
-            out.transmit_drive_command,
-            out.remote_request,
-            out.left_track_setpoint_mps,
-            out.right_track_setpoint_mps,
-            out.drum_setpoint_rps,
-            out.linear_setpoint_mps,
-            out.angular_setpoint_radps,
-        )
+        self.output.write(now_s, int(out.mode), *out.drive_values())
 
     def publish_status(self, out: OutputImage, status: Mapping[str, Any]) -> None:
         """The slow Status (main thread of the scan process, 20 Hz)."""

@@ -221,18 +221,7 @@ class OpcUaGateway:
 
     def publish(self, out: OutputImage, status: Mapping[str, float | int | str | bool]) -> None:
         """Store a snapshot for the server's loop; returns at once."""
-        snap = (
-            out.mode,
-            out.faults,
-            out.last_event,
-            out.transmit_drive_command,
-            out.remote_request,
-            out.left_track_setpoint_mps,
-            out.right_track_setpoint_mps,
-            out.drum_setpoint_rps,
-            out.linear_setpoint_mps,
-            out.angular_setpoint_radps,
-        )
+        snap = (out.mode, out.faults, out.last_event, *out.drive_values())
         copied = dict(status)
         with self._lock:
             self._out_snapshot = snap

@@ -135,3 +135,16 @@ class OutputImage:
     # The program accepted an operator reset of a FAULT in this scan: the host
     # clears its runtime watchdog latch once (never on a held or repeated reset).
     reset_runtime_fault: bool = False
+
+    def drive_values(self) -> tuple[bool, bool, float, float, float, float, float]:
+        """What the PLC commands, in one order for every snapshot of it: transmit,
+        remote request, left, right, drum, linear, angular setpoints."""
+        return (
+            self.transmit_drive_command,
+            self.remote_request,
+            self.left_track_setpoint_mps,
+            self.right_track_setpoint_mps,
+            self.drum_setpoint_rps,
+            self.linear_setpoint_mps,
+            self.angular_setpoint_radps,
+        )
