@@ -335,7 +335,10 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
         set_realtime_priority(args.rt_priority - 1)
     north = _North(args.layout, config, args.rate_limit)
     north.start()
-    program = TurnerProgram(config)
+    # The floor's empty cycle does not scan the program: after it, a program that
+    # had run before would see a scan gap and FAULT (refusing new authority), so
+    # each block after a floor starts a fresh one, as a PLC restart would.
+    programs = [TurnerProgram(config)]
     image = InputImage()
     period = config.runtime.period_s
     block_scans = int(args.block_s / period) + 50
@@ -365,7 +368,7 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
             seen_scan[n_seen] = now_s
             seen_recv[n_seen] = image.nav.accepted_s or 0.0
             n_seen += 1
-        out = program.scan(image, now_s)
+        out = programs[0].scan(image, now_s)
         st = task.stats  # type: ignore[union-attr]
         if gw is not None:
             gw.publish(
@@ -425,7 +428,7 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
             if left <= 0:
                 return
             time.sleep(min(0.05, left))
-            if side is not None and program is not None:
+            if side is not None:
                 side.publish_status(program_out[0], status)
 
     from plc.image import OutputImage
@@ -464,6 +467,8 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
             for phase in PHASES:
                 _log(quiet, f"round {r + 1}/{args.rounds}: {phase} {args.block_s:.1f} s")
                 clients_for(phase)
+                if empty[0] and phase != "floor":
+                    programs[0] = TurnerProgram(config)
                 empty[0] = phase == "floor"
                 publish_for(args.settle_s)  # the switch itself is not measured
                 s0, o0, t0 = task.stats.scans, task.stats.overruns, time.monotonic()
@@ -584,6 +589,8 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
             lat.get("p99", math.inf), lat_s.get("p99", math.inf)
         )
         <= period + 0.002,
+        # Without this the nav phases would measure a refused client, not a command path.
+        "nav_commands_refused": result["nav_client"].get("commands_refused", 0),
     }
     return result
 
