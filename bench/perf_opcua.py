@@ -66,13 +66,23 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--settle-s", type=float, default=0.5, help="unmeasured time after each switch"
     )
-    parser.add_argument("--scan-cpu", type=int, default=None, help="pin the scan thread to a CPU")
-    parser.add_argument("--rt-priority", type=int, default=0, help="SCHED_FIFO for the scan")
+    parser.add_argument(
+        "--scan-cpu",
+        type=int,
+        default=None,
+        help="pin the scan thread to a CPU (default: comm.scan_cpu of the configuration)",
+    )
+    parser.add_argument(
+        "--rt-priority",
+        type=int,
+        default=None,
+        help="SCHED_FIFO for the scan (default: runtime.rt_priority, as `turner plc`; 0: none)",
+    )
     parser.add_argument(
         "--comm-rt-priority",
         type=int,
-        default=0,
-        help="SCHED_FIFO for the communication process (layout process)",
+        default=None,
+        help="SCHED_FIFO for the communication process (layout process; default: comm.rt_priority)",
     )
     parser.add_argument(
         "--nav-rt-priority",
@@ -82,7 +92,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "the storm client never gets it)",
     )
     parser.add_argument(
-        "--gc-freeze", action="store_true", help="gc.collect() + gc.freeze() before the scan"
+        "--gc-freeze",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="gc.collect() + gc.freeze() before the scan (default: comm.gc_freeze)",
     )
     parser.add_argument("--rate-hz", type=float, default=50.0, help="navigation write rate")
     parser.add_argument(
@@ -305,6 +318,15 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
 
     quiet = args.json
     base = load_config(args.config)
+    # Unset options measure the PLC as `turner plc` runs with this configuration.
+    if args.rt_priority is None:
+        args.rt_priority = base.runtime.rt_priority
+    if args.comm_rt_priority is None:
+        args.comm_rt_priority = base.comm.rt_priority
+    if args.gc_freeze is None:
+        args.gc_freeze = base.comm.gc_freeze
+    if args.scan_cpu is None and base.comm.scan_cpu >= 0:
+        args.scan_cpu = base.comm.scan_cpu
     work = Path(tempfile.mkdtemp(prefix="turner-perf-opcua-"))
     pki = work / "pki"
     create_pki(pki, pki / "users.toml")
