@@ -28,14 +28,31 @@ than ``face_m`` above its own lowest return is a vertical face (a person
 standing, a loader), whatever is seen beyond it: a windrow's end rises over
 metres, never that steeply within one cell.
 
+Shadows. A cell whose top casts a shadow on the surface seen beyond it
+(the ray over its top meets that surface at least ``min_shadow_m`` further,
+and nothing is seen in most of that stretch) hides what lies right behind
+it: the surface falls away there, out of sight. The side ahead is then no
+reference for the cell (only the side behind and the frames before are),
+and it is an object at ``shadow_object_height_m`` above that side. A person
+lying on the ground casts such a shadow; the ground seen beyond it, raised
+by the slope allowance over the shadow's length, would otherwise hide the
+low object (issue 15, guard_hidden). A windrow's face or crest seen from
+before it casts none (the next ring meets it at about its height); the end
+of the crest seen from on the windrow does, but rises over nothing behind.
+The cell's top for this is its ``min_points``-th highest return, so a few
+dust returns above a surface cast no shadow.
+
 Blind zone. A LiDAR mounted high and tilted sees the ground only some metres
 ahead of the front; a low object that was seen there is still there when it
 enters the protective field unseen. ``ObjectMemory`` keeps object cells seen
 in the frames before (with their top) and moves them with the machine's
-measured motion while the lowest beam passes above their top (``visible``);
-where the sensor sees them, the current frame alone decides. An object cell
-also needs one near it in the frame before (``confirm_m``): noise and dust
-that light up one frame are no object.
+measured motion. A remembered cell is dropped only where the current frame
+judges that place again: its top within the lowest beam (``visible``) *and*
+this frame either sees an object there or trusts the surface there (a
+reference from the side behind). At the edge of the view, where only the
+far part of an object is seen and nothing before it, the frame cannot judge
+and the memory holds. An object cell also needs one near it in the frame
+before (``confirm_m``): noise and dust that light up one frame are no object.
 """
 
 from __future__ import annotations
@@ -82,6 +99,10 @@ class FieldParams:
     surface_slope: float = 0.2  # the surface may rise or fall this much along the path
     max_flank_m: float = 0.4  # the most a cell's flank may add to the height threshold
     max_curvature_1pm: float = 0.5
+    min_shadow_m: float = 0.3  # a cell's top hiding this much of the surface beyond: a shadow
+    shadow_object_height_m: float = 0.12  # above the surface behind, for a cell that hides beyond
+    judged_m: float = 0.15  # a remembered cell this near a cell judged now is judged now
+    judged_before_m: float = 0.5  # ... if the lowest beam reaches its surface this far before it
     min_returns: int = 200  # fewer in the whole frame: the sensor is blind (FAULT)
 
     def __post_init__(self) -> None:
@@ -172,10 +193,50 @@ class Cells:
     top_z_m: np.ndarray
     surface_xy_m: np.ndarray
     surface_z_m: np.ndarray
+    free_xy_m: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # judged free now
+    base_z_m: np.ndarray = field(default_factory=lambda: np.empty(0))  # object cells' surface
 
     @classmethod
     def empty(cls) -> Cells:
         return cls(np.empty(0), np.empty(0), np.empty(0), np.empty((0, 2)), np.empty(0))
+
+
+def hides_beyond(
+    low_z_m: np.ndarray, top_z_m: np.ndarray, s0_m: float, p: FieldParams
+) -> np.ndarray:
+    """Per cell (rows across, columns along the path from ``s0_m``; lowest and
+    top return, inf / -inf where none): True where the cell's top casts a
+    shadow of at least ``min_shadow_m`` on the next surface seen beyond it
+    along the path, and at least half of that shadow is unseen."""
+    n_s = low_z_m.shape[1]
+    c = p.cell_m
+    seen = np.isfinite(low_z_m)
+    i = np.arange(n_s)
+    idx = np.where(seen, i[None, :], n_s)
+    nearest = np.minimum.accumulate(idx[:, ::-1], axis=1)[:, ::-1]
+    nxt = np.full_like(idx, n_s)
+    nxt[:, :-1] = nearest[:, 1:]  # the next seen cell along the path
+    beyond = nxt < n_s
+    gap_m = (nxt - i[None, :] - 1) * c
+    z_next = np.take_along_axis(low_z_m, np.minimum(nxt, n_s - 1), axis=1)
+    x_far = np.maximum(s0_m + (i + 1) * c - p.sensor_x_m, 0.1)[None, :]
+    with np.errstate(invalid="ignore"):
+        # The ray from the sensor over the top meets the height z_next this far on.
+        over = np.maximum(p.sensor_z_m - top_z_m, 0.1)
+        shadow_m = x_far * ((p.sensor_z_m - z_next) / over - 1.0)
+        shadow_m = np.where(seen & beyond & np.isfinite(top_z_m), shadow_m, 0.0)
+    return (shadow_m >= p.min_shadow_m) & (gap_m + c >= 0.5 * shadow_m)
+
+
+def _kth_highest(z: np.ndarray, cell: np.ndarray, n: int, k: int) -> np.ndarray:
+    """Per cell the k-th highest of its values (-inf with fewer than k)."""
+    order = np.lexsort((z, cell))
+    counts = np.bincount(cell, minlength=n)
+    end = np.cumsum(counts)
+    out = np.full(n, -np.inf)
+    ok = counts >= k
+    out[ok] = z[order][end[ok] - k]
+    return out
 
 
 def object_cells(
@@ -220,6 +281,11 @@ def object_cells(
     for k_shift in range(1, w + 1):  # one-sided sliding minima along the path
         behind[:, k_shift:] = np.minimum(behind[:, k_shift:], low[:, :-k_shift] + g * k_shift)
         ahead[:, :-k_shift] = np.minimum(ahead[:, :-k_shift], low[:, k_shift:] + g * k_shift)
+    # What lies beyond a cell's shadow is no reference for the cell.
+    hides = hides_beyond(
+        low, _kth_highest(z, cell, n_s * n_d, p.min_points).reshape(n_d, n_s), s0, p
+    )
+    ahead = np.where(hides, np.inf, ahead)
     ref = np.maximum(
         np.where(np.isfinite(behind), behind, -np.inf), np.where(np.isfinite(ahead), ahead, -np.inf)
     )
@@ -258,7 +324,10 @@ def object_cells(
     up = np.vstack([step, np.full((1, n_s), np.nan)])
     down = np.vstack([np.full((1, n_s), np.nan), step])
     allow = np.nan_to_num(np.fmin(up, down), nan=0.0, posinf=0.0)
-    threshold = ref + p.min_object_height_m + np.minimum(allow, p.max_flank_m)
+    # A cell that hides the surface beyond it stands out of it: a lower rise
+    # over the side behind makes it an object.
+    height = np.where(hides, p.shadow_object_height_m, p.min_object_height_m)
+    threshold = ref + height + np.minimum(allow, p.max_flank_m)
     above = z > threshold.ravel()[cell]
     # A vertical face (a person standing, a loader) stands out in its own cell
     # even where nothing beyond it is seen to show its far side.
@@ -270,17 +339,19 @@ def object_cells(
     surface_xy = from_arc(s0 + (ti % n_s + 0.5) * c, (ti // n_s + 0.5) * ca - wide, k)
     # What this frame saw, never more: the lowest return bounds the surface.
     surface_z = np.minimum(ref, low).ravel()[ti]
+    free_xy = surface_xy
     surface_xy = np.vstack([surface_xy, carried_xy])
     surface_z = np.concatenate([surface_z, carried_z])
     hit = np.flatnonzero(is_object)
     if len(hit) == 0:
-        return Cells(np.empty(0), np.empty(0), np.empty(0), surface_xy, surface_z)
+        return Cells(np.empty(0), np.empty(0), np.empty(0), surface_xy, surface_z, free_xy)
     top = np.full(n_s * n_d, -np.inf)
     np.maximum.at(top, cell[above | face], z[above | face])
     hs = s0 + (hit % n_s + 0.5) * c
     hd = (hit // n_s + 0.5) * ca - wide
     keep = (hs >= front) & (hs <= front + length_m) & (np.abs(hd) <= p.half_width_m + 0.5 * ca)
-    return Cells(hs[keep], hd[keep], top[hit][keep], surface_xy, surface_z)
+    base = ref.ravel()[hit][keep]
+    return Cells(hs[keep], hd[keep], top[hit][keep], surface_xy, surface_z, free_xy, base)
 
 
 @dataclass
@@ -291,6 +362,7 @@ class ObjectMemory:
     xy_m: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
     top_z_m: np.ndarray = field(default_factory=lambda: np.empty(0))
     seen_s: np.ndarray = field(default_factory=lambda: np.empty(0))
+    base_z_m: np.ndarray = field(default_factory=lambda: np.empty(0))  # the surface under each
     candidates_xy_m: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
     surface_xy_m: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
     surface_z_m: np.ndarray = field(default_factory=lambda: np.empty(0))
@@ -328,29 +400,65 @@ class ObjectMemory:
         d2 = ((xy_m[:, None, :] - cand[None, :, :]) ** 2).sum(axis=2)
         return d2.min(axis=1) <= radius_m * radius_m
 
-    def forget(self, now_s: float, p: FieldParams, keep_s: float) -> None:
-        """Drop what the sensor can see again (the current frame decides there),
-        what fell behind the front, and what is older than keep_s."""
+    def forget(
+        self,
+        now_s: float,
+        p: FieldParams,
+        keep_s: float,
+        judged_xy_m: np.ndarray | None = None,
+    ) -> None:
+        """Drop what the current frame judges again (in view and within
+        ``judged_m`` of a cell it judged: an object seen now or a surface it
+        trusts, ``judged_xy_m``), what fell behind the front, and what is
+        older than keep_s. In view but not judged (the edge of the view): kept."""
         if len(self.xy_m) == 0:
             return
         x = self.xy_m[:, 0]
-        keep = (x >= p.front_x_m - 0.5) & ~visible(x, self.top_z_m, p)
+        # In view: the frame sees the surface some way before the cell, so it
+        # can tell an object there from the surface (at the edge of the view
+        # it sees only an object's far part, with nothing to compare it with).
+        again = visible(x - p.judged_before_m, self.base_z_m, p)
+        if judged_xy_m is not None and len(judged_xy_m) and again.any():
+            cand = np.flatnonzero(again)
+            near = np.zeros(len(cand), dtype=bool)
+            r2 = p.judged_m * p.judged_m
+            for lo in range(0, len(judged_xy_m), 4096):  # bounded memory per step
+                chunk = judged_xy_m[lo : lo + 4096]
+                d2 = ((self.xy_m[cand, None, :] - chunk[None, :, :]) ** 2).sum(axis=2)
+                near |= d2.min(axis=1) <= r2
+            again[cand] = near
+        elif judged_xy_m is not None:
+            again[:] = False
+        keep = (x >= p.front_x_m - 0.5) & ~again
         keep &= now_s - self.seen_s <= keep_s
-        self.xy_m, self.top_z_m, self.seen_s = (
+        self.xy_m, self.top_z_m, self.seen_s, self.base_z_m = (
             self.xy_m[keep],
             self.top_z_m[keep],
             self.seen_s[keep],
+            self.base_z_m[keep],
         )
 
-    def add(self, seen_xy_m: np.ndarray, top_z_m: np.ndarray, now_s: float) -> None:
+    def add(
+        self,
+        seen_xy_m: np.ndarray,
+        top_z_m: np.ndarray,
+        now_s: float,
+        base_z_m: np.ndarray | None = None,
+    ) -> None:
+        """Object cells seen now (``base_z_m``: the surface under them; by
+        default their top, which makes them judged again as soon as their top
+        is in view)."""
         self.xy_m = np.vstack([self.xy_m, seen_xy_m])
         self.top_z_m = np.concatenate([self.top_z_m, top_z_m])
         self.seen_s = np.concatenate([self.seen_s, np.full(len(seen_xy_m), now_s)])
+        base = top_z_m if base_z_m is None else base_z_m
+        self.base_z_m = np.concatenate([self.base_z_m, base])
 
     def clear(self) -> None:
         self.xy_m = np.empty((0, 2))
         self.seen_s = np.empty(0)
         self.top_z_m = np.empty(0)
+        self.base_z_m = np.empty(0)
         self.candidates_xy_m = np.empty((0, 2))
         self.surface_xy_m = np.empty((0, 2))
         self.surface_z_m = np.empty(0)
@@ -384,14 +492,14 @@ def judge(
         memory.surface_xy_m, memory.surface_z_m = cells.surface_xy_m, cells.surface_z_m
     else:
         cells = object_cells(points_body_m, k, lw, p)
-    hs, hd, top = cells.s_m, cells.d_m, cells.top_z_m
+    hs, hd, top, base = cells.s_m, cells.d_m, cells.top_z_m, cells.base_z_m
     seen_xy = from_arc(hs, hd, k)
     remembered = 0
     if memory is not None:
         # Two frames in a row: a cell of noise or dust in one frame is no object.
         ok = memory.confirm(seen_xy, p.confirm_m)
-        hs, hd, top, seen_xy = hs[ok], hd[ok], top[ok], seen_xy[ok]
-        memory.forget(now_s, p, keep_s)
+        hs, hd, top, base, seen_xy = hs[ok], hd[ok], top[ok], base[ok], seen_xy[ok]
+        memory.forget(now_s, p, keep_s, np.vstack([cells.free_xy_m, seen_xy]))
         old = memory.xy_m
         if len(old):
             os_, od = arc_coordinates(old, k)
@@ -401,7 +509,7 @@ def judge(
             remembered = int(inside.sum())
             hs = np.concatenate([hs, os_[inside]])
             hd = np.concatenate([hd, od[inside]])
-        memory.add(seen_xy, top, now_s)
+        memory.add(seen_xy, top, now_s, base)
         in_field = hs <= p.front_x_m + lw
         hs, hd = hs[in_field], hd[in_field]
     if len(hs) == 0:
