@@ -46,13 +46,10 @@ Blind zone. A LiDAR mounted high and tilted sees the ground only some metres
 ahead of the front; a low object that was seen there is still there when it
 enters the protective field unseen. ``ObjectMemory`` keeps object cells seen
 in the frames before (with their top) and moves them with the machine's
-measured motion. A remembered cell is dropped only where the current frame
-judges that place again: its top within the lowest beam (``visible``) *and*
-this frame either sees an object there or trusts the surface there (a
-reference from the side behind). At the edge of the view, where only the
-far part of an object is seen and nothing before it, the frame cannot judge
-and the memory holds. An object cell also needs one near it in the frame
-before (``confirm_m``): noise and dust that light up one frame are no object.
+measured motion while the lowest beam passes above their top (``visible``);
+where the sensor sees them, the current frame alone decides. An object cell
+also needs one near it in the frame before (``confirm_m``): noise and dust
+that light up one frame are no object.
 """
 
 from __future__ import annotations
@@ -99,10 +96,11 @@ class FieldParams:
     surface_slope: float = 0.2  # the surface may rise or fall this much along the path
     max_flank_m: float = 0.4  # the most a cell's flank may add to the height threshold
     max_curvature_1pm: float = 0.5
+    judged_before_m: float = (
+        0.5  # a frame judges a held cell anew seeing the surface this far before
+    )
     min_shadow_m: float = 0.3  # a cell's top hiding this much of the surface beyond: a shadow
     shadow_object_height_m: float = 0.12  # above the surface behind, for a cell that hides beyond
-    judged_m: float = 0.15  # a remembered cell this near a cell judged now is judged now
-    judged_before_m: float = 0.5  # ... if the lowest beam reaches its surface this far before it
     min_returns: int = 200  # fewer in the whole frame: the sensor is blind (FAULT)
 
     def __post_init__(self) -> None:
@@ -193,8 +191,9 @@ class Cells:
     top_z_m: np.ndarray
     surface_xy_m: np.ndarray
     surface_z_m: np.ndarray
-    free_xy_m: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # judged free now
-    base_z_m: np.ndarray = field(default_factory=lambda: np.empty(0))  # object cells' surface
+    base_z_m: np.ndarray = field(default_factory=lambda: np.empty(0))  # the surface under each
+    shadow: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=bool))  # hides beyond
+    hiding_xy_m: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # all such cells
 
     @classmethod
     def empty(cls) -> Cells:
@@ -282,9 +281,8 @@ def object_cells(
         behind[:, k_shift:] = np.minimum(behind[:, k_shift:], low[:, :-k_shift] + g * k_shift)
         ahead[:, :-k_shift] = np.minimum(ahead[:, :-k_shift], low[:, k_shift:] + g * k_shift)
     # What lies beyond a cell's shadow is no reference for the cell.
-    hides = hides_beyond(
-        low, _kth_highest(z, cell, n_s * n_d, p.min_points).reshape(n_d, n_s), s0, p
-    )
+    top_k = _kth_highest(z, cell, n_s * n_d, p.min_points).reshape(n_d, n_s)
+    hides = hides_beyond(low, top_k, s0, p)
     ahead = np.where(hides, np.inf, ahead)
     ref = np.maximum(
         np.where(np.isfinite(behind), behind, -np.inf), np.where(np.isfinite(ahead), ahead, -np.inf)
@@ -339,19 +337,22 @@ def object_cells(
     surface_xy = from_arc(s0 + (ti % n_s + 0.5) * c, (ti // n_s + 0.5) * ca - wide, k)
     # What this frame saw, never more: the lowest return bounds the surface.
     surface_z = np.minimum(ref, low).ravel()[ti]
-    free_xy = surface_xy
     surface_xy = np.vstack([surface_xy, carried_xy])
     surface_z = np.concatenate([surface_z, carried_z])
+    hi = np.flatnonzero(hides.ravel())
+    hiding_xy = from_arc(s0 + (hi % n_s + 0.5) * c, (hi // n_s + 0.5) * ca - wide, k)
     hit = np.flatnonzero(is_object)
     if len(hit) == 0:
-        return Cells(np.empty(0), np.empty(0), np.empty(0), surface_xy, surface_z, free_xy)
+        empty = np.empty(0)
+        return Cells(empty, empty, empty, surface_xy, surface_z, hiding_xy_m=hiding_xy)
     top = np.full(n_s * n_d, -np.inf)
     np.maximum.at(top, cell[above | face], z[above | face])
     hs = s0 + (hit % n_s + 0.5) * c
     hd = (hit // n_s + 0.5) * ca - wide
     keep = (hs >= front) & (hs <= front + length_m) & (np.abs(hd) <= p.half_width_m + 0.5 * ca)
     base = ref.ravel()[hit][keep]
-    return Cells(hs[keep], hd[keep], top[hit][keep], surface_xy, surface_z, free_xy, base)
+    shadow = hides.ravel()[hit][keep]
+    return Cells(hs[keep], hd[keep], top[hit][keep], surface_xy, surface_z, base, shadow, hiding_xy)
 
 
 @dataclass
@@ -363,6 +364,7 @@ class ObjectMemory:
     top_z_m: np.ndarray = field(default_factory=lambda: np.empty(0))
     seen_s: np.ndarray = field(default_factory=lambda: np.empty(0))
     base_z_m: np.ndarray = field(default_factory=lambda: np.empty(0))  # the surface under each
+    held: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=bool))  # a low object
     candidates_xy_m: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
     surface_xy_m: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
     surface_z_m: np.ndarray = field(default_factory=lambda: np.empty(0))
@@ -401,42 +403,42 @@ class ObjectMemory:
         return d2.min(axis=1) <= radius_m * radius_m
 
     def forget(
-        self,
-        now_s: float,
-        p: FieldParams,
-        keep_s: float,
-        judged_xy_m: np.ndarray | None = None,
+        self, now_s: float, p: FieldParams, keep_s: float, hiding_xy_m: np.ndarray | None = None
     ) -> None:
-        """Drop what the current frame judges again (in view and within
-        ``judged_m`` of a cell it judged: an object seen now or a surface it
-        trusts, ``judged_xy_m``), what fell behind the front, and what is
-        older than keep_s. In view but not judged (the edge of the view): kept."""
+        """Drop what the sensor can see again (the current frame decides there),
+        what fell behind the front, and what is older than keep_s. A ``held``
+        cell (a low object found in its own shadow) in view is kept while the
+        frame still sees a shadow-casting cell at its place (``hiding_xy_m``)
+        unless it sees the surface ``judged_before_m`` before it: at the edge
+        of the view only the object's far part is seen, and its near part
+        looks like the surface behind it."""
         if len(self.xy_m) == 0:
             return
         x = self.xy_m[:, 0]
-        # In view: the frame sees the surface some way before the cell, so it
-        # can tell an object there from the surface (at the edge of the view
-        # it sees only an object's far part, with nothing to compare it with).
-        again = visible(x - p.judged_before_m, self.base_z_m, p)
-        if judged_xy_m is not None and len(judged_xy_m) and again.any():
-            cand = np.flatnonzero(again)
-            near = np.zeros(len(cand), dtype=bool)
-            r2 = p.judged_m * p.judged_m
-            for lo in range(0, len(judged_xy_m), 4096):  # bounded memory per step
-                chunk = judged_xy_m[lo : lo + 4096]
-                d2 = ((self.xy_m[cand, None, :] - chunk[None, :, :]) ** 2).sum(axis=2)
-                near |= d2.min(axis=1) <= r2
-            again[cand] = near
-        elif judged_xy_m is not None:
-            again[:] = False
+        again = visible(x, self.top_z_m, p)
+        held = np.flatnonzero(self.held & again)
+        if len(held) and hiding_xy_m is not None and len(hiding_xy_m):
+            d2 = ((self.xy_m[held, None, :] - hiding_xy_m[None, :, :]) ** 2).sum(axis=2)
+            shadowed = d2.min(axis=1) <= p.confirm_m * p.confirm_m
+            judged = visible(x[held] - p.judged_before_m, self.base_z_m[held], p)
+            again[held] = judged | ~shadowed
         keep = (x >= p.front_x_m - 0.5) & ~again
         keep &= now_s - self.seen_s <= keep_s
-        self.xy_m, self.top_z_m, self.seen_s, self.base_z_m = (
+        self.xy_m, self.top_z_m, self.seen_s, self.base_z_m, self.held = (
             self.xy_m[keep],
             self.top_z_m[keep],
             self.seen_s[keep],
             self.base_z_m[keep],
+            self.held[keep],
         )
+
+    def held_near(self, xy_m: np.ndarray, radius_m: float) -> np.ndarray:
+        """Which of these places have a held cell within radius (found again
+        where a low object was: held too)."""
+        if len(xy_m) == 0 or not self.held.any():
+            return np.zeros(len(xy_m), dtype=bool)
+        d2 = ((xy_m[:, None, :] - self.xy_m[self.held][None, :, :]) ** 2).sum(axis=2)
+        return d2.min(axis=1) <= radius_m * radius_m
 
     def add(
         self,
@@ -444,21 +446,23 @@ class ObjectMemory:
         top_z_m: np.ndarray,
         now_s: float,
         base_z_m: np.ndarray | None = None,
+        held: np.ndarray | None = None,
     ) -> None:
-        """Object cells seen now (``base_z_m``: the surface under them; by
-        default their top, which makes them judged again as soon as their top
-        is in view)."""
+        """Object cells seen now; ``base_z_m`` the surface under them (default
+        their top), ``held`` which are low objects in their own shadow."""
+        n = len(seen_xy_m)
         self.xy_m = np.vstack([self.xy_m, seen_xy_m])
         self.top_z_m = np.concatenate([self.top_z_m, top_z_m])
-        self.seen_s = np.concatenate([self.seen_s, np.full(len(seen_xy_m), now_s)])
-        base = top_z_m if base_z_m is None else base_z_m
-        self.base_z_m = np.concatenate([self.base_z_m, base])
+        self.seen_s = np.concatenate([self.seen_s, np.full(n, now_s)])
+        self.base_z_m = np.concatenate([self.base_z_m, top_z_m if base_z_m is None else base_z_m])
+        self.held = np.concatenate([self.held, np.zeros(n, bool) if held is None else held])
 
     def clear(self) -> None:
         self.xy_m = np.empty((0, 2))
         self.seen_s = np.empty(0)
         self.top_z_m = np.empty(0)
         self.base_z_m = np.empty(0)
+        self.held = np.empty(0, dtype=bool)
         self.candidates_xy_m = np.empty((0, 2))
         self.surface_xy_m = np.empty((0, 2))
         self.surface_z_m = np.empty(0)
@@ -492,14 +496,15 @@ def judge(
         memory.surface_xy_m, memory.surface_z_m = cells.surface_xy_m, cells.surface_z_m
     else:
         cells = object_cells(points_body_m, k, lw, p)
-    hs, hd, top, base = cells.s_m, cells.d_m, cells.top_z_m, cells.base_z_m
+    hs, hd, top, base, shadow = cells.s_m, cells.d_m, cells.top_z_m, cells.base_z_m, cells.shadow
     seen_xy = from_arc(hs, hd, k)
     remembered = 0
     if memory is not None:
         # Two frames in a row: a cell of noise or dust in one frame is no object.
         ok = memory.confirm(seen_xy, p.confirm_m)
-        hs, hd, top, base, seen_xy = hs[ok], hd[ok], top[ok], base[ok], seen_xy[ok]
-        memory.forget(now_s, p, keep_s, np.vstack([cells.free_xy_m, seen_xy]))
+        hs, hd, top, seen_xy = hs[ok], hd[ok], top[ok], seen_xy[ok]
+        base, held = base[ok], shadow[ok]
+        memory.forget(now_s, p, keep_s, cells.hiding_xy_m)
         old = memory.xy_m
         if len(old):
             os_, od = arc_coordinates(old, k)
@@ -509,7 +514,7 @@ def judge(
             remembered = int(inside.sum())
             hs = np.concatenate([hs, os_[inside]])
             hd = np.concatenate([hd, od[inside]])
-        memory.add(seen_xy, top, now_s, base)
+        memory.add(seen_xy, top, now_s, base, held)
         in_field = hs <= p.front_x_m + lw
         hs, hd = hs[in_field], hd[in_field]
     if len(hs) == 0:
