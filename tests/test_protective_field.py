@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from safety.protective_field import (
@@ -155,3 +155,116 @@ def test_params_refuse_nonsense():
         FieldParams(decel_mps2=0.0)
     with pytest.raises(ValueError):
         FieldParams(reaction_time_s=math.inf)
+
+
+SENSOR_X_M, SENSOR_Z_M = P.sensor_x_m, P.sensor_z_m
+
+
+def _occluded(pts: np.ndarray, x0, x1, y0, y1, top) -> np.ndarray:
+    """Points whose ray from the sensor passes through the box (x0..x1, y0..y1,
+    below top): the box's shadow, which a real scan never returns."""
+    t = np.linspace(0.0, 1.0, 60)[:, None]
+    rx = SENSOR_X_M + t * (pts[:, 0] - SENSOR_X_M)
+    ry = t * pts[:, 1]
+    rz = SENSOR_Z_M + t * (pts[:, 2] - SENSOR_Z_M)
+    inside = (rx > x0 + 1e-6) & (rx < x1 - 1e-6) & (ry > y0) & (ry < y1) & (rz < top - 1e-6)
+    return inside[:-1].any(axis=0)  # the end point itself is the return
+
+
+def scan(slope=0.05, box_xyz=None) -> np.ndarray:
+    """What the bench's LiDAR returns (32 beams over +-22.5 deg, tilted 15 deg
+    down, 512 columns over the front half, from (2.2, 0, 3.0)) off a ground
+    rising ``slope`` ahead (as a yard's undulation does in the body frame) and
+    an optional box (x0, x1, y0, y1, height on the ground at x0): ray cast."""
+    el = np.radians(np.linspace(-22.5, 22.5, 32)) - math.radians(15.0)
+    az = np.linspace(-math.pi / 2, math.pi / 2, 512)
+    e, a = (g.ravel() for g in np.meshgrid(el, az))
+    d = np.column_stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+    o = np.array([SENSOR_X_M, 0.0, SENSOR_Z_M])
+    ground0 = -5.0 * slope  # z = slope * (x - 5)
+    den = d[:, 2] - slope * d[:, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(den < 0, (ground0 + slope * o[0] - o[2]) / den, np.inf)
+        if box_xyz is not None:
+            x0, x1, y0, y1, h = box_xyz
+            lo = np.array([x0, y0, slope * (x0 - 5.0)])
+            hi = np.array([x1, y1, slope * (x0 - 5.0) + h])
+            t1, t2 = (lo - o) / d, (hi - o) / d
+            tn = np.nanmax(np.minimum(t1, t2), axis=1)
+            tf = np.nanmin(np.maximum(t1, t2), axis=1)
+            t = np.where((tn <= tf) & (tn > 0) & (tn < t), tn, t)
+    pts = o + d * t[:, None]
+    ok = np.isfinite(t) & (pts[:, 0] > 2.5) & (pts[:, 0] < 14.0)
+    return pts[ok]
+
+
+def lying(x: float) -> tuple[float, float, float, float, float]:
+    """A person lying across the path, 0.5 m along, 1.8 m across, 0.3 m high."""
+    return (x, x + 0.5, -0.9, 0.9, 0.3)
+
+
+def test_a_low_object_in_its_own_shadow_is_an_object():
+    """guard_hidden's case (issue 15): the ground beyond a lying person is seen
+    only past its shadow and the rings' gap, and the slope allowance over that
+    stretch raised the reference from that side to the person's top. Failed
+    before the fix (CLEAR)."""
+    fv = judge(scan(box_xyz=lying(6.2)), 0.8, 0.0, P)
+    assert fv.verdict is Verdict.WARNING
+    # Its far part, the cell that casts the shadow: 6.2 .. 6.7 m, front at 2.5 m.
+    assert 6.2 - 2.5 - 0.1 <= fv.object_distance_m <= 6.7 - 2.5 + P.cell_m
+    assert judge(scan(), 0.8, 0.0, P).verdict is Verdict.CLEAR
+
+
+def test_a_windrow_face_and_crest_ahead_cast_no_shadow_that_counts():
+    """Entering a windrow: its face rises, its crest follows at about its
+    height; the rings' gaps on the crest are no shadow: clear."""
+
+    def entry(x, y):
+        r = np.clip(np.hypot(np.maximum(6.0 - x, 0.0), y) / 1.4, 0, 1)
+        return 1.5 * (1 - r**1.6)
+
+    pts = ground(z=entry)
+    rng = np.random.default_rng(1)
+    pts = pts[rng.random(len(pts)) < 0.5]  # sparse, as rings far out are
+    assert judge(pts, 0.5, 0.0, P).verdict is Verdict.CLEAR
+
+
+def test_a_lying_person_approached_is_stopped_for_before_it_is_reached():
+    """The machine drives at 0.5 m/s towards a person lying 8 m ahead: the
+    protective field is violated before the person reaches the front. At the
+    edge of the view only the person's far half is seen, referenced to its
+    near half; the memory must hold it into the blind zone (before the fix it
+    dropped it as seen and the person was never stopped for)."""
+    mem = ObjectMemory()
+    x, t, stopped_at = 8.0, 0.0, None
+    while x > 2.5 and stopped_at is None:
+        fv = judge(scan(box_xyz=lying(x)), 0.5, 0.0, P, mem, t)
+        if fv.verdict is Verdict.PROTECTIVE_STOP:
+            stopped_at = x - 2.5
+        mem.move(0.5, 0.0, 0.1)
+        x, t = x - 0.05, t + 0.1
+    assert stopped_at is not None
+    assert stopped_at >= protective_length_m(0.5, P) - 0.3
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    x=st.floats(2.8, 6.5),
+    y=st.floats(-1.8, 1.8),
+    length=st.floats(0.3, 1.0),
+    width=st.floats(0.4, 1.8),
+    height=st.floats(0.5, 1.8),
+    slope=st.floats(-0.05, 0.05),
+)
+def test_an_object_seen_in_the_warning_field_is_never_clear(x, y, length, width, height, slope):
+    """A box at least 0.5 m high standing on the ground inside the warning
+    field (0.8 m/s: 4.5 m from the front), whose near top edge the lowest beam
+    reaches, as the LiDAR sees it (its shadow and the rings' gaps included),
+    is never reported CLEAR, whatever its size, place and the ground's slope.
+    (Lower down the blind zone hides it from a single frame: the memory's job.)"""
+    beam_z = SENSOR_Z_M - (x - SENSOR_X_M) * P.beam_down_slope
+    assume(height + slope * (x - 5.0) > beam_z + 0.1)
+    assume(x + 0.25 <= 2.5 + warning_length_m(0.8, P))
+    pts = scan(slope, (x, x + length, y - width / 2, y + width / 2, height))
+    fv = judge(pts, 0.8, 0.0, P)
+    assert fv.verdict is not Verdict.CLEAR, fv
