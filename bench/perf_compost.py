@@ -9,14 +9,18 @@
    min/mean/max (what the page asks), against computing the same from the
    raw readings.
 3. ``scan``: the PLC scan's jitter with the compost chain running against
-   without it, in the same process as the PLC has them: the real program in
-   the real ScanTask, the OPC-UA server with the SubmitReadings method, the
-   uplink thread sending zstd batches over HTTPS to a real `turner server`,
-   and navigation submitting readings from another process (navigation and
-   the server run at nice 19 here: on the machine they are other computers;
-   the uplink's own threads run at nice 10). Phases
-   interleave (floor, without, with, without, with, ...); the floor is an
-   empty cycle in the same run, and the result is given as ratios.
+   without it, laid out as `turner plc` runs (``--layout process``, the
+   default): the real program in the real ScanTask under the configured
+   SCHED_FIFO priority, behind the shared-memory process image, and the
+   supervised communication process (`turner plc-comm`): without, its OPC-UA
+   server only; with, its OPC-UA server with the SubmitReadings method and
+   the uplink sending zstd batches over HTTPS to a real `turner server`,
+   while navigation submits readings from another process (navigation and
+   the server run at nice 19 here: on the machine they are other computers).
+   ``--layout thread`` measures the layout before issue 17 (the OPC-UA server
+   and the uplink threads in the scan's process). Phases interleave (floor,
+   without, with, without, with, ..., floor); the floor is an empty cycle in
+   the same run, and the result is given as ratios.
 """
 
 from __future__ import annotations
@@ -54,6 +58,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--no-sender",
         action="store_true",
         help="scan: readings only into the queue (no uplink sending), to split the cost",
+    )
+    parser.add_argument(
+        "--layout",
+        choices=("process", "thread"),
+        default="process",
+        help="scan: process (the communication process, as `turner plc` runs) or thread "
+        "(the OPC-UA server and uplink in the scan's process, before issue 17)",
     )
     parser.add_argument(
         "--only", default="ingest,query,scan", help="comma-separated subset of ingest,query,scan"
@@ -231,7 +242,9 @@ def measure_query(url: str, args: argparse.Namespace) -> dict[str, Any]:
 def _submitter(endpoint: str, pki_dir: str, password: str, rate_hz: float, stop_path: str) -> None:
     """Another process: navigation's forwarder submitting readings at rate_hz."""
     from nav.compost import ReadingForwarder
+    from plc.runtime import set_normal_priority
 
+    set_normal_priority()  # never the PLC's SCHED_FIFO, inherited through fork
     os.nice(19)  # navigation runs on its own computer: here it must not take the PLC's CPU
     rng = np.random.default_rng(os.getpid())
     fwd = ReadingForwarder(endpoint, pki_dir, "navigation", password, batch_size=50, flush_s=0.1)
@@ -252,6 +265,190 @@ def _submitter(endpoint: str, pki_dir: str, password: str, rate_hz: float, stop_
 
 
 def measure_scan(args: argparse.Namespace) -> dict[str, Any]:
+    if args.layout == "process":
+        return measure_scan_process(args)
+    return measure_scan_thread(args)
+
+
+def _scan_summary(name: str, args: argparse.Namespace, phases: list[dict[str, Any]]):
+    def p99(label: str) -> float:
+        return float(np.mean([p["jitter_us"]["p99"] for p in phases if p["phase"] == label]))
+
+    floor, without, with_ = p99("floor"), p99("without"), p99("with")
+    return {
+        "layout": args.layout,
+        "program": name,
+        "phase_s": args.phase_s,
+        "phases": phases,
+        "jitter_p99_us": {
+            "floor": round(floor, 1),
+            "without": round(without, 1),
+            "with": round(with_, 1),
+        },
+        "ratio_with_to_without": round(with_ / without, 2) if without else None,
+        "ratio_without_to_floor": round(without / floor, 2) if floor else None,
+        "ratio_with_to_floor": round(with_ / floor, 2) if floor else None,
+        "overruns_without": sum(p["overruns"] for p in phases if p["phase"] == "without"),
+        "overruns_with": sum(p["overruns"] for p in phases if p["phase"] == "with"),
+        "readings_sent_during_with": sum(
+            p.get("readings_sent_during", 0) for p in phases if p["phase"] == "with"
+        ),
+    }
+
+
+def measure_scan_process(args: argparse.Namespace) -> dict[str, Any]:
+    """The scan in this process (as `turner plc`'s scan process), the compost chain in
+    the supervised communication process."""
+    import subprocess
+
+    from bench.compost_stack import register_turner, start_server
+    from bench.perf_scan import ScriptedCycle, _program_factory, measure_runtime
+    from bench.procs import free_port
+    from gateway.certs import PkiLayout, create_pki
+    from gateway.comm_image import ScanSide
+    from gateway.comm_supervisor import CommSupervisor
+    from gateway.users import read_password
+    from plc.config import config_from_dict
+    from plc.image import InputImage
+    from plc.runtime import MonotonicClock, apply_switch_interval, set_realtime_priority
+
+    work = Path(tempfile.mkdtemp(prefix="turner-perf-compost-"))
+    pki = work / "pki"
+    create_pki(pki, pki / "users.toml")
+    db = f"sqlite:///{work / 'plant.sqlite'}"
+    token = register_turner(db, "t1", "plant")
+    (work / "token").write_text(token + "\n")
+    server, url = start_server(work, db)
+    os.setpriority(os.PRIO_PROCESS, server.pid, 19)  # the plant server is another machine
+    opcua = {
+        "endpoint": f"opc.tcp://127.0.0.1:{free_port()}",
+        "pki_dir": str(pki),
+        "users_file": str(pki / "users.toml"),
+    }
+    uplink = {
+        "enabled": True,
+        "url": url,
+        "turner_id": "t1",
+        "token_file": str(work / "token"),
+        "ca_file": str(work / "server-tls" / "cert.pem"),
+        "queue_path": str(work / "queue.sqlite"),
+    }
+    without_cfg = config_from_dict({"opcua": opcua})
+    with_cfg = config_from_dict({"opcua": opcua, "uplink": uplink})
+    config = without_cfg
+    apply_switch_interval(config.runtime.switch_interval_s)
+    rt = config.runtime.rt_priority
+    if rt > 1:
+        set_realtime_priority(rt - 1)  # as `turner plc`: its main thread one below the scan
+    side = ScanSide()
+    scratch = InputImage()
+    clock = MonotonicClock()
+    name, factory = _program_factory("auto")
+    phases: list[dict[str, Any]] = []
+    comm_log: list[str] = []
+    nav_password = read_password(PkiLayout(pki).credentials_file("navigation"), "navigation")
+
+    def scan_cycle() -> Any:
+        scripted = ScriptedCycle(factory(config))
+
+        def cycle(now_s: float) -> None:
+            side.update_inputs(scratch)  # the command record, read every scan as the PLC does
+            scripted(now_s)
+            side.publish(scripted.last, now_s)  # type: ignore[arg-type]
+
+        return cycle
+
+    def phase(label: str, cycle) -> None:
+        _log(f"scan phase {label} ({args.phase_s:.0f} s)")
+        result, _floor, applied = measure_runtime(cycle, config, args.phase_s, clock, rt, label)
+        phases.append(
+            {
+                "phase": label,
+                "jitter_us": result["jitter_us"],
+                "overruns": result["overruns"],
+                "exec_us": result["exec_us"],
+                "rt_priority_applied": applied,
+            }
+        )
+
+    # One supervisor for the whole run: each start is the next generation, so the
+    # command record's "ready" of the process before is never taken for the new one's.
+    supervisor = CommSupervisor(
+        without_cfg,
+        side,
+        lambda _t, text: comm_log.append(text),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+
+    def comm(cfg: Any) -> CommSupervisor:
+        supervisor.config = cfg
+        supervisor.stopping = False
+        supervisor.start()
+        return supervisor
+
+    def uplink_status() -> dict[str, Any]:
+        return _uplink_status(opcua["endpoint"], str(pki), nav_password)
+
+    try:
+        phase("floor", lambda now_s: None)
+        for _ in range(args.rounds):
+            sup = comm(without_cfg)
+            time.sleep(3.0)  # as long as the with phase waits below
+            phase("without", scan_cycle())
+            sup.stop()
+            sup = comm(with_cfg)
+            stop_path = str(work / "stop")
+            if os.path.exists(stop_path):
+                os.unlink(stop_path)
+            ctx = multiprocessing.get_context("spawn")
+            sub = ctx.Process(
+                target=_submitter,
+                args=(opcua["endpoint"], str(pki), nav_password, args.submit_rate_hz, stop_path),
+                daemon=True,
+            )
+            sub.start()
+            time.sleep(3.0)  # connected and flowing
+            before = uplink_status()
+            phase("with", scan_cycle())
+            after = uplink_status()
+            phases[-1]["readings_sent_during"] = after.get("ReadingsSent", 0) - before.get(
+                "ReadingsSent", 0
+            )
+            phases[-1]["uplink"] = {k: after.get(k) for k in ("QueueDepth", "BatchesSent")}
+            Path(stop_path).touch()
+            sub.join(15)
+            sup.stop()
+        phase("floor", lambda now_s: None)
+    finally:
+        supervisor.stop()
+        server.terminate()
+        side.close()
+    summary = _scan_summary(name, args, phases)
+    summary["comm_restarts"] = sum("started" in line for line in comm_log) - 2 * args.rounds
+    return summary
+
+
+def _uplink_status(endpoint: str, pki_dir: str, password: str) -> dict[str, Any]:
+    """Status/Uplink.* of the PLC's OPC-UA server, read as a client would."""
+    from gateway.opcua_contract import STATUS
+    from nav.client import connect_client, turner_node
+
+    async def read() -> dict[str, Any]:
+        client = await connect_client(endpoint, pki_dir, "navigation", password)
+        try:
+            out: dict[str, Any] = {}
+            for key in ("ReadingsSent", "QueueDepth", "BatchesSent"):
+                node = await turner_node(client, STATUS, "Uplink", key)
+                out[key] = await node.read_value()
+            return out
+        finally:
+            await client.disconnect()
+
+    return asyncio.run(read())
+
+
+def measure_scan_thread(args: argparse.Namespace) -> dict[str, Any]:
     from bench.compost_stack import register_turner, start_server
     from bench.perf_scan import ScriptedCycle, _program_factory, measure_runtime
     from bench.procs import free_port
@@ -336,24 +533,7 @@ def measure_scan(args: argparse.Namespace) -> dict[str, Any]:
     finally:
         server.terminate()
 
-    def p99(label: str) -> float:
-        return float(np.mean([p["jitter_us"]["p99"] for p in phases if p["phase"] == label]))
-
-    floor, without, with_ = p99("floor"), p99("without"), p99("with")
-    return {
-        "program": name,
-        "phase_s": args.phase_s,
-        "phases": phases,
-        "jitter_p99_us": {
-            "floor": round(floor, 1),
-            "without": round(without, 1),
-            "with": round(with_, 1),
-        },
-        "ratio_with_to_without": round(with_ / without, 2) if without else None,
-        "ratio_without_to_floor": round(without / floor, 2) if floor else None,
-        "ratio_with_to_floor": round(with_ / floor, 2) if floor else None,
-        "overruns_with": sum(p["overruns"] for p in phases if p["phase"] == "with"),
-    }
+    return _scan_summary(name, args, phases)
 
 
 def run(args: argparse.Namespace) -> int:
