@@ -13,6 +13,14 @@ password). The users file (config ``opcua.users_file``) holds, per user::
 
 A login with an unknown name costs the same scrypt as a wrong password
 (no user enumeration by timing); the compare is constant-time.
+
+asyncua calls the user manager synchronously in the server's one event loop,
+so every scrypt (40 ms quiet, 140 ms on a loaded host) holds back every
+other session's requests, navigation's commands included: a viewer's login
+could stop the machine on its command watchdog. A login the store has
+verified before (same name, same password) therefore costs one HMAC under a
+key made at start and held in memory only; a wrong or new password still
+costs the whole scrypt.
 """
 
 from __future__ import annotations
@@ -92,6 +100,9 @@ class UserStore:
         self._entries = entries
         # A dummy entry so unknown names cost one scrypt too.
         self._dummy = _Entry(**hash_entry("viewer", secrets.token_hex(16)))
+        self._key = os.urandom(32)  # for the verified-login tags; never stored
+        self._verified: dict[str, tuple[bytes, TurnerUser]] = {}
+        self.scrypt_runs = 0
 
     @classmethod
     def load(cls, path: str | Path) -> UserStore:
@@ -132,13 +143,22 @@ class UserStore:
         """The user if name and password match, else None (same cost either way)."""
         if not username or password is None:
             return None
+        tag = hmac.new(
+            self._key, username.encode("utf-8") + b"\0" + password.encode("utf-8"), "sha256"
+        ).digest()
+        known = self._verified.get(username)
+        if known is not None and hmac.compare_digest(known[0], tag):
+            return known[1]
         entry = self._entries.get(username)
         probe = entry or self._dummy
+        self.scrypt_runs += 1
         digest = _scrypt(password, bytes.fromhex(probe.salt), probe.n, probe.r, probe.p)
         ok = hmac.compare_digest(digest, bytes.fromhex(probe.hash))
         if entry is None or not ok:
             return None
-        return TurnerUser(role=UserRole.User, name=username, turner_role=entry.role)
+        user = TurnerUser(role=UserRole.User, name=username, turner_role=entry.role)
+        self._verified[username] = (tag, user)
+        return user
 
 
 class TurnerUserManager:

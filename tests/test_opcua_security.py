@@ -240,6 +240,25 @@ def test_users_file_holds_hashes_only_and_passwords_are_private(pki: Pki) -> Non
     assert store.authenticate("operator", pki.passwords["navigation"]) is None
 
 
+def test_a_login_verified_before_costs_no_scrypt_and_a_wrong_one_still_does(pki: Pki) -> None:
+    """asyncua runs the login in the server's one loop: each scrypt (40-140 ms here)
+    holds navigation's commands back, so another client's login could trip the
+    command watchdog. A repeated good login is an HMAC; every other one a scrypt."""
+    store = UserStore.load(pki.users_file)
+    nav = pki.passwords["navigation"]
+    first = store.authenticate("navigation", nav)
+    assert first is not None and store.scrypt_runs == 1
+    for _ in range(3):
+        assert store.authenticate("navigation", nav) is first
+    assert store.scrypt_runs == 1
+    assert store.authenticate("navigation", nav + "x") is None  # wrong: the full price
+    assert store.authenticate("navigation", pki.passwords["operator"]) is None
+    assert store.authenticate("nobody", nav) is None
+    assert store.scrypt_runs == 4
+    assert store.authenticate("navigation", nav) is first  # the good one stays verified
+    assert store.scrypt_runs == 4
+
+
 def test_gateway_without_users_file_tells_to_run_turner_certs(pki: Pki, tmp_path: Path) -> None:
     cfg = make_config(pki, free_port())
     cfg = cfg.model_copy(
