@@ -4,7 +4,8 @@ The scan never waits for it: this runs in the scan process's main thread
 (every 50 ms), beside the scan thread. The communication process is
 restarted when it exits, when its heartbeat (in the command record) is older
 than ``comm.hang_timeout_s`` (SIGSTOP, a hung interpreter: then SIGKILL
-first), or when it does not listen within ``comm.start_timeout_s``; quick
+first), or when it does not listen within ``comm.start_timeout_s`` (times
+``plc.emulation.startup_scale()``: a start-up wait, longer in the emulated VM); quick
 successive failures back off up to ``comm.restart_backoff_max_s``. Each
 restart gets the next generation, so the program sees a new command
 authority (and, with the command gone stale, has already stopped the
@@ -25,6 +26,7 @@ from collections.abc import Callable
 
 from gateway.comm_image import ScanSide
 from plc.config import TurnerConfig
+from plc.emulation import startup_scale
 
 log = logging.getLogger("turner.plc")
 
@@ -57,6 +59,10 @@ class CommSupervisor:
         self._restart_at: float | None = None
         self._backoff_s = 0.0
         self.stopping = False
+
+    @property
+    def start_timeout_s(self) -> float:
+        return self.config.comm.start_timeout_s * startup_scale()
 
     @property
     def pid(self) -> int | None:
@@ -107,7 +113,7 @@ class CommSupervisor:
     def start(self) -> None:
         """First start: wait until it listens (or raise CommStartError)."""
         self._spawn()
-        limit = self._started_s + self.config.comm.start_timeout_s
+        limit = self._started_s + self.start_timeout_s
         while self.clock() < limit:
             if self._is_ready():
                 self._became_ready()
@@ -119,7 +125,7 @@ class CommSupervisor:
             time.sleep(0.02)
         self._kill()
         raise CommStartError(
-            f"the communication process did not listen within {self.config.comm.start_timeout_s} s"
+            f"the communication process did not listen within {self.start_timeout_s:g} s"
         )
 
     def _is_ready(self) -> bool:
@@ -154,7 +160,7 @@ class CommSupervisor:
             if self._is_ready():
                 self._became_ready()
                 self._backoff_s = 0.0
-            elif now - self._started_s > self.config.comm.start_timeout_s:
+            elif now - self._started_s > self.start_timeout_s:
                 self._kill()
                 self._failed(now, f"comm: pid={proc.pid} did not listen in time: killed")
             return
