@@ -60,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
     from gateway.compost_setup import compost_for
     from gateway.opcua_server import GatewayError, OpcUaGateway
     from plc.config import ConfigError, TurnerConfig
+    from plc.emulation import startup_scale
 
     try:
         config = TurnerConfig.model_validate_json(sys.stdin.read())
@@ -95,7 +96,8 @@ def run(args: argparse.Namespace) -> int:
     beat = threading.Thread(target=_bridge, args=(side, stop), name="bridge", daemon=True)
     beat.start()
     try:
-        gateway.start()
+        # The supervisor waits as long for it to listen (a start-up wait: longer in the VM).
+        gateway.start(timeout_s=config.comm.start_timeout_s * startup_scale())
     except GatewayError as err:
         print(f"turner plc: cannot start: {err}", file=sys.stderr)
         stop.set()
