@@ -33,7 +33,9 @@ class Handoff(Strict):
 
 
 class Runtime(Strict):
-    period_s: float = Field(default=0.01, gt=0, le=1.0, allow_inf_nan=False)
+    period_s: float = Field(
+        default=0.01, gt=0, le=1.0, allow_inf_nan=False, description="scan cycle period"
+    )
     overrun_fault_count: int = Field(
         default=3, ge=1, description="consecutive overruns that latch FAULT"
     )
@@ -52,12 +54,16 @@ class Runtime(Strict):
 class Can(Strict):
     interface: str = Field(default="remote", description="python-can interface")
     channel: str = Field(default="ws://127.0.0.1:54701/", description="python-can channel")
-    bitrate: int = Field(default=BITRATE_BPS, gt=0)
+    bitrate: int = Field(
+        default=BITRATE_BPS, gt=0, description="the bus bit rate (default: the DBC's BusSpeed)"
+    )
     log_dir: str = Field(default="runs/can", description="where each run's CAN log goes")
 
 
 class OpcUa(Strict):
-    endpoint: str = Field(default="opc.tcp://127.0.0.1:4840")
+    endpoint: str = Field(
+        default="opc.tcp://127.0.0.1:4840", description="the PLC's OPC-UA server listens here"
+    )
     pki_dir: str = Field(default="pki", description="certificates and trust list")
     users_file: str = Field(default="pki/users.toml", description="hashed passwords and roles")
 
@@ -438,9 +444,48 @@ def load_config(path: str | Path | None) -> TurnerConfig:
         raise ConfigError(f"{path}: {err}") from None
 
 
+# Unit of a key, read from its name's suffix (the project's naming rule).
+UNITS: tuple[tuple[str, str], ...] = (
+    ("_mps2", "m/s^2"),
+    ("_radps2", "rad/s^2"),
+    ("_rps2", "rev/s^2"),
+    ("_mps", "m/s"),
+    ("_radps", "rad/s"),
+    ("_rps", "rev/s"),
+    ("_deg", "deg"),
+    ("_s", "s"),
+    ("_m", "m"),
+)
+UNITS_BY_NAME = {"bitrate": "bit/s"}
+
+
+def unit_of(key: str) -> str:
+    """The key's unit from its suffix; "" for counts, flags, names and paths."""
+    if key in UNITS_BY_NAME:
+        return UNITS_BY_NAME[key]
+    return next((unit for suffix, unit in UNITS if key.endswith(suffix)), "")
+
+
+def iter_keys(model: Strict | None = None, prefix: str = ""):
+    """Every scalar key as (dotted name, field info, default value), in file order."""
+    model = TurnerConfig() if model is None else model
+    for name, info in type(model).model_fields.items():
+        value = getattr(model, name)
+        if isinstance(value, Strict):
+            yield from iter_keys(value, f"{prefix}{name}.")
+        else:
+            yield f"{prefix}{name}", info, value
+
+
 def defaults_toml() -> str:
-    """The default configuration as TOML, with each key's description."""
-    out: list[str] = []
+    """The default configuration as a TOML file one can edit: each key with
+    its description and unit. Loading it back gives exactly the defaults."""
+    out: list[str] = [
+        "# turner configuration: every key with its default, description and [unit].",
+        "# `turner plc --config FILE` (and every other process) reads it;",
+        "# `turner config --check FILE` validates it. Keys left out keep their default.",
+        "",
+    ]
 
     def emit(model: Strict, prefix: str) -> None:
         scalars, tables = [], []
@@ -448,16 +493,29 @@ def defaults_toml() -> str:
             value = getattr(model, name)
             (tables if isinstance(value, Strict) else scalars).append((name, info, value))
         if scalars:
+            doc = (type(model).__doc__ or "").strip().split("\n\n")[0]
+            if doc:
+                out.extend("# " + line.strip() for line in doc.splitlines())
             out.append(f"[{prefix}]")
             for name, info, value in scalars:
-                comment = f"  # {info.description}" if info.description else ""
-                out.append(f"{name} = {_toml_value(value)}{comment}")
+                out.append(f"{name} = {_toml_value(value)}{_comment(name, info.description)}")
             out.append("")
         for name, _info, value in tables:
             emit(value, f"{prefix}.{name}" if prefix else name)
 
     emit(TurnerConfig(), "")
     return "\n".join(out)
+
+
+def _comment(name: str, description: str | None) -> str:
+    unit = unit_of(name)
+    text = description or ""
+    if unit and text.startswith(unit + ":"):
+        text = text[len(unit) + 1 :].strip()  # the unit is said once, in brackets
+    parts = [text] if text else []
+    if unit:
+        parts.append(f"[{unit}]")
+    return "  # " + " ".join(parts) if parts else ""
 
 
 def _toml_value(value: Any) -> str:

@@ -32,12 +32,12 @@ class MotionLimits(Strict):
     max_reverse_mps: float = _finite_positive(default=0.5, description="reverse body speed")
     max_angular_radps: float = _finite_positive(default=0.5, description="yaw rate")
     max_track_speed_mps: float = _finite_positive(default=1.0, description="each track, |v|")
-    linear_accel_mps2: float = _finite_positive(default=0.3)
-    linear_decel_mps2: float = _finite_positive(default=0.6)
-    angular_accel_radps2: float = _finite_positive(default=0.5)
-    angular_decel_radps2: float = _finite_positive(default=1.0)
-    track_accel_mps2: float = _finite_positive(default=0.4)
-    track_decel_mps2: float = _finite_positive(default=0.8)
+    linear_accel_mps2: float = _finite_positive(default=0.3, description="body speed up")
+    linear_decel_mps2: float = _finite_positive(default=0.6, description="body slow down")
+    angular_accel_radps2: float = _finite_positive(default=0.5, description="yaw rate up")
+    angular_decel_radps2: float = _finite_positive(default=1.0, description="yaw rate down")
+    track_accel_mps2: float = _finite_positive(default=0.4, description="each track, |v| up")
+    track_decel_mps2: float = _finite_positive(default=0.8, description="each track, |v| down")
 
     @model_validator(mode="after")
     def _decel_not_weaker_than_accel(self) -> MotionLimits:
@@ -101,9 +101,11 @@ class Limits(Strict):
     drum_off: MotionLimits = Field(default_factory=MotionLimits)
     drum_on: MotionLimits = Field(default_factory=_drum_on_defaults)
     drum_speed_rps: float = _finite_positive(default=3.0, description="turning speed")
-    max_drum_speed_rps: float = _finite_positive(default=3.5)
-    drum_accel_rps2: float = _finite_positive(default=1.0)
-    drum_decel_rps2: float = _finite_positive(default=1.5)
+    max_drum_speed_rps: float = _finite_positive(
+        default=3.5, description="the PLC never commands the drum faster"
+    )
+    drum_accel_rps2: float = _finite_positive(default=1.0, description="drum spin up")
+    drum_decel_rps2: float = _finite_positive(default=1.5, description="drum spin down")
     standstill_mps: float = Field(
         default=0.01,
         ge=0,

@@ -45,3 +45,30 @@ def test_log_level_reaches_the_command():
     assert " INFO " not in proc.stderr
     proc = _turner("plc", "--simulate", "--log-level", "LOUD")
     assert proc.returncode == 2 and "invalid choice" in proc.stderr
+
+
+def test_every_configuration_key_has_a_description():
+    """A key nobody explains is a key nobody sets right."""
+    from plc.config import iter_keys
+
+    missing = [key for key, info, _ in iter_keys() if not (info.description or "").strip()]
+    assert not missing, f"keys without a description: {missing}"
+
+
+def test_printed_defaults_load_back_to_exactly_the_defaults(tmp_path, capsys):
+    """`turner config --defaults > turner.toml` gives a file that starts the PLC
+    with the defaults: every key printed, each value read back equal."""
+    from plc.config import TurnerConfig, iter_keys, load_config, unit_of
+    from turner.cli import main
+
+    assert main(["config", "--defaults"]) == 0
+    text = capsys.readouterr().out
+    path = tmp_path / "turner.toml"
+    path.write_text(text)
+    assert load_config(path) == TurnerConfig()
+    for key, _info, _value in iter_keys():
+        name = key.rsplit(".", 1)[-1]
+        line = next(ln for ln in text.splitlines() if ln.startswith(f"{name} = "))
+        if unit_of(name):
+            assert f"[{unit_of(name)}]" in line, line
+    assert main(["config", "--check", str(path)]) == 0

@@ -21,7 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "gateway.comm_process",
         "the PLC's communication process (OPC-UA, uplink); started by `turner plc`",
     ),
-    "config": ("plc.cli_config", "print or check the configuration"),
+    "config": ("turner.config", "print or check the configuration"),
     "perf": ("bench.perf", "benchmarks that print JSON (scan, opcua, can, nav, compost, ...)"),
     "hub": ("bench.hub", "run the loopback CAN hub (python-can-remote, virtual backend)"),
     "canlog": ("bench.canlog", "record any python-can bus (vcan0, can0) to a candump log"),
