@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
 
     from bench.hub import FlushingLogWriter
     from gateway.can_bus import CanBusOpenError, close_bus, open_bus
-    from plc.config import Can
+    from siteconf.config import Can
 
     try:
         bus = open_bus(Can(), interface=args.can_interface, channel=args.can_channel)

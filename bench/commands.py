@@ -31,8 +31,8 @@ from typing import NamedTuple
 import numpy as np
 
 from bench.paths import TargetPath
-from plc.config import TurnerConfig
 from safety.params import MotionLimits
+from siteconf.config import SiteConfig
 
 DEFAULT_RATE_HZ = 50.0
 DEFAULT_MARGIN = 0.8
@@ -97,7 +97,7 @@ def _ramp_accel(ml: MotionLimits, k_max: float, b_m: float, margin: float) -> fl
 def command_rows(
     path: TargetPath,
     speed_mps: float,
-    config: TurnerConfig | None = None,
+    config: SiteConfig | None = None,
     drum_on_s: float | None = None,
     drum_off_s: float | None = None,
     rate_hz: float = DEFAULT_RATE_HZ,
@@ -113,7 +113,7 @@ def command_rows(
         raise ValueError(f"margin must be in (0, 1], got {margin}")
     if not (math.isfinite(rate_hz) and rate_hz > 0):
         raise ValueError(f"rate_hz must be finite and > 0, got {rate_hz}")
-    cfg = config or TurnerConfig()
+    cfg = config or SiteConfig()
     lim, b = cfg.limits, cfg.machine.track_gauge_m
     k_max = float(np.max(np.abs(path.curvature_1pm)))
     uses_drum = drum_on_s is not None
@@ -217,7 +217,7 @@ def read_script(path: str | Path) -> list[CommandRow]:
     return [CommandRow(s.t_s, s.linear_mps, s.angular_radps, s.drum) for s in script.steps]
 
 
-def rows_for_scenario(scenario, config: TurnerConfig | None = None) -> list[CommandRow]:
+def rows_for_scenario(scenario, config: SiteConfig | None = None) -> list[CommandRow]:
     """The command rows a ``bench.scenario.Scenario`` drives: its own script
     file if it names one, else the open-loop script from its path."""
     if scenario.script is not None:

@@ -29,7 +29,8 @@ from typing import Any
 import can
 
 from bench import faults
-from bench.faults import SLACK_S, Ctx, Fault, _read_status
+from bench.fault_inject import read_status
+from bench.fault_types import SLACK_S, Ctx, Fault, Reaction
 from bench.observe import DRIVE_ID
 from bench.vm import time_scale
 from dbc import e2e_profile, load_database
@@ -116,7 +117,7 @@ def _foreign_own_id(ctx: Ctx) -> float:
     profile = e2e_profile(drive)
     sender = E2ESender(profile["data_id"], profile["ext_bit"])
     raw = drive.encode({sig.name: 0 for sig in drive.signals} | {"RemoteRequest": 1})
-    ctx.detail["unknown_id_before"] = asyncio.run(_read_status(ctx.stack, "Can_unknown_id"))
+    ctx.detail["unknown_id_before"] = asyncio.run(read_status(ctx.stack, "Can_unknown_id"))
     ctx.detail["monotonic_onset"] = time.monotonic()
     t = time.time()
     with _socketcan_bus(ctx) as node:
@@ -136,7 +137,7 @@ def _filters_kept_unknown_out(detail: dict[str, Any], _plc: list[str]) -> bool:
 
 
 def _read_unknown_after(ctx: Ctx) -> None:
-    ctx.detail["unknown_id_after"] = asyncio.run(_read_status(ctx.stack, "Can_unknown_id"))
+    ctx.detail["unknown_id_after"] = asyncio.run(read_status(ctx.stack, "Can_unknown_id"))
 
 
 SOCKETCAN_FAULTS: list[Fault] = [
@@ -145,7 +146,7 @@ SOCKETCAN_FAULTS: list[Fault] = [
         "txqueuelen 1, queue held: send fails with ENOBUFS; PLC latches FAULT "
         "(CAN bus error), stays alive; after the queue drains reset and re-arm drive again",
         _txqueue_full,
-        "fault_event",
+        Reaction.FAULT_EVENT,
         0.1 + SLACK_S,
         after_s=3.0,
         then=_txqueue_drains,
@@ -158,7 +159,7 @@ SOCKETCAN_FAULTS: list[Fault] = [
         "vcan0 down for 1 s: send fails with ENETDOWN; PLC latches FAULT, stays alive; "
         "after up reset and re-arm drive again",
         _link_down,
-        "fault_event",
+        Reaction.FAULT_EVENT,
         0.1 + SLACK_S,
         after_s=3.0,
         then=_link_up,
@@ -172,7 +173,7 @@ SOCKETCAN_FAULTS: list[Fault] = [
         "filters pass 0x100 -> FAULT 'foreign sender on 0x100', no frame from the PLC; "
         "the unknown IDs never reach the PLC",
         _foreign_own_id,
-        "fault_latched",
+        Reaction.FAULT_LATCHED,
         0.1 + SLACK_S,
         after_s=1.5,
         drive=False,

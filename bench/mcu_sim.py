@@ -64,7 +64,7 @@ from dbc.contract import IMU_ATTITUDE
 from gateway.can_bus import recv_tolerant
 from nav.frames import LocalFrame
 from nav.nmea import FixQuality
-from plc.config import ConfigError, load_config
+from siteconf.config import DEFAULT_ORIGIN, ConfigError, load_site_config
 
 TRUTH_COLUMNS = (
     "t_s",
@@ -86,8 +86,6 @@ TRUTH_FLUSH_S = 0.5
 DRAIN_MAX_FRAMES = 200
 SENSOR_STEP_S = 0.005  # GNSS sentences leave within 5 ms of their due time
 CLOCK_STEP_S = 0.25  # the wall clock moved this much against the loop's: follow it
-# The bench site: the local ENU origin of the plant's x/y (nav's --origin default).
-DEFAULT_ORIGIN = (48.2082, 16.3738, 171.0)
 
 
 def parse_origin(text: str) -> tuple[float, float, float]:
@@ -488,7 +486,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def _build(
     args: argparse.Namespace, model: sensor_model.SensorModel | None = None
 ) -> tuple[McuSimulator, object]:
-    config = load_config(args.config)
+    config = load_site_config(args.config)
     params = McuParams(
         max_track_speed_mps=args.max_track_speed_mps,
         max_drum_speed_rps=args.max_drum_speed_rps,
@@ -597,7 +595,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         lidar = guard_scene.start(
             args,
-            load_config(args.config),
+            load_site_config(args.config),
             lambda: (sim.plant.state.x_m, sim.plant.state.y_m, sim.plant.state.yaw_rad),
         )
     except (OSError, ValueError) as err:

@@ -29,8 +29,8 @@ from bench.mcu_sim import (
 from dbc import cycle_time_s, load_database
 from dbc.contract import SwitchState
 from gateway.can_bus import is_transient, recv_tolerant
-from plc.config import ConfigError, load_config
 from safety.e2e import E2ESender
+from siteconf.config import ConfigError, load_site_config
 
 RESET_PULSE_S = 0.2
 
@@ -105,7 +105,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     try:
-        config = load_config(args.config)
+        config = load_site_config(args.config)
     except ConfigError as err:
         print(f"panel: {err}", file=sys.stderr)
         return 2

@@ -43,13 +43,13 @@ def run(args: argparse.Namespace) -> int:
     from bench.plants import generate
     from dbc.contract import MCU_STATUS_ID
     from nav.windrows.mapping import Mount
-    from plc.config import TurnerConfig
+    from siteconf.config import SiteConfig
     from turner.guard import GuardNode
 
     if args.frames < 10:
         print("turner perf guard: --frames must be >= 10")
         return 2
-    cfg = TurnerConfig()
+    cfg = SiteConfig()
     plant = generate(1, "demo")
     w = plant.windrow(2)
     scene = Scene(plant)

@@ -105,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
             )
         return 2
     if args.scenario == "faults":
-        from bench.faults import run_campaign
+        from bench.fault_campaign import run_campaign
 
         return run_campaign(args)
     if args.scenario == "compost":
@@ -368,8 +368,8 @@ def _follow_results(out: Path, truth_csv: Path) -> tuple[list[Any] | None, dict[
     import numpy as np
 
     from bench import commands
+    from bench.follow_analysis import analyse_log, follow_commands, read_log
     from bench.metrics import read_truth
-    from nav.follow import analyse_log, follow_commands, read_log
 
     log_path = out / "nav-follow.csv"
     if not log_path.exists():

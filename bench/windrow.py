@@ -97,7 +97,7 @@ class ScenarioStepError(RuntimeError):
 
 def run_windrow(args: argparse.Namespace) -> int:
     from bench.plants import generate
-    from plc.config import ConfigError, load_config
+    from siteconf.config import ConfigError, load_site_config
 
     t_start = time.monotonic()
     try:
@@ -117,7 +117,7 @@ def run_windrow(args: argparse.Namespace) -> int:
         print("turner bench: --survey-spacing-m: expected 0.2..5 m", file=sys.stderr)
         return 2
     try:
-        config = load_config(args.config)
+        config = load_site_config(args.config)
         plant = generate(args.seed, args.layout)
     except (ConfigError, ValueError) as err:
         print(f"turner bench: {err}", file=sys.stderr)
@@ -255,7 +255,7 @@ def _drive_and_report(
 ) -> dict[str, Any]:
     from bench.observe import BENCH_PROFILE, PAUSE_TOLERANT_MCU_ARGS
     from bench.stack import Stack, _merge
-    from nav.follow import load_plan
+    from nav.follow_plan import load_plan
 
     follow = load_plan(plan)
     overrides = _merge(BENCH_PROFILE, {})
@@ -316,12 +316,12 @@ def _report(
     import shapely
 
     from bench import commands, metrics, plots
+    from bench.follow_analysis import analyse_log, follow_commands, read_log
     from bench.paths import TargetPath
     from bench.report import check_expectations, write_summary
     from bench.scenario import Expect
     from bench.windrow_metrics import summarise
     from bench.windrow_plots import plot_drum, plot_lateral, plot_route_run
-    from nav.follow import analyse_log, follow_commands, read_log
     from nav.route.site import read_site
     from nav.windrows.geojson import read_windrows
 

@@ -33,7 +33,7 @@ from typing import Any
 import can
 import can.util
 
-from plc.config import Can
+from siteconf.config import Can
 
 log = logging.getLogger(__name__)
 

@@ -42,7 +42,7 @@ from gateway.users import UsersFileError, read_own_password, read_password
 from nav.client import NavClient, NavClientError, call_operator
 from nav.controller import CONTROLLERS
 from nav.script import ScriptError, load_script
-from plc.config import ConfigError, load_config
+from siteconf.config import ConfigError, load_site_config
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -228,14 +228,10 @@ async def _follow(
     pw_file: Path,
     operator: Callable[[str], Awaitable[None]],
 ) -> int:
-    from nav.follow import (
-        DEFAULT_ORIGIN,
-        FollowSettings,
-        load_plan,
-        load_sensor_config,
-        parse_origin,
-        run_follow,
-    )
+    from nav.follow import FollowSettings
+    from nav.follow_plan import load_plan, load_sensor_config, parse_origin
+    from nav.follow_run import run_follow
+    from siteconf.config import DEFAULT_ORIGIN
 
     config = args.loaded_config
     plan = load_plan(args.follow, args.speed_mps)
@@ -280,7 +276,7 @@ def _follow_errors(args: argparse.Namespace) -> tuple[type[Exception], ...]:
     """FollowError, imported only when following (--script stays light)."""
     if not args.follow:
         return ()
-    from nav.follow import FollowError
+    from nav.follow_plan import FollowError
 
     return (FollowError,)
 
@@ -328,7 +324,7 @@ def run(args: argparse.Namespace) -> int:
         print("turner nav: --speed-mps must be > 0", file=sys.stderr)
         return 2
     try:
-        config = load_config(args.config)
+        config = load_site_config(args.config)
     except ConfigError as err:
         print(err, file=sys.stderr)
         return 2

@@ -1,5 +1,9 @@
 """One TOML configuration for the whole PLC process, validated at start.
 
+The sections every process shares (machine, limits, stop, can, opcua, lidar,
+route, guard) are the site's (siteconf/config.py); the PLC-only ones are
+here, and ``TurnerConfig`` composes both, checking across them.
+
 Every section is a strict pydantic model: an unknown key, a wrong type, a
 negative limit or an unsafe combination stops start-up with a message that
 names the key (``ConfigError``). ``turner config --defaults`` prints the
@@ -8,19 +12,47 @@ documented defaults.
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Any
 
 from pydantic import Field, ValidationError, model_validator
 
 from dbc import cycle_time_s, signal_range
-from dbc.contract import BITRATE_BPS, DRIVE_COMMAND, GUARD_STATUS, IO_PANEL, MCU_STATUS
-from safety.params import E2E, Limits, Machine, Stop, Strict, Supervision, Watchdogs
+from dbc.contract import DRIVE_COMMAND, GUARD_STATUS, IO_PANEL, MCU_STATUS
+from safety.params import E2E, Strict, Supervision, Watchdogs
+from siteconf.config import (  # re-exported: the PLC's users see one configuration
+    Can,
+    ConfigError,
+    Guard,
+    Lidar,
+    OpcUa,
+    Route,
+    SiteConfig,
+    describe,
+    read_toml,
+)
 
-
-class ConfigError(ValueError):
-    """A configuration that must not start the machine."""
+__all__ = [
+    "Can",
+    "Comm",
+    "ConfigError",
+    "Guard",
+    "Handoff",
+    "Lidar",
+    "OpcUa",
+    "Operator",
+    "Route",
+    "Runtime",
+    "SiteConfig",
+    "TurnerConfig",
+    "Uplink",
+    "config_from_dict",
+    "cross_check",
+    "defaults_toml",
+    "iter_keys",
+    "load_config",
+    "unit_of",
+]
 
 
 class Handoff(Strict):
@@ -51,23 +83,6 @@ class Runtime(Strict):
     )
 
 
-class Can(Strict):
-    interface: str = Field(default="remote", description="python-can interface")
-    channel: str = Field(default="ws://127.0.0.1:54701/", description="python-can channel")
-    bitrate: int = Field(
-        default=BITRATE_BPS, gt=0, description="the bus bit rate (default: the DBC's BusSpeed)"
-    )
-    log_dir: str = Field(default="runs/can", description="where each run's CAN log goes")
-
-
-class OpcUa(Strict):
-    endpoint: str = Field(
-        default="opc.tcp://127.0.0.1:4840", description="the PLC's OPC-UA server listens here"
-    )
-    pki_dir: str = Field(default="pki", description="certificates and trust list")
-    users_file: str = Field(default="pki/users.toml", description="hashed passwords and roles")
-
-
 class Uplink(Strict):
     """The compost data uplink to the plant server (gateway/uplink.py)."""
 
@@ -89,49 +104,6 @@ class Uplink(Strict):
         if self.enabled and not self.url.startswith("https://"):
             raise ValueError(f"url: {self.url!r} must be an https:// URL when enabled")
         return self
-
-
-class Lidar(Strict):
-    """The mapping LiDAR's mount on the machine (body frame: x forward, y left,
-    z up, origin on the ground between the tracks under the drum)."""
-
-    tilt_deg: float = Field(
-        default=15.0, ge=-90, le=90, allow_inf_nan=False, description="pitch, + nose down"
-    )
-    roll_deg: float = Field(
-        default=0.0, ge=-90, le=90, allow_inf_nan=False, description="+ left up"
-    )
-    yaw_deg: float = Field(default=0.0, ge=-180, le=180, allow_inf_nan=False, description="+ left")
-    lever_arm_x_m: float = Field(
-        default=2.2, allow_inf_nan=False, description="forward of the drum"
-    )
-    lever_arm_y_m: float = Field(default=0.0, allow_inf_nan=False, description="to the left")
-    lever_arm_z_m: float = Field(
-        default=3.0, gt=0, allow_inf_nan=False, description="above the ground"
-    )
-
-
-class Route(Strict):
-    """What route planning may ask of the machine and how it lines up on a windrow."""
-
-    min_turn_radius_m: float = Field(
-        default=4.0, gt=0, allow_inf_nan=False, description="tightest arc (centre of the machine)"
-    )
-    lead_in_m: float = Field(
-        default=6.0, gt=0, allow_inf_nan=False, description="straight, aligned, before a windrow"
-    )
-    run_out_m: float = Field(
-        default=4.0, gt=0, allow_inf_nan=False, description="straight after it: drum ramps down"
-    )
-    clearance_m: float = Field(
-        default=0.3, ge=0, allow_inf_nan=False, description="kept from obstacles and boundary"
-    )
-    turning_line_min_radius_m: float = Field(
-        default=150.0, gt=0, allow_inf_nan=False, description="a turning line may bend no tighter"
-    )
-    speed_mps: float = Field(
-        default=0.8, gt=0, allow_inf_nan=False, description="cruise speed off the windrows"
-    )
 
 
 class Operator(Strict):
@@ -187,82 +159,17 @@ class Comm(Strict):
     )
 
 
-class Guard(Strict):
-    """The protective field guard (`turner guard`) and how the PLC treats its
-    Guard_Status frame: a safety input like a safety scanner's OSSD."""
+class TurnerConfig(SiteConfig):
+    """The PLC process's whole configuration: the site's sections and its own."""
 
-    enabled: bool = Field(
-        default=False,
-        description="the PLC needs a valid, fresh Guard_Status to arm and to stay in AUTO",
-    )
-    timeout_s: float = Field(
-        default=0.2, gt=0, allow_inf_nan=False, description="Guard_Status must arrive within this"
-    )
-    frame_period_s: float = Field(
-        default=0.1, gt=0, le=1.0, allow_inf_nan=False, description="the LiDAR's frame period"
-    )
-    frame_timeout_s: float = Field(
-        default=0.5,
-        gt=0,
-        allow_inf_nan=False,
-        description="guard: its latest LiDAR frame captured longer ago than this: FAULT",
-    )
-    reaction_time_s: float = Field(
-        default=0.5,
-        gt=0,
-        allow_inf_nan=False,
-        description="t_react: object appears -> the stop ramp acts (frames, CAN, scan, drives)",
-    )
-    margin_m: float = Field(
-        default=0.5, ge=0, allow_inf_nan=False, description="added to the stopping distance"
-    )
-    min_length_m: float = Field(
-        default=0.8, gt=0, allow_inf_nan=False, description="protective field length at standstill"
-    )
-    width_margin_m: float = Field(
-        default=0.3,
-        ge=0,
-        allow_inf_nan=False,
-        description="each side, beyond machine.outer_width_m",
-    )
-    warning_time_s: float = Field(
-        default=4.0, gt=0, allow_inf_nan=False, description="warning field: this much travel beyond"
-    )
-    warning_min_m: float = Field(
-        default=3.0, gt=0, allow_inf_nan=False, description="warning field at least this long"
-    )
-    warning_speed_mps: float = Field(
-        default=0.3, gt=0, allow_inf_nan=False, description="PLC speed limit while WARNING"
-    )
-    min_object_height_m: float = Field(
-        default=0.2, gt=0, allow_inf_nan=False, description="above the surface: an object"
-    )
-    min_points: int = Field(default=4, ge=1, description="returns in one cell that make an object")
-    memory_s: float = Field(
-        default=30.0, gt=0, allow_inf_nan=False, description="an object seen stays known this long"
-    )
-    lidar_fov_down_deg: float = Field(
-        default=-22.5, ge=-90, lt=0, allow_inf_nan=False, description="the LiDAR's lowest beam"
-    )
-
-
-class TurnerConfig(Strict):
-    machine: Machine = Field(default_factory=Machine)
-    limits: Limits = Field(default_factory=Limits)
-    stop: Stop = Field(default_factory=Stop)
     supervision: Supervision = Field(default_factory=Supervision)
     watchdog: Watchdogs = Field(default_factory=Watchdogs)
     e2e: E2E = Field(default_factory=E2E)
     handoff: Handoff = Field(default_factory=Handoff)
     operator: Operator = Field(default_factory=Operator)
     runtime: Runtime = Field(default_factory=Runtime)
-    can: Can = Field(default_factory=Can)
-    opcua: OpcUa = Field(default_factory=OpcUa)
     comm: Comm = Field(default_factory=Comm)
     uplink: Uplink = Field(default_factory=Uplink)
-    lidar: Lidar = Field(default_factory=Lidar)
-    route: Route = Field(default_factory=Route)
-    guard: Guard = Field(default_factory=Guard)
 
     @model_validator(mode="after")
     def _cross_checks(self) -> TurnerConfig:
@@ -408,36 +315,18 @@ def _guard_checks(cfg: TurnerConfig) -> list[str]:
     return problems
 
 
-def _describe(err: ValidationError) -> str:
-    lines = []
-    for e in err.errors():
-        key = ".".join(str(p) for p in e["loc"])
-        msg = e["msg"].removeprefix("Value error, ")
-        if e["type"] == "extra_forbidden":
-            msg = "unknown key"
-        lines.append(f"{key}: {msg}" if key else msg)  # cross-checks name their keys
-    return "; ".join(lines)
-
-
 def config_from_dict(data: dict[str, Any]) -> TurnerConfig:
     try:
         return TurnerConfig.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(f"invalid configuration: {_describe(err)}") from None
+        raise ConfigError(f"invalid configuration: {describe(err)}") from None
 
 
 def load_config(path: str | Path | None) -> TurnerConfig:
     """Load and validate a TOML file; ``None`` gives the defaults."""
     if path is None:
         return TurnerConfig()
-    try:
-        text = Path(path).read_text()
-    except OSError as err:
-        raise ConfigError(f"cannot read configuration {path}: {err.strerror}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{path}: not valid TOML: {err}") from None
+    data = read_toml(path)
     try:
         return config_from_dict(data)
     except ConfigError as err:

@@ -681,3 +681,19 @@ def test_script_is_aligned_with_the_bus_without_a_start_time(tmp_path: Path) -> 
     first_cmd = data.script["t_s"][np.argmax(data.script["linear_mps"] > 0)]
     first_sp = data.bus.drive.t_s[np.argmax(data.bus.drive.right_mps > 0)]
     assert first_cmd == pytest.approx(first_sp, abs=1e-6)
+
+
+def test_every_fault_row_expects_a_typed_reaction():
+    """Each row of the campaign names what it expects as a Reaction, never a loose
+    string: a misspelt reaction is refused when the table is built, not judged as
+    "nothing checked" after a run."""
+    import pytest
+
+    from bench.fault_types import Fault, Reaction
+    from bench.faults import FAULTS
+
+    assert FAULTS and all(isinstance(f.reaction, Reaction) for f in FAULTS)
+    assert len({f.name for f in FAULTS}) == len(FAULTS)
+    assert all(f.continues == (f.reaction is Reaction.CONTINUES) for f in FAULTS)
+    with pytest.raises(ValueError, match="stoping"):
+        Fault("typo", "-", lambda ctx: 0.0, "stoping", 1.0)

@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 
 from bench import mcu_sim
+from bench.follow_analysis import analyse_log, consistency_figures
 from bench.gnss_errors import GnssErrorParams
 from bench.paths import circle as bench_circle
 from bench.paths import lemniscate as bench_lemniscate
@@ -31,13 +32,9 @@ from bench.procs import ProcessGroup, start_hub
 from bench.sensors import GnssSimParams, GnssSimulator, ImuSimParams, ImuSimulator, TrueState
 from dbc import load_database
 from nav.ekf import EkfParams, PoseEkf
-from nav.follow import (
-    DEFAULT_ORIGIN,
-    Follower,
+from nav.follow import Follower, FollowSettings
+from nav.follow_plan import (
     FollowError,
-    FollowSettings,
-    analyse_log,
-    consistency_figures,
     ekf_params_for,
     load_mounting,
     load_plan,
@@ -58,6 +55,7 @@ from nav.mpc import MpcTracker
 from nav.nmea import FixQuality, GgaFix, NmeaParser
 from nav.tracker import PathTracker
 from plc.config import TurnerConfig
+from siteconf.config import DEFAULT_ORIGIN
 
 # -- the plan -----------------------------------------------------------------------------
 

@@ -15,7 +15,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("safety", "dbc", "plc", "gateway", "nav", "server", "bench", "turner")
+PACKAGES = ("safety", "dbc", "siteconf", "plc", "gateway", "nav", "server", "bench", "turner")
 
 # Contracts owned by gateway/ that the processes beside the PLC speak.
 GATEWAY_CONTRACTS = (
@@ -25,21 +25,27 @@ GATEWAY_CONTRACTS = (
     "gateway.users",  # reading one's own credentials file
     "gateway.can_bus",  # opening a bus from the [can] section, for every node
 )
-# The site's configuration still lives in plc/config.py (machine, limits, can,
-# opcua are read by every process): allowed, by name, until it moves out.
-SITE_CONFIG = ("plc.config",)
 # The start-up scale under emulation: the VM sets it, every process reads it.
 EMULATION = ("plc.emulation",)
 
 ALLOWED: dict[str, tuple[str, ...]] = {
     "safety": (),
     "dbc": (),
-    "plc": ("safety", "dbc"),
-    "gateway": ("safety", "dbc", "plc"),
-    "nav": ("safety", "dbc", *GATEWAY_CONTRACTS, *SITE_CONFIG),
+    "siteconf": ("safety", "dbc"),  # the sections every process shares
+    "plc": ("safety", "dbc", "siteconf"),
+    "gateway": ("safety", "dbc", "siteconf", "plc"),
+    "nav": ("safety", "dbc", "siteconf", *GATEWAY_CONTRACTS),
     "server": ("gateway.compost_record",),
-    "bench": ("safety", "dbc", "nav", *GATEWAY_CONTRACTS, *SITE_CONFIG, *EMULATION),
+    "bench": ("safety", "dbc", "siteconf", "nav", *GATEWAY_CONTRACTS, *EMULATION),
     "turner": PACKAGES,  # the applications: wiring of every process
+}
+
+# Bench files that judge the PLC against its own configuration (watchdog,
+# supervision, E2E, handoff timeouts: PLC-only sections), by file.
+PLC_CONFIG_READERS: dict[str, str] = {
+    "bench/fault_types.py": "each fault row's deadline is the PLC's configured timeout",
+    "bench/metrics.py": "the handoff deadline and standstill are the PLC's",
+    "bench/scenario.py": "a scenario's PLC configuration is checked before the PLC starts",
 }
 
 # Files that import below their row on purpose.
@@ -75,6 +81,7 @@ def test_every_import_stays_within_its_layer():
             rel = str(path.relative_to(ROOT))
             rules = ALLOWED[pkg] + (pkg,)
             extra = tuple(WHITE_BOX.get(rel, ("", ""))[0].split())
+            extra += ("plc.config",) if rel in PLC_CONFIG_READERS else ()
             for line, module in _imports(path):
                 if module.split(".")[0] not in PACKAGES:
                     continue  # the standard library and third parties
@@ -95,3 +102,11 @@ def test_white_box_files_exist_and_need_their_exception():
         for p in below:
             modules = {m for _, m in _imports(path) if m.split(".")[0] == p}
             assert any(not _allowed(m, ALLOWED[pkg]) for m in modules), (rel, p)
+
+
+def test_plc_config_readers_still_read_it():
+    """The PLC's sections are read by name; a file that no longer does loses the right."""
+    for rel in PLC_CONFIG_READERS:
+        path = ROOT / rel
+        assert path.is_file(), rel
+        assert "plc.config" in {m for _, m in _imports(path)}, f"{rel}: drop its exception"

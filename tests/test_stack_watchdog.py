@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import pytest
 
-from bench.faults import FAULTS, run_fault
+from bench.fault_run import run_fault
+from bench.faults import FAULTS
 from bench.observe import TOLERANT_STACK
 
 pytestmark = pytest.mark.bench

@@ -1,0 +1,202 @@
+"""The nav process's closed loop from start to end: open the bus and the GNSS
+stream, initialise the filter, settle, follow, stop (``run_follow``).
+
+The wiring around the control loop (nav/follow.py): which connections open
+in which order, how the PLC is armed and watched, what is printed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import signal
+import sys
+import time
+from collections.abc import Awaitable, Callable
+from typing import Any
+
+from nav.ekf import PoseEkf
+from nav.follow import (
+    CompostTagging,
+    Follower,
+    FollowLog,
+    FollowSettings,
+    _control_loop,
+    open_can,
+)
+from nav.follow_plan import ekf_params_for
+from nav.frames import LocalFrame
+from nav.fusion import CanReader, Inbox, InputCounters, SensorFusion, read_gnss, sensor_filters
+from nav.nmea import NmeaTcpSource
+from siteconf.config import SiteConfig
+
+
+async def run_follow(
+    settings: FollowSettings,
+    config: SiteConfig,
+    make_client: Callable[[], Any],
+    operator: Callable[[str], Awaitable[None]],
+    arm: bool = False,
+    reset: bool = False,
+    disable: bool = False,
+    wait_auto_s: float = 10.0,
+    make_forwarder: Callable[[], Any] | None = None,
+) -> int:
+    """The nav process's closed loop; returns the exit code (0: followed to the end).
+
+    With ``settings.compost_probe`` it also reads the compost probe (its own
+    connection to the bus: canopen runs its own notifier), tags each sample with
+    the fused pose and forwards it through ``make_forwarder()`` (a
+    nav.compost.ReadingForwarder) to the PLC's compost method.
+    """
+    from gateway.can_bus import CanBusOpenError, close_bus
+
+    out = (lambda *a: None) if settings.quiet else (lambda *a: print(*a, flush=True))
+    counters = InputCounters()
+    inbox = Inbox()
+    frame = LocalFrame(*settings.origin)
+    ekf = PoseEkf(ekf_params_for(settings.sensors))
+    fusion = SensorFusion(ekf, frame, config.machine.sprocket_radius_m)
+    follower = Follower(settings, config, fusion)
+    plan = settings.plan
+    log = FollowLog(settings.log_path)
+    try:
+        bus = open_can(settings, config.can, sensor_filters())
+    except CanBusOpenError as err:
+        print(f"turner nav: {err}", file=sys.stderr)
+        return 1
+    reader = CanReader(bus, inbox, counters)
+    reader.start()
+    compost = None
+    if settings.compost_probe:
+        try:
+            compost = CompostTagging(settings, config, fusion, make_forwarder, out)
+        except CanBusOpenError as err:
+            reader.stop()
+            close_bus(bus)
+            print(f"turner nav: compost probe: {err}", file=sys.stderr)
+            return 1
+    source = NmeaTcpSource(settings.gnss_host, settings.gnss_port)
+    gnss_task = asyncio.create_task(
+        read_gnss(settings.gnss_host, settings.gnss_port, inbox, counters, source), name="gnss"
+    )
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, stop.set)
+    nav = make_client()
+    nav_task = nav.start()
+    out(
+        f"follow {plan.name}: {plan.path.length_m:.2f} m at up to {plan.speed_mps:.2f} m/s "
+        f"with the {settings.controller_kind} at {settings.control_rate_hz:g} Hz; "
+        f"GNSS {settings.gnss_host}:{settings.gnss_port}, origin {settings.origin}"
+    )
+    control = asyncio.create_task(_control_loop(settings, follower, inbox, nav, log, stop, out))
+    if compost is not None:
+        compost.start()
+    rc = 0
+    try:
+        if not await _first(nav.wait_connected(10.0), stop, control):
+            if nav_task.done() and nav_task.exception() is not None:
+                raise nav_task.exception()  # type: ignore[misc]
+            print(
+                f"cannot connect to {nav.endpoint}: {nav.last_error or 'timeout'}", file=sys.stderr
+            )
+            return 1
+        out(f"connected to {nav.endpoint}")
+        await asyncio.sleep(0.2)
+        if reset:
+            await operator("reset")
+        if arm:
+            await operator("arm")
+            if not await nav.wait_status("Mode", lambda m: m == "AUTO", wait_auto_s):
+                print(f"warning: PLC not in AUTO after {wait_auto_s} s", file=sys.stderr)
+        deadline = time.monotonic() + settings.init_timeout_s
+        while not fusion.ready and not stop.is_set():
+            if time.monotonic() > deadline:
+                print(
+                    f"turner nav: no GNSS fix and heading within {settings.init_timeout_s} s "
+                    f"({counters.gga} GGA, {counters.hdt} HDT, {counters.imu_frames} IMU frames)",
+                    file=sys.stderr,
+                )
+                return 1
+            await asyncio.sleep(0.05)
+        follower.start_requested = True
+        while follower.phase in ("wait_fix", "settle") and not stop.is_set():
+            if control.done():
+                break
+            await asyncio.sleep(0.01)
+        if follower.start_unix is not None:
+            est = fusion.ekf.estimate()
+            out(
+                f"following from x={est.x_m:+.3f} y={est.y_m:+.3f} m, "
+                f"yaw={math.degrees(est.yaw_rad):+.2f} deg, gyro bias "
+                f"{est.gyro_bias_radps * 1e3:+.3f} mrad/s"
+            )
+        done_at: float | None = None
+        while not stop.is_set() and not control.done():
+            if follower.phase in ("done", "aborted") and done_at is None:
+                done_at = time.monotonic()
+                out(_summary_line(follower))
+                if disable and follower.phase == "done":
+                    await asyncio.sleep(1.0)
+                    await operator("disable")
+            if done_at is not None and follower.plc_mode not in ("AUTO", "ARMING", ""):
+                break  # disabled or stopped: nothing left to hold
+            await asyncio.sleep(0.05)
+        if control.done() and control.exception() is not None:
+            raise control.exception()  # type: ignore[misc]
+        rc = 0 if follower.phase == "done" else 1
+    finally:
+        stop.set()
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await asyncio.wait_for(control, 2.0)
+        if compost is not None:
+            await compost.stop()
+        gnss_task.cancel()
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await gnss_task
+        await nav.stop()
+        reader.stop()
+        close_bus(bus)
+        log.close()
+        if compost is not None:
+            out(compost.summary())
+        c, e, n = counters, fusion.ekf.counters, source.parser.counters
+        why = f" ({follower.reason})" if follower.reason else ""
+        out(
+            f"done: phase {follower.phase}{why};"
+            f" {nav.stats['commands_ok']} commands ok, {nav.stats['commands_refused']} refused; "
+            f"IMU {c.imu_frames}, encoders {c.encoder_frames}, bad frames {c.bad_frames}"
+            f"{', CAN: ' + reader.error if reader.error else ''}; "
+            f"GGA {c.gga}, HDT {c.hdt}, NMEA checksum errors {n.checksum_errors}, "
+            f"malformed {n.malformed}; EKF position used {e.position_accepted}, gated "
+            f"{e.position_gated}, heading used {e.heading_accepted}, gated {e.heading_gated}, "
+            f"resets {e.resets}; stale fixes {fusion.counters.stale_fixes}, IMU gaps "
+            f"{fusion.counters.imu_gaps}"
+        )
+    if nav.stats["commands_refused"]:
+        rc = 1
+    return rc
+
+
+def _summary_line(f: Follower) -> str:
+    where = f"FOLLOW {'DONE' if f.phase == 'done' else 'ABORTED: ' + f.reason}"
+    return (
+        f"{where}; cross-track error (estimated) max {f.max_abs_cross_track_m * 1e3:.1f} mm, "
+        f"rms {f.rms_cross_track_m * 1e3:.1f} mm"
+    )
+
+
+async def _first(aw: Awaitable[bool], stop: asyncio.Event, control: asyncio.Task) -> bool:
+    """``aw``'s result, or False when stopped (or the control loop failed) first."""
+    task = asyncio.ensure_future(aw)
+    stopper = asyncio.create_task(stop.wait())
+    await asyncio.wait({task, stopper, control}, return_when=asyncio.FIRST_COMPLETED)
+    stopper.cancel()
+    if not task.done():
+        task.cancel()
+        return False
+    return bool(task.result())
