@@ -1,4 +1,4 @@
-"""`turner canlog --log FILE`: record any python-can bus to a candump log.
+"""Record any python-can bus to a candump log (`turner canlog`, turner/canlog.py).
 
 The bench's independent witness of the bus where there is no hub to do it
 (SocketCAN vcan0 or a real interface): a listen-only node that writes every
@@ -9,7 +9,6 @@ recorder that shares no code with the project at all (it flushes every line).
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import signal
 import subprocess
@@ -17,16 +16,7 @@ import sys
 import threading
 
 
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--can-interface", help="python-can interface (e.g. socketcan)")
-    parser.add_argument("--can-channel", help="python-can channel (e.g. vcan0)")
-    parser.add_argument("--log", required=True, metavar="FILE", help="candump .log to write")
-    parser.add_argument(
-        "--candump", action="store_true", help="record with can-utils' candump -L (socketcan)"
-    )
-
-
-def _run_candump(channel: str, log_path: str) -> int:
+def record_candump(channel: str, log_path: str) -> int:
     """candump -L CHANNEL > FILE until SIGTERM; its errors go to our stderr."""
     exe = shutil.which("candump")
     if exe is None:
@@ -51,9 +41,9 @@ def _run_candump(channel: str, log_path: str) -> int:
     return 0
 
 
-def run(args: argparse.Namespace) -> int:
-    if args.candump:
-        return _run_candump(args.can_channel or "vcan0", args.log)
+def record(log_path: str, interface: str | None = None, channel: str | None = None) -> int:
+    """Record the bus (python-can's own configuration, else [can]'s defaults)
+    to ``log_path`` until SIGTERM/SIGINT; 2 if the bus cannot be opened."""
     # here, not at the top: the candump witness starts without python-can's imports
     import can
 
@@ -62,16 +52,16 @@ def run(args: argparse.Namespace) -> int:
     from siteconf.config import Can
 
     try:
-        bus = open_bus(Can(), interface=args.can_interface, channel=args.can_channel)
+        bus = open_bus(Can(), interface=interface, channel=channel)
     except CanBusOpenError as err:
         print(f"turner canlog: {err}", file=sys.stderr)
         return 2
-    writer = FlushingLogWriter(args.log)
+    writer = FlushingLogWriter(log_path)
     notifier = can.Notifier(bus, [writer])
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    print(f"READY canlog on {getattr(bus, 'channel_info', bus)} -> {args.log}", flush=True)
+    print(f"READY canlog on {getattr(bus, 'channel_info', bus)} -> {log_path}", flush=True)
     stop.wait()
     notifier.stop()
     writer.stop()

@@ -1,4 +1,4 @@
-"""`turner hub`: the bench's CAN bus without SocketCAN.
+"""The bench's CAN bus without SocketCAN (`turner hub`, turner/hub.py).
 
 A python-can-remote websocket server whose every client gets a python-can
 ``virtual`` bus on one shared channel, so frames sent by one client reach all
@@ -10,7 +10,6 @@ so a killed run still leaves its log.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import logging
 import signal
@@ -170,25 +169,19 @@ class Hub:
             self._log.stop()
 
 
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--port", type=int, default=DEFAULT_PORT, help="TCP port on 127.0.0.1 (0: pick a free one)"
-    )
-    parser.add_argument("--log", metavar="FILE", help="write every frame in candump .log format")
-    parser.add_argument("-v", "--verbose", action="store_true", help="log client connections")
-
-
-def run(args: argparse.Namespace) -> int:
+def serve(port: int = DEFAULT_PORT, log_path: str | None = None, verbose: bool = False) -> int:
+    """Run the hub on 127.0.0.1:``port`` until SIGTERM/SIGINT (READY/STOPPED on
+    stdout); 1 if the port cannot be had."""
     logging.basicConfig(
-        level=logging.INFO if args.verbose else logging.WARNING,
+        level=logging.INFO if verbose else logging.WARNING,
         format="%(asctime)s hub %(levelname)s %(message)s",
     )
-    if args.log:
-        Path(args.log).parent.mkdir(parents=True, exist_ok=True)
+    if log_path:
+        Path(log_path).parent.mkdir(parents=True, exist_ok=True)
     try:
-        hub = Hub(args.port, args.log)
+        hub = Hub(port, log_path)
     except OSError as err:
-        print(f"hub: cannot listen on {HOST}:{args.port}: {err.strerror}", file=sys.stderr)
+        print(f"hub: cannot listen on {HOST}:{port}: {err.strerror}", file=sys.stderr)
         return 1
     stop = threading.Event()
 

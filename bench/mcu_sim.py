@@ -64,7 +64,7 @@ from dbc.contract import IMU_ATTITUDE
 from gateway.can_bus import recv_tolerant
 from nav.frames import LocalFrame
 from nav.nmea import FixQuality
-from siteconf.config import DEFAULT_ORIGIN, ConfigError, load_site_config
+from siteconf.config import DEFAULT_ORIGIN, Can, ConfigError, load_site_config
 
 TRUTH_COLUMNS = (
     "t_s",
@@ -110,20 +110,23 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", help="turner TOML configuration")
 
 
-def open_bus(args: argparse.Namespace, config_can: object) -> can.BusABC:
-    """Flags first, then CAN_INTERFACE/CAN_CHANNEL and python-can's own config
+def open_bus(args: argparse.Namespace, config_can: Can) -> can.BusABC:
+    """``open_node_bus`` with the --can-interface/--can-channel flags."""
+    return open_node_bus(config_can, args.can_interface, args.can_channel)
+
+
+def open_node_bus(
+    config_can: Can, interface: str | None = None, channel: str | None = None
+) -> can.BusABC:
+    """Arguments first, then CAN_INTERFACE/CAN_CHANNEL and python-can's own config
     files, then the [can] section of the turner configuration."""
-    if args.can_interface or args.can_channel:
+    if interface or channel:
         return can.Bus(
-            interface=args.can_interface or config_can.interface,  # type: ignore[attr-defined]
-            channel=args.can_channel or config_can.channel,  # type: ignore[attr-defined]
+            interface=interface or config_can.interface, channel=channel or config_can.channel
         )
     if os.environ.get("CAN_INTERFACE"):
         return can.Bus()
-    return can.Bus(
-        interface=config_can.interface,  # type: ignore[attr-defined]
-        channel=config_can.channel,  # type: ignore[attr-defined]
-    )
+    return can.Bus(interface=config_can.interface, channel=config_can.channel)
 
 
 def close_bus(bus: can.BusABC) -> None:

@@ -1,4 +1,4 @@
-"""`turner panel`: the IO/operator panel node on the bench's CAN bus.
+"""The IO/operator panel node on the bench's CAN bus (`turner panel`, turner/panel.py).
 
 Sends IO_Panel (maintenance-mode disable switch, e-stop, reset button) at its
 DBC cycle time with E2E protection, and takes operator actions from stdin.
@@ -8,7 +8,6 @@ DBC cycle time with E2E protection, and takes operator actions from stdin.
 
 from __future__ import annotations
 
-import argparse
 import signal
 import sys
 import threading
@@ -20,9 +19,8 @@ import cantools
 
 from bench.mcu import IO_PANEL, protected
 from bench.mcu_sim import (
-    add_bus_arguments,
     close_bus,
-    open_bus,
+    open_node_bus,
     serve_console,
     start_stdin_reader,
 )
@@ -91,30 +89,26 @@ class PanelNode:
         raise ValueError(f"unknown command {cmd!r}")
 
 
-def _on_off(text: str) -> bool:
-    if text not in ("on", "off"):
-        raise argparse.ArgumentTypeError("expected on or off")
-    return text == "on"
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    add_bus_arguments(parser)
-    parser.add_argument("--maintenance", type=_on_off, default=False, metavar="off|on")
-    parser.add_argument("--estop", type=_on_off, default=False, metavar="off|on")
-
-
-def run(args: argparse.Namespace) -> int:
+def run_panel(
+    config_file: str | None = None,
+    can_interface: str | None = None,
+    can_channel: str | None = None,
+    maintenance: bool = False,
+    estop: bool = False,
+) -> int:
+    """The panel node until SIGTERM/SIGINT (READY/STOPPED on stdout): 2 for a bad
+    configuration, 1 if the bus cannot be opened or is lost."""
     try:
-        config = load_site_config(args.config)
+        config = load_site_config(config_file)
     except ConfigError as err:
         print(f"panel: {err}", file=sys.stderr)
         return 2
     try:
-        bus = open_bus(args, config.can)
+        bus = open_node_bus(config.can, can_interface, can_channel)
     except Exception as err:  # python-can raises many kinds; all mean "no bus"
         print(f"panel: cannot open CAN bus: {err}", file=sys.stderr)
         return 1
-    node = PanelNode(maintenance=args.maintenance, estop=args.estop)
+    node = PanelNode(maintenance=maintenance, estop=estop)
     stop = threading.Event()
 
     def _on_signal(_signum: int, _frame: object) -> None:

@@ -1,4 +1,4 @@
-"""`turner certs`: the OPC-UA PKI on disk, created on first run.
+"""The OPC-UA PKI on disk, created on first run (`turner certs`, turner/certs.py).
 
 Layout under the PKI directory (config ``opcua.pki_dir``)::
 
@@ -24,13 +24,11 @@ created. Self-signed certificates, RSA 2048, SHA-256: Basic256Sha256.
 
 from __future__ import annotations
 
-import argparse
 import datetime
 import hashlib
 import ipaddress
 import os
 import socket
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -254,55 +252,3 @@ def create_pki(
     if legacy.is_file():
         legacy.unlink()  # it held every user's password in one file
     return report
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--config", metavar="FILE", help="PLC configuration (opcua.pki_dir/users_file)"
-    )
-    parser.add_argument("--pki-dir", metavar="DIR", help="PKI directory (default: from config)")
-    parser.add_argument(
-        "--users-file",
-        metavar="FILE",
-        help="users file (default: <pki-dir>/users.toml with --pki-dir, else from config)",
-    )
-    parser.add_argument("--force", action="store_true", help="regenerate everything")
-
-
-def run(args: argparse.Namespace) -> int:
-    from gateway.users import ROLES
-    from plc.config import ConfigError, load_config
-
-    try:
-        config = load_config(args.config)
-    except ConfigError as err:
-        print(err, file=sys.stderr)
-        return 2
-    pki_dir = Path(args.pki_dir or config.opcua.pki_dir)
-    if args.users_file:
-        users_file = Path(args.users_file)
-    elif args.pki_dir:
-        users_file = pki_dir / "users.toml"
-    else:
-        users_file = Path(config.opcua.users_file)
-    report = create_pki(pki_dir, users_file, force=args.force)
-    layout = PkiLayout(pki_dir)
-
-    def state(created: object) -> str:
-        return "created" if created else "kept"
-
-    print(f"server certificate  {layout.server_cert}  ({state(report['server_certificate'])})")
-    for app, created in report["client_certificates"].items():  # type: ignore[union-attr]
-        print(f"client {app:<12} {layout.client_cert(app)}  ({state(created)})")
-    print(f"trust list          {layout.trusted_dir}/  (client certificates the server accepts)")
-    print(f"server pin          {layout.pinned_server_cert}")
-    print(f"users               {users_file}  ({state(report['users'])})")
-    for user in ROLES:
-        print(f"credentials {user:<11} {layout.credentials_file(user)}  ({state(report['users'])})")
-    print(
-        "  give navigation only credentials/navigation.toml, the operator's HMI only "
-        "credentials/operator.toml (mode 0600; keep them private)"
-    )
-    if report["legacy_removed"]:
-        print(f"removed {layout.legacy_passwords_file} (it held every user's password)")
-    return 0

@@ -1,4 +1,4 @@
-"""`turner plc-comm`: the PLC's communication process (OPC-UA server, uplink).
+"""The PLC's communication process (OPC-UA server, uplink): `turner plc-comm`.
 
 Started and supervised by `turner plc` (gateway/comm_supervisor.py), never by
 hand: it inherits the three shared-memory records of the process image
@@ -14,7 +14,6 @@ If the scan process dies, this process gets SIGKILL from the kernel
 
 from __future__ import annotations
 
-import argparse
 import ctypes
 import logging
 import os
@@ -30,12 +29,6 @@ AUDIT_PERIOD_S = 0.05
 _PR_SET_PDEATHSIG = 1
 
 
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--fds", required=True, help="command,output,status record fds")
-    parser.add_argument("--generation", type=int, default=1, help="restart count + 1")
-    parser.add_argument("--parent-pid", type=int, default=0, help="the scan process")
-
-
 def _die_with_parent(parent_pid: int) -> None:
     try:
         libc = ctypes.CDLL(None, use_errno=True)
@@ -46,13 +39,15 @@ def _die_with_parent(parent_pid: int) -> None:
         os._exit(3)  # the parent died before the death signal was armed
 
 
-def run(args: argparse.Namespace) -> int:
+def run_comm(fds: str, generation: int = 1, parent_pid: int = 0) -> int:
+    """The communication process until its parent or a signal ends it; ``fds``:
+    "command,output,status" record descriptors as the supervisor passes them."""
     logging.basicConfig(
         level=logging.INFO,
         stream=sys.stderr,
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
-    _die_with_parent(args.parent_pid)
+    _die_with_parent(parent_pid)
     from plc.runtime import set_normal_priority
 
     set_normal_priority()  # never the scan process's SCHED_FIFO (comm.rt_priority below)
@@ -63,12 +58,12 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         config = TurnerConfig.model_validate_json(sys.stdin.read())
-        fds = tuple(int(x) for x in args.fds.split(","))
-        if len(fds) != 3:
-            raise ValueError(f"--fds needs three descriptors, got {args.fds!r}")
+        descriptors = tuple(int(x) for x in fds.split(","))
+        if len(descriptors) != 3:
+            raise ValueError(f"--fds needs three descriptors, got {fds!r}")
         gateway = OpcUaGateway(config, clock=time.monotonic)
         uplink, compost = compost_for(config, gateway)
-        side = CommSide(fds, args.generation, gateway)  # type: ignore[arg-type]
+        side = CommSide(descriptors, generation, gateway)  # type: ignore[arg-type]
     except (ConfigError, GatewayError, ValueError, OSError) as err:
         print(f"turner plc: cannot start the communication process: {err}", file=sys.stderr)
         return 2
@@ -104,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
         uplink.start()
     side.ready = True
     side.push()
-    log.info("communication process ready (generation %d, pid %d)", args.generation, os.getpid())
+    log.info("communication process ready (generation %d, pid %d)", generation, os.getpid())
     try:
         while not stop.wait(AUDIT_PERIOD_S):
             _report_audit(gateway)

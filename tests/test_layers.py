@@ -110,3 +110,43 @@ def test_plc_config_readers_still_read_it():
         path = ROOT / rel
         assert path.is_file(), rel
         assert "plc.config" in {m for _, m in _imports(path)}, f"{rel}: drop its exception"
+
+
+# Library modules that still parse their own arguments (issue 14 item 4):
+# each moves its argparse part to turner/<command>.py and leaves typed
+# functions behind; the list only shrinks.
+STILL_PARSING_ARGUMENTS = {
+    "bench/compare_mpc.py",
+    "bench/guard_bench.py",
+    "bench/guard_scene.py",
+    "bench/mcu_sim.py",
+    "bench/mutation.py",
+    "bench/perf.py",
+    "bench/perf_can.py",
+    "bench/perf_compost.py",
+    "bench/perf_guard.py",
+    "bench/perf_nav.py",
+    "bench/perf_opcua.py",
+    "bench/perf_scan.py",
+    "bench/perf_windrows.py",
+    "bench/runner.py",
+    "bench/socketcan_checks.py",
+    "bench/vm.py",
+    "bench/windrow.py",
+}
+
+
+def test_only_the_applications_parse_arguments():
+    """argparse belongs to turner/ (one module per subcommand): a library module
+    exposes functions with typed parameters, never a parser."""
+    parsing = set()
+    for pkg in PACKAGES:
+        if pkg == "turner":
+            continue
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            if any(m == "argparse" for _, m in _imports(path)):
+                parsing.add(str(path.relative_to(ROOT)))
+    new = sorted(parsing - STILL_PARSING_ARGUMENTS)
+    assert not new, f"argument parsing outside turner/: {new}"
+    moved = sorted(STILL_PARSING_ARGUMENTS - parsing)
+    assert not moved, f"no longer parse arguments, drop from the list: {moved}"

@@ -16,20 +16,20 @@ from turner import __version__
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "plc": ("gateway.plc_process", "run the PLC (scan cycle, CAN link, OPC-UA server)"),
+    "plc": ("turner.plc", "run the PLC (scan cycle, CAN link, OPC-UA server)"),
     "plc-comm": (
-        "gateway.comm_process",
+        "turner.plc_comm",
         "the PLC's communication process (OPC-UA, uplink); started by `turner plc`",
     ),
     "config": ("turner.config", "print or check the configuration"),
     "perf": ("bench.perf", "benchmarks that print JSON (scan, opcua, can, nav, compost, ...)"),
-    "hub": ("bench.hub", "run the loopback CAN hub (python-can-remote, virtual backend)"),
-    "canlog": ("bench.canlog", "record any python-can bus (vcan0, can0) to a candump log"),
+    "hub": ("turner.hub", "run the loopback CAN hub (python-can-remote, virtual backend)"),
+    "canlog": ("turner.canlog", "record any python-can bus (vcan0, can0) to a candump log"),
     "guard": ("turner.guard", "run the protective field guard (LiDAR frames -> Guard_Status)"),
     "mcu-sim": ("bench.mcu_sim", "run the MCU simulator with the tracked-vehicle plant"),
-    "panel": ("bench.panel", "run the IO/operator panel node (maintenance switch, e-stop)"),
-    "certs": ("gateway.certs", "create OPC-UA certificates, trust list and users"),
-    "nav": ("nav.cli", "run navigation (OPC-UA client; --script replays commands)"),
+    "panel": ("turner.panel", "run the IO/operator panel node (maintenance switch, e-stop)"),
+    "certs": ("turner.certs", "create OPC-UA certificates, trust list and users"),
+    "nav": ("turner.nav", "run navigation (OPC-UA client; --script replays commands)"),
     "bench": ("bench.runner", "run a bench scenario or the fault campaign"),
     "server": ("turner.server", "run the plant server (compost data, database, web page)"),
     "windrows": ("turner.windrows", "map the plant from LiDAR scans; detect its windrows"),

@@ -6,7 +6,7 @@
     turner nav --reset --operator-password-file FILE   # operator: ResetFault
     turner nav --arm --operator-password-file FILE     # operator: Arm (navigation commanding)
 
-With --follow (nav/follow.py), navigation reads IMU and encoders from the CAN
+With --follow (nav/follow.py, nav/follow_run.py), navigation reads IMU and encoders from the CAN
 bus (--can-interface/--can-channel, else the configuration's [can]) and GNSS
 NMEA from --gnss-host:--gnss-port, fuses them (EKF) in the local ENU frame of
 --origin, follows the plan's path and sends (V, omega) to the PLC; it prints
