@@ -1,4 +1,4 @@
-"""`turner perf guard [--frames N] [--json]`: the guard's time per LiDAR frame.
+"""The guard's time per LiDAR frame (`turner perf guard`).
 
 Frames of the demo plant (bench/lidar.py, 32 x 1024 at the configured
 mount) cast from poses along windrow 2's crest, the machine turning it, with
@@ -14,17 +14,10 @@ p99 as a share of the LiDAR period.
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import time
 
 import numpy as np
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--frames", type=int, default=200, help="frames to time (default 200)")
-    parser.add_argument("--json", action="store_true", help="JSON only")
 
 
 def _stats(ms: list[float]) -> dict[str, float]:
@@ -37,7 +30,8 @@ def _stats(ms: list[float]) -> dict[str, float]:
     }
 
 
-def run(args: argparse.Namespace) -> int:
+def measure(frames: int = 200) -> dict[str, object]:
+    """The guard's time per frame over ``frames`` (>= 10) frames, with its baseline."""
     from bench.guard_scene import PERSON_STANDING, dust
     from bench.lidar import Lidar, MovingObject, Scene, pose_on_ground
     from bench.plants import generate
@@ -46,9 +40,8 @@ def run(args: argparse.Namespace) -> int:
     from siteconf.config import SiteConfig
     from turner.guard import GuardNode
 
-    if args.frames < 10:
-        print("turner perf guard: --frames must be >= 10")
-        return 2
+    if frames < 10:
+        raise ValueError(f"frames must be >= 10, got {frames}")
     cfg = SiteConfig()
     plant = generate(1, "demo")
     w = plant.windrow(2)
@@ -57,8 +50,8 @@ def run(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(5)
     c = w.centreline_m
     frames = []
-    for i in range(args.frames):
-        k = int(len(c) * (0.1 + 0.6 * i / args.frames))
+    for i in range(frames):
+        k = int(len(c) * (0.1 + 0.6 * i / frames))
         x, y = c[k]
         tx, ty = c[min(k + 1, len(c) - 1)] - c[max(k - 1, 0)]
         yaw = math.atan2(ty, tx)
@@ -93,5 +86,4 @@ def run(args: argparse.Namespace) -> int:
         "lidar_period_ms": period_ms,
         "verdicts": verdicts,
     }
-    print(json.dumps(out, indent=None if args.json else 2))
-    return 0
+    return out

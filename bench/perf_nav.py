@@ -1,4 +1,4 @@
-"""`turner perf nav`: EKF predict/update and path-tracker step times, as JSON.
+"""EKF predict/update and path-tracker step times (`turner perf nav`).
 
 Runs the filter and the tracker on a simulated lemniscate drive (bench/sensors.py
 noise models), timing each call with perf_counter; prints p50/p99/max in
@@ -7,8 +7,6 @@ microseconds. Pure CPU: no bus, no network.
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import statistics
 import time
@@ -22,13 +20,6 @@ from nav.tracker import PathTracker
 from safety.params import Limits, Machine
 
 
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--steps", type=int, default=5000, help="tracker steps at 50 Hz (default 5000)"
-    )
-    parser.add_argument("--json", action="store_true", help="JSON only")
-
-
 def _stats(samples: list[float]) -> dict[str, float]:
     s = sorted(samples)
     return {
@@ -39,7 +30,8 @@ def _stats(samples: list[float]) -> dict[str, float]:
     }
 
 
-def run(args: argparse.Namespace) -> int:
+def measure(steps: int = 5000) -> dict[str, object]:
+    """The timings of ``steps`` tracker steps at 50 Hz (and the filter calls between)."""
     path = Path.lemniscate(8.0)
     gauge = Machine().track_gauge_m
     tracker = PathTracker(path, Limits(), gauge)
@@ -49,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     ekf.initialize(p0.x_m, p0.y_m, p0.heading_rad)
     t_pred, t_pos, t_hdg, t_trk = [], [], [], []
     s = 0.0
-    for k in range(args.steps):
+    for k in range(steps):
         for _ in range(2):  # IMU at 100 Hz, tracker at 50 Hz; truth: 0.4 m/s along the path
             s = min(s + 0.004, path.length_m)
             w = 0.4 * path.curvature_at(s)
@@ -78,5 +70,4 @@ def run(args: argparse.Namespace) -> int:
         "ekf_heading_update": _stats(t_hdg),
         "tracker_step": _stats(t_trk),
     }
-    print(json.dumps(result, indent=None if args.json else 2))
-    return 0
+    return result

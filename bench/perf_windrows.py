@@ -1,4 +1,4 @@
-"""`turner perf windrows --json`: detection's runtime and peak memory at 1, 5 and 20 M points.
+"""Detection's runtime and peak memory at 1, 5 and 20 M points (`turner perf windrows`).
 
 For each size a generated plant (bench/plants.py, ``blocks`` layout: six
 windrows, two blocks, clutter) is sampled to that many points and written as
@@ -16,7 +16,6 @@ keeps stdout to the JSON:
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
@@ -24,22 +23,11 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 SIZES = (1_000_000, 5_000_000, 20_000_000)
 LIMIT_SECONDS = 60.0
 LIMIT_GIB = 4.0
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--points",
-        default=",".join(str(n) for n in SIZES),
-        help="comma-separated cloud sizes (default 1M, 5M, 20M)",
-    )
-    parser.add_argument("--layout", default="blocks", help="plant layout (bench/plants.py)")
-    parser.add_argument("--seed", type=int, default=0, help="plant seed")
-    parser.add_argument("--keep", metavar="DIR", help="keep the clouds and results in DIR")
-    parser.add_argument("--json", action="store_true", help="JSON only on stdout")
 
 
 def _child(args: list[str], log: Path) -> tuple[int, float, float]:
@@ -67,19 +55,13 @@ def _generate(layout: str, seed: int, n: int, path: Path) -> int:
     return int(out.stdout.strip().splitlines()[-1])
 
 
-def run(args: argparse.Namespace) -> int:
-    try:
-        sizes = [int(float(x)) for x in args.points.split(",") if x.strip()]
-    except ValueError:
-        print(
-            f"turner perf windrows: --points: expected numbers, got {args.points!r}",
-            file=sys.stderr,
-        )
-        return 2
+def measure(
+    sizes: list[int], layout: str = "blocks", seed: int = 0, keep: str | None = None
+) -> dict[str, Any]:
+    """Detection on a cloud of each size (>= 10000 points), with the baseline child."""
     if not sizes or min(sizes) < 10_000:
-        print("turner perf windrows: --points: sizes of at least 10000", file=sys.stderr)
-        return 2
-    work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="perf-windrows-"))
+        raise ValueError("sizes of at least 10000 points")
+    work = Path(keep) if keep else Path(tempfile.mkdtemp(prefix="perf-windrows-"))
     work.mkdir(parents=True, exist_ok=True)
 
     def say(msg: str) -> None:
@@ -87,10 +69,10 @@ def run(args: argparse.Namespace) -> int:
 
     from bench.plants import generate
 
-    truth_count = len(generate(args.seed, args.layout).windrows)
+    truth_count = len(generate(seed, layout).windrows)
     say(f"baseline: the command on a tiny cloud ({work})")
     tiny = work / "tiny.ply"
-    _generate(args.layout, args.seed, 200_000, tiny)
+    _generate(layout, seed, 200_000, tiny)
     rc, base_s, base_gib = _child(
         ["windrows", "detect", str(tiny), "--out", str(work / "tiny.geojson"), "--quiet"],
         work / "tiny.log",
@@ -100,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
         cloud = work / f"cloud-{n}.ply"
         say(f"{n:,} points: generating the cloud")
         t0 = time.perf_counter()
-        made = _generate(args.layout, args.seed, n, cloud)
+        made = _generate(layout, seed, n, cloud)
         gen_s = time.perf_counter() - t0
         size_mb = cloud.stat().st_size / 1e6
         say(f"{made:,} points: detecting (generated in {gen_s:.0f} s, {size_mb:.0f} MB)")
@@ -128,18 +110,19 @@ def run(args: argparse.Namespace) -> int:
         }
         runs.append(row)
         say(f"{made:,} points: {seconds:.1f} s, peak {gib:.2f} GiB, {found}/{truth_count} windrows")
-        if not args.keep:
+        if not keep:
             cloud.unlink(missing_ok=True)
     result = {
         "benchmark": "windrows",
-        "layout": args.layout,
-        "seed": args.seed,
+        "layout": layout,
+        "seed": seed,
         "cpus": os.cpu_count(),
         "limits": {"seconds": LIMIT_SECONDS, "peak_rss_gib": LIMIT_GIB, "at_points": 20_000_000},
         "runs": runs,
     }
-    print(json.dumps(result, indent=None if args.json else 2))
-    ok = all(r["exit_code"] == 0 for r in runs) and all(
-        r["within_limits"] is not False for r in runs
-    )
-    return 0 if ok else 1
+    return result
+
+
+def passed(result: dict[str, Any]) -> bool:
+    """Every child exited 0 and no size broke its limits."""
+    return all(r["exit_code"] == 0 and r["within_limits"] is not False for r in result["runs"])

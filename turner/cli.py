@@ -22,7 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "the PLC's communication process (OPC-UA, uplink); started by `turner plc`",
     ),
     "config": ("turner.config", "print or check the configuration"),
-    "perf": ("bench.perf", "benchmarks that print JSON (scan, opcua, can, nav, compost, ...)"),
+    "perf": ("turner.perf", "benchmarks that print JSON (scan, opcua, can, nav, compost, ...)"),
     "hub": ("turner.hub", "run the loopback CAN hub (python-can-remote, virtual backend)"),
     "canlog": ("turner.canlog", "record any python-can bus (vcan0, can0) to a candump log"),
     "guard": ("turner.guard", "run the protective field guard (LiDAR frames -> Guard_Status)"),

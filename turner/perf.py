@@ -1,7 +1,8 @@
 """`turner perf BENCH ...`: benchmarks that print JSON.
 
-Each benchmark is its own module (``bench.perf_<name>``, with
-``configure(parser)`` and ``run(args) -> int``), imported only when chosen:
+Each benchmark's command is its own module (``turner.perf_<name>``, or a
+``bench.perf_<name>`` that still parses its own arguments), with
+``configure(parser)`` and ``run(args) -> int``, imported only when chosen:
 `turner perf scan` never loads asyncua. The chosen benchmark parses its own
 arguments, so ``turner perf scan --help`` shows that benchmark's options.
 """
@@ -15,15 +16,18 @@ import importlib
 BENCHMARKS: dict[str, tuple[str, str]] = {
     "scan": ("bench.perf_scan", "program execution time and scan jitter of the real runtime"),
     "opcua": ("bench.perf_opcua", "OPC-UA write -> program input latency, jitter under writes"),
-    "nav": ("bench.perf_nav", "EKF update and path-tracker step times"),
+    "nav": ("turner.perf_nav", "EKF update and path-tracker step times"),
     "can": ("bench.perf_can", "cantools encode/decode rates with E2E, bus load at the cycle times"),
     "mpc": ("bench.compare_mpc", "MPC vs path tracker on the simulated closed loop"),
     "compost": (
         "bench.perf_compost",
         "plant server ingest/query on SQLite and PostgreSQL, scan jitter with the uplink",
     ),
-    "windrows": ("bench.perf_windrows", "windrow detection runtime and peak memory, 1-20 M points"),
-    "guard": ("bench.perf_guard", "protective field guard: detector time per LiDAR frame"),
+    "windrows": (
+        "turner.perf_windrows",
+        "windrow detection runtime and peak memory, 1-20 M points",
+    ),
+    "guard": ("turner.perf_guard", "protective field guard: detector time per LiDAR frame"),
 }
 
 
