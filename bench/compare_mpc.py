@@ -1,4 +1,4 @@
-"""`turner perf mpc`: the MPC (nav/mpc.py) against the Stanley path tracker, as JSON.
+"""The MPC (nav/mpc.py) against the Stanley path tracker (`turner perf mpc`).
 
 Both controllers drive the same closed-loop simulation: the bench's plant
 (``bench.plant.Plant``: first-order lag 0.15 s on each track, the paper's
@@ -30,14 +30,12 @@ clip, and the commands outside the PLC's envelope.
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import statistics
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -302,24 +300,7 @@ def compare(
     return rows
 
 
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--paths", default="circle,lemniscate", help="comma list: circle, lemniscate"
-    )
-    parser.add_argument(
-        "--scenarios", default=",".join(SCENARIOS), help=f"comma list: {', '.join(SCENARIOS)}"
-    )
-    parser.add_argument(
-        "--controllers", default=",".join(CONTROLLERS), help=f"comma list: {', '.join(CONTROLLERS)}"
-    )
-    parser.add_argument("--tracker-hz", type=float, default=50.0, help="tracker rate (50)")
-    parser.add_argument("--mpc-hz", type=float, default=20.0, help="MPC rate (20)")
-    parser.add_argument("--horizon", type=int, default=None, help="MPC horizon steps (20)")
-    parser.add_argument("--seed", type=int, default=11, help="sensor noise seed")
-    parser.add_argument("--json", action="store_true", help="JSON only, one line")
-
-
-def _table(rows: list[dict]) -> str:
+def format_table(rows: list[dict]) -> str:
     head = (
         f"{'path':<11}{'scenario':<9}{'ctrl':<14}{'Hz':>4}{'max mm':>8}{'rms mm':>8}"
         f"{'end mm':>8}{'rev/s':>7}{'line':>7}{'p50 us':>8}{'p99 us':>8}{'cpu99':>7}{'clip':>5}"
@@ -346,33 +327,3 @@ def _table(rows: list[dict]) -> str:
             )
         )
     return "\n".join(lines)
-
-
-def run(args: argparse.Namespace) -> int:
-    paths = [p.strip() for p in args.paths.split(",") if p.strip()]
-    scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
-    for p in paths:
-        if p not in PATHS:
-            raise SystemExit(f"--paths: unknown path {p!r} (choose from {', '.join(PATHS)})")
-    for s in scenarios:
-        if s not in SCENARIOS:
-            raise SystemExit(f"--scenarios: unknown {s!r} (choose from {', '.join(SCENARIOS)})")
-    controllers = tuple(c.strip() for c in args.controllers.split(",") if c.strip())
-    for c in controllers:
-        if c not in CONTROLLERS:
-            raise SystemExit(f"--controllers: unknown {c!r} (choose from {', '.join(CONTROLLERS)})")
-    mpc = MpcParams() if args.horizon is None else MpcParams(horizon_steps=args.horizon)
-    rows = compare(paths, scenarios, args.tracker_hz, args.mpc_hz, mpc, args.seed, controllers)
-    result = {"benchmark": "mpc", "mpc_params": asdict(mpc), "runs": rows}
-    if args.json:
-        print(json.dumps(result))
-    else:
-        print(_table(rows))
-        print(json.dumps(result, indent=2))
-    return 0
-
-
-if __name__ == "__main__":
-    p = argparse.ArgumentParser(prog="compare_mpc", description=__doc__.splitlines()[0])
-    configure(p)
-    raise SystemExit(run(p.parse_args()))

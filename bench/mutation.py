@@ -1,6 +1,6 @@
 """Mutation testing of safety/ and plc/program.py (mutmut), a separate command.
 
-``turner safety mutate`` or ``python bench/mutation.py``: runs ``mutmut run``
+``turner safety mutate [--summary-only]``: runs ``mutmut run``
 (configuration in pyproject.toml, [tool.mutmut]: the relevant tests only) at
 ``nice -n 10`` with one worker by default, under the hypothesis profile
 ``mutation`` (derandomized, no shrinking: a mutant only needs to be killed),
@@ -12,7 +12,6 @@ bench/results/2026-12-21/safety/equivalent_mutants.md. Takes tens of minutes.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
@@ -59,15 +58,12 @@ def summarise(results_text: str, commit: str) -> dict:
     return {"commit": commit, "modules": modules}
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--max-children", type=int, default=1)
-    parser.add_argument("--summary-only", action="store_true", help="only read the last run")
-    args = parser.parse_args(argv)
+def run_mutation(max_children: int = 1, summary_only: bool = False) -> int:
+    """Run mutmut (unless ``summary_only``), then print the summary as JSON."""
     env = {**os.environ, "HYPOTHESIS_PROFILE": "mutation", "PYTHONPATH": str(ROOT)}
-    if not args.summary_only:
+    if not summary_only:
         cmd = ["nice", "-n", "10", sys.executable, "-m", "mutmut", "run"]
-        cmd += ["--max-children", str(args.max_children)]
+        cmd += ["--max-children", str(max_children)]
         subprocess.run(cmd, cwd=ROOT, env=env, check=False)
     done = _mutmut("results", "--all", "true", env=env)
     commit = subprocess.run(
@@ -75,7 +71,3 @@ def main(argv: list[str] | None = None) -> int:
     ).stdout.strip()
     print(json.dumps(summarise(done.stdout, commit), indent=2))
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,4 +1,4 @@
-"""`turner perf can`: CAN codec rates, the bus load of the DBC, the link's scan cost.
+"""CAN codec rates, the bus load of the DBC, the link's scan cost (`turner perf can`).
 
 Prints one JSON object (``--json``) or a short table:
 
@@ -21,8 +21,6 @@ Prints one JSON object (``--json``) or a short table:
 
 from __future__ import annotations
 
-import argparse
-import json
 import logging
 import re
 import statistics
@@ -45,20 +43,6 @@ from plc.image import InputImage, OutputImage
 from safety.e2e import E2EReceiver, E2ESender, E2EStatus, protect
 
 BUS_LOAD_BUDGET_PCT = 30.0
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--json", action="store_true", help="print JSON only")
-    parser.add_argument(
-        "--frames", type=int, default=20_000, help="frames per codec measurement (default 20000)"
-    )
-    parser.add_argument(
-        "--scans", type=int, default=3_000, help="scans for the scan-side cost (default 3000)"
-    )
-    parser.add_argument(
-        "--bitrate", type=int, default=BITRATE_BPS, help="bus bitrate in bit/s (default 500000)"
-    )
-    parser.add_argument("--no-hub", action="store_true", help="skip the hub-death measurement")
 
 
 def _rate(fn: Callable[[int], Any], n: int) -> float:
@@ -427,43 +411,16 @@ def _hub_death_reaction() -> dict[str, Any]:
                 hub.wait(timeout=10)
 
 
-def run(args: argparse.Namespace) -> int:
+def measure(
+    frames: int = 20_000, scans: int = 3_000, bitrate: int = BITRATE_BPS, hub: bool = True
+) -> dict[str, Any]:
+    """The report: codec rates, bus load, scan-side cost, link fault reactions."""
     report = {
-        "codec": codec_rates(args.frames),
-        "bus_load": bus_load_report(args.bitrate),
-        "scan_side_us": scan_side_cost(args.scans),
+        "codec": codec_rates(frames),
+        "bus_load": bus_load_report(bitrate),
+        "scan_side_us": scan_side_cost(scans),
         "link_faults": link_fault_reactions(),
     }
-    if not args.no_hub:
+    if hub:
         report["link_faults"]["hub_killed"] = hub_death_reaction()
-    if args.json:
-        print(json.dumps(report, indent=2))
-    else:
-        load = report["bus_load"]
-        for name, row in report["codec"].items():
-            print(
-                f"{name:18s} encode+E2E {row['encode_e2e_frames_per_s']:>8,} frames/s   "
-                f"decode+E2E {row['decode_e2e_frames_per_s']:>8,} frames/s"
-            )
-        for name, row in load["per_message"].items():
-            print(f"{name:18s} {row['cycle_ms']:>5} ms  DLC {row['dlc']}  {row['load_pct']:6.3f} %")
-        print(
-            f"bus load total {load['total_pct']:.2f} % of {load['bitrate_bps']} bit/s "
-            f"(budget {load['budget_pct']:.0f} %)"
-        )
-        side = report["scan_side_us"]
-        print(
-            f"scan side: transmit p99 {side['transmit']['p99']} us, "
-            f"update_inputs p99 {side['update_inputs']['p99']} us"
-        )
-    return 0 if report["bus_load"]["within_budget"] else 1
-
-
-def main() -> int:  # `python -m bench.perf_can`, before the dispatcher exists
-    parser = argparse.ArgumentParser(prog="turner perf can", description=__doc__.splitlines()[0])
-    configure(parser)
-    return run(parser.parse_args())
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    return report

@@ -116,12 +116,9 @@ def test_plc_config_readers_still_read_it():
 # each moves its argparse part to turner/<command>.py and leaves typed
 # functions behind; the list only shrinks.
 STILL_PARSING_ARGUMENTS = {
-    "bench/compare_mpc.py",
     "bench/guard_bench.py",
     "bench/guard_scene.py",
     "bench/mcu_sim.py",
-    "bench/mutation.py",
-    "bench/perf_can.py",
     "bench/perf_compost.py",
     "bench/perf_opcua.py",
     "bench/perf_scan.py",

@@ -17,7 +17,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bench.compare_mpc import configure, metrics, plc_check, run, simulate
+from bench.compare_mpc import metrics, plc_check, simulate
 from bench.plant import Plant, PlantParams
 from nav.frames import Pose2D
 from nav.mpc import MpcParams, MpcTracker
@@ -25,6 +25,7 @@ from nav.path import Path
 from nav.tracker import TrackerState
 from safety.kinematics import body_to_tracks
 from safety.params import Limits, Machine
+from turner.perf_mpc import configure, run
 
 GAUGE_M = Machine().track_gauge_m
 LIMITS = Limits()

@@ -17,8 +17,8 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "scan": ("bench.perf_scan", "program execution time and scan jitter of the real runtime"),
     "opcua": ("bench.perf_opcua", "OPC-UA write -> program input latency, jitter under writes"),
     "nav": ("turner.perf_nav", "EKF update and path-tracker step times"),
-    "can": ("bench.perf_can", "cantools encode/decode rates with E2E, bus load at the cycle times"),
-    "mpc": ("bench.compare_mpc", "MPC vs path tracker on the simulated closed loop"),
+    "can": ("turner.perf_can", "cantools encode/decode rates with E2E, bus load at the cycle times"),
+    "mpc": ("turner.perf_mpc", "MPC vs path tracker on the simulated closed loop"),
     "compost": (
         "bench.perf_compost",
         "plant server ingest/query on SQLite and PostgreSQL, scan jitter with the uplink",

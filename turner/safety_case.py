@@ -200,6 +200,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     explore.add_argument("--out", type=Path, help="also write mode_space.{json,mmd,dot} here")
     mutate = sub.add_parser("mutate", help="mutation testing of safety/ and plc/program.py")
     mutate.add_argument("--max-children", type=int, default=1, help="mutmut workers (1)")
+    mutate.add_argument("--summary-only", action="store_true", help="only read the last run")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -220,9 +221,9 @@ def run(args: argparse.Namespace) -> int:
     if args.action == "explore":
         return _explore(args.alphabet, args.out)
     if args.action == "mutate":
-        cmd = [sys.executable, str(ROOT / "bench" / "mutation.py")]
-        cmd += ["--max-children", str(args.max_children)]
-        return subprocess.call(cmd, cwd=ROOT)
+        from bench.mutation import run_mutation
+
+        return run_mutation(args.max_children, args.summary_only)
     raise AssertionError(args.action)
 
 
