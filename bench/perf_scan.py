@@ -1,5 +1,5 @@
-"""`turner perf scan`: how long the PLC program takes per scan, and how
-punctually the real runtime starts its scans.
+"""How long the PLC program takes per scan, and how
+punctually the real runtime starts its scans (`turner perf scan`).
 
 Two measurements, one JSON object on stdout (progress on stderr):
 
@@ -25,9 +25,7 @@ outputs.
 
 from __future__ import annotations
 
-import argparse
 import gc
-import json
 import math
 import os
 import platform
@@ -43,7 +41,7 @@ import numpy as np
 
 from dbc.contract import McuMode, Mode, SwitchState
 from plc.blocks import R_TRIG, RAMP, TON
-from plc.config import ConfigError, TurnerConfig, load_config
+from plc.config import TurnerConfig
 from plc.image import InputImage, OutputImage
 from plc.runtime import (
     MonotonicClock,
@@ -53,54 +51,6 @@ from plc.runtime import (
 )
 
 SCRIPT_PERIOD_S = 30.0  # one arm -> drive -> disable round of the scripted input
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--json", action="store_true", help="print only the JSON object")
-    parser.add_argument("--config", metavar="FILE", help="TOML configuration (default: built-in)")
-    parser.add_argument("--scans", type=int, default=20_000, help="program scans timed (virtual)")
-    parser.add_argument(
-        "--duration-s", type=float, default=60.0, help="real-time run of the runtime (s)"
-    )
-    parser.add_argument(
-        "--baseline-s",
-        type=float,
-        default=10.0,
-        help="empty-cycle floor in all, interleaved with the runtime (0: none)",
-    )
-    parser.add_argument(
-        "--program",
-        choices=("auto", "real", "stand-in"),
-        default="auto",
-        help="auto: the real program if plc.program imports, else a stand-in",
-    )
-    parser.add_argument(
-        "--spin-us",
-        type=float,
-        default=None,
-        help="MonotonicClock final busy-wait before each deadline (default: the clock's)",
-    )
-    parser.add_argument(
-        "--switch-interval-s",
-        type=float,
-        default=None,
-        help="sys.setswitchinterval (default: config runtime.switch_interval_s)",
-    )
-    parser.add_argument(
-        "--rt-priority",
-        type=int,
-        default=0,
-        help="SCHED_FIFO priority of the scan thread (0: normal scheduling)",
-    )
-    parser.add_argument(
-        "--block-s",
-        type=float,
-        default=5.0,
-        help="interleave: the floor and the runtime alternate in blocks of about this length",
-    )
-    parser.add_argument(
-        "--gil-load", action="store_true", help="a thread decoding CAN frames without pause"
-    )
 
 
 # -- the scripted world --------------------------------------------------------
@@ -420,30 +370,35 @@ def measure_runtime(
     return result, floor, task.rt_applied or rt_priority <= 0
 
 
-def run(args: argparse.Namespace) -> int:
-    try:
-        config = load_config(args.config)
-    except ConfigError as err:
-        print(err, file=sys.stderr)
-        return 2
-    if args.scans < 1 or not args.duration_s > 0 or args.baseline_s < 0:
-        print("perf scan: --scans and --duration-s must be > 0, --baseline-s >= 0", file=sys.stderr)
-        return 2
-    name, factory = _program_factory(args.program)
+def measure(
+    config: TurnerConfig,
+    scans: int = 20_000,
+    duration_s: float = 60.0,
+    baseline_s: float = 10.0,
+    program: str = "auto",
+    spin_us: float | None = None,
+    switch_interval_s: float | None = None,
+    rt_priority: int = 0,
+    block_s: float = 5.0,
+    gil_load: bool = False,
+) -> dict[str, Any]:
+    """Both measurements as one dict (progress on stderr); ``runtime.cycle_errors``
+    counts the cycles that raised."""
+    if scans < 1 or not duration_s > 0 or baseline_s < 0:
+        raise ValueError("scans and duration_s must be > 0, baseline_s >= 0")
+    name, factory = _program_factory(program)
     switch_s = (
-        args.switch_interval_s
-        if args.switch_interval_s is not None
-        else config.runtime.switch_interval_s
+        switch_interval_s if switch_interval_s is not None else config.runtime.switch_interval_s
     )
     previous_switch = apply_switch_interval(switch_s)
-    clock = MonotonicClock() if args.spin_us is None else MonotonicClock(args.spin_us * 1e-6)
+    clock = MonotonicClock() if spin_us is None else MonotonicClock(spin_us * 1e-6)
 
-    print(f"perf scan: timing {args.scans} scans of {name} (virtual clock)", file=sys.stderr)
-    program = measure_program(factory, config, args.scans)
+    print(f"perf scan: timing {scans} scans of {name} (virtual clock)", file=sys.stderr)
+    program_result = measure_program(factory, config, scans)
 
     load_stop = threading.Event()
     load = None
-    if args.gil_load:
+    if gil_load:
         load = threading.Thread(target=_gil_load, args=(load_stop,), name="gil-load", daemon=True)
         load.start()
     try:
@@ -451,12 +406,12 @@ def run(args: argparse.Namespace) -> int:
         runtime, baseline, rt_ok = measure_runtime(
             cycle,
             config,
-            args.duration_s,
+            duration_s,
             clock,
-            args.rt_priority,
+            rt_priority,
             "runtime",
-            baseline_s=args.baseline_s,
-            block_s=args.block_s,
+            baseline_s=baseline_s,
+            block_s=block_s,
         )
         runtime["scans_per_mode"] = dict(sorted(cycle.modes.items()))
     finally:
@@ -469,7 +424,7 @@ def run(args: argparse.Namespace) -> int:
         "benchmark": "scan",
         "program_under_test": name,
         "period_s": config.runtime.period_s,
-        "program": program,
+        "program": program_result,
         "runtime": runtime,
         "platform_baseline": baseline,
         # The runtime's jitter p99 over the empty-task floor's, interleaved in one run.
@@ -482,8 +437,8 @@ def run(args: argparse.Namespace) -> int:
             "clock": "MonotonicClock",
             "spin_us": round(clock.spin_s * 1e6, 1),
             "switch_interval_s": switch_s,
-            "rt_priority": args.rt_priority if rt_ok else f"{args.rt_priority} (refused)",
-            "gil_load": bool(args.gil_load),
+            "rt_priority": rt_priority if rt_ok else f"{rt_priority} (refused)",
+            "gil_load": bool(gil_load),
         },
         "host": {
             "python": platform.python_version(),
@@ -492,17 +447,10 @@ def run(args: argparse.Namespace) -> int:
             "cpus": os.cpu_count(),
         },
     }
-    if args.json:
-        print(json.dumps(result, indent=2))
-    else:
-        _print_table(result)
-    if runtime["cycle_errors"]:
-        print(f"perf scan: the cycle raised: {runtime.get('last_error')}", file=sys.stderr)
-        return 1
-    return 0
+    return result
 
 
-def _print_table(r: dict[str, Any]) -> None:
+def print_table(r: dict[str, Any]) -> None:
     p, rt, b = r["program"], r["runtime"], r["platform_baseline"]
     print(
         f"program {r['program_under_test']}: {p['scans']} scans, exec p50/p99/max "

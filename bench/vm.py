@@ -1,4 +1,4 @@
-"""`turner vm run [--writable DIR] -- CMD...`: run CMD in a small VM whose kernel has vcan.
+"""Run a command in a small VM whose kernel has vcan (`turner vm`, turner/vm.py).
 
 Why: this machine kind's kernel has no CAN (no AF_CAN, no vcan module), so the
 bench's SocketCAN paths (kernel receive filters, error frames, ENOBUFS on a
@@ -28,7 +28,6 @@ time, it runs under TCG
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import lzma
@@ -528,47 +527,3 @@ def run_in_vm(
 
 
 # -- command line -----------------------------------------------------------------------
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
-    b = sub.add_parser("build", help="fetch the kernel and build the initramfs (once)")
-    b.add_argument("--force", action="store_true", help="rebuild even if cached")
-    r = sub.add_parser("run", help="run CMD in the VM with vcan0 up: turner vm run -- CMD...")
-    r.add_argument("--writable", type=Path, metavar="DIR", help="share DIR read-write")
-    r.add_argument(
-        "--accel", choices=("auto", "kvm", "tcg"), default="auto", help="default: KVM, else TCG"
-    )
-    r.add_argument("--timeout-s", type=float, help="stop the VM after this long")
-    r.add_argument("cmd", nargs=argparse.REMAINDER, help="the command (after --)")
-    sub.add_parser("status", help="print what is cached and whether the VM can run here")
-
-
-def run(args: argparse.Namespace) -> int:
-    try:
-        if args.action == "build":
-            build(force=args.force)
-            return 0
-        if args.action == "status":
-            cache = cache_dir()
-            meta = (cache / "kernel.json").read_text() if built(cache) else "{}"
-            print(
-                json.dumps(
-                    {
-                        "cache": str(cache),
-                        "built": built(cache),
-                        "unavailable": available(),
-                        "kernel": json.loads(meta),
-                    },
-                    indent=2,
-                )
-            )
-            return 0
-        cmd = args.cmd[1:] if args.cmd[:1] == ["--"] else args.cmd
-        if not cmd:
-            print("turner vm run: no command (turner vm run -- CMD...)", file=sys.stderr)
-            return 2
-        return run_in_vm(cmd, writable=args.writable, accel=args.accel, timeout_s=args.timeout_s)
-    except VmError as err:
-        print(f"turner vm: {err}", file=sys.stderr)
-        return 125

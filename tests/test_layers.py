@@ -121,10 +121,7 @@ STILL_PARSING_ARGUMENTS = {
     "bench/mcu_sim.py",
     "bench/perf_compost.py",
     "bench/perf_opcua.py",
-    "bench/perf_scan.py",
-    "bench/runner.py",
     "bench/socketcan_checks.py",
-    "bench/vm.py",
     "bench/windrow.py",
 }
 

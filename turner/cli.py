@@ -30,11 +30,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "panel": ("turner.panel", "run the IO/operator panel node (maintenance switch, e-stop)"),
     "certs": ("turner.certs", "create OPC-UA certificates, trust list and users"),
     "nav": ("turner.nav", "run navigation (OPC-UA client; --script replays commands)"),
-    "bench": ("bench.runner", "run a bench scenario or the fault campaign"),
+    "bench": ("turner.bench", "run a bench scenario or the fault campaign"),
     "server": ("turner.server", "run the plant server (compost data, database, web page)"),
     "windrows": ("turner.windrows", "map the plant from LiDAR scans; detect its windrows"),
     "route": ("turner.route", "plan the route through selected windrows"),
-    "vm": ("bench.vm", "run a command in a small VM whose kernel has vcan0 (SocketCAN bench)"),
+    "vm": ("turner.vm", "run a command in a small VM whose kernel has vcan0 (SocketCAN bench)"),
     "gnss-model": ("turner.gnss_model", "plot the GNSS error model beside its published figures"),
     "safety": ("turner.safety_case", "the safety case: report, prove, explore, mutate"),
 }

@@ -14,7 +14,7 @@ import importlib
 
 # name -> (module, one-line help)
 BENCHMARKS: dict[str, tuple[str, str]] = {
-    "scan": ("bench.perf_scan", "program execution time and scan jitter of the real runtime"),
+    "scan": ("turner.perf_scan", "program execution time and scan jitter of the real runtime"),
     "opcua": ("bench.perf_opcua", "OPC-UA write -> program input latency, jitter under writes"),
     "nav": ("turner.perf_nav", "EKF update and path-tracker step times"),
     "can": ("turner.perf_can", "cantools encode/decode rates with E2E, bus load at the cycle times"),
