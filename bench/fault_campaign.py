@@ -9,9 +9,7 @@ from typing import Any
 
 from bench.fault_run import run_fault
 from bench.faults import FAULTS, config_invalid_row
-from bench.observe import (
-    TOLERANT_STACK,
-)
+from bench.observe import TOLERANT_STACK
 from bench.vm import time_scale
 
 

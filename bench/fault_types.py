@@ -15,9 +15,7 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
-from bench.observe import (
-    TcpLinkCutter,
-)
+from bench.observe import TcpLinkCutter
 from bench.stack import Stack
 from dbc.contract import Mode
 from plc.config import TurnerConfig

@@ -49,6 +49,7 @@ from dbc.contract import (
     SwitchState,
 )
 from safety.e2e import ACCEPTED, E2EReceiver, E2ESender, E2EState, E2EStatus, protect
+from safety.params import Machine
 
 
 def protected(msg: cantools.database.can.Message) -> dict:
@@ -541,13 +542,13 @@ class McuSimulator:
         return events
 
 
-def plant_params_from(machine: object | None = None, **overrides: float) -> PlantParams:
-    """Plant geometry from plc.config's Machine section, plus overrides."""
+def plant_params_from(machine: Machine | None = None, **overrides: float) -> PlantParams:
+    """Plant geometry from the site's [machine] section, plus overrides."""
     base = {}
     if machine is not None:
         base = {
-            "track_gauge_m": machine.track_gauge_m,  # type: ignore[attr-defined]
-            "sprocket_radius_m": machine.sprocket_radius_m,  # type: ignore[attr-defined]
+            "track_gauge_m": machine.track_gauge_m,
+            "sprocket_radius_m": machine.sprocket_radius_m,
         }
     base.update({k: v for k, v in overrides.items() if v is not None})
     return PlantParams(**base)  # type: ignore[arg-type]

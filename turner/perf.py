@@ -17,7 +17,10 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "scan": ("turner.perf_scan", "program execution time and scan jitter of the real runtime"),
     "opcua": ("bench.perf_opcua", "OPC-UA write -> program input latency, jitter under writes"),
     "nav": ("turner.perf_nav", "EKF update and path-tracker step times"),
-    "can": ("turner.perf_can", "cantools encode/decode rates with E2E, bus load at the cycle times"),
+    "can": (
+        "turner.perf_can",
+        "cantools encode/decode rates with E2E, bus load at the cycle times",
+    ),
     "mpc": ("turner.perf_mpc", "MPC vs path tracker on the simulated closed loop"),
     "compost": (
         "bench.perf_compost",
