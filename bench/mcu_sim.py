@@ -1,4 +1,4 @@
-"""`turner mcu-sim`: the MCU simulator as a process on a real CAN bus.
+"""The MCU simulator as a process on a real CAN bus (`turner mcu-sim`, turner/mcu_sim.py).
 
 A real-time loop around bench.mcu.McuSimulator: it sleeps in ``bus.recv``
 until the simulator's next deadline (a cyclic frame or the PLC timeout), so
@@ -31,7 +31,6 @@ what the sensors say is exactly what the plant did:
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import math
@@ -43,7 +42,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TextIO
+from typing import Protocol, TextIO
 
 import can
 
@@ -104,15 +103,16 @@ def parse_origin(text: str) -> tuple[float, float, float]:
     return lat, lon, h
 
 
-def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--can-interface", help="python-can interface (default: config / env)")
-    parser.add_argument("--can-channel", help="python-can channel (default: config / env)")
-    parser.add_argument("--config", metavar="FILE", help="turner TOML configuration")
+class BusFlags(Protocol):
+    """What a node was told about its bus (the --can-interface/--can-channel flags)."""
+
+    can_interface: str | None
+    can_channel: str | None
 
 
-def open_bus(args: argparse.Namespace, config_can: Can) -> can.BusABC:
-    """``open_node_bus`` with the --can-interface/--can-channel flags."""
-    return open_node_bus(config_can, args.can_interface, args.can_channel)
+def open_bus(flags: BusFlags, config_can: Can) -> can.BusABC:
+    """``open_node_bus`` with a node's bus flags."""
+    return open_node_bus(config_can, flags.can_interface, flags.can_channel)
 
 
 def open_node_bus(
@@ -420,108 +420,85 @@ class SensorSim:
             self.server.close()
 
 
-def configure(parser: argparse.ArgumentParser) -> None:
-    add_bus_arguments(parser)
-    parser.add_argument("--truth-log", metavar="FILE", help="CSV of the true plant state")
-    parser.add_argument("--truth-rate-hz", type=float, default=100.0, help="truth log rate")
-    parser.add_argument("--plant-dt-s", type=float, default=0.005, help="plant integration step")
-    parser.add_argument("--x0", type=float, default=0.0, help="start x, m (ENU east)")
-    parser.add_argument("--y0", type=float, default=0.0, help="start y, m (ENU north)")
-    parser.add_argument("--yaw0", type=float, default=0.0, help="start yaw, rad from east")
-    d = McuParams()
-    parser.add_argument("--plc-timeout-s", type=float, default=d.plc_timeout_s)
-    parser.add_argument("--max-track-speed-mps", type=float, default=d.max_track_speed_mps)
-    parser.add_argument("--max-drum-speed-rps", type=float, default=d.max_drum_speed_rps)
-    parser.add_argument("--track-accel-mps2", type=float, default=d.track_accel_mps2)
-    parser.add_argument("--max-e2e-errors", type=int, default=d.max_e2e_errors)
-    parser.add_argument("--track-tau-s", type=float, default=None, help="drive lag (0.15)")
-    parser.add_argument("--drum-tau-s", type=float, default=None, help="drum lag (0.4)")
-    parser.add_argument("--left-slip", type=float, default=None, help="slip ratio 0..1")
-    parser.add_argument("--right-slip", type=float, default=None, help="slip ratio 0..1")
-    parser.add_argument("--yaw-slip", type=float, default=None, help="yaw-rate slip 0..1")
-    parser.add_argument(
-        "--drum-load-left", type=float, default=None, help="left track's extra slip, drum turning"
-    )
-    parser.add_argument(
-        "--drum-load-right", type=float, default=None, help="right track's extra slip, drum turning"
-    )
-    parser.add_argument("--encoder-cpr", type=int, default=None, help="counts per revolution")
-    parser.add_argument("--no-imu", action="store_true", help="do not send IMU_Motion")
-    parser.add_argument("--seed", type=int, default=0, help="IMU noise seed")
-    g = GnssSimParams()
-    parser.add_argument(
-        "--gnss-port",
-        type=int,
-        default=None,
-        metavar="PORT",
-        help="serve simulated GNSS (NMEA GGA + HDT, 10 Hz) on 127.0.0.1:PORT (0: any free port)",
-    )
-    parser.add_argument(
-        "--gnss-origin",
-        default=",".join(map(repr, DEFAULT_ORIGIN)),
-        metavar="LAT,LON[,H]",
-        help="geodetic origin of the plant's ENU x/y (default: the bench site)",
-    )
-    parser.add_argument(
-        "--gnss-rtk-loss-rate-per-s",
-        type=float,
-        default=0.0,
-        metavar="RATE",
-        help=f"RTK-loss events per second, float or no fix (default 0: off; "
-        f"a scenario's realistic default is {g.errors.rtk_loss_rate_per_s:.4f})",
-    )
-    parser.add_argument("--gnss-latency-s", type=float, default=g.latency_s, help="fix latency")
-    parser.add_argument(
-        "--imu-sim",
-        action="store_true",
-        help="IMU_Motion and IMU_Attitude from the sensor simulator instead of the MCU's IMU",
-    )
-    parser.add_argument(
-        "--sensor-model",
-        metavar="FILE",
-        help="the world around the sensors: a [sensors] table (bench/sensor_model.py)",
-    )
-    from bench import guard_scene
+@dataclasses.dataclass(frozen=True)
+class McuSimSettings:
+    """Everything `turner mcu-sim` is told: the bus, the plant, the MCU's
+    parameters, the sensors, the guard's LiDAR (bench/guard_scene.py)."""
 
-    guard_scene.configure(parser)
+    config: str | None = None
+    can_interface: str | None = None
+    can_channel: str | None = None
+    truth_log: str | None = None
+    truth_rate_hz: float = 100.0
+    plant_dt_s: float = 0.005
+    x0: float = 0.0
+    y0: float = 0.0
+    yaw0: float = 0.0
+    plc_timeout_s: float = McuParams.plc_timeout_s
+    max_track_speed_mps: float = McuParams.max_track_speed_mps
+    max_drum_speed_rps: float = McuParams.max_drum_speed_rps
+    track_accel_mps2: float = McuParams.track_accel_mps2
+    max_e2e_errors: int = McuParams.max_e2e_errors
+    track_tau_s: float | None = None
+    drum_tau_s: float | None = None
+    left_slip: float | None = None
+    right_slip: float | None = None
+    yaw_slip: float | None = None
+    drum_load_left: float | None = None
+    drum_load_right: float | None = None
+    encoder_cpr: int | None = None
+    no_imu: bool = False
+    seed: int = 0
+    gnss_port: int | None = None
+    gnss_origin: str = ",".join(map(repr, DEFAULT_ORIGIN))
+    gnss_rtk_loss_rate_per_s: float = 0.0
+    gnss_latency_s: float = GnssSimParams.latency_s
+    imu_sim: bool = False
+    sensor_model: str | None = None
+    lidar_port: int | None = None
+    lidar_plant: str = "demo:1"
+    lidar_script: str = "none"
+    lidar_objects_log: str | None = None
 
 
 def _build(
-    args: argparse.Namespace, model: sensor_model.SensorModel | None = None
-) -> tuple[McuSimulator, object]:
-    config = load_site_config(args.config)
+    settings: McuSimSettings, model: sensor_model.SensorModel | None = None
+) -> tuple[McuSimulator, Can]:
+    config = load_site_config(settings.config)
     params = McuParams(
-        max_track_speed_mps=args.max_track_speed_mps,
-        max_drum_speed_rps=args.max_drum_speed_rps,
-        track_accel_mps2=args.track_accel_mps2,
-        plc_timeout_s=args.plc_timeout_s,
-        max_e2e_errors=args.max_e2e_errors,
-        send_imu=not (args.no_imu or args.imu_sim),
+        max_track_speed_mps=settings.max_track_speed_mps,
+        max_drum_speed_rps=settings.max_drum_speed_rps,
+        track_accel_mps2=settings.track_accel_mps2,
+        plc_timeout_s=settings.plc_timeout_s,
+        max_e2e_errors=settings.max_e2e_errors,
+        send_imu=not (settings.no_imu or settings.imu_sim),
     )
     plant_params = plant_params_from(
         config.machine,
-        track_tau_s=args.track_tau_s,
-        drum_tau_s=args.drum_tau_s,
-        left_slip=args.left_slip,
-        right_slip=args.right_slip,
-        yaw_slip=args.yaw_slip,
-        drum_load_left=args.drum_load_left,
-        drum_load_right=args.drum_load_right,
-        encoder_counts_per_rev=args.encoder_cpr,
+        track_tau_s=settings.track_tau_s,
+        drum_tau_s=settings.drum_tau_s,
+        left_slip=settings.left_slip,
+        right_slip=settings.right_slip,
+        yaw_slip=settings.yaw_slip,
+        drum_load_left=settings.drum_load_left,
+        drum_load_right=settings.drum_load_right,
+        encoder_counts_per_rev=settings.encoder_cpr,
         drum_slip=model.drum_slip() if model is not None else None,
     )
-    plant = Plant(plant_params, args.x0, args.y0, args.yaw0)
-    return McuSimulator(params, plant, plant_dt_s=args.plant_dt_s, seed=args.seed), config.can
+    plant = Plant(plant_params, settings.x0, settings.y0, settings.yaw0)
+    return McuSimulator(
+        params, plant, plant_dt_s=settings.plant_dt_s, seed=settings.seed
+    ), config.can
 
 
-def _sensor_model(args: argparse.Namespace) -> sensor_model.SensorModel:
+def _sensor_model(settings: McuSimSettings) -> sensor_model.SensorModel:
     """The --sensor-model file, else realistic errors on flat ground, RTK losses
     only if --gnss-rtk-loss-rate-per-s asks for them."""
-    if args.sensor_model:
-        return sensor_model.load(args.sensor_model)
+    if settings.sensor_model:
+        return sensor_model.load(settings.sensor_model)
     return sensor_model.from_table(
         {
-            "gnss": {"rtk_loss_rate_per_s": args.gnss_rtk_loss_rate_per_s},
+            "gnss": {"rtk_loss_rate_per_s": settings.gnss_rtk_loss_rate_per_s},
             "terrain": {
                 "slope_east": 0.0,
                 "slope_north": 0.0,
@@ -534,49 +511,52 @@ def _sensor_model(args: argparse.Namespace) -> sensor_model.SensorModel:
 
 
 def _sensor_params(
-    args: argparse.Namespace, model: sensor_model.SensorModel
+    settings: McuSimSettings, model: sensor_model.SensorModel
 ) -> tuple[GnssSimParams | None, LocalFrame]:
-    lat, lon, h = parse_origin(args.gnss_origin)
+    lat, lon, h = parse_origin(settings.gnss_origin)
     frame = LocalFrame(lat, lon, h)
-    if args.gnss_port is None:
+    if settings.gnss_port is None:
         return None, frame
-    if not 0 <= args.gnss_port <= 65535:
-        raise ValueError(f"--gnss-port must be 0..65535, got {args.gnss_port}")
-    return model.gnss_sim_params(latency_s=args.gnss_latency_s), frame
+    if not 0 <= settings.gnss_port <= 65535:
+        raise ValueError(f"--gnss-port must be 0..65535, got {settings.gnss_port}")
+    return model.gnss_sim_params(latency_s=settings.gnss_latency_s), frame
 
 
-def run(args: argparse.Namespace) -> int:
+def run_mcu_sim(settings: McuSimSettings) -> int:
+    """The simulator until SIGTERM/SIGINT: 2 for bad settings, 1 if the bus is lost."""
     try:
-        model = _sensor_model(args)
-        sim, config_can = _build(args, model)
-        gnss_params, frame = _sensor_params(args, model)
+        model = _sensor_model(settings)
+        sim, config_can = _build(settings, model)
+        gnss_params, frame = _sensor_params(settings, model)
     except ConfigError as err:
         print(f"mcu-sim: {err}", file=sys.stderr)
         return 2
     except ValueError as err:
         print(f"mcu-sim: invalid parameter: {err}", file=sys.stderr)
         return 2
-    if not args.truth_rate_hz >= 1.0:
+    if not settings.truth_rate_hz >= 1.0:
         print("mcu-sim: --truth-rate-hz must be >= 1", file=sys.stderr)
         return 2
     try:
-        bus = open_bus(args, config_can)
+        bus = open_bus(settings, config_can)
     except Exception as err:  # python-can raises many kinds; all mean "no bus"
         print(f"mcu-sim: cannot open CAN bus: {err}", file=sys.stderr)
         return 1
     sensors: SensorSim | None = None
-    if gnss_params is not None or args.imu_sim:
+    if gnss_params is not None or settings.imu_sim:
         try:
             sensors = SensorSim(
                 gnss_params,
                 frame,
-                args.gnss_port or 0,
-                model.imu_params() if args.imu_sim else None,
-                args.seed + 100 + model.seed,
+                settings.gnss_port or 0,
+                model.imu_params() if settings.imu_sim else None,
+                settings.seed + 100 + model.seed,
                 model.ground(),
             )
         except OSError as err:
-            print(f"mcu-sim: cannot serve GNSS on port {args.gnss_port}: {err}", file=sys.stderr)
+            print(
+                f"mcu-sim: cannot serve GNSS on port {settings.gnss_port}: {err}", file=sys.stderr
+            )
             close_bus(bus)
             return 1
         if sensors.server is not None:
@@ -597,8 +577,8 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         lidar = guard_scene.start(
-            args,
-            load_site_config(args.config),
+            settings,
+            load_site_config(settings.config),
             lambda: (sim.plant.state.x_m, sim.plant.state.y_m, sim.plant.state.yaw_rad),
         )
     except (OSError, ValueError) as err:
@@ -606,7 +586,9 @@ def run(args: argparse.Namespace) -> int:
         close_bus(bus)
         return 1
     ground = sensors.ground if sensors is not None else None
-    truth = TruthLog(args.truth_log, args.truth_rate_hz, ground) if args.truth_log else None
+    truth = (
+        TruthLog(settings.truth_log, settings.truth_rate_hz, ground) if settings.truth_log else None
+    )
     console = start_stdin_reader()
     t0 = time.monotonic()
     if sensors is not None:

@@ -118,7 +118,6 @@ def test_plc_config_readers_still_read_it():
 STILL_PARSING_ARGUMENTS = {
     "bench/guard_bench.py",
     "bench/guard_scene.py",
-    "bench/mcu_sim.py",
     "bench/perf_compost.py",
     "bench/perf_opcua.py",
     "bench/socketcan_checks.py",

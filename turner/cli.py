@@ -26,7 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "hub": ("turner.hub", "run the loopback CAN hub (python-can-remote, virtual backend)"),
     "canlog": ("turner.canlog", "record any python-can bus (vcan0, can0) to a candump log"),
     "guard": ("turner.guard", "run the protective field guard (LiDAR frames -> Guard_Status)"),
-    "mcu-sim": ("bench.mcu_sim", "run the MCU simulator with the tracked-vehicle plant"),
+    "mcu-sim": ("turner.mcu_sim", "run the MCU simulator with the tracked-vehicle plant"),
     "panel": ("turner.panel", "run the IO/operator panel node (maintenance switch, e-stop)"),
     "certs": ("turner.certs", "create OPC-UA certificates, trust list and users"),
     "nav": ("turner.nav", "run navigation (OPC-UA client; --script replays commands)"),

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import argparse
 
-from bench.mcu_sim import add_bus_arguments
+from turner.mcu_sim import add_bus_arguments
 
 
 def _on_off(text: str) -> bool:
