@@ -30,7 +30,6 @@ authority)."""
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import contextlib
 import json
@@ -45,79 +44,46 @@ import sys
 import tempfile
 import time
 from array import array
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--json", action="store_true", help="print only the JSON object")
-    parser.add_argument("--config", metavar="FILE", help="TOML configuration (default: built-in)")
-    parser.add_argument(
-        "--layout",
-        choices=("process", "thread"),
-        default="process",
-        help="process: OPC-UA in the communication process, as `turner plc` runs it; "
-        "thread: the gateway in the scan's process (the layout before issue 17)",
-    )
-    parser.add_argument("--rounds", type=int, default=4, help="rounds of the four phases")
-    parser.add_argument("--block-s", type=float, default=5.0, help="length of one phase block")
-    parser.add_argument(
-        "--settle-s", type=float, default=0.5, help="unmeasured time after each switch"
-    )
-    parser.add_argument(
-        "--scan-cpu",
-        type=int,
-        default=None,
-        help="pin the scan thread to a CPU (default: comm.scan_cpu of the configuration)",
-    )
-    parser.add_argument(
-        "--rt-priority",
-        type=int,
-        default=None,
-        help="SCHED_FIFO for the scan (default: runtime.rt_priority, as `turner plc`; 0: none)",
-    )
-    parser.add_argument(
-        "--comm-rt-priority",
-        type=int,
-        default=None,
-        help="SCHED_FIFO for the communication process (layout process; default: comm.rt_priority)",
-    )
-    parser.add_argument(
-        "--nav-rt-priority",
-        type=int,
-        default=0,
-        help="SCHED_FIFO for the navigation client (it stands for another computer; "
-        "the storm client never gets it)",
-    )
-    parser.add_argument(
-        "--gc-freeze",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="gc.collect() + gc.freeze() before the scan (default: comm.gc_freeze)",
-    )
-    parser.add_argument("--rate-hz", type=float, default=50.0, help="navigation write rate")
-    parser.add_argument(
-        "--rate-limit",
-        type=float,
-        default=None,
-        help="per-connection message rate limit of the server (default: the gateway's; 0: none)",
-    )
-    parser.add_argument("--storm-inflight", type=int, default=4, help="storm requests in flight")
-    parser.add_argument(
-        "--switch-interval-s",
-        type=float,
-        default=None,
-        help="sys.setswitchinterval (default: config runtime.switch_interval_s)",
-    )
-    # Internal: the client processes this benchmark starts.
-    parser.add_argument(
-        "--role", choices=("bench", "nav", "storm"), default="bench", help=argparse.SUPPRESS
-    )
-    parser.add_argument("--endpoint", help=argparse.SUPPRESS)
-    parser.add_argument("--pki-dir", help=argparse.SUPPRESS)
-    parser.add_argument("--out", help=argparse.SUPPRESS)
+@dataclass
+class OpcuaBenchSettings:
+    """What `turner perf opcua` measures (turner/perf_opcua.py has the options);
+    None: as the configuration says, as `turner plc` runs."""
+
+    json: bool = False
+    config: str | None = None
+    layout: str = "process"  # process | thread (the gateway in the scan's process)
+    rounds: int = 4
+    block_s: float = 5.0
+    settle_s: float = 0.5
+    scan_cpu: int | None = None
+    rt_priority: int | None = None
+    comm_rt_priority: int | None = None
+    nav_rt_priority: int = 0
+    gc_freeze: bool | None = None
+    rate_hz: float = 50.0
+    rate_limit: float | None = None
+    storm_inflight: int = 4
+    switch_interval_s: float | None = None
+
+
+@dataclass
+class ClientRole:
+    """One client process of the benchmark (``python -m bench.perf_opcua ROLE JSON``)."""
+
+    role: str  # nav | storm
+    endpoint: str
+    pki_dir: str
+    out: str
+    rate_hz: float = 50.0
+    storm_inflight: int = 4
+    nav_rt_priority: int = 0
 
 
 # --------------------------------------------------------------- client roles
@@ -130,7 +96,7 @@ def _password(pki_dir: str, user: str) -> str:
     return read_password(PkiLayout(Path(pki_dir)).credentials_file(user), user)
 
 
-async def _nav_role(args: argparse.Namespace) -> None:
+async def _nav_role(args: ClientRole) -> None:
     from nav.client import NavClient
     from plc.runtime import set_realtime_priority
 
@@ -164,7 +130,7 @@ async def _nav_role(args: argparse.Namespace) -> None:
     )
 
 
-async def _storm_role(args: argparse.Namespace) -> None:
+async def _storm_role(args: ClientRole) -> None:
     from asyncua import ua
 
     from gateway.opcua_contract import COMMAND, NAMESPACE_URI, SET_COMMAND
@@ -307,7 +273,8 @@ class _North:
         return 0 if rec is None else rec[3]
 
 
-def _bench(args: argparse.Namespace) -> dict[str, Any]:
+def measure(args: OpcuaBenchSettings) -> dict[str, Any]:
+    """Run the benchmark; its JSON object."""
     import gc
 
     from gateway.certs import create_pki
@@ -425,11 +392,16 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
     blocks: dict[str, list[tuple[int, int, float, float, int]]] = {p: [] for p in PHASES}
 
     def child(role: str, out: Path) -> subprocess.Popen[bytes]:
-        cmd = [sys.executable, "-m", "bench.perf_opcua", "--role", role]
-        cmd += ["--endpoint", config.opcua.endpoint, "--pki-dir", str(pki), "--out", str(out)]
-        cmd += ["--rate-hz", str(args.rate_hz), "--storm-inflight", str(args.storm_inflight)]
-        if role == "nav":
-            cmd += ["--nav-rt-priority", str(args.nav_rt_priority)]
+        spec = ClientRole(
+            role,
+            config.opcua.endpoint,
+            str(pki),
+            str(out),
+            args.rate_hz,
+            args.storm_inflight,
+            args.nav_rt_priority if role == "nav" else 0,
+        )
+        cmd = [sys.executable, "-m", "bench.perf_opcua", role, json.dumps(asdict(spec))]
         p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
         set_normal_priority(p.pid)  # the clients never inherit this process's SCHED_FIFO
         procs.append(p)
@@ -617,7 +589,8 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
     return result
 
 
-def _human(result: dict[str, Any]) -> str:
+def human(result: dict[str, Any]) -> str:
+    """The JSON's phases, one line each, for the console."""
     lines = []
     for name, ph in result["phases"].items():
         j = ph["jitter_s"] or {}
@@ -638,21 +611,7 @@ def _human(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def run(args: argparse.Namespace) -> int:
-    if args.role == "nav":
-        asyncio.run(_nav_role(args))
-        return 0
-    if args.role == "storm":
-        asyncio.run(_storm_role(args))
-        return 0
-    result = _bench(args)
-    if not args.json:
-        print(_human(result), file=sys.stderr)
-    print(json.dumps(result, indent=2))
-    return 0
-
-
 if __name__ == "__main__":
-    _parser = argparse.ArgumentParser(prog="bench.perf_opcua")
-    configure(_parser)
-    raise SystemExit(run(_parser.parse_args()))
+    # A client process of `measure` (not a command line of its own).
+    _spec = ClientRole(**json.loads(sys.argv[2]))
+    asyncio.run(_nav_role(_spec) if _spec.role == "nav" else _storm_role(_spec))

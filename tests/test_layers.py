@@ -119,7 +119,6 @@ STILL_PARSING_ARGUMENTS = {
     "bench/guard_bench.py",
     "bench/guard_scene.py",
     "bench/perf_compost.py",
-    "bench/perf_opcua.py",
     "bench/socketcan_checks.py",
     "bench/windrow.py",
 }

@@ -15,7 +15,7 @@ import importlib
 # name -> (module, one-line help)
 BENCHMARKS: dict[str, tuple[str, str]] = {
     "scan": ("turner.perf_scan", "program execution time and scan jitter of the real runtime"),
-    "opcua": ("bench.perf_opcua", "OPC-UA write -> program input latency, jitter under writes"),
+    "opcua": ("turner.perf_opcua", "OPC-UA write -> program input latency, jitter under writes"),
     "nav": ("turner.perf_nav", "EKF update and path-tracker step times"),
     "can": (
         "turner.perf_can",
