@@ -25,7 +25,6 @@
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import datetime as dt
 import json
@@ -35,6 +34,7 @@ import platform
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -43,32 +43,23 @@ import numpy as np
 from gateway.compost_record import Batch, CompostReading
 
 
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--json", action="store_true", help="print only the JSON object")
-    parser.add_argument("--ingest-readings", type=int, default=20_000)
-    parser.add_argument("--batch", type=int, default=500, help="readings per ingested batch")
-    parser.add_argument("--turners", type=int, default=10)
-    parser.add_argument("--windrows-per-turner", type=int, default=4)
-    parser.add_argument("--readings-per-day", type=int, default=24, help="per windrow and day")
-    parser.add_argument("--queries", type=int, default=30, help="repetitions of each query")
-    parser.add_argument("--phase-s", type=float, default=10.0, help="length of each scan phase")
-    parser.add_argument("--rounds", type=int, default=2, help="without/with pairs of scan phases")
-    parser.add_argument("--submit-rate-hz", type=float, default=200.0, help="readings/s submitted")
-    parser.add_argument(
-        "--no-sender",
-        action="store_true",
-        help="scan: readings only into the queue (no uplink sending), to split the cost",
-    )
-    parser.add_argument(
-        "--layout",
-        choices=("process", "thread"),
-        default="process",
-        help="scan: process (the communication process, as `turner plc` runs) or thread "
-        "(the OPC-UA server and uplink in the scan's process, before issue 17)",
-    )
-    parser.add_argument(
-        "--only", default="ingest,query,scan", help="comma-separated subset of ingest,query,scan"
-    )
+@dataclass
+class CompostBenchSettings:
+    """What `turner perf compost` measures (turner/perf_compost.py has the options)."""
+
+    json: bool = False
+    ingest_readings: int = 20_000
+    batch: int = 500  # readings per ingested batch
+    turners: int = 10
+    windrows_per_turner: int = 4
+    readings_per_day: int = 24  # per windrow and day
+    queries: int = 30  # repetitions of each query
+    phase_s: float = 10.0  # each scan phase
+    rounds: int = 2  # without/with pairs of scan phases
+    submit_rate_hz: float = 200.0
+    no_sender: bool = False  # scan: readings only into the queue, to split the cost
+    layout: str = "process"  # scan: process (as `turner plc` runs) | thread (before issue 17)
+    only: str = "ingest,query,scan"
 
 
 def _log(msg: str) -> None:
@@ -144,7 +135,7 @@ def measure_ingest(url: str, n: int, batch_size: int) -> dict[str, Any]:
     }
 
 
-def measure_query(url: str, args: argparse.Namespace) -> dict[str, Any]:
+def measure_query(url: str, args: CompostBenchSettings) -> dict[str, Any]:
     from server.store import Store
 
     store = Store(url)
@@ -264,13 +255,13 @@ def _submitter(endpoint: str, pki_dir: str, password: str, rate_hz: float, stop_
     asyncio.run(main())
 
 
-def measure_scan(args: argparse.Namespace) -> dict[str, Any]:
+def measure_scan(args: CompostBenchSettings) -> dict[str, Any]:
     if args.layout == "process":
         return measure_scan_process(args)
     return measure_scan_thread(args)
 
 
-def _scan_summary(name: str, args: argparse.Namespace, phases: list[dict[str, Any]]):
+def _scan_summary(name: str, args: CompostBenchSettings, phases: list[dict[str, Any]]):
     def p99(label: str) -> float:
         return float(np.mean([p["jitter_us"]["p99"] for p in phases if p["phase"] == label]))
 
@@ -296,7 +287,7 @@ def _scan_summary(name: str, args: argparse.Namespace, phases: list[dict[str, An
     }
 
 
-def measure_scan_process(args: argparse.Namespace) -> dict[str, Any]:
+def measure_scan_process(args: CompostBenchSettings) -> dict[str, Any]:
     """The scan in this process (as `turner plc`'s scan process), the compost chain in
     the supervised communication process."""
     import subprocess
@@ -448,7 +439,7 @@ def _uplink_status(endpoint: str, pki_dir: str, password: str) -> dict[str, Any]
     return asyncio.run(read())
 
 
-def measure_scan_thread(args: argparse.Namespace) -> dict[str, Any]:
+def measure_scan_thread(args: CompostBenchSettings) -> dict[str, Any]:
     from bench.compost_stack import register_turner, start_server
     from bench.perf_scan import ScriptedCycle, _program_factory, measure_runtime
     from bench.procs import free_port
@@ -536,13 +527,13 @@ def measure_scan_thread(args: argparse.Namespace) -> dict[str, Any]:
     return _scan_summary(name, args, phases)
 
 
-def run(args: argparse.Namespace) -> int:
+def measure(args: CompostBenchSettings) -> dict[str, Any]:
+    """Run the chosen parts; their JSON object (ValueError on an unknown part)."""
     from bench.pg_cluster import fresh_database, pg_cluster
 
     only = {s.strip() for s in args.only.split(",") if s.strip()}
     if not only <= {"ingest", "query", "scan"}:
-        print(f"perf compost: --only takes ingest, query, scan; got {args.only}", file=sys.stderr)
-        return 2
+        raise ValueError(f"--only takes ingest, query, scan; got {args.only}")
     result: dict[str, Any] = {"benchmark": "compost", "load_average_start": os.getloadavg()}
     work = Path(tempfile.mkdtemp(prefix="turner-perf-compost-"))
     if only & {"ingest", "query"}:
@@ -572,5 +563,4 @@ def run(args: argparse.Namespace) -> int:
         "cpus": os.cpu_count(),
         "kernel": platform.release(),
     }
-    print(json.dumps(result, indent=2))
-    return 0
+    return result

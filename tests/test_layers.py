@@ -118,7 +118,6 @@ def test_plc_config_readers_still_read_it():
 STILL_PARSING_ARGUMENTS = {
     "bench/guard_bench.py",
     "bench/guard_scene.py",
-    "bench/perf_compost.py",
     "bench/socketcan_checks.py",
     "bench/windrow.py",
 }

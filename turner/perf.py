@@ -23,7 +23,7 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     ),
     "mpc": ("turner.perf_mpc", "MPC vs path tracker on the simulated closed loop"),
     "compost": (
-        "bench.perf_compost",
+        "turner.perf_compost",
         "plant server ingest/query on SQLite and PostgreSQL, scan jitter with the uplink",
     ),
     "windrows": (
