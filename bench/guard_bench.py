@@ -22,10 +22,13 @@ stop at all, no false stop.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import time
-from typing import Any
+from dataclasses import replace
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from bench.windrow import WindrowSettings
 
 SCENARIOS = {"guard_person": "person", "guard_loader": "loader", "guard_hidden": "hidden"}
 STAND_AFTER_STOP_S = 8.0
@@ -33,16 +36,19 @@ _ROUTE_ONLY = ("follower_reached_end", "windrows_turned", "coverage", "lateral_e
 _first_stop: dict[str, float] = {}
 
 
-def run_guard_scenario(args: argparse.Namespace) -> int:
+def run_guard_scenario(scenario: str, settings: WindrowSettings) -> int:
+    """Scenario 3's run with the guard and the scenario's moving objects."""
     from bench.windrow import run_windrow
 
-    args.guard = SCENARIOS[args.scenario]
-    if not args.windrows:
-        args.windrows = "2"
-    args.no_park = True
-    if not args.out:
-        args.out = time.strftime(f"runs/{args.scenario}-%Y%m%d-%H%M%S")
-    return run_windrow(args)
+    return run_windrow(
+        replace(
+            settings,
+            guard=SCENARIOS[scenario],
+            windrows=settings.windrows or "2",
+            no_park=True,
+            out=settings.out or time.strftime(f"runs/{scenario}-%Y%m%d-%H%M%S"),
+        )
+    )
 
 
 def stopped_for_object(stack) -> bool:

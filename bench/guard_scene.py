@@ -29,7 +29,6 @@ process holds the plant's true state; the guard itself is its own process
 
 from __future__ import annotations
 
-import argparse
 import math
 import socket
 import struct
@@ -38,6 +37,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -322,19 +322,9 @@ class GuardLidar:
 # -- the mcu-sim hook ---------------------------------------------------------------------
 
 
-def configure(parser: argparse.ArgumentParser) -> None:
-    g = parser.add_argument_group("LiDAR for the protective field guard")
-    g.add_argument(
-        "--lidar-port", type=int, default=None, metavar="PORT",
-        help="stream live LiDAR frames (10 Hz) on 127.0.0.1:PORT (0: any free port)",
-    )  # fmt: skip
-    g.add_argument("--lidar-plant", default="demo:1", metavar="LAYOUT:SEED", help="the plant")
-    g.add_argument("--lidar-script", default="none", choices=SCRIPTS, help="moving objects")
-    g.add_argument("--lidar-objects-log", metavar="FILE", help="CSV: objects and their distance")
-
-
-def start(args: argparse.Namespace, config, pose: Callable[[], tuple[float, float, float]]):
-    """The frame loop for `turner mcu-sim --lidar-port`, or None without it."""
+def start(args: Any, config, pose: Callable[[], tuple[float, float, float]]):
+    """The frame loop for `turner mcu-sim --lidar-port`, or None without it; ``args``:
+    bench.mcu_sim.McuSimSettings (its lidar_* fields)."""
     if args.lidar_port is None:
         return None
     from bench.plants import generate

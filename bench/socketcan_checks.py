@@ -1,4 +1,4 @@
-"""`python -m bench.socketcan_checks --out FILE [--channel vcan0]`: the CAN link's
+"""`turner vm checks [--out FILE] [--channel vcan0]`: the CAN link's
 SocketCAN-only paths on a real kernel CAN stack, as JSON.
 
 Run where vcan0 exists (the VM of bench/vm.py, or one's own Linux with vcan):
@@ -24,12 +24,8 @@ Needs root for ``ip``/``tc`` (the VM's guest is root).
 
 from __future__ import annotations
 
-import argparse
-import json
 import subprocess
-import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import can
@@ -181,20 +177,3 @@ def _kernel_timestamps(bus: can.BusABC, other: can.BusABC, frame_id: int) -> dic
         "passed": t_send <= msg.timestamp <= t_recv and t_recv - msg.timestamp >= 0.15,
         "age_at_recv_s": round(t_recv - msg.timestamp, 4),
     }
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, help="write the JSON here too")
-    parser.add_argument("--channel", default="vcan0")
-    args = parser.parse_args(argv)
-    results = run_checks(args.channel)
-    text = json.dumps(results, indent=2)
-    print(text)
-    if args.out:
-        args.out.write_text(text + "\n")
-    return 0 if results["passed"] else 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())

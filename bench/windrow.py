@@ -26,11 +26,11 @@ The plant: ``--layout demo --seed 1`` (four 35-40 m windrows) by default;
 
 from __future__ import annotations
 
-import argparse
 import json
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -42,31 +42,22 @@ MIN_COVERAGE = 0.95
 MAX_LATERAL_ERROR_M = 0.05
 
 
-def configure(parser: argparse.ArgumentParser) -> None:
-    """The windrow scenario's options (added to `turner bench`)."""
-    g = parser.add_argument_group("windrow (scenario 3)")
-    g.add_argument("--windrows", metavar="IDS", help="windrow: the windrows to turn, e.g. 2,4")
-    g.add_argument(
-        "--layout", default="demo", help="windrow: plant layout (demo, rows, blocks, short)"
-    )
-    g.add_argument("--seed", type=int, default=1, help="windrow: plant seed")
-    g.add_argument(
-        "--order", choices=("given", "optimal"), default="given", help="windrow: route order"
-    )
-    g.add_argument("--map", metavar="CLOUD", help="windrow: use this map instead of surveying")
-    g.add_argument("--no-park", action="store_true", help="windrow: end after the last windrow")
-    g.add_argument(
-        "--survey-spacing-m", type=float, default=1.0, help="windrow: one scan per this much travel"
-    )
-    g.add_argument("--config", metavar="FILE", help="windrow: turner TOML configuration")
-    g.add_argument(
-        "--guard",
-        nargs="?",
-        const="none",
-        default=None,
-        metavar="SCRIPT",
-        help="windrow: run the protective field guard (live LiDAR; SCRIPT: moving objects)",
-    )
+@dataclass
+class WindrowSettings:
+    """Scenario 3's settings (`turner bench windrow`; turner/bench.py has the options)."""
+
+    windrows: str | None = None  # the windrows to turn, e.g. "2,4"
+    layout: str = "demo"  # plant layout: demo, rows, blocks, short
+    seed: int = 1
+    order: str = "given"  # route order: given | optimal
+    map: str | None = None  # a map cloud instead of surveying
+    no_park: bool = False  # end after the last windrow
+    survey_spacing_m: float = 1.0  # one scan per this much travel
+    config: str | None = None  # turner TOML configuration
+    guard: str | None = None  # the protective field guard: None off, "none" no objects, a script
+    out: str | None = None  # run folder
+    can_interface: str | None = None  # an existing bus instead of a loopback hub
+    can_channel: str = "vcan0"
 
 
 def _step(name: str, args: list[str], log: Path) -> None:
@@ -95,7 +86,7 @@ class ScenarioStepError(RuntimeError):
         self.code = code
 
 
-def run_windrow(args: argparse.Namespace) -> int:
+def run_windrow(args: WindrowSettings) -> int:
     from bench.plants import generate
     from siteconf.config import ConfigError, load_site_config
 
@@ -194,9 +185,7 @@ def run_windrow(args: argparse.Namespace) -> int:
         (args.can_interface, args.can_channel) if getattr(args, "can_interface", None) else None
     )
     try:
-        summary = _drive_and_report(
-            out, plant, config, plan, selected, stage, can_bus, getattr(args, "guard", None)
-        )
+        summary = _drive_and_report(out, plant, config, plan, selected, stage, can_bus, args.guard)
     except KeyboardInterrupt:
         print(f"\ninterrupted; every process stopped; partial run in {out}", file=sys.stderr)
         return 130

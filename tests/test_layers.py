@@ -112,15 +112,9 @@ def test_plc_config_readers_still_read_it():
         assert "plc.config" in {m for _, m in _imports(path)}, f"{rel}: drop its exception"
 
 
-# Library modules that still parse their own arguments (issue 14 item 4):
-# each moves its argparse part to turner/<command>.py and leaves typed
-# functions behind; the list only shrinks.
-STILL_PARSING_ARGUMENTS = {
-    "bench/guard_bench.py",
-    "bench/guard_scene.py",
-    "bench/socketcan_checks.py",
-    "bench/windrow.py",
-}
+# Library modules that still parse their own arguments (issue 14 item 4): none
+# left; argparse lives in turner/, one module per subcommand.
+STILL_PARSING_ARGUMENTS: set[str] = set()
 
 
 def test_only_the_applications_parse_arguments():

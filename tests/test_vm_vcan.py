@@ -49,7 +49,7 @@ def vm_run(tmp_path_factory):
     script = out / "job.sh"
     py = sys.executable
     script.write_text(
-        f"{py} -m bench.socketcan_checks --out {out}/checks.json > {out}/checks.txt 2>&1\n"
+        f"{py} -m turner vm checks --out {out}/checks.json > {out}/checks.txt 2>&1\n"
         f"echo checks_rc=$? >> {out}/times.txt\n"
         f"date +start_short=%s.%N >> {out}/times.txt\n"
         f"{py} -m turner bench short --can-interface socketcan --can-channel vcan0 "

@@ -65,9 +65,42 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--serve", action="store_true", help="compost: keep serving the page at the end"
     )
-    from bench.windrow import configure as configure_windrow
+    _configure_windrow(parser)
 
-    configure_windrow(parser)
+
+def _configure_windrow(parser: argparse.ArgumentParser) -> None:
+    """The windrow scenario's options (added to `turner bench`)."""
+    g = parser.add_argument_group("windrow (scenario 3)")
+    g.add_argument("--windrows", metavar="IDS", help="windrow: the windrows to turn, e.g. 2,4")
+    g.add_argument(
+        "--layout", default="demo", help="windrow: plant layout (demo, rows, blocks, short)"
+    )
+    g.add_argument("--seed", type=int, default=1, help="windrow: plant seed")
+    g.add_argument(
+        "--order", choices=("given", "optimal"), default="given", help="windrow: route order"
+    )
+    g.add_argument("--map", metavar="CLOUD", help="windrow: use this map instead of surveying")
+    g.add_argument("--no-park", action="store_true", help="windrow: end after the last windrow")
+    g.add_argument(
+        "--survey-spacing-m", type=float, default=1.0, help="windrow: one scan per this much travel"
+    )
+    g.add_argument("--config", metavar="FILE", help="windrow: turner TOML configuration")
+    g.add_argument(
+        "--guard",
+        nargs="?",
+        const="none",
+        default=None,
+        metavar="SCRIPT",
+        help="windrow: run the protective field guard (live LiDAR; SCRIPT: moving objects)",
+    )
+
+
+def _windrow_settings(args: argparse.Namespace):  # -> bench.windrow.WindrowSettings
+    from dataclasses import fields
+
+    from bench.windrow import WindrowSettings
+
+    return WindrowSettings(**{f.name: getattr(args, f.name) for f in fields(WindrowSettings)})
 
 
 def run(args: argparse.Namespace) -> int:
@@ -95,11 +128,11 @@ def run(args: argparse.Namespace) -> int:
     if args.scenario in ("guard_person", "guard_loader", "guard_hidden"):  # issue 15
         from bench.guard_bench import run_guard_scenario
 
-        return run_guard_scenario(args)
+        return run_guard_scenario(args.scenario, _windrow_settings(args))
     if args.scenario == "windrow":  # scenario 3: map, detect, plan, turn (bench/windrow.py)
         from bench.windrow import run_windrow
 
-        return run_windrow(args)
+        return run_windrow(_windrow_settings(args))
     from bench.scenario import ScenarioError, load_scenario
 
     try:

@@ -116,9 +116,21 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="the world around the sensors: a [sensors] table (bench/sensor_model.py)",
     )
-    from bench import guard_scene
+    _configure_guard_lidar(parser)
 
-    guard_scene.configure(parser)
+
+def _configure_guard_lidar(parser: argparse.ArgumentParser) -> None:
+    """The guard's live LiDAR (bench/guard_scene.py) for the protective field bench."""
+    from bench.guard_scene import SCRIPTS
+
+    g = parser.add_argument_group("LiDAR for the protective field guard")
+    g.add_argument(
+        "--lidar-port", type=int, default=None, metavar="PORT",
+        help="stream live LiDAR frames (10 Hz) on 127.0.0.1:PORT (0: any free port)",
+    )  # fmt: skip
+    g.add_argument("--lidar-plant", default="demo:1", metavar="LAYOUT:SEED", help="the plant")
+    g.add_argument("--lidar-script", default="none", choices=SCRIPTS, help="moving objects")
+    g.add_argument("--lidar-objects-log", metavar="FILE", help="CSV: objects and their distance")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -53,6 +53,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     r.add_argument("--timeout-s", type=float, help="stop the VM after this long")
     r.add_argument("cmd", nargs=argparse.REMAINDER, help="the command (after --)")
     sub.add_parser("status", help="print what is cached and whether the VM can run here")
+    c = sub.add_parser(
+        "checks",
+        help="in the VM (or on a Linux with vcan0, as root): the CAN link's SocketCAN-only "
+        "paths, as JSON (bench/socketcan_checks.py); exit 1 if one fails",
+    )
+    c.add_argument("--out", type=Path, help="write the JSON here too")
+    c.add_argument("--channel", default="vcan0", help="the SocketCAN interface")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -60,6 +67,15 @@ def run(args: argparse.Namespace) -> int:
         if args.action == "build":
             vm.build(force=args.force)
             return 0
+        if args.action == "checks":
+            from bench.socketcan_checks import run_checks
+
+            results = run_checks(args.channel)
+            text = json.dumps(results, indent=2)
+            print(text)
+            if args.out:
+                args.out.write_text(text + "\n")
+            return 0 if results["passed"] else 1
         if args.action == "status":
             cache = vm.cache_dir()
             meta = (cache / "kernel.json").read_text() if vm.built(cache) else "{}"
