@@ -1,7 +1,7 @@
 """`turner perf BENCH ...`: benchmarks that print JSON.
 
-Each benchmark's command is its own module (``turner.perf_<name>``, or a
-``bench.perf_<name>`` that still parses its own arguments), with
+Each benchmark's command is its own module (``turner.perf_<name>``, over the
+``measure`` function of its ``bench.perf_<name>``), with
 ``configure(parser)`` and ``run(args) -> int``, imported only when chosen:
 `turner perf scan` never loads asyncua. The chosen benchmark parses its own
 arguments, so ``turner perf scan --help`` shows that benchmark's options.
@@ -15,7 +15,7 @@ import importlib
 # name -> (module, one-line help)
 BENCHMARKS: dict[str, tuple[str, str]] = {
     "scan": ("turner.perf_scan", "program execution time and scan jitter of the real runtime"),
-    "opcua": ("bench.perf_opcua", "OPC-UA write -> program input latency, jitter under writes"),
+    "opcua": ("turner.perf_opcua", "OPC-UA write -> program input latency, jitter under writes"),
     "nav": ("turner.perf_nav", "EKF update and path-tracker step times"),
     "can": (
         "turner.perf_can",
@@ -23,7 +23,7 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     ),
     "mpc": ("turner.perf_mpc", "MPC vs path tracker on the simulated closed loop"),
     "compost": (
-        "bench.perf_compost",
+        "turner.perf_compost",
         "plant server ingest/query on SQLite and PostgreSQL, scan jitter with the uplink",
     ),
     "windrows": (
