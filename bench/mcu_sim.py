@@ -1,32 +1,7 @@
 """The MCU simulator as a process on a real CAN bus (`turner mcu-sim`, turner/mcu_sim.py).
 
-A real-time loop around bench.mcu.McuSimulator: it sleeps in ``bus.recv``
-until the simulator's next deadline (a cyclic frame or the PLC timeout), so
-timeouts are caught when they expire, not at the next poll. Stdin takes
-fault-injection lines (acknowledged on stdout); mode changes are printed as
-they happen. ``--truth-log`` writes the plant's true state as CSV.
-
-The sensor simulator runs in the same loop, from the same true state, so
-what the sensors say is exactly what the plant did:
-
-* ``--gnss-port PORT`` (0: any free port, printed as ``GNSS NMEA on
-  tcp://127.0.0.1:PORT``): the dual-antenna RTK receiver (bench.sensors
-  GnssSimulator) at 10 Hz, GGA + HDT over TCP (NmeaTcpServer), with
-  bench/gnss_errors.py's errors and latency. Its UTC is the wall clock's, as
-  a real receiver's is GPS time, so the nav process can tell a fix's age.
-  Without ``--sensor-model`` RTK loss events (float / no fix) are off unless
-  ``--gnss-rtk-loss-rate-per-s``; the console's ``gnss-outage SECONDS`` and
-  ``gnss-float SECONDS`` script them (a scenario's ``mcu`` event).
-* ``--imu-sim``: IMU_Motion (gyro noise, turn-on bias and its random walk,
-  drum vibration) and IMU_Attitude (roll and pitch with the IMU's own error)
-  from bench.sensors ImuSimulator instead of the MCU's own white-noise IMU;
-  the encoders stay the MCU's (MCU_Encoders: the sprocket, so track slip in
-  the plant is invisible to them, as on the machine).
-* ``--sensor-model FILE``: the world around the sensors (bench/sensor_model.py,
-  a scenario's ``[sensors]`` table): realistic or ideal errors, the ground
-  (bench/terrain.py: roll, pitch and height under the tracks, soft patches
-  that add slip), the antenna's lever arm, the drum's extra slip. Without
-  it: realistic GNSS and IMU errors on flat ground.
+What it does and why, its options and examples: the manual in turner/mcu_sim.py
+(`--help` shows it).
 """
 
 from __future__ import annotations

@@ -1,26 +1,8 @@
 """How long the PLC program takes per scan, and how
 punctually the real runtime starts its scans (`turner perf scan`).
 
-Two measurements, one JSON object on stdout (progress on stderr):
-
-1. ``program``: the real PLC program (plc.program.TurnerProgram) driven by a
-   scripted input sequence that arms, is acknowledged by a stand-in MCU,
-   drives in AUTO with varying (V, omega) and drum, disables and re-arms,
-   for ``--scans`` scans under a VirtualClock; each ``scan()`` call is timed
-   with ``perf_counter_ns``.
-2. ``runtime``: the same program and script in the real ScanTask on a
-   MonotonicClock at the configured period for ``--duration-s``: jitter
-   (actual start - deadline), overruns, and the cycle's execution time.
-
-``platform_baseline`` is the same task with an empty cycle, interleaved with
-the runtime in blocks of about ``--block-s`` (floor, runtime, floor, runtime,
-... in one ScanTask): the jitter the machine itself gives (a virtual
-machine's vCPU pauses show up there) at the same minutes as the runtime's;
-``ratio_to_floor`` is the runtime's jitter p99 over the floor's.
-
-The runtime's ``exec_us`` covers the whole cycle: the scripted input update
-and the program's scan, as a host's cycle covers reading inputs and writing
-outputs.
+What it does and why, its options and examples: the manual in turner/perf_scan.py
+(`--help` shows it).
 """
 
 from __future__ import annotations

@@ -1,16 +1,7 @@
 """One bench scenario run (`turner bench SCENARIO`, turner/bench.py): ``run_scenario``.
 
-A scenario run starts the whole stack as real processes (bench/stack.py),
-replays the scenario's command script through `turner nav` over OPC-UA
-(an open-loop run) or lets navigation follow the path on the simulated
-sensors (a closed-loop run: ``driver = "follower"``, the sensors' world
-from the scenario's ``[sensors]`` table, written to ``sensors.toml`` for
-the MCU simulator and navigation), performs the scenario's events at their
-times (maintenance switch, e-stop, kills, MCU fault injections, operator
-actions), disables at the end, stops everything, and writes the run folder:
-every process's log, the bus log, the truth CSV, summary.json (with
-``"loop": "closed" | "open"`` and, closed, ``"sensors": "realistic" |
-"ideal"``) and the plots.
+What it does and why, its options and examples: the manual in turner/bench.py
+(`--help` shows it).
 """
 
 from __future__ import annotations

@@ -1,29 +1,7 @@
 """Run a command in a small VM whose kernel has vcan (`turner vm`, turner/vm.py).
 
-Why: this machine kind's kernel has no CAN (no AF_CAN, no vcan module), so the
-bench's SocketCAN paths (kernel receive filters, error frames, ENOBUFS on a
-full transmit queue, kernel timestamps) cannot run on it. Debian's own kernel
-can: the VM boots it under qemu with a tiny busybox initramfs, mounts the
-host's root read-only over 9p, chroots into it (so the checkout, its .venv
-and can-utils are the host's own), brings up ``lo`` and ``vcan0``, runs CMD
-in the same working directory and powers off. CMD's stdout and stderr come
-back as they are written, its exit status is ``turner vm run``'s.
-
-``--writable DIR`` shares DIR read-write at the same path (a second 9p share);
-everything else is read-only, ``/tmp`` is a tmpfs of the guest.
-
-The kernel and the initramfs are built once into the cache folder
-(``$TURNER_VM_CACHE``, default ``~/.cache/turner/vm``) by ``turner vm build``
-or on first use: ``apt-get download`` of the
-package ``linux-image-amd64`` depends on, ``dpkg-deb -x``, the modules in
-``modprobe --show-depends`` order, busybox-static. KVM is tried first with a
-short boot timeout, except where /dev/kvm is PVM (``kvm_pvm``: these machines'
-nested virtualisation, which runs only PVM-enabled guest kernels; Debian's
-hangs right after "Probing EDD"); if the guest does not report its boot in
-time, it runs under TCG
-(software emulation, several times slower: the guest sees
-``TURNER_VM_ACCEL=tcg`` and the bench scales its start-up timeouts,
-``bench.vm.time_scale``).
+What it does and why, its options and examples: the manual in turner/vm.py
+(`--help` shows it).
 """
 
 from __future__ import annotations

@@ -1,25 +1,7 @@
 """The OPC-UA PKI on disk, created on first run (`turner certs`, turner/certs.py).
 
-Layout under the PKI directory (config ``opcua.pki_dir``)::
-
-    server/cert.der, server/key.pem      the PLC's application instance certificate
-    clients/<app>/cert.der, key.pem      one per client application (nav, hmi)
-    trusted/<app>.der                    client certificates the server accepts
-    trusted_servers/plc.der              the server certificate the clients pin
-    rejected/<thumbprint>.der            unknown client certificates the server refused;
-                                         move one to trusted/ to accept it
-    credentials/<user>.toml              each user's generated password, one file per
-                                         user (mode 0600): navigation.toml for the
-                                         navigation computer, operator.toml for the
-                                         operator's panel/HMI, viewer.toml
-
-plus the users file (config ``opcua.users_file``) with scrypt hashes only.
-Who gets what: the navigation computer clients/nav/, trusted_servers/ and
-credentials/navigation.toml; the operator's HMI clients/hmi/,
-trusted_servers/ and credentials/operator.toml; the PLC keeps server/,
-trusted/ and the users file. Navigation never gets the operator's file.
-Existing material is kept unless ``--force``; what is missing or expired is
-created. Self-signed certificates, RSA 2048, SHA-256: Basic256Sha256.
+What it does and why, its options and examples: the manual in turner/certs.py
+(`--help` shows it).
 """
 
 from __future__ import annotations
