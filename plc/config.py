@@ -15,7 +15,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, model_validator
 
 from dbc import cycle_time_s, signal_range
 from dbc.contract import DRIVE_COMMAND, GUARD_STATUS, IO_PANEL, MCU_STATUS
@@ -28,8 +28,8 @@ from siteconf.config import (  # re-exported: the PLC's users see one configurat
     OpcUa,
     Route,
     SiteConfig,
-    describe,
-    read_toml,
+    load_with,
+    validated,
 )
 
 __all__ = [
@@ -316,21 +316,12 @@ def _guard_checks(cfg: TurnerConfig) -> list[str]:
 
 
 def config_from_dict(data: dict[str, Any]) -> TurnerConfig:
-    try:
-        return TurnerConfig.model_validate(data)
-    except ValidationError as err:
-        raise ConfigError(f"invalid configuration: {describe(err)}") from None
+    return validated(TurnerConfig, data)
 
 
 def load_config(path: str | Path | None) -> TurnerConfig:
     """Load and validate a TOML file; ``None`` gives the defaults."""
-    if path is None:
-        return TurnerConfig()
-    data = read_toml(path)
-    try:
-        return config_from_dict(data)
-    except ConfigError as err:
-        raise ConfigError(f"{path}: {err}") from None
+    return load_with(path, config_from_dict, TurnerConfig)
 
 
 # Unit of a key, read from its name's suffix (the project's naming rule).

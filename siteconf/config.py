@@ -16,10 +16,11 @@ PLC, which checks them at its start (``turner config --check`` checks all).
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
-from pydantic import Field, ValidationError
+from pydantic import BaseModel, Field, ValidationError
 
 from dbc.contract import BITRATE_BPS
 from safety.params import Limits, Machine, Stop, Strict
@@ -189,21 +190,36 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: not valid TOML: {err}") from None
 
 
-def site_config_from_dict(data: dict[str, Any]) -> SiteConfig:
-    """The site sections of a whole configuration; the PLC's are left to it."""
-    site = {k: v for k, v in data.items() if k in SiteConfig.model_fields}
+Config = TypeVar("Config", bound=BaseModel)
+
+
+def validated(model: type[Config], data: dict[str, Any]) -> Config:
+    """``data`` checked as ``model``; a ConfigError naming the key otherwise."""
     try:
-        return SiteConfig.model_validate(site)
+        return model.model_validate(data)
     except ValidationError as err:
         raise ConfigError(f"invalid configuration: {describe(err)}") from None
 
 
-def load_site_config(path: str | Path | None) -> SiteConfig:
-    """Load the site sections of a TOML file; ``None`` gives the defaults."""
+def load_with(
+    path: str | Path | None, from_dict: Callable[[dict[str, Any]], Config], model: type[Config]
+) -> Config:
+    """A TOML file read through ``from_dict``, its errors prefixed with the path;
+    ``None`` gives ``model``'s defaults."""
     if path is None:
-        return SiteConfig()
+        return model()
     data = read_toml(path)
     try:
-        return site_config_from_dict(data)
+        return from_dict(data)
     except ConfigError as err:
         raise ConfigError(f"{path}: {err}") from None
+
+
+def site_config_from_dict(data: dict[str, Any]) -> SiteConfig:
+    """The site sections of a whole configuration; the PLC's are left to it."""
+    return validated(SiteConfig, {k: v for k, v in data.items() if k in SiteConfig.model_fields})
+
+
+def load_site_config(path: str | Path | None) -> SiteConfig:
+    """Load the site sections of a TOML file; ``None`` gives the defaults."""
+    return load_with(path, site_config_from_dict, SiteConfig)

@@ -96,11 +96,10 @@ def _configure_windrow(parser: argparse.ArgumentParser) -> None:
 
 
 def _windrow_settings(args: argparse.Namespace):  # -> bench.windrow.WindrowSettings
-    from dataclasses import fields
-
     from bench.windrow import WindrowSettings
+    from turner.settings import from_args
 
-    return WindrowSettings(**{f.name: getattr(args, f.name) for f in fields(WindrowSettings)})
+    return from_args(WindrowSettings, args)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -36,7 +36,6 @@ Examples:
 from __future__ import annotations
 
 import argparse
-import dataclasses
 
 from bench.mcu_sim import McuSimSettings
 from bench.sensors import GnssSimParams
@@ -135,6 +134,6 @@ def _configure_guard_lidar(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from bench.mcu_sim import run_mcu_sim
+    from turner.settings import from_args
 
-    names = {f.name for f in dataclasses.fields(McuSimSettings)}
-    return run_mcu_sim(McuSimSettings(**{k: v for k, v in vars(args).items() if k in names}))
+    return run_mcu_sim(from_args(McuSimSettings, args))

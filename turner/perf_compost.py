@@ -45,13 +45,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dataclasses import fields
-
     from bench.perf_compost import CompostBenchSettings, measure
+    from turner.settings import from_args
 
-    settings = CompostBenchSettings(
-        **{f.name: getattr(args, f.name) for f in fields(CompostBenchSettings)}
-    )
+    settings = from_args(CompostBenchSettings, args)
     try:
         result = measure(settings)
     except ValueError as err:

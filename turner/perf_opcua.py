@@ -77,13 +77,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dataclasses import fields
-
     from bench.perf_opcua import OpcuaBenchSettings, human, measure
+    from turner.settings import from_args
 
-    settings = OpcuaBenchSettings(
-        **{f.name: getattr(args, f.name) for f in fields(OpcuaBenchSettings)}
-    )
+    settings = from_args(OpcuaBenchSettings, args)
     result = measure(settings)
     if not args.json:
         print(human(result), file=sys.stderr)
