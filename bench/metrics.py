@@ -27,10 +27,12 @@ time axis, *scenario time*: 0 is the start of the navigation commands.
   exceeds the configured ``max_track_speed_mps`` (the drum-on set when the
   frame's drum setpoint is above 0, drum-off otherwise) or whose drum
   setpoint exceeds ``max_drum_speed_rps``, by more than half a DBC step.
-* Clean disable: the first MCU_Status reporting STOCK after the disable
-  request; PLC frames later than that plus ``grace_s`` (the PLC needs one scan
-  to see it) are ``plc_frames_after_disable``. If the MCU never reports STOCK,
-  the reference is the request plus the handoff's ``disable_timeout_s``.
+* Clean disable: the MCU_Status frames reporting STOCK after the disable
+  request; PLC frames later than the one that ends the handoff (the PLC's
+  STOCK_CONFIRMATIONS-th) plus ``grace_s`` (the PLC needs one scan to see it)
+  are ``plc_frames_after_disable``; ``disable_to_stock_s`` runs to the first.
+  If the MCU never reports STOCK, the reference is the request plus the
+  handoff's ``disable_timeout_s``.
 
 Malformed truth rows and bus lines are counted and dropped, never fatal.
 """
@@ -51,7 +53,7 @@ from bench.commands import CommandRow, read_script, script_arrays
 from bench.paths import TargetPath
 from dbc import load_database
 from dbc.contract import DRIVE_COMMAND_ID, MCU_STATUS_ID, McuMode, Mode
-from plc.config import TurnerConfig
+from plc.config import STOCK_CONFIRMATIONS, TurnerConfig
 
 TRUTH_REQUIRED = ("t_s", "x_m", "y_m", "yaw_rad", "left_mps", "right_mps", "drum_rps")
 FRAME_GAP_S = 0.1  # no frame for this long: the sender counts as silent
@@ -517,8 +519,11 @@ def disable_metrics(data: RunData, grace_s: float = DISABLE_GRACE_S) -> dict[str
     st, dr = data.bus.status, data.bus.drive
     stock = st.t_s[(st.t_s >= data.disable_s) & (st.mode == int(McuMode.STOCK))]
     if len(stock):
-        reference = float(stock[0])
-        out["disable_to_stock_s"] = reference - data.disable_s
+        out["disable_to_stock_s"] = float(stock[0]) - data.disable_s
+        # The PLC ends the handoff on its STOCK_CONFIRMATIONS-th stock report
+        # (plc/program.py): a late second report (an MCU behind on its cycle)
+        # rightly keeps its withdrawal frames on the bus until then.
+        reference = float(stock[min(STOCK_CONFIRMATIONS, len(stock)) - 1])
     else:
         reference = data.disable_s + data.config.handoff.disable_timeout_s
     out["plc_frames_after_disable"] = int(np.count_nonzero(dr.t_s > reference + grace_s))

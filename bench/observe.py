@@ -41,13 +41,54 @@ PAUSE_TOLERANT_CONFIG = {
     },
     "runtime": {"overrun_fault_count": 25},
 }
-PAUSE_TOLERANT_MCU_ARGS = ["--plc-timeout-s", str(TOLERANT_PLC_TIMEOUT_S)]
+# Under software emulation (the vcan VM's TCG guest, bench/vm.py) the stack's six
+# processes saturate the guest's two vCPUs. Measured there on a quiet host
+# (2026-12-21): MCU_Status gaps on vcan0 up to 0.77 s, navigation's commands
+# stale for more than 0.5 s. Under TCG the link and handoff timeouts below then
+# replace the pause-tolerant ones; every check of a run stays the same.
+EMULATION_TIMEOUT_S = 2.0
+EMULATION_CONFIG = {
+    "watchdog": {
+        "mcu_status_timeout_s": EMULATION_TIMEOUT_S,
+        "panel_timeout_s": EMULATION_TIMEOUT_S,
+        "max_scan_gap_s": EMULATION_TIMEOUT_S,
+        "heartbeat_timeout_s": EMULATION_TIMEOUT_S,
+    },
+    "handoff": {
+        "ack_timeout_s": 2 * EMULATION_TIMEOUT_S,
+        "disable_timeout_s": 2 * EMULATION_TIMEOUT_S,
+    },
+    "runtime": {"overrun_fault_count": 1000},
+    "comm": {"hang_timeout_s": 3 * EMULATION_TIMEOUT_S},
+}
+
+
+def _emulated() -> bool:
+    return time_scale() > 1.0
+
+
+def _with_emulation(config: dict) -> dict:
+    if not _emulated():
+        return config
+    return {
+        key: {**config.get(key, {}), **EMULATION_CONFIG.get(key, {})}
+        for key in config.keys() | EMULATION_CONFIG.keys()
+    }
+
+
+PAUSE_TOLERANT_CONFIG = _with_emulation(PAUSE_TOLERANT_CONFIG)
+PAUSE_TOLERANT_MCU_ARGS = [
+    "--plc-timeout-s",
+    str(EMULATION_TIMEOUT_S if _emulated() else TOLERANT_PLC_TIMEOUT_S),
+]
 TOLERANT_STACK = {"config": PAUSE_TOLERANT_CONFIG, "mcu_args": PAUSE_TOLERANT_MCU_ARGS}
 # Scenario runs also give navigation's heartbeat ros2 diff_drive's 0.5 s.
-BENCH_PROFILE = {
-    "watchdog": {**PAUSE_TOLERANT_CONFIG["watchdog"], "heartbeat_timeout_s": 0.5},
-    "runtime": PAUSE_TOLERANT_CONFIG["runtime"],
-}
+BENCH_PROFILE = _with_emulation(
+    {
+        "watchdog": {**PAUSE_TOLERANT_CONFIG["watchdog"], "heartbeat_timeout_s": 0.5},
+        "runtime": PAUSE_TOLERANT_CONFIG["runtime"],
+    }
+)
 
 
 def write_script(path: Path, rows: list[tuple[float, float, float, bool]]) -> Path:

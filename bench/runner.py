@@ -59,7 +59,8 @@ def run_scenario(
     else:
         rows = commands.rows_for_scenario(scenario, config)
         # Navigation keeps its heartbeat (at standstill) until the runner disables.
-        hold_s = scenario.duration_s + 5.0
+        # Under emulation an operator's call takes seconds (bench/vm.py).
+        hold_s = scenario.duration_s + 5.0 * time_scale()
         if rows and rows[-1].t_s < hold_s:
             rows.append(commands.CommandRow(hold_s, 0.0, 0.0, False))
         script_path = out / "script.csv"

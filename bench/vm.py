@@ -277,12 +277,18 @@ def _guest_env(accel: str) -> dict[str, str]:
     return env
 
 
-def _write_job(job: Path, cmd: list[str], cwd: Path, accel: str) -> None:
+def _write_job(job: Path, cmd: list[str], cwd: Path, accel: str, fonts: Path | None = None) -> None:
     exports = "\n".join(
         f"export {k}={shlex.quote(v)}" for k, v in sorted(_guest_env(accel).items())
     )
+    fonts_line = (
+        f'mkdir -p "$MPLCONFIGDIR" && cp {shlex.quote(str(fonts))}/fontlist-*.json '
+        '"$MPLCONFIGDIR"/ 2>/dev/null\n'
+        if fonts is not None
+        else ""
+    )
     (job / "job.sh").write_text(
-        f'{exports}\nmkdir -p "$HOME"\ncd {shlex.quote(str(cwd))} || exit 125\n'
+        f'{exports}\nmkdir -p "$HOME"\n{fonts_line}cd {shlex.quote(str(cwd))} || exit 125\n'
         f"exec {shlex.join(cmd)}\n"
     )
     for name in ("stdout", "stderr", "rc", "console.log"):
@@ -380,6 +386,23 @@ def _console_tail(job: Path, n: int = 25) -> str:
     return "\n".join(lines[-n:])
 
 
+def _font_cache(cache: Path) -> Path:
+    """Matplotlib's font list, built once on the host: in the guest (a fresh
+    tmpfs each boot) building it costs minutes of emulated CPU per run."""
+    fonts = cache / "matplotlib"
+    if not any(fonts.glob("fontlist-*.json")):
+        fonts.mkdir(parents=True, exist_ok=True)
+        subprocess.run(
+            [sys.executable, "-c", "import matplotlib.font_manager"],
+            env={**os.environ, "MPLCONFIGDIR": str(fonts)},
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            timeout=300,
+            check=False,
+        )
+    return fonts
+
+
 def _compile_checkout(cwd: Path) -> None:
     """Byte-compile the checkout's packages on the host first: the guest sees
     them read-only and would otherwise compile every changed module in every
@@ -425,6 +448,7 @@ def run_in_vm(
     cache = build(say=say)
     cwd = (cwd or Path.cwd()).resolve()
     _compile_checkout(cwd)
+    fonts = _font_cache(cache)
     if writable is not None:
         writable = writable.resolve()
         if any(c.isspace() for c in str(writable)):
@@ -440,7 +464,7 @@ def run_in_vm(
         tries = ["kvm", "tcg"] if _kvm_usable(cache) else ["tcg"]
     try:
         for i, how in enumerate(tries):
-            _write_job(job, cmd, cwd, how)
+            _write_job(job, cmd, cwd, how, fonts)
             qemu = subprocess.Popen(
                 _qemu_args(cache, job, writable, how),
                 stdin=subprocess.DEVNULL,

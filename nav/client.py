@@ -41,6 +41,16 @@ from gateway.opcua_contract import (
     STATUS,
     TURNER,
 )
+from plc.emulation import startup_scale
+
+# Each OPC-UA request's timeout; longer only in the emulated VM (plc.emulation),
+# where a request waits seconds for a CPU.
+REQUEST_TIMEOUT_S = 2.0
+
+
+def _request_timeout_s(timeout_s: float | None) -> float:
+    return REQUEST_TIMEOUT_S * startup_scale() if timeout_s is None else timeout_s
+
 
 _log = logging.getLogger(__name__)
 _LINK_ERRORS = (ConnectionError, OSError, asyncio.TimeoutError, ua.UaError)
@@ -56,7 +66,7 @@ async def connect_client(
     user: str,
     password: str,
     app: str = "nav",
-    timeout_s: float = 2.0,
+    timeout_s: float | None = None,
 ) -> Client:
     """A connected asyncua Client: SignAndEncrypt, pinned server certificate, user login.
 
@@ -76,7 +86,7 @@ async def connect_client(
             app,
             layout.client_cert(app),
         )
-    client = Client(endpoint, timeout=timeout_s)
+    client = Client(endpoint, timeout=_request_timeout_s(timeout_s))
     client.application_uri = CLIENT_APPS[app]
     client.name = client.description = f"turner {app}"
     client.session_timeout = 30_000  # ms: a dead session is dropped soon after a link loss
@@ -143,7 +153,7 @@ class NavClient:
         on_sent: Callable[[int, float], None] | None = None,
         backoff_initial_s: float = 0.2,
         backoff_max_s: float = 5.0,
-        timeout_s: float = 2.0,
+        timeout_s: float | None = None,
         subscribe_status: bool = True,
         status_rescan_s: float = 2.0,
     ) -> None:
@@ -159,7 +169,7 @@ class NavClient:
         self.on_sent = on_sent
         self.backoff_initial_s = backoff_initial_s
         self.backoff_max_s = backoff_max_s
-        self.timeout_s = timeout_s
+        self.timeout_s = _request_timeout_s(timeout_s)
         self.subscribe_status = subscribe_status
         self.status_rescan_s = status_rescan_s
 
@@ -212,8 +222,9 @@ class NavClient:
             self._task = None
 
     async def wait_connected(self, timeout_s: float = 10.0) -> bool:
+        """Connected within ``timeout_s`` (times the emulated VM's start-up scale)."""
         try:
-            await asyncio.wait_for(self._connected.wait(), timeout_s)
+            await asyncio.wait_for(self._connected.wait(), timeout_s * startup_scale())
         except TimeoutError:
             return False
         return True
@@ -221,8 +232,9 @@ class NavClient:
     async def wait_status(
         self, name: str, predicate: Callable[[Any], bool], timeout_s: float = 5.0
     ) -> bool:
-        """Wait until Status/<name> satisfies ``predicate`` (from the subscription)."""
-        deadline = time.monotonic() + timeout_s
+        """Wait until Status/<name> satisfies ``predicate`` (from the subscription),
+        at most ``timeout_s`` times the emulated VM's start-up scale."""
+        deadline = time.monotonic() + timeout_s * startup_scale()
         while True:
             if name in self.status and predicate(self.status[name]):
                 return True

@@ -43,6 +43,7 @@ __all__ = [
     "Operator",
     "Route",
     "Runtime",
+    "STOCK_CONFIRMATIONS",
     "SiteConfig",
     "TurnerConfig",
     "Uplink",
@@ -53,6 +54,11 @@ __all__ = [
     "load_config",
     "unit_of",
 ]
+
+
+# MCU stock reports after the withdrawal that end a clean disable (plc/program.py);
+# the bench's clean-disable check measures from the same report.
+STOCK_CONFIRMATIONS = 2
 
 
 class Handoff(Strict):

@@ -8,7 +8,9 @@ from __future__ import annotations
 import os
 
 ACCEL_ENV = "TURNER_VM_ACCEL"  # "kvm" | "tcg", set by bench/vm.py in its guest
-TCG_SCALE = 10.0  # waits under software emulation on a shared host
+# Waits under software emulation on a shared host: quiet, navigation starts in
+# about 60 s there; with the host's vCPUs 40 % stolen (2026-12-21) in more than 300 s.
+TCG_SCALE = 30.0
 
 
 def startup_scale() -> float:

@@ -47,7 +47,7 @@ from transitions import Machine
 
 from dbc.contract import FOREIGN_SENDER, GuardState, McuMode, Mode, SwitchState
 from plc.blocks import F_TRIG, R_TRIG, TON
-from plc.config import TurnerConfig
+from plc.config import STOCK_CONFIRMATIONS, TurnerConfig
 from plc.image import GuardInputs, InputImage, LinkHealth, McuStatus, OutputImage
 from safety.limiter import MotionLimiter, limit_drum
 from safety.plausibility import check_nav_command
@@ -93,7 +93,6 @@ TRANSITIONS = [
 SILENT_MODES = (Mode.STOCK, Mode.MAINTENANCE)
 STOP_MODES = (Mode.SAFE_STOP, Mode.DISABLING, Mode.FAULT)
 RUNTIME_FAULT = "scan overrun watchdog"
-STOCK_CONFIRMATIONS = 2  # MCU stock reports after the withdrawal that end a clean disable
 
 
 @dataclass(slots=True)

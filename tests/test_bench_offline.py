@@ -652,8 +652,9 @@ def test_frames_after_disable_are_counted(tmp_path: Path) -> None:
     )
     m = data.metrics
     assert m["disable_to_stock_s"] == pytest.approx(0.202, abs=1e-3)
-    # Frames after 1.202 s + 50 ms grace: i = 126 .. 299.
-    assert m["plc_frames_after_disable"] == 300 - 126
+    # The handoff ends on the second stock report (1.222 s); frames after it
+    # + 50 ms grace: i = 128 .. 299.
+    assert m["plc_frames_after_disable"] == 300 - 128
     assert m["max_2d_error_m"] is None  # no path
     modes = metrics.plc_mode_intervals(data)
     assert [label for *_, label in modes] == ["AUTO", "DISABLING"]
@@ -673,6 +674,31 @@ def test_frames_after_disable_are_counted(tmp_path: Path) -> None:
         "plc_frames_after_disable": False,
         "silent_after_s": False,
     }
+
+
+@pytest.mark.parametrize(("last_frame_i", "after"), [(145, 0), (160, 15)])
+def test_a_late_second_stock_report_ends_the_handoff(
+    tmp_path: Path, last_frame_i: int, after: int
+) -> None:
+    """An MCU behind on its cycle (the emulated VM) sends its second STOCK report
+    0.5 s after the first: the PLC's withdrawal frames until then are its rule
+    (two reports in a row), frames later than that and one scan are not."""
+    bus = BusWriter(tmp_path / "bus.log")
+    for i in range(last_frame_i + 1):
+        t = T0_UNIX + i * 0.01
+        bus.drive_command(t, 0.0, 0.0, mode=Mode.DISABLING, remote=False)
+    for t_s in (0.5, 0.9, 1.4, 1.9):  # REMOTE, then STOCK at 0.9 s and (late) 1.4 s
+        bus.mcu_status(T0_UNIX + t_s, McuMode.STOCK if t_s > 0.8 else McuMode.REMOTE)
+    bus.close()
+    write_truth(
+        tmp_path / "truth.csv", [("0.0", 0, 0, 0, 0, 0, 0, 0, 0, "STOCK", f"{T0_UNIX:.6f}", "")]
+    )
+    m = metrics.load_run(
+        tmp_path / "truth.csv", tmp_path / "bus.log", t0_unix_s=T0_UNIX, disable_s=0.1
+    ).metrics
+    assert m["disable_to_stock_s"] == pytest.approx(0.8, abs=1e-3)  # to the first report
+    # silent after 1.4 s + 50 ms grace: frames i = 146.. count, none before
+    assert m["plc_frames_after_disable"] == after
 
 
 def test_script_is_aligned_with_the_bus_without_a_start_time(tmp_path: Path) -> None:

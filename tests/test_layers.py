@@ -34,7 +34,7 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "siteconf": ("safety", "dbc"),  # the sections every process shares
     "plc": ("safety", "dbc", "siteconf"),
     "gateway": ("safety", "dbc", "siteconf", "plc"),
-    "nav": ("safety", "dbc", "siteconf", *GATEWAY_CONTRACTS),
+    "nav": ("safety", "dbc", "siteconf", *GATEWAY_CONTRACTS, *EMULATION),
     "server": ("gateway.compost_record",),
     "bench": ("safety", "dbc", "siteconf", "nav", *GATEWAY_CONTRACTS, *EMULATION),
     "turner": PACKAGES,  # the applications: wiring of every process

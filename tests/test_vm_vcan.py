@@ -52,9 +52,11 @@ def vm_run(tmp_path_factory):
         f"{py} -m turner vm checks --out {out}/checks.json > {out}/checks.txt 2>&1\n"
         f"echo checks_rc=$? >> {out}/times.txt\n"
         f"date +start_short=%s.%N >> {out}/times.txt\n"
+        # the run's logs go to the guest's tmpfs (each write to a 9p share is a
+        # round trip through qemu), then to the share
         f"{py} -m turner bench short --can-interface socketcan --can-channel vcan0 "
-        f"--out {out}/short --pki-dir {out}/pki > {out}/short.txt 2>&1\n"
-        f"rc=$?\necho short_rc=$rc >> {out}/times.txt\n"
+        f"--out /tmp/short --pki-dir {out}/pki > {out}/short.txt 2>&1\n"
+        f"rc=$?\necho short_rc=$rc >> {out}/times.txt\ncp -r /tmp/short {out}/short\n"
         f"date +end_short=%s.%N >> {out}/times.txt\nexit $rc\n"
     )
     t0 = time.monotonic()
