@@ -58,12 +58,15 @@ def summarise(results_text: str, commit: str) -> dict:
     return {"commit": commit, "modules": modules}
 
 
-def run_mutation(max_children: int = 1, summary_only: bool = False) -> int:
-    """Run mutmut (unless ``summary_only``), then print the summary as JSON."""
+def run_mutation(
+    max_children: int = 1, summary_only: bool = False, mutants: list[str] | None = None
+) -> int:
+    """Run mutmut (unless ``summary_only``; only the ``mutants`` globs if given,
+    e.g. ``safety.e2e.*``), then print the summary as JSON."""
     env = {**os.environ, "HYPOTHESIS_PROFILE": "mutation", "PYTHONPATH": str(ROOT)}
     if not summary_only:
         cmd = ["nice", "-n", "10", sys.executable, "-m", "mutmut", "run"]
-        cmd += ["--max-children", str(max_children)]
+        cmd += ["--max-children", str(max_children), *(mutants or [])]
         subprocess.run(cmd, cwd=ROOT, env=env, check=False)
     done = _mutmut("results", "--all", "true", env=env)
     commit = subprocess.run(

@@ -201,6 +201,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     mutate = sub.add_parser("mutate", help="mutation testing of safety/ and plc/program.py")
     mutate.add_argument("--max-children", type=int, default=1, help="mutmut workers (1)")
     mutate.add_argument("--summary-only", action="store_true", help="only read the last run")
+    mutate.add_argument(
+        "mutants",
+        nargs="*",
+        metavar="GLOB",
+        help="only these mutants, e.g. 'safety.e2e.*' (default: every one)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -223,7 +229,7 @@ def run(args: argparse.Namespace) -> int:
     if args.action == "mutate":
         from bench.mutation import run_mutation
 
-        return run_mutation(args.max_children, args.summary_only)
+        return run_mutation(args.max_children, args.summary_only, args.mutants)
     raise AssertionError(args.action)
 
 
