@@ -16,7 +16,7 @@ import can
 import numpy as np
 
 from bench.metrics import BusLog, read_bus_log
-from bench.stack import Stack
+from bench.stack import Stack, _merge
 from bench.vm import time_scale
 from dbc import e2e_profile, load_database
 from dbc.contract import DRIVE_COMMAND_ID, MCU_STATUS_ID, Mode
@@ -33,7 +33,7 @@ HUB_FLUSH_S = 0.6  # the hub flushes its candump log every 0.2 s
 # campaign measures the production defaults.
 TOLERANT_MCU_STATUS_TIMEOUT_S = 0.4
 TOLERANT_PLC_TIMEOUT_S = 0.4
-PAUSE_TOLERANT_CONFIG = {
+_PAUSE_TOLERANT = {
     "watchdog": {
         "mcu_status_timeout_s": TOLERANT_MCU_STATUS_TIMEOUT_S,
         "panel_timeout_s": 0.6,
@@ -67,28 +67,18 @@ def _emulated() -> bool:
     return time_scale() > 1.0
 
 
-def _with_emulation(config: dict) -> dict:
-    if not _emulated():
-        return config
-    return {
-        key: {**config.get(key, {}), **EMULATION_CONFIG.get(key, {})}
-        for key in config.keys() | EMULATION_CONFIG.keys()
-    }
+def _for_this_cpu(config: dict) -> dict:
+    return _merge(config, EMULATION_CONFIG) if _emulated() else config
 
 
-PAUSE_TOLERANT_CONFIG = _with_emulation(PAUSE_TOLERANT_CONFIG)
+PAUSE_TOLERANT_CONFIG = _for_this_cpu(_PAUSE_TOLERANT)
 PAUSE_TOLERANT_MCU_ARGS = [
     "--plc-timeout-s",
     str(EMULATION_TIMEOUT_S if _emulated() else TOLERANT_PLC_TIMEOUT_S),
 ]
 TOLERANT_STACK = {"config": PAUSE_TOLERANT_CONFIG, "mcu_args": PAUSE_TOLERANT_MCU_ARGS}
 # Scenario runs also give navigation's heartbeat ros2 diff_drive's 0.5 s.
-BENCH_PROFILE = _with_emulation(
-    {
-        "watchdog": {**PAUSE_TOLERANT_CONFIG["watchdog"], "heartbeat_timeout_s": 0.5},
-        "runtime": PAUSE_TOLERANT_CONFIG["runtime"],
-    }
-)
+BENCH_PROFILE = _for_this_cpu(_merge(_PAUSE_TOLERANT, {"watchdog": {"heartbeat_timeout_s": 0.5}}))
 
 
 def write_script(path: Path, rows: list[tuple[float, float, float, bool]]) -> Path:
