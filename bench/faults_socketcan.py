@@ -5,11 +5,17 @@ They run on ``turner bench faults --can-interface socketcan --can-channel vcan0`
 the hub. The injections act on the interface itself, with iproute2, as the
 kernel would see a real controller do it:
 
-- ``socketcan_txqueue_full``: ``ip link set vcan0 txqueuelen 1`` and a qdisc
-  that holds one frame (netem, 10 s delay, limit 1), like a controller that
-  cannot get a frame out: every further ``send`` fails with ENOBUFS. The PLC
-  latches FAULT (CAN bus error) and stays alive; once the queue drains (qdisc
-  removed) an operator reset and re-arm drive again, without a restart.
+- ``socketcan_txqueue_full``: the PLC's own transmit queue fills, like a
+  controller that cannot get a frame out: a prio qdisc whose filter (cls_basic
+  with the canid ematch) sends the ids the DBC gives the PLC to a band that
+  holds one frame (netem, 10 s delay, limit 1), so every further ``send`` of
+  the PLC fails with ENOBUFS. On vcan every node shares the interface's queue;
+  holding the whole queue (the first attempt) also held the MCU's status
+  frames, and the PLC stopped on "MCU status lost" before its own send failed,
+  which a real bus, where each node has its own controller, would not do.
+  The other nodes' frames pass the second band unheld. The PLC latches FAULT
+  (CAN bus error) and stays alive; once the queue drains (qdisc removed) an
+  operator reset and re-arm drive again, without a restart.
 - ``socketcan_link_down_up``: ``ip link set vcan0 down``, 1 s, ``up``: sends
   fail with ENETDOWN, the same FAULT, the same recovery.
 - ``socketcan_foreign_own_id``: another socket sends well-formed
@@ -34,7 +40,7 @@ from bench.fault_types import SLACK_S, Ctx, Fault, Reaction
 from bench.observe import DRIVE_ID
 from bench.vm import time_scale
 from dbc import e2e_profile, load_database
-from dbc.contract import DRIVE_COMMAND
+from dbc.contract import DRIVE_COMMAND, PLC_NODE
 from safety.e2e import E2ESender
 
 UNKNOWN_ID = 0x7F0  # not in the DBC: the kernel filter drops it
@@ -57,20 +63,45 @@ def _channel(ctx: Ctx) -> str:
     return (ctx.stack.can_bus or ("socketcan", "vcan0"))[1]
 
 
+def plc_frame_ids() -> list[int]:
+    """The ids the DBC has the PLC send: the frames its own controller queues."""
+    return sorted(m.frame_id for m in load_database().messages if PLC_NODE in m.senders)
+
+
+def hold_commands(channel: str, frame_ids: list[int]) -> list[list[str]]:
+    """tc commands that hold these ids' frames in a one-frame queue, the rest unheld.
+
+    Band 1:1 (netem, 10 s, limit 1) gets the filtered ids; every other frame
+    goes to band 1:2 by the priomap (CAN frames have priority 0).
+    """
+    match = "canid(" + " ".join(f"sff 0x{i:x}" for i in frame_ids) + ")"
+    dev = ["dev", channel]
+    return [
+        ["qdisc", "replace", *dev, "root", "handle", "1:", "prio", "bands", "2",
+         "priomap", *["1"] * 16],
+        ["qdisc", "add", *dev, "parent", "1:1", "handle", "10:", "netem", "delay", "10s",
+         "limit", "1"],
+        ["filter", "add", *dev, "parent", "1:", "prio", "1", "basic", "match", match,
+         "flowid", "1:1"],
+    ]  # fmt: skip
+
+
 def _txqueue_full(ctx: Ctx) -> float:
     ch = _channel(ctx)
+    commands = hold_commands(ch, plc_frame_ids())
+    ctx.detail["tc"] = [" ".join(c) for c in commands]
     ctx.detail["monotonic_onset"] = time.monotonic()
     t = time.time()
-    _ip("link", "set", ch, "txqueuelen", "1")
-    tc = _tc("qdisc", "replace", "dev", ch, "root", "netem", "delay", "10s", "limit", "1")
-    ctx.detail["qdisc"] = tc.stderr.strip() or "netem delay 10s limit 1"
+    for args in commands:
+        out = _tc(*args)
+        if out.returncode != 0:
+            ctx.detail["tc_error"] = f"tc {' '.join(args)}: {out.stderr.strip()}"
+            break
     return t
 
 
 def _txqueue_drains(ctx: Ctx) -> None:
-    ch = _channel(ctx)
-    _tc("qdisc", "del", "dev", ch, "root")
-    _ip("link", "set", ch, "txqueuelen", "10")
+    _tc("qdisc", "del", "dev", _channel(ctx), "root")
     _reset_when_frames_flow(ctx)
 
 
@@ -143,7 +174,8 @@ def _read_unknown_after(ctx: Ctx) -> None:
 SOCKETCAN_FAULTS: list[Fault] = [
     Fault(
         "socketcan_txqueue_full",
-        "txqueuelen 1, queue held: send fails with ENOBUFS; PLC latches FAULT "
+        "the PLC's queue held (its ids to a one-frame band): send fails with ENOBUFS; "
+        "PLC latches FAULT "
         "(CAN bus error), stays alive; after the queue drains reset and re-arm drive again",
         _txqueue_full,
         Reaction.FAULT_EVENT,

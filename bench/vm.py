@@ -24,8 +24,21 @@ from pathlib import Path
 from plc.emulation import ACCEL_ENV, TCG_SCALE, startup_scale
 
 # Top-level modules the guest needs (sch_netem: a transmit queue that holds frames,
-# for the ENOBUFS checks); modprobe --show-depends adds what they need.
-MODULES = ("virtio_pci", "9pnet_virtio", "9p", "vcan", "can-raw", "sch_netem")
+# for the ENOBUFS checks; sch_prio, cls_basic and em_canid: hold only one sender's
+# frames, by CAN id, for the fault row); modprobe --show-depends adds what they need.
+# The guest cannot load modules on demand (its root is the host's, without its
+# kernel's modules), so every one is loaded at boot.
+MODULES = (
+    "virtio_pci",
+    "9pnet_virtio",
+    "9p",
+    "vcan",
+    "can-raw",
+    "sch_netem",
+    "sch_prio",
+    "cls_basic",
+    "em_canid",
+)
 KVM_BOOT_TIMEOUT_S = 15.0
 TCG_BOOT_TIMEOUT_S = 600.0  # a safety bound: boots in ~5-20 s idle, minutes on a starved host
 BOOTED = "TURNER-VM-BOOTED"

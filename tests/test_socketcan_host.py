@@ -110,3 +110,20 @@ def test_vm_cli_refuses_bad_input_clearly(args, message, tmp_path, monkeypatch):
         [sys.executable, "-m", "turner", *args], capture_output=True, text=True, timeout=60
     )
     assert proc.returncode in (2, 125) and message in proc.stderr
+
+
+def test_the_full_queue_fault_holds_only_the_plcs_own_ids():
+    """The fault row holds the PLC's controller queue, not the MCU's status frames.
+
+    On vcan all nodes share one queue; a hold of the whole queue starved the
+    MCU's frames first. The filter takes exactly the ids the DBC gives the PLC.
+    """
+    from bench.faults_socketcan import hold_commands, plc_frame_ids
+
+    db = load_database()
+    assert plc_frame_ids() == [db.get_message_by_name("PLC_DriveCommand").frame_id]
+    qdisc, netem, filt = hold_commands("vcan0", [0x100, 0x101])
+    assert qdisc[qdisc.index("priomap") + 1 :] == ["1"] * 16  # all else: the unheld band
+    assert netem[netem.index("parent") + 1] == "1:1" and "limit" in netem
+    assert filt[filt.index("match") + 1] == "canid(sff 0x100 sff 0x101)"
+    assert filt[-1] == "1:1"
