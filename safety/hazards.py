@@ -157,6 +157,24 @@ HAZARDS: tuple[Hazard, ...] = (
         "FAULT, and inputs received before the gap are not trusted afterwards.",
         ("plc.runtime:ScanTask.run", f"{_PROGRAM}.scan"),
     ),
+    Hazard(
+        "H16",
+        "person or object ahead not stopped for",
+        "With the protective field enabled, AUTO is left for a protective stop (ramp to zero, "
+        "a new arm only with the field clear) when the guard reports an object in the "
+        "protective field, when its frames are lost or fail their E2E check, or when it cannot "
+        "judge the field; in the warning field the speed is limited on the same curve. The "
+        "guard judges every frame of the live LiDAR, sizes the field from the faster of the "
+        "commanded and measured speed, and keeps an object it saw while it is in the blind "
+        "zone below the lowest beam, across the same width as a seen one.",
+        (
+            f"{_PROGRAM}._guard",
+            "safety.protective_field:judge",
+            "safety.protective_field:object_cells",
+            "safety.protective_field:ObjectMemory.forget",
+            "turner.guard:GuardNode.on_frame",
+        ),
+    ),
 )
 
 BY_ID: dict[str, Hazard] = {h.id: h for h in HAZARDS}

@@ -133,6 +133,14 @@ def curvature_1pm(linear_mps: float, angular_radps: float, p: FieldParams) -> fl
     return max(-p.max_curvature_1pm, min(p.max_curvature_1pm, k))
 
 
+def field_half_width_m(p: FieldParams) -> float:
+    """How far across a cell's centre may lie and the cell still count: every
+    cell that reaches into the half width. One bound for the cells seen now and
+    the cells remembered, so an object at the edge does not drop out of the
+    field when it passes into the blind zone."""
+    return p.half_width_m + 0.5 * p.cell_across_m
+
+
 def arc_coordinates(xy: np.ndarray, k: float) -> tuple[np.ndarray, np.ndarray]:
     """(s, d) of body-frame points on the arc of curvature k through the body
     origin, heading +x: s along it (arc length), d across it (+ left)."""
@@ -349,7 +357,7 @@ def object_cells(
     np.maximum.at(top, cell[above | face], z[above | face])
     hs = s0 + (hit % n_s + 0.5) * c
     hd = (hit // n_s + 0.5) * ca - wide
-    keep = (hs >= front) & (hs <= front + length_m) & (np.abs(hd) <= p.half_width_m + 0.5 * ca)
+    keep = (hs >= front) & (hs <= front + length_m) & (np.abs(hd) <= field_half_width_m(p))
     base = ref.ravel()[hit][keep]
     shadow = hides.ravel()[hit][keep]
     return Cells(hs[keep], hd[keep], top[hit][keep], surface_xy, surface_z, base, shadow, hiding_xy)
@@ -509,7 +517,9 @@ def judge(
         if len(old):
             os_, od = arc_coordinates(old, k)
             inside = (
-                (os_ >= p.front_x_m) & (os_ <= p.front_x_m + lw) & (np.abs(od) <= p.half_width_m)
+                (os_ >= p.front_x_m)
+                & (os_ <= p.front_x_m + lw)
+                & (np.abs(od) <= field_half_width_m(p))
             )
             remembered = int(inside.sum())
             hs = np.concatenate([hs, os_[inside]])

@@ -14,6 +14,8 @@ from plc.config import TurnerConfig
 from safety.e2e import E2EReceiver, E2ESender, E2EStatus
 from turner.guard import GuardNode
 
+pytestmark = pytest.mark.hazard("H16")
+
 DB = load_database()
 GUARD = DB.get_message_by_name("Guard_Status")
 MCU = DB.get_message_by_name("MCU_Status")

@@ -17,6 +17,8 @@ from dbc.contract import GuardState, Mode
 from plc.config import ConfigError, config_from_dict
 from tests.program_harness import Harness
 
+pytestmark = pytest.mark.hazard("H16")
+
 
 @dataclass
 class GuardHarness(Harness):

@@ -25,6 +25,8 @@ from safety.protective_field import (
     warning_length_m,
 )
 
+pytestmark = pytest.mark.hazard("H16")
+
 P = FieldParams()
 
 
@@ -268,3 +270,17 @@ def test_an_object_seen_in_the_warning_field_is_never_clear(x, y, length, width,
     pts = scan(slope, (x, x + length, y - width / 2, y + width / 2, height))
     fv = judge(pts, 0.8, 0.0, P)
     assert fv.verdict is not Verdict.CLEAR, fv
+
+
+@pytest.mark.parametrize("y", [0.0, 2.4, 2.56, -2.56])
+def test_a_remembered_object_counts_across_the_same_width_as_a_seen_one(y):
+    """An object the sensor saw in the field stays in it from memory once the
+    sensor can no longer see it, at the field's side edge as in its middle: the
+    live frame and the memory judge the same width."""
+    mem = ObjectMemory()
+    obj = box(4.0, y, 0.3, 0.1, 0.3)
+    seen = [judge(np.vstack([ground(), obj]), 0.5, 0.0, P, mem, t) for t in (0.0, 0.1)]
+    assert seen[-1].verdict is not Verdict.CLEAR  # seen twice: in the field
+    hidden = judge(ground(x0=7.0), 0.5, 0.0, P, mem, 0.2)
+    assert hidden.remembered_cells > 0
+    assert hidden.verdict is seen[-1].verdict
