@@ -440,14 +440,6 @@ class ObjectMemory:
             self.held[keep],
         )
 
-    def held_near(self, xy_m: np.ndarray, radius_m: float) -> np.ndarray:
-        """Which of these places have a held cell within radius (found again
-        where a low object was: held too)."""
-        if len(xy_m) == 0 or not self.held.any():
-            return np.zeros(len(xy_m), dtype=bool)
-        d2 = ((xy_m[:, None, :] - self.xy_m[self.held][None, :, :]) ** 2).sum(axis=2)
-        return d2.min(axis=1) <= radius_m * radius_m
-
     def add(
         self,
         seen_xy_m: np.ndarray,
@@ -464,16 +456,6 @@ class ObjectMemory:
         self.seen_s = np.concatenate([self.seen_s, np.full(n, now_s)])
         self.base_z_m = np.concatenate([self.base_z_m, top_z_m if base_z_m is None else base_z_m])
         self.held = np.concatenate([self.held, np.zeros(n, bool) if held is None else held])
-
-    def clear(self) -> None:
-        self.xy_m = np.empty((0, 2))
-        self.seen_s = np.empty(0)
-        self.top_z_m = np.empty(0)
-        self.base_z_m = np.empty(0)
-        self.held = np.empty(0, dtype=bool)
-        self.candidates_xy_m = np.empty((0, 2))
-        self.surface_xy_m = np.empty((0, 2))
-        self.surface_z_m = np.empty(0)
 
 
 def judge(
@@ -494,6 +476,9 @@ def judge(
     k = curvature_1pm(linear_mps, angular_radps, p)
     lp, lw = protective_length_m(linear_mps, p), warning_length_m(linear_mps, p)
     if n < p.min_returns:
+        return FieldVerdict(Verdict.FAULT, NO_OBJECT_M, lp, lw, k, 0, 0, n)
+    if not (math.isfinite(linear_mps) and math.isfinite(angular_radps)):
+        # The lengths would take it as standing: the shortest fields, the unsafe side.
         return FieldVerdict(Verdict.FAULT, NO_OBJECT_M, lp, lw, k, 0, 0, n)
     if memory is not None:
         # Beyond the warning field too: what is seen there now may be in the

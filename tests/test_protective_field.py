@@ -284,3 +284,15 @@ def test_a_remembered_object_counts_across_the_same_width_as_a_seen_one(y):
     hidden = judge(ground(x0=7.0), 0.5, 0.0, P, mem, 0.2)
     assert hidden.remembered_cells > 0
     assert hidden.verdict is seen[-1].verdict
+
+
+@pytest.mark.parametrize(
+    ("linear", "angular"), [(math.nan, 0.0), (math.inf, 0.0), (0.5, math.nan), (-math.inf, 0.1)]
+)
+def test_a_speed_that_is_no_number_cannot_size_the_field(linear, angular):
+    """The field's length comes from the speed: with a speed or turn rate that
+    is no number the field cannot be sized, and the verdict is FAULT (the PLC
+    stops), never the shortest field's CLEAR."""
+    for memory in (None, ObjectMemory()):
+        fv = judge(ground(), linear, angular, P, memory, 0.0)
+        assert fv.verdict is Verdict.FAULT
