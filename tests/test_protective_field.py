@@ -15,10 +15,12 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from safety.protective_field import (
+    NO_OBJECT_M,
     FieldParams,
     ObjectMemory,
     Verdict,
     arc_coordinates,
+    curvature_1pm,
     from_arc,
     judge,
     protective_length_m,
@@ -293,6 +295,13 @@ def test_a_speed_that_is_no_number_cannot_size_the_field(linear, angular):
     """The field's length comes from the speed: with a speed or turn rate that
     is no number the field cannot be sized, and the verdict is FAULT (the PLC
     stops), never the shortest field's CLEAR."""
+    frame = ground()
     for memory in (None, ObjectMemory()):
-        fv = judge(ground(), linear, angular, P, memory, 0.0)
+        fv = judge(frame, linear, angular, P, memory, 0.0)
         assert fv.verdict is Verdict.FAULT
+        # The rest says what was judged: nothing, with the field the speed gave.
+        assert fv.object_distance_m == NO_OBJECT_M
+        assert fv.protective_length_m == protective_length_m(linear, P)
+        assert fv.warning_length_m == warning_length_m(linear, P)
+        assert fv.curvature_1pm == curvature_1pm(linear, angular, P) == 0.0
+        assert (fv.object_cells, fv.remembered_cells, fv.returns) == (0, 0, len(frame))
