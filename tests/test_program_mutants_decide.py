@@ -30,6 +30,14 @@ def grid_harness(**sections: dict) -> Harness:
     return Harness(config=config_from_dict({"runtime": runtime, **sections}))
 
 
+def stays_until(h: Harness, mode: Mode, deadline_s: float) -> None:
+    """Scan up to and including exactly ``deadline_s`` (on the 1/16 s grid),
+    the mode unchanged in every scan."""
+    while h.t_s <= deadline_s:
+        assert h.scan().mode is mode
+    assert h.history[-1][0] == deadline_s
+
+
 def supervision(out: OutputImage) -> list[str]:
     """The supervision faults (a measured speed outside its band) of one scan."""
     return sorted(f for f in out.faults if "does not" in f)
@@ -419,9 +427,7 @@ def test_a_disable_without_measured_standstill_faults_only_after_the_timeout():
     zero_since = h.history[-1][0]
     assert h.program.zero_since_s == zero_since
     timeout = h.config.handoff.disable_timeout_s
-    while h.t_s <= zero_since + timeout:
-        assert h.scan().mode is Mode.DISABLING
-    assert h.history[-1][0] == zero_since + timeout
+    stays_until(h, Mode.DISABLING, zero_since + timeout)
     out = h.scan()
     assert out.mode is Mode.FAULT
     assert out.last_event == "FAULT: no measured standstill after the stop ramp"
@@ -484,9 +490,7 @@ def test_an_mcu_that_stays_remote_after_the_withdrawal_faults_after_the_timeout(
     assert out.mode is Mode.DISABLING and not out.remote_request  # at standstill: withdrawn
     withdrawn = h.history[-1][0]
     timeout = h.config.handoff.disable_timeout_s
-    while h.t_s <= withdrawn + timeout:
-        assert h.scan().mode is Mode.DISABLING
-    assert h.history[-1][0] == withdrawn + timeout
+    stays_until(h, Mode.DISABLING, withdrawn + timeout)
     out = h.scan()
     assert out.mode is Mode.FAULT
     assert out.last_event == "FAULT: MCU did not return to stock mode"
@@ -507,9 +511,7 @@ def test_an_unacknowledged_arm_is_dropped_only_after_the_ack_timeout():
     assert h.press("arm").mode is Mode.ARMING
     armed = h.history[-1][0]
     timeout = h.config.handoff.ack_timeout_s
-    while h.t_s <= armed + timeout:
-        assert h.scan().mode is Mode.ARMING
-    assert h.history[-1][0] == armed + timeout
+    stays_until(h, Mode.ARMING, armed + timeout)
     out = h.scan()
     assert out.mode is Mode.DISABLING
     assert out.last_event == "DISABLING: MCU acknowledgement timeout"
