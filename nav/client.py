@@ -52,6 +52,17 @@ def _request_timeout_s(timeout_s: float | None) -> float:
     return REQUEST_TIMEOUT_S * startup_scale() if timeout_s is None else timeout_s
 
 
+# asyncua's own link check reads the server's state every interval and drops
+# the link when one read takes longer: asyncua's default, longer only in the
+# emulated VM, where one read waited more than 1 s and navigation lost its link
+# (and its command authority) right after connecting.
+HEALTH_PROBE_S = 1.0
+
+
+def health_probe_s() -> float:
+    return HEALTH_PROBE_S * startup_scale()
+
+
 _log = logging.getLogger(__name__)
 _LINK_ERRORS = (ConnectionError, OSError, asyncio.TimeoutError, ua.UaError)
 
@@ -86,7 +97,9 @@ async def connect_client(
             app,
             layout.client_cert(app),
         )
-    client = Client(endpoint, timeout=_request_timeout_s(timeout_s))
+    client = Client(
+        endpoint, timeout=_request_timeout_s(timeout_s), watchdog_intervall=health_probe_s()
+    )
     client.application_uri = CLIENT_APPS[app]
     client.name = client.description = f"turner {app}"
     client.session_timeout = 30_000  # ms: a dead session is dropped soon after a link loss

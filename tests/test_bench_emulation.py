@@ -60,3 +60,16 @@ def test_on_a_real_cpu_the_pause_tolerant_timeouts_stay():
     assert native["bench"]["watchdog"]["heartbeat_timeout_s"] == 0.5
     assert "comm" not in native["bench"]
     config_from_dict(native["bench"])
+
+
+def test_navigations_link_check_waits_longer_only_under_emulation(monkeypatch):
+    """asyncua drops the link when one probe read of the server's state takes
+    longer than its interval: under TCG a read waited more than 1 s and
+    navigation lost its link right after connecting."""
+    from nav.client import HEALTH_PROBE_S, health_probe_s
+    from plc.emulation import TCG_SCALE
+
+    monkeypatch.delenv("TURNER_VM_ACCEL", raising=False)
+    assert health_probe_s() == HEALTH_PROBE_S == 1.0  # asyncua's default
+    monkeypatch.setenv("TURNER_VM_ACCEL", "tcg")
+    assert health_probe_s() == HEALTH_PROBE_S * TCG_SCALE
