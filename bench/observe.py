@@ -58,6 +58,9 @@ EMULATION_CONFIG = {
         "ack_timeout_s": 2 * EMULATION_TIMEOUT_S,
         "disable_timeout_s": 2 * EMULATION_TIMEOUT_S,
     },
+    # The emulated MCU's measured speeds lag its setpoints by scans of seconds: a
+    # track 0.25 m/s behind for 0.5 s stopped the first VM fault run in AUTO.
+    "supervision": {"track_time_s": EMULATION_TIMEOUT_S, "drum_time_s": EMULATION_TIMEOUT_S},
     "runtime": {"overrun_fault_count": 1000},
     "comm": {"hang_timeout_s": 3 * EMULATION_TIMEOUT_S},
 }

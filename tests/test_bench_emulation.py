@@ -48,6 +48,7 @@ def test_under_tcg_the_link_timeouts_tolerate_the_emulation_and_still_validate()
         assert wd["heartbeat_timeout_s"] == EMULATION_TIMEOUT_S
         assert wd["max_scan_gap_s"] == EMULATION_TIMEOUT_S
         assert profile["comm"]["hang_timeout_s"] > EMULATION_TIMEOUT_S
+        assert profile["supervision"]["track_time_s"] == EMULATION_TIMEOUT_S
         config_from_dict(profile)  # a configuration the PLC accepts
     assert tcg["stack"]["mcu_args"] == ["--plc-timeout-s", str(EMULATION_TIMEOUT_S)]
 
