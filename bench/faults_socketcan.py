@@ -3,7 +3,9 @@
 They run on ``turner bench faults --can-interface socketcan --can-channel vcan0``
 (in the VM of bench/vm.py where the host kernel has no CAN) and are skipped on
 the hub. The injections act on the interface itself, with iproute2, as the
-kernel would see a real controller do it:
+kernel would see a real controller do it; the line that makes the fault goes
+to an iproute2 batch process started before the onset (a process start takes
+about a second under TCG and would count as the PLC's reaction):
 
 - ``socketcan_txqueue_full``: the PLC's own transmit queue fills, like a
   controller that cannot get a frame out: a prio qdisc whose filter (cls_basic
@@ -30,6 +32,7 @@ from __future__ import annotations
 import asyncio
 import subprocess
 import time
+from collections.abc import Callable
 from typing import Any
 
 import can
@@ -86,17 +89,55 @@ def hold_commands(channel: str, frame_ids: list[int]) -> list[list[str]]:
     ]  # fmt: skip
 
 
+class _Batch:
+    """An iproute2 batch (``tc -batch -``, ``ip -batch -``) started ahead of the
+    fault, so that the injection is one line on its stdin and not a process
+    start, which alone takes about a second under TCG and would count as the
+    PLC's reaction. ``ready`` is a line whose effect ``applied`` sees: once it
+    holds, the batch is running and reads the next line at once."""
+
+    def __init__(self, tool: str, ready: str, applied: Callable[[], bool]) -> None:
+        self.proc = subprocess.Popen(
+            [tool, "-batch", "-"], stdin=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        self.send(ready)
+        deadline = time.monotonic() + 10.0 * time_scale()
+        while not applied():
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"{tool} -batch did not apply {ready!r}: {self.close()}")
+            time.sleep(0.01)
+
+    def send(self, line: str) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+
+    def close(self) -> str:
+        """'' when every line was applied, else what the tool said."""
+        _, err = self.proc.communicate(timeout=10.0 * time_scale())
+        return "" if self.proc.returncode == 0 else (err or "").strip()
+
+
+def _batch_line(args: list[str]) -> str:
+    return " ".join(f'"{a}"' if " " in a else a for a in args)
+
+
 def _txqueue_full(ctx: Ctx) -> float:
     ch = _channel(ctx)
-    commands = hold_commands(ch, plc_frame_ids())
-    ctx.detail["tc"] = [" ".join(c) for c in commands]
+    *prepare, hold = hold_commands(ch, plc_frame_ids())
+    ctx.detail["tc"] = [_batch_line(c) for c in (*prepare, hold)]
+    for args in prepare[:-1]:
+        _tc(*args)
+    # The netem band in place holds nothing yet: no filter sends a frame there.
+    batch = _Batch(
+        "tc", _batch_line(prepare[-1]), lambda: "netem" in _tc("qdisc", "show", "dev", ch).stdout
+    )
     ctx.detail["monotonic_onset"] = time.monotonic()
     t = time.time()
-    for args in commands:
-        out = _tc(*args)
-        if out.returncode != 0:
-            ctx.detail["tc_error"] = f"tc {' '.join(args)}: {out.stderr.strip()}"
-            break
+    batch.send(_batch_line(hold))
+    error = batch.close()
+    if error:
+        ctx.detail["tc_error"] = error
     return t
 
 
@@ -107,9 +148,21 @@ def _txqueue_drains(ctx: Ctx) -> None:
 
 def _link_down(ctx: Ctx) -> float:
     ch = _channel(ctx)
+    alias = f"turner-fault-{time.monotonic_ns()}"
+    batch = _Batch(
+        "ip",
+        f"link set dev {ch} alias {alias}",
+        lambda: (
+            alias
+            in subprocess.run(["ip", "link", "show", ch], capture_output=True, text=True).stdout
+        ),
+    )
     ctx.detail["monotonic_onset"] = time.monotonic()
     t = time.time()
-    _ip("link", "set", ch, "down")
+    batch.send(f"link set dev {ch} down")
+    error = batch.close()
+    if error:
+        ctx.detail["ip_error"] = error
     return t
 
 
