@@ -202,9 +202,9 @@ def _foreign_own_id(ctx: Ctx) -> float:
     sender = E2ESender(profile["data_id"], profile["ext_bit"])
     raw = drive.encode({sig.name: 0 for sig in drive.signals} | {"RemoteRequest": 1})
     ctx.detail["unknown_id_before"] = asyncio.run(read_status(ctx.stack, "Can_unknown_id"))
-    ctx.detail["monotonic_onset"] = time.monotonic()
-    t = time.time()
-    with _socketcan_bus(ctx) as node:
+    with _socketcan_bus(ctx) as node:  # opened first: under TCG that alone takes ~0.1 s
+        ctx.detail["monotonic_onset"] = time.monotonic()
+        t = time.time()
         for _ in range(30):
             node.send(
                 can.Message(arbitration_id=UNKNOWN_ID, data=b"\xaa" * 8, is_extended_id=False)
