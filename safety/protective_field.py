@@ -475,10 +475,9 @@ def judge(
     n = len(points_body_m)
     k = curvature_1pm(linear_mps, angular_radps, p)
     lp, lw = protective_length_m(linear_mps, p), warning_length_m(linear_mps, p)
-    if n < p.min_returns:
-        return FieldVerdict(Verdict.FAULT, NO_OBJECT_M, lp, lw, k, 0, 0, n)
-    if not (math.isfinite(linear_mps) and math.isfinite(angular_radps)):
-        # The lengths would take it as standing: the shortest fields, the unsafe side.
+    # A blind sensor, or a speed that is no number (the lengths would take it
+    # as standing: the shortest fields, the unsafe side): the field cannot be judged.
+    if n < p.min_returns or not (math.isfinite(linear_mps) and math.isfinite(angular_radps)):
         return FieldVerdict(Verdict.FAULT, NO_OBJECT_M, lp, lw, k, 0, 0, n)
     if memory is not None:
         # Beyond the warning field too: what is seen there now may be in the
