@@ -27,6 +27,8 @@ time axis, *scenario time*: 0 is the start of the navigation commands.
   exceeds the configured ``max_track_speed_mps`` (the drum-on set when the
   frame's drum setpoint is above 0, drum-off otherwise) or whose drum
   setpoint exceeds ``max_drum_speed_rps``, by more than half a DBC step.
+* PLC modes: the sequence its PLC_DriveCommand frames report, and the number
+  of entries into a safety reaction (SAFE_STOP, FAULT) among them.
 * Clean disable: the MCU_Status frames reporting STOCK after the disable
   request; PLC frames later than the one that ends the handoff (the PLC's
   STOCK_CONFIRMATIONS-th) plus ``grace_s`` (the PLC needs one scan to see it)
@@ -532,6 +534,28 @@ def disable_metrics(data: RunData, grace_s: float = DISABLE_GRACE_S) -> dict[str
     return out
 
 
+SAFETY_REACTIONS = frozenset({Mode.SAFE_STOP.name, Mode.FAULT.name})
+
+
+def mode_metrics(data: RunData) -> dict[str, object]:
+    """The PLC's modes in the order its own frames report them, and how often it
+    entered a safety reaction (SAFE_STOP or FAULT). A run that exits cleanly can
+    still have safe-stopped on the way (a starved MCU's status lost, say); only
+    the mode sequence tells that run from one that went as the scenario says."""
+    modes: list[str] = []
+    for code in data.bus.drive.plc_mode:
+        try:
+            label = Mode(int(code)).name
+        except ValueError:
+            label = str(int(code))
+        if not modes or modes[-1] != label:
+            modes.append(label)
+    return {
+        "plc_modes": modes,
+        "plc_safety_reactions": sum(label in SAFETY_REACTIONS for label in modes),
+    }
+
+
 def event_metrics(data: RunData) -> dict[str, object]:
     """Reaction to the scenario's first event: when the machine stopped for
     good, how fast it still went, when the PLC fell silent."""
@@ -603,6 +627,7 @@ def compute_metrics(data: RunData) -> dict[str, object]:
         )
     m.update(disable_metrics(data))
     m.update(event_metrics(data))
+    m.update(mode_metrics(data))
     return m
 
 

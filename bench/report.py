@@ -54,6 +54,15 @@ def check_expectations(expect: Any, metrics: Mapping[str, Any]) -> list[dict[str
     after = metrics.get("plc_frames_after_disable")
     if after is not None:  # a clean disable happened: nothing from the PLC after it
         row("plc_frames_after_disable", 0, after, after == 0)
+    if expect.safety_reactions is not None:
+        actual = metrics.get("plc_safety_reactions")
+        modes = metrics.get("plc_modes")
+        row(
+            "safety_reactions",
+            expect.safety_reactions,
+            f"{actual} ({' > '.join(modes)})" if modes else actual,
+            actual == expect.safety_reactions,
+        )
     at_most("silent_after_s", "plc_silent_after_event_s", expect.silent_after_s)
     at_most("stopped_after_s", "stopped_after_event_s", expect.stopped_after_s)
     at_most("max_2d_error_m", "max_2d_error_m", expect.max_2d_error_m)

@@ -183,6 +183,11 @@ class Expect(_Strict):
     max_2d_error_m: _Pos | None = None
     rms_2d_error_m: _Pos | None = None
     limit_violations: Annotated[int, Field(ge=0)] = 0
+    safety_reactions: Annotated[int, Field(ge=0)] | None = Field(
+        default=None,
+        description="how often the PLC enters SAFE_STOP or FAULT (its frames' mode); "
+        "0: nothing in the run may trip one",
+    )
 
 
 class Scenario(_Strict):

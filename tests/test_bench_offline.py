@@ -676,6 +676,60 @@ def test_frames_after_disable_are_counted(tmp_path: Path) -> None:
     }
 
 
+def _run_with_modes(tmp_path: Path, spans: list[tuple[float, Mode]]) -> dict:
+    """Metrics of a run whose PLC frames report ``spans`` (start time, mode), 10 ms
+    apart, with the MCU in REMOTE until the last span and in STOCK after it."""
+    bus = BusWriter(tmp_path / "bus.log")
+    end_s = spans[-1][0] + 0.5
+    for i in range(int(end_s / 0.01)):
+        t_s = i * 0.01
+        mode = [m for start, m in spans if start <= t_s][-1]
+        bus.drive_command(T0_UNIX + t_s, 0.0, 0.0, mode=mode, remote=mode is Mode.AUTO)
+        if i % 2 == 0:
+            stock = t_s > spans[-1][0]
+            bus.mcu_status(T0_UNIX + t_s + 0.002, McuMode.STOCK if stock else McuMode.REMOTE)
+    bus.close()
+    write_truth(
+        tmp_path / "truth.csv", [("0.0", 0, 0, 0, 0, 0, 0, 0, 0, "STOCK", f"{T0_UNIX:.6f}", "")]
+    )
+    return metrics.load_run(
+        tmp_path / "truth.csv", tmp_path / "bus.log", t0_unix_s=T0_UNIX, disable_s=spans[-1][0]
+    ).metrics
+
+
+def test_a_run_that_safe_stopped_on_the_way_fails_the_short_scenario(tmp_path: Path) -> None:
+    """The VM's short scenario on a starved host (2026-12-24): the MCU's status was
+    lost in AUTO, the PLC safe-stopped, disabled and went to FAULT when the MCU did
+    not confirm stock in time; the MCU then fell back to stock on the PLC's silence.
+    Limits kept, final MCU mode STOCK, the PLC silent: every check passed, though the
+    operator's disable never ran. The scenario now also says no safety reaction
+    may happen (failed before: no such check, the run passed)."""
+    m = _run_with_modes(
+        tmp_path,
+        [
+            (0.0, Mode.ARMING),
+            (0.5, Mode.AUTO),
+            (3.0, Mode.SAFE_STOP),
+            (3.05, Mode.DISABLING),
+            (4.0, Mode.FAULT),
+        ],
+    )
+    assert m["plc_modes"] == ["ARMING", "AUTO", "SAFE_STOP", "DISABLING", "FAULT"]
+    assert m["plc_safety_reactions"] == 2
+    checks = {c["check"]: c for c in report.check_expectations(load_scenario("short").expect, m)}
+    assert checks["final_mcu_mode"]["passed"] and checks["limit_violations"]["passed"]
+    assert not checks["safety_reactions"]["passed"]
+    assert "SAFE_STOP" in checks["safety_reactions"]["actual"]
+
+
+def test_a_run_that_went_as_the_scenario_says_has_no_safety_reaction(tmp_path: Path) -> None:
+    m = _run_with_modes(tmp_path, [(0.0, Mode.ARMING), (0.5, Mode.AUTO), (3.0, Mode.DISABLING)])
+    assert m["plc_modes"] == ["ARMING", "AUTO", "DISABLING"]
+    assert m["plc_safety_reactions"] == 0
+    checks = {c["check"]: c for c in report.check_expectations(load_scenario("short").expect, m)}
+    assert checks["safety_reactions"]["passed"]
+
+
 @pytest.mark.parametrize(("last_frame_i", "after"), [(145, 0), (160, 15)])
 def test_a_late_second_stock_report_ends_the_handoff(
     tmp_path: Path, last_frame_i: int, after: int

@@ -97,6 +97,8 @@ def test_short_scenario_on_vcan0_with_candump_witness(vm_run):
     assert summary["limit_violations"] == 0
     assert summary["final_mcu_mode"] == "STOCK"
     assert summary["plc_frames_after_disable"] == 0  # clean disable: PLC silent after it
+    # ... and it was the operator's disable that ended AUTO: no safe stop on the way
+    assert summary["plc_modes"] == ["ARMING", "AUTO", "DISABLING"], summary["plc_modes"]
     assert summary["max_2d_error_m"] < 0.05
     assert summary["passed"]
     # the witness is candump (not the project's own recorder)
