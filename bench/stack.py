@@ -135,6 +135,13 @@ class Stack:
 
     def start(self) -> None:
         ensure_pki(self.pki_dir, self.run_dir / "certs.log")
+        # The operator's OPC-UA client now, while the nodes start, not at the first
+        # operator call: under an emulated CPU (bench/vm.py) importing asyncua takes
+        # many seconds of CPU, and at the end-of-run disable that starved the MCU
+        # stand-in until the PLC saw its status lost and safe-stopped.
+        import gateway.users  # noqa: F401
+        import nav.client  # noqa: F401
+
         if self.can_bus is None:
             hub, self.channel = start_hub(self.run_dir / "hub.log", can_log_path=self.bus_log)
             self.group.add(hub)
@@ -336,12 +343,14 @@ class Stack:
         from nav.client import call_operator
 
         password = read_password(self.credentials("operator"), "operator")
+        t0 = time.monotonic()
         asyncio.run(
             asyncio.wait_for(
                 call_operator(self.endpoint, self.pki_dir, "operator", password, action),
                 timeout_s * time_scale(),
             )
         )
+        print(f"  operator {action}: {time.monotonic() - t0:.2f} s", flush=True)
 
     def control(self, name: str, line: str) -> None:
         """A stdin control line to the MCU simulator or the panel."""
