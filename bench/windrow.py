@@ -369,7 +369,7 @@ def _report(
         nav_drum = (np.array([r.t_s for r in rows]), np.array([float(r.drum) for r in rows]))
     files["drum"] = plot_drum(out / "drum.png", data, passes, nav_drum)
     files["lateral"] = plot_lateral(out / "lateral.png", passes)
-    checks = check_expectations(Expect(final_mcu_mode="STOCK"), data.metrics)
+    checks = check_expectations(Expect(final_mcu_mode="STOCK", safety_reactions=0), data.metrics)
 
     def row(name: str, expected: Any, actual: Any, ok: bool) -> None:
         checks.append({"check": name, "expected": expected, "actual": actual, "passed": bool(ok)})
