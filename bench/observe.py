@@ -47,9 +47,16 @@ _PAUSE_TOLERANT = {
 # stale for more than 0.5 s. Under TCG the link and handoff timeouts below then
 # replace the pause-tolerant ones; every check of a run stays the same.
 EMULATION_TIMEOUT_S = 2.0
+# The MCU stand-in is a Python process among the others in the guest: measured
+# there on 2026-12-24, its MCU_Status frames came up to 1.9 s apart on a quiet host
+# and 2.0 s on half a host core (up to 3.1 s on a quarter), mostly while an
+# operator's OPC-UA session was being opened (the end-of-run disable), while the
+# PLC's own frames stayed within 55 ms. Against 2 s that safe-stopped two runs of
+# eleven; the PLC's status timeout under emulation is therefore twice the rest.
+EMULATION_MCU_STATUS_TIMEOUT_S = 2 * EMULATION_TIMEOUT_S
 EMULATION_CONFIG = {
     "watchdog": {
-        "mcu_status_timeout_s": EMULATION_TIMEOUT_S,
+        "mcu_status_timeout_s": EMULATION_MCU_STATUS_TIMEOUT_S,
         "panel_timeout_s": EMULATION_TIMEOUT_S,
         "max_scan_gap_s": EMULATION_TIMEOUT_S,
         "heartbeat_timeout_s": EMULATION_TIMEOUT_S,

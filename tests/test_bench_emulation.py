@@ -39,12 +39,12 @@ def _profiles(accel: str | None) -> dict:
 
 
 def test_under_tcg_the_link_timeouts_tolerate_the_emulation_and_still_validate():
-    from bench.observe import EMULATION_TIMEOUT_S
+    from bench.observe import EMULATION_MCU_STATUS_TIMEOUT_S, EMULATION_TIMEOUT_S
 
     tcg = _profiles("tcg")
     for profile in (tcg["bench"], tcg["stack"]["config"]):
         wd = profile["watchdog"]
-        assert wd["mcu_status_timeout_s"] == EMULATION_TIMEOUT_S
+        assert wd["mcu_status_timeout_s"] == EMULATION_MCU_STATUS_TIMEOUT_S == 4.0
         assert wd["heartbeat_timeout_s"] == EMULATION_TIMEOUT_S
         assert wd["max_scan_gap_s"] == EMULATION_TIMEOUT_S
         assert profile["comm"]["hang_timeout_s"] > EMULATION_TIMEOUT_S
