@@ -373,6 +373,14 @@ def limit_violations(drive: DriveFrames, config: TurnerConfig) -> int:
     return int(np.count_nonzero(bad))
 
 
+def enum_label(names: type, value: int) -> str:
+    """The name of ``value`` in the value table ``names``; an unknown code as its number."""
+    try:
+        return names(int(value)).name
+    except ValueError:
+        return str(int(value))
+
+
 def mode_intervals(
     t_s: np.ndarray,
     values: np.ndarray,
@@ -398,21 +406,15 @@ def mode_intervals(
         add(t0, t1, silent)
         return out
 
-    def name(v: int) -> str:
-        try:
-            return names(int(v)).name
-        except ValueError:
-            return str(int(v))
-
     add(t0, float(t_s[0]), silent)
     for i in range(len(t_s)):
         a = float(t_s[i])
         nxt = float(t_s[i + 1]) if i + 1 < len(t_s) else t1
         if nxt - a > gap_s:
-            add(a, a + gap_s, name(values[i]))
+            add(a, a + gap_s, enum_label(names, values[i]))
             add(a + gap_s, nxt, silent)
         else:
-            add(a, nxt, name(values[i]))
+            add(a, nxt, enum_label(names, values[i]))
     return out
 
 
@@ -498,11 +500,7 @@ def run_span(data: RunData) -> tuple[float, float]:
 
 def final_mcu_mode(data: RunData) -> str | None:
     if len(data.bus.status.t_s):
-        code = int(data.bus.status.mode[-1])
-        try:
-            return McuMode(code).name
-        except ValueError:
-            return str(code)
+        return enum_label(McuMode, data.bus.status.mode[-1])
     if len(data.truth.mcu_mode) and data.truth.mcu_mode[-1]:
         return str(data.truth.mcu_mode[-1])
     return None
@@ -544,10 +542,7 @@ def mode_metrics(data: RunData) -> dict[str, object]:
     the mode sequence tells that run from one that went as the scenario says."""
     modes: list[str] = []
     for code in data.bus.drive.plc_mode:
-        try:
-            label = Mode(int(code)).name
-        except ValueError:
-            label = str(int(code))
+        label = enum_label(Mode, code)
         if not modes or modes[-1] != label:
             modes.append(label)
     return {
