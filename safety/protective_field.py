@@ -60,6 +60,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from safety import stopping
+
 NO_OBJECT_M = 40.95  # Guard_Status.ObjectDistance when nothing is in either field
 
 
@@ -113,9 +115,11 @@ class FieldParams:
 
 
 def protective_length_m(speed_mps: float, p: FieldParams) -> float:
-    """Stopping distance plus margin at this speed (the protective field's length)."""
-    v = abs(speed_mps) if math.isfinite(speed_mps) else 0.0
-    return max(p.min_length_m, v * p.reaction_time_s + v * v / (2.0 * p.decel_mps2) + p.margin_m)
+    """Stopping distance plus margin at this speed (the protective field's length;
+    the PLC checks the reported length with the same function)."""
+    return stopping.protective_length_m(
+        speed_mps, p.reaction_time_s, p.decel_mps2, p.margin_m, p.min_length_m
+    )
 
 
 def warning_length_m(speed_mps: float, p: FieldParams) -> float:
