@@ -30,6 +30,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from dbc.contract import Mode
+from gateway.opcua_contract import LAST_EVENT, LAST_EVENT_TIME, LAST_REFUSAL, LAST_REFUSAL_TIME
 from plc.image import InputImage, OutputImage
 from plc.shm import SharedRecord
 
@@ -41,6 +42,40 @@ OUTPUT_FMT = "<dBBBddddd"
 STATUS_BYTES = 16384
 STATUS_FMT = f"<I{STATUS_BYTES}s"
 GRANT_BITS = 20  # authority numbers seen by the program: generation << 20 | grant
+
+
+class EventHold:
+    """The last event and the last refused operator act, held until the next one.
+
+    The program names what happened in one scan only (``last_event`` is empty
+    the scan after); the Status is published at 20 Hz, so a one-scan event
+    such as "arm refused: ..." would mostly never reach a client. The scan
+    calls ``update`` every scan (one comparison in a quiet scan); the slow
+    status takes ``values`` (times as Unix seconds, 0: never)."""
+
+    __slots__ = ("event", "event_time_s", "refusal", "refusal_time_s")
+
+    def __init__(self) -> None:
+        self.event = ""
+        self.event_time_s = 0.0
+        self.refusal = ""
+        self.refusal_time_s = 0.0
+
+    def update(self, event: str, wall_s: Callable[[], float] = time.time) -> None:
+        if not event:
+            return
+        t = wall_s()
+        self.event, self.event_time_s = event, t
+        if " refused" in event:  # the program's refusals read "<act> refused: <why>"
+            self.refusal, self.refusal_time_s = event, t
+
+    def values(self) -> dict[str, str | float]:
+        return {
+            LAST_EVENT: self.event,
+            LAST_EVENT_TIME: self.event_time_s,
+            LAST_REFUSAL: self.refusal,
+            LAST_REFUSAL_TIME: self.refusal_time_s,
+        }
 
 
 def status_json(out: OutputImage, status: Mapping[str, Any]) -> bytes:

@@ -38,6 +38,13 @@ SEQUENCE_MAX = 2**64 - 1  # UInt64: strictly increasing, no wrap-around (50 Hz f
 # Operator methods on the Turner object: action -> browse name (operator role only).
 OPERATOR_METHODS: dict[str, str] = {"arm": "Arm", "disable": "Disable", "reset": "ResetFault"}
 
+# Status/<name>: the last mode-machine event and the last refused operator act (e.g.
+# "arm refused: ..."), each held until the next one, with the time the PLC emitted it.
+LAST_EVENT = "LastEvent"
+LAST_EVENT_TIME = "LastEventTime"
+LAST_REFUSAL = "LastRefusal"
+LAST_REFUSAL_TIME = "LastRefusalTime"
+
 # Status/Authority/<name>: who holds the command authority: the holder's application
 # URI (from its certificate), user, session id, grant number (0: none), held or not.
 AUTHORITY_FOLDER = "Authority"

@@ -39,7 +39,7 @@ from urllib.parse import urlparse
 
 from asyncua import ua
 from asyncua.crypto.permission_rules import User, UserRole
-from asyncua.server.address_space import AttributeService
+from asyncua.server.address_space import AttributeService, MethodService
 from asyncua.server.internal_session import SessionState
 
 from dbc.contract import Mode
@@ -50,6 +50,7 @@ from gateway.opcua_contract import (
     AUTHORITY_FOLDER,
     AUTHORITY_VARIABLES,
     CLIENT_APPS,
+    LAST_EVENT,
     OPERATOR_METHODS,
     PRODUCT_URI,
     SERVER_APP_URI,
@@ -63,7 +64,14 @@ from gateway.opcua_security import (
     TrustList,
     session_certificate_validator,
 )
-from gateway.opcua_space import TurnerSpace, add_set_command, add_status_var, build_space, coerce
+from gateway.opcua_space import (
+    TurnerSpace,
+    add_set_command,
+    add_status_var,
+    build_space,
+    coerce,
+    status_ranges,
+)
 from gateway.opcua_validation import (
     REFUSAL_CODES,
     argument_results,
@@ -132,6 +140,30 @@ class _GuardedAttributeService(AttributeService):
         ]
         self._gw._refused_write(reasons)
         return [ua.StatusCode(REFUSAL_CODES[r]) for r in reasons]
+
+
+class _CheckedMethodService(MethodService):
+    """Call service that answers a method called on an object it is not a
+    component of with BadMethodInvalid (OPC 10000-4 5.11.2), before any callback
+    runs: asyncua 2.1 calls the method whatever ObjectId names, so SetCommand
+    called on Turner instead of Command would otherwise be accepted."""
+
+    _component = ua.NodeId(ua.ObjectIds.HasComponent)
+
+    async def _call(self, method: ua.CallMethodRequest) -> ua.CallMethodResult:
+        aspace = self._aspace
+        if method.ObjectId in aspace and method.MethodId in aspace:
+            refs = aspace[method.ObjectId].references
+            if not any(
+                r.IsForward and r.ReferenceTypeId == self._component and r.NodeId == method.MethodId
+                for r in refs
+            ):
+                n = len(method.InputArguments or [])
+                return ua.CallMethodResult(
+                    StatusCode=ua.StatusCode(ua.StatusCodes.BadMethodInvalid),
+                    InputArgumentResults=[ua.StatusCode() for _ in range(n)],
+                )
+        return await super()._call(method)
 
 
 class OpcUaGateway:
@@ -527,7 +559,7 @@ class OpcUaGateway:
         server.iserver.max_pending_activation_seconds = 5.0
         server.iserver.max_pending_messages_per_connection = 100
 
-        space = await build_space(server, self._fields)
+        space = await build_space(server, self._fields, status_ranges(self._config))
         for extension in self.extensions:
             await extension(server, space)
         self._method_ids[SET_COMMAND] = await add_set_command(
@@ -555,6 +587,8 @@ class OpcUaGateway:
         server.iserver.attribute_service = _GuardedAttributeService(
             server.iserver.aspace, self, space
         )
+        server.iserver.method_service.stop()
+        server.iserver.method_service = _CheckedMethodService(server.iserver.aspace)
         self._space = space
         self._stopping = asyncio.Event()
         await server.start()
@@ -612,13 +646,17 @@ class OpcUaGateway:
             if seq != last_seq and out is not None:
                 last_seq = seq
                 values.update(status)
+                # The host holds the last event (gateway/comm_image.py EventHold); a host
+                # that does not gets the image's, held here until the next one.
+                event = str(out[2])
+                if event and LAST_EVENT not in status:
+                    values[LAST_EVENT] = event
                 # The image's own variables win over host keys of the same name.
                 mode = out[0]
                 values.update(
                     Mode=getattr(mode, "name", str(mode)),
                     ModeCode=int(mode),
                     Faults=sorted(str(f) for f in out[1]),
-                    LastEvent=str(out[2]),
                     TransmitDriveCommand=bool(out[3]),
                     RemoteRequest=bool(out[4]),
                     LeftTrackSetpoint=float(out[5]),

@@ -25,13 +25,25 @@ loosely: a Command and a Status object, the state as text and as a code.
 
 from __future__ import annotations
 
+import datetime
 from dataclasses import dataclass, field
 from typing import Any
 
 from asyncua import Node, Server, ua
 
 from dbc.contract import Mode
-from gateway.opcua_contract import COMMAND, NAMESPACE_URI, SET_COMMAND, STATUS, TURNER, node_id
+from gateway.opcua_contract import (
+    COMMAND,
+    LAST_EVENT,
+    LAST_EVENT_TIME,
+    LAST_REFUSAL,
+    LAST_REFUSAL_TIME,
+    NAMESPACE_URI,
+    SET_COMMAND,
+    STATUS,
+    TURNER,
+    node_id,
+)
 from gateway.opcua_validation import CommandField
 
 UNECE_NAMESPACE = "http://www.opcfoundation.org/UA/units/un/cefact"
@@ -77,7 +89,13 @@ def unit_from_key(key: str) -> str | None:
     return suffix if suffix in UNITS else None
 
 
+# OPC UA's null DateTime (Part 6 5.2.2.5): "never".
+NEVER = datetime.datetime(1601, 1, 1, tzinfo=datetime.UTC)
+
+
 def variant_type_of(value: Any) -> ua.VariantType:
+    if isinstance(value, datetime.datetime):
+        return ua.VariantType.DateTime
     if isinstance(value, bool):
         return ua.VariantType.Boolean
     if isinstance(value, int):
@@ -96,6 +114,12 @@ def coerce(value: Any, vtype: ua.VariantType) -> Any:
             return int(value)
         if vtype == ua.VariantType.Double:
             return float(value)
+        if vtype == ua.VariantType.DateTime:
+            # The host publishes times as Unix seconds (JSON has no dates); 0: never.
+            if isinstance(value, datetime.datetime):
+                return value
+            t = float(value)
+            return NEVER if t <= 0 else datetime.datetime.fromtimestamp(t, datetime.UTC)
     except (TypeError, ValueError, OverflowError):
         return None
     return str(value)
@@ -120,33 +144,57 @@ class TurnerSpace:
     command_ids: dict[str, ua.NodeId] = field(default_factory=dict)
     status_vars: dict[str, StatusVar] = field(default_factory=dict)
     folders: dict[str, Node] = field(default_factory=dict)
+    # Status key -> EURange (low, high) from the configuration (status_ranges).
+    ranges: dict[str, tuple[float, float]] = field(default_factory=dict)
 
 
 def _nid(ns: int, path: str) -> ua.NodeId:
     return ua.NodeId(node_id(path), ns)
 
 
-async def _set_type_definition(server: Server, node: Node, type_id: int) -> None:
-    """Re-point HasTypeDefinition (asyncua's add_variable always says BaseDataVariable)."""
-    await server.iserver.isession.delete_references(
-        [
-            ua.DeleteReferencesItem(
-                SourceNodeId=node.nodeid,
-                ReferenceTypeId=ua.NodeId(ua.ObjectIds.HasTypeDefinition),
-                IsForward=True,
-                TargetNodeId=ua.NodeId(ua.ObjectIds.BaseDataVariableType),
-                DeleteBidirectional=True,
-            )
-        ]
+async def add_typed_variable(
+    server: Server,
+    parent: Node,
+    nodeid: ua.NodeId,
+    name: ua.QualifiedName,
+    value: Any,
+    vtype: ua.VariantType,
+    type_id: int = ua.ObjectIds.BaseDataVariableType,
+    datatype: ua.NodeId | None = None,
+) -> Node:
+    """A read-only variable created with its type definition from the start.
+
+    asyncua 2.1's ``add_variable`` always says BaseDataVariableType, and the
+    parent's reference description (what Browse returns) keeps the type it was
+    created with: re-pointing HasTypeDefinition afterwards leaves browse results
+    and the node's own reference disagreeing."""
+    attrs = ua.VariableAttributes()
+    attrs.Description = ua.LocalizedText(name.Name)
+    attrs.DisplayName = ua.LocalizedText(name.Name)
+    attrs.DataType = datatype if datatype is not None else ua.NodeId(vtype.value)
+    attrs.Value = ua.Variant(value, vtype)
+    if isinstance(value, list | tuple):
+        attrs.ValueRank = ua.ValueRank.OneDimension
+        attrs.ArrayDimensions = [0]
+    else:
+        attrs.ValueRank = ua.ValueRank.Scalar
+    attrs.WriteMask = 0
+    attrs.UserWriteMask = 0
+    attrs.Historizing = False
+    attrs.AccessLevel = ua.AccessLevel.CurrentRead.mask
+    attrs.UserAccessLevel = ua.AccessLevel.CurrentRead.mask
+    item = ua.AddNodesItem(
+        RequestedNewNodeId=nodeid,
+        BrowseName=name,
+        NodeClass=ua.NodeClass.Variable,
+        ParentNodeId=parent.nodeid,
+        ReferenceTypeId=ua.NodeId(ua.ObjectIds.HasComponent),
+        TypeDefinition=ua.NodeId(type_id),
+        NodeAttributes=attrs,
     )
-    ref = ua.AddReferencesItem(
-        SourceNodeId=node.nodeid,
-        ReferenceTypeId=ua.NodeId(ua.ObjectIds.HasTypeDefinition),
-        IsForward=True,
-        TargetNodeId=ua.NodeId(type_id),
-        TargetNodeClass=ua.NodeClass.VariableType,
-    )
-    await server.iserver.isession.add_references([ref])
+    (result,) = await server.iserver.isession.add_nodes([item])
+    result.StatusCode.check()
+    return server.get_node(result.AddedNodeId)
 
 
 async def _analog(
@@ -160,8 +208,17 @@ async def _analog(
     eu_range: tuple[float, float] | None,
     description: str,
 ) -> Node:
-    node = await parent.add_variable(
-        _nid(ns, path), ua.QualifiedName(name, ns), value, ua.VariantType.Double
+    # AnalogItemType needs an EURange; a value without one is a BaseAnalogType
+    # (OPC 10000-8 5.3.2: EURange optional there).
+    type_id = ua.ObjectIds.AnalogItemType if eu_range is not None else ua.ObjectIds.BaseAnalogType
+    node = await add_typed_variable(
+        server,
+        parent,
+        _nid(ns, path),
+        ua.QualifiedName(name, ns),
+        value,
+        ua.VariantType.Double,
+        type_id,
     )
     await node.write_attribute(
         ua.AttributeIds.Description, ua.DataValue(ua.Variant(ua.LocalizedText(description)))
@@ -181,7 +238,6 @@ async def _analog(
             ua.VariantType.ExtensionObject,
             datatype=ua.NodeId(ua.ObjectIds.Range),
         )
-        await _set_type_definition(server, node, ua.ObjectIds.AnalogItemType)
     return node
 
 
@@ -205,7 +261,14 @@ _IMAGE_STATUS: dict[str, tuple[Any, str | None, str]] = {
     ),
     "ModeCode": (0, None, "PLC mode as a number (EnumStrings)"),
     "Faults": ([], None, "active fault names"),
-    "LastEvent": ("", None, "last mode-machine event"),
+    LAST_EVENT: ("", None, "the last mode-machine event, held until the next one"),
+    LAST_EVENT_TIME: (NEVER, None, "when the PLC emitted LastEvent (UTC)"),
+    LAST_REFUSAL: (
+        "",
+        None,
+        "the last refused operator act (e.g. arm refused: ...), held until the next refusal",
+    ),
+    LAST_REFUSAL_TIME: (NEVER, None, "when the PLC refused it (UTC)"),
     "TransmitDriveCommand": (False, None, "false: the PLC is silent on CAN (stock operation)"),
     "RemoteRequest": (False, None, "remote control requested from the MCU"),
     "LeftTrackSetpoint": (0.0, "mps", "left track speed setpoint sent to the MCU"),
@@ -216,13 +279,48 @@ _IMAGE_STATUS: dict[str, tuple[Any, str | None, str]] = {
 }
 
 
-async def build_space(server: Server, fields: tuple[CommandField, ...]) -> TurnerSpace:
+def status_ranges(config: Any) -> dict[str, tuple[float, float]]:
+    """EURange of each analog Status value, from the configuration's limits.
+
+    Setpoints: the widest the PLC ever sends (the drum-off limits); measured
+    track speeds: limit + the supervision band (beyond it the PLC faults);
+    execution time and jitter: one scan period (beyond it, an overrun)."""
+    lim = config.limits
+    off = lim.drum_off
+    track = (-off.max_track_speed_mps, off.max_track_speed_mps)
+    band = config.supervision.track_band_mps
+    measured = (track[0] - band, track[1] + band)
+    drum = (0.0, lim.max_drum_speed_rps)
+    period_us = (0.0, config.runtime.period_s * 1e6)
+    return {
+        "LeftTrackSetpoint": track,
+        "RightTrackSetpoint": track,
+        "DrumSetpoint": drum,
+        "LinearSetpoint": (-off.max_reverse_mps, off.max_linear_mps),
+        "AngularSetpoint": (-off.max_angular_radps, off.max_angular_radps),
+        "LeftTrackSpeed_mps": measured,
+        "RightTrackSpeed_mps": measured,
+        "DrumSpeed_rps": drum,
+        **{key: period_us for key in _PERIOD_KEYS},
+    }
+
+
+_PERIOD_KEYS = ("ExecLast_us", "ExecMax_us", "ExecMean_us", "JitterLast_us", "JitterMax_us")
+
+
+async def build_space(
+    server: Server,
+    fields: tuple[CommandField, ...],
+    ranges: dict[str, tuple[float, float]] | None = None,
+) -> TurnerSpace:
     ns = await server.register_namespace(NAMESPACE_URI)
     objects = server.nodes.objects
     turner = await objects.add_object(ua.NodeId(TURNER, ns), ua.QualifiedName(TURNER, ns))
     command = await turner.add_object(_nid(ns, COMMAND), ua.QualifiedName(COMMAND, ns))
     status = await turner.add_object(_nid(ns, STATUS), ua.QualifiedName(STATUS, ns))
-    space = TurnerSpace(ns=ns, turner=turner, status=status, command_object=command)
+    space = TurnerSpace(
+        ns=ns, turner=turner, status=status, command_object=command, ranges=dict(ranges or {})
+    )
 
     for spec in fields:
         path = f"{COMMAND}.{spec.browse_name}"
@@ -335,7 +433,15 @@ async def add_status_var(
     unit = unit or (unit_from_key(parts[-1]) if vtype == ua.VariantType.Double else None)
     if unit is not None and vtype == ua.VariantType.Double:
         node = await _analog(
-            server, parent, space.ns, path, parts[-1], initial, unit, None, description or parts[-1]
+            server,
+            parent,
+            space.ns,
+            path,
+            parts[-1],
+            initial,
+            unit,
+            space.ranges.get(key),
+            description or parts[-1],
         )
     else:
         node = await parent.add_variable(

@@ -30,6 +30,7 @@ import time
 from pathlib import Path
 
 from dbc.contract import Mode
+from gateway.comm_image import EventHold
 from plc.config import TurnerConfig
 from plc.emulation import startup_scale
 from plc.image import InputImage, OutputImage
@@ -121,6 +122,7 @@ class PlcProcess:
         # blocks on a terminal, a pipe or a log file.
         self._scan_count = 0
         self._status: dict[str, float | int | str | bool] = {}
+        self._held = EventHold()  # the last event and refusal, for the Status
         self.events: queue.SimpleQueue[tuple[float, str, str]] = queue.SimpleQueue()
 
     def cycle(self, now_s: float) -> None:
@@ -155,6 +157,7 @@ class PlcProcess:
             self.opcua.publish(out, self._status)
         if out.last_event:
             self.events.put((now_s, out.mode.name, out.last_event))
+            self._held.update(out.last_event)  # shown from the next status rebuild on
         self.last_output = out
 
     def status(self, out: OutputImage) -> dict[str, float | int | str | bool]:
@@ -187,6 +190,7 @@ class PlcProcess:
             status.update({f"Uplink.{k}": v for k, v in self.uplink.status().items()})
         if self.compost is not None:
             status.update({f"Compost.{k}": v for k, v in self.compost.counters.items()})
+        status.update(self._held.values())
         return status
 
     def request_clean_disable(self) -> None:
