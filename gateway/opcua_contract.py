@@ -51,6 +51,18 @@ AUTHORITY_FOLDER = "Authority"
 AUTHORITY_VARIABLES: tuple[str, ...] = ("Holder", "User", "Session", "Grant", "Held")
 
 
+# OPC 40001-1 Machinery on OPC 10000-100 DI (gateway/opcua_machinery.py):
+# Objects/Machines/<MACHINE>/{Identification, MachineryBuildingBlocks/{MachineryItemState,
+# MachineryOperationMode}}, the machine organizing the Turner object.
+DI_URI = "http://opcfoundation.org/UA/DI/"
+MACHINERY_URI = "http://opcfoundation.org/UA/Machinery/"
+MACHINES = "Machines"  # Machinery's entry point under Objects (its namespace)
+MACHINE = "CompostTurner"  # the machine's browse name (namespace NAMESPACE_URI)
+MACHINE_IDENTIFICATION = "Identification"  # DI's namespace
+MACHINE_BUILDING_BLOCKS = "MachineryBuildingBlocks"  # Machinery's namespace
+MACHINE_ITEM_STATE = "MachineryItemState"  # Machinery's namespace
+MACHINE_OPERATION_MODE = "MachineryOperationMode"  # Machinery's namespace
+
 # Turner/Compost/SubmitReadings(Readings: String JSON) -> (Accepted, New): navigation only.
 COMPOST = "Compost"
 SUBMIT_READINGS = "SubmitReadings"

@@ -56,6 +56,7 @@ from gateway.opcua_contract import (
     SERVER_APP_URI,
     SET_COMMAND,
 )
+from gateway.opcua_machinery import Machinery, build_machinery, import_nodesets
 from gateway.opcua_security import (
     CURRENT_CALLER,
     Caller,
@@ -226,6 +227,8 @@ class OpcUaGateway:
         # Extra address-space parts (e.g. gateway/opcua_compost.py), added at start.
         self.extensions: list[Callable[[SecureServer, TurnerSpace], Any]] = []
         self._method_ids: dict[str, ua.NodeId] = {}
+        self._machinery: Machinery | None = None
+        self.nodeset_import_s = 0.0  # start-up cost of the Machinery information model
         self._audit_events: dict[str, Any] = {}
         self._mirrored: tuple[Any, ...] | None = None
         # Called (loop thread) after every accepted command, operator act and change of
@@ -560,6 +563,12 @@ class OpcUaGateway:
         server.iserver.max_pending_messages_per_connection = 100
 
         space = await build_space(server, self._fields, status_ranges(self._config))
+        # The Machinery information model (OPC 40001-1 on DI) and the machine in it.
+        self.nodeset_import_s = await import_nodesets(server)
+        self._machinery, shown = await build_machinery(
+            server, space.ns, space.turner, self._config.identification
+        )
+        _log.info("Machinery: %s (nodesets imported in %.2f s)", shown, self.nodeset_import_s)
         for extension in self.extensions:
             await extension(server, space)
         self._method_ids[SET_COMMAND] = await add_set_command(
@@ -668,6 +677,8 @@ class OpcUaGateway:
             try:
                 await self._render(server, space, values)
                 await self._mirror_command(server, space, command)
+                if self._machinery is not None and out is not None:
+                    await self._machinery.show(server, out[0])
             except Exception:  # a bad status value must not stop the server
                 _log.exception("rendering the status failed")
 

@@ -51,6 +51,24 @@ class OpcUa(Strict):
     users_file: str = Field(default="pki/users.toml", description="hashed passwords and roles")
 
 
+class Identification(Strict):
+    """What the machine is, for plant software (OPC 40001-1 MachineIdentification
+    under Objects/Machines; the software revision is the installed package's)."""
+
+    manufacturer: str = Field(default="turner", min_length=1, description="Manufacturer")
+    model: str = Field(default="electric tracked compost turner", min_length=1, description="Model")
+    serial_number: str = Field(
+        default="0000", min_length=1, description="SerialNumber: the manufacturer's, per machine"
+    )
+    product_instance_uri: str = Field(
+        default="",
+        description="ProductInstanceUri, globally unique ('': urn:<manufacturer>:<model>:<serial>)",
+    )
+    year_of_construction: int = Field(
+        default=2026, ge=1900, le=9999, description="YearOfConstruction"
+    )
+
+
 class Lidar(Strict):
     """The mapping LiDAR's mount on the machine (body frame: x forward, y left,
     z up, origin on the ground between the tracks under the drum)."""
@@ -164,6 +182,7 @@ class SiteConfig(Strict):
     lidar: Lidar = Field(default_factory=Lidar)
     route: Route = Field(default_factory=Route)
     guard: Guard = Field(default_factory=Guard)
+    identification: Identification = Field(default_factory=Identification)
 
 
 def describe(err: ValidationError) -> str:

@@ -55,6 +55,7 @@ SECTIONS = [
     "lidar",
     "route",
     "guard",
+    "identification",
 ]
 
 
@@ -62,7 +63,7 @@ def test_the_keys_are_the_ones_files_hold():
     """Splitting the model moved no key: the same sections, every key under its old name."""
     assert sorted(TurnerConfig.model_fields) == sorted(SECTIONS)
     keys = {key for key, _, _ in iter_keys()}
-    assert len(keys) == 105  # as before the split (checked against main)
+    assert len(keys) == 105 + 5  # as before the split (checked against main) + identification
     assert {"machine.track_gauge_m", "limits.drum_on.max_linear_mps", "can.channel"} <= keys
     assert set(SiteConfig.model_fields) < set(TurnerConfig.model_fields)
 
