@@ -58,6 +58,23 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   .venv/bin/python -m pip install -q -e '.[test]'
   echo "$want" > "$stamp"
 fi
+# An independent OPC-UA client for tests/test_opcua_peer.py: node-opcua, pinned, in a
+# cache outside the repository (its tests are skipped, saying why, without node).
+NPM_CACHE=${TURNER_NPM_CACHE:-$HOME/.cache/turner/npm}
+NODE_OPCUA_VERSION=2.186.4
+if command -v npm >/dev/null 2>&1; then
+  have=$(cd "$NPM_CACHE" 2>/dev/null && node -p 'require("node-opcua/package.json").version' 2>/dev/null || true)
+  if [ "$have" != "$NODE_OPCUA_VERSION" ]; then
+    echo "setup: installing node-opcua $NODE_OPCUA_VERSION into $NPM_CACHE (the OPC-UA peer test)"
+    mkdir -p "$NPM_CACHE"
+    [ -f "$NPM_CACHE/package.json" ] || echo '{"name":"turner-peer","private":true}' > "$NPM_CACHE/package.json"
+    (cd "$NPM_CACHE" && npm install --no-audit --no-fund --loglevel=error --save-exact \
+      "node-opcua@$NODE_OPCUA_VERSION" >/dev/null) \
+      || echo "setup: npm could not install node-opcua; the OPC-UA peer test will be skipped" >&2
+  fi
+else
+  echo "setup: node/npm missing: the OPC-UA peer test (node-opcua) will be skipped" >&2
+fi
 # The vcan bench's VM (issue 18) is built on first use (`turner vm build`: Debian's
 # kernel and a busybox initramfs into ~/.cache/turner/vm, ~70 MB); the default test
 # run leaves its tests out until they are proven on an idle machine (`pytest -m vm`).
