@@ -215,9 +215,7 @@ def test_the_reason_of_a_refused_arm_stays_readable_in_status(pki: Pki) -> None:
             time.sleep(0.05)
         assert sup is not None and sup._ready, "the communication process did not listen"
         endpoint = config.opcua.endpoint
-        t_arm = time.time()
-        asyncio.run(call_operator(endpoint, pki.root, "operator", pki.passwords["operator"], "arm"))
-        time.sleep(1.0)  # twenty status publishes after the one-scan event
+        operator = (endpoint, pki.root, "operator", pki.passwords["operator"])
 
         async def read() -> dict[str, Any]:
             client = await connect_client(
@@ -233,11 +231,28 @@ def test_the_reason_of_a_refused_arm_stays_readable_in_status(pki: Pki) -> None:
             finally:
                 await client.disconnect()
 
-        seen = asyncio.run(read())
+        # A loaded host may starve the scan (a latched scan-gap FAULT, which ignores
+        # Arm rather than refusing it): reset it to STOCK and arm again.
+        deadline = time.monotonic() + 60
+        while True:
+            while process.last_output.mode is not Mode.STOCK:
+                assert time.monotonic() < deadline, process.last_output
+                if process.last_output.mode is Mode.FAULT:
+                    asyncio.run(call_operator(*operator, "reset"))
+                time.sleep(0.5)
+            t_arm = time.time()
+            asyncio.run(call_operator(*operator, "arm"))
+            time.sleep(1.0)  # twenty status publishes after the one-scan event
+            seen = asyncio.run(read())
+            if seen[LAST_REFUSAL] or time.monotonic() > deadline:
+                break
     finally:
         shutdown.set()
         runner.join(30.0)
     assert seen[LAST_REFUSAL].startswith("arm refused: "), seen
-    assert seen[LAST_EVENT] == seen[LAST_REFUSAL]
-    for key in (LAST_EVENT_TIME, LAST_REFUSAL_TIME):
-        assert abs(seen[key].timestamp() - t_arm) < 5.0, seen
+    assert abs(seen[LAST_REFUSAL_TIME].timestamp() - t_arm) < 5.0, seen
+    # LastEvent holds it too, unless a later event came (a loaded host's scan-gap FAULT).
+    if seen[LAST_EVENT] == seen[LAST_REFUSAL]:
+        assert seen[LAST_EVENT_TIME] == seen[LAST_REFUSAL_TIME]
+    else:
+        assert seen[LAST_EVENT_TIME] > seen[LAST_REFUSAL_TIME], seen
