@@ -38,11 +38,30 @@ SEQUENCE_MAX = 2**64 - 1  # UInt64: strictly increasing, no wrap-around (50 Hz f
 # Operator methods on the Turner object: action -> browse name (operator role only).
 OPERATOR_METHODS: dict[str, str] = {"arm": "Arm", "disable": "Disable", "reset": "ResetFault"}
 
+# Status/<name>: the last mode-machine event and the last refused operator act (e.g.
+# "arm refused: ..."), each held until the next one, with the time the PLC emitted it.
+LAST_EVENT = "LastEvent"
+LAST_EVENT_TIME = "LastEventTime"
+LAST_REFUSAL = "LastRefusal"
+LAST_REFUSAL_TIME = "LastRefusalTime"
+
 # Status/Authority/<name>: who holds the command authority: the holder's application
 # URI (from its certificate), user, session id, grant number (0: none), held or not.
 AUTHORITY_FOLDER = "Authority"
 AUTHORITY_VARIABLES: tuple[str, ...] = ("Holder", "User", "Session", "Grant", "Held")
 
+
+# OPC 40001-1 Machinery on OPC 10000-100 DI (gateway/opcua_machinery.py):
+# Objects/Machines/<MACHINE>/{Identification, MachineryBuildingBlocks/{MachineryItemState,
+# MachineryOperationMode}}, the machine organizing the Turner object.
+DI_URI = "http://opcfoundation.org/UA/DI/"
+MACHINERY_URI = "http://opcfoundation.org/UA/Machinery/"
+MACHINES = "Machines"  # Machinery's entry point under Objects (its namespace)
+MACHINE = "CompostTurner"  # the machine's browse name (namespace NAMESPACE_URI)
+MACHINE_IDENTIFICATION = "Identification"  # DI's namespace
+MACHINE_BUILDING_BLOCKS = "MachineryBuildingBlocks"  # Machinery's namespace
+MACHINE_ITEM_STATE = "MachineryItemState"  # Machinery's namespace
+MACHINE_OPERATION_MODE = "MachineryOperationMode"  # Machinery's namespace
 
 # Turner/Compost/SubmitReadings(Readings: String JSON) -> (Accepted, New): navigation only.
 COMPOST = "Compost"

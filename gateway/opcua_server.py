@@ -39,7 +39,7 @@ from urllib.parse import urlparse
 
 from asyncua import ua
 from asyncua.crypto.permission_rules import User, UserRole
-from asyncua.server.address_space import AttributeService
+from asyncua.server.address_space import AttributeService, MethodService
 from asyncua.server.internal_session import SessionState
 
 from dbc.contract import Mode
@@ -50,11 +50,13 @@ from gateway.opcua_contract import (
     AUTHORITY_FOLDER,
     AUTHORITY_VARIABLES,
     CLIENT_APPS,
+    LAST_EVENT,
     OPERATOR_METHODS,
     PRODUCT_URI,
     SERVER_APP_URI,
     SET_COMMAND,
 )
+from gateway.opcua_machinery import Machinery, build_machinery, import_nodesets
 from gateway.opcua_security import (
     CURRENT_CALLER,
     Caller,
@@ -63,7 +65,14 @@ from gateway.opcua_security import (
     TrustList,
     session_certificate_validator,
 )
-from gateway.opcua_space import TurnerSpace, add_set_command, add_status_var, build_space, coerce
+from gateway.opcua_space import (
+    TurnerSpace,
+    add_set_command,
+    add_status_var,
+    build_space,
+    coerce,
+    status_ranges,
+)
 from gateway.opcua_validation import (
     REFUSAL_CODES,
     argument_results,
@@ -134,6 +143,30 @@ class _GuardedAttributeService(AttributeService):
         return [ua.StatusCode(REFUSAL_CODES[r]) for r in reasons]
 
 
+class _CheckedMethodService(MethodService):
+    """Call service that answers a method called on an object it is not a
+    component of with BadMethodInvalid (OPC 10000-4 5.11.2), before any callback
+    runs: asyncua 2.1 calls the method whatever ObjectId names, so SetCommand
+    called on Turner instead of Command would otherwise be accepted."""
+
+    _component = ua.NodeId(ua.ObjectIds.HasComponent)
+
+    async def _call(self, method: ua.CallMethodRequest) -> ua.CallMethodResult:
+        aspace = self._aspace
+        if method.ObjectId in aspace and method.MethodId in aspace:
+            refs = aspace[method.ObjectId].references
+            if not any(
+                r.IsForward and r.ReferenceTypeId == self._component and r.NodeId == method.MethodId
+                for r in refs
+            ):
+                n = len(method.InputArguments or [])
+                return ua.CallMethodResult(
+                    StatusCode=ua.StatusCode(ua.StatusCodes.BadMethodInvalid),
+                    InputArgumentResults=[ua.StatusCode() for _ in range(n)],
+                )
+        return await super()._call(method)
+
+
 class OpcUaGateway:
     """OPC-UA server of the PLC; the scan thread's side is O(1) and lock-only."""
 
@@ -194,6 +227,8 @@ class OpcUaGateway:
         # Extra address-space parts (e.g. gateway/opcua_compost.py), added at start.
         self.extensions: list[Callable[[SecureServer, TurnerSpace], Any]] = []
         self._method_ids: dict[str, ua.NodeId] = {}
+        self._machinery: Machinery | None = None
+        self.nodeset_import_s = 0.0  # start-up cost of the Machinery information model
         self._audit_events: dict[str, Any] = {}
         self._mirrored: tuple[Any, ...] | None = None
         # Called (loop thread) after every accepted command, operator act and change of
@@ -527,7 +562,13 @@ class OpcUaGateway:
         server.iserver.max_pending_activation_seconds = 5.0
         server.iserver.max_pending_messages_per_connection = 100
 
-        space = await build_space(server, self._fields)
+        space = await build_space(server, self._fields, status_ranges(self._config))
+        # The Machinery information model (OPC 40001-1 on DI) and the machine in it.
+        self.nodeset_import_s = await import_nodesets(server)
+        self._machinery, shown = await build_machinery(
+            server, space.ns, space.turner, self._config.identification
+        )
+        _log.info("Machinery: %s (nodesets imported in %.2f s)", shown, self.nodeset_import_s)
         for extension in self.extensions:
             await extension(server, space)
         self._method_ids[SET_COMMAND] = await add_set_command(
@@ -555,6 +596,8 @@ class OpcUaGateway:
         server.iserver.attribute_service = _GuardedAttributeService(
             server.iserver.aspace, self, space
         )
+        server.iserver.method_service.stop()
+        server.iserver.method_service = _CheckedMethodService(server.iserver.aspace)
         self._space = space
         self._stopping = asyncio.Event()
         await server.start()
@@ -612,13 +655,17 @@ class OpcUaGateway:
             if seq != last_seq and out is not None:
                 last_seq = seq
                 values.update(status)
+                # The host holds the last event (gateway/comm_image.py EventHold); a host
+                # that does not gets the image's, held here until the next one.
+                event = str(out[2])
+                if event and LAST_EVENT not in status:
+                    values[LAST_EVENT] = event
                 # The image's own variables win over host keys of the same name.
                 mode = out[0]
                 values.update(
                     Mode=getattr(mode, "name", str(mode)),
                     ModeCode=int(mode),
                     Faults=sorted(str(f) for f in out[1]),
-                    LastEvent=str(out[2]),
                     TransmitDriveCommand=bool(out[3]),
                     RemoteRequest=bool(out[4]),
                     LeftTrackSetpoint=float(out[5]),
@@ -630,6 +677,8 @@ class OpcUaGateway:
             try:
                 await self._render(server, space, values)
                 await self._mirror_command(server, space, command)
+                if self._machinery is not None and out is not None:
+                    await self._machinery.show(server, out[0])
             except Exception:  # a bad status value must not stop the server
                 _log.exception("rendering the status failed")
 
