@@ -18,7 +18,8 @@ that fails is counted per message and never reaches the image.
 A frame's receive time is the bus's own timestamp (python-can's
 ``msg.timestamp``, wall clock: the hub's or the kernel's) brought onto the
 runtime's clock, not the moment the receive thread got round to it: a backlog
-of queued frames does not look fresh.
+of queued frames does not look fresh, however old it is (older than
+``_MAX_FRAME_AGE_S``: counted as ``stale_timestamp``, still its own age).
 
 Bus integrity (panda's relay-malfunction check): the PLC also receives its
 own identifier (PLC_DriveCommand). With ``own_echo=False`` (the bus does not
@@ -93,7 +94,7 @@ COUNTER_NAMES = (
     "remote_frames",  # RTR frames (the contract uses none)
     "own_id_received",  # someone else sends on an identifier the PLC transmits
     "own_echo",  # the PLC's own frame looped back by the bus (own_echo=True)
-    "stale_timestamp",  # receive timestamp implausible: arrival time used instead
+    "stale_timestamp",  # stamped in the future (arrival time used) or older than the bound
     "setpoint_clamped",  # a setpoint outside the DBC range (or not finite) was limited
     "log_errors",
     "bus_off",  # SocketCAN error frame of class bus-off: the controller cannot send
@@ -101,7 +102,9 @@ COUNTER_NAMES = (
 
 _RX_BACKOFF_MIN_S = 0.02
 _ECHO_MEMORY = 64  # frames sent recently that an echo may match
-_MAX_FRAME_AGE_S = 5.0  # an older bus timestamp is another time base, not a backlog
+# A frame stamped longer ago than this is counted (a stalled hub that flushed, or
+# another time base): it keeps its own age, so it is stale for every watchdog.
+_MAX_FRAME_AGE_S = 5.0
 _RX_BACKOFF_MAX_S = 0.5
 _LOG_FLUSH_S = 0.05
 
@@ -434,12 +437,13 @@ class CanLink:
 
     # ------------------------------------------------------------------ receive side
     def _received_s(self, msg: can.Message, now: float) -> float:
-        """The frame's bus timestamp on the runtime's clock (see the module doc)."""
+        """The frame's bus timestamp on the runtime's clock (see the module doc).
+        An old stamp stays old whatever the reason: a backlog never looks fresh."""
         age = self._wall() - msg.timestamp
         if -0.05 <= age <= _MAX_FRAME_AGE_S:
             return now - age if age > 0.0 else now
         self._counters["stale_timestamp"] += 1
-        return now
+        return now - age if age > 0.0 else now
 
     def _own_frame(self, msg: can.Message) -> bool:
         """True if this frame on an own identifier is the PLC's own echo."""

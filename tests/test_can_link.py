@@ -822,3 +822,22 @@ def test_can_log_names_the_bus_it_is_on_not_a_kernel_interface():
     assert _log_channel_name(FakeSocketcan()) == "vcan0"  # type: ignore[arg-type]
     with can.Bus(interface="virtual", channel="x") as bus:
         assert _log_channel_name(bus) == "virtual0"
+
+
+def test_a_backlog_older_than_the_freshness_bound_stays_old(link_bus, peer, clock):
+    """A stalled hub that flushes its queue later: a frame stamped 6 s before the
+    link reads it carries its own age into the image (a status that old is
+    stale for every watchdog), never the moment it arrived."""
+    lk = CanLink(link_bus, CFG, clock=clock, wall_clock=lambda: time.time() + 6.0)
+    lk.start()
+    try:
+        prime(peer, lk, upto=0)
+        clock.t = 200.0
+        peer.send(frame("MCU_Status", counter=0, McuMode=1, LeftTrackSpeed=0.3))
+        wait_for(lambda: inputs(lk).mcu.received_s is not None, what="MCU_Status")
+        received_s = inputs(lk).mcu.received_s
+        assert received_s <= 200.0 - 6.0 + 0.05, received_s
+        assert 200.0 - received_s > CFG.watchdog.mcu_status_timeout_s
+        assert lk.counters["stale_timestamp"] >= 1  # counted as what it is
+    finally:
+        lk.close()
