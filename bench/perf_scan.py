@@ -76,6 +76,7 @@ class ScriptedInputs:
             nav.drum_request = 10.0 <= tau < 20.0
             nav.accepted_s = now_s
         img.operator.arm = (prev < 0.5 or crossed) and tau >= 0.5
+        img.panel.reset_button = 0.6 <= tau < 0.8  # the operator confirms the arm at the panel
         img.operator.disable = (prev < 25.0 or crossed) and tau >= 25.0
         if k % 5 == 0:
             img.panel.received_s = now_s

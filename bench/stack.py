@@ -22,6 +22,7 @@ import re
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -327,6 +328,10 @@ class Stack:
         proc = spawn([*args, *(extra or [])], self.run_dir / "nav.log", name="nav")
         self.group.add(proc)
         self.procs["nav"] = proc
+        if arm and self.confirms_at_panel():
+            threading.Thread(
+                target=self._confirm_nav_arm, args=(proc,), name="panel-confirm", daemon=True
+            ).start()
         if ready:
             proc.wait_for_line(ready, READY_TIMEOUT_S * time_scale())
         return proc
@@ -337,8 +342,32 @@ class Stack:
 
         return PkiLayout(self.pki_dir).credentials_file(user)
 
+    def confirms_at_panel(self) -> bool:
+        """The PLC wants an Arm and a ResetFault confirmed at the panel (the default)."""
+        op = self.extra_config.get("operator", {})
+        return bool(op.get("require_panel_confirmation", op.get("require_panel_arm", True)))
+
+    def confirm_at_panel(self) -> None:
+        """A person at the machine presses the panel's reset button (a 0.2 s pulse):
+        its release confirms the Arm or ResetFault just called. Not while the
+        panel's process is gone (a fault row killed it): nobody can press it."""
+        panel = self.procs.get("panel")
+        if panel is not None and panel.running:
+            panel.send("reset")
+
+    def _confirm_nav_arm(self, nav: ManagedProcess) -> None:
+        """`turner nav --arm` calls Arm itself: confirm once it says the call went
+        through (read off a copy of its lines: its reader's cursor is the caller's)."""
+        deadline = time.monotonic() + 120.0 * time_scale()
+        while time.monotonic() < deadline and nav.running:
+            if any(line.startswith("operator arm: ok") for line in nav.lines):
+                self.confirm_at_panel()
+                return
+            time.sleep(0.02)
+
     def operator(self, action: str, timeout_s: float = 15.0) -> None:
-        """Operator method over OPC-UA: "arm", "disable" or "reset"."""
+        """Operator method over OPC-UA: "arm", "disable" or "reset"; an arm or a
+        reset is then confirmed at the panel, as a person would (the PLC's default)."""
         from gateway.users import read_password
         from nav.client import call_operator
 
@@ -351,6 +380,8 @@ class Stack:
             )
         )
         print(f"  operator {action}: {time.monotonic() - t0:.2f} s", flush=True)
+        if action in ("arm", "reset") and self.confirms_at_panel():
+            self.confirm_at_panel()
 
     def control(self, name: str, line: str) -> None:
         """A stdin control line to the MCU simulator or the panel."""

@@ -44,6 +44,14 @@ AUTHORITY_FOLDER = "Authority"
 AUTHORITY_VARIABLES: tuple[str, ...] = ("Holder", "User", "Session", "Grant", "Held")
 
 
+# Status/<name>: true while the configuration turned a protection off (the PLC
+# process also logs a warning at start): the configuration key -> its flag.
+CONFIG_WARNING_FLAGS: dict[str, str] = {
+    "operator.require_panel_confirmation": "PanelConfirmationOff",
+    "guard.enabled": "ProtectiveFieldOff",
+}
+
+
 # Turner/Compost/SubmitReadings(Readings: String JSON) -> (Accepted, New): navigation only.
 COMPOST = "Compost"
 SUBMIT_READINGS = "SubmitReadings"

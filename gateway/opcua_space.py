@@ -31,7 +31,15 @@ from typing import Any
 from asyncua import Node, Server, ua
 
 from dbc.contract import Mode
-from gateway.opcua_contract import COMMAND, NAMESPACE_URI, SET_COMMAND, STATUS, TURNER, node_id
+from gateway.opcua_contract import (
+    COMMAND,
+    CONFIG_WARNING_FLAGS,
+    NAMESPACE_URI,
+    SET_COMMAND,
+    STATUS,
+    TURNER,
+    node_id,
+)
 from gateway.opcua_validation import CommandField
 
 UNECE_NAMESPACE = "http://www.opcfoundation.org/UA/units/un/cefact"
@@ -216,6 +224,15 @@ _IMAGE_STATUS: dict[str, tuple[Any, str | None, str]] = {
 }
 
 
+# Configuration warnings (opcua_contract.CONFIG_WARNING_FLAGS): name -> description
+_WARNING_STATUS: dict[str, str] = {
+    "PanelConfirmationOff": "true: Arm and ResetFault over OPC-UA act without the panel's "
+    "confirmation (operator.require_panel_confirmation = false)",
+    "ProtectiveFieldOff": "true: AUTO is possible without the protective field "
+    "(guard.enabled = false): no person detection",
+}
+
+
 async def build_space(server: Server, fields: tuple[CommandField, ...]) -> TurnerSpace:
     ns = await server.register_namespace(NAMESPACE_URI)
     objects = server.nodes.objects
@@ -253,6 +270,8 @@ async def build_space(server: Server, fields: tuple[CommandField, ...]) -> Turne
 
     for name, (initial, unit, doc) in _IMAGE_STATUS.items():
         await add_status_var(server, space, name, initial, unit=unit, description=doc)
+    for name in CONFIG_WARNING_FLAGS.values():
+        await add_status_var(server, space, name, False, description=_WARNING_STATUS[name])
     mode_code = space.status_vars["ModeCode"]
     await server.get_node(mode_code.nodeid).add_property(
         ua.NodeId("Turner.Status.ModeCode.EnumStrings", ns),

@@ -30,7 +30,8 @@ import time
 from pathlib import Path
 
 from dbc.contract import Mode
-from plc.config import TurnerConfig
+from gateway.opcua_contract import CONFIG_WARNING_FLAGS
+from plc.config import TurnerConfig, startup_warnings
 from plc.emulation import startup_scale
 from plc.image import InputImage, OutputImage
 from plc.program import TurnerProgram
@@ -55,6 +56,10 @@ class PlcProcess:
         from plc.runtime import MonotonicClock, ScanTask, apply_switch_interval
 
         self.config = config
+        # What the site turned off is said at every start, and shown in Status.
+        self.config_warnings = startup_warnings(config)
+        for key, why in self.config_warnings.items():
+            log.warning("configuration: %s = %s", key, why)
         self.program = TurnerProgram(config)
         self.image = InputImage()
         self.last_output = OutputImage()
@@ -181,6 +186,8 @@ class PlcProcess:
             "JitterMax_us": stats.max_jitter_s * 1e6,
             "Overruns": stats.overruns,
         }
+        for key, flag in CONFIG_WARNING_FLAGS.items():
+            status[flag] = key in self.config_warnings
         for key, value in self.can.counters.items():
             status[f"Can_{key}"] = value
         if self.uplink is not None:

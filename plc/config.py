@@ -40,7 +40,9 @@ __all__ = [
     "Handoff",
     "Lidar",
     "OpcUa",
+    "GUARD_KEY",
     "Operator",
+    "PANEL_CONFIRMATION_KEY",
     "Route",
     "Runtime",
     "STOCK_CONFIRMATIONS",
@@ -52,6 +54,7 @@ __all__ = [
     "defaults_toml",
     "iter_keys",
     "load_config",
+    "startup_warnings",
     "unit_of",
 ]
 
@@ -112,19 +115,47 @@ class Uplink(Strict):
         return self
 
 
+# The configuration key that lets the over-the-wire Arm and ResetFault act alone
+# (its old name, require_panel_arm, still reads).
+PANEL_CONFIRMATION_KEY = "operator.require_panel_confirmation"
+# ... and the one that runs AUTO without the protective field.
+GUARD_KEY = "guard.enabled"
+
+
 class Operator(Strict):
-    require_panel_arm: bool = Field(
-        default=False,
-        description="Arm also needs the panel's reset button pressed and released "
-        "within panel_confirm_s after the Arm call",
+    """The operator's acts: the over-the-wire Arm and ResetFault are the request,
+    the release of the panel's reset button (a person at the machine) confirms."""
+
+    require_panel_confirmation: bool = Field(
+        default=True,
+        description="Arm and ResetFault also need the panel's reset button pressed and "
+        "released within panel_confirm_s after the call (false: a warning at start)",
     )
     panel_confirm_s: float = Field(
         default=10.0,
         gt=0,
         le=600,
         allow_inf_nan=False,
-        description="time after an Arm call in which the panel must confirm it",
+        description="time after an Arm or ResetFault call in which the panel must confirm it",
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _old_name(cls, data: Any) -> Any:
+        """``require_panel_arm`` is the key's former name (it covered Arm only)."""
+        if isinstance(data, dict) and "require_panel_arm" in data:
+            data = dict(data)
+            old = data.pop("require_panel_arm")
+            if data.setdefault("require_panel_confirmation", old) != old:
+                raise ValueError(
+                    "require_panel_arm: the former name of require_panel_confirmation; "
+                    "give one of them"
+                )
+        return data
+
+    @property
+    def require_panel_arm(self) -> bool:
+        return self.require_panel_confirmation
 
 
 class Comm(Strict):
@@ -319,6 +350,21 @@ def _guard_checks(cfg: TurnerConfig) -> list[str]:
             f"exceeds the DBC range of Guard_Status.FieldLength ({max_len})"
         )
     return problems
+
+
+def startup_warnings(cfg: TurnerConfig) -> dict[str, str]:
+    """What a site may turn off but must be told about at every start: the
+    configuration key -> why (the PLC process logs it and shows it in Status)."""
+    warnings: dict[str, str] = {}
+    if not cfg.operator.require_panel_confirmation:
+        warnings[PANEL_CONFIRMATION_KEY] = (
+            "false: Arm and ResetFault over OPC-UA act without a person confirming at the panel"
+        )
+    if not cfg.guard.enabled:
+        warnings[GUARD_KEY] = (
+            "false: AUTO is possible without the protective field (no person detection)"
+        )
+    return warnings
 
 
 def config_from_dict(data: dict[str, Any]) -> TurnerConfig:

@@ -31,7 +31,7 @@ import itertools
 from collections import deque
 from dataclasses import dataclass, field
 
-from plc.config import TurnerConfig
+from plc.config import Operator, TurnerConfig
 from plc.image import InputImage, McuMode, Mode, OutputImage, SwitchState
 from plc.program import TurnerProgram
 
@@ -289,7 +289,10 @@ def explore(
     max_states: int = 100_000,
 ) -> Exploration:
     """BFS from the start-up state over ``letters`` (default: the whole alphabet)."""
-    config = config or TurnerConfig()
+    # The mode machine over the method's pulses: the panel's confirmation of an
+    # Arm or ResetFault (on at a site) is off here; tests/test_program_operator.py
+    # covers it.
+    config = config or TurnerConfig(operator=Operator(require_panel_confirmation=False))
     letters = letters or alphabet()
     program = TurnerProgram(config)
     env = Env()

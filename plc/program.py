@@ -33,7 +33,11 @@ measured track and drum speeds of MCU_Status are compared with the setpoints
 PLC holds remote, a foreign PLC_DriveCommand on the bus (in every mode) and
 an MCU in REMOTE that was not asked to be are FAULTs. The operator reset acts
 once, on the release edge (ISO 13849-1 5.2.2), and only in FAULT or
-MAINTENANCE; a held or stuck reset does nothing more. A scan gap longer than
+MAINTENANCE; a held or stuck reset does nothing more. By default
+(``operator.require_panel_confirmation``) the over-the-wire Arm and ResetFault
+are requests: the release of the panel's reset button within
+``operator.panel_confirm_s`` is the person's act that confirms them (the
+panel's button alone still resets: a person at the machine). A scan gap longer than
 ``watchdog.max_scan_gap_s`` is a fault by itself, and inputs received before
 it are not trusted afterwards.
 """
@@ -109,6 +113,7 @@ class Conditions:
     disable: bool
     reset: bool  # the operator's reset, released in this scan
     panel_confirm: bool  # the panel's reset button was released this scan
+    reset_request: bool  # ResetFault called, to be confirmed at the panel
     authority: int  # the command authority navigation's command comes from (0: none)
     hard_fault: str  # latches FAULT from every mode but MAINTENANCE
     integrity_fault: str  # latches FAULT from every mode
@@ -140,6 +145,8 @@ class TurnerProgram:
         self._panel_held = False
         self.armed_authority = 0  # the command authority the last arm bound AUTO to
         self.arm_requested_s: float | None = None  # waiting for the panel's confirmation
+        self.reset_requested_s: float | None = None  # likewise, a ResetFault call
+        self.reset_edge = R_TRIG()
         sup = config.supervision
         self.standstill_timer = TON(config.limits.standstill_time_s)
         self.track_timers = (TON(sup.track_time_s), TON(sup.track_time_s))
@@ -183,7 +190,7 @@ class TurnerProgram:
         self._stock_reports = 0
         self._stock_seen_s: float | None = None
         self.zero_since_s = None
-        self.arm_requested_s = None
+        self.arm_requested_s = self.reset_requested_s = None
         self.event = f"{self.state}: {why}"
         for timer in (*self.track_timers, self.drum_timer):
             timer(IN=False, now_s=now_s)
@@ -240,9 +247,11 @@ class TurnerProgram:
         # One reset level (the method's pulse or the panel's button) that acts on
         # its release: a held or stuck button, or a method called every scan,
         # never releases, and holds off the other. A release seen only because
-        # the panel went away is no release.
+        # the panel went away is no release. With the panel's confirmation
+        # required the method only requests: the panel's release is the reset.
+        confirm = self.config.operator.require_panel_confirmation
         panel_held = panel_ok and panel.reset_button
-        reset_level = image.operator.reset or panel_held
+        reset_level = (image.operator.reset and not confirm) or panel_held
         released = self._reset_level and not reset_level and (panel_ok or not self._panel_held)
         panel_released = self.panel_release(CLK=panel_held) and panel_ok
         self._reset_level, self._panel_held = reset_level, panel_held
@@ -259,6 +268,7 @@ class TurnerProgram:
             disable=self.disable_edge(CLK=image.operator.disable),
             reset=released,
             panel_confirm=panel_released,
+            reset_request=self.reset_edge(CLK=image.operator.reset) and confirm,
             authority=nav.authority,
             hard_fault=gap_fault
             or self._hard_fault(
@@ -399,9 +409,21 @@ class TurnerProgram:
         mode = self.mode
         if mode is Mode.FAULT:
             blocking = c.hard_fault if c.hard_fault != RUNTIME_FAULT else ""
+            requested = self.reset_requested_s
             if c.reset and not blocking and not c.integrity_fault:
-                self._go("reset", now_s, "operator reset")
+                why = "operator reset"
+                if self.config.operator.require_panel_confirmation:
+                    # The panel's own button alone resets too: a person at the machine.
+                    confirmed = requested is not None
+                    why += ", confirmed at the panel" if confirmed else " at the panel"
+                self._go("reset", now_s, why)
                 self._reset_accepted = True  # the host clears its runtime latch, once
+            elif c.reset_request:
+                self.reset_requested_s = now_s
+                self.event = "reset requested: confirm at the panel"
+            elif requested is not None and now_s - requested > self.config.operator.panel_confirm_s:
+                self.reset_requested_s = None
+                self.event = "reset request expired: no panel confirmation"
             return
         if c.integrity_fault:
             self._go("integrity_fault", now_s, c.integrity_fault)
@@ -420,7 +442,7 @@ class TurnerProgram:
         if mode is Mode.STOCK:
             if c.switch_on:
                 self._go("to_maintenance", now_s, "maintenance switch on")
-            elif c.arm and self.config.operator.require_panel_arm:
+            elif c.arm and self.config.operator.require_panel_confirmation:
                 self.arm_requested_s = now_s
                 self.event = "arm requested: confirm with the panel's reset button"
             elif c.arm or self._panel_confirms(now_s, c):

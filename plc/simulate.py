@@ -72,6 +72,9 @@ class PlainMcu:
         self.drum += k * ((out.drum_setpoint_rps if remote else 0.0) - self.drum)
 
 
+PANEL_PRESS_S = 0.2
+
+
 def run_simulation(
     config: TurnerConfig | None = None, end_s: float = 19.0
 ) -> Iterator[tuple[float, ScriptStep, OutputImage, PlainMcu]]:
@@ -96,6 +99,13 @@ def run_simulation(
         image.nav.drum_request = step.drum
         image.operator.arm = step.arm and fresh_step
         image.operator.disable = step.disable and fresh_step
+        # The operator confirms an arm at the panel as a person would: the reset
+        # button held for PANEL_PRESS_S after the call, then released.
+        image.panel.reset_button = (
+            step.arm
+            and config.operator.require_panel_confirmation
+            and period / 2 < t - step.t_s <= PANEL_PRESS_S
+        )
         image.panel.received_s = t
         if k % 2 == 0:  # MCU_Status every 20 ms
             mcu.step(out, 2 * period)

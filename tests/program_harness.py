@@ -8,6 +8,12 @@ The MCU stand-in reports measured speeds: in REMOTE each track follows the
 transmitted setpoint with a first-order lag (the drive), in STOCK it follows
 ``stock_drive`` (a person on the manufacturer's joystick); ``stuck`` freezes
 a track at its speed.
+
+The tests on this harness are about the mode machine, the limits and the
+supervision, and press Arm and ResetFault as the method's pulse alone: unless a
+test gives the ``[operator]`` section itself (or ``panel_confirmation=True``),
+the harness turns the panel's confirmation off (the site default is on; the
+confirmation's own tests are in tests/test_program_operator.py).
 """
 
 from __future__ import annotations
@@ -33,8 +39,12 @@ class Harness:
     stock_drive: tuple[float, float] = (0.0, 0.0)  # (left, right) m/s driven in STOCK
     stuck: str = ""  # "left" or "right": that track keeps its speed whatever it is told
     authority: int = 1  # the grant of command authority navigation's commands come from
+    panel_confirmation: bool = False  # True: the config's operator section as it is
 
     def __post_init__(self) -> None:
+        if not self.panel_confirmation and "operator" not in self.config.model_fields_set:
+            operator = self.config.operator.model_copy(update={"require_panel_confirmation": False})
+            self.config = self.config.model_copy(update={"operator": operator})
         self.program = TurnerProgram(self.config)
         self.image = InputImage()
         self.image.panel.maintenance_switch = SwitchState.OFF

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from hypothesis import strategies as st
 
 from dbc.contract import McuMode, Mode, SwitchState
-from plc.config import Handoff, TurnerConfig
+from plc.config import Handoff, Operator, TurnerConfig
 from plc.image import InputImage, OutputImage
 from plc.program import TurnerProgram
 from safety.params import Limits, Machine, MotionLimits, Stop, Supervision, Watchdogs
@@ -224,6 +224,9 @@ def configs_and_lags(draw) -> tuple[TurnerConfig, float]:
             ack_timeout_s=draw(st.floats(0.1, 2.0)),
             disable_timeout_s=draw(st.floats(0.1, 1.5)),
         ),
+        # The properties are about motion: Arm acts as the method's pulse alone
+        # (the panel's confirmation is tests/test_program_operator.py's).
+        operator=Operator(require_panel_confirmation=False),
     )
     return config, max(lag_s, 0.005)
 

@@ -59,7 +59,13 @@ def peer(channel):
 
 @pytest.fixture
 def process(channel):
-    proc = PlcProcess(CFG, can_interface="virtual", can_channel=channel, opcua=False)
+    # The reset tests here drive ResetFault's pulse through the image: its release
+    # is the reset only with the panel's confirmation off (with it on, the panel's
+    # button is the reset: tests/test_plc_process_reset.py).
+    config = CFG.model_copy(
+        update={"operator": CFG.operator.model_copy(update={"require_panel_confirmation": False})}
+    )
+    proc = PlcProcess(config, can_interface="virtual", can_channel=channel, opcua=False)
     proc.can.start()
     yield proc
     proc.can.close()

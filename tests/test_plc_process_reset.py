@@ -4,6 +4,7 @@ IO_Panel frames from the panel node."""
 
 from __future__ import annotations
 
+import logging
 import time
 import uuid
 
@@ -12,6 +13,7 @@ import pytest
 
 from bench.panel import PanelNode
 from dbc.contract import Mode
+from gateway.opcua_contract import CONFIG_WARNING_FLAGS
 from gateway.plc_process import PlcProcess
 from plc.config import config_from_dict
 
@@ -77,3 +79,32 @@ def test_a_plc_that_stops_in_fault_exits_non_zero(tmp_path):
         process.task._fault = fault  # the runtime's latch (N consecutive overruns)
         assert process.run(threading.Event(), duration_s=0.5) == expected
         assert (process.last_output.mode is Mode.FAULT) is fault
+
+
+@pytest.mark.hazard("H14")
+def test_a_site_without_the_panels_confirmation_is_warned_at_start_and_in_status(
+    tmp_path, caplog
+):
+    """Turning the panel's confirmation (or the protective field) off is a site's
+    choice, said at every start in the PLC's log and kept visible in Status."""
+    channel = f"warn-{uuid.uuid4().hex}"
+    can_cfg = {"interface": "virtual", "channel": channel}
+    for operator, guard, expected in (
+        ({}, {"enabled": True}, set()),
+        ({"require_panel_confirmation": False}, {"enabled": True}, {"PanelConfirmationOff"}),
+        ({}, {}, {"ProtectiveFieldOff"}),
+    ):
+        caplog.clear()
+        config = config_from_dict({"can": can_cfg, "operator": operator, "guard": guard})
+        with caplog.at_level(logging.WARNING, logger="turner.plc"):
+            process = PlcProcess(config, opcua=False, can_log_path=tmp_path / "plc.log")
+        try:
+            status = process.status(process.last_output)
+            flags = {name for name in CONFIG_WARNING_FLAGS.values() if status[name]}
+            assert flags == expected
+            logged = " ".join(r.getMessage() for r in caplog.records)
+            for key, name in CONFIG_WARNING_FLAGS.items():
+                assert (key in logged) == (name in expected), logged
+        finally:
+            process.can.close()
+            process.bus.shutdown()
