@@ -70,6 +70,9 @@ EMULATION_CONFIG = {
     "supervision": {"track_time_s": EMULATION_TIMEOUT_S, "drum_time_s": EMULATION_TIMEOUT_S},
     "runtime": {"overrun_fault_count": 1000},
     "comm": {"hang_timeout_s": 3 * EMULATION_TIMEOUT_S},
+    # Timeouts of seconds let the bench machine go this far blind at 1 m/s plus its
+    # stop ramp (4 s + 0.625 m): the emulated bench's bound, never a site's.
+    "limits": {"max_blind_travel_m": 5.0},
 }
 
 

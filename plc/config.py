@@ -64,9 +64,19 @@ __all__ = [
 STOCK_CONFIRMATIONS = 2
 
 
+# The longest an MCU may take to acknowledge remote: the machine stands at zero
+# setpoints meanwhile (no travel to bound it), but a request taken long after the
+# operator's act is no longer that act (and 1000 meant as ms is a mistake).
+MAX_ACK_TIMEOUT_S = 10.0
+
+
 class Handoff(Strict):
     ack_timeout_s: float = Field(
-        default=1.0, gt=0, allow_inf_nan=False, description="MCU must acknowledge remote"
+        default=1.0,
+        gt=0,
+        le=MAX_ACK_TIMEOUT_S,
+        allow_inf_nan=False,
+        description="MCU must acknowledge remote (the machine stands meanwhile)",
     )
     disable_timeout_s: float = Field(
         default=1.0, gt=0, allow_inf_nan=False, description="MCU must report stock after"
@@ -255,14 +265,26 @@ def cross_check(cfg: TurnerConfig) -> list[str]:
             f"limits.max_drum_speed_rps ({lim.max_drum_speed_rps}) exceeds the DBC range of "
             f"PLC_DriveCommand.DrumSetpoint ({drum_hi})"
         )
-    # The measured values must be able to show a runaway beyond limit + band.
-    mlo, mhi = signal_range(MCU_STATUS, "LeftTrackSpeed")
+    # The measured values must be able to show a runaway beyond limit + band: a
+    # signal saturates at its DBC range, so limit + band must stay below it.
     band = cfg.supervision.track_band_mps
-    if off.max_track_speed_mps + band > min(-mlo, mhi):
+    for signal in ("LeftTrackSpeed", "RightTrackSpeed"):
+        mlo, mhi = signal_range(MCU_STATUS, signal)
+        if off.max_track_speed_mps + band >= min(-mlo, mhi):
+            problems.append(
+                f"supervision.track_band_mps ({band}): limits.drum_off.max_track_speed_mps + "
+                f"band reaches the DBC range of MCU_Status.{signal} (+-{min(-mlo, mhi)}): "
+                "a runaway would not be seen"
+            )
+    drum_band = cfg.supervision.drum_band_rps
+    _, dmax = signal_range(MCU_STATUS, "DrumSpeed")
+    if lim.max_drum_speed_rps + drum_band >= dmax:
         problems.append(
-            f"supervision.track_band_mps ({band}): limit + band exceeds the DBC range of "
-            f"MCU_Status.LeftTrackSpeed (+-{min(-mlo, mhi)})"
+            f"supervision.drum_band_rps ({drum_band}): limits.max_drum_speed_rps "
+            f"({lim.max_drum_speed_rps}) + band reaches the DBC range of MCU_Status.DrumSpeed "
+            f"({dmax}): a drum runaway would not be seen"
         )
+    problems += _blind_travel_checks(cfg)
     if band <= lim.standstill_mps:
         problems.append(
             f"supervision.track_band_mps ({band}) must exceed limits.standstill_mps "
@@ -297,6 +319,43 @@ def cross_check(cfg: TurnerConfig) -> list[str]:
             f"runtime.period_s ({cfg.runtime.period_s}) must be below watchdog.max_scan_gap_s "
             f"({wd.max_scan_gap_s})"
         )
+    return problems
+
+
+def _blind_travel_checks(cfg: TurnerConfig) -> list[str]:
+    """Every timeout bounded by the machine: while one runs the PLC waits for
+    evidence (a command, a status, the panel, a scan, a measured speed, the
+    MCU's stock, the guard's verdict) and the machine may go on at its top
+    speed; then it stops on the stop ramp. That distance must stay within
+    limits.max_blind_travel_m (a timeout meant in ms, or 1e6, fails here)."""
+    lim, sup = cfg.limits, cfg.supervision
+    off = lim.drum_off
+    v = max(off.max_linear_mps, off.max_reverse_mps, off.max_track_speed_mps)
+    timeouts: list[tuple[str, float, float]] = [
+        (f"watchdog.{key}", getattr(cfg.watchdog, key), v)
+        for key in ("heartbeat_timeout_s", "mcu_status_timeout_s", "panel_timeout_s")
+    ]
+    timeouts += [
+        ("watchdog.max_scan_gap_s", cfg.watchdog.max_scan_gap_s, v),
+        # A track that runs away goes at most its band faster before it is seen.
+        ("supervision.track_time_s", sup.track_time_s, v + sup.track_band_mps),
+        ("supervision.drum_time_s", sup.drum_time_s, v),
+        ("handoff.disable_timeout_s", cfg.handoff.disable_timeout_s, v),
+    ]
+    if cfg.guard.enabled:
+        timeouts += [
+            ("guard.timeout_s", cfg.guard.timeout_s, v),
+            ("guard.frame_timeout_s", cfg.guard.frame_timeout_s, v),
+        ]
+    problems = []
+    for key, timeout_s, speed_mps in timeouts:
+        travel_m = speed_mps * timeout_s + speed_mps**2 / (2 * cfg.stop.decel_mps2)
+        if travel_m > lim.max_blind_travel_m:
+            problems.append(
+                f"{key} ({timeout_s:g}): {speed_mps:g} m/s for it and the stop ramp at "
+                f"stop.decel_mps2 travel {travel_m:.2f} m, beyond limits.max_blind_travel_m "
+                f"({lim.max_blind_travel_m:g} m)"
+            )
     return problems
 
 

@@ -175,6 +175,20 @@ HAZARDS: tuple[Hazard, ...] = (
             "turner.guard:GuardNode.on_frame",
         ),
     ),
+    Hazard(
+        "H17",
+        "implausible configuration",
+        "Start-up stops, naming the key, when a timeout would let the machine travel beyond "
+        "limits.max_blind_travel_m at its top speed plus its stop ramp, when a supervised "
+        "speed limit plus its band reaches its signal's DBC range (a runaway could not be "
+        "measured), or when a value is out of its range; a site that turns the panel's "
+        "confirmation or the protective field off is warned at every start and in Status.",
+        (
+            "plc.config:cross_check",
+            "plc.config:_blind_travel_checks",
+            "plc.config:startup_warnings",
+        ),
+    ),
 )
 
 BY_ID: dict[str, Hazard] = {h.id: h for h in HAZARDS}

@@ -124,6 +124,11 @@ class Limits(Strict):
         allow_inf_nan=False,
         description="s: measured standstill must last this long before Arm is accepted",
     )
+    max_blind_travel_m: float = _finite_positive(
+        default=2.0,
+        description="m: the farthest the machine may go at its top speed while any watchdog, "
+        "supervision, handoff or guard timeout runs, plus its stop ramp: bounds every timeout",
+    )
 
     @model_validator(mode="after")
     def _drum_on_is_tighter(self) -> Limits:

@@ -177,7 +177,9 @@ def configs_and_lags(draw) -> tuple[TurnerConfig, float]:
             st.floats(1.0, 2.0)
         )
     on = MotionLimits(**on_fields)
-    max_drum = draw(st.floats(1.0, 5.0))
+    # Below the DBC range of MCU_Status.DrumSpeed (5 rev/s) less the widest band
+    # drawn below: start-up refuses a drum runaway that could not be measured.
+    max_drum = draw(st.floats(1.0, 2.9))
     drum_accel = draw(st.floats(0.5, 3.0))
     drum_decel = drum_accel * draw(st.floats(1.0, 2.0))
     limits = Limits(
@@ -189,6 +191,9 @@ def configs_and_lags(draw) -> tuple[TurnerConfig, float]:
         drum_decel_rps2=drum_decel,
         standstill_mps=draw(st.floats(0.005, 0.05)),
         standstill_time_s=draw(st.floats(0.0, 0.5)),
+        # The draws' gentlest stop ramps need long blind distances; the bound
+        # itself is tests/test_site_config.py's, the properties here are motion's.
+        max_blind_travel_m=100.0,
     )
     decels = [
         getattr(ml, key)

@@ -82,9 +82,7 @@ def test_a_plc_that_stops_in_fault_exits_non_zero(tmp_path):
 
 
 @pytest.mark.hazard("H14")
-def test_a_site_without_the_panels_confirmation_is_warned_at_start_and_in_status(
-    tmp_path, caplog
-):
+def test_a_site_without_the_panels_confirmation_is_warned_at_start_and_in_status(tmp_path, caplog):
     """Turning the panel's confirmation (or the protective field) off is a site's
     choice, said at every start in the PLC's log and kept visible in Status."""
     channel = f"warn-{uuid.uuid4().hex}"

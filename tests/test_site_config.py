@@ -4,7 +4,18 @@ from __future__ import annotations
 
 import pytest
 
-from plc.config import TurnerConfig, iter_keys, load_config
+from dbc import signal_range
+from gateway.opcua_contract import CONFIG_WARNING_FLAGS
+from plc.config import (
+    GUARD_KEY,
+    PANEL_CONFIRMATION_KEY,
+    TurnerConfig,
+    config_from_dict,
+    defaults_toml,
+    iter_keys,
+    load_config,
+    startup_warnings,
+)
 from siteconf.config import DEFAULT_ORIGIN, ConfigError, SiteConfig, load_site_config
 
 # A configuration as files hold it today: site and PLC sections mixed, in the
@@ -62,7 +73,7 @@ def test_the_keys_are_the_ones_files_hold():
     """Splitting the model moved no key: the same sections, every key under its old name."""
     assert sorted(TurnerConfig.model_fields) == sorted(SECTIONS)
     keys = {key for key, _, _ in iter_keys()}
-    assert len(keys) == 105  # as before the split (checked against main)
+    assert len(keys) == 106  # as before the split, + limits.max_blind_travel_m
     assert {"machine.track_gauge_m", "limits.drum_on.max_linear_mps", "can.channel"} <= keys
     assert set(SiteConfig.model_fields) < set(TurnerConfig.model_fields)
 
@@ -99,3 +110,106 @@ def test_one_default_origin():
     import nav.follow
 
     assert nav.follow.DEFAULT_ORIGIN is DEFAULT_ORIGIN is bench.mcu_sim.DEFAULT_ORIGIN
+
+
+# -- plausibility: every timeout bounded by the machine, every band inside its signal
+
+
+def _refused(data: dict, *keys: str) -> str:
+    with pytest.raises(ConfigError) as err:
+        config_from_dict(data)
+    for key in keys:
+        assert key in str(err.value), str(err.value)
+    return str(err.value)
+
+
+@pytest.mark.hazard("H17")
+@pytest.mark.parametrize(
+    "section, key",
+    [
+        ("watchdog", "heartbeat_timeout_s"),
+        ("watchdog", "mcu_status_timeout_s"),
+        ("watchdog", "panel_timeout_s"),
+        ("watchdog", "max_scan_gap_s"),
+        ("supervision", "track_time_s"),
+        ("supervision", "drum_time_s"),
+        ("handoff", "disable_timeout_s"),
+        ("handoff", "ack_timeout_s"),
+    ],
+)
+def test_a_timeout_meant_in_milliseconds_stops_start_up(section, key):
+    """A stale command must not hold AUTO for long: 200 (meant as 200 ms) is
+    refused with the key named, and so is 1e6."""
+    for value in (200.0, 1e6):
+        _refused({section: {key: value}}, f"{section}.{key}")
+
+
+@pytest.mark.hazard("H17")
+def test_the_blind_travel_bound_follows_the_machine():
+    """At the defaults (1.0 m/s, stop at 0.8 m/s^2: 0.625 m to stop) a heartbeat
+    timeout of 1.3 s travels 1.3 m blind: within the 2 m bound; 1.4 s is not.
+    A slower machine may wait longer; a shorter bound refuses the default."""
+    assert config_from_dict({"watchdog": {"heartbeat_timeout_s": 1.3, "max_scan_gap_s": 0.2}})
+    text = _refused(
+        {"watchdog": {"heartbeat_timeout_s": 1.4}},
+        "watchdog.heartbeat_timeout_s",
+        "limits.max_blind_travel_m",
+    )
+    assert "travel 2.02 m" in text  # 1.4 m + 0.625 m stopping
+    slow = {"max_linear_mps": 0.5, "max_reverse_mps": 0.3, "max_track_speed_mps": 0.5}
+    slow_on = {**slow, "max_reverse_mps": 0.3}
+    assert config_from_dict(
+        {
+            "limits": {"drum_off": slow, "drum_on": slow_on},
+            "watchdog": {"heartbeat_timeout_s": 3.0},
+        }
+    )
+    _refused({"limits": {"max_blind_travel_m": 1.0}}, "limits.max_blind_travel_m")
+
+
+@pytest.mark.hazard("H17")
+def test_the_guard_timeouts_are_bounded_while_the_guard_is_on():
+    _refused({"guard": {"enabled": True, "timeout_s": 200.0}}, "guard.timeout_s")
+    _refused({"guard": {"enabled": True, "frame_timeout_s": 200.0}}, "guard.frame_timeout_s")
+    assert config_from_dict({"guard": {"timeout_s": 200.0}})  # unused while off
+
+
+@pytest.mark.hazard("H17")
+def test_a_supervised_speed_plus_its_band_must_fit_its_signal():
+    """A drum runaway beyond max + band must be measurable: DrumSpeed saturates at
+    its DBC maximum (read from the DBC), so 4.9 + 1.0 rev/s is refused."""
+    _, drum_max = signal_range("MCU_Status", "DrumSpeed")
+    _refused(
+        {"limits": {"max_drum_speed_rps": 4.9}, "supervision": {"drum_band_rps": 1.0}},
+        "supervision.drum_band_rps",
+        "MCU_Status.DrumSpeed",
+    )
+    assert config_from_dict(
+        {"limits": {"max_drum_speed_rps": drum_max - 1.1}, "supervision": {"drum_band_rps": 1.0}}
+    )
+    _, track_max = signal_range("MCU_Status", "RightTrackSpeed")
+    limit = TurnerConfig().limits.drum_off.max_track_speed_mps
+    _refused(  # at the saturation itself a runaway is not seen either
+        {"supervision": {"track_band_mps": track_max - limit}},
+        "supervision.track_band_mps",
+        "MCU_Status.",
+    )
+
+
+@pytest.mark.hazard("H17")
+def test_auto_without_the_protective_field_is_warned_about():
+    assert GUARD_KEY in startup_warnings(TurnerConfig())
+    assert GUARD_KEY not in startup_warnings(config_from_dict({"guard": {"enabled": True}}))
+    off = config_from_dict({"operator": {"require_panel_confirmation": False}})
+    assert PANEL_CONFIRMATION_KEY in startup_warnings(off)
+    assert PANEL_CONFIRMATION_KEY not in startup_warnings(TurnerConfig())
+    assert set(CONFIG_WARNING_FLAGS) == {GUARD_KEY, PANEL_CONFIRMATION_KEY}
+    keys = {key for key, _, _ in iter_keys()}
+    assert set(CONFIG_WARNING_FLAGS) <= keys  # the Status flags name real keys
+
+
+def test_the_new_keys_are_documented():
+    text = defaults_toml()
+    assert "max_blind_travel_m = 2.0  #" in text
+    assert "require_panel_confirmation = true  #" in text
+    assert load_config(None) == TurnerConfig()
