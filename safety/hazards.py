@@ -29,7 +29,9 @@ HAZARDS: tuple[Hazard, ...] = (
         "unintended motion",
         "The PLC commands motion only in AUTO, and AUTO is reached only from ARMING after an "
         "operator arm (a rising edge) at measured standstill with the maintenance switch known "
-        "OFF and the MCU's acknowledgement (REMOTE, in a status received after the request). "
+        "OFF and the MCU's acknowledgement (REMOTE, in a status received after the request); "
+        "by default an Arm over OPC-UA is only a request that the release of the panel's reset "
+        "button within operator.panel_confirm_s confirms. "
         "In every other mode the setpoints are zero or ramp to zero.",
         (f"{_PROGRAM}._decide", f"{_PROGRAM}._arm_refusal", f"{_PROGRAM}._outputs"),
     ),
@@ -102,8 +104,14 @@ HAZARDS: tuple[Hazard, ...] = (
         "MCU disagreement",
         "The measured track and drum speeds follow the setpoints within their bands (else "
         "SAFE_STOP in AUTO, FAULT in a stop); an MCU reporting FAULT, a fault code while the "
-        "PLC holds remote, or a lost or E2E-invalid MCU status stops the machine.",
-        (f"{_PROGRAM}._supervise", f"{_PROGRAM}._hard_fault", f"{_PROGRAM}._fresh"),
+        "PLC holds remote, or a lost or E2E-invalid MCU status stops the machine; a status's "
+        "age is its bus timestamp's, however late it arrives (a flushed backlog is stale).",
+        (
+            f"{_PROGRAM}._supervise",
+            f"{_PROGRAM}._hard_fault",
+            f"{_PROGRAM}._fresh",
+            "gateway.can_link:CanLink._received_s",
+        ),
     ),
     Hazard(
         "H9",
@@ -147,7 +155,9 @@ HAZARDS: tuple[Hazard, ...] = (
         "fault cleared without a person",
         "FAULT is latched: only the release edge of an operator reset leaves it, only to "
         "STOCK, and never while a hard fault is active; a held or stuck button acts once at "
-        "most, and the runtime watchdog's latch is cleared exactly then.",
+        "most, and the runtime watchdog's latch is cleared exactly then. By default a "
+        "ResetFault over OPC-UA only requests: the release of the panel's reset button (a "
+        "person at the machine) is the reset.",
         (f"{_PROGRAM}._decide", f"{_PROGRAM}.scan"),
     ),
     Hazard(

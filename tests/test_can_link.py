@@ -824,6 +824,7 @@ def test_can_log_names_the_bus_it_is_on_not_a_kernel_interface():
         assert _log_channel_name(bus) == "virtual0"
 
 
+@pytest.mark.hazard("H8")
 def test_a_backlog_older_than_the_freshness_bound_stays_old(link_bus, peer, clock):
     """A stalled hub that flushes its queue later: a frame stamped 6 s before the
     link reads it carries its own age into the image (a status that old is

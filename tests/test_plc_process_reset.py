@@ -81,7 +81,7 @@ def test_a_plc_that_stops_in_fault_exits_non_zero(tmp_path):
         assert (process.last_output.mode is Mode.FAULT) is fault
 
 
-@pytest.mark.hazard("H14")
+@pytest.mark.hazard("H17")
 def test_a_site_without_the_panels_confirmation_is_warned_at_start_and_in_status(tmp_path, caplog):
     """Turning the panel's confirmation (or the protective field) off is a site's
     choice, said at every start in the PLC's log and kept visible in Status."""

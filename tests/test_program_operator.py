@@ -145,6 +145,8 @@ def test_with_the_confirmation_off_the_call_resets_and_arms_alone():
     _latched_fault(h)
     h.press("reset")
     assert h.mode is Mode.STOCK and h.out.last_event == "STOCK: operator reset"
+    assert not any("requested" in o.last_event for _, o in h.history)  # no request: an act
+    assert h.program.reset_requested_s is None
     h.scan(40)
     h.press("arm")
     assert h.mode is Mode.ARMING
@@ -155,3 +157,17 @@ def test_the_old_key_name_still_reads():
         {"operator": {"require_panel_arm": False}}
     ).operator.require_panel_confirmation
     assert config_from_dict({"operator": {"require_panel_arm": True}}).operator.require_panel_arm
+
+
+@pytest.mark.hazard("H14")
+def test_a_reset_call_held_on_requests_once_and_expires():
+    """The request is the call's edge: a client that keeps calling does not keep
+    a request open for a person who comes to the panel much later."""
+    h = _site(panel_confirm_s=0.5)
+    _latched_fault(h)
+    for _ in range(60):  # 0.6 s of ResetFault in every scan
+        h.image.operator.reset = True
+        h.scan()
+    assert h.program.reset_requested_s is None
+    assert sum("reset requested" in o.last_event for _, o in h.history) == 1
+    assert any("reset request expired" in o.last_event for _, o in h.history)
