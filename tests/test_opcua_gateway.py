@@ -604,3 +604,30 @@ def test_the_opcua_contract_has_one_owner():
                 if isinstance(node, ast.Constant) and node.value in spelled:
                     found.append(f"{path.relative_to(root)}:{node.lineno} {node.value!r}")
     assert not found, "copies of the OPC-UA contract:\n" + "\n".join(found)
+
+
+@pytest.mark.hazard("H17")
+async def test_the_configuration_warnings_are_status_variables(
+    shared_gateway: OpcUaGateway, pki: Pki
+) -> None:
+    """A protection the site turned off stays visible at the HMI: a Boolean per
+    warning, declared with the space (false until the PLC says otherwise)."""
+    from gateway.opcua_contract import CONFIG_WARNING_FLAGS
+
+    gw = shared_gateway
+    flags = list(CONFIG_WARNING_FLAGS.values())
+    client = await connect(gw, pki, user="viewer", app="hmi")
+    try:
+        ns = await client.get_namespace_index("urn:turner:plc")
+        nodes = {f: client.get_node(ua.NodeId(f"Turner.Status.{f}", ns)) for f in flags}
+        for f, n in nodes.items():
+            assert await n.read_data_type_as_variant_type() == ua.VariantType.Boolean, f
+            assert "false" in (await n.read_description()).Text, f
+        gw.publish(OutputImage(), {flags[0]: True, flags[1]: False})
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and not await nodes[flags[0]].read_value():
+            await asyncio.sleep(0.02)
+        assert await nodes[flags[0]].read_value() is True
+        assert await nodes[flags[1]].read_value() is False
+    finally:
+        await client.disconnect()
