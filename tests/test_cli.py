@@ -71,4 +71,7 @@ def test_printed_defaults_load_back_to_exactly_the_defaults(tmp_path, capsys):
         line = next(ln for ln in text.splitlines() if ln.startswith(f"{name} = "))
         if unit_of(name):
             assert f"[{unit_of(name)}]" in line, line
+    capsys.readouterr()
     assert main(["config", "--check", str(path)]) == 0
+    # Valid, but the defaults run AUTO without the protective field: said so.
+    assert "warning: guard.enabled = false" in capsys.readouterr().err

@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from plc.config import ConfigError, defaults_toml, load_config
+from plc.config import ConfigError, defaults_toml, load_config, startup_warnings
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -27,10 +27,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.check:
         try:
-            load_config(args.check)
+            config = load_config(args.check)
         except ConfigError as err:
             print(err, file=sys.stderr)
             return 2
+        for key, why in startup_warnings(config).items():  # valid, but said at every start
+            print(f"{args.check}: warning: {key} = {why}", file=sys.stderr)
         print(f"{args.check}: ok")
         return 0
     sys.stdout.write(defaults_toml() + "\n")
