@@ -220,8 +220,9 @@ class TurnerConfig(SiteConfig):
 
     @model_validator(mode="after")
     def _cross_checks(self) -> TurnerConfig:
-        for problem in cross_check(self):
-            raise ValueError(problem)
+        problems = cross_check(self)
+        if problems:  # every bad key at once: one edit, one restart
+            raise ValueError("; ".join(problems))
         return self
 
 

@@ -213,3 +213,16 @@ def test_the_new_keys_are_documented():
     assert "max_blind_travel_m = 2.0  #" in text
     assert "require_panel_confirmation = true  #" in text
     assert load_config(None) == TurnerConfig()
+
+
+@pytest.mark.hazard("H17")
+def test_every_implausible_key_is_named_at_once():
+    """One start names every bad key (the site fixes them in one edit)."""
+    _refused(
+        {
+            "watchdog": {"heartbeat_timeout_s": 200.0},
+            "limits": {"max_drum_speed_rps": 4.9},
+        },
+        "watchdog.heartbeat_timeout_s",
+        "supervision.drum_band_rps",
+    )
