@@ -62,6 +62,13 @@ MACHINE_IDENTIFICATION = "Identification"  # DI's namespace
 MACHINE_BUILDING_BLOCKS = "MachineryBuildingBlocks"  # Machinery's namespace
 MACHINE_ITEM_STATE = "MachineryItemState"  # Machinery's namespace
 MACHINE_OPERATION_MODE = "MachineryOperationMode"  # Machinery's namespace
+# Status/<name>: true while the configuration turned a protection off (the PLC
+# process also logs a warning at start): the configuration key -> its flag.
+CONFIG_WARNING_FLAGS: dict[str, str] = {
+    "operator.require_panel_confirmation": "PanelConfirmationOff",
+    "guard.enabled": "ProtectiveFieldOff",
+}
+
 
 # Turner/Compost/SubmitReadings(Readings: String JSON) -> (Accepted, New): navigation only.
 COMPOST = "Compost"

@@ -34,6 +34,7 @@ from asyncua import Node, Server, ua
 from dbc.contract import Mode
 from gateway.opcua_contract import (
     COMMAND,
+    CONFIG_WARNING_FLAGS,
     LAST_EVENT,
     LAST_EVENT_TIME,
     LAST_REFUSAL,
@@ -308,6 +309,15 @@ def status_ranges(config: Any) -> dict[str, tuple[float, float]]:
 _PERIOD_KEYS = ("ExecLast_us", "ExecMax_us", "ExecMean_us", "JitterLast_us", "JitterMax_us")
 
 
+# Configuration warnings (opcua_contract.CONFIG_WARNING_FLAGS): name -> description
+_WARNING_STATUS: dict[str, str] = {
+    "PanelConfirmationOff": "true: Arm and ResetFault over OPC-UA act without the panel's "
+    "confirmation (operator.require_panel_confirmation = false)",
+    "ProtectiveFieldOff": "true: AUTO is possible without the protective field "
+    "(guard.enabled = false): no person detection",
+}
+
+
 async def build_space(
     server: Server,
     fields: tuple[CommandField, ...],
@@ -351,6 +361,8 @@ async def build_space(
 
     for name, (initial, unit, doc) in _IMAGE_STATUS.items():
         await add_status_var(server, space, name, initial, unit=unit, description=doc)
+    for name in CONFIG_WARNING_FLAGS.values():
+        await add_status_var(server, space, name, False, description=_WARNING_STATUS[name])
     mode_code = space.status_vars["ModeCode"]
     await server.get_node(mode_code.nodeid).add_property(
         ua.NodeId("Turner.Status.ModeCode.EnumStrings", ns),

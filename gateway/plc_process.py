@@ -31,7 +31,8 @@ from pathlib import Path
 
 from dbc.contract import Mode
 from gateway.comm_image import EventHold
-from plc.config import TurnerConfig
+from gateway.opcua_contract import CONFIG_WARNING_FLAGS
+from plc.config import TurnerConfig, startup_warnings
 from plc.emulation import startup_scale
 from plc.image import InputImage, OutputImage
 from plc.program import TurnerProgram
@@ -56,6 +57,10 @@ class PlcProcess:
         from plc.runtime import MonotonicClock, ScanTask, apply_switch_interval
 
         self.config = config
+        # What the site turned off is said at every start, and shown in Status.
+        self.config_warnings = startup_warnings(config)
+        for key, why in self.config_warnings.items():
+            log.warning("configuration: %s = %s", key, why)
         self.program = TurnerProgram(config)
         self.image = InputImage()
         self.last_output = OutputImage()
@@ -184,6 +189,8 @@ class PlcProcess:
             "JitterMax_us": stats.max_jitter_s * 1e6,
             "Overruns": stats.overruns,
         }
+        for key, flag in CONFIG_WARNING_FLAGS.items():
+            status[flag] = key in self.config_warnings
         for key, value in self.can.counters.items():
             status[f"Can_{key}"] = value
         if self.uplink is not None:

@@ -40,7 +40,9 @@ __all__ = [
     "Handoff",
     "Lidar",
     "OpcUa",
+    "GUARD_KEY",
     "Operator",
+    "PANEL_CONFIRMATION_KEY",
     "Route",
     "Runtime",
     "STOCK_CONFIRMATIONS",
@@ -52,6 +54,7 @@ __all__ = [
     "defaults_toml",
     "iter_keys",
     "load_config",
+    "startup_warnings",
     "unit_of",
 ]
 
@@ -61,9 +64,19 @@ __all__ = [
 STOCK_CONFIRMATIONS = 2
 
 
+# The longest an MCU may take to acknowledge remote: the machine stands at zero
+# setpoints meanwhile (no travel to bound it), but a request taken long after the
+# operator's act is no longer that act (and 1000 meant as ms is a mistake).
+MAX_ACK_TIMEOUT_S = 10.0
+
+
 class Handoff(Strict):
     ack_timeout_s: float = Field(
-        default=1.0, gt=0, allow_inf_nan=False, description="MCU must acknowledge remote"
+        default=1.0,
+        gt=0,
+        le=MAX_ACK_TIMEOUT_S,
+        allow_inf_nan=False,
+        description="MCU must acknowledge remote (the machine stands meanwhile)",
     )
     disable_timeout_s: float = Field(
         default=1.0, gt=0, allow_inf_nan=False, description="MCU must report stock after"
@@ -112,19 +125,47 @@ class Uplink(Strict):
         return self
 
 
+# The configuration key that lets the over-the-wire Arm and ResetFault act alone
+# (its old name, require_panel_arm, still reads).
+PANEL_CONFIRMATION_KEY = "operator.require_panel_confirmation"
+# ... and the one that runs AUTO without the protective field.
+GUARD_KEY = "guard.enabled"
+
+
 class Operator(Strict):
-    require_panel_arm: bool = Field(
-        default=False,
-        description="Arm also needs the panel's reset button pressed and released "
-        "within panel_confirm_s after the Arm call",
+    """The operator's acts: the over-the-wire Arm and ResetFault are the request,
+    the release of the panel's reset button (a person at the machine) confirms."""
+
+    require_panel_confirmation: bool = Field(
+        default=True,
+        description="Arm and ResetFault also need the panel's reset button pressed and "
+        "released within panel_confirm_s after the call (false: a warning at start)",
     )
     panel_confirm_s: float = Field(
         default=10.0,
         gt=0,
         le=600,
         allow_inf_nan=False,
-        description="time after an Arm call in which the panel must confirm it",
+        description="time after an Arm or ResetFault call in which the panel must confirm it",
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _old_name(cls, data: Any) -> Any:
+        """``require_panel_arm`` is the key's former name (it covered Arm only)."""
+        if isinstance(data, dict) and "require_panel_arm" in data:
+            data = dict(data)
+            old = data.pop("require_panel_arm")
+            if data.setdefault("require_panel_confirmation", old) != old:
+                raise ValueError(
+                    "require_panel_arm: the former name of require_panel_confirmation; "
+                    "give one of them"
+                )
+        return data
+
+    @property
+    def require_panel_arm(self) -> bool:
+        return self.require_panel_confirmation
 
 
 class Comm(Strict):
@@ -179,8 +220,9 @@ class TurnerConfig(SiteConfig):
 
     @model_validator(mode="after")
     def _cross_checks(self) -> TurnerConfig:
-        for problem in cross_check(self):
-            raise ValueError(problem)
+        problems = cross_check(self)
+        if problems:  # every bad key at once: one edit, one restart
+            raise ValueError("; ".join(problems))
         return self
 
 
@@ -224,14 +266,26 @@ def cross_check(cfg: TurnerConfig) -> list[str]:
             f"limits.max_drum_speed_rps ({lim.max_drum_speed_rps}) exceeds the DBC range of "
             f"PLC_DriveCommand.DrumSetpoint ({drum_hi})"
         )
-    # The measured values must be able to show a runaway beyond limit + band.
-    mlo, mhi = signal_range(MCU_STATUS, "LeftTrackSpeed")
+    # The measured values must be able to show a runaway beyond limit + band: a
+    # signal saturates at its DBC range, so limit + band must stay below it.
     band = cfg.supervision.track_band_mps
-    if off.max_track_speed_mps + band > min(-mlo, mhi):
+    for signal in ("LeftTrackSpeed", "RightTrackSpeed"):
+        mlo, mhi = signal_range(MCU_STATUS, signal)
+        if off.max_track_speed_mps + band >= min(-mlo, mhi):
+            problems.append(
+                f"supervision.track_band_mps ({band}): limits.drum_off.max_track_speed_mps + "
+                f"band reaches the DBC range of MCU_Status.{signal} (+-{min(-mlo, mhi)}): "
+                "a runaway would not be seen"
+            )
+    drum_band = cfg.supervision.drum_band_rps
+    _, dmax = signal_range(MCU_STATUS, "DrumSpeed")
+    if lim.max_drum_speed_rps + drum_band >= dmax:
         problems.append(
-            f"supervision.track_band_mps ({band}): limit + band exceeds the DBC range of "
-            f"MCU_Status.LeftTrackSpeed (+-{min(-mlo, mhi)})"
+            f"supervision.drum_band_rps ({drum_band}): limits.max_drum_speed_rps "
+            f"({lim.max_drum_speed_rps}) + band reaches the DBC range of MCU_Status.DrumSpeed "
+            f"({dmax}): a drum runaway would not be seen"
         )
+    problems += _blind_travel_checks(cfg)
     if band <= lim.standstill_mps:
         problems.append(
             f"supervision.track_band_mps ({band}) must exceed limits.standstill_mps "
@@ -266,6 +320,43 @@ def cross_check(cfg: TurnerConfig) -> list[str]:
             f"runtime.period_s ({cfg.runtime.period_s}) must be below watchdog.max_scan_gap_s "
             f"({wd.max_scan_gap_s})"
         )
+    return problems
+
+
+def _blind_travel_checks(cfg: TurnerConfig) -> list[str]:
+    """Every timeout bounded by the machine: while one runs the PLC waits for
+    evidence (a command, a status, the panel, a scan, a measured speed, the
+    MCU's stock, the guard's verdict) and the machine may go on at its top
+    speed; then it stops on the stop ramp. That distance must stay within
+    limits.max_blind_travel_m (a timeout meant in ms, or 1e6, fails here)."""
+    lim, sup = cfg.limits, cfg.supervision
+    off = lim.drum_off
+    v = max(off.max_linear_mps, off.max_reverse_mps, off.max_track_speed_mps)
+    timeouts: list[tuple[str, float, float]] = [
+        (f"watchdog.{key}", getattr(cfg.watchdog, key), v)
+        for key in ("heartbeat_timeout_s", "mcu_status_timeout_s", "panel_timeout_s")
+    ]
+    timeouts += [
+        ("watchdog.max_scan_gap_s", cfg.watchdog.max_scan_gap_s, v),
+        # A track that runs away goes at most its band faster before it is seen.
+        ("supervision.track_time_s", sup.track_time_s, v + sup.track_band_mps),
+        ("supervision.drum_time_s", sup.drum_time_s, v),
+        ("handoff.disable_timeout_s", cfg.handoff.disable_timeout_s, v),
+    ]
+    if cfg.guard.enabled:
+        timeouts += [
+            ("guard.timeout_s", cfg.guard.timeout_s, v),
+            ("guard.frame_timeout_s", cfg.guard.frame_timeout_s, v),
+        ]
+    problems = []
+    for key, timeout_s, speed_mps in timeouts:
+        travel_m = speed_mps * timeout_s + speed_mps**2 / (2 * cfg.stop.decel_mps2)
+        if travel_m > lim.max_blind_travel_m:
+            problems.append(
+                f"{key} ({timeout_s:g}): {speed_mps:g} m/s for it and the stop ramp at "
+                f"stop.decel_mps2 travel {travel_m:.2f} m, beyond limits.max_blind_travel_m "
+                f"({lim.max_blind_travel_m:g} m)"
+            )
     return problems
 
 
@@ -319,6 +410,21 @@ def _guard_checks(cfg: TurnerConfig) -> list[str]:
             f"exceeds the DBC range of Guard_Status.FieldLength ({max_len})"
         )
     return problems
+
+
+def startup_warnings(cfg: TurnerConfig) -> dict[str, str]:
+    """What a site may turn off but must be told about at every start: the
+    configuration key -> why (the PLC process logs it and shows it in Status)."""
+    warnings: dict[str, str] = {}
+    if not cfg.operator.require_panel_confirmation:
+        warnings[PANEL_CONFIRMATION_KEY] = (
+            "false: Arm and ResetFault over OPC-UA act without a person confirming at the panel"
+        )
+    if not cfg.guard.enabled:
+        warnings[GUARD_KEY] = (
+            "false: AUTO is possible without the protective field (no person detection)"
+        )
+    return warnings
 
 
 def config_from_dict(data: dict[str, Any]) -> TurnerConfig:

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from hypothesis import strategies as st
 
 from dbc.contract import McuMode, Mode, SwitchState
-from plc.config import Handoff, TurnerConfig
+from plc.config import Handoff, Operator, TurnerConfig
 from plc.image import InputImage, OutputImage
 from plc.program import TurnerProgram
 from safety.params import Limits, Machine, MotionLimits, Stop, Supervision, Watchdogs
@@ -177,7 +177,9 @@ def configs_and_lags(draw) -> tuple[TurnerConfig, float]:
             st.floats(1.0, 2.0)
         )
     on = MotionLimits(**on_fields)
-    max_drum = draw(st.floats(1.0, 5.0))
+    # Below the DBC range of MCU_Status.DrumSpeed (5 rev/s) less the widest band
+    # drawn below: start-up refuses a drum runaway that could not be measured.
+    max_drum = draw(st.floats(1.0, 2.9))
     drum_accel = draw(st.floats(0.5, 3.0))
     drum_decel = drum_accel * draw(st.floats(1.0, 2.0))
     limits = Limits(
@@ -189,6 +191,9 @@ def configs_and_lags(draw) -> tuple[TurnerConfig, float]:
         drum_decel_rps2=drum_decel,
         standstill_mps=draw(st.floats(0.005, 0.05)),
         standstill_time_s=draw(st.floats(0.0, 0.5)),
+        # The draws' gentlest stop ramps need long blind distances; the bound
+        # itself is tests/test_site_config.py's, the properties here are motion's.
+        max_blind_travel_m=100.0,
     )
     decels = [
         getattr(ml, key)
@@ -224,6 +229,9 @@ def configs_and_lags(draw) -> tuple[TurnerConfig, float]:
             ack_timeout_s=draw(st.floats(0.1, 2.0)),
             disable_timeout_s=draw(st.floats(0.1, 1.5)),
         ),
+        # The properties are about motion: Arm acts as the method's pulse alone
+        # (the panel's confirmation is tests/test_program_operator.py's).
+        operator=Operator(require_panel_confirmation=False),
     )
     return config, max(lag_s, 0.005)
 

@@ -201,8 +201,13 @@ def test_the_reason_of_a_refused_arm_stays_readable_in_status(pki: Pki) -> None:
     LastEvent, each with its time."""
     from gateway.plc_process import PlcProcess
 
+    # No panel on this bus: the arm is refused at once only where the site does not
+    # ask the panel to confirm it (with the confirmation the call is a request).
     config = make_config(
-        pki, free_port(), can={"interface": "virtual", "channel": f"refuse-{uuid.uuid4().hex}"}
+        pki,
+        free_port(),
+        can={"interface": "virtual", "channel": f"refuse-{uuid.uuid4().hex}"},
+        operator={"require_panel_confirmation": False},
     )
     process = PlcProcess(config)
     shutdown = threading.Event()
