@@ -103,7 +103,10 @@ class FieldParams:
     )
     min_shadow_m: float = 0.3  # a cell's top hiding this much of the surface beyond: a shadow
     shadow_object_height_m: float = 0.12  # above the surface behind, for a cell that hides beyond
-    min_returns: int = 200  # fewer in the whole frame: the sensor is blind (FAULT)
+    min_returns: int = 200  # fewer finite returns in the field's region: blind (FAULT)
+    sensor_y_m: float = 0.0  # the LiDAR's origin across, for its range to a return
+    min_range_m: float = 0.3  # a return this near the sensor: its window is dirty or blocked
+    blocked_share: float = 0.1  # more of the frame's finite returns that near: FAULT
 
     def __post_init__(self) -> None:
         for name in ("reaction_time_s", "decel_mps2", "min_length_m", "cell_m", "envelope_m"):
@@ -112,6 +115,10 @@ class FieldParams:
                 raise ValueError(f"{name} must be finite and > 0, got {value!r}")
         if self.half_width_m <= 0 or self.min_points < 1 or self.margin_m < 0:
             raise ValueError("half_width_m must be > 0, min_points >= 1, margin_m >= 0")
+        if not (math.isfinite(self.min_range_m) and self.min_range_m >= 0):
+            raise ValueError(f"min_range_m must be finite and >= 0, got {self.min_range_m!r}")
+        if not (0.0 <= self.blocked_share < 1.0):
+            raise ValueError(f"blocked_share must be in [0, 1), got {self.blocked_share!r}")
 
 
 def protective_length_m(speed_mps: float, p: FieldParams) -> float:
@@ -182,8 +189,41 @@ class FieldVerdict:
     curvature_1pm: float
     object_cells: int  # cells judged an object in this frame (either field)
     remembered_cells: int  # of which from the blind-zone memory
-    returns: int
+    returns: int  # rows in the frame, whatever they are
     objects_xy_m: np.ndarray = field(repr=False, default_factory=lambda: np.empty((0, 2)))
+    field_returns: int = 0  # finite returns in the field's region (``returns_in_field``)
+    near_returns: int = 0  # finite returns within ``min_range_m`` of the sensor
+
+
+def returns_in_field(points_body_m: np.ndarray, k: float, length_m: float, p: FieldParams) -> int:
+    """How many finite returns lie in the field's region: along the path from
+    the front to ``length_m`` beyond it (the warning field and the look-ahead),
+    within the field's half width. Only these show that the sensor sees where
+    the machine goes; NaN rows, the machine itself behind the front and what
+    lies beside or far beyond say nothing about it."""
+    pts = np.asarray(points_body_m, dtype=float).reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    if len(pts) == 0:
+        return 0
+    s, d = arc_coordinates(pts[:, :2], k)
+    front = p.front_x_m
+    inside = (s >= front) & (s < front + length_m) & (np.abs(d) <= field_half_width_m(p))
+    return int(inside.sum())
+
+
+def returns_near_sensor(points_body_m: np.ndarray, p: FieldParams) -> tuple[int, int]:
+    """(finite returns, of which closer than ``min_range_m`` to the sensor's
+    origin): mud or a cover on the window returns right in front of it."""
+    pts = np.asarray(points_body_m, dtype=float).reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    rel = pts - np.array([p.sensor_x_m, p.sensor_y_m, p.sensor_z_m])
+    near = (rel * rel).sum(axis=1) < p.min_range_m * p.min_range_m
+    return len(pts), int(near.sum())
+
+
+def blocked(finite: int, near: int, p: FieldParams) -> bool:
+    """More than ``blocked_share`` of the finite returns right at the window."""
+    return near > p.blocked_share * finite
 
 
 def visible(x_m: np.ndarray, top_z_m: np.ndarray, p: FieldParams) -> np.ndarray:
@@ -384,6 +424,9 @@ class ObjectMemory:
     def move(self, linear_mps: float, angular_radps: float, dt_s: float) -> None:
         """Carry the cells with the machine's motion over dt (they stay in the
         world, the body moves): the body advances by V dt and turns by omega dt."""
+        if not math.isfinite(dt_s):
+            # The frames' times are broken: moving by it would lose every place.
+            raise ValueError(f"dt_s must be finite, got {dt_s!r}")
         if dt_s <= 0 or not (math.isfinite(linear_mps) and math.isfinite(angular_radps)):
             return
         dyaw = angular_radps * dt_s
@@ -479,10 +522,19 @@ def judge(
     n = len(points_body_m)
     k = curvature_1pm(linear_mps, angular_radps, p)
     lp, lw = protective_length_m(linear_mps, p), warning_length_m(linear_mps, p)
-    # A blind sensor, or a speed that is no number (the lengths would take it
-    # as standing: the shortest fields, the unsafe side): the field cannot be judged.
-    if n < p.min_returns or not (math.isfinite(linear_mps) and math.isfinite(angular_radps)):
-        return FieldVerdict(Verdict.FAULT, NO_OBJECT_M, lp, lw, k, 0, 0, n)
+    n_field = returns_in_field(points_body_m, k, lw + p.lookahead_m, p)
+    finite, n_near = returns_near_sensor(points_body_m, p)
+    # A blind sensor (too few returns where the machine goes, or a dirty
+    # window), or a speed that is no number (the lengths would take it as
+    # standing: the shortest fields, the unsafe side): the field cannot be judged.
+    if (
+        n_field < p.min_returns
+        or blocked(finite, n_near, p)
+        or not (math.isfinite(linear_mps) and math.isfinite(angular_radps))
+    ):
+        return FieldVerdict(
+            Verdict.FAULT, NO_OBJECT_M, lp, lw, k, 0, 0, n, np.empty((0, 2)), n_field, n_near
+        )
     if memory is not None:
         # Beyond the warning field too: what is seen there now may be in the
         # blind zone when it reaches the field.
@@ -516,9 +568,21 @@ def judge(
         in_field = hs <= p.front_x_m + lw
         hs, hd = hs[in_field], hd[in_field]
     if len(hs) == 0:
-        return FieldVerdict(Verdict.CLEAR, NO_OBJECT_M, lp, lw, k, 0, 0, n, seen_xy)
+        return FieldVerdict(
+            Verdict.CLEAR, NO_OBJECT_M, lp, lw, k, 0, 0, n, seen_xy, n_field, n_near
+        )
     dist = float(np.min(hs)) - p.front_x_m
     verdict = Verdict.PROTECTIVE_STOP if dist <= lp else Verdict.WARNING
     return FieldVerdict(
-        verdict, max(0.0, min(dist, NO_OBJECT_M)), lp, lw, k, len(hs), remembered, n, seen_xy
+        verdict,
+        max(0.0, min(dist, NO_OBJECT_M)),
+        lp,
+        lw,
+        k,
+        len(hs),
+        remembered,
+        n,
+        seen_xy,
+        n_field,
+        n_near,
     )

@@ -151,6 +151,26 @@ class Guard(Strict):
     lidar_fov_down_deg: float = Field(
         default=-22.5, ge=-90, lt=0, allow_inf_nan=False, description="the LiDAR's lowest beam"
     )
+    min_range_m: float = Field(
+        default=0.3,
+        ge=0,
+        allow_inf_nan=False,
+        description="guard: a LiDAR return nearer the sensor than this is its window (dirt, cover)",
+    )
+    blocked_share: float = Field(
+        default=0.1,
+        ge=0,
+        lt=1,
+        allow_inf_nan=False,
+        description="guard: more than this share (0..1) of a frame's returns within "
+        "min_range_m: the window is blocked, FAULT",
+    )
+    clock_tolerance_s: float = Field(
+        default=0.05,
+        ge=0,
+        allow_inf_nan=False,
+        description="guard: a LiDAR frame stamped more than this in the future is a bad frame",
+    )
 
 
 class SiteConfig(Strict):

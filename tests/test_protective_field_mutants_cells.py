@@ -27,6 +27,9 @@ from safety.protective_field import (
 )
 
 P = FieldParams()
+# A sparse synthetic frame is judged as it is: the count of returns in the
+# field (``min_returns``) has tests of its own (test_protective_field_blind.py).
+SPARSE = FieldParams(min_returns=1)
 S0, C, CA = P.front_x_m, P.cell_m, P.cell_across_m
 WIDE = P.half_width_m + P.cell_across_m  # the field's cells reach this far across
 ROW = 21  # the row of cells across from d = 0 to d = 0.125
@@ -70,8 +73,8 @@ def post(x, y, height=1.75, width=0.08, step=0.04) -> np.ndarray:
 
 
 def behind_front(n=200) -> np.ndarray:
-    """Returns off the machine itself (behind its front): they make up a frame's
-    count and are never judged."""
+    """Returns off the machine itself (behind its front): never judged, and
+    they count for no frame's ``min_returns``."""
     return np.column_stack([np.linspace(1.0, 2.0, n), np.zeros(n), np.full(n, 0.5)])
 
 
@@ -287,7 +290,7 @@ def test_judge_hands_the_remembered_surface_to_the_frame():
     mem.surface_xy_m, mem.surface_z_m = np.array([[s_of(4), d_of(ROW)]]), np.array([1.0])
     pts = np.vstack([behind_front(), crest_end()])
     for t in (0.0, 0.1, 0.2):
-        assert judge(pts, 0.5, 0.0, P, mem, t).verdict is Verdict.CLEAR
+        assert judge(pts, 0.5, 0.0, SPARSE, mem, t).verdict is Verdict.CLEAR
     assert (s_of(4), d_of(ROW)) in rows_of(mem.surface_xy_m)
 
 
@@ -408,7 +411,7 @@ def test_judging_a_sparse_frame_raises_no_floating_point_warning():
     # object_cells_316 (errstate(invalid=None))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        fv = judge(np.vstack([behind_front(), crest_end()]), 0.5, 0.0, P)
+        fv = judge(np.vstack([behind_front(), crest_end()]), 0.5, 0.0, SPARSE)
     assert fv.verdict is Verdict.WARNING
 
 

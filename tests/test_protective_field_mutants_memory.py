@@ -192,15 +192,19 @@ def test_an_empty_judgement_has_no_cells_and_no_surface():
 
 def test_a_frame_with_every_return_behind_the_front_is_clear_with_and_without_memory():
     """Returns only behind the front (the machine itself) leave no cell to
-    judge: clear, frame after frame, and the memory trusts no surface."""
+    judge: the sensor sees nothing where the machine goes (FAULT); with the
+    count of returns off (``min_returns`` 0) clear, frame after frame, and the
+    memory trusts no surface."""
     # Cells.empty_1 .. _21 (through object_cells' early return)
     behind = ground(x0=0.5, x1=2.4)
     assert len(behind) >= P.min_returns
+    assert judge(behind, 0.5, 0.0, P).verdict is Verdict.FAULT
+    uncounted = FieldParams(min_returns=0)
     assert object_cells(behind, 0.0, 3.0, P).s_m.shape == (0,)
-    assert judge(behind, 0.5, 0.0, P).verdict is Verdict.CLEAR
+    assert judge(behind, 0.5, 0.0, uncounted).verdict is Verdict.CLEAR
     mem = ObjectMemory()
     for i in range(3):
-        fv = judge(behind, 0.5, 0.0, P, mem, 0.1 * i)
+        fv = judge(behind, 0.5, 0.0, uncounted, mem, 0.1 * i)
         assert fv.verdict is Verdict.CLEAR and fv.object_cells == 0
         assert fv.objects_xy_m.shape == (0, 2)
     assert mem.surface_xy_m.shape == (0, 2) and mem.surface_z_m.shape == (0,)
