@@ -110,3 +110,186 @@ def test_console_faults_break_the_e2e_stream(fault, status):
     assert node.control("silent 1", 2.0).startswith("OK")
     assert node.status_frame(2.5) is None
     assert node.control("bogus", 0.0).startswith("ERR")
+
+
+# -- the judging path: bad stamps, a judge that dies, the frame counter ----------------
+
+
+def _stand(node: GuardNode, t_s: float) -> None:
+    """MCU_Status (E2E-protected, as on the bus): the machine stands."""
+    values = {s.name: 0 for s in MCU.signals}
+    mcu = E2ESender(**{k: v for k, v in e2e_profile(MCU).items() if k != "length"})
+    node.on_can(MCU.frame_id, mcu.protect(MCU.encode(values)), t_s)
+
+
+@pytest.mark.parametrize("stamp", [math.nan, math.inf, -math.inf, "future", "stale"])
+def test_a_frame_with_a_bad_capture_time_is_not_judged(frames, stamp):
+    """A capture time that is no number, lies in the future or is older than
+    guard.frame_timeout_s is a bad frame: not judged, the frame counter stays,
+    and the timeout runs on from the last good frame to FAULT."""
+    empty, _ = frames
+    cfg = TurnerConfig()
+    node = GuardNode(cfg)
+    _stand(node, 0.0)
+    wall = 1.0e9
+    for i, t in enumerate((0.05, 0.15)):
+        assert node.on_stamped_frame(i, wall + t, empty, wall + t, t) is not None
+    assert _decode(node.status_frame(0.2))["GuardState"] == "CLEAR"
+    bad = {
+        "future": wall + 5.0,
+        "stale": wall - cfg.guard.frame_timeout_s - 0.1,
+    }.get(stamp, stamp)
+    t = 0.15
+    while t < 0.15 + cfg.guard.frame_timeout_s + 0.2:
+        t += 0.1
+        assert node.on_stamped_frame(9, bad, empty, wall + t, t) is None
+        d = _decode(node.status_frame(t))
+        assert d["FrameCounter"] == 2  # nothing new was judged
+    assert d["GuardState"] == "FAULT"
+    assert node.bad_frames >= 6
+    # A good frame again is judged again.
+    assert node.on_stamped_frame(10, wall + t, empty, wall + t, t) is not None
+    assert _decode(node.status_frame(t))["FrameCounter"] == 3
+
+
+def test_a_frame_time_that_is_no_number_never_leaves_the_verdict_standing(frames):
+    """Turning (the memory moves on an arc), a frame at a time that is no
+    number is refused with an error, and the last good frame still ages: no
+    frame for guard.frame_timeout_s is FAULT, not the last CLEAR for ever."""
+    empty, _ = frames
+    node = GuardNode(TurnerConfig())
+    values = {s.name: 0 for s in MCU.signals} | {"LeftTrackSpeed": 0.3, "RightTrackSpeed": 0.5}
+    mcu = E2ESender(**{k: v for k, v in e2e_profile(MCU).items() if k != "length"})
+    node.on_can(MCU.frame_id, mcu.protect(MCU.encode(values)), 0.0)
+    node.on_frame(1, empty, 0.05)
+    node.on_frame(2, empty, 0.1)
+    assert _decode(node.status_frame(0.1))["GuardState"] == "CLEAR"
+    try:
+        node.on_frame(3, empty, math.nan)
+        refused = False
+    except ValueError:
+        refused = True
+    assert _decode(node.status_frame(5.0))["GuardState"] == "FAULT"
+    assert refused
+
+
+def test_the_frame_counter_counts_the_frames_judged(frames):
+    """Guard_Status.FrameCounter advances by one exactly when a new frame was
+    judged, whatever counter the sensor's stream gives its frames."""
+    empty, _ = frames
+    node = GuardNode(TurnerConfig())
+    _stand(node, 0.0)
+    seen = []
+    for t in (0.05, 0.1, 0.15, 0.2):
+        node.on_frame(7, empty, t)  # the stream repeats its counter
+        seen.append(_decode(node.status_frame(t))["FrameCounter"])
+        seen.append(_decode(node.status_frame(t + 0.01))["FrameCounter"])
+    assert seen == [1, 1, 2, 2, 3, 3, 4, 4]
+
+
+def _serve(node: GuardNode):
+    """A real frame stream on loopback (bench/guard_scene.py's FrameServer) read
+    by the guard's reader thread, as `turner guard` runs it."""
+    import threading
+    import time
+
+    from bench.guard_scene import FrameServer
+    from turner.guard import _judge_frames
+
+    server = FrameServer(0)
+    stop = threading.Event()
+    t0 = time.monotonic()
+    reader = threading.Thread(
+        target=_judge_frames, args=(node, "127.0.0.1", server.port, None, stop, t0), daemon=True
+    )
+    reader.start()
+    deadline = time.monotonic() + 5.0
+    while server._client is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return server, stop, reader, t0
+
+
+def _wait_judged(node: GuardNode, n: int) -> None:
+    import time
+
+    deadline = time.monotonic() + 10.0
+    while node.frame_counter < n and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert node.frame_counter >= n
+
+
+def test_nan_capture_times_on_the_stream_end_in_fault_not_the_last_clear(frames):
+    """Frames with a NaN capture time on the stream: the guard goes on reading
+    (its judging path does not die) and its Guard_Status turns FAULT within
+    guard.frame_timeout_s; the last CLEAR does not stand."""
+    import time
+
+    empty, _ = frames
+    cfg = TurnerConfig()
+    node = GuardNode(cfg)
+    server, stop, reader, t0 = _serve(node)
+    try:
+        _stand(node, time.monotonic() - t0)
+        for i in range(2):
+            server.send(i, time.time(), empty)
+        _wait_judged(node, 2)
+        assert _decode(node.status_frame(time.monotonic() - t0))["GuardState"] == "CLEAR"
+        end = time.monotonic() + cfg.guard.frame_timeout_s + 0.3
+        while time.monotonic() < end:
+            server.send(5, math.nan, empty)
+            time.sleep(0.1)
+        d = _decode(node.status_frame(time.monotonic() - t0))
+        assert d["GuardState"] == "FAULT"
+        assert d["FrameCounter"] == 2
+        assert reader.is_alive()
+        # The stream recovers: the next good frame is judged.
+        server.send(9, time.time(), empty)
+        _wait_judged(node, 3)
+        assert _decode(node.status_frame(time.monotonic() - t0))["GuardState"] == "CLEAR"
+    finally:
+        stop.set()
+        server.close()
+
+
+class _BreakingJudge(GuardNode):
+    """The guard whose judging raises on a chosen frame: stands for any error
+    on the judging path (a real one cannot be provoked from outside once the
+    stamps are checked)."""
+
+    break_on = 3
+
+    def on_frame(self, counter, points_sensor_m, now_s):
+        if counter == self.break_on:
+            raise ZeroDivisionError("float division by zero")
+        return super().on_frame(counter, points_sensor_m, now_s)
+
+
+def test_an_error_on_the_judging_path_latches_fault(frames):
+    """An exception while judging a frame ends the reader: Guard_Status is
+    FAULT from then on (E2E-valid, so the PLC reads it as the guard's word),
+    never the last verdict, even while that verdict is still fresh."""
+    import time
+
+    empty, _ = frames
+    node = _BreakingJudge(TurnerConfig())
+    rx = _receiver()
+    server, stop, reader, t0 = _serve(node)
+    try:
+        _stand(node, time.monotonic() - t0)
+        for i in range(2):
+            server.send(i, time.time(), empty)
+        _wait_judged(node, 2)
+        assert _decode(node.status_frame(time.monotonic() - t0))["GuardState"] == "CLEAR"
+        server.send(3, time.time(), empty)
+        reader.join(5.0)
+        assert not reader.is_alive()
+        assert node.failed is not None and "ZeroDivisionError" in node.failed
+        for _ in range(3):
+            data = node.status_frame(time.monotonic() - t0)
+            assert rx.check(data) in (E2EStatus.SYNC, E2EStatus.OK)
+            assert _decode(data)["GuardState"] == "FAULT"
+        # Frames still arriving (a reader restarted by hand) judge nothing any more.
+        assert node.on_stamped_frame(4, time.time(), empty, time.time(), 1.0) is None
+    finally:
+        stop.set()
+        server.close()

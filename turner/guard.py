@@ -12,7 +12,15 @@ this module only wires it:
   by the measured motion. With no valid speed for ``guard.timeout_s`` the
   field is sized for the fastest the limits allow;
 * every cycle the latest verdict goes out; a LiDAR frame captured longer
-  than ``guard.frame_timeout_s`` ago (or none yet) makes it FAULT;
+  than ``guard.frame_timeout_s`` ago (or none yet) makes it FAULT. A frame
+  whose capture time is no number, lies in the future (beyond
+  ``guard.clock_tolerance_s``) or is already older than the timeout is a bad
+  frame: not judged, so the timeout runs on from the last good one;
+* any error on the judging path (a frame that cannot be judged, the reader
+  thread ended) latches FAULT: the sender never goes on sending the last
+  verdict of a judge that no longer judges (``GuardNode.fail``; the main loop
+  watches the reader thread). FrameCounter counts the frames judged, so it
+  advances exactly when a new frame was judged;
 * ``--log FILE``: one CSV row per frame (verdict, distances, field, the
   detector's time);
 * stdin takes fault lines for the bench (acknowledged on stdout):
@@ -59,6 +67,9 @@ def field_params(config):
         sensor_x_m=sx,
         sensor_z_m=sz,
         beam_down_slope=slope,
+        sensor_y_m=config.lidar.lever_arm_y_m,
+        min_range_m=g.min_range_m,
+        blocked_share=g.blocked_share,
     )
 
 
@@ -101,7 +112,9 @@ class GuardNode:
         self.measured = Motion()
         self.lock = threading.Lock()
         self.verdict = None  # latest FieldVerdict
-        self.frame_counter = 0
+        self.frame_counter = 0  # frames judged (Guard_Status.FrameCounter)
+        self.failed: str | None = None  # why the judging path died (latched FAULT)
+        self.bad_frames = 0  # frames refused for their capture time
         self.frame_s: float | None = None  # when the latest frame was judged
         self.detect_s = 0.0
         self._last_frame_s: float | None = None
@@ -145,10 +158,46 @@ class GuardNode:
             return speed, src.linear_mps, src.angular_radps, mv.linear_mps, mv.angular_radps
 
     # -- LiDAR in ----------------------------------------------------------------
+    def capture_time_s(self, t_unix: float, wall_s: float, mono_s: float) -> float | None:
+        """The frame's capture on the monotonic clock (its age counts from its
+        capture, not from its arrival), or None for a bad stamp: no number, in
+        the future beyond ``guard.clock_tolerance_s``, or older than
+        ``guard.frame_timeout_s`` (such a frame could never be fresh)."""
+        g = self.config.guard
+        age = wall_s - t_unix
+        if not math.isfinite(age) or age < -g.clock_tolerance_s or age > g.frame_timeout_s:
+            return None
+        return mono_s - max(age, 0.0)
+
+    def on_stamped_frame(
+        self, counter: int, t_unix: float, points_sensor_m: np.ndarray, wall_s: float, mono_s: float
+    ):
+        """A frame off the stream: judged when its stamp is good, else counted
+        and dropped (None). Any error judging it latches FAULT and is raised."""
+        if self.failed is not None:
+            return None
+        at = self.capture_time_s(t_unix, wall_s, mono_s)
+        if at is None:
+            self.bad_frames += 1
+            return None
+        try:
+            return self.on_frame(counter, points_sensor_m, at)
+        except Exception as err:
+            self.fail(f"judging LiDAR frame {counter}: {err!r}")
+            raise
+
+    def fail(self, why: str) -> None:
+        """The judging path died: FAULT on the bus from now on (until restart)."""
+        with self.lock:
+            if self.failed is None:
+                self.failed = why
+
     def on_frame(self, counter: int, points_sensor_m: np.ndarray, now_s: float):
         from nav.windrows.mapping import Mount
         from safety.protective_field import judge
 
+        if not math.isfinite(now_s):
+            raise ValueError(f"LiDAR frame {counter}: its time is no number ({now_s!r})")
         t0 = time.perf_counter()
         speed, v, w, mv, mw = self._motion(now_s)
         if self._last_frame_s is not None:
@@ -168,7 +217,8 @@ class GuardNode:
         )
         dt = time.perf_counter() - t0
         with self.lock:
-            self.verdict, self.frame_counter, self.frame_s, self.detect_s = fv, counter, now_s, dt
+            self.verdict, self.frame_s, self.detect_s = fv, now_s, dt
+            self.frame_counter += 1
         return fv, dt
 
     # -- CAN out ---------------------------------------------------------------------
@@ -180,8 +230,10 @@ class GuardNode:
             return None
         with self.lock:
             fv, frame_s, counter, dt = self.verdict, self.frame_s, self.frame_counter, self.detect_s
-        late = frame_s is None or now_s - frame_s > self.config.guard.frame_timeout_s
-        state = Verdict.FAULT if late or fv is None else fv.verdict
+            failed = self.failed is not None
+        # Written so that a time that is no number is late too.
+        late = frame_s is None or not (now_s - frame_s <= self.config.guard.frame_timeout_s)
+        state = Verdict.FAULT if failed or late or fv is None else fv.verdict
         values = {
             "E2E_CRC": 0, "E2E_Counter": 0, "E2E_DataIDNibble": 0, "E2E_CounterExt": 0,
             "GuardState": int(state), "Reserved": 0,
@@ -243,9 +295,19 @@ def _reader(node: GuardNode, host: str, port: int, log, stop: threading.Event, t
                 if got is None:
                     break
                 counter, t_unix, pts = got
-                # The frame's age counts from its capture, not from its arrival.
-                age = min(max(time.time() - t_unix, 0.0), 5.0)
-                fv, dt = node.on_frame(counter, pts, time.monotonic() - t0 - age)
+                judged = node.on_stamped_frame(
+                    counter, t_unix, pts, time.time(), time.monotonic() - t0
+                )
+                if judged is None:
+                    if node.bad_frames % 50 == 1:
+                        print(
+                            f"guard: LiDAR frame {counter}: bad capture time {t_unix!r} "
+                            f"({node.bad_frames} so far): not judged",
+                            file=sys.stderr,
+                            flush=True,
+                        )
+                    continue
+                fv, dt = judged
                 if log is not None:
                     log.write(
                         f"{time.time():.3f},{t_unix:.3f},{counter},{fv.verdict.name},"
@@ -253,6 +315,20 @@ def _reader(node: GuardNode, host: str, port: int, log, stop: threading.Event, t
                         f"{fv.warning_length_m:.3f},{fv.curvature_1pm:.4f},{fv.object_cells},"
                         f"{fv.remembered_cells},{fv.returns},{dt * 1e3:.2f}\n"
                     )
+
+
+def _judge_frames(node: GuardNode, *args) -> None:
+    """The reader thread: whatever ends it (an error, or the end of its loop
+    while the guard runs) latches FAULT."""
+    stop = args[3]
+    try:
+        _reader(node, *args)
+    except BaseException as err:  # noqa: BLE001 - whatever it is, the judge is gone
+        node.fail(f"LiDAR reader: {err!r}")
+        print(f"guard: the LiDAR reader died: {err!r}: FAULT", file=sys.stderr, flush=True)
+        return
+    if not stop.is_set():
+        node.fail("LiDAR reader ended")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -297,9 +373,13 @@ def run(args: argparse.Namespace) -> int:
             "curvature_1pm,object_cells,remembered_cells,returns,detect_ms\n"
         )
     t0 = time.monotonic()
-    threading.Thread(
-        target=_reader, args=(node, host, int(port_text), log, stop, t0), daemon=True
-    ).start()
+    reader = threading.Thread(
+        target=_judge_frames,
+        args=(node, host, int(port_text), log, stop, t0),
+        name="guard-lidar-reader",
+        daemon=True,
+    )
+    reader.start()
     console = start_stdin_reader()
     period = cycle_time_s(GUARD_STATUS)
     next_s = 0.0
@@ -309,6 +389,8 @@ def run(args: argparse.Namespace) -> int:
         while not stop.is_set():
             now = time.monotonic() - t0
             serve_console(console, node.control, now, stop)
+            if not reader.is_alive() and not stop.is_set():
+                node.fail("LiDAR reader thread not running")  # a watch on top of its own
             if now >= next_s:
                 data = node.status_frame(now)
                 if data is not None:
