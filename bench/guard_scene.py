@@ -18,6 +18,10 @@ raycasting scene, the sensor's mount and tilt from ``[lidar]``) cast at
   counter, capture time as Unix seconds, number of returns) and the returns
   as float32 x, y, z in the *sensor frame*, as a sensor's driver delivers
   them.
+* fault lines (mcu-sim's console, ``GuardLidar.control``) for S seconds:
+  ``lidar nan-stamp S`` (the frames' capture time NaN), ``lidar nan-points S``
+  (every return NaN: a blind sensor), ``lidar dirty-window S`` (every return
+  ``DIRTY_RANGE_M`` in front of the window: mud on it).
 * ``objects.csv``: per frame the true distance from the machine's footprint
   (``machine.length_m`` x ``machine.outer_width_m``, centred on the drum) to
   each object's (shapely), the scenario's ``min_object_distance_m``.
@@ -48,6 +52,8 @@ FRAME_HEADER = struct.Struct("<4sIdI")
 DUST_RETURNS = 40  # mean stray returns per frame
 SCRIPTS = ("none", "person", "loader", "hidden")
 HIDDEN_BEYOND_M = 3.0  # the lying person, beyond the tip of the windrow's base
+DIRTY_RANGE_M = 0.05  # mud on the window: returns this far from the sensor
+SCENE_FAULTS = ("nan-stamp", "nan-points", "dirty-window")
 
 PERSON_STANDING = box_mesh(0.35, 0.5, 1.75)
 PERSON_LYING = box_mesh(1.8, 0.5, 0.3)
@@ -268,6 +274,7 @@ class GuardLidar:
         if self._log:
             self._log.write("t_unix,t_s,x_m,y_m,yaw_rad,object,ox_m,oy_m,distance_m\n")
         self.frames = 0
+        self.faults: dict[str, float] = {}  # kind -> until (time.monotonic())
         self.scene = Scene(plant)  # the BVH, once (1-2 s)
         self._thread = threading.Thread(target=self._loop, name="guard-lidar", daemon=True)
 
@@ -298,6 +305,7 @@ class GuardLidar:
         scan = self.lidar.scan(self.scene, position, attitude, objects)
         points = dust(self._rng, scan.points_m)
         self.last_kind = scan.kind  # what each return hit (tests, diagnosis)
+        points, t_unix = self._misbehave(points, t_unix)
         self.server.send(self.frames, t_unix, points)
         self.frames += 1
         if self._log is not None:
@@ -309,6 +317,35 @@ class GuardLidar:
                     f"{ox:.3f},{oy:.3f},{dist:.3f}\n"
                 )
         return points
+
+    def _misbehave(self, points: np.ndarray, t_unix: float) -> tuple[np.ndarray, float]:
+        """The frame as a faulty sensor would deliver it (``control``)."""
+        now = time.monotonic()
+        on = {k for k, until in self.faults.items() if until > now}
+        if "nan-points" in on:
+            points = np.full_like(points, math.nan)
+        if "dirty-window" in on and len(points):
+            r = np.linalg.norm(points, axis=1)
+            points = points / np.maximum(r, 1e-9)[:, None] * DIRTY_RANGE_M
+        if "nan-stamp" in on:
+            t_unix = math.nan
+        return points, t_unix
+
+    def control(self, line: str, now_s: float) -> str | None:
+        """``lidar KIND SECONDS`` (KIND one of SCENE_FAULTS), or None when the
+        line is not for the LiDAR."""
+        words = line.split()
+        if not words or words[0] != "lidar":
+            return None
+        kind = words[1] if len(words) == 3 else ""
+        try:
+            seconds = float(words[2]) if len(words) == 3 else math.nan
+        except ValueError:
+            seconds = math.nan
+        if kind not in SCENE_FAULTS or not (math.isfinite(seconds) and seconds > 0):
+            return f"ERR usage: lidar {'|'.join(SCENE_FAULTS)} SECONDS (finite, > 0)"
+        self.faults[kind] = time.monotonic() + seconds
+        return f"OK lidar {kind} {seconds:g} s"
 
     def close(self) -> None:
         self._stop.set()

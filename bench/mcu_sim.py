@@ -575,8 +575,10 @@ def run_mcu_sim(settings: McuSimSettings) -> int:
         sensors.set_clock(round((wall - frac) % 86400.0, 1))
 
     def control(line: str, now_s: float) -> str:
-        """The sensors' console lines first, then the MCU's."""
+        """The sensors' console lines first, the LiDAR's, then the MCU's."""
         reply = sensors.control(line, now_s) if sensors is not None else None
+        if reply is None and lidar is not None:
+            reply = lidar.control(line, now_s)
         return reply if reply is not None else sim.control(line, now_s)
 
     rc = 0

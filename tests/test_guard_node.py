@@ -152,6 +152,21 @@ def test_a_frame_with_a_bad_capture_time_is_not_judged(frames, stamp):
     assert _decode(node.status_frame(t))["FrameCounter"] == 3
 
 
+def test_the_capture_time_bounds_are_inclusive():
+    """A frame stamped exactly guard.clock_tolerance_s ahead of the guard's
+    clock, or exactly guard.frame_timeout_s old, is still judged; beyond
+    either, it is a bad frame. Its capture counts on the monotonic clock, a
+    future stamp as now."""
+    g = TurnerConfig().guard
+    node = GuardNode(TurnerConfig())
+    tol, late = g.clock_tolerance_s, g.frame_timeout_s
+    assert node.capture_time_s(tol, 0.0, 10.0) == 10.0
+    assert node.capture_time_s(math.nextafter(tol, 1.0), 0.0, 10.0) is None
+    assert node.capture_time_s(-late, 0.0, 10.0) == 10.0 - late
+    assert node.capture_time_s(math.nextafter(-late, -1.0), 0.0, 10.0) is None
+    assert node.capture_time_s(-0.125, 0.0, 10.0) == 9.875
+
+
 def test_a_frame_time_that_is_no_number_never_leaves_the_verdict_standing(frames):
     """Turning (the memory moves on an arc), a frame at a time that is no
     number is refused with an error, and the last good frame still ages: no

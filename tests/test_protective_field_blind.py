@@ -199,9 +199,13 @@ def _near_params(sensor_y_m: float = 1.0) -> FieldParams:
 
 
 def _near_frame(n_near: int, r_m: float, n_nan: int = 0) -> np.ndarray:
-    """``min_returns`` on the ground ahead and n_near returns r_m above the sensor."""
+    """``min_returns`` on the ground ahead, n_near returns r_m above the sensor
+    and n_nan rows no number (half of them in one coordinate only)."""
     up = np.tile([[2.0, 1.0, 3.0 + r_m]], (n_near, 1))
-    return np.vstack([region(P.min_returns), up, np.repeat(NAN_ROW, n_nan, axis=0)])
+    bad = np.tile([[5.0, 0.0, 0.0]], (n_nan, 1))
+    bad[: n_nan // 2] = math.nan
+    bad[n_nan // 2 :, 2] = math.nan
+    return np.vstack([region(P.min_returns), up, bad])
 
 
 @pytest.mark.parametrize(
