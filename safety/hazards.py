@@ -166,13 +166,26 @@ HAZARDS: tuple[Hazard, ...] = (
         "judge the field; in the warning field the speed is limited on the same curve. The "
         "guard judges every frame of the live LiDAR, sizes the field from the faster of the "
         "commanded and measured speed, and keeps an object it saw while it is in the blind "
-        "zone below the lowest beam, across the same width as a seen one.",
+        "zone below the lowest beam, across the same width as a seen one. A frame whose capture "
+        "time is no number, in the future or older than the frame timeout is not judged (FAULT "
+        "once the last good frame is older than the timeout); an error on the judging path "
+        "latches FAULT on the bus, never the last verdict; a frame with fewer than min_returns "
+        "finite returns in the field's region, or with more than blocked_share of its returns "
+        "within min_range_m of the sensor, is FAULT.",
         (
             f"{_PROGRAM}._guard",
             "safety.protective_field:judge",
             "safety.protective_field:object_cells",
             "safety.protective_field:ObjectMemory.forget",
+            "safety.protective_field:ObjectMemory.move",
+            "safety.protective_field:returns_in_field",
+            "safety.protective_field:returns_near_sensor",
+            "safety.protective_field:blocked",
             "turner.guard:GuardNode.on_frame",
+            "turner.guard:GuardNode.capture_time_s",
+            "turner.guard:GuardNode.on_stamped_frame",
+            "turner.guard:GuardNode.status_frame",
+            "turner.guard:_judge_frames",
         ),
     ),
 )
