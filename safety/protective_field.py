@@ -196,19 +196,26 @@ class FieldVerdict:
 
 
 def returns_in_field(points_body_m: np.ndarray, k: float, length_m: float, p: FieldParams) -> int:
-    """How many finite returns lie in the field's region: along the path from
-    the front to ``length_m`` beyond it (the warning field and the look-ahead),
-    within the field's half width. Only these show that the sensor sees where
-    the machine goes; NaN rows, the machine itself behind the front and what
-    lies beside or far beyond say nothing about it."""
+    """How many finite returns lie in the field's region: from the front to
+    ``length_m`` beyond it (the warning field and the look-ahead), within the
+    field's half width, along the path's arc or straight ahead. Only these
+    show that the sensor sees where the machine goes; NaN rows, the machine
+    itself behind the front and what lies beside or far beyond say nothing
+    about it. Straight ahead counts too: on a tight curve the arc's corridor
+    runs through the blind zone near the machine, where the sensor sees no
+    ground by design (the blind-zone memory covers it), while the ground ahead
+    is always in its view."""
     pts = np.asarray(points_body_m, dtype=float).reshape(-1, 3)
     pts = pts[np.isfinite(pts).all(axis=1)]
     if len(pts) == 0:
         return 0
-    s, d = arc_coordinates(pts[:, :2], k)
-    front = p.front_x_m
-    inside = (s >= front) & (s < front + length_m) & (np.abs(d) <= field_half_width_m(p))
-    return int(inside.sum())
+    front, half = p.front_x_m, field_half_width_m(p)
+
+    def corridor(s: np.ndarray, d: np.ndarray) -> np.ndarray:
+        return (s >= front) & (s < front + length_m) & (np.abs(d) <= half)
+
+    on_path = corridor(*arc_coordinates(pts[:, :2], k))
+    return int((on_path | corridor(pts[:, 0], pts[:, 1])).sum())
 
 
 def returns_near_sensor(points_body_m: np.ndarray, p: FieldParams) -> tuple[int, int]:

@@ -106,19 +106,25 @@ def test_returns_behind_the_front_do_not_make_up_the_count():
         (5.0, 3.0, False),
     ],
 )
-def test_the_field_s_region_is_the_corridor_to_the_warning_field_and_the_look_ahead(x, y, counts):
+@pytest.mark.parametrize(("linear", "angular"), [(0.0, 0.0), (0.5, 0.25)])
+def test_the_field_s_region_is_the_corridor_to_the_warning_field_and_the_look_ahead(
+    x, y, counts, linear, angular
+):
     """A return counts for ``min_returns`` when it lies from the front up to
     (not including) the warning field's end plus the look-ahead along the
-    path, and within the field's half width across it (edges included)."""
+    path, and within the field's half width across it (edges included); the
+    same bounds straight ahead on a tight curve (0.5 / m, where these places
+    are off the arc's corridor)."""
     frame = np.vstack([region(P.min_returns - 1), [[x, y, 0.0]]])
-    fv = judge(frame, 0.0, 0.0, P)
+    fv = judge(frame, linear, angular, P)
     assert fv.field_returns == P.min_returns - 1 + counts
     assert fv.verdict is (Verdict.CLEAR if counts else Verdict.FAULT)
 
 
 def test_the_region_follows_the_path_s_curvature():
-    """On a curve the region is the arc's corridor: returns along the arc
-    count where the straight corridor would miss them, and the other way."""
+    """On a curve the region is the arc's corridor (and the corridor straight
+    ahead): returns along the arc count where the straight corridor misses
+    them; on the mirrored curve they are in neither."""
     v, w = 0.5, 0.05  # curvature 0.1 / m
     k = curvature_1pm(v, w, P)
     s = np.linspace(8.0, 9.4, P.min_returns)
@@ -126,6 +132,18 @@ def test_the_region_follows_the_path_s_curvature():
     assert np.all(on_arc[:, 1] > HALF)  # outside the straight corridor
     assert judge(on_arc, v, w, P).verdict is Verdict.CLEAR
     assert judge(on_arc, v, -w, P).verdict is Verdict.FAULT
+
+
+def test_on_a_tight_curve_the_ground_straight_ahead_counts():
+    """At the tightest curvature the arc's corridor lies in the blind zone
+    near the machine; the returns on the ground straight ahead (the sensor's
+    view) keep the frame judged, while the same returns beside are not enough."""
+    v, w = 0.5, 0.25  # curvature 0.5 / m: a radius of 2 m
+    ahead = region(P.min_returns, 6.0, 9.4)
+    assert judge(ahead, v, w, P).verdict is Verdict.CLEAR
+    assert judge(ahead, v, 0.0, P).verdict is Verdict.CLEAR
+    beside = ahead + [0.0, 6.0, 0.0]
+    assert judge(beside, v, w, P).verdict is Verdict.FAULT
 
 
 def test_the_region_grows_with_the_warning_field():
@@ -152,9 +170,10 @@ def test_a_frame_with_too_few_returns_in_the_field_is_never_judged(
     n_in, n_nan, n_behind, n_outside, linear, curvature, person, rnd
 ):
     """Any frame in which fewer than ``min_returns`` finite returns reach the
-    field's region is FAULT: never CLEAR, WARNING or PROTECTIVE_STOP, however
-    many rows are no number, lie behind the front, beside or beyond the field,
-    and even with a person standing in it. (Curvatures up to 0.1 / m: the
+    field's region (its corridor along the path or straight ahead) is FAULT:
+    never CLEAR, WARNING or PROTECTIVE_STOP, however many rows are no number,
+    lie behind the front, beside or beyond the field, and even with a person
+    standing in it. (Curvatures up to 0.1 / m: the
     returns placed beyond the field stay within half a turn, where arc
     coordinates are one to one.)"""
     angular = curvature * linear
@@ -174,6 +193,9 @@ def test_a_frame_with_too_few_returns_in_the_field_is_never_judged(
     s_out = np.where(along, s_out, rng.uniform(FRONT, far, n_outside))
     d_out = np.where(along, rng.uniform(-half, half, n_outside), d_out)
     outside = np.column_stack([from_arc(s_out, d_out, k), np.zeros(n_outside)])
+    x, y = outside[:, 0], outside[:, 1]
+    ahead = (x >= FRONT) & (x < far) & (np.abs(y) <= half)  # the corridor straight ahead
+    outside = outside[~ahead]
     frame = np.vstack([inside, outside, behind(n_behind), np.repeat(NAN_ROW, n_nan, axis=0)])
     frame = frame[rng.permutation(len(frame))]
     fv = judge(frame, linear, angular, P, ObjectMemory(), 0.0)
