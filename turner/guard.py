@@ -317,12 +317,13 @@ def _reader(node: GuardNode, host: str, port: int, log, stop: threading.Event, t
                     )
 
 
-def _judge_frames(node: GuardNode, *args) -> None:
+def _judge_frames(
+    node: GuardNode, host: str, port: int, log, stop: threading.Event, t0: float
+) -> None:
     """The reader thread: whatever ends it (an error, or the end of its loop
     while the guard runs) latches FAULT."""
-    stop = args[3]
     try:
-        _reader(node, *args)
+        _reader(node, host, port, log, stop, t0)
     except BaseException as err:  # noqa: BLE001 - whatever it is, the judge is gone
         node.fail(f"LiDAR reader: {err!r}")
         print(f"guard: the LiDAR reader died: {err!r}: FAULT", file=sys.stderr, flush=True)
