@@ -74,9 +74,9 @@ def test_the_keys_are_the_ones_files_hold():
     """Splitting the model moved no key: the same sections, every key under its old name."""
     assert sorted(TurnerConfig.model_fields) == sorted(SECTIONS)
     keys = {key for key, _, _ in iter_keys()}
-    assert (
-        len(keys) == 105 + 5 + 1
-    )  # as before the split + identification + limits.max_blind_travel_m
+    # as before the split + identification + limits.max_blind_travel_m + the guard's
+    # clock_tolerance_s, min_range_m, blocked_share
+    assert len(keys) == 105 + 5 + 1 + 3
     assert {"machine.track_gauge_m", "limits.drum_on.max_linear_mps", "can.channel"} <= keys
     assert set(SiteConfig.model_fields) < set(TurnerConfig.model_fields)
 
