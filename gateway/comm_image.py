@@ -8,8 +8,14 @@ Three shared-memory records (plc/shm.py: seqlock + CRC32, one writer each):
   clock in every process, so the scan's CommandWatchdog measures the age of
   the whole command as before), the authority's grant, operator acts as
   counters (a counter that moved is one pulse: nothing is lost between two
-  scans, nothing repeats after a restart, which continues the counters), the
-  process's generation and its heartbeat.
+  scans), the process's generation and its heartbeat. Each generation
+  counts from 0; the scan takes the first record of a new generation as the
+  baseline of every counter, so a restart never turns a counter into an act
+  (a predecessor killed mid-write leaves an unreadable record: its successor
+  cannot continue its counters). An act counts only in a generation already
+  baselined; one given before the scan saw the generation's first record
+  (the first record is written before the server listens) would be dropped,
+  never invented.
 - ``output`` (scan -> communication), every scan: mode and setpoints.
 - ``status`` (scan -> communication), 20 Hz from the scan process's main
   thread, never from the scan: the rest of the Status as JSON (faults, last
@@ -88,7 +94,13 @@ class ScanSide:
         nav.sequence = seq
         nav.accepted_s = None if accepted != accepted else accepted
         nav.authority = (gen << GRANT_BITS) | grant if grant else 0
-        last = self._last_ops
+        if gen != self._generation_seen:
+            # A new generation (a restarted communication process): its counters
+            # are the new baseline, not acts.
+            self._generation_seen = gen
+            last = (arm, dis, rst)
+        else:
+            last = self._last_ops
         op.arm = arm != last[0]
         op.disable = dis != last[1]
         op.reset = rst != last[2]
@@ -138,9 +150,9 @@ class CommSide:
         self.ready = False
         self._lock = threading.Lock()
         self._image = InputImage()
-        previous = self.command.read()
-        # Operator counters continue across a restart: no act is replayed.
-        self._ops = list(previous[7:10]) if previous is not None else [0, 0, 0]
+        # Operator counters start at 0 in each generation: the scan baselines them
+        # on this generation's first record (ScanSide.update_inputs).
+        self._ops = [0, 0, 0]
         self._status_seq = -1
         self._status: dict[str, Any] = {}
         self._faults: frozenset[str] = frozenset()

@@ -87,13 +87,15 @@ def test_a_command_crosses_whole_with_its_sequence_stamp_and_authority(gateway, 
 
 
 def test_a_restarted_communication_process_replays_nothing(pki):
-    """A new generation continues the operator counters (no arm pulse replayed),
+    """A new generation replays no operator act (the scan baselines its counters),
     starts without a command (stale: dead for the watchdog) and without authority."""
     config = make_config(pki, free_port())
     scan = ScanSide()
     first = CommSide(_dup(scan.fds), 1, OpcUaGateway(config))
     image = InputImage()
     try:
+        first.push()  # the start-up heartbeat, before the server listens
+        scan.update_inputs(image)
         first.gateway._pulse["arm"] = True  # what an accepted Arm call leaves
         first.push()
         scan.update_inputs(image)
@@ -248,3 +250,49 @@ def test_a_child_of_a_realtime_thread_is_set_back_to_normal_scheduling():
         pytest.skip("SCHED_FIFO not permitted here")
     assert result["inherited"] == os.SCHED_FIFO
     assert result["after"] == os.SCHED_OTHER
+
+
+def _torn(rec: SharedRecord) -> None:
+    """What a writer killed mid-write leaves: the sequence odd, half a payload."""
+    from plc.shm import _HEADER
+
+    seq, crc, _ = _HEADER.unpack_from(rec._view, 0)
+    _HEADER.pack_into(rec._view, 0, seq + 1, crc, 0)
+    rec._view[_HEADER.size + 2] ^= 0x5A
+
+
+def test_a_process_killed_mid_write_fakes_no_operator_act_in_its_successor(pki):
+    """Operator acts are only what a person gave: a communication process killed
+    mid-write (sequence left odd, its record unreadable) is followed by one whose
+    counters start where it cannot know; the scan takes the new generation's first
+    record as the baseline of every counter, so no arm, disable or reset appears
+    that nobody gave - and a real act in the new generation still counts once."""
+    config = make_config(pki, free_port())
+    scan = ScanSide()
+    first = CommSide(_dup(scan.fds), 1, OpcUaGateway(config))
+    image = InputImage()
+    try:
+        first.push()  # start-up heartbeat
+        scan.update_inputs(image)
+        for act in ("arm", "disable", "reset"):
+            first.gateway._pulse[act] = True  # accepted calls: counters at 1
+        first.push()
+        scan.update_inputs(image)
+        assert image.operator.arm and image.operator.disable and image.operator.reset
+        _torn(first.command)  # SIGKILLed (or OOM-killed) mid-write
+        first.close()
+        second = CommSide(_dup(scan.fds), 2, OpcUaGateway(config))
+        second.push()  # its start-up heartbeat: counters it could not continue
+        for _ in range(3):
+            scan.update_inputs(image)
+            op = image.operator
+            assert not (op.arm or op.disable or op.reset), "an act nobody gave"
+        second.gateway._pulse["reset"] = True  # a person's reset in the new generation
+        second.push()
+        scan.update_inputs(image)
+        assert image.operator.reset and not image.operator.arm
+        scan.update_inputs(image)
+        assert not image.operator.reset
+        second.close()
+    finally:
+        scan.close()
