@@ -28,8 +28,10 @@ one, whose stamp then stops advancing.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -64,18 +66,24 @@ def status_json(out: OutputImage, status: Mapping[str, Any]) -> bytes:
 class ScanSide:
     """The scan process's end: creates the records; ``fds`` go to the child."""
 
-    __slots__ = ("command", "output", "status", "_last_ops", "_generation_seen")
+    __slots__ = ("command", "output", "status", "_last_ops", "_generation_seen", "_readonly")
 
     def __init__(self) -> None:
-        self.command = SharedRecord(COMMAND_FMT, name="turner-command")
-        self.output = SharedRecord(OUTPUT_FMT, name="turner-output")
-        self.status = SharedRecord(STATUS_FMT, name="turner-status")
+        # One memfd per direction, each sealed before it is shared: the scan maps
+        # the command read-only; output and status are the scan's alone to write
+        # (sealed against future writes), and the other side gets read-only fds.
+        self.command = SharedRecord(COMMAND_FMT, name="turner-command", writable=False)
+        self.output = SharedRecord(OUTPUT_FMT, name="turner-output", sole_writer=True)
+        self.status = SharedRecord(STATUS_FMT, name="turner-status", sole_writer=True)
+        self._readonly = (self.output.readonly_fd(), self.status.readonly_fd())
         self._last_ops = (0, 0, 0)
         self._generation_seen = 0
 
     @property
     def fds(self) -> tuple[int, int, int]:
-        return (self.command.fd, self.output.fd, self.status.fd)
+        """What the communication process gets: the command record read-write,
+        output and status read-only."""
+        return (self.command.fd, *self._readonly)
 
     def read_command(self) -> tuple | None:
         return self.command.read()
@@ -124,6 +132,9 @@ class ScanSide:
         return rec[6], rec[10], bool(rec[11])
 
     def close(self) -> None:
+        for fd in self._readonly:
+            with contextlib.suppress(OSError):
+                os.close(fd)
         for rec in (self.command, self.output, self.status):
             rec.close()
 
@@ -142,8 +153,8 @@ class CommSide:
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.command = SharedRecord.attach(COMMAND_FMT, fds[0])
-        self.output = SharedRecord.attach(OUTPUT_FMT, fds[1])
-        self.status = SharedRecord.attach(STATUS_FMT, fds[2])
+        self.output = SharedRecord.attach(OUTPUT_FMT, fds[1], writable=False)
+        self.status = SharedRecord.attach(STATUS_FMT, fds[2], writable=False)
         self.generation = generation
         self.gateway = gateway
         self.clock = clock

@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import os
+import struct
 import subprocess
 import sys
 import textwrap
 
+import pytest
+
+from plc.image import OutputImage
 from plc.shm import _HEADER, SharedRecord
 
 FMT = "<dddQ"
@@ -100,5 +104,108 @@ def test_attach_refuses_a_too_small_memory():
             assert "needs" in str(err)
         else:
             raise AssertionError("attach accepted a record too small for its format")
+    finally:
+        rec.close()
+
+
+def test_the_communication_side_cannot_shrink_grow_or_write_the_scans_records():
+    """Freedom from interference: whatever the communication process does with the
+    descriptors it holds, the scan's records keep their size (a shrunk memfd makes
+    the scan's next read a SIGBUS: no clean disable, the FAULT latch lost) and the
+    scan's own records (output, status) stay the scan's to write. A child process
+    holding the communication side's descriptors tries to ftruncate each (also
+    through a read-write reopen of /proc/self/fd), to write into and to map them
+    writable: every attempt is refused, and the scan reads on."""
+    from gateway.comm_image import ScanSide
+
+    scan = ScanSide()
+    fds = scan.fds
+    hostile = textwrap.dedent(
+        """
+        import errno, mmap, os, sys
+        refused = []
+        for i, fd in enumerate(int(x) for x in sys.argv[1:]):
+            for size in (0, 1 << 20):
+                try:
+                    os.ftruncate(fd, size)
+                    refused.append(f"{i}:ftruncate({size}) allowed")
+                except OSError as err:
+                    refused.append(f"{i}:ftruncate {errno.errorcode[err.errno]}")
+                try:
+                    rw = os.open(f"/proc/self/fd/{fd}", os.O_RDWR)
+                except OSError as err:
+                    refused.append(f"{i}:reopen {errno.errorcode[err.errno]}")
+                    continue
+                try:
+                    os.ftruncate(rw, size)
+                    refused.append(f"{i}:ftruncate rw({size}) allowed")
+                except OSError as err:
+                    refused.append(f"{i}:ftruncate rw {errno.errorcode[err.errno]}")
+                if i > 0:  # the scan's own records: no write, no writable map
+                    try:
+                        os.pwrite(rw, b"x", 0)
+                        refused.append(f"{i}:write allowed")
+                    except OSError as err:
+                        refused.append(f"{i}:write {errno.errorcode[err.errno]}")
+                    try:
+                        mmap.mmap(rw, 16)
+                        refused.append(f"{i}:map allowed")
+                    except OSError as err:
+                        refused.append(f"{i}:map {errno.errorcode[err.errno]}")
+                    except ValueError:  # the size changed under it
+                        refused.append(f"{i}:map failed, size changed")
+                os.close(rw)
+        print("\\n".join(refused))
+        """
+    )
+    try:
+        scan.publish(OutputImage(), 1.0)
+        proc = subprocess.run(
+            [sys.executable, "-c", hostile, *map(str, fds)],
+            pass_fds=fds,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert proc.returncode == 0, proc.stderr
+        allowed = [ln for ln in proc.stdout.splitlines() if "allowed" in ln]
+        assert not allowed, proc.stdout
+        for rec in (scan.command, scan.output, scan.status):
+            assert os.fstat(rec.fd).st_size == rec._size
+        assert scan.output.read()[0] == 1.0  # the scan reads on (no SIGBUS)
+    finally:
+        scan.close()
+
+
+def test_attach_refuses_an_unsealed_or_wrong_size_memory():
+    """A descriptor that any holder could still shrink is refused with a clear
+    error, as is one of another size than the record's."""
+    fd = os.memfd_create("unsealed", os.MFD_CLOEXEC)
+    os.ftruncate(fd, _HEADER.size + struct.calcsize(FMT))
+    try:
+        with pytest.raises(ValueError, match="not sealed"):
+            SharedRecord.attach(FMT, fd)
+    finally:
+        os.close(fd)
+    big = SharedRecord("<dddQd")
+    try:
+        with pytest.raises(ValueError, match="bytes"):
+            SharedRecord.attach(FMT, os.dup(big.fd))
+    finally:
+        big.close()
+
+
+def test_a_read_only_attachment_cannot_write():
+    """The communication process maps the scan's records read-only: a write is a
+    clear error, not a changed record."""
+    rec = SharedRecord(FMT)
+    try:
+        rec.write(1.0, 2.0, 3.0, 4)
+        reader = SharedRecord.attach(FMT, rec.readonly_fd(), writable=False)
+        assert reader.read() == (1.0, 2.0, 3.0, 4)
+        with pytest.raises(PermissionError):
+            reader.write(0.0, 0.0, 0.0, 5)
+        assert rec.read() == (1.0, 2.0, 3.0, 4)
+        reader.close()
     finally:
         rec.close()
