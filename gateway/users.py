@@ -12,7 +12,16 @@ password). The users file (config ``opcua.users_file``) holds, per user::
     p = 1
 
 A login with an unknown name costs the same scrypt as a wrong password
-(no user enumeration by timing); the compare is constant-time.
+(no user enumeration by timing): the dummy entry it is checked against uses
+the scrypt parameters most of the file's entries use (all of them, as
+`turner certs` writes it); the compare is constant-time.
+
+The file is re-read when it changes (inode, size, mtime; checked at every
+login, as the trust list is): a rotated password or a removed user takes
+effect at the next login, without a restart, and the cache of verified
+logins is cleared with it. A file that cannot be read or is wrong keeps the
+last good users (the error is logged and kept in ``reload_error``) until a
+good one replaces it.
 
 asyncua calls the user manager synchronously in the server's one event loop,
 so every scrypt (40 ms quiet, 140 ms on a loaded host) holds back every
@@ -20,16 +29,27 @@ other session's requests, navigation's commands included: a viewer's login
 could stop the machine on its command watchdog. A login the store has
 verified before (same name, same password) therefore costs one HMAC under a
 key made at start and held in memory only; a wrong or new password still
-costs the whole scrypt.
+costs the whole scrypt. Failed logins are rate-limited per peer (its
+certificate: only trusted ones get this far), a token bucket of
+``LOGIN_FAILURE_BURST`` failures refilled at ``LOGIN_FAILURE_REFILL_PER_S``,
+checked before any scrypt: a peer that looped wrong passwords made the loop
+run scrypt after scrypt and delayed navigation's SetCommand past its
+watchdog; now its logins are refused at once (BadUserAccessDenied) while its
+bucket is empty - a good password from it too, so the bucket also bounds
+guessing.
 """
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import hmac
+import logging
 import os
 import secrets
+import time
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -45,6 +65,11 @@ SCRYPT_R = 8
 SCRYPT_P = 1
 _DKLEN = 32
 _MAXMEM = 64 * 1024 * 1024
+LOGIN_FAILURE_BURST = 5  # failed logins (each one scrypt) a peer may make at once ...
+LOGIN_FAILURE_REFILL_PER_S = 0.5  # ... and then one per 2 s
+_MAX_PEERS = 256  # buckets kept (peers are trusted certificates: a handful)
+
+_log = logging.getLogger("turner.opcua.users")
 
 
 class UsersFileError(ValueError):
@@ -94,54 +119,90 @@ class TurnerUser(User):
 
 
 class UserStore:
-    """Users loaded once at start; ``authenticate`` is what the server calls."""
+    """The users of the users file (re-read when it changes); ``authenticate`` is
+    what the server calls."""
 
-    def __init__(self, entries: dict[str, _Entry]) -> None:
-        self._entries = entries
-        # A dummy entry so unknown names cost one scrypt too.
-        self._dummy = _Entry(**hash_entry("viewer", secrets.token_hex(16)))
+    def __init__(
+        self,
+        entries: dict[str, _Entry],
+        path: Path | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self._path = path
+        self._stamp = _stamp(path) if path is not None else None
+        self._clock = clock
         self._key = os.urandom(32)  # for the verified-login tags; never stored
-        self._verified: dict[str, tuple[bytes, TurnerUser]] = {}
+        self._buckets: collections.OrderedDict[str, tuple[float, float]] = collections.OrderedDict()
         self.scrypt_runs = 0
+        self.throttled_logins = 0  # refused before any scrypt (the peer's bucket empty)
+        self.reload_error = ""
+        self._use(entries)
+
+    def _use(self, entries: dict[str, _Entry]) -> None:
+        self._entries = entries
+        self._verified: dict[str, tuple[bytes, TurnerUser]] = {}
+        # A dummy entry so unknown names cost one scrypt too: the parameters most
+        # entries use, so its cost is theirs.
+        n, r, p = collections.Counter((e.n, e.r, e.p) for e in entries.values()).most_common(1)[0][
+            0
+        ]
+        salt = os.urandom(16)
+        digest = _scrypt(secrets.token_hex(16), salt, n, r, p)
+        self._dummy = _Entry(role="viewer", salt=salt.hex(), hash=digest.hex(), n=n, r=r, p=p)
 
     @classmethod
-    def load(cls, path: str | Path) -> UserStore:
+    def load(cls, path: str | Path, clock: Callable[[], float] = time.monotonic) -> UserStore:
+        """The users of ``path``; UsersFileError (naming the key) for a bad file."""
         path = Path(path)
-        if not path.is_file():
-            raise UsersFileError(
-                f"OPC-UA users file {path} not found: run `turner certs` to create "
-                "certificates, users and passwords"
-            )
+        return cls(_read_entries(path), path, clock)
+
+    def _maybe_reload(self) -> None:
+        """Re-read the users file when it changed (rotation needs no restart)."""
+        if self._path is None:
+            return
+        stamp = _stamp(self._path)
+        if stamp == self._stamp:
+            return
+        self._stamp = stamp
         try:
-            data = tomllib.loads(path.read_text())
-        except (OSError, tomllib.TOMLDecodeError) as err:
-            raise UsersFileError(f"{path}: cannot read users file: {err}") from None
-        unknown = set(data) - {"users"}
-        if unknown:
-            raise UsersFileError(f"{path}: {sorted(unknown)[0]}: unknown key")
-        users = data.get("users")
-        if not isinstance(users, dict) or not users:
-            raise UsersFileError(f"{path}: users: no users defined")
-        entries: dict[str, _Entry] = {}
-        for name, raw in users.items():
-            if not isinstance(raw, dict):
-                raise UsersFileError(f"{path}: users.{name}: must be a table")
-            try:
-                entries[name] = _Entry(**raw)
-            except ValidationError as err:
-                e = err.errors()[0]
-                key = ".".join(str(p) for p in e["loc"])
-                msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
-                raise UsersFileError(f"{path}: users.{name}.{key}: {msg}") from None
-        return cls(entries)
+            entries = _read_entries(self._path)
+        except UsersFileError as err:
+            self.reload_error = str(err)
+            _log.error("users file changed but not used (the last good users stay): %s", err)
+            return
+        self.reload_error = ""
+        self._use(entries)
+        _log.info("users file re-read: %d users from %s", len(entries), self._path)
 
     @property
     def names(self) -> list[str]:
+        self._maybe_reload()
         return sorted(self._entries)
 
-    def authenticate(self, username: str | None, password: str | None) -> TurnerUser | None:
-        """The user if name and password match, else None (same cost either way)."""
+    def _may_try(self, peer: str, now: float) -> bool:
+        """A failed login left for this peer (its bucket refilled up to now)?"""
+        tokens, at = self._buckets.get(peer, (float(LOGIN_FAILURE_BURST), now))
+        tokens = min(float(LOGIN_FAILURE_BURST), tokens + (now - at) * LOGIN_FAILURE_REFILL_PER_S)
+        self._buckets[peer] = (tokens, now)
+        self._buckets.move_to_end(peer)
+        while len(self._buckets) > _MAX_PEERS:
+            self._buckets.popitem(last=False)
+        return tokens >= 1.0
+
+    def _failed(self, peer: str) -> None:
+        tokens, at = self._buckets[peer]
+        self._buckets[peer] = (tokens - 1.0, at)
+
+    def authenticate(
+        self, username: str | None, password: str | None, peer: str = ""
+    ) -> TurnerUser | None:
+        """The user if name and password match, else None (same cost either way;
+        nothing at all while ``peer`` has no failed login left)."""
         if not username or password is None:
+            return None
+        self._maybe_reload()
+        if not self._may_try(peer, self._clock()):
+            self.throttled_logins += 1
             return None
         tag = hmac.new(
             self._key, username.encode("utf-8") + b"\0" + password.encode("utf-8"), "sha256"
@@ -155,10 +216,49 @@ class UserStore:
         digest = _scrypt(password, bytes.fromhex(probe.salt), probe.n, probe.r, probe.p)
         ok = hmac.compare_digest(digest, bytes.fromhex(probe.hash))
         if entry is None or not ok:
+            self._failed(peer)
             return None
         user = TurnerUser(role=UserRole.User, name=username, turner_role=entry.role)
         self._verified[username] = (tag, user)
         return user
+
+
+def _stamp(path: Path) -> tuple[int, int, int] | None:
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    return (st.st_ino, st.st_size, st.st_mtime_ns)
+
+
+def _read_entries(path: Path) -> dict[str, _Entry]:
+    if not path.is_file():
+        raise UsersFileError(
+            f"OPC-UA users file {path} not found: run `turner certs` to create "
+            "certificates, users and passwords"
+        )
+    try:
+        data = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as err:
+        raise UsersFileError(f"{path}: cannot read users file: {err}") from None
+    unknown = set(data) - {"users"}
+    if unknown:
+        raise UsersFileError(f"{path}: {sorted(unknown)[0]}: unknown key")
+    users = data.get("users")
+    if not isinstance(users, dict) or not users:
+        raise UsersFileError(f"{path}: users: no users defined")
+    entries: dict[str, _Entry] = {}
+    for name, raw in users.items():
+        if not isinstance(raw, dict):
+            raise UsersFileError(f"{path}: users.{name}: must be a table")
+        try:
+            entries[name] = _Entry(**raw)
+        except ValidationError as err:
+            e = err.errors()[0]
+            key = ".".join(str(p) for p in e["loc"])
+            msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
+            raise UsersFileError(f"{path}: users.{name}.{key}: {msg}") from None
+    return entries
 
 
 class TurnerUserManager:
@@ -175,10 +275,25 @@ class TurnerUserManager:
         password: str | None = None,
         certificate: Any = None,
     ) -> User | None:
-        user = self._store.authenticate(username, password)
+        user = self._store.authenticate(username, password, peer_key(certificate))
         if user is None and self._on_refused is not None:
             self._on_refused()
         return user
+
+
+def peer_key(certificate: Any) -> str:
+    """The rate limiter's key for a login: the channel's client certificate (DER
+    bytes, or an x509 object) as a short digest; "" without one."""
+    if certificate is None:
+        return ""
+    if not isinstance(certificate, bytes | bytearray):
+        try:
+            from cryptography.hazmat.primitives.serialization import Encoding
+
+            certificate = certificate.public_bytes(Encoding.DER)
+        except AttributeError:
+            certificate = repr(certificate).encode()
+    return hashlib.sha256(bytes(certificate)).hexdigest()[:32]
 
 
 def _toml_str(s: str) -> str:
