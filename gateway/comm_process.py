@@ -2,7 +2,8 @@
 
 Started and supervised by `turner plc` (gateway/comm_supervisor.py), never by
 hand: it inherits the three shared-memory records of the process image
-(gateway/comm_image.py) as file descriptors and reads its configuration as
+(gateway/comm_image.py) as file descriptors (the command record read-write,
+output and status read-only; all sealed) and reads its configuration as
 JSON on stdin. Its stdout and stderr are the PLC's: audit lines appear there
 as ``EVENT t=.. audit: ...`` as before. A bridge thread copies the scan's
 output and status to the gateway at 50 Hz and writes the heartbeat; commands

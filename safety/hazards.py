@@ -83,11 +83,15 @@ HAZARDS: tuple[Hazard, ...] = (
         "Navigation's last whole accepted command must be younger than "
         "watchdog.heartbeat_timeout_s and come from the command authority bound at the arm; "
         "otherwise AUTO is left for SAFE_STOP at the next scan and is never re-entered "
-        "without a new operator arm.",
+        "without a new operator arm. A torn or corrupted command record in the shared memory "
+        "is no command (the last whole one ages); only the users of the current users file "
+        "log in, and failed logins are rate-limited per peer before any password hash runs.",
         (
             "safety.watchdog:CommandWatchdog.update",
             f"{_PROGRAM}._nav_lost",
             "gateway.opcua_authority:CommandAuthority.admit",
+            "plc.shm:SharedRecord.read",
+            "gateway.users:UserStore.authenticate",
         ),
     ),
     Hazard(
@@ -147,15 +151,19 @@ HAZARDS: tuple[Hazard, ...] = (
         "fault cleared without a person",
         "FAULT is latched: only the release edge of an operator reset leaves it, only to "
         "STOCK, and never while a hard fault is active; a held or stuck button acts once at "
-        "most, and the runtime watchdog's latch is cleared exactly then.",
-        (f"{_PROGRAM}._decide", f"{_PROGRAM}.scan"),
+        "most, and the runtime watchdog's latch is cleared exactly then. A restarted "
+        "communication process never turns its operator counters into an act: the first "
+        "record of each generation is the baseline.",
+        (f"{_PROGRAM}._decide", f"{_PROGRAM}.scan", "gateway.comm_image:ScanSide.update_inputs"),
     ),
     Hazard(
         "H15",
         "late or missed scans",
         "Consecutive scan overruns, or one scan gap longer than watchdog.max_scan_gap_s, latch "
-        "FAULT, and inputs received before the gap are not trusted afterwards.",
-        ("plc.runtime:ScanTask.run", f"{_PROGRAM}.scan"),
+        "FAULT, and inputs received before the gap are not trusted afterwards. Nothing the "
+        "communication process does with the shared memory stops the scan: every record is "
+        "sealed against resizing, and the scan's own records are read-only to it.",
+        ("plc.runtime:ScanTask.run", f"{_PROGRAM}.scan", "plc.shm:SharedRecord.__init__"),
     ),
     Hazard(
         "H16",

@@ -261,6 +261,7 @@ def _torn(rec: SharedRecord) -> None:
     rec._view[_HEADER.size + 2] ^= 0x5A
 
 
+@pytest.mark.hazard("H1", "H14")
 def test_a_process_killed_mid_write_fakes_no_operator_act_in_its_successor(pki):
     """Operator acts are only what a person gave: a communication process killed
     mid-write (sequence left odd, its record unreadable) is followed by one whose

@@ -79,6 +79,7 @@ def users_copy(pki: Pki, tmp_path: Path) -> Path:
     return path
 
 
+@pytest.mark.hazard("H6", "H14")
 async def test_a_rotated_password_takes_effect_without_restart(pki: Pki, users_copy: Path):
     """An administrator who rotates a password or removes a user needs no restart
     of the communication process: the old password (even one verified before and
@@ -140,6 +141,7 @@ def test_an_unknown_name_costs_the_scrypt_of_the_real_entries(tmp_path: Path):
     assert (store._dummy.n, store._dummy.r, store._dummy.p) == (SCRYPT_N // 4, 8, 1)
 
 
+@pytest.mark.hazard("H6")
 def test_failed_logins_are_rate_limited_per_peer_before_any_scrypt(pki: Pki):
     """A peer that keeps failing gets its first few scrypts, then is refused at
     once (no scrypt) until its bucket refills; another peer, and a good login from
@@ -189,6 +191,7 @@ async def _failing_sessions(gw: OpcUaGateway, pki: Pki, stop: asyncio.Event, tri
         c.disconnect_socket()
 
 
+@pytest.mark.hazard("H6")
 async def test_a_storm_of_wrong_passwords_does_not_delay_navigations_commands(
     pki: Pki, users_copy: Path
 ):

@@ -44,6 +44,7 @@ def test_a_writer_stopped_mid_write_leaves_the_last_good_record():
         rec.close()
 
 
+@pytest.mark.hazard("H6")
 def test_a_corrupt_payload_is_refused_by_its_crc():
     rec = SharedRecord(FMT)
     try:
@@ -108,6 +109,7 @@ def test_attach_refuses_a_too_small_memory():
         rec.close()
 
 
+@pytest.mark.hazard("H6", "H15")
 def test_the_communication_side_cannot_shrink_grow_or_write_the_scans_records():
     """Freedom from interference: whatever the communication process does with the
     descriptors it holds, the scan's records keep their size (a shrunk memfd makes
@@ -177,6 +179,7 @@ def test_the_communication_side_cannot_shrink_grow_or_write_the_scans_records():
         scan.close()
 
 
+@pytest.mark.hazard("H15")
 def test_attach_refuses_an_unsealed_or_wrong_size_memory():
     """A descriptor that any holder could still shrink is refused with a clear
     error, as is one of another size than the record's."""
