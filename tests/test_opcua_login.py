@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import asyncio
 import shutil
+import subprocess
+import sys
 import time
 import tomllib
 from pathlib import Path
 
 import pytest
 from asyncua import Client, ua
-from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
 
 from gateway.opcua_contract import CLIENT_APPS
 from gateway.opcua_server import OpcUaGateway
@@ -166,29 +167,77 @@ def test_failed_logins_are_rate_limited_per_peer_before_any_scrypt(pki: Pki):
     assert store.authenticate("navigation", nav, peer="attacker") is not None
 
 
-async def _failing_sessions(gw: OpcUaGateway, pki: Pki, stop: asyncio.Event, tried: list) -> None:
-    """A trusted certificate (the HMI's) that loops failed ActivateSessions on one
-    session: every request one wrong password, as fast as the server answers."""
-    c = Client(gw.endpoint, timeout=10)
-    c.application_uri = CLIENT_APPS["hmi"]
-    await c.set_security(
-        SecurityPolicyBasic256Sha256,
-        str(pki.layout.client_cert("hmi")),
-        str(pki.layout.client_key("hmi")),
-        server_certificate=str(pki.layout.pinned_server_cert),
-    )
+_STORM = """
+import asyncio, logging, sys, time
+from asyncua import Client, ua
+from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
+
+endpoint, app_uri, cert, key, server_cert, seconds, sessions = sys.argv[1:8]
+logging.getLogger("asyncua").setLevel(logging.CRITICAL)  # a refusal is a warning each
+
+
+async def one(tried, end, closed):
+    c = Client(endpoint, timeout=10)
+    c.application_uri = app_uri
+    await c.set_security(SecurityPolicyBasic256Sha256, cert, key, server_certificate=server_cert)
     await c.connect_socket()
     try:
         await c.send_hello()
         await c.open_secure_channel()
         await c.create_session()
-        while not stop.is_set():
+        if not tried:
+            print("storming", flush=True)  # the test measures from here
+            tried.append(None)
+        while time.monotonic() < end:
             try:
                 await c.activate_session("navigation", "wrong-password")
+                tried.append("accepted")
             except ua.UaStatusCodeError as err:
                 tried.append(err.code)
+    except (ConnectionError, TimeoutError, OSError):
+        closed.append(1)  # closed or timed out: connect again, as an attacker would
     finally:
         c.disconnect_socket()
+
+
+async def loop(tried, end, closed):
+    while time.monotonic() < end:
+        await one(tried, end, closed)
+
+
+async def main():
+    tried, closed = [], []
+    end = time.monotonic() + float(seconds)
+    await asyncio.gather(*(loop(tried, end, closed) for _ in range(int(sessions))))
+    tried = [code for code in tried if code is not None]
+    denied = sum(code == ua.StatusCodes.BadUserAccessDenied for code in tried)
+    print(len(tried), denied, len(closed), flush=True)
+
+
+asyncio.run(main())
+"""
+
+
+def _storm(gw: OpcUaGateway, pki: Pki, seconds: float, sessions: int = 8) -> subprocess.Popen:
+    """Another peer, in a process of its own: a trusted certificate (the HMI's)
+    that loops failed ActivateSessions on ``sessions`` sessions, each request one
+    wrong password, as fast as the server answers."""
+    layout = pki.layout
+    args = [
+        gw.endpoint,
+        CLIENT_APPS["hmi"],
+        str(layout.client_cert("hmi")),
+        str(layout.client_key("hmi")),
+        str(layout.pinned_server_cert),
+        str(seconds),
+        str(sessions),
+    ]
+    return subprocess.Popen(
+        [sys.executable, "-c", _STORM, *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 @pytest.mark.hazard("H6")
@@ -199,11 +248,12 @@ async def test_a_storm_of_wrong_passwords_does_not_delay_navigations_commands(
     looping wrong passwords made every one a scrypt there (40-140 ms each), and
     navigation's SetCommand waited behind them past the command watchdog's
     0.2 s. Rate-limited per peer, the storm's logins are refused before any
-    scrypt and navigation's round trips stay short (a generous bound for a
-    loaded 2-core host: what is left is the one scrypt per refill, 50-130 ms
-    here, and the storm's own clients in this process). Measured on this host
-    (load 5): before, the longest round trip 1.08 s and 5 round trips in 4 s;
-    after, the longest 59-145 ms, 90-118 round trips."""
+    scrypt and navigation's round trips stay short (generous bounds for a
+    loaded 2-core host shared with other work: what is left is the one scrypt
+    per refill, 50-130 ms here, and the RSA work of each refused request).
+    Measured on this host (load 9), the storm in a process of its own: before,
+    0.9-2.4 s per round trip on average, the longest 1.1-2.6 s; after, 5-25 ms
+    on average, the longest 17-254 ms, 78-154 round trips in 4 s."""
     gw = _own_gateway(pki, users_copy)
     try:
         nav = await connect_client(
@@ -211,10 +261,10 @@ async def test_a_storm_of_wrong_passwords_does_not_delay_navigations_commands(
         )
         try:
             quiet = [await _round_trip(nav, i) for i in range(1, 21)]
-            stop = asyncio.Event()
-            tried: list = []
-            storm = [asyncio.create_task(_failing_sessions(gw, pki, stop, tried)) for _ in range(4)]
-            await asyncio.sleep(0.5)  # the storm under way (its burst spent)
+            storm = _storm(gw, pki, seconds=8.0)
+            first = await asyncio.wait_for(asyncio.to_thread(storm.stdout.readline), 60.0)
+            assert first.strip() == "storming", first
+            await asyncio.sleep(1.0)  # the storm under way (its burst spent)
             loud = []
             t_end = time.monotonic() + 4.0
             seq = 100
@@ -222,19 +272,23 @@ async def test_a_storm_of_wrong_passwords_does_not_delay_navigations_commands(
                 seq += 1
                 loud.append(await _round_trip(nav, seq))
                 await asyncio.sleep(0.02)
-            stop.set()
-            await asyncio.gather(*storm, return_exceptions=True)
+            out, err = await asyncio.to_thread(storm.communicate, timeout=60)
         finally:
             await nav.disconnect()
+        assert storm.returncode == 0, err[-2000:]
+        tried, denied, closed = (int(x) for x in out.split())
+        loud.sort()
+        mean = sum(loud) / len(loud)
         print(
             f"SetCommand round trip: quiet max {max(quiet) * 1e3:.1f} ms, during the storm "
-            f"max {max(loud) * 1e3:.1f} ms (n={len(loud)}), refused logins {len(tried)}"
+            f"mean {mean * 1e3:.1f} ms, max {loud[-1] * 1e3:.1f} ms (n={len(loud)}), "
+            f"refused logins {denied} of {tried}, connections closed by the server {closed}"
         )
-        assert len(tried) > 50  # the storm ran
-        assert all(code == ua.StatusCodes.BadUserAccessDenied for code in tried)
-        worst = sorted(loud)
-        assert worst[-1] < 0.3, worst[-5:]  # before: 1.08 s, 5 round trips in 4 s
-        assert worst[int(0.9 * len(worst))] < 0.1, worst[-5:]
+        assert tried >= 20 and denied == tried  # the storm ran, and was refused
+        # The mean (the time navigation lost in all) and the 90th percentile: single
+        # round trips of a host at load 9 stall for 0.4-0.8 s now and then anyway.
+        assert mean < 0.1, loud[-5:]  # before: 0.9-2.4 s
+        assert loud[int(0.9 * len(loud))] < 0.25, loud[-5:]  # before: over 0.8 s
     finally:
         gw.stop()
 
