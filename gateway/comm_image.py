@@ -8,8 +8,14 @@ Three shared-memory records (plc/shm.py: seqlock + CRC32, one writer each):
   clock in every process, so the scan's CommandWatchdog measures the age of
   the whole command as before), the authority's grant, operator acts as
   counters (a counter that moved is one pulse: nothing is lost between two
-  scans, nothing repeats after a restart, which continues the counters), the
-  process's generation and its heartbeat.
+  scans), the process's generation and its heartbeat. Each generation
+  counts from 0; the scan takes the first record of a new generation as the
+  baseline of every counter, so a restart never turns a counter into an act
+  (a predecessor killed mid-write leaves an unreadable record: its successor
+  cannot continue its counters). An act counts only in a generation already
+  baselined; one given before the scan saw the generation's first record
+  (the first record is written before the server listens) would be dropped,
+  never invented.
 - ``output`` (scan -> communication), every scan: mode and setpoints.
 - ``status`` (scan -> communication), 20 Hz from the scan process's main
   thread, never from the scan: the rest of the Status as JSON (faults, last
@@ -22,8 +28,10 @@ one, whose stamp then stops advancing.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -93,18 +101,24 @@ def status_json(out: OutputImage, status: Mapping[str, Any]) -> bytes:
 class ScanSide:
     """The scan process's end: creates the records; ``fds`` go to the child."""
 
-    __slots__ = ("command", "output", "status", "_last_ops", "_generation_seen")
+    __slots__ = ("command", "output", "status", "_last_ops", "_generation_seen", "_readonly")
 
     def __init__(self) -> None:
-        self.command = SharedRecord(COMMAND_FMT, name="turner-command")
-        self.output = SharedRecord(OUTPUT_FMT, name="turner-output")
-        self.status = SharedRecord(STATUS_FMT, name="turner-status")
+        # One memfd per direction, each sealed before it is shared: the scan maps
+        # the command read-only; output and status are the scan's alone to write
+        # (sealed against future writes), and the other side gets read-only fds.
+        self.command = SharedRecord(COMMAND_FMT, name="turner-command", writable=False)
+        self.output = SharedRecord(OUTPUT_FMT, name="turner-output", sole_writer=True)
+        self.status = SharedRecord(STATUS_FMT, name="turner-status", sole_writer=True)
+        self._readonly = (self.output.readonly_fd(), self.status.readonly_fd())
         self._last_ops = (0, 0, 0)
         self._generation_seen = 0
 
     @property
     def fds(self) -> tuple[int, int, int]:
-        return (self.command.fd, self.output.fd, self.status.fd)
+        """What the communication process gets: the command record read-write,
+        output and status read-only."""
+        return (self.command.fd, *self._readonly)
 
     def read_command(self) -> tuple | None:
         return self.command.read()
@@ -123,7 +137,13 @@ class ScanSide:
         nav.sequence = seq
         nav.accepted_s = None if accepted != accepted else accepted
         nav.authority = (gen << GRANT_BITS) | grant if grant else 0
-        last = self._last_ops
+        if gen != self._generation_seen:
+            # A new generation (a restarted communication process): its counters
+            # are the new baseline, not acts.
+            self._generation_seen = gen
+            last = (arm, dis, rst)
+        else:
+            last = self._last_ops
         op.arm = arm != last[0]
         op.disable = dis != last[1]
         op.reset = rst != last[2]
@@ -147,6 +167,9 @@ class ScanSide:
         return rec[6], rec[10], bool(rec[11])
 
     def close(self) -> None:
+        for fd in self._readonly:
+            with contextlib.suppress(OSError):
+                os.close(fd)
         for rec in (self.command, self.output, self.status):
             rec.close()
 
@@ -165,17 +188,17 @@ class CommSide:
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.command = SharedRecord.attach(COMMAND_FMT, fds[0])
-        self.output = SharedRecord.attach(OUTPUT_FMT, fds[1])
-        self.status = SharedRecord.attach(STATUS_FMT, fds[2])
+        self.output = SharedRecord.attach(OUTPUT_FMT, fds[1], writable=False)
+        self.status = SharedRecord.attach(STATUS_FMT, fds[2], writable=False)
         self.generation = generation
         self.gateway = gateway
         self.clock = clock
         self.ready = False
         self._lock = threading.Lock()
         self._image = InputImage()
-        previous = self.command.read()
-        # Operator counters continue across a restart: no act is replayed.
-        self._ops = list(previous[7:10]) if previous is not None else [0, 0, 0]
+        # Operator counters start at 0 in each generation: the scan baselines them
+        # on this generation's first record (ScanSide.update_inputs).
+        self._ops = [0, 0, 0]
         self._status_seq = -1
         self._status: dict[str, Any] = {}
         self._faults: frozenset[str] = frozenset()
