@@ -14,7 +14,11 @@ E2E-protected frames (MCU_Status, IO_Panel, Guard_Status) go through an ``E2ERec
 (AUTOSAR Profile 11 header plus the counter extension, and the E2E state
 machine); only an accepted frame reaches the image, so only accepted frames
 refresh freshness. Unprotected ones (encoders, IMU) get a length check. A frame
-that fails is counted per message and never reaches the image.
+that fails is counted per message and never reaches the image. For
+MCU_Status the link also counts how many frames in a row the stream has been
+in sequence since it began or last broke (a jump, INVALID) and reports a run
+shorter than ``e2e.arm_sequence_frames`` as ``health.mcu_sequence_unproven``:
+the program refuses an arm on it (a replayed recording loops back).
 A frame's receive time is the bus's own timestamp (python-can's
 ``msg.timestamp``, wall clock: the hub's or the kernel's) brought onto the
 runtime's clock, not the moment the receive thread got round to it: a backlog
@@ -259,6 +263,10 @@ class CanLink:
         self._snapshots: dict[str, Any] = {}
         self._e2e_flag = {"mcu": False, "panel": False, "guard": False}  # current state
         self._e2e_latch = {"mcu": False, "panel": False, "guard": False}  # since last scan
+        # MCU_Status frames in sequence since the stream began or last broke
+        # (an arm needs e2e.arm_sequence_frames of them: a replay loops back)
+        self._mcu_run = 0
+        self._arm_sequence_frames = config.e2e.arm_sequence_frames
 
         # health
         self._rx_broken = False
@@ -334,6 +342,8 @@ class CanLink:
             health.panel_e2e_error = self._e2e_latch["panel"] or self._e2e_flag["panel"]
             health.guard_e2e_error = self._e2e_latch["guard"] or self._e2e_flag["guard"]
             health.foreign_sender = self._foreign_latch
+            health.mcu_in_sequence_frames = self._mcu_run
+            health.mcu_sequence_unproven = self._mcu_run < self._arm_sequence_frames
             self._bus_error_latch = False
             self._foreign_latch = False
             for slot in self._e2e_latch:
@@ -498,6 +508,8 @@ class CanLink:
                     invalid = rx.e2e.state is E2EState.INVALID
                     self._e2e_flag[slot] = invalid
                     self._e2e_latch[slot] = self._e2e_latch[slot] or invalid
+                if slot == "mcu":
+                    self._count_mcu_run(status, rx.e2e.state)
                 if status is not E2EStatus.OK:
                     counters[status.value] += 1
                     rx.counters[status.value] += 1
@@ -521,6 +533,15 @@ class CanLink:
             return
         with self._lock:
             self._snapshots[rx.slot] = snapshot
+
+    def _count_mcu_run(self, status: E2EStatus, state: E2EState) -> None:
+        """In sequence (accepted or still synchronising) lengthens the run; a
+        jump or an INVALID stream ends it; a repeat or a single CRC error
+        neither (too many of them make the stream INVALID). Under the lock."""
+        if status is E2EStatus.WRONG_SEQUENCE or state is E2EState.INVALID:
+            self._mcu_run = 0
+        elif status in ACCEPTED or status is E2EStatus.SYNC:
+            self._mcu_run += 1
 
     def _probe_tx(self) -> None:
         """Frames arrive again after a send failure: the bus is back unless its

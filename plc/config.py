@@ -68,6 +68,14 @@ class Handoff(Strict):
     disable_timeout_s: float = Field(
         default=1.0, gt=0, allow_inf_nan=False, description="MCU must report stock after"
     )
+    standstill_timeout_s: float = Field(
+        default=6.0,
+        gt=0,
+        allow_inf_nan=False,
+        description="after the stop ramp the measured machine (the drum coasting behind "
+        "its setpoint) must reach standstill within this; it must keep slowing down, "
+        "at the latest every disable_timeout_s",
+    )
 
 
 class Runtime(Strict):

@@ -101,6 +101,11 @@ class LinkHealth:
     guard_e2e_error: bool = False
     runtime_overrun_fault: bool = False
     foreign_sender: bool = False  # a PLC_DriveCommand the PLC did not send (bus integrity)
+    # The MCU_Status stream has not been in sequence for e2e.arm_sequence_frames
+    # frames since it began or last broke (a jump, INVALID): a replayed
+    # recording, or a stream too new to tell. The program refuses an arm.
+    mcu_sequence_unproven: bool = False
+    mcu_in_sequence_frames: int = 0  # the run the CAN gateway counted (for the event)
 
 
 @dataclass

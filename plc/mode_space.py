@@ -18,7 +18,8 @@ Invariants checked on every transition and in every state (``check``):
 AUTO entered only from ARMING on the MCU's REMOTE, and ARMING only from
 STOCK on an arm edge with its preconditions; MAINTENANCE left only with the
 switch known OFF and a reset's release (to STOCK) or on a bus-integrity
-fault (to a silent FAULT); FAULT left only by a reset's release, to STOCK;
+fault (to a silent FAULT); FAULT left only by a reset's release, to STOCK
+with the switch known OFF, else to MAINTENANCE;
 silent in STOCK and MAINTENANCE; and from every reachable state a path back
 to STOCK exists.
 """
@@ -275,8 +276,14 @@ def check(prev_mode: Mode, seen: list, letter: Letter) -> list[str]:
                 found.append(f"{where}: MAINTENANCE left to {new.name}")
             if new is Mode.FAULT and inp["mcu"] is not McuMode.REMOTE:
                 found.append(f"{where}: MAINTENANCE -> FAULT without a bus-integrity fault")
-        if mode is Mode.FAULT and new is not Mode.FAULT and (new is not Mode.STOCK or not released):
-            found.append(f"{where}: FAULT left other than by a reset's release to STOCK")
+        if mode is Mode.FAULT and new is not Mode.FAULT:
+            # to STOCK with the switch known OFF, else back to MAINTENANCE
+            to = Mode.STOCK if inp["switch_off"] else Mode.MAINTENANCE
+            if new is not to or not released:
+                found.append(
+                    f"{where}: FAULT left other than by a reset's release to STOCK "
+                    "(switch OFF) or MAINTENANCE (switch not known OFF)"
+                )
         if out.reset_runtime_fault != (mode is Mode.FAULT and new is not Mode.FAULT):
             found.append(f"{where}: runtime latch cleared out of turn")
         mode = new

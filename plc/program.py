@@ -40,17 +40,20 @@ it are not trusted afterwards.
 
 from __future__ import annotations
 
+import collections
 import logging
 from dataclasses import dataclass
 
 from transitions import Machine
 
-from dbc.contract import FOREIGN_SENDER, GuardState, McuMode, Mode, SwitchState
+from dbc import cycle_time_s, load_database
+from dbc.contract import FOREIGN_SENDER, GUARD_STATUS, GuardState, McuMode, Mode, SwitchState
 from plc.blocks import F_TRIG, R_TRIG, TON
 from plc.config import STOCK_CONFIRMATIONS, TurnerConfig
 from plc.image import GuardInputs, InputImage, LinkHealth, McuStatus, OutputImage
 from safety.limiter import MotionLimiter, limit_drum
 from safety.plausibility import check_nav_command
+from safety.stopping import protective_length_m
 from safety.watchdog import CommandWatchdog, FreshnessMonitor
 
 logging.getLogger("transitions").setLevel(logging.WARNING)  # we log our own events
@@ -88,11 +91,21 @@ TRANSITIONS = [
         "dest": _S.FAULT.name,
     },
     {"trigger": "reset", "source": _S.FAULT.name, "dest": _S.STOCK.name},
+    # A reset with the maintenance switch not known OFF: back to MAINTENANCE,
+    # never through STOCK (which would leave it for a scan with the switch on).
+    {"trigger": "reset_to_maintenance", "source": _S.FAULT.name, "dest": _S.MAINTENANCE.name},
 ]
 
 SILENT_MODES = (Mode.STOCK, Mode.MAINTENANCE)
 STOP_MODES = (Mode.SAFE_STOP, Mode.DISABLING, Mode.FAULT)
 RUNTIME_FAULT = "scan overrun watchdog"
+
+_GUARD_MSG = load_database().get_message_by_name(GUARD_STATUS)
+_FIELD = _GUARD_MSG.get_signal_by_name("FieldLength")
+FIELD_RESOLUTION_M = float(_FIELD.scale)  # what FieldLength can tell apart
+FIELD_MAX_M = float(_FIELD.maximum)  # a longer field is reported as this
+# FrameCounter wraps max -> 0; a step in the forward half of the circle is an advance.
+FRAME_COUNTER_MODULO = int(_GUARD_MSG.get_signal_by_name("FrameCounter").maximum) + 1
 
 
 @dataclass(slots=True)
@@ -116,6 +129,8 @@ class Conditions:
     supervision: str  # a measured speed left its band for its time
     guard_stop: str  # the protective field guard stops the machine ("" : clear or not enabled)
     guard_warning: bool  # an object in the warning field: the PLC limits speed
+    mcu_unproven: bool = False  # the MCU status stream is not long enough in sequence to arm
+    mcu_in_sequence: int = 0  # frames it has been in sequence
 
 
 class TurnerProgram:
@@ -131,6 +146,20 @@ class TurnerProgram:
         self.mcu_fresh = FreshnessMonitor(wd.mcu_status_timeout_s)
         self.panel_fresh = FreshnessMonitor(wd.panel_timeout_s)
         self.guard_fresh = FreshnessMonitor(config.guard.timeout_s)
+        # The guard's verdict must come from new LiDAR frames: the last
+        # Guard_Status judged, its FrameCounter, and when the counter last
+        # advanced (None: no advance seen yet).
+        self._guard_rx_s: float | None = None
+        self._guard_counter: int | None = None
+        self._guard_advanced_s: float | None = None
+        # The field must cover the stopping distance at the speed the guard
+        # sized it for: the speed of the frame's time, within the detection
+        # chain (2 LiDAR frames, a Guard_Status cycle, 2 scans) before now.
+        g = config.guard
+        self.guard_window_s = (
+            2 * g.frame_period_s + cycle_time_s(_GUARD_MSG) + 2 * config.runtime.period_s
+        )
+        self._speeds: collections.deque[tuple[float, float]] = collections.deque()
         self.arm_edge = R_TRIG()
         self.disable_edge = R_TRIG()
         # Resets act on the release (ISO 13849-1 5.2.2): the panel's button
@@ -151,6 +180,8 @@ class TurnerProgram:
         self.entered_s = 0.0  # when the current mode was entered
         self.withdrawn_s: float | None = None  # DISABLING: when the request was dropped
         self.zero_since_s: float | None = None  # DISABLING: setpoints at zero since
+        self._spin_low = float("inf")  # DISABLING: lowest measured speed since zero (m/s, rev/s)
+        self._spin_low_s = 0.0  # ... and when it last fell
         self.silent_fault = False  # FAULT entered from a silent mode: transmit nothing
         self.cause = ""  # why the last SAFE_STOP / FAULT / disable happened
         self.event = ""
@@ -247,7 +278,7 @@ class TurnerProgram:
         panel_released = self.panel_release(CLK=panel_held) and panel_ok
         self._reset_level, self._panel_held = reset_level, panel_held
         mode = self.mode
-        guard_stop, guard_warning = self._guard(image.guard, health, now_s)
+        guard_stop, guard_warning = self._guard(image.guard, health, mcu, now_s)
         c = Conditions(
             nav_alive=not nav_lost,
             nav_lost=nav_lost,
@@ -281,6 +312,8 @@ class TurnerProgram:
             supervision=self._supervise(mcu, mcu_ok, mode, now_s),
             guard_stop=guard_stop,
             guard_warning=guard_warning,
+            mcu_unproven=health.mcu_sequence_unproven,
+            mcu_in_sequence=health.mcu_in_sequence_frames,
         )
         self._decide(now_s, c, mcu)
         return self._outputs(image, now_s, dt_s, c)
@@ -290,13 +323,22 @@ class TurnerProgram:
             return False
         return monitor.fresh(received_s, now_s)
 
-    def _guard(self, guard: GuardInputs, health: LinkHealth, now_s: float) -> tuple[str, bool]:
+    def _guard(
+        self, guard: GuardInputs, health: LinkHealth, mcu: McuStatus, now_s: float
+    ) -> tuple[str, bool]:
         """The protective field's OSSD: (why it stops the machine, warning field
-        occupied). Lost, late, E2E-invalid or FAULT stops as a violation does."""
-        if not self.config.guard.enabled:
+        occupied). Lost, late, E2E-invalid or FAULT stops as a violation does;
+        so does a verdict whose LiDAR frames stopped (FrameCounter frozen) or
+        whose field is shorter than the stopping distance at the speed."""
+        g = self.config.guard
+        if not g.enabled:
             return "", False
+        speed = self._guard_speed(mcu, now_s)
         if not self._fresh(self.guard_fresh, guard.received_s, now_s) or health.guard_e2e_error:
             return "guard frame lost or invalid", False
+        frozen = self._guard_frozen(guard, now_s)
+        if frozen:
+            return frozen, False
         if guard.state is GuardState.FAULT:
             return "guard fault: the protective field cannot be judged", False
         if guard.state is GuardState.PROTECTIVE_STOP:
@@ -304,7 +346,60 @@ class TurnerProgram:
                 f"protective field violated (object {guard.object_distance_m:.2f} m ahead, "
                 f"field {guard.field_length_m:.2f} m)"
             ), False
+        need_m = protective_length_m(
+            speed, g.reaction_time_s, self.config.stop.decel_mps2, g.margin_m, g.min_length_m
+        )
+        if not self._field_covers(guard.field_length_m, need_m):
+            return (
+                f"protective field too short: the guard reports {guard.field_length_m:.2f} m, "
+                f"stopping from {speed:.2f} m/s needs {need_m:.2f} m"
+            ), False
         return "", guard.state is GuardState.WARNING
+
+    def _guard_speed(self, mcu: McuStatus, now_s: float) -> float:
+        """The lowest body speed the guard may have sized its latest field for:
+        the larger of commanded (the setpoint on the bus) and measured, at its
+        lowest within ``guard_window_s`` (the verdict is that old at most)."""
+        measured = 0.5 * (mcu.left_track_speed_mps + mcu.right_track_speed_mps)
+        speed = max(abs(self.limiter.previous.linear_mps), abs(measured))
+        speeds = self._speeds
+        speeds.append((now_s, speed))
+        while speeds[0][0] < now_s - self.guard_window_s:
+            speeds.popleft()
+        return min(v for _, v in speeds)
+
+    @staticmethod
+    def _field_covers(field_m: float, need_m: float) -> bool:
+        """FieldLength is quantised (``FIELD_RESOLUTION_M``) and saturates at
+        ``FIELD_MAX_M``. Within the range a report one step short still covers
+        (the guard's length rounded). A need above the range cannot be
+        reported: then only the saturated value covers (the guard claims at
+        least the maximum); the site configuration keeps every allowed
+        speed's field within the range, so this is a machine faster than it
+        may be, which supervision stops on its own."""
+        if need_m > FIELD_MAX_M:
+            return field_m >= FIELD_MAX_M - FIELD_RESOLUTION_M / 2
+        return field_m >= need_m - FIELD_RESOLUTION_M
+
+    def _guard_frozen(self, guard: GuardInputs, now_s: float) -> str:
+        """FrameCounter must advance (a new LiDAR frame judged) at least every
+        ``guard.frame_timeout_s``; it wraps at ``FRAME_COUNTER_MODULO``, and a
+        step back is no advance."""
+        if guard.received_s != self._guard_rx_s:  # a Guard_Status not judged yet
+            self._guard_rx_s = guard.received_s
+            previous, self._guard_counter = self._guard_counter, guard.frame_counter
+            if previous is not None:
+                step = (guard.frame_counter - previous) % FRAME_COUNTER_MODULO
+                if 0 < step < FRAME_COUNTER_MODULO // 2:
+                    self._guard_advanced_s = guard.received_s
+        advanced = self._guard_advanced_s
+        timeout = self.config.guard.frame_timeout_s
+        if advanced is None or advanced <= self.trust_after_s or now_s - advanced > timeout:
+            return (
+                f"guard verdict not from new LiDAR frames (FrameCounter {guard.frame_counter} "
+                f"has not advanced within {timeout:g} s)"
+            )
+        return ""
 
     def _nav_lost(self, fresh: bool, authority: int) -> str:
         if not fresh:
@@ -400,7 +495,10 @@ class TurnerProgram:
         if mode is Mode.FAULT:
             blocking = c.hard_fault if c.hard_fault != RUNTIME_FAULT else ""
             if c.reset and not blocking and not c.integrity_fault:
-                self._go("reset", now_s, "operator reset")
+                if c.switch_off:
+                    self._go("reset", now_s, "operator reset")
+                else:
+                    self._go("reset_to_maintenance", now_s, "operator reset, switch not known off")
                 self._reset_accepted = True  # the host clears its runtime latch, once
             return
         if c.integrity_fault:
@@ -464,11 +562,9 @@ class TurnerProgram:
                 self._go("stopped", now_s, f"stopped after {self.cause}")
         elif mode is Mode.DISABLING:
             if self.withdrawn_s is None:
-                if (
-                    self.zero_since_s is not None
-                    and now_s - self.zero_since_s > handoff.disable_timeout_s
-                ):
-                    self._go("fault", now_s, "no measured standstill after the stop ramp")
+                why = self._spin_down_fault(now_s, mcu)
+                if why:
+                    self._go("fault", now_s, why)
                 return
             if c.mcu_ok and mcu.received_s > self.withdrawn_s:
                 # Two stock reports in a row after the withdrawal: a status in
@@ -490,6 +586,35 @@ class TurnerProgram:
                 self._go("fault", now_s, "MCU did not return to stock mode")
         elif mode is Mode.MAINTENANCE and c.reset and c.switch_off:
             self._go("leave_maintenance", now_s, "switch off and operator reset")
+
+    def _spin_down_fault(self, now_s: float, mcu: McuStatus) -> str:
+        """After the stop ramp the machine spins down as measured (the drum
+        coasts behind its setpoint): no FAULT while the measured speed keeps
+        falling; FAULT once it has not fallen for ``handoff.disable_timeout_s``
+        or standstill is not reached within ``handoff.standstill_timeout_s``."""
+        zero = self.zero_since_s
+        if zero is None:
+            return ""
+        handoff = self.config.handoff
+        speed = self._moving(mcu)
+        if speed < self._spin_low:
+            self._spin_low, self._spin_low_s = speed, now_s
+        if now_s - zero > handoff.standstill_timeout_s:
+            return (
+                f"no measured standstill within {handoff.standstill_timeout_s:g} s "
+                "after the stop ramp (still slowing down)"
+            )
+        if now_s - self._spin_low_s > handoff.disable_timeout_s:
+            return "no measured standstill after the stop ramp"  # and not slowing down
+        return ""
+
+    @staticmethod
+    def _moving(mcu: McuStatus) -> float:
+        """One figure of how fast the machine still moves: the fastest track
+        (m/s) or the drum (rev/s), whichever is higher; both must fall to their
+        standstill thresholds, so its fall is progress."""
+        track = max(abs(mcu.left_track_speed_mps), abs(mcu.right_track_speed_mps))
+        return max(track, mcu.drum_speed_rps)
 
     def _panel_confirms(self, now_s: float, c: Conditions) -> bool:
         requested = self.arm_requested_s
@@ -515,6 +640,12 @@ class TurnerProgram:
             )
         if not mcu.remote_ready:
             return "MCU not ready for remote (RemoteReady 0)"
+        if c.mcu_unproven:
+            return (
+                f"MCU status stream in sequence for only {c.mcu_in_sequence} frames "
+                f"(an arm needs {self.config.e2e.arm_sequence_frames} without a break: "
+                "a replayed recording is no live MCU)"
+            )
         if c.guard_stop:
             return c.guard_stop
         if not c.nav_alive:
@@ -603,6 +734,8 @@ class TurnerProgram:
                     at_zero = self.limiter.at_zero() and self.drum_rps == 0.0
                     if at_zero and self.zero_since_s is None:
                         self.zero_since_s = now_s
+                        # the spin-down is measured from here (_spin_down_fault)
+                        self._spin_low, self._spin_low_s = self._moving(image.mcu), now_s
                     standstill = c.mcu_ok and self._measured_standstill(image.mcu)
                     # The MCU dropped remote by itself (timeout, its own E2E
                     # check): requesting on would only invite it back.

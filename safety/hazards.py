@@ -74,7 +74,10 @@ HAZARDS: tuple[Hazard, ...] = (
         "no return to stock",
         "A disable ends with the remote request withdrawn after measured standstill, the MCU "
         "reporting STOCK, and the PLC silent; an MCU that does not return to stock latches "
-        "FAULT, which falls silent after the ramp and the disable timeout at the latest.",
+        "FAULT, which falls silent after the ramp and the disable timeout at the latest. After "
+        "the stop ramp the disable waits while the measured machine keeps slowing down; not "
+        "slowing for handoff.disable_timeout_s, or no standstill within "
+        "handoff.standstill_timeout_s, latches FAULT.",
         (f"{_PROGRAM}._decide", f"{_PROGRAM}._outputs"),
     ),
     Hazard(
@@ -117,7 +120,8 @@ HAZARDS: tuple[Hazard, ...] = (
         "maintenance switch ignored",
         "While the maintenance switch is not known OFF (ON, ERROR, NOT_AVAILABLE, panel lost "
         "or E2E-invalid once seen) the PLC never arms, stops and disables cleanly, falls "
-        "silent, and leaves MAINTENANCE only with the switch OFF and an operator reset.",
+        "silent, and leaves MAINTENANCE only with the switch OFF and an operator reset; a "
+        "FAULT reset while the switch is not known OFF returns to MAINTENANCE, never STOCK.",
         (f"{_PROGRAM}.scan", f"{_PROGRAM}._decide"),
     ),
     Hazard(
@@ -125,8 +129,15 @@ HAZARDS: tuple[Hazard, ...] = (
         "corrupted or replayed frames",
         "Every protected frame passes the AUTOSAR E2E Profile 11 check and the receiver's "
         "state machine; a corrupted, repeated or replayed frame is never accepted and never "
-        "refreshes freshness.",
-        ("safety.e2e:E2EReceiver.check", "safety.e2e:check_frame"),
+        "refreshes freshness. An arm needs the MCU_Status stream in sequence without a break "
+        "for e2e.arm_sequence_frames frames (a whole turn of counter and extension), so a "
+        "replayed loop of fewer frames never arms.",
+        (
+            "safety.e2e:E2EReceiver.check",
+            "safety.e2e:check_frame",
+            "gateway.can_link:CanLink._count_mcu_run",
+            f"{_PROGRAM}._arm_refusal",
+        ),
     ),
     Hazard(
         "H12",
@@ -145,9 +156,10 @@ HAZARDS: tuple[Hazard, ...] = (
     Hazard(
         "H14",
         "fault cleared without a person",
-        "FAULT is latched: only the release edge of an operator reset leaves it, only to "
-        "STOCK, and never while a hard fault is active; a held or stuck button acts once at "
-        "most, and the runtime watchdog's latch is cleared exactly then.",
+        "FAULT is latched: only the release edge of an operator reset leaves it, to STOCK with "
+        "the maintenance switch known OFF (else to MAINTENANCE), and never while a hard fault "
+        "is active; a held or stuck button acts once at most, and the runtime watchdog's latch "
+        "is cleared exactly then.",
         (f"{_PROGRAM}._decide", f"{_PROGRAM}.scan"),
     ),
     Hazard(
@@ -166,9 +178,16 @@ HAZARDS: tuple[Hazard, ...] = (
         "judge the field; in the warning field the speed is limited on the same curve. The "
         "guard judges every frame of the live LiDAR, sizes the field from the faster of the "
         "commanded and measured speed, and keeps an object it saw while it is in the blind "
-        "zone below the lowest beam, across the same width as a seen one.",
+        "zone below the lowest beam, across the same width as a seen one. The PLC trusts a "
+        "verdict only while FrameCounter advances (at least every guard.frame_timeout_s, "
+        "wrapping) and FieldLength covers the stopping distance at the larger of commanded and "
+        "measured speed (one signal step of tolerance; above the signal's range only its "
+        "maximum); otherwise SAFE_STOP, arm refused.",
         (
             f"{_PROGRAM}._guard",
+            f"{_PROGRAM}._guard_frozen",
+            f"{_PROGRAM}._field_covers",
+            "safety.stopping:protective_length_m",
             "safety.protective_field:judge",
             "safety.protective_field:object_cells",
             "safety.protective_field:ObjectMemory.forget",

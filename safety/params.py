@@ -10,7 +10,7 @@ import math
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from safety.e2e import REPLAY_LOOP_FRAMES
+from safety.e2e import REPLAY_LOOP_FRAMES, SEQUENCE_MODULO
 
 
 class Strict(BaseModel):
@@ -204,6 +204,13 @@ class E2E(Strict):
     )
     max_no_new_or_repeated: int = Field(
         default=1, ge=0, description="repeated frames in a row tolerated before INVALID"
+    )
+    arm_sequence_frames: int = Field(
+        default=SEQUENCE_MODULO,
+        ge=REPLAY_LOOP_FRAMES,
+        description="an arm needs the MCU_Status stream in sequence for this many frames "
+        f"without a break (default {SEQUENCE_MODULO}: a whole turn of counter and extension, "
+        "so a replayed loop of fewer frames never arms)",
     )
 
 

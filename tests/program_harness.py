@@ -15,10 +15,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from dbc.contract import McuMode, Mode, SwitchState
+from dbc import signal_range
+from dbc.contract import GUARD_STATUS, McuMode, Mode, SwitchState
 from plc.config import TurnerConfig
 from plc.image import InputImage, OutputImage
 from plc.program import TurnerProgram
+from safety.stopping import protective_length_m
 
 
 @dataclass
@@ -116,3 +118,20 @@ class Harness:
         self.scan(3)
         assert self.mode is Mode.AUTO, self.history[-3:]
         return self.out
+
+
+def guard_sends_frame(h: Harness) -> None:
+    """The guard stand-in's Guard_Status of this scan, as a working guard
+    sends it: from a new LiDAR frame (FrameCounter advanced, wrapping) with a
+    field at least as long as the stopping distance at the larger of the
+    commanded (the PLC's setpoint on the bus) and the measured body speed."""
+    guard, mcu, g = h.image.guard, h.image.mcu, h.config.guard
+    guard.received_s = h.t_s
+    modulo = int(signal_range(GUARD_STATUS, "FrameCounter")[1]) + 1  # the DBC's wrap
+    guard.frame_counter = (guard.frame_counter + 1) % modulo
+    measured = 0.5 * (mcu.left_track_speed_mps + mcu.right_track_speed_mps)
+    speed = max(abs(h.out.linear_setpoint_mps), abs(measured))
+    need = protective_length_m(
+        speed, g.reaction_time_s, h.config.stop.decel_mps2, g.margin_m, g.min_length_m
+    )
+    guard.field_length_m = max(guard.field_length_m, need)

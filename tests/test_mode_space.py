@@ -39,6 +39,7 @@ def test_from_every_reachable_state_a_path_leads_back_to_stock(exploration):
 def test_the_mode_graph_is_drawn(exploration):
     text = mermaid(exploration)
     assert "ARMING --> AUTO" in text and "FAULT --> STOCK" in text
+    assert "FAULT --> MAINTENANCE" in text  # a reset with the switch not known off
     assert "FAULT --> AUTO" not in text and "MAINTENANCE --> AUTO" not in text
 
 

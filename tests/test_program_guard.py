@@ -15,7 +15,7 @@ import pytest
 
 from dbc.contract import GuardState, Mode
 from plc.config import ConfigError, config_from_dict
-from tests.program_harness import Harness
+from tests.program_harness import Harness, guard_sends_frame
 
 pytestmark = pytest.mark.hazard("H16")
 
@@ -29,7 +29,7 @@ class GuardHarness(Harness):
         out = self.out
         for _ in range(n):
             if self.guard_sends:
-                self.image.guard.received_s = self.t_s
+                guard_sends_frame(self)
             out = super().scan(1, dt)
         return out
 

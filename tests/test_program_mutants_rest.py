@@ -17,7 +17,7 @@ from plc.mode_space import Letter, explore
 from plc.program import TRANSITIONS, TurnerProgram
 from safety.kinematics import body_to_tracks
 from safety.limiter import MotionCommand
-from tests.program_harness import Harness
+from tests.program_harness import Harness, guard_sends_frame
 
 GRID_S = 1.0 / 64  # a scan period that is exact in binary: times on it add up exactly
 
@@ -46,7 +46,7 @@ class GuardHarness(Harness):
         out = self.out
         for _ in range(n):
             if self.guard_sends:
-                self.image.guard.received_s = self.t_s
+                guard_sends_frame(self)
             out = super().scan(1, dt_s)
         return out
 

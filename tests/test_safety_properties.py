@@ -240,8 +240,11 @@ class Checker:
             assert o.mode is Mode.FAULT, (pm, o.mode, o.last_event)
         if integrity:  # H9
             assert o.mode is Mode.FAULT, (pm, o.mode, o.last_event)
-        if pm is Mode.FAULT and o.mode is not Mode.FAULT:  # H14
-            assert o.mode is Mode.STOCK and released, o.last_event
+        if pm is Mode.FAULT and o.mode is not Mode.FAULT:  # H14, H10
+            # to STOCK with the switch known OFF, else back to MAINTENANCE
+            assert released and o.mode is (Mode.STOCK if switch_off else Mode.MAINTENANCE), (
+                o.last_event
+            )
             why = (gap, seg.bus_error, estop, s.mcu_mode, mcu_ok, s.mcu_fault_code, pm)
             assert not blocking and not integrity, (o.last_event, why)
         assert o.reset_runtime_fault == (pm is Mode.FAULT and o.mode is not Mode.FAULT)
@@ -274,9 +277,9 @@ class Checker:
             if at_zero and o.drum_setpoint_rps == 0.0 and self.zero_since_s is None:
                 self.zero_since_s = s.t_s
             if o.remote_request:
-                if self.zero_since_s is not None:
+                if self.zero_since_s is not None:  # the measured spin-down, bounded
                     waited = s.t_s - self.zero_since_s
-                    assert waited <= cfg.handoff.disable_timeout_s + EPS, waited
+                    assert waited <= cfg.handoff.standstill_timeout_s + EPS, waited
             else:
                 self.withdrawn_s = s.t_s if self.withdrawn_s is None else self.withdrawn_s
                 waited = s.t_s - self.withdrawn_s
@@ -307,10 +310,12 @@ def test_every_invariant_holds_on_every_scan(cl, plan):
     each with its guard true on the inputs (ARMING on an arm edge with every
     precondition; AUTO after the MCU's REMOTE, received after the request;
     FAULT on every hard or integrity fault; FAULT left only on a reset's
-    release to STOCK, with the runtime latch cleared exactly then;
-    MAINTENANCE left only with the switch off and a reset); and every mode
-    within its time (ARMING: ack timeout; SAFE_STOP: the ramp; DISABLING: the
-    disable timeout twice; a FAULT transmits for at most its grace)."""
+    release, to STOCK with the switch known off, else to MAINTENANCE, with the
+    runtime latch cleared exactly then; MAINTENANCE left only with the switch
+    off and a reset); and every mode within its time (ARMING: ack timeout;
+    SAFE_STOP: the ramp; DISABLING: the measured spin-down's bound after the
+    ramp, the disable timeout after the withdrawal; a FAULT transmits for at
+    most its grace)."""
     config, lag_s = cl
     checker = check_run(simulate(config, plan, lag_s))
     event(f"modes reached: {len({s.out.mode for s in checker.run.scans})}")
@@ -387,7 +392,7 @@ def test_maintenance_switch_silences_the_plc_and_holds_maintenance(cl, drive, ki
     machine drives, and stays there while anything else happens (buttons,
     MCU behaviours, faults): from then on ARMING and AUTO are never entered,
     the PLC is silent no later than the stop ramp from the speed at that
-    moment plus the disable timeout twice plus, if it went through FAULT, the
+    moment plus the spin-down bound and the disable timeout plus, if it went through FAULT, the
     fault grace, and it ends in MAINTENANCE or (silent) FAULT. The switch
     span is longer than the bound by construction, so the silence is checked
     in every example."""
@@ -404,7 +409,8 @@ def test_maintenance_switch_silences_the_plc_and_holds_maintenance(cl, drive, ki
     bound_max = (
         ramp_s(config, lim.drum_off.max_track_speed_mps)
         + lim.max_drum_speed_rps / lim.drum_decel_rps2
-        + 2 * h.disable_timeout_s
+        + h.standstill_timeout_s
+        + h.disable_timeout_s
         + fault_grace_s(config)
         + config.watchdog.panel_timeout_s
         + 4 * DT_MAX_S
@@ -424,7 +430,8 @@ def test_maintenance_switch_silences_the_plc_and_holds_maintenance(cl, drive, ki
     seen_s = on.t_s + (config.watchdog.panel_timeout_s if kind == "silent" else 0.0)
     bound = (
         max(ramp_s(config, speed), drum / lim.drum_decel_rps2)
-        + 2 * h.disable_timeout_s
+        + h.standstill_timeout_s
+        + h.disable_timeout_s
         + 4 * DT_MAX_S
     )
     fault_s = None

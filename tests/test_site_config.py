@@ -62,7 +62,9 @@ def test_the_keys_are_the_ones_files_hold():
     """Splitting the model moved no key: the same sections, every key under its old name."""
     assert sorted(TurnerConfig.model_fields) == sorted(SECTIONS)
     keys = {key for key, _, _ in iter_keys()}
-    assert len(keys) == 105  # as before the split (checked against main)
+    # 105 as before the split (checked against main), + handoff.standstill_timeout_s,
+    # e2e.arm_sequence_frames
+    assert len(keys) == 107
     assert {"machine.track_gauge_m", "limits.drum_on.max_linear_mps", "can.channel"} <= keys
     assert set(SiteConfig.model_fields) < set(TurnerConfig.model_fields)
 
