@@ -155,7 +155,8 @@ def evaluate(fault: Fault, ctx: Ctx, log, onset: float, plc_lines: list[str]) ->
         events = [ln for ln in plc_lines if ln.startswith("EVENT ")]
         refusals = [ln for ln in events if "arm refused" in ln]
         detail["event"] = refusals[0] if refusals else (events[-1] if events else "")
-        ok &= bool(refusals) and "measured standstill" in refusals[0]
+        # the row's own check names its reason; the default: no standstill
+        ok &= bool(refusals) and (fault.check is not None or "measured standstill" in refusals[0])
         ok &= not any("mode=ARMING" in ln or "mode=AUTO" in ln for ln in events)
         detail["plc_frames"] = int(d.t_s.size)
         ok &= d.t_s.size == 0  # the bus carried no frame from the PLC

@@ -461,4 +461,5 @@ def config_invalid_row(out: Path) -> dict[str, Any]:
 
 
 # Rows kept in their own modules append themselves to FAULTS when imported.
+import bench.faults_program  # noqa: E402, F401
 import bench.faults_socketcan  # noqa: E402, F401
