@@ -18,8 +18,9 @@ Invariants checked on every transition and in every state (``check``):
 AUTO entered only from ARMING on the MCU's REMOTE, and ARMING only from
 STOCK on an arm edge with its preconditions; MAINTENANCE left only with the
 switch known OFF and a reset's release (to STOCK) or on a bus-integrity
-fault (to a silent FAULT); FAULT left only by a reset's release, to STOCK
-with the switch known OFF, else to MAINTENANCE;
+fault (to a silent FAULT); FAULT left only by a reset's release, to
+MAINTENANCE with the switch not known OFF once the panel was seen, else to
+STOCK;
 silent in STOCK and MAINTENANCE; and from every reachable state a path back
 to STOCK exists.
 """
@@ -138,6 +139,7 @@ def _apply(program: TurnerProgram, env: Env, letter: Letter, config: TurnerConfi
         out = program.scan(im, t)
         inputs = _inputs_class(env, config)
         inputs["released"] = was_held and not op.reset  # the panel's button stays released
+        inputs["panel_seen"] = program.panel_seen  # once seen, a switch not OFF counts as on
         seen.append((t, inputs, out))
         env.out = out
     return seen
@@ -277,8 +279,9 @@ def check(prev_mode: Mode, seen: list, letter: Letter) -> list[str]:
             if new is Mode.FAULT and inp["mcu"] is not McuMode.REMOTE:
                 found.append(f"{where}: MAINTENANCE -> FAULT without a bus-integrity fault")
         if mode is Mode.FAULT and new is not Mode.FAULT:
-            # to STOCK with the switch known OFF, else back to MAINTENANCE
-            to = Mode.STOCK if inp["switch_off"] else Mode.MAINTENANCE
+            # back to MAINTENANCE with the switch not known OFF (the panel seen), else STOCK
+            on = inp.get("panel_seen", True) and not inp["switch_off"]
+            to = Mode.MAINTENANCE if on else Mode.STOCK
             if new is not to or not released:
                 found.append(
                     f"{where}: FAULT left other than by a reset's release to STOCK "

@@ -495,10 +495,12 @@ class TurnerProgram:
         if mode is Mode.FAULT:
             blocking = c.hard_fault if c.hard_fault != RUNTIME_FAULT else ""
             if c.reset and not blocking and not c.integrity_fault:
-                if c.switch_off:
-                    self._go("reset", now_s, "operator reset")
-                else:
+                # The switch not known OFF once the panel was seen counts as on
+                # (as in STOCK): back to MAINTENANCE, never a scan of STOCK.
+                if c.switch_on:
                     self._go("reset_to_maintenance", now_s, "operator reset, switch not known off")
+                else:
+                    self._go("reset", now_s, "operator reset")
                 self._reset_accepted = True  # the host clears its runtime latch, once
             return
         if c.integrity_fault:

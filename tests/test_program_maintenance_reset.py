@@ -69,6 +69,24 @@ def test_a_reset_with_the_switch_off_goes_to_stock():
     assert h.mode is Mode.STOCK
 
 
+def test_a_reset_before_any_panel_frame_goes_to_stock():
+    """A PLC that has never seen the panel treats the switch as in STOCK (no
+    MAINTENANCE, no arm either: an arm needs the switch known OFF): a FAULT's
+    reset goes to STOCK, as STOCK itself would not go to MAINTENANCE."""
+    h = Harness(honest_mcu=False, panel_sends=False)
+    h.scan(20)
+    assert h.mode is Mode.STOCK
+    h.image.mcu.mode = McuMode.REMOTE
+    h.scan()
+    assert h.mode is Mode.FAULT
+    h.image.mcu.mode = McuMode.STOCK
+    h.scan(5)
+    h.press("reset")
+    assert h.mode is Mode.STOCK, h.out.last_event
+    h.press("arm")
+    assert h.mode is Mode.STOCK and "maintenance switch not known" in h.out.last_event
+
+
 def test_the_transition_table_has_the_reset_to_maintenance():
     assert {"trigger": "reset_to_maintenance", "source": "FAULT", "dest": "MAINTENANCE"} in (
         TRANSITIONS

@@ -241,10 +241,9 @@ class Checker:
         if integrity:  # H9
             assert o.mode is Mode.FAULT, (pm, o.mode, o.last_event)
         if pm is Mode.FAULT and o.mode is not Mode.FAULT:  # H14, H10
-            # to STOCK with the switch known OFF, else back to MAINTENANCE
-            assert released and o.mode is (Mode.STOCK if switch_off else Mode.MAINTENANCE), (
-                o.last_event
-            )
+            # back to MAINTENANCE with the switch not known OFF once the panel was seen
+            on = self.panel_seen and not switch_off
+            assert released and o.mode is (Mode.MAINTENANCE if on else Mode.STOCK), o.last_event
             why = (gap, seg.bus_error, estop, s.mcu_mode, mcu_ok, s.mcu_fault_code, pm)
             assert not blocking and not integrity, (o.last_event, why)
         assert o.reset_runtime_fault == (pm is Mode.FAULT and o.mode is not Mode.FAULT)
