@@ -18,7 +18,9 @@ Invariants checked on every transition and in every state (``check``):
 AUTO entered only from ARMING on the MCU's REMOTE, and ARMING only from
 STOCK on an arm edge with its preconditions; MAINTENANCE left only with the
 switch known OFF and a reset's release (to STOCK) or on a bus-integrity
-fault (to a silent FAULT); FAULT left only by a reset's release, to STOCK;
+fault (to a silent FAULT); FAULT left only by a reset's release, to
+MAINTENANCE with the switch not known OFF once the panel was seen, else to
+STOCK;
 silent in STOCK and MAINTENANCE; and from every reachable state a path back
 to STOCK exists.
 """
@@ -137,6 +139,7 @@ def _apply(program: TurnerProgram, env: Env, letter: Letter, config: TurnerConfi
         out = program.scan(im, t)
         inputs = _inputs_class(env, config)
         inputs["released"] = was_held and not op.reset  # the panel's button stays released
+        inputs["panel_seen"] = program.panel_seen  # once seen, a switch not OFF counts as on
         seen.append((t, inputs, out))
         env.out = out
     return seen
@@ -275,8 +278,15 @@ def check(prev_mode: Mode, seen: list, letter: Letter) -> list[str]:
                 found.append(f"{where}: MAINTENANCE left to {new.name}")
             if new is Mode.FAULT and inp["mcu"] is not McuMode.REMOTE:
                 found.append(f"{where}: MAINTENANCE -> FAULT without a bus-integrity fault")
-        if mode is Mode.FAULT and new is not Mode.FAULT and (new is not Mode.STOCK or not released):
-            found.append(f"{where}: FAULT left other than by a reset's release to STOCK")
+        if mode is Mode.FAULT and new is not Mode.FAULT:
+            # back to MAINTENANCE with the switch not known OFF (the panel seen), else STOCK
+            on = inp.get("panel_seen", True) and not inp["switch_off"]
+            to = Mode.MAINTENANCE if on else Mode.STOCK
+            if new is not to or not released:
+                found.append(
+                    f"{where}: FAULT left other than by a reset's release to STOCK "
+                    "(switch OFF) or MAINTENANCE (switch not known OFF)"
+                )
         if out.reset_runtime_fault != (mode is Mode.FAULT and new is not Mode.FAULT):
             found.append(f"{where}: runtime latch cleared out of turn")
         mode = new

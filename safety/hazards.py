@@ -76,7 +76,10 @@ HAZARDS: tuple[Hazard, ...] = (
         "no return to stock",
         "A disable ends with the remote request withdrawn after measured standstill, the MCU "
         "reporting STOCK, and the PLC silent; an MCU that does not return to stock latches "
-        "FAULT, which falls silent after the ramp and the disable timeout at the latest.",
+        "FAULT, which falls silent after the ramp and the disable timeout at the latest. After "
+        "the stop ramp the disable waits while the measured machine keeps slowing down; not "
+        "slowing for handoff.disable_timeout_s, or no standstill within "
+        "handoff.standstill_timeout_s, latches FAULT.",
         (f"{_PROGRAM}._decide", f"{_PROGRAM}._outputs"),
     ),
     Hazard(
@@ -129,7 +132,8 @@ HAZARDS: tuple[Hazard, ...] = (
         "maintenance switch ignored",
         "While the maintenance switch is not known OFF (ON, ERROR, NOT_AVAILABLE, panel lost "
         "or E2E-invalid once seen) the PLC never arms, stops and disables cleanly, falls "
-        "silent, and leaves MAINTENANCE only with the switch OFF and an operator reset.",
+        "silent, and leaves MAINTENANCE only with the switch OFF and an operator reset; a "
+        "FAULT reset while the switch is not known OFF returns to MAINTENANCE, never STOCK.",
         (f"{_PROGRAM}.scan", f"{_PROGRAM}._decide"),
     ),
     Hazard(
@@ -137,8 +141,15 @@ HAZARDS: tuple[Hazard, ...] = (
         "corrupted or replayed frames",
         "Every protected frame passes the AUTOSAR E2E Profile 11 check and the receiver's "
         "state machine; a corrupted, repeated or replayed frame is never accepted and never "
-        "refreshes freshness.",
-        ("safety.e2e:E2EReceiver.check", "safety.e2e:check_frame"),
+        "refreshes freshness. An arm needs the MCU_Status stream in sequence without a break "
+        "for e2e.arm_sequence_frames frames (a whole turn of counter and extension), so a "
+        "replayed loop of fewer frames never arms.",
+        (
+            "safety.e2e:E2EReceiver.check",
+            "safety.e2e:check_frame",
+            "gateway.can_link:CanLink._count_mcu_run",
+            f"{_PROGRAM}._arm_refusal",
+        ),
     ),
     Hazard(
         "H12",
@@ -157,13 +168,13 @@ HAZARDS: tuple[Hazard, ...] = (
     Hazard(
         "H14",
         "fault cleared without a person",
-        "FAULT is latched: only the release edge of an operator reset leaves it, only to "
-        "STOCK, and never while a hard fault is active; a held or stuck button acts once at "
-        "most, and the runtime watchdog's latch is cleared exactly then. By default a "
-        "ResetFault over OPC-UA only requests: the release of the panel's reset button (a "
-        "person at the machine) is the reset. A restarted communication process never turns "
-        "its operator counters into an act: the first record of each generation is the "
-        "baseline.",
+        "FAULT is latched: only the release edge of an operator reset leaves it, to STOCK with "
+        "the maintenance switch known OFF (else to MAINTENANCE), and never while a hard fault "
+        "is active; a held or stuck button acts once at most, and the runtime watchdog's latch "
+        "is cleared exactly then. By default a ResetFault over OPC-UA only requests: the "
+        "release of the panel's reset button (a person at the machine) is the reset. A "
+        "restarted communication process never turns its operator counters into an act: the "
+        "first record of each generation is the baseline.",
         (f"{_PROGRAM}._decide", f"{_PROGRAM}.scan", "gateway.comm_image:ScanSide.update_inputs"),
     ),
     Hazard(
@@ -189,9 +200,16 @@ HAZARDS: tuple[Hazard, ...] = (
         "once the last good frame is older than the timeout); an error on the judging path "
         "latches FAULT on the bus, never the last verdict; a frame with fewer than min_returns "
         "finite returns in the field's region, or with more than blocked_share of its returns "
-        "within min_range_m of the sensor, is FAULT.",
+        "within min_range_m of the sensor, is FAULT. The PLC trusts a "
+        "verdict only while FrameCounter advances (at least every guard.frame_timeout_s, "
+        "wrapping) and FieldLength covers the stopping distance at the larger of commanded and "
+        "measured speed (one signal step of tolerance; above the signal's range only its "
+        "maximum); otherwise SAFE_STOP, arm refused.",
         (
             f"{_PROGRAM}._guard",
+            f"{_PROGRAM}._guard_frozen",
+            f"{_PROGRAM}._field_covers",
+            "safety.stopping:protective_length_m",
             "safety.protective_field:judge",
             "safety.protective_field:object_cells",
             "safety.protective_field:ObjectMemory.forget",
