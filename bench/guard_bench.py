@@ -14,10 +14,14 @@ scripted object:
 
 The run ends a few seconds after the protective stop (the machine stands
 before the object; the PLC has disabled). ``summary.json`` holds, under
-``guard``, bench/guard_metrics.py's figures, and the checks: at least one
-protective stop, ``min_object_distance_m > 0`` (no contact), no false stop.
+``guard``, bench/guard_metrics.py's figures, and the checks: exactly the one
+protective stop the object provokes (``PROVOKED_STOPS``) and no other safety
+reaction (``safety_reactions``: the PLC's modes ARMING > AUTO > SAFE_STOP >
+DISABLING, the SAFE_STOP entered from AUTO while Guard_Status said
+PROTECTIVE_STOP; a FAULT in the spin-down or a stop for another cause fails),
+``min_object_distance_m > 0`` (no contact), no false stop.
 `turner bench windrow --guard` runs scenario 3 itself with the guard on: no
-stop at all, no false stop.
+stop at all, no safety reaction, no false stop.
 """
 
 from __future__ import annotations
@@ -31,6 +35,9 @@ if TYPE_CHECKING:
     from bench.windrow import WindrowSettings
 
 SCENARIOS = {"guard_person": "person", "guard_loader": "loader", "guard_hidden": "hidden"}
+# Each script's object stops the machine once: navigation ends its route on the
+# stop and the machine stands until the run disables it, so there is no second.
+PROVOKED_STOPS = 1
 STAND_AFTER_STOP_S = 8.0
 _ROUTE_ONLY = ("follower_reached_end", "windrows_turned", "coverage", "lateral_error_max_m")
 _first_stop: dict[str, float] = {}
@@ -66,16 +73,28 @@ def stopped_for_object(stack) -> bool:
 
 
 def guard_checks(stack, checks: list[dict[str, Any]], row) -> dict[str, Any]:
-    """The guard's figures; its checks added to (and, with an object, the
-    route's completion checks taken out of) ``checks``."""
+    """The guard's figures; its checks added to ``checks``. With an object the
+    route's completion checks are taken out (the stop ends the route) and the
+    job's "no safety reaction" becomes "exactly the provoked protective stops,
+    and nothing else"."""
     from bench.guard_metrics import guard_summary
+    from bench.metrics import plc_modes, read_bus_log, safety_reactions
 
     g = guard_summary(stack.bus_log, stack.objects_log)
     g["script"] = stack.guard
     g["detect_ms"] = _detect_ms(stack.guard_log)
     if stack.guard != "none":
-        checks[:] = [c for c in checks if c["check"] not in _ROUTE_ONLY]
-        row("protective_stops", ">= 1", g["protective_stops"], g["protective_stops"] >= 1)
+        checks[:] = [c for c in checks if c["check"] not in (*_ROUTE_ONLY, "safety_reactions")]
+        stops = g["protective_stops"]
+        row("protective_stops", PROVOKED_STOPS, stops, stops == PROVOKED_STOPS)
+        modes = plc_modes(read_bus_log(stack.bus_log).drive)
+        reactions = safety_reactions(modes)
+        row(
+            "safety_reactions",
+            f"{PROVOKED_STOPS} (the protective stop only)",
+            f"{reactions} ({' > '.join(modes)}), {g['stops_other']} for another cause",
+            reactions == stops == PROVOKED_STOPS and g["stops_other"] == 0,
+        )
         d = g["min_object_distance_m"]
         row("min_object_distance_m", "> 0", d, d is not None and d > 0)
     else:

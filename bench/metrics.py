@@ -535,20 +535,28 @@ def disable_metrics(data: RunData, grace_s: float = DISABLE_GRACE_S) -> dict[str
 SAFETY_REACTIONS = frozenset({Mode.SAFE_STOP.name, Mode.FAULT.name})
 
 
+def plc_modes(drive: DriveFrames) -> list[str]:
+    """The PLC's modes in the order its own frames report them (each once per entry)."""
+    modes: list[str] = []
+    for code in drive.plc_mode:
+        label = enum_label(Mode, code)
+        if not modes or modes[-1] != label:
+            modes.append(label)
+    return modes
+
+
+def safety_reactions(modes: Sequence[str]) -> int:
+    """Entries into a safety reaction (SAFE_STOP or FAULT) in a mode sequence."""
+    return sum(label in SAFETY_REACTIONS for label in modes)
+
+
 def mode_metrics(data: RunData) -> dict[str, object]:
     """The PLC's modes in the order its own frames report them, and how often it
     entered a safety reaction (SAFE_STOP or FAULT). A run that exits cleanly can
     still have safe-stopped on the way (a starved MCU's status lost, say); only
     the mode sequence tells that run from one that went as the scenario says."""
-    modes: list[str] = []
-    for code in data.bus.drive.plc_mode:
-        label = enum_label(Mode, code)
-        if not modes or modes[-1] != label:
-            modes.append(label)
-    return {
-        "plc_modes": modes,
-        "plc_safety_reactions": sum(label in SAFETY_REACTIONS for label in modes),
-    }
+    modes = plc_modes(data.bus.drive)
+    return {"plc_modes": modes, "plc_safety_reactions": safety_reactions(modes)}
 
 
 def event_metrics(data: RunData) -> dict[str, object]:
