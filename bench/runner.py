@@ -77,6 +77,7 @@ def run_scenario(
         ("right_slip", "--right-slip"),
         ("yaw_slip", "--yaw-slip"),
         ("track_tau_s", "--track-tau-s"),
+        ("drum_tau_s", "--drum-tau-s"),
     ):
         value = getattr(scenario.plant, key)
         if value is not None:

@@ -117,6 +117,9 @@ class PlantSpec(_Strict):
     right_slip: Annotated[float, Field(ge=0, lt=1)] | None = None
     yaw_slip: Annotated[float, Field(ge=0, lt=1)] | None = None
     track_tau_s: _Pos | None = None
+    drum_tau_s: _Pos | None = Field(
+        default=None, description="the drum's lag (s): how slowly it spins up and coasts down"
+    )
 
 
 Action = Literal[
