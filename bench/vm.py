@@ -69,6 +69,14 @@ mount -t tmpfs tmpfs /host/dev/shm
 mount -t tmpfs tmpfs /host/tmp
 mount -t tmpfs tmpfs /host/run
 # The shares after the tmpfs mounts: a folder under /tmp stays the host's.
+# The checkout (and the working directory, the Python environment) read-only at
+# their own paths first, so one under the host's /tmp is there too.
+for i in 0 1 2; do
+  RO=$(param ro$i)
+  [ -n "$RO" ] || continue
+  mkdir -p /host$RO 2>/dev/null
+  mount -t 9p -o $OPTS,ro,cache=loose ro$i /host$RO || die "cannot mount the checkout $RO"
+done
 JOB=$(param job)
 WRITABLE=$(param writable)
 mkdir -p /host$JOB 2>/dev/null
@@ -300,15 +308,47 @@ def _write_job(job: Path, cmd: list[str], cwd: Path, accel: str, fonts: Path | N
         if fonts is not None
         else ""
     )
+    lost = shlex.quote(f"turner vm: the working directory {cwd} is not in the guest")
     (job / "job.sh").write_text(
-        f'{exports}\nmkdir -p "$HOME"\n{fonts_line}cd {shlex.quote(str(cwd))} || exit 125\n'
+        f'{exports}\nmkdir -p "$HOME"\n{fonts_line}'
+        f"cd {shlex.quote(str(cwd))} || {{ echo {lost} >&2; exit 125; }}\n"
         f"exec {shlex.join(cmd)}\n"
     )
     for name in ("stdout", "stderr", "rc", "console.log"):
         (job / name).unlink(missing_ok=True)
 
 
-def _qemu_args(cache: Path, job: Path, writable: Path | None, accel: str) -> list[str]:
+MAX_READ_ONLY_SHARES = 3  # the init script's loop: ro0, ro1, ro2
+
+
+def checkout_root() -> Path:
+    """The tree this `turner` runs from (the folder that holds bench/)."""
+    return Path(__file__).resolve().parents[1]
+
+
+def read_only_shares(cwd: Path, writable: Path | None = None) -> list[Path]:
+    """The folders the guest mounts read-only at their own paths over its root:
+    the checkout, the working directory and the Python environment.
+
+    The guest's root is the host's, but with its own tmpfs on /tmp and /run:
+    without their own shares a checkout (or a virtualenv) under the host's /tmp
+    is not there and the job cannot even ``cd`` into it. A folder inside
+    another share (or inside ``writable``) needs none; parents come first."""
+    wanted = [checkout_root(), cwd.resolve(), Path(sys.prefix).resolve()]
+    covers = [writable.resolve()] if writable is not None else []
+    out: list[Path] = []
+    for path in sorted(set(wanted), key=lambda p: len(p.parts)):
+        if path == Path("/") or any(path.is_relative_to(c) for c in [*covers, *out]):
+            continue
+        if any(c.isspace() for c in str(path)):
+            raise VmError(f"{path}: the VM cannot share a path with whitespace; clone elsewhere")
+        out.append(path)
+    return out[:MAX_READ_ONLY_SHARES]
+
+
+def _qemu_args(
+    cache: Path, job: Path, writable: Path | None, accel: str, read_only: list[Path] = ()
+) -> list[str]:
     append = f"console=ttyS0 quiet panic=-1 edd=off turner.job={job}"
     shares = [
         "-virtfs",
@@ -317,6 +357,13 @@ def _qemu_args(cache: Path, job: Path, writable: Path | None, accel: str) -> lis
         "-virtfs",
         f"local,path={job},mount_tag=job,security_model=passthrough,id=job",
     ]
+    for i, path in enumerate(read_only[:MAX_READ_ONLY_SHARES]):
+        append += f" turner.ro{i}={path}"
+        shares += [
+            "-virtfs",
+            f"local,path={path},mount_tag=ro{i},security_model=passthrough,readonly=on,"
+            f"multidevs=remap,id=ro{i}",
+        ]
     if writable is not None:
         append += f" turner.writable={writable}"
         shares += [
@@ -467,6 +514,7 @@ def run_in_vm(
         if any(c.isspace() for c in str(writable)):
             raise VmError(f"--writable {writable}: the path must not contain whitespace")
         writable.mkdir(parents=True, exist_ok=True)
+    read_only = read_only_shares(cwd, writable)
     jobs = cache / "jobs"
     jobs.mkdir(parents=True, exist_ok=True)
     _remove_stale_jobs(jobs)
@@ -479,7 +527,7 @@ def run_in_vm(
         for i, how in enumerate(tries):
             _write_job(job, cmd, cwd, how, fonts)
             qemu = subprocess.Popen(
-                _qemu_args(cache, job, writable, how),
+                _qemu_args(cache, job, writable, how, read_only),
                 stdin=subprocess.DEVNULL,
                 stdout=subprocess.DEVNULL,
                 stderr=open(job / "qemu.err", "wb"),  # noqa: SIM115 - closed with the process

@@ -10,7 +10,11 @@ in the same working directory and powers off. CMD's stdout and stderr come
 back as they are written, its exit status is ``turner vm run``'s.
 
 ``--writable DIR`` shares DIR read-write at the same path (a second 9p share);
-everything else is read-only, ``/tmp`` is a tmpfs of the guest.
+everything else is read-only, ``/tmp`` is a tmpfs of the guest. The checkout
+this `turner` runs from, the working directory and the Python environment are
+shares of their own, read-only at their paths over the guest's tmpfs, so a
+checkout under the host's /tmp (a fresh clone) is there too
+(``bench.vm.read_only_shares``).
 
 The kernel and the initramfs are built once into the cache folder
 (``$TURNER_VM_CACHE``, default ``~/.cache/turner/vm``) by ``turner vm build``
