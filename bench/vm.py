@@ -19,6 +19,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 from plc.emulation import ACCEL_ENV, TCG_SCALE, startup_scale
@@ -347,7 +348,7 @@ def read_only_shares(cwd: Path, writable: Path | None = None) -> list[Path]:
 
 
 def _qemu_args(
-    cache: Path, job: Path, writable: Path | None, accel: str, read_only: list[Path] = ()
+    cache: Path, job: Path, writable: Path | None, accel: str, read_only: Sequence[Path] = ()
 ) -> list[str]:
     append = f"console=ttyS0 quiet panic=-1 edd=off turner.job={job}"
     shares = [
