@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from bench.plants import Box, CompostPlant, Heap, WindrowTruth, profile
+from bench.plants import Box, CompostPlant, Heap, WindrowTruth
 from nav.windrows.mapping import Mount
 
 GROUND_CELL_M = 0.25
@@ -128,22 +128,13 @@ def _ground_mesh(plant: CompostPlant) -> Mesh:
 
 def _windrow_mesh(plant: CompostPlant, w: WindrowTruth) -> Mesh:
     half = w.half_base_m
-    s = np.arange(-half, w.crest_length_m + half + 0.05, 0.1)
+    r0, r1 = w.end_reach_m
+    s = np.arange(-r0, w.crest_length_m + r1 + 0.05, 0.1)
     n = np.linspace(-half, half, int(round(2 * half / 0.05)) + 1)
     ss, nn = np.meshgrid(s, n)
-    ext, ext_s, ext_t = w._ext, w._s, w._tangent  # the centreline extended over the caps
-    px = np.interp(ss, ext_s, ext[:, 0])
-    py = np.interp(ss, ext_s, ext[:, 1])
-    tx = np.interp(ss, ext_s, ext_t[:, 0])
-    ty = np.interp(ss, ext_s, ext_t[:, 1])
-    norm = np.hypot(tx, ty)
-    tx, ty = tx / norm, ty / norm
-    x, y = px - nn * ty, py + nn * tx
-    h = np.zeros_like(ss)
-    for a, b in w.pieces:
-        ds = np.where(ss < a, a - ss, np.where(ss > b, ss - b, 0.0))
-        h = np.maximum(h, w.height_m * profile(np.hypot(ds, nn) / half))
-    return grid_mesh(x, y, plant.height_m(x, y) + h)
+    xy = w.point_sn(ss, nn)  # the centreline extended over the ends
+    x, y = xy[..., 0], xy[..., 1]
+    return grid_mesh(x, y, plant.height_m(x, y) + w.height_sn(ss, nn))
 
 
 def _heap_mesh(plant: CompostPlant, hp: Heap) -> Mesh:

@@ -14,8 +14,9 @@ clouds written for the map are ``origin + local`` in float64, never float32.
   loader leaves it (a bow plus a few sinusoids, up to a few decimetres);
   the section is triangular with a rounded crest,
   ``h = H (1 - |n / w|^p)`` (w the half base, p = 1.6); the ends are half
-  cones of the same profile. A windrow may have a *gap* (a metre or two
-  with no compost, the loader's break): still one windrow.
+  cones of the same profile, or (``EndShape``) tapers, rounded or steep
+  ends. A windrow may have a *gap* (a metre or two with no compost, the
+  loader's break): still one windrow.
 * **Clutter** that is not a windrow: bunker walls and a loading station
   (boxes, also in the site map as obstacles), a parked wheel loader (boxes),
   a heap of finished compost (a dome).
@@ -32,7 +33,9 @@ numbers by, so a detected id names the same windrow.
 parallel windrows), ``blocks`` (two blocks at different angles, mixed
 lengths), ``demo`` (four 35-40 m windrows: the quick start's plant), ``short``
 (two 12 m windrows: the bench test's plant, below the paper's lengths on
-purpose, to keep the test short).
+purpose, to keep the test short), ``tapered`` (six curved windrows 1-1.6 m
+apart, ends of every ``EndShape``: linear tapers over 1-3 m to a low lip,
+rounded, steep, one end lost in an occlusion hole; clutter as usual).
 """
 
 from __future__ import annotations
@@ -49,7 +52,7 @@ from shapely.geometry import Polygon
 
 from nav.windrows.model import number_windrows
 
-LAYOUTS = ("rows", "blocks", "demo", "short")
+LAYOUTS = ("rows", "blocks", "demo", "short", "tapered")
 PROFILE_EXPONENT = 1.6
 CENTRELINE_SPACING_M = 0.05
 
@@ -121,15 +124,79 @@ def profile(u: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class EndShape:
+    """How a windrow ends beyond its last full-height section (``ds`` metres on).
+
+    * ``cone``: the section's profile turned about the crest's end (the material
+      ends a half base on, rounded in plan): the generator's first ends.
+    * ``linear``: the crest falls straight over ``length_m`` to a ``lip_m`` high
+      lip, then stops; the section narrows to 70 % on the way (a loader's taper).
+    * ``rounded``: a half ellipsoid ``length_m`` long (height and width fall as
+      sqrt(1 - (ds / L)^2)).
+    * ``steep``: a cut face: full width, the crest falls to nothing over
+      ``length_m`` (0.4-0.6 m: 70 degrees and more).
+
+    The material ends ``length_m`` beyond the last full section (``cone``: the
+    half base)."""
+
+    kind: str = "cone"
+    length_m: float = 0.0
+    lip_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in END_KINDS:
+            raise ValueError(f"end shape: one of {', '.join(END_KINDS)}, got {self.kind!r}")
+        if self.kind != "cone" and self.length_m <= 0.0:
+            raise ValueError(f"end shape {self.kind}: length_m must be > 0")
+
+    def reach_m(self, half_base_m: float) -> float:
+        return half_base_m if self.kind == "cone" else self.length_m
+
+    def height(self, ds: np.ndarray, n: np.ndarray, height_m: float, w: float) -> np.ndarray:
+        """Compost height at ``ds`` >= 0 beyond the last full section, ``n`` across."""
+        if self.kind == "cone":
+            return height_m * profile(np.hypot(ds, n) / w)
+        L = self.length_m
+        u = np.clip(ds / L, 0.0, 1.0)
+        if self.kind == "linear":
+            crest = self.lip_m + (height_m - self.lip_m) * (1.0 - u)
+            width = w * (1.0 - 0.3 * u)
+        elif self.kind == "rounded":
+            q = np.sqrt(np.clip(1.0 - u * u, 0.0, 1.0))
+            crest, width = height_m * q, w * np.maximum(q, 1e-6)
+        else:  # steep
+            crest, width = height_m * (1.0 - u), np.full(np.shape(u), w)
+        return np.where(ds <= L, crest * profile(n / width), 0.0)
+
+    def half_width(self, ds: np.ndarray, w: float) -> np.ndarray:
+        """Half width of the base ``ds`` beyond the last full section (the footprint)."""
+        L = self.reach_m(w)
+        u = np.clip(ds / L, 0.0, 1.0)
+        if self.kind == "cone":
+            return np.sqrt(np.clip(w * w - ds * ds, 0.0, None))
+        if self.kind == "linear":
+            return w * (1.0 - 0.3 * u)
+        if self.kind == "rounded":
+            return w * np.sqrt(np.clip(1.0 - u * u, 0.0, 1.0))
+        return np.full(np.shape(u), w)
+
+
+END_KINDS = ("cone", "linear", "rounded", "steep")
+CONE = EndShape()
+
+
+@dataclass(frozen=True)
 class WindrowTruth:
     """One windrow: dense crest line from the first to the last full-height
-    section (s = 0 .. crest length), its profile, and where compost lies."""
+    section (s = 0 .. crest length), its profile, and where compost lies;
+    ``ends`` says how it ends at s = 0 and at the crest length."""
 
     id: int
     centreline_m: np.ndarray = field(repr=False)  # (M, 2) local, uniform spacing
     base_width_m: float
     height_m: float
     pieces: tuple[tuple[float, float], ...]  # s intervals with compost at full height
+    ends: tuple[EndShape, EndShape] = (CONE, CONE)
     _tree: cKDTree = field(init=False, repr=False, compare=False)
     _s: np.ndarray = field(init=False, repr=False, compare=False)
     _tangent: np.ndarray = field(init=False, repr=False, compare=False)
@@ -143,13 +210,16 @@ class WindrowTruth:
         t /= np.hypot(t[:, 0], t[:, 1])[:, None]
         # The caps: the centreline extended straight along its end tangents.
         w = self.half_base_m
-        n_ext = int(math.ceil(w / CENTRELINE_SPACING_M)) + 2
-        d = CENTRELINE_SPACING_M * np.arange(n_ext, 0, -1)
-        head = c[0] - d[:, None] * t[0]
-        tail = c[-1] + d[::-1, None] * t[-1]
+        reach = [max(w, e.reach_m(w)) for e in self.ends]
+        n0 = int(math.ceil(reach[0] / CENTRELINE_SPACING_M)) + 2
+        n1 = int(math.ceil(reach[1] / CENTRELINE_SPACING_M)) + 2
+        d0 = CENTRELINE_SPACING_M * np.arange(n0, 0, -1)
+        d1 = CENTRELINE_SPACING_M * np.arange(1, n1 + 1)
+        head = c[0] - d0[:, None] * t[0]
+        tail = c[-1] + d1[:, None] * t[-1]
         ext = np.vstack([head, c, tail])
-        ext_s = np.concatenate([-d, s, s[-1] + d[::-1]])
-        ext_t = np.vstack([np.repeat(t[:1], n_ext, 0), t, np.repeat(t[-1:], n_ext, 0)])
+        ext_s = np.concatenate([-d0, s, s[-1] + d1])
+        ext_t = np.vstack([np.repeat(t[:1], n0, 0), t, np.repeat(t[-1:], n1, 0)])
         object.__setattr__(self, "_tree", cKDTree(ext))
         object.__setattr__(self, "_s", ext_s)
         object.__setattr__(self, "_tangent", ext_t)
@@ -165,15 +235,21 @@ class WindrowTruth:
         return float(np.hypot(*np.diff(self.centreline_m, axis=0).T).sum())
 
     @property
+    def end_reach_m(self) -> tuple[float, float]:
+        """How far the material runs beyond the first and the last full section."""
+        w = self.half_base_m
+        return self.ends[0].reach_m(w), self.ends[1].reach_m(w)
+
+    @property
     def length_m(self) -> float:
-        """Tip to tip along the centreline (crest length plus the two caps)."""
-        return self.crest_length_m + self.base_width_m
+        """Tip to tip along the centreline (crest length plus the two ends)."""
+        return self.crest_length_m + sum(self.end_reach_m)
 
     def tips_m(self) -> tuple[np.ndarray, np.ndarray]:
-        """Start and end of the base along the centreline (local x, y)."""
+        """Start and end of the material along the centreline (local x, y)."""
         c, t = self.centreline_m, self._tangent
-        w = self.half_base_m
-        return c[0] - w * t[0], c[-1] + w * t[-1]
+        r0, r1 = self.end_reach_m
+        return c[0] - r0 * t[0], c[-1] + r1 * t[-1]
 
     def ridge_m(self, spacing_m: float = 0.1) -> np.ndarray:
         """The crest line tip to tip, (K, 2) local, uniform spacing."""
@@ -200,28 +276,69 @@ class WindrowTruth:
         n[near] = -d[:, 0] * t[:, 1] + d[:, 1] * t[:, 0]
         return s, n, dist
 
+    def height_sn(self, s: np.ndarray, n: np.ndarray) -> np.ndarray:
+        """Compost height at stations ``s`` (along the extended centreline) and
+        offsets ``n``: each piece at full height, its outer ends by ``ends``,
+        the ends at a gap as cones."""
+        s, n = np.asarray(s, dtype=float), np.asarray(n, dtype=float)
+        h = np.zeros(np.broadcast(s, n).shape)
+        w = self.half_base_m
+        last = len(self.pieces) - 1
+        for k, (a, b) in enumerate(self.pieces):
+            head = self.ends[0] if k == 0 else CONE
+            tail = self.ends[1] if k == last else CONE
+            inside = (s >= a) & (s <= b)
+            part = np.where(inside, self.height_m * profile(n / w), 0.0)
+            part = np.where(s < a, head.height(a - s, n, self.height_m, w), part)
+            part = np.where(s > b, tail.height(s - b, n, self.height_m, w), part)
+            h = np.maximum(h, part)
+        return h
+
     def height_above_ground_m(self, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
         """Compost height above the ground at local (x, y) (0 off the windrow)."""
         shape = np.shape(x_m)
         s, n, _ = self.station(x_m, y_m)
         h = np.zeros(len(s))
         ok = np.isfinite(s)
-        w = self.half_base_m
-        for a, b in self.pieces:
-            ds = np.where(s[ok] < a, a - s[ok], np.where(s[ok] > b, s[ok] - b, 0.0))
-            r = np.hypot(ds, n[ok])
-            h[ok] = np.maximum(h[ok], self.height_m * profile(r / w))
+        h[ok] = self.height_sn(s[ok], n[ok])
         return h.reshape(shape)
 
+    def point_sn(self, s: np.ndarray, n: np.ndarray) -> np.ndarray:
+        """Local (x, y) of stations along the extended centreline and offsets across."""
+        s = np.asarray(s, dtype=float)
+        n = np.asarray(n, dtype=float)
+        px = np.interp(s, self._s, self._ext[:, 0])
+        py = np.interp(s, self._s, self._ext[:, 1])
+        tx = np.interp(s, self._s, self._tangent[:, 0])
+        ty = np.interp(s, self._s, self._tangent[:, 1])
+        norm = np.hypot(tx, ty)
+        tx, ty = tx / norm, ty / norm
+        return np.stack([px - n * ty, py + n * tx], axis=-1)
+
     def footprint(self) -> Polygon:
-        """The base outline (local), caps included."""
+        """The base outline (local), ends included: each piece's two edges at
+        the half base, run round its ends by the end shapes' half widths."""
         w = self.half_base_m
         parts = []
-        s = self._s
-        for a, b in self.pieces:
-            lo, hi = np.searchsorted(s, [a, b])
-            line = shapely.LineString(self._ext[lo : max(hi, lo + 2)])
-            parts.append(line.buffer(w, quad_segs=16))
+        last = len(self.pieces) - 1
+        for k, (a, b) in enumerate(self.pieces):
+            head = self.ends[0] if k == 0 else CONE
+            tail = self.ends[1] if k == last else CONE
+            r0, r1 = head.reach_m(w), tail.reach_m(w)
+            s = np.concatenate(
+                [
+                    a - r0 * (1.0 - np.sin(np.linspace(0.0, 0.5 * np.pi, 24))),
+                    np.linspace(a, b, max(2, int((b - a) / 0.25) + 1))[1:-1],
+                    b + r1 * np.sin(np.linspace(0.0, 0.5 * np.pi, 24)),
+                ]
+            )
+            half = np.where(
+                s < a, head.half_width(a - s, w), np.where(s > b, tail.half_width(s - b, w), w)
+            )
+            left = self.point_sn(s, half)
+            right = self.point_sn(s[::-1], -half[::-1])
+            ring = np.vstack([left, right, left[:1]])
+            parts.append(shapely.make_valid(Polygon(ring)).buffer(0))
         return shapely.unary_union(parts).simplify(0.01)
 
     def volume_m3(self, cell_m: float = 0.1) -> float:
@@ -477,6 +594,8 @@ class _LayoutSpec:
     gaps: int  # windrows that get a gap
     clutter: bool = True
     windrow_holes: bool = True
+    tapered: bool = False  # ends of every shape (EndShape), lanes of lane_m between the bases
+    lane_m: tuple[float, float] = (1.0, 1.6)
 
 
 _SPECS = {
@@ -484,7 +603,25 @@ _SPECS = {
     "blocks": _LayoutSpec(((3, 0.0), (3, math.radians(70))), (35.0, 100.0), (6.0, 7.0), 0.5, 1),
     "demo": _LayoutSpec(((4, 0.0),), (35.0, 40.0), (6.5, 7.0), 0.4, 0),
     "short": _LayoutSpec(((2, 0.0),), (12.0, 12.0), (7.0, 7.0), 0.15, 0, windrow_holes=False),
+    "tapered": _LayoutSpec(((6, 0.0),), (30.0, 60.0), (0.0, 0.0), 0.4, 1, tapered=True),
 }
+
+
+def _tapered_ends(rng: np.random.Generator, count: int) -> list[tuple[EndShape, EndShape]]:
+    """Ends of every shape at a start and at an end: linear over 1, 2 and 3 m
+    (lips of 4-12 cm, one without), rounded, steep; the shapes at the ends run
+    the list backwards, so each kind meets both directions."""
+    kinds = [
+        lambda: EndShape("linear", rng.uniform(0.9, 1.3), rng.uniform(0.06, 0.12)),
+        lambda: EndShape("linear", rng.uniform(1.8, 2.2), rng.uniform(0.04, 0.10)),
+        lambda: EndShape("linear", rng.uniform(2.7, 3.0), 0.0),
+        lambda: EndShape("rounded", rng.uniform(1.5, 2.5)),
+        lambda: EndShape("steep", rng.uniform(0.4, 0.6)),
+        lambda: EndShape("linear", rng.uniform(1.8, 2.2), rng.uniform(0.06, 0.12)),
+    ]
+    heads = [kinds[i % len(kinds)]() for i in range(count)]
+    tails = [kinds[(len(kinds) - 1 - i) % len(kinds)]() for i in range(count)]
+    return list(zip(heads, tails, strict=True))
 
 
 def generate(seed: int = 0, layout: str = "rows") -> CompostPlant:
@@ -505,16 +642,28 @@ def generate(seed: int = 0, layout: str = "rows") -> CompostPlant:
         nrm = np.array([-t[1], t[0]])
         block: list[tuple[np.ndarray, float, float, tuple[tuple[float, float], ...]]] = []
         across = 0.0
+        prev_base = 0.0
         for i in range(count):
-            if i:
+            if i and not spec.tapered:
                 across += rng.uniform(*spec.spacing_m)
             length = rng.uniform(*spec.length_m)
             base = rng.uniform(2.5, 3.0)
             height = rng.uniform(1.2, 2.0)
             stagger = rng.uniform(-3.0, 3.0)
+            lane = rng.uniform(*spec.lane_m) if spec.tapered else 0.0
+            if i and spec.tapered:
+                across += 0.5 * (prev_base + base) + lane
+            prev_base = base
             start = nrm * across + t * stagger - t * 0.5 * length
             crest = max(length - base, 4.0)
             line = _wandering_centreline(rng, start, heading, crest, spec.wander_m)
+            if i and spec.tapered:  # the wander may not close the lane
+                prev_line = block[-1][0]
+                gap = shapely.LineString(line).distance(shapely.LineString(prev_line))
+                short = 0.5 * (block[-1][1] + base) + lane - gap
+                if short > 0:
+                    line = line + nrm * short
+                    across += short
             pieces: tuple[tuple[float, float], ...] = ((0.0, crest),)
             if gap_budget and i == count // 2 and crest > 20.0:
                 g0 = rng.uniform(0.35, 0.55) * crest
@@ -529,8 +678,9 @@ def generate(seed: int = 0, layout: str = "rows") -> CompostPlant:
         raw += block
     # Number them as detection will (nav.windrows.model.number_windrows).
     order = number_windrows([line for line, *_ in raw])
+    ends = _tapered_ends(rng, len(raw)) if spec.tapered else [(CONE, CONE)] * len(raw)
     windrows = tuple(
-        WindrowTruth(order[k], line, base, height, pieces)
+        WindrowTruth(order[k], line, base, height, pieces, ends[k])
         for k, (line, base, height, pieces) in enumerate(raw)
     )
     windrows = tuple(sorted(windrows, key=lambda w: w.id))
@@ -600,6 +750,10 @@ def generate(seed: int = 0, layout: str = "rows") -> CompostPlant:
         for _ in range(3):
             p = at(rng.uniform(a0 + 3, a1 - 3), rng.uniform(c0 + 2, c0 + 12))
             holes.append((float(p[0]), float(p[1]), float(rng.uniform(1.0, 2.5))))
+        if spec.tapered:  # an end lost in an occlusion hole: the lip and the taper's last 0.6 m
+            w = next(w for w in windrows if w.ends[0].kind == "linear" and w.ends[0].length_m > 1.5)
+            c = w.point_sn(np.array([-w.end_reach_m[0]]), np.array([0.0]))[0]
+            holes.append((float(c[0]), float(c[1]), 0.6))
     start = at(a0 + 8.0, c0 + 12.0 if spec.clutter else c0 + 8.0)
     start_yaw = main
     park = at(a1 - 9.0, c0 + 11.5) if spec.clutter else at(a1 - 8.0, c0 + 8.0)

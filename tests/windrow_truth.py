@@ -26,6 +26,10 @@ class Match:
     lateral_max_m: float
     start_error_m: float
     end_error_m: float
+    # Along the truth ridge, signed: + the detected end lies beyond the
+    # material's end (outside), - inside it (the drum would start late / stop early).
+    start_along_m: float = float("nan")
+    end_along_m: float = float("nan")
 
 
 def compare(truth: dict, detected: list) -> tuple[list[Match], list[int]]:
@@ -57,7 +61,11 @@ def compare(truth: dict, detected: list) -> tuple[list[Match], list[int]]:
         a, b = np.asarray(tw["start"]), np.asarray(tw["end"])
         e_same = (np.hypot(*(best.start - a)), np.hypot(*(best.end - b)))
         e_flip = (np.hypot(*(best.start - b)), np.hypot(*(best.end - a)))
-        e = e_same if sum(e_same) <= sum(e_flip) else e_flip
+        flip = sum(e_same) > sum(e_flip)
+        e = (e_flip[1], e_flip[0]) if flip else e_same  # the truth's start first
+        ridge_pts = best.ridge[:, :2][::-1] if flip else best.ridge[:, :2]
+        s_ends, _ = st.project(ridge_pts[[0, -1]])
+        along = (float(-s_ends[0]), float(s_ends[1] - st.length_m))
         matches.append(
             Match(
                 tw["id"],
@@ -66,6 +74,8 @@ def compare(truth: dict, detected: list) -> tuple[list[Match], list[int]]:
                 float(np.max(np.abs(n))),
                 float(e[0]),
                 float(e[1]),
+                along[0],
+                along[1],
             )
         )
     false = [dw.id for dw in detected if dw.id not in used]

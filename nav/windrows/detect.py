@@ -55,7 +55,8 @@ from nav.windrows.turning import turning_line
 
 Progress = Callable[[str], None]
 FIT_POINTS = 150_000  # per windrow, for the ridge, edges and tips
-CONTEXT_POINTS = 2_000_000  # ground points kept for the tips' context
+END_BOX_M = 9.0  # the points within this of a provisional end say where the material ends
+END_POINTS = 80_000  # per end, at most (an even share of them)
 
 
 @dataclass(frozen=True)
@@ -311,6 +312,46 @@ def _confidence(fit, c: _Cluster, p: DetectParams) -> tuple[float, dict]:
     }
 
 
+def _end_points(
+    local: np.ndarray,
+    h: np.ndarray,
+    centrelines: list[np.ndarray],
+    ground: GroundGrid,
+    air: np.ndarray,
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per windrow, every point (windrow and ground, full resolution) within
+    ``END_BOX_M`` of its provisional ends: local xy and height above ground.
+    One pass over the cloud through a 1 m raster of the boxes."""
+    ny, nx = ground.z_m.shape
+    cell = ground.cell_m
+    xe, ye = ground.x0_m - 0.5 * cell, ground.y0_m - 0.5 * cell
+    r = int(np.ceil(END_BOX_M / cell))
+    wanted = np.zeros((ny, nx), dtype=bool)
+    for line in centrelines:
+        for e in (line[0], line[-1]):
+            i = int((e[1] - ye) / cell)
+            j = int((e[0] - xe) / cell)
+            wanted[max(0, i - r) : max(0, i + r + 1), max(0, j - r) : max(0, j + r + 1)] = True
+    parts = []
+    step = 4_000_000
+    for a in range(0, len(local), step):
+        part = local[a : a + step]
+        ix = np.clip(((part[:, 0] - xe) / cell).astype(np.int32), 0, nx - 1)
+        iy = np.clip(((part[:, 1] - ye) / cell).astype(np.int32), 0, ny - 1)
+        parts.append(np.flatnonzero(wanted[iy, ix] & ~air[a : a + step]) + a)
+    picked = np.concatenate(parts)
+    pxy = local[picked, :2]
+    out = []
+    for line in centrelines:
+        near = np.zeros(len(picked), dtype=bool)
+        for e in (line[0], line[-1]):
+            near |= (np.abs(pxy[:, 0] - e[0]) < END_BOX_M) & (np.abs(pxy[:, 1] - e[1]) < END_BOX_M)
+        idx = picked[near]
+        idx = idx[:: max(1, len(idx) // (2 * END_POINTS))]
+        out.append((local[idx, :2].astype(np.float64), h[idx].astype(np.float64)))
+    return out
+
+
 def detect(
     xyz: np.ndarray,
     params: DetectParams | None = None,
@@ -420,25 +461,14 @@ def detect(
     lap("assign")
     say("ridges, outlines and turning lines")
     found = []
-    # The ground around the windrows (for the tips): an even share of the
-    # ground points is plenty, and keeps a 20 M point cloud cheap.
-    stride = max(1, len(h) // CONTEXT_POINTS)
-    low = np.flatnonzero(h[::stride] <= p.assign_min_height_m) * stride
-    low_xy = local[low, :2]
-    for c, idx in zip(candidates, members, strict=True):
+    ends_of = _end_points(local, h, [c.centreline for c in candidates], ground, air)
+    for c, idx, (end_xy, end_h) in zip(candidates, members, ends_of, strict=True):
         # The shape needs a few hundred thousand points, not millions.
         fit_idx = idx[:: max(1, len(idx) // FIT_POINTS)]
         xy = local[fit_idx, :2]
         hh = h[fit_idx].astype(np.float64)
-        # The ground just around the windrow's ends: where the compost stops.
-        ends = np.vstack([c.centreline[:1], c.centreline[-1:]])
-        near = np.zeros(len(low), dtype=bool)
-        for e in ends:
-            near |= (np.abs(low_xy[:, 0] - e[0]) < 5.0) & (np.abs(low_xy[:, 1] - e[1]) < 5.0)
         try:
-            fit = fit_ridge(
-                xy, hh, c.centreline, ground_xy=low_xy[near], ground_h=h[low[near]].astype(float)
-            )
+            fit = fit_ridge(xy, hh, c.centreline, ground_xy=end_xy, ground_h=end_h)
         except ValueError as err:
             obstacles.append((c, f"no crest line ({err})"))
             continue

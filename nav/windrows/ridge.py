@@ -13,10 +13,13 @@ provisional centreline. Two passes, each against the previous pass's line:
   (scipy ``make_smoothing_spline``, its penalty chosen by generalised
   cross-validation), weighted by the points behind each apex; holes and
   gaps in the data are bridged by the spline.
-* **Tips**: where the crest height along the line, in 0.2 m slices over the
-  caps, extrapolates linearly to zero (fitted between 10 % and 75 % of the
-  windrow's height); the ridge runs tip to tip, straight along the end
-  tangent beyond the last apex.
+* **Tips** (``material_end``): where the material ends, i.e. where the height
+  above the local ground along the crest line (extended straight beyond the
+  last full section) falls to the ground's own noise floor, not where it
+  falls below a share of the crest: a pile that tapers over its last metres
+  to a low lip ends at the lip. An end in an occlusion hole (no points) is
+  the visible taper extrapolated to the floor, no farther than where the
+  ground is seen again. The ridge runs tip to tip.
 * **Base edges** per slice: each flank's foot (heights 5-50 % of the slice's)
   fitted with a line and extrapolated to zero height; a flank without points
   is mirrored from the other one about the crest.
@@ -34,10 +37,16 @@ from nav.windrows.geometry import Stationing, arc_length, resample
 
 SLICE_M = 0.5
 FULL_SECTION = 0.8  # share of the median crest height that makes a full section
-TIP_SLICE_M = 0.2
 EDGE_SLICE_M = 1.0
-TIP_POINTS = 4000
 BRIDGE_M = 2.0  # crest sections farther apart than this are bridged straight
+END_SEARCH_M = 6.0  # an end is looked for this far beyond the last full section
+END_BAND_M = 0.45  # the crest band (|n| below this) whose height says where the material is
+END_MIN_SLICE_POINTS = 10
+END_RUN_M = 0.3  # this much below the floor after the crossing: the material has ended
+# The noise floor: the ground grid itself is off by up to ~3 cm under and
+# beside a windrow (roughness it cannot follow), so a height below this is ground.
+END_FLOOR_M = 0.045
+HOLE_M = 0.4  # no band points over this much at the crossing: the end lies in a hole
 
 
 @dataclass(frozen=True)
@@ -154,7 +163,7 @@ def fit_ridge(
     down when the caps have few points."""
     line = resample(centreline)
     for k in range(passes + 1):
-        st = Stationing(line, extend_m=6.0)
+        st = Stationing(line, extend_m=END_SEARCH_M + 2.0)
         s, n = st.project(xy, max_distance_m=4.0)
         ok = np.isfinite(s)
         s, n, hh = s[ok], n[ok], h[ok]
@@ -181,15 +190,16 @@ def fit_ridge(
     a = np.array(apexes)  # (s, n*, h*, rms, points) on the final line: n* ~ 0
     crest_s = arc_length(st.line)
     height_m = float(np.median(a[:, 2]))
-    # Tips: each cap fitted with the windrow's own half-profile turned about the crest's end.
+    # Tips: where the material ends (the points around the ends, windrow and ground).
     if ground_xy is not None and len(ground_xy):
-        gs, gn = st.project(ground_xy, max_distance_m=4.0)
+        gs, gn = st.project(ground_xy, max_distance_m=6.0)
         gok = np.isfinite(gs)
-        context = (gs[gok], gn[gok], np.asarray(ground_h)[gok])
+        context = (gs[gok], gn[gok], np.asarray(ground_h, dtype=float)[gok])
     else:
-        context = (np.zeros(0), np.zeros(0), np.zeros(0))
-    tip0 = _tip(s, n, hh, float(a[0, 0]), -1.0, context)
-    tip1 = _tip(s, n, hh, float(a[-1, 0]), +1.0, context)
+        context = (s, n, hh)
+    half = _half_width(n, hh, s, float(a[0, 0]), float(a[-1, 0]))
+    tip0 = material_end(*context, float(a[0, 0]), -1.0, half)
+    tip1 = material_end(*context, float(a[-1, 0]), +1.0, half)
     # Without a fit: the third outermost point near the crest line.
     crest_band = np.sort(s[np.abs(n) < 0.5])
     if tip0 is None:
@@ -276,76 +286,150 @@ def fit_ridge(
     )
 
 
-def _half_profile(n: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """Median height against |n| (5 cm bins), made non-increasing; None if too few points."""
-    r = np.abs(n)
-    step = 0.05 if len(r) > 4000 else 0.1
-    bins = np.arange(0.0, 3.0, step)
-    idx = np.digitize(r, bins) - 1
-    rr, gg = [], []
-    for k in range(len(bins)):
-        sel = idx == k
-        if np.count_nonzero(sel) >= 4:
-            rr.append(bins[k] + 0.5 * step)
-            gg.append(float(np.median(h[sel])))
-    if len(rr) < 8:
-        return None
-    g = np.minimum.accumulate(np.array(gg))
-    return np.array(rr), g
+def _half_width(n: np.ndarray, h: np.ndarray, s: np.ndarray, s0: float, s1: float) -> float:
+    """The base's half width over the full sections (the flanks' 5 % height), for the ends."""
+    inner = (s >= s0) & (s <= s1)
+    r = np.abs(n[inner])
+    hh = h[inner]
+    top = float(np.percentile(hh, 98)) if len(hh) else 0.0
+    sel = hh > 0.05 * top
+    if np.count_nonzero(sel) < 20:
+        return 1.4
+    return float(np.clip(np.percentile(r[sel], 98), 0.8, 2.5))
 
 
-def _tip(
+def _noise(h: np.ndarray) -> tuple[float, float]:
+    """(offset, sigma) of ground heights: median and 1.4826 MAD, sigma at least 1 cm."""
+    if len(h) < 20:
+        return 0.0, 0.02
+    med = float(np.median(h))
+    return med, max(0.01, 1.4826 * float(np.median(np.abs(h - med))))
+
+
+def material_end(
     s: np.ndarray,
     n: np.ndarray,
     h: np.ndarray,
     s_full: float,
     side: float,
-    context: tuple[np.ndarray, np.ndarray, np.ndarray],
+    half_width_m: float,
 ) -> float | None:
-    """Station of one tip: the cap's points (and the ground around it, height
-    ~0) fitted with the half-profile of the last full sections turned about
-    the crest's end e (a cone-like end, sloping as the flanks do); the tip lies
-    the profile's half width beyond e."""
-    near_end = (s - s_full) * side
-    sections = (near_end <= 0.0) & (near_end > -8.0)
-    prof = _half_profile(n[sections], h[sections])
-    if prof is None:
-        return None
-    r_grid, g = prof
-    # The profile's foot, extrapolated to zero height as for the base edges
-    # (points within 5 cm of the ground are not the windrow's).
-    foot = (g > 0.05 * g[0]) & (g < 0.5 * g[0])
-    if np.count_nonzero(foot) < 3:
-        return None
-    c1, c0 = np.polyfit(r_grid[foot], g[foot], 1)
-    if c1 >= -1e-3:
-        return None
-    half_width = float(-c0 / c1)
-    r_grid, g = (
-        np.append(r_grid[r_grid < half_width], half_width),
-        np.append(g[r_grid < half_width], 0.0),
+    """Station where the material ends beyond the last full section ``s_full``
+    (``side`` -1 at the start, +1 at the end), from the points around the end
+    (windrow and ground: s, n along the crest line, h above the ground grid).
+
+    The local ground's offset and noise come from the points beside the end
+    (the lane, beyond the base edge). Along the crest band (|n| <
+    ``END_BAND_M``) the median height per slice falls outwards; the end is
+    where it reaches the noise floor (2 sigma of the ground, at least
+    ``END_FLOOR_M``) and stays there: located to the point by the best split between
+    band points above and below the floor, then moved on by the floor's
+    height over the taper's slope (a ramp reaches zero a little beyond where
+    it crosses the floor). An end in a hole (slices without points) is the
+    visible taper extrapolated to the floor, no farther than the ground seen
+    again. None when there are too few points."""
+    d = (s - s_full) * side
+    beside = (
+        (d > -3.0)
+        & (d < 4.0)
+        & (np.abs(n) > half_width_m + 0.3)
+        & (np.abs(n) < half_width_m + 0.9)
+        & (np.abs(h) < 0.15)
     )
-    cap = (near_end > -3.0) & (np.abs(n) < half_width + 0.3)
-    if np.count_nonzero(cap) < 10:
+    offset, sigma = _noise(h[beside])
+    floor = max(END_FLOOR_M, 2.0 * sigma)
+    band = (np.abs(n) < min(END_BAND_M, 0.4 * half_width_m)) & (d > -2.0) & (d < END_SEARCH_M)
+    db, hb = d[band], h[band] - offset
+    if len(db) < 4 * END_MIN_SLICE_POINTS:
         return None
-    gs, gn, gh = context
-    g_near = (gs - s_full) * side
-    g_cap = (g_near > -3.0) & (g_near < 4.0) & (np.abs(gn) < half_width + 0.3)
-    sc = np.concatenate([s[cap], gs[g_cap]])
-    nc = np.concatenate([n[cap], gn[g_cap]])
-    hc = np.concatenate([h[cap], np.clip(gh[g_cap], 0.0, None)])
-    if len(sc) > TIP_POINTS:  # plenty: an even subsample keeps the fit and its cost small
-        pick = np.linspace(0, len(sc) - 1, TIP_POINTS).astype(np.int64)
-        sc, nc, hc = sc[pick], nc[pick], hc[pick]
-
-    def costs(e: np.ndarray) -> np.ndarray:
-        ds = (sc[None, :] - e[:, None]) * side
-        r = np.where(ds > 0.0, np.hypot(ds, nc[None, :]), np.abs(nc)[None, :])
-        return ((np.interp(r, r_grid, g, right=0.0) - hc[None, :]) ** 2).sum(axis=1)
-
-    coarse = s_full + side * np.arange(-3.0, 3.0, 0.05)
-    c = costs(coarse)
-    centre = float(coarse[int(np.argmin(c))])
-    fine = centre + np.arange(-0.06, 0.0601, 0.005)
-    best = float(fine[int(np.argmin(costs(fine)))])
-    return best + side * half_width
+    width = 2.0 * min(END_BAND_M, 0.4 * half_width_m)
+    inner = np.count_nonzero(db < 0.0)
+    density = inner / (2.0 * width) if inner else len(db) / ((END_SEARCH_M + 2.0) * width)
+    step = float(np.clip(END_MIN_SLICE_POINTS / max(density * width, 1e-6), 0.1, 0.5))
+    edges = np.arange(-1.0, END_SEARCH_M + step, step)
+    k = np.digitize(db, edges) - 1
+    m = len(edges) - 1
+    valid = (k >= 0) & (k < m)
+    order = np.argsort(k[valid], kind="stable")
+    kk, hv = k[valid][order], hb[valid][order]
+    bounds = np.searchsorted(kk, np.arange(m + 1))
+    med = np.full(m, np.nan)
+    for j in range(m):
+        if bounds[j + 1] - bounds[j] >= 3:
+            med[j] = float(np.median(hv[bounds[j] : bounds[j + 1]]))
+    centre = edges[:-1] + 0.5 * step
+    start = int(np.searchsorted(centre, 0.0))
+    run = max(1, int(round(END_RUN_M / step)))
+    last_above = None  # index of the last slice above the floor, seen before the end
+    below_at = None
+    j = start
+    while j < m:
+        if np.isfinite(med[j]) and med[j] >= floor:
+            last_above = j
+            j += 1
+            continue
+        if np.isfinite(med[j]):  # below: has the material ended?
+            ahead = med[j : j + run]
+            if np.all(~np.isfinite(ahead) | (ahead < floor)) and np.isfinite(ahead).any():
+                below_at = j
+                break
+            j += 1
+            continue
+        j += 1  # no points: a hole
+    if last_above is None:
+        last_above = max(start - 1, 0)
+    if below_at is None:
+        return float(s_full + side * centre[last_above])
+    # The crossing, to the point: the split that best separates band points
+    # above the floor (before it) from those below (after it).
+    lo, hi = centre[last_above] - step, edges[min(below_at + run, m)]
+    near = (db >= lo) & (db <= hi)
+    dn, hn = db[near], hb[near]
+    o = np.argsort(dn)
+    dn, hn = dn[o], hn[o]
+    above = hn >= floor
+    good_before = np.concatenate(([0], np.cumsum(above)))
+    good_after = np.concatenate((np.cumsum((~above)[::-1])[::-1], [0]))
+    i = int(np.clip(np.argmax(good_before + good_after), 1, len(dn) - 1))
+    last, first = float(dn[i - 1]), float(dn[i])
+    # The taper before the end: height against distance, the points above the floor.
+    ramp = (db > last - 1.0) & (db <= last) & (hb >= floor)
+    slope = None
+    if np.count_nonzero(ramp) >= 3:
+        g, c0 = np.polyfit(db[ramp], hb[ramp], 1)
+        slope = (float(g), float(c0)) if g < -1e-3 else None
+    if first - last > HOLE_M:
+        # No points between: the end is hidden (an occlusion hole). The visible
+        # taper extrapolated to the ground, no farther than the ground seen again.
+        e = -slope[1] / slope[0] if slope else 0.5 * (last + first)
+        return float(s_full + side * float(np.clip(e, last, first)))
+    e = 0.5 * (last + first)
+    if slope:  # a ramp crosses the floor a little before it reaches the ground
+        e += min(floor / -slope[0], 0.25)
+    return float(s_full + side * e)
+    # The crossing, to the point: the split that best separates band points above
+    # the floor (before) from those below (after) around it.
+    lo, hi = centre[last_above] - step, centre[below_at] + step
+    near = (db >= lo) & (db <= hi)
+    dn, above = db[near], hb[near] >= floor
+    if len(dn) >= 6:
+        o = np.argsort(dn)
+        dn, above = dn[o], above[o]
+        # agreement(i): above before the split, below after it
+        good_before = np.concatenate(([0], np.cumsum(above)))
+        good_after = np.concatenate((np.cumsum((~above)[::-1])[::-1], [0]))
+        i = int(np.argmax(good_before + good_after))
+        e = dn[i - 1] if i > 0 else dn[0]
+        if 0 < i < len(dn):
+            e = 0.5 * (dn[i - 1] + dn[i])
+    else:
+        v1, v2 = med[last_above], med[below_at]
+        f = (v1 - floor) / max(v1 - v2, 1e-6)
+        e = centre[last_above] + f * (centre[below_at] - centre[last_above])
+    # A ramp crosses the floor a little before it reaches the ground.
+    ramp = (centre <= centre[last_above]) & (centre > centre[last_above] - 0.8) & np.isfinite(med)
+    if np.count_nonzero(ramp) >= 3:
+        g = float(np.polyfit(centre[ramp], med[ramp], 1)[0])
+        if g < -1e-3:
+            e += min(floor / -g, 0.25)
+    return float(s_full + side * e)
