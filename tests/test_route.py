@@ -63,15 +63,17 @@ def test_each_selected_windrow_traversed_in_full_with_the_drum(demo):
         "approach",
         "lead_in",
         "windrow",
+        "lead_out",
         "run_out",
         "turn",
         "lead_in",
         "windrow",
+        "lead_out",
         "run_out",
         "park",
     ]
     for seg in route.segments:
-        assert seg.drum == (seg.kind in ("lead_in", "windrow"))
+        assert seg.drum == (seg.kind in ("lead_in", "windrow", "lead_out"))
     # the lead-in is straight and in line with the traverse (fig. 20's alignment)
     for a, b in zip(route.segments, route.segments[1:], strict=False):
         if a.kind == "lead_in":

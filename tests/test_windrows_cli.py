@@ -146,10 +146,11 @@ def test_route_plan_writes_a_route(short_site, tmp_path, capsys):
     assert rc == 0, capsys.readouterr()
     data = json.loads(out.read_text())
     assert data["route"]["checks"]["violations"] == []
-    assert [f["properties"]["kind"] for f in data["features"]][:4] == [
+    assert [f["properties"]["kind"] for f in data["features"]][:5] == [
         "approach",
         "lead_in",
         "windrow",
+        "lead_out",
         "run_out",
     ]
 

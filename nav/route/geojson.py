@@ -1,8 +1,8 @@
 """route.geojson: the planned route, which navigation follows (``turner nav --follow``).
 
 A FeatureCollection in the map's coordinates, one LineString per segment in
-driving order; properties ``kind`` (approach, lead_in, windrow, run_out,
-turn, park), ``drum`` (requested on this segment), ``windrow_id``,
+driving order; properties ``kind`` (approach, lead_in, windrow, lead_out,
+run_out, turn, park), ``drum`` (requested on this segment), ``windrow_id``,
 ``reverse`` (through the windrow against its ridge's direction),
 ``length_m`` and ``s_start_m`` (arc length along the route where the
 segment begins). The foreign member ``route`` holds the order, the total
@@ -26,7 +26,7 @@ from nav.route.planner import Route
 from nav.route.site import RouteError
 from nav.windrows.cloud_io import write_text_atomic
 
-KINDS = ("approach", "lead_in", "windrow", "run_out", "turn", "park")
+KINDS = ("approach", "lead_in", "windrow", "lead_out", "run_out", "turn", "park")
 
 
 def route_collection(route: Route, checks: dict | None = None) -> dict:
@@ -63,6 +63,7 @@ def route_collection(route: Route, checks: dict | None = None) -> dict:
             "min_turn_radius_m": p.min_turn_radius_m,
             "lead_in_m": p.lead_in_m,
             "run_out_m": p.run_out_m,
+            "lead_out_m": p.lead_out_m,
             "footprint_m": [p.length_m, p.outer_width_m],
             "clear_width_m": p.clear_width_m,
             "checks": checks or {},

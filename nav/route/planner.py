@@ -3,8 +3,11 @@
 For each selected windrow and each way through it (either direction is
 allowed) a *pass*: the alignment lead-in (``lead_in_m`` straight, in line
 with the turning line, the drum spinning up: the paper's fig. 20), the
-traverse along the turning line with the drum on, and the run-out
-(``run_out_m`` straight beyond the tip while the drum ramps down). A pass
+traverse along the turning line with the drum on (tip to tip: the turning
+line runs where the material runs, nav/windrows/ridge.py), the lead-out
+(``lead_out_m`` straight beyond the tip, the drum still on, so the
+material's last decimetres are turned at full drum speed) and the rest of
+the run-out (``run_out_m`` in all, straight, while the drum ramps down). A pass
 whose lead-in, traverse or run-out would touch another windrow, a
 structure, a detected obstacle or the boundary is refused (the error says
 which). Between passes, from the start and to the parking position: the
@@ -52,6 +55,7 @@ class RouteParams:
     min_turn_radius_m: float = 4.0
     lead_in_m: float = 6.0
     run_out_m: float = 4.0
+    lead_out_m: float = 1.0  # of the run-out, with the drum still on
     clearance_m: float = 0.3
     length_m: float = 5.0
     outer_width_m: float = 4.4
@@ -64,7 +68,7 @@ class RouteParams:
 
 @dataclass
 class Segment:
-    kind: str  # approach | lead_in | windrow | run_out | turn | park
+    kind: str  # approach | lead_in | windrow | lead_out | run_out | turn | park
     poses: np.ndarray  # (N, 3) local x, y, yaw
     drum: bool
     windrow_id: int | None = None
@@ -81,7 +85,14 @@ class Pass:
     reverse: bool
     lead_in: np.ndarray
     traverse: np.ndarray
-    run_out: np.ndarray
+    run_out: np.ndarray  # the whole straight beyond the tip (lead-out first)
+    lead_out_m: float = 0.0
+
+    def split_run_out(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lead-out with the drum on, the rest of the run-out with it off)."""
+        s = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(self.run_out[:, :2], axis=0).T))))
+        k = int(np.clip(np.searchsorted(s, self.lead_out_m - 1e-9), 1, len(s) - 2))
+        return self.run_out[: k + 1], self.run_out[k:]
 
     @property
     def entry(self) -> tuple[float, float, float]:
@@ -138,7 +149,8 @@ def make_pass(w: DetectedWindrow, reverse: bool, params: RouteParams, origin: np
     traverse = _poses_along(line)
     lead = _line(traverse[0, :2], float(traverse[0, 2]), params.lead_in_m, backwards=True)
     run = _line(traverse[-1, :2], float(traverse[-1, 2]), params.run_out_m)
-    return Pass(w.id, reverse, lead, traverse, run)
+    lead_out = float(np.clip(params.lead_out_m, 0.0, params.run_out_m - SPACING_M))
+    return Pass(w.id, reverse, lead, traverse, run, lead_out)
 
 
 def _obstacles(
@@ -302,7 +314,12 @@ def plan_route(
         segments.append(Segment("approach" if k == 0 else "turn", conn, False))
         segments.append(Segment("lead_in", ps.lead_in, True, wid, rev))
         segments.append(Segment("windrow", ps.traverse, True, wid, rev))
-        segments.append(Segment("run_out", ps.run_out, False, wid, rev))
+        lead_out, run_out = ps.split_run_out()
+        if ps.lead_out_m > 0:
+            segments.append(Segment("lead_out", lead_out, True, wid, rev))
+        else:
+            run_out = ps.run_out
+        segments.append(Segment("run_out", run_out, False, wid, rev))
         pose = ps.exit
     if p_pose is not None:
         segments.append(Segment("park", connect(pose, p_pose), False))

@@ -11,10 +11,11 @@ Pipeline (each stage's time and counts land in ``Detection.stats``):
    (dust, birds, noise) are dropped.
 3. **Downsample, then cluster.** Points higher than ``min_height_m`` are
    reduced to voxel centroids (``voxel_m``, x, y and height above ground),
-   isolated voxels are dropped (open3d radius outlier removal), and open3d's
-   DBSCAN clusters the voxels. DBSCAN on the raw cloud is quadratic in memory
-   where points are dense (it fails past a few million points); on voxels it
-   is the same clustering at a fixed, small size. The full cloud is assigned
+   isolated voxels are dropped (radius outlier removal) and DBSCAN clusters
+   the voxels (both on a scipy k-d tree: open3d is not imported). DBSCAN on
+   the raw cloud is quadratic in memory where points are dense (it fails
+   past a few million points); on voxels it is the same clustering at a
+   fixed, small size. The full cloud is assigned
    afterwards: every point above ``assign_min_height_m`` takes the label of
    its nearest windrow voxel within ``assign_radius_m`` (scipy k-d tree), so
    the flanks down to their foot belong to their windrow.
@@ -118,6 +119,49 @@ def _voxelise(p: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
     _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     cent = np.column_stack([np.bincount(inverse, weights=p[:, k]) / counts for k in range(3)])
     return cent, inverse
+
+
+def _cluster_voxels(vox: np.ndarray, p: DetectParams) -> tuple[np.ndarray, np.ndarray]:
+    """(kept voxels, DBSCAN label per kept voxel, -1 noise) on a scipy k-d tree.
+
+    Radius outlier removal first (a voxel with fewer than
+    ``outlier_min_neighbours`` others within ``outlier_radius_m`` is dropped),
+    then DBSCAN (eps ``dbscan_eps_m``, ``dbscan_min_points`` including the
+    voxel itself, as open3d counts them): core voxels linked within eps form
+    the clusters, a border voxel takes the label of a core voxel within eps.
+    The same clustering as open3d's, without importing open3d (a second of
+    start-up and a few hundred MB)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    if len(vox) == 0:
+        return vox, np.zeros(0, dtype=np.int64)
+    tree = cKDTree(vox)
+    count = tree.query_ball_point(vox, p.outlier_radius_m, return_length=True, workers=1)
+    vox = vox[count - 1 >= p.outlier_min_neighbours]
+    if len(vox) == 0:
+        return vox, np.zeros(0, dtype=np.int64)
+    tree = cKDTree(vox)
+    pairs = tree.query_pairs(p.dbscan_eps_m, output_type="ndarray")
+    n = len(vox)
+    degree = np.bincount(pairs.ravel(), minlength=n) + 1
+    core = degree >= p.dbscan_min_points
+    both = core[pairs[:, 0]] & core[pairs[:, 1]]
+    cp = pairs[both]
+    graph = coo_matrix((np.ones(len(cp), dtype=np.int8), (cp[:, 0], cp[:, 1])), shape=(n, n))
+    _, comp = connected_components(graph, directed=False)
+    labels = np.full(n, -1, dtype=np.int64)
+    core_idx = np.flatnonzero(core)
+    # Clusters numbered 0.. over the core voxels' components.
+    _, dense = np.unique(comp[core_idx], return_inverse=True)
+    labels[core_idx] = dense
+    # Border voxels: the label of a core neighbour.
+    one = pairs[core[pairs[:, 0]] ^ core[pairs[:, 1]]]
+    if len(one):
+        c_side = np.where(core[one[:, 0]], one[:, 0], one[:, 1])
+        b_side = np.where(core[one[:, 0]], one[:, 1], one[:, 0])
+        labels[b_side] = labels[c_side]
+    return vox, labels
 
 
 def _centreline(xy: np.ndarray, h: np.ndarray, bin_m: float = 2.0) -> np.ndarray:
@@ -409,14 +453,7 @@ def detect(
     stats["voxels"] = int(len(vox))
     lap("voxels")
     say(f"clustering {len(vox)} voxels")
-    import open3d as o3d
-
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(vox))
-    pc, kept = pc.remove_radius_outlier(p.outlier_min_neighbours, p.outlier_radius_m)
-    vox = vox[np.asarray(kept, dtype=np.int64)]
-    labels = np.asarray(
-        pc.cluster_dbscan(p.dbscan_eps_m, p.dbscan_min_points, print_progress=False), dtype=np.int64
-    )
+    vox, labels = _cluster_voxels(vox, p)
     stats["voxel_outliers"] = int(stats["voxels"] - len(vox))
     lap("dbscan")
     clusters: list[_Cluster] = []

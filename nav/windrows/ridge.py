@@ -261,12 +261,16 @@ def fit_ridge(
         mid, half = 0.5 * (lf[k] + rt[k]), 0.5 * (lf[k] - rt[k])
         return e[k, 0] + (tip - e[k, 0]) * np.sin(theta), mid + half * np.cos(theta)
 
-    s_end, n_end = cap(-1, tip1)  # from the left edge round to the right edge
+    # The ring runs along the right edge, round the end cap from right to left,
+    # back along the left edge and round the start cap from left to right (a
+    # cap drawn the other way round crosses the edges, and the outline then
+    # lost its caps to make_valid).
+    s_end, n_end = cap(-1, tip1)  # left edge round to the right edge
     s_beg, n_beg = cap(0, tip0)
     left_xy = st.point(e[:, 0], lf)
     right_xy = st.point(e[:, 0], rt)
-    end_cap = st.point(s_end, n_end)
-    start_cap = st.point(s_beg[::-1], n_beg[::-1])  # right edge round to the left edge
+    end_cap = st.point(s_end[::-1], n_end[::-1])  # right edge round to the left edge
+    start_cap = st.point(s_beg, n_beg)  # left edge round to the right edge
     fit_rms = float(np.median(a[:, 3]))
     span = max(a[-1, 0] - a[0, 0], SLICE_M)
     support = min(1.0, len(a) * SLICE_M / span)
