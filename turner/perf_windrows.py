@@ -3,12 +3,19 @@
 Each size: a generated plant sampled to that many points, then `turner
 windrows detect` on it as its own process, timed by the wall clock, its peak
 resident memory from the kernel; a baseline child on a tiny cloud in the same
-run (bench/perf_windrows.py). The target: 20 M points in under 60 s and
-4 GiB on this 2-core machine. Progress goes to stderr; ``--json`` keeps
-stdout to the JSON. Exit code 1 if a child failed or a limit was broken.
+run (bench/perf_windrows.py), each run with the detection's per-stage
+table (wall and CPU seconds). The target: 20 M points in at most 8 s and
+1 GiB on this 2-core machine, start-up included. ``--anchor`` also runs the
+paper's recipe done naively with open3d (RANSAC ground plane, DBSCAN on
+every remaining point) on the same clouds at ``--anchor-points`` and
+reports the throughput and memory ratios; ``--live`` measures the live
+mapper's sustained returns per second against the VLP-32C's 576 000.
+Progress goes to stderr; ``--json`` keeps stdout to the JSON. Exit code 1
+if a child failed or a limit was broken.
 
-Example:
+Examples:
   turner perf windrows --points 1000000 --json
+  turner perf windrows --repeat 3 --anchor --live --json
 """
 
 from __future__ import annotations
@@ -29,6 +36,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--layout", default="blocks", help="plant layout (bench/plants.py)")
     parser.add_argument("--seed", type=int, default=0, help="plant seed")
     parser.add_argument("--keep", metavar="DIR", help="keep the clouds and results in DIR")
+    parser.add_argument(
+        "--repeat", type=int, default=1, help="runs of the biggest size (default 1)"
+    )
+    parser.add_argument(
+        "--anchor", action="store_true", help="also the naive open3d recipe, with the ratios"
+    )
+    parser.add_argument(
+        "--anchor-points",
+        default="1000000",
+        help="comma-separated sizes for the anchor (default 1M: it needs GiB per M points)",
+    )
+    parser.add_argument("--live", action="store_true", help="also the live mapper's rate")
     parser.add_argument("--json", action="store_true", help="JSON only on stdout")
 
 
@@ -37,15 +56,28 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         sizes = [int(float(x)) for x in args.points.split(",") if x.strip()]
+        anchor = [int(float(x)) for x in args.anchor_points.split(",") if x.strip()]
     except ValueError:
         print(
-            f"turner perf windrows: --points: expected numbers, got {args.points!r}",
+            "turner perf windrows: --points/--anchor-points: expected numbers, "
+            f"got {args.points!r} / {args.anchor_points!r}",
             file=sys.stderr,
         )
+        return 2
+    if not 1 <= args.repeat <= 10:
+        print("turner perf windrows: --repeat: 1..10", file=sys.stderr)
         return 2
     if not sizes or min(sizes) < 10_000:
         print("turner perf windrows: --points: sizes of at least 10000", file=sys.stderr)
         return 2
-    result = measure(sizes, args.layout, args.seed, args.keep)
+    result = measure(
+        sizes,
+        args.layout,
+        args.seed,
+        args.keep,
+        repeat=args.repeat,
+        anchor=anchor if args.anchor else None,
+        live=args.live,
+    )
     print(json.dumps(result, indent=None if args.json else 2))
     return 0 if passed(result) else 1

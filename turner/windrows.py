@@ -116,10 +116,15 @@ def _detect(args: argparse.Namespace, config) -> int:
             print(f"  [{time.perf_counter() - t0:6.1f} s] {msg}", file=sys.stderr, flush=True)
 
     say(f"reading {args.cloud}")
+    t_read, c_read = time.perf_counter(), time.process_time()
     xyz = read_cloud(args.cloud)
+    read = {
+        "read_s": round(time.perf_counter() - t_read, 3),
+        "read_cpu_s": round(time.process_time() - c_read, 3),
+    }
     say(f"{len(xyz):,} points")
-    det = detect(xyz, params, progress=say, in_place=True)
-    info = {"source": str(args.cloud), "origin_xy": list(det.origin_xy), **det.stats}
+    det = detect(xyz, params, progress=say, in_place=True, validated=True)
+    info = {"source": str(args.cloud), "origin_xy": list(det.origin_xy), **read, **det.stats}
     write_windrows(out, det.windrows, det.obstacles, info)
     if args.plot:
         from nav.windrows.plot import plot_map

@@ -70,7 +70,58 @@ def _short(err: BaseException) -> str:
     return text[:200]
 
 
+_PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
+    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
+    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+}  # fmt: skip
+
+
+def _read_ply_fast(path: Path) -> np.ndarray | None:
+    """A binary PLY whose only element is the vertices, with scalar properties:
+    read in one np.fromfile (no copy when they are x, y, z doubles); None for
+    anything else (plyfile reads that)."""
+    with open(path, "rb") as fh:
+        head = fh.read(4096)
+    end = head.find(b"end_header\n")
+    if not head.startswith(b"ply") or end < 0:
+        return None
+    lines = head[:end].decode("ascii", "replace").splitlines()
+    fmt = next((ln.split()[1] for ln in lines if ln.startswith("format ")), "")
+    order = {"binary_little_endian": "<", "binary_big_endian": ">"}.get(fmt)
+    elements = [ln.split() for ln in lines if ln.startswith("element ")]
+    if order is None or len(elements) != 1 or elements[0][1] != "vertex":
+        return None
+    count = int(elements[0][2])
+    fields = []
+    for ln in lines:
+        parts = ln.split()
+        if parts[:1] == ["property"]:
+            if len(parts) != 3 or parts[1] not in _PLY_TYPES:
+                return None  # a list property: plyfile
+            fields.append((parts[2], order + _PLY_TYPES[parts[1]]))
+    dtype = np.dtype(fields)
+    names = [f for f, _ in fields]
+    missing = [c for c in "xyz" if c not in names]
+    if missing:
+        raise CloudError(f"{path}: PLY vertices lack {', '.join(missing)}")
+    offset = end + len("end_header\n")
+    if path.stat().st_size < offset + count * dtype.itemsize:
+        raise CloudError(
+            f"{path}: not a readable PLY cloud, truncated or corrupt (the header declares "
+            f"{count} vertices, the file holds fewer)"
+        )
+    data = np.fromfile(path, dtype=dtype, count=count, offset=offset)
+    if names == ["x", "y", "z"] and dtype == np.dtype([(c, "<f8") for c in "xyz"]):
+        return data.view("<f8").reshape(count, 3)
+    return np.column_stack([np.asarray(data[c], dtype=np.float64) for c in "xyz"])
+
+
 def _read_ply(path: Path) -> np.ndarray:
+    fast = _read_ply_fast(path)
+    if fast is not None:
+        return fast
     from plyfile import PlyData
 
     data = PlyData.read(str(path))
@@ -123,15 +174,15 @@ def validate(xyz: np.ndarray, where: str = "cloud") -> np.ndarray:
         raise CloudError(f"{where}: expected N x 3 coordinates, got shape {xyz.shape}")
     if len(xyz) == 0:
         raise CloudError(f"{where}: the cloud has no points")
-    finite = np.isfinite(xyz).all(axis=1)
-    if not finite.all():
+    lo, hi = xyz.min(axis=0), xyz.max(axis=0)  # NaN and inf show here: one pass each
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+        finite = np.isfinite(xyz).all(axis=1)
         bad = int((~finite).sum())
         first = int(np.flatnonzero(~finite)[0])
         raise CloudError(
             f"{where}: {bad} of {len(xyz)} points have NaN or infinite coordinates "
             f"(the first is point {first}); remove them (no-return values) before detection"
         )
-    lo, hi = xyz.min(axis=0), xyz.max(axis=0)
     if (
         max(abs(lo[0]), abs(hi[0]), abs(lo[1]), abs(hi[1])) > MAX_ABS_COORD_M
         or max(abs(lo[2]), abs(hi[2])) > MAX_ABS_Z_M

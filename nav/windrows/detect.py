@@ -17,8 +17,9 @@ Pipeline (each stage's time and counts land in ``Detection.stats``):
    past a few million points); on voxels it is the same clustering at a
    fixed, small size. The full cloud is assigned
    afterwards: every point above ``assign_min_height_m`` takes the label of
-   its nearest windrow voxel within ``assign_radius_m`` (scipy k-d tree), so
-   the flanks down to their foot belong to their windrow.
+   its nearest windrow voxel within ``assign_radius_m`` in plan view (a
+   raster and its distance transform), so the flanks down to their foot
+   belong to their windrow.
 4. **Shape.** Per cluster a provisional centreline (crest-weighted across
    position in 2 m bins along its main axis) gives length, width, height and
    the fill ratio (volume over length x width x height: 0.6 for a
@@ -55,9 +56,12 @@ from nav.windrows.ridge import fit_ridge
 from nav.windrows.turning import turning_line
 
 Progress = Callable[[str], None]
-FIT_POINTS = 150_000  # per windrow, for the ridge, edges and tips
+FIT_POINTS = 80_000  # per windrow, for the ridge and edges
 END_BOX_M = 9.0  # the points within this of a provisional end say where the material ends
-END_POINTS = 80_000  # per end, at most (an even share of them)
+END_POINTS = 40_000  # per end, at most (an even share of them)
+END_SCAN_POINTS = 5_000_000  # the ends are looked for in an even share of this many
+ASSIGN_CELL_M = 0.2
+VOLUME_POINTS = 600_000  # per windrow, for its volume
 
 
 @dataclass(frozen=True)
@@ -162,6 +166,44 @@ def _cluster_voxels(vox: np.ndarray, p: DetectParams) -> tuple[np.ndarray, np.nd
         b_side = np.where(core[one[:, 0]], one[:, 1], one[:, 0])
         labels[b_side] = labels[c_side]
     return vox, labels
+
+
+def _assign(
+    xy: np.ndarray,
+    h: np.ndarray,
+    vox: np.ndarray,
+    vox_label: np.ndarray,
+    radius_m: float,
+) -> np.ndarray:
+    """The label of the nearest windrow voxel column within ``radius_m`` of each
+    point (-1: none), in plan view, for points no higher than ``radius_m``
+    above that column's top voxel (a stray return above a windrow is not the
+    windrow's): a 0.2 m raster of the voxels' labels and tops, its distance
+    transform (scipy, with the nearest labelled cell), one lookup per point.
+    Millions of points at the cost of a gather, not of a tree query each."""
+    from scipy import ndimage
+
+    cell = ASSIGN_CELL_M
+    vox_xy = vox[:, :2]
+    lo = vox_xy.min(axis=0) - radius_m - 2 * cell
+    hi = vox_xy.max(axis=0) + radius_m + 2 * cell
+    nx, ny = (np.ceil((hi - lo) / cell).astype(np.int64) + 1).tolist()
+    grid = np.full((ny, nx), -1, dtype=np.int32)
+    top = np.full((ny, nx), -np.inf, dtype=np.float32)
+    vi = ((vox_xy - lo) / cell).astype(np.int64)
+    grid[vi[:, 1], vi[:, 0]] = vox_label
+    np.maximum.at(top, (vi[:, 1], vi[:, 0]), vox[:, 2].astype(np.float32))
+    dist, (ii, jj) = ndimage.distance_transform_edt(grid < 0, return_indices=True)
+    near = np.where(dist * cell <= radius_m, grid[ii, jj], -1).astype(np.int32)
+    top = top[ii, jj] + np.float32(radius_m)
+    del dist, ii, jj
+    out = np.full(len(xy), -1, dtype=np.int64)
+    pi = np.floor((xy - lo) / cell).astype(np.int64)
+    inside = np.flatnonzero((pi[:, 0] >= 0) & (pi[:, 0] < nx) & (pi[:, 1] >= 0) & (pi[:, 1] < ny))
+    r, c = pi[inside, 1], pi[inside, 0]
+    ok = h[inside] <= top[r, c]
+    out[inside[ok]] = near[r[ok], c[ok]]
+    return out
 
 
 def _centreline(xy: np.ndarray, h: np.ndarray, bin_m: float = 2.0) -> np.ndarray:
@@ -376,13 +418,17 @@ def _end_points(
             i = int((e[1] - ye) / cell)
             j = int((e[0] - xe) / cell)
             wanted[max(0, i - r) : max(0, i + r + 1), max(0, j - r) : max(0, j + r + 1)] = True
+    # Tens of points per square metre are plenty for an end: big clouds are
+    # read at a stride (the end finder's slices adapt to the density).
+    stride = max(1, len(local) // END_SCAN_POINTS)
     parts = []
     step = 4_000_000
-    for a in range(0, len(local), step):
-        part = local[a : a + step]
+    for a in range(0, len(local), step * stride):
+        part = local[a : a + step * stride : stride]
         ix = np.clip(((part[:, 0] - xe) / cell).astype(np.int32), 0, nx - 1)
         iy = np.clip(((part[:, 1] - ye) / cell).astype(np.int32), 0, ny - 1)
-        parts.append(np.flatnonzero(wanted[iy, ix] & ~air[a : a + step]) + a)
+        keep = wanted[iy, ix] & ~air[a : a + step * stride : stride]
+        parts.append(np.flatnonzero(keep) * stride + a)
     picked = np.concatenate(parts)
     pxy = local[picked, :2]
     out = []
@@ -401,24 +447,30 @@ def detect(
     params: DetectParams | None = None,
     progress: Progress | None = None,
     in_place: bool = False,
+    validated: bool = False,
 ) -> Detection:
     """Windrows and obstacles in a cloud (N, 3) float64 in map coordinates.
 
     ``in_place``: the caller's array may be shifted to the local origin
-    (saves a copy of the cloud on big inputs). Raises WindrowError when no
-    windrow is found (the message says what was found instead)."""
+    (saves a copy of the cloud on big inputs). ``validated``: the cloud
+    comes from ``read_cloud`` (float64, finite, in range), not checked again.
+    Raises WindrowError when no windrow is found (the message says what was
+    found instead)."""
     p = params or DetectParams()
     say = progress or (lambda _msg: None)
     stats: dict = {"points": int(len(xyz))}
-    timer = time.perf_counter()
+    timer, cpu = time.perf_counter(), time.process_time()
 
     def lap(name: str) -> None:
-        nonlocal timer
-        now = time.perf_counter()
+        """Wall and CPU seconds of a stage (on a busy machine the CPU time is the steadier)."""
+        nonlocal timer, cpu
+        now, now_cpu = time.perf_counter(), time.process_time()
         stats[f"{name}_s"] = round(now - timer, 3)
-        timer = now
+        stats[f"{name}_cpu_s"] = round(now_cpu - cpu, 3)
+        timer, cpu = now, now_cpu
 
-    xyz = validate(xyz)
+    if not validated:  # read_cloud has validated what it read
+        xyz = validate(xyz)
     if p.crop is not None:
         x0, y0, x1, y1 = p.crop
         keep = (xyz[:, 0] >= x0) & (xyz[:, 0] <= x1) & (xyz[:, 1] >= y0) & (xyz[:, 1] <= y1)
@@ -482,15 +534,8 @@ def detect(
         for k, c in enumerate(candidates):
             vox_label[c.voxels] = k
         sel = np.flatnonzero(vox_label >= 0)
-        tree = cKDTree(vox[sel])
         cand = np.flatnonzero((h > p.assign_min_height_m) & ~air)
-        labels_full = np.full(len(cand), -1, dtype=np.int64)
-        for a in range(0, len(cand), 1_000_000):
-            part = cand[a : a + 1_000_000]
-            q = np.column_stack([local[part, 0], local[part, 1], h[part].astype(np.float64)])
-            dist, nn = tree.query(q, distance_upper_bound=p.assign_radius_m, workers=-1)
-            ok = np.isfinite(dist)
-            labels_full[a : a + len(part)][ok] = vox_label[sel[nn[ok]]]
+        labels_full = _assign(local[cand, :2], h[cand], vox[sel], vox_label[sel], p.assign_radius_m)
         order = np.argsort(labels_full, kind="stable")
         bounds = np.searchsorted(labels_full[order], np.arange(len(candidates) + 1))
         members = [cand[order[bounds[k] : bounds[k + 1]]] for k in range(len(candidates))]
@@ -502,6 +547,8 @@ def detect(
     for c, idx, (end_xy, end_h) in zip(candidates, members, ends_of, strict=True):
         # The shape needs a few hundred thousand points, not millions.
         fit_idx = idx[:: max(1, len(idx) // FIT_POINTS)]
+        # The volume: a mean height per 0.25 m cell, tens of points per cell suffice.
+        vol_idx = idx[:: max(1, len(idx) // VOLUME_POINTS)]
         xy = local[fit_idx, :2]
         hh = h[fit_idx].astype(np.float64)
         try:
@@ -527,7 +574,9 @@ def detect(
                 length_m=round(length, 3),
                 base_width_m=round(fit.base_width_m, 3),
                 height_m=round(fit.height_m, 3),
-                volume_m3=round(_volume(local[idx, :2], h[idx].astype(np.float64), outline), 2),
+                volume_m3=round(
+                    _volume(local[vol_idx, :2], h[vol_idx].astype(np.float64), outline), 2
+                ),
                 confidence=conf,
                 points=int(len(idx)),
                 figures=figures,

@@ -16,7 +16,8 @@ the ground is a grid (1 m cells):
    ground points) filled by linear interpolation between their neighbours.
 
 ``height_m`` evaluates the grid bilinearly; ``height_above_m`` gives every
-point's height above the ground, in chunks so 20 M points stay cheap.
+point's height above the ground, in chunks so 20 M points stay cheap. The
+grid is fitted on an even share of at most ``FIT_POINTS`` points.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from scipy import ndimage
 from nav.windrows.fill import harmonic_fill
 
 CHUNK = 2_000_000
+FIT_POINTS = 2_000_000  # the grid is fitted on at most about this many points
 
 
 @dataclass(frozen=True)
@@ -59,11 +61,32 @@ class GroundGrid:
         return z.reshape(np.shape(fx))
 
     def height_above_m(self, xyz: np.ndarray) -> np.ndarray:
-        """z minus the ground for every point (float32 is plenty for a height)."""
+        """z minus the ground for every point (float32 is plenty for a height).
+
+        The same bilinear surface as ``height_m``, vectorised for tens of
+        millions of points: per cell the four coefficients of z = a + b wx +
+        c wy + d wx wy (float32, relative to the grid's median height), one
+        gather per point, in chunks."""
+        ny, nx = self.z_m.shape
+        zref = float(np.median(self.z_m))
+        zp = np.pad(self.z_m - zref, ((0, 1), (0, 1)), mode="edge")
+        a = zp[:-1, :-1]
+        coef = np.stack(
+            [a, zp[:-1, 1:] - a, zp[1:, :-1] - a, zp[1:, 1:] - zp[:-1, 1:] - zp[1:, :-1] + a], -1
+        ).reshape(-1, 4)
+        coef = coef.astype(np.float32)
         out = np.empty(len(xyz), dtype=np.float32)
-        for a in range(0, len(xyz), CHUNK):
-            p = xyz[a : a + CHUNK]
-            out[a : a + CHUNK] = p[:, 2] - self.height_m(p[:, 0], p[:, 1])
+        for lo in range(0, len(xyz), CHUNK):
+            p = xyz[lo : lo + CHUNK]
+            fx = np.clip((p[:, 0] - self.x0_m) / self.cell_m, 0.0, nx - 1.0).astype(np.float32)
+            fy = np.clip((p[:, 1] - self.y0_m) / self.cell_m, 0.0, ny - 1.0).astype(np.float32)
+            ix = fx.astype(np.int32)
+            iy = fy.astype(np.int32)
+            fx -= ix
+            fy -= iy
+            q = coef[iy * nx + ix]
+            z = q[:, 0] + fx * (q[:, 1] + fy * q[:, 3]) + fy * q[:, 2]
+            out[lo : lo + CHUNK] = (p[:, 2] - zref).astype(np.float32) - z
         return out
 
 
@@ -77,6 +100,10 @@ def fit_ground(xyz: np.ndarray, params: GroundParams | None = None) -> GroundGri
     """The ground grid of a local cloud (N, 3), float64 metres."""
     p = params or GroundParams()
     cell = p.cell_m
+    # 1 m cells need tens of points each, not thousands: an even share of a
+    # big cloud gives the same grid at a fraction of the cost (points beyond
+    # its edge take the edge's height: height_m clamps).
+    xyz = xyz[:: max(1, len(xyz) // FIT_POINTS)]
     lo = xyz[:, :2].min(axis=0)
     hi = xyz[:, :2].max(axis=0)
     nx = int((hi[0] - lo[0]) / cell) + 1
