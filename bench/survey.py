@@ -10,7 +10,9 @@ log as a TUM trajectory in map coordinates (``poses.tum``), whose errors are
 those of a fused RTK + IMU pose: position about 1 cm, heading 0.05 deg, roll
 and pitch 0.03 deg, each a first-order Gauss-Markov process (correlation
 ``noise.tau_s``), not white noise (a filter's error wanders, it does not
-jump). ``turner windrows map`` turns them into the plant's cloud.
+jump). ``turner windrows map`` turns them into the plant's cloud (the batch
+path, for recorded drives); with a ``LiveMap`` each scan also goes into the
+live map as it arrives, so the windrows can be detected as the drive ends.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from scipy.spatial.transform import Rotation
 from bench.lidar import Lidar, Scene, pose_on_ground
 from bench.plants import CompostPlant
 from nav.windrows.cloud_io import write_cloud
+from nav.windrows.live import LiveMap
 from nav.windrows.mapping import write_tum
 
 
@@ -80,8 +83,12 @@ def run_survey(
     params: SurveyParams | None = None,
     progress: Callable[[str], None] | None = None,
     scene: Scene | None = None,
+    live: LiveMap | None = None,
 ) -> dict:
-    """Drive the loop, write ``scans/`` and ``poses.tum`` into ``out_dir``; returns counts."""
+    """Drive the loop, write ``scans/`` and ``poses.tum`` into ``out_dir``; returns counts.
+
+    ``live``: each scan also goes into this live map (nav/windrows/live.py,
+    local frame about the plant's origin) with the fused pose, as it arrives."""
     p = params or SurveyParams()
     lidar = lidar or Lidar(seed=p.seed)
     say = progress or (lambda _m: None)
@@ -115,6 +122,9 @@ def run_survey(
         yaw_t, pitch_t, roll_t = att.as_euler("ZYX")
         xyz_log[k] = (pos[0] + ox + err["x"][k], pos[1] + oy + err["y"][k], pos[2] + err["z"][k])
         eul_log[k] = (yaw_t + err["yaw"][k], pitch_t + err["pitch"][k], roll_t + err["roll"][k])
+        if live is not None:  # the fused pose, as navigation has it when the frame arrives
+            fused = xyz_log[k] - (live.origin_xy[0], live.origin_xy[1], 0.0)
+            live.add_frame(scan.points_m, fused, Rotation.from_euler("ZYX", eul_log[k]).as_matrix())
         if k % max(1, n // 10) == 0:
             say(f"survey scan {k + 1}/{n}: {len(scan.points_m)} returns")
     poses = write_tum(out / "poses.tum", t, xyz_log, Rotation.from_euler("ZYX", eul_log))

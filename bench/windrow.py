@@ -4,11 +4,13 @@ The machine's real job on a generated plant (bench/plants.py), each step a
 real command as an operator would run it:
 
 1. **Survey**: the tilted LiDAR driven round the windrows (bench/survey.py):
-   scans in the sensor frame and the fused poses (or ``--map CLOUD``: a map
-   made before).
-2. ``turner windrows map`` -> ``plant.ply``; ``turner windrows detect`` ->
-   ``windrows.geojson`` and ``map.png``; ``turner route plan`` ->
-   ``route.geojson`` and ``route_plan.png``.
+   scans in the sensor frame and the fused poses recorded, and each scan
+   mapped as it arrives into the live voxel map (nav/windrows/live.py).
+2. The windrows detected from the live map as the drive ends (timed from
+   the survey's end: ``live_map.json``, summary ``live_map``) ->
+   ``windrows.geojson``, ``plant.ply`` and ``map.png`` (or ``--map CLOUD``:
+   a map made before, through ``turner windrows detect``, the batch path);
+   ``turner route plan`` -> ``route.geojson`` and ``route_plan.png``.
 3. **The drive**: the whole stack as processes (bench/stack.py: sensor
    simulator -> EKF -> tracker -> OPC-UA -> PLC -> CAN -> MCU simulator and
    plant), navigation following the route (``turner nav --follow``) with the
@@ -40,6 +42,8 @@ PLANT_SLIP = {"--left-slip": "0.02", "--right-slip": "0.03", "--yaw-slip": "0.03
 DRUM_LOAD = {"--drum-load-left": "0.04", "--drum-load-right": "0.06"}
 MIN_COVERAGE = 0.95
 MAX_LATERAL_ERROR_M = 0.05
+LIVE_VOXEL_M = 0.1  # the live map's voxel
+LIVE_WINDROWS_S = 5.0  # the windrows within this of the survey's end
 
 
 @dataclass
@@ -131,38 +135,29 @@ def run_windrow(args: WindrowSettings) -> int:
             stage(f"using the map {cloud}")
         else:
             cloud = out / "plant.ply"
-            stage("survey: the LiDAR driven round the windrows")
-            survey = _survey(plant, out / "survey", config, args.survey_spacing_m, stage)
-            stage(f"survey: {survey['scans']} scans, {survey['points']:,} returns; mapping")
+            stage("survey: the LiDAR driven round the windrows, mapped live")
+            survey, live = _survey(plant, out / "survey", config, args.survey_spacing_m, stage)
+            live_info = _detect_live(out, plant, config, live, stage)
+            stage(
+                f"survey: {survey['scans']} scans, {survey['points']:,} returns; the windrows "
+                f"{live_info['seconds_survey_end_to_windrows']:.1f} s after the drive's end"
+            )
+        if args.map:
+            stage("detecting the windrows")
             _step(
-                "turner windrows map",
+                "turner windrows detect",
                 [
                     "windrows",
-                    "map",
-                    survey["scans_dir"],
-                    "--poses",
-                    survey["poses"],
-                    "--out",
+                    "detect",
                     str(cloud),
+                    "--out",
+                    str(out / "windrows.geojson"),
+                    "--plot",
+                    str(out / "map.png"),
                     *cfg_args,
                 ],
-                out / "map.log",
+                out / "detect.log",
             )
-        stage("detecting the windrows")
-        _step(
-            "turner windrows detect",
-            [
-                "windrows",
-                "detect",
-                str(cloud),
-                "--out",
-                str(out / "windrows.geojson"),
-                "--plot",
-                str(out / "map.png"),
-                *cfg_args,
-            ],
-            out / "detect.log",
-        )
         sx, sy, syaw = plant.start_pose
         ox, oy = plant.origin_xy
         stage("planning the route")
@@ -210,15 +205,62 @@ def _mm(v: float | None) -> str:
     return "n/a" if v is None else f"{v * 1000:.1f} mm"
 
 
-def _survey(plant, folder: Path, config, spacing_m: float, stage) -> dict:
+def _survey(plant, folder: Path, config, spacing_m: float, stage):
+    """The survey drive, each scan into a live map as it arrives: (counts, the LiveMap)."""
     from bench.lidar import Lidar
     from bench.survey import SurveyParams, run_survey
+    from nav.windrows.live import LiveMap
     from nav.windrows.mapping import Mount
 
-    lidar = Lidar(mount=Mount.from_config(config.lidar), seed=plant.seed)
-    return run_survey(
-        plant, folder, lidar, SurveyParams(spacing_m=spacing_m, seed=plant.seed), stage
+    mount = Mount.from_config(config.lidar)
+    lidar = Lidar(mount=mount, seed=plant.seed)
+    live = LiveMap(mount, plant.origin_xy, voxel_m=LIVE_VOXEL_M)
+    info = run_survey(
+        plant, folder, lidar, SurveyParams(spacing_m=spacing_m, seed=plant.seed), stage, live=live
     )
+    return info, live
+
+
+def _detect_live(out: Path, plant, config, live, stage) -> dict[str, Any]:
+    """Windrows from the live map the moment the drive ends (in this process,
+    as the mapping process would), timed from the survey's end; then the map
+    (plant.ply) and its top view (map.png) for the record."""
+    from nav.windrows.cloud_io import write_cloud
+    from nav.windrows.detect import DetectParams, detect
+    from nav.windrows.geojson import write_windrows
+
+    t_end = time.perf_counter()
+    cloud = live.cloud()
+    params = DetectParams(
+        clear_width_m=config.machine.clear_width_m,
+        curve_min_radius_m=config.route.turning_line_min_radius_m,
+    )
+    det = detect(cloud.copy(), params, in_place=True, validated=True)
+    seconds = time.perf_counter() - t_end
+    info = {
+        "source": "live map",
+        "origin_xy": list(det.origin_xy),
+        "seconds_survey_end_to_windrows": round(seconds, 2),
+        "live_map": {
+            "frames": live.stats.frames,
+            "returns": live.stats.returns,
+            "voxels": len(cloud),
+            "voxel_m": live.voxel_m,
+            "mapper_cpu_s": round(live.stats.seconds, 3),
+            "returns_per_s_cpu": round(live.stats.returns / max(live.stats.seconds, 1e-9)),
+        },
+        **det.stats,
+    }
+    write_windrows(out / "windrows.geojson", det.windrows, det.obstacles, info)
+    (out / "live_map.json").write_text(json.dumps(info, indent=1) + "\n")
+    stage(f"{len(det.windrows)} windrows from the live map in {seconds:.1f} s")
+    write_cloud(out / "plant.ply", cloud)
+    from nav.windrows.plot import plot_map
+
+    plot_map(
+        out / "map.png", cloud, det.ground, det.origin_xy, det.windrows, det.obstacles, "live map"
+    )
+    return info
 
 
 def _write_plan(out: Path, plant, config) -> Path:
@@ -309,7 +351,7 @@ def _report(
     from bench.paths import TargetPath
     from bench.report import check_expectations, write_summary
     from bench.scenario import Expect
-    from bench.windrow_metrics import summarise
+    from bench.windrow_metrics import end_errors, summarise
     from bench.windrow_plots import plot_drum, plot_lateral, plot_route_run
     from nav.route.site import read_site
     from nav.windrows.geojson import read_windrows
@@ -411,9 +453,18 @@ def _report(
             "windrows": len(windrows),
             "points": detection.get("points"),
             "seconds": round(
-                sum(v for k, v in detection.items() if k.endswith("_s") and isinstance(v, float)), 2
+                sum(
+                    v
+                    for k, v in detection.items()
+                    if k.endswith("_s")
+                    and "_cpu" not in k
+                    and isinstance(v, float)
+                    and not k.startswith("seconds_")
+                ),
+                2,
             ),
         },
+        "end_errors": end_errors(plant, windrows),
         "route": {
             "order": route_info.get("order"),
             "length_m": route_info.get("length_m"),
@@ -423,6 +474,14 @@ def _report(
         "follower": follower,
         "plots": {name: Path(p).name for name, p in files.items()},
     }
+    if "seconds_survey_end_to_windrows" in detection:
+        after = detection["seconds_survey_end_to_windrows"]
+        extra["live_map"] = {
+            **detection.get("live_map", {}),
+            "seconds_survey_end_to_windrows": after,
+            "within_s": LIVE_WINDROWS_S,
+            "within": bool(after <= LIVE_WINDROWS_S),
+        }
     if st.guard is not None:
         from bench.guard_bench import guard_checks
 

@@ -11,6 +11,9 @@
   least ``TURNED_SHARE`` of their turning line's length.
 * ``entries``: when the machine reached each windrow's start tip and left
   its end tip (scenario time), for the figures.
+* ``end_errors``: per detected windrow, how far each end of its ridge lies
+  from the material's end along the true ridge (signed: + beyond the
+  material, - short of it, where the drum would start late or stop early).
 """
 
 from __future__ import annotations
@@ -135,3 +138,31 @@ def summarise(
         ],
     }
     return out, passes
+
+
+def end_errors(plant: CompostPlant, windrows: list[DetectedWindrow]) -> dict[str, dict]:
+    """Signed error of each detected ridge end along the true ridge, by id
+    (ids are the truth's: nav.windrows.model.number_windrows). Each detected
+    end is compared with the true end it lies nearest (either direction)."""
+    out: dict[str, dict] = {}
+    o = np.asarray(plant.origin_xy)
+    ids = {w.id for w in plant.windrows}
+    for w in windrows:
+        if w.id not in ids:
+            continue
+        truth = plant.windrow(w.id)
+        st = Stationing(truth.ridge_m(0.1), extend_m=20.0)
+        ends = w.ridge[[0, -1], :2] - o
+        s, _ = st.project(ends)
+        if not np.isfinite(s).all():
+            continue
+        if abs(s[0]) + abs(s[1] - st.length_m) > abs(s[1]) + abs(s[0] - st.length_m):
+            s = s[::-1]  # the detected ridge runs the other way
+        start, end = float(-s[0]), float(s[1] - st.length_m)
+        out[str(w.id)] = {
+            "start_m": round(start, 3),
+            "end_m": round(end, 3),
+            "start_kind": truth.ends[0].kind,
+            "end_kind": truth.ends[1].kind,
+        }
+    return out

@@ -1,0 +1,84 @@
+"""The live map: the survey's scans mapped as they arrive, one voxel map in the local frame.
+
+Real components: the bench's LiDAR (open3d ray casting) on a generated plant,
+the survey drive with its fused-pose errors, the batch mapper for comparison.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from bench.lidar import Lidar
+from bench.plants import generate
+from bench.survey import SurveyParams, run_survey
+from nav.windrows.detect import detect
+from nav.windrows.live import LiveMap
+from nav.windrows.mapping import Mount, build_map, read_poses, read_scan_index
+from tests.windrow_truth import compare
+
+MOUNT = Mount(math.radians(15.0), 0.0, 0.0, (2.2, 0.0, 3.0))
+
+
+@pytest.fixture(scope="module")
+def surveyed(tmp_path_factory):
+    plant = generate(2, "short")
+    live = LiveMap(MOUNT, plant.origin_xy, voxel_m=0.1)
+    folder = tmp_path_factory.mktemp("survey")
+    info = run_survey(plant, folder, Lidar(mount=MOUNT), SurveyParams(spacing_m=1.5), live=live)
+    return plant, live, info
+
+
+def test_live_map_is_the_batch_map_voxelised(surveyed):
+    """Every live voxel centroid lies on the batch map (scans + poses after the
+    drive) and every batch point has a live centroid within a voxel."""
+    plant, live, info = surveyed
+    batch, _ = build_map(read_scan_index(info["scans_dir"]), read_poses(info["poses"]), MOUNT)
+    cloud = live.cloud()
+    assert live.stats.frames == info["scans"]
+    assert live.stats.returns == info["points"]
+    assert 0 < len(cloud) < len(batch)
+    d_live, _ = cKDTree(batch).query(cloud)
+    d_batch, _ = cKDTree(cloud).query(batch[::7])
+    # the batch map drops returns nearer than 1 m as the live map does; both use the fused poses
+    assert np.percentile(d_live, 99) < 0.1
+    assert np.percentile(d_batch, 99) < 0.1 * math.sqrt(3)
+
+
+def test_windrows_from_the_live_map(surveyed):
+    plant, live, _info = surveyed
+    det = detect(live.cloud(), in_place=True, validated=True)
+    matches, false = compare(plant.truth(), det.windrows)
+    assert false == [] and all(m.detected_id is not None for m in matches)
+    for m in matches:
+        assert m.lateral_rms_m <= 0.05, m
+        assert abs(m.start_along_m) <= 0.3 and abs(m.end_along_m) <= 0.3, m
+
+
+def test_a_frame_twice_keeps_the_centroids_and_no_returns_are_dropped():
+    """Adding the same frame again doubles its voxels' weight, not their
+    place; NaN (no return) and out-of-range returns are not mapped."""
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(-20, 20, (5000, 3)).astype(np.float32)
+    pts[:50] = np.nan
+    pts[50:60] = 0.2  # nearer than the minimum range
+    m = LiveMap(MOUNT, (500_000.0, 5_300_000.0), voxel_m=0.2)
+    eye = np.eye(3)
+    used = m.add_frame(pts, np.array([1.0, 2.0, 0.0]), eye)
+    r = np.linalg.norm(pts.astype(float), axis=1)
+    assert used == int(np.sum((r >= 1.0) & (r <= 80.0))) <= len(pts) - 60
+    once = m.cloud()
+    m.add_frame(pts, np.array([1.0, 2.0, 0.0]), eye)
+    assert np.allclose(m.cloud(), once)
+    assert m.stats.returns == 2 * len(pts) and m.stats.used == 2 * used
+    assert np.all(np.abs(once[:, 0] - 500_000.0) < 50.0)  # map coordinates, float64
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ValueError, match="voxel_m"):
+        LiveMap(MOUNT, (0.0, 0.0), voxel_m=0.0)
+    with pytest.raises(ValueError, match="min_range_m"):
+        LiveMap(MOUNT, (0.0, 0.0), min_range_m=5.0, max_range_m=2.0)
