@@ -314,6 +314,51 @@ def live_rate(seed: int = 1, frames: int = 60, layout: str = "demo") -> dict[str
     }
 
 
+# The test plants (tests/test_windrows*.py): layout, seed, points per m^2.
+END_PLANTS = (
+    ("tapered", 0, 30.0),
+    ("tapered", 1, 30.0),
+    ("tapered", 2, 15.0),
+    ("rows", 1, 20.0),
+    ("blocks", 2, 15.0),
+    ("demo", 3, 15.0),
+)
+
+
+def end_table(plants=END_PLANTS) -> list[dict[str, Any]]:
+    """Per test plant and windrow, the signed error of each end along the true
+    ridge (+ beyond the material, - short of it), the end's shape, and the
+    ridge's lateral RMS: detection on the plant's sampled cloud, in this process."""
+    from bench.plants import generate, sample_cloud
+    from nav.windrows.detect import detect
+    from tests.windrow_truth import compare
+
+    rows = []
+    for layout, seed, density in plants:
+        plant = generate(seed, layout)
+        det = detect(sample_cloud(plant, points_per_m2=density, seed=seed), in_place=True)
+        matches, false = compare(plant.truth(), det.windrows)
+        for m in matches:
+            w = plant.windrow(m.truth_id)
+            rows.append(
+                {
+                    "plant": plant.name,
+                    "points_per_m2": density,
+                    "windrow": m.truth_id,
+                    "found": m.detected_id is not None,
+                    "start_kind": w.ends[0].kind,
+                    "start_length_m": round(w.end_reach_m[0], 2),
+                    "start_error_m": round(m.start_along_m, 3),
+                    "end_kind": w.ends[1].kind,
+                    "end_length_m": round(w.end_reach_m[1], 2),
+                    "end_error_m": round(m.end_along_m, 3),
+                    "lateral_rms_mm": round(m.lateral_rms_m * 1000, 1),
+                    "false_windrows": false,
+                }
+            )
+    return rows
+
+
 def passed(result: dict[str, Any]) -> bool:
     """Every child exited 0 and no size broke its limits."""
     return all(r["exit_code"] == 0 and r["within_limits"] is not False for r in result["runs"])

@@ -235,7 +235,7 @@ def _detect_live(out: Path, plant, config, live, stage) -> dict[str, Any]:
         clear_width_m=config.machine.clear_width_m,
         curve_min_radius_m=config.route.turning_line_min_radius_m,
     )
-    det = detect(cloud.copy(), params, in_place=True, validated=True)
+    det = detect(cloud, params, validated=True)
     seconds = time.perf_counter() - t_end
     info = {
         "source": "live map",
@@ -257,8 +257,9 @@ def _detect_live(out: Path, plant, config, live, stage) -> dict[str, Any]:
     write_cloud(out / "plant.ply", cloud)
     from nav.windrows.plot import plot_map
 
+    local = cloud - np.array([det.origin_xy[0], det.origin_xy[1], 0.0])
     plot_map(
-        out / "map.png", cloud, det.ground, det.origin_xy, det.windrows, det.obstacles, "live map"
+        out / "map.png", local, det.ground, det.origin_xy, det.windrows, det.obstacles, "live map"
     )
     return info
 

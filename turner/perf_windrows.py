@@ -48,6 +48,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="comma-separated sizes for the anchor (default 1M: it needs GiB per M points)",
     )
     parser.add_argument("--live", action="store_true", help="also the live mapper's rate")
+    parser.add_argument(
+        "--ends",
+        action="store_true",
+        help="only the end-error table on the test plants (signed, along the ridge)",
+    )
     parser.add_argument("--json", action="store_true", help="JSON only on stdout")
 
 
@@ -70,6 +75,13 @@ def run(args: argparse.Namespace) -> int:
     if not sizes or min(sizes) < 10_000:
         print("turner perf windrows: --points: sizes of at least 10000", file=sys.stderr)
         return 2
+    if args.ends:
+        from bench.perf_windrows import end_table
+
+        rows = end_table()
+        worst = max(max(abs(r["start_error_m"]), abs(r["end_error_m"])) for r in rows)
+        print(json.dumps({"end_errors": rows, "worst_m": worst}, indent=None if args.json else 1))
+        return 0 if worst <= 0.3 and all(r["found"] for r in rows) else 1
     result = measure(
         sizes,
         args.layout,

@@ -130,6 +130,8 @@ def _detect(args: argparse.Namespace, config) -> int:
         from nav.windrows.plot import plot_map
 
         say("plotting")
+        xyz[:, 0] -= det.origin_xy[0]  # the top view is drawn in local metres
+        xyz[:, 1] -= det.origin_xy[1]
         plot_map(
             args.plot,
             xyz,

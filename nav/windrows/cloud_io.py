@@ -80,8 +80,8 @@ _PLY_TYPES = {
 
 def _read_ply_fast(path: Path) -> np.ndarray | None:
     """A binary PLY whose only element is the vertices, with scalar properties:
-    read in one np.fromfile (no copy when they are x, y, z doubles); None for
-    anything else (plyfile reads that)."""
+    mapped when they are x, y, z doubles, else read in one np.fromfile; None
+    for anything else (plyfile reads that)."""
     with open(path, "rb") as fh:
         head = fh.read(4096)
     end = head.find(b"end_header\n")
@@ -112,9 +112,13 @@ def _read_ply_fast(path: Path) -> np.ndarray | None:
             f"{path}: not a readable PLY cloud, truncated or corrupt (the header declares "
             f"{count} vertices, the file holds fewer)"
         )
-    data = np.fromfile(path, dtype=dtype, count=count, offset=offset)
     if names == ["x", "y", "z"] and dtype == np.dtype([(c, "<f8") for c in "xyz"]):
-        return data.view("<f8").reshape(count, 3)
+        if count == 0:
+            return np.zeros((0, 3))
+        # Mapped, not read: the page cache's pages are the array (copy on
+        # write, private to this process), so a 20 M point cloud costs no copy.
+        return np.memmap(path, dtype="<f8", mode="c", offset=offset, shape=(count, 3))
+    data = np.fromfile(path, dtype=dtype, count=count, offset=offset)
     return np.column_stack([np.asarray(data[c], dtype=np.float64) for c in "xyz"])
 
 

@@ -61,6 +61,7 @@ END_BOX_M = 9.0  # the points within this of a provisional end say where the mat
 END_POINTS = 40_000  # per end, at most (an even share of them)
 END_SCAN_POINTS = 5_000_000  # the ends are looked for in an even share of this many
 ASSIGN_CELL_M = 0.2
+GROUND_FIT_POINTS = 2_000_000  # the ground grid from an even share of the cloud
 VOLUME_POINTS = 600_000  # per windrow, for its volume
 
 
@@ -398,8 +399,26 @@ def _confidence(fit, c: _Cluster, p: DetectParams) -> tuple[float, dict]:
     }
 
 
+class _Local:
+    """The cloud in local metres without a copy of it: rows taken on demand
+    (a slice or indices), shifted by the origin in float64."""
+
+    def __init__(self, xyz: np.ndarray, origin: tuple[float, float]) -> None:
+        self.xyz = xyz
+        self.origin = origin
+
+    def __len__(self) -> int:
+        return len(self.xyz)
+
+    def rows(self, idx) -> np.ndarray:
+        out = np.array(self.xyz[idx], dtype=np.float64)
+        out[:, 0] -= self.origin[0]
+        out[:, 1] -= self.origin[1]
+        return out
+
+
 def _end_points(
-    local: np.ndarray,
+    local: _Local,
     h: np.ndarray,
     centrelines: list[np.ndarray],
     ground: GroundGrid,
@@ -424,13 +443,13 @@ def _end_points(
     parts = []
     step = 4_000_000
     for a in range(0, len(local), step * stride):
-        part = local[a : a + step * stride : stride]
+        part = local.rows(slice(a, a + step * stride, stride))
         ix = np.clip(((part[:, 0] - xe) / cell).astype(np.int32), 0, nx - 1)
         iy = np.clip(((part[:, 1] - ye) / cell).astype(np.int32), 0, ny - 1)
         keep = wanted[iy, ix] & ~air[a : a + step * stride : stride]
         parts.append(np.flatnonzero(keep) * stride + a)
     picked = np.concatenate(parts)
-    pxy = local[picked, :2]
+    pxy = local.rows(picked)[:, :2]
     out = []
     for line in centrelines:
         near = np.zeros(len(picked), dtype=bool)
@@ -438,7 +457,7 @@ def _end_points(
             near |= (np.abs(pxy[:, 0] - e[0]) < END_BOX_M) & (np.abs(pxy[:, 1] - e[1]) < END_BOX_M)
         idx = picked[near]
         idx = idx[:: max(1, len(idx) // (2 * END_POINTS))]
-        out.append((local[idx, :2].astype(np.float64), h[idx].astype(np.float64)))
+        out.append((local.rows(idx)[:, :2], h[idx].astype(np.float64)))
     return out
 
 
@@ -451,8 +470,9 @@ def detect(
 ) -> Detection:
     """Windrows and obstacles in a cloud (N, 3) float64 in map coordinates.
 
-    ``in_place``: the caller's array may be shifted to the local origin
-    (saves a copy of the cloud on big inputs). ``validated``: the cloud
+    The cloud is never copied whole nor changed: each stage takes the rows
+    it needs, shifted to the local origin (``in_place`` is kept for callers;
+    it changes nothing). ``validated``: the cloud
     comes from ``read_cloud`` (float64, finite, in range), not checked again.
     Raises WindrowError when no windrow is found (the message says what was
     found instead)."""
@@ -475,18 +495,17 @@ def detect(
         x0, y0, x1, y1 = p.crop
         keep = (xyz[:, 0] >= x0) & (xyz[:, 0] <= x1) & (xyz[:, 1] >= y0) & (xyz[:, 1] <= y1)
         xyz = xyz[keep]
-        in_place = True
         if not len(xyz):
             raise WindrowError(f"the crop box {p.crop} holds no point of the cloud")
     sample = xyz[:: max(1, len(xyz) // 100_000), :2]
     origin = (float(np.round(np.median(sample[:, 0]))), float(np.round(np.median(sample[:, 1]))))
-    local = xyz if in_place else xyz.copy()
-    local[:, 0] -= origin[0]
-    local[:, 1] -= origin[1]
+    local = _Local(xyz, origin)
     lap("origin")
     say("ground model")
-    ground = fit_ground(local, p.ground)
-    h = ground.height_above_m(local)
+    ground = fit_ground(
+        local.rows(slice(None, None, max(1, len(xyz) // GROUND_FIT_POINTS))), p.ground
+    )
+    h = ground.height_above_m(xyz, origin)
     air = h > p.max_height_m
     stats["ground_cells"] = int(ground.support.sum())
     stats["points_in_the_air"] = int(air.sum())
@@ -499,7 +518,8 @@ def detect(
             f"no windrow in the cloud: only {len(high)} points stand more than "
             f"{p.min_height_m:g} m above the ground"
         )
-    pts = np.column_stack([local[high, 0], local[high, 1], h[high].astype(np.float64)])
+    pts = local.rows(high)
+    pts[:, 2] = h[high]
     vox, _ = _voxelise(pts, p.voxel_m)
     del pts
     stats["voxels"] = int(len(vox))
@@ -535,7 +555,9 @@ def detect(
             vox_label[c.voxels] = k
         sel = np.flatnonzero(vox_label >= 0)
         cand = np.flatnonzero((h > p.assign_min_height_m) & ~air)
-        labels_full = _assign(local[cand, :2], h[cand], vox[sel], vox_label[sel], p.assign_radius_m)
+        labels_full = _assign(
+            local.rows(cand)[:, :2], h[cand], vox[sel], vox_label[sel], p.assign_radius_m
+        )
         order = np.argsort(labels_full, kind="stable")
         bounds = np.searchsorted(labels_full[order], np.arange(len(candidates) + 1))
         members = [cand[order[bounds[k] : bounds[k + 1]]] for k in range(len(candidates))]
@@ -549,7 +571,7 @@ def detect(
         fit_idx = idx[:: max(1, len(idx) // FIT_POINTS)]
         # The volume: a mean height per 0.25 m cell, tens of points per cell suffice.
         vol_idx = idx[:: max(1, len(idx) // VOLUME_POINTS)]
-        xy = local[fit_idx, :2]
+        xy = local.rows(fit_idx)[:, :2]
         hh = h[fit_idx].astype(np.float64)
         try:
             fit = fit_ridge(xy, hh, c.centreline, ground_xy=end_xy, ground_h=end_h)
@@ -575,7 +597,8 @@ def detect(
                 base_width_m=round(fit.base_width_m, 3),
                 height_m=round(fit.height_m, 3),
                 volume_m3=round(
-                    _volume(local[vol_idx, :2], h[vol_idx].astype(np.float64), outline), 2
+                    _volume(local.rows(vol_idx)[:, :2], h[vol_idx].astype(np.float64), outline),
+                    2,
                 ),
                 confidence=conf,
                 points=int(len(idx)),

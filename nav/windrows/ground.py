@@ -60,13 +60,16 @@ class GroundGrid:
         z = ndimage.map_coordinates(self.z_m, [fy.ravel(), fx.ravel()], order=1, mode="nearest")
         return z.reshape(np.shape(fx))
 
-    def height_above_m(self, xyz: np.ndarray) -> np.ndarray:
+    def height_above_m(
+        self, xyz: np.ndarray, origin_xy: tuple[float, float] = (0.0, 0.0)
+    ) -> np.ndarray:
         """z minus the ground for every point (float32 is plenty for a height).
 
         The same bilinear surface as ``height_m``, vectorised for tens of
         millions of points: per cell the four coefficients of z = a + b wx +
         c wy + d wx wy (float32, relative to the grid's median height), one
-        gather per point, in chunks."""
+        gather per point, in chunks. ``origin_xy``: subtracted from x, y first
+        (a cloud in map coordinates against a grid in local metres)."""
         ny, nx = self.z_m.shape
         zref = float(np.median(self.z_m))
         zp = np.pad(self.z_m - zref, ((0, 1), (0, 1)), mode="edge")
@@ -78,8 +81,9 @@ class GroundGrid:
         out = np.empty(len(xyz), dtype=np.float32)
         for lo in range(0, len(xyz), CHUNK):
             p = xyz[lo : lo + CHUNK]
-            fx = np.clip((p[:, 0] - self.x0_m) / self.cell_m, 0.0, nx - 1.0).astype(np.float32)
-            fy = np.clip((p[:, 1] - self.y0_m) / self.cell_m, 0.0, ny - 1.0).astype(np.float32)
+            x0, y0 = self.x0_m + origin_xy[0], self.y0_m + origin_xy[1]
+            fx = np.clip((p[:, 0] - x0) / self.cell_m, 0.0, nx - 1.0).astype(np.float32)
+            fy = np.clip((p[:, 1] - y0) / self.cell_m, 0.0, ny - 1.0).astype(np.float32)
             ix = fx.astype(np.int32)
             iy = fy.astype(np.int32)
             fx -= ix
