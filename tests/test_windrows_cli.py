@@ -294,3 +294,18 @@ def test_map_refuses_bad_poses_and_scans(tmp_path, capsys):
     )
     assert rc == 2 and "no such folder" in err, err
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--points", "many"], "--points/--anchor-points: expected numbers"),
+        (["--anchor-points", "x"], "--points/--anchor-points: expected numbers"),
+        (["--points", "500"], "sizes of at least 10000"),
+        (["--repeat", "0"], "--repeat: 1..10"),
+    ],
+)
+def test_perf_windrows_refuses_bad_arguments(capsys, args, message):
+    rc, err = _run(capsys, "perf", "windrows", *args)
+    assert rc == 2
+    assert message in err
