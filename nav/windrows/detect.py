@@ -62,7 +62,7 @@ END_POINTS = 40_000  # per end, at most (an even share of them)
 END_SCAN_POINTS = 5_000_000  # the ends are looked for in an even share of this many
 ASSIGN_CELL_M = 0.2
 GROUND_FIT_POINTS = 2_000_000  # the ground grid from an even share of the cloud
-VOLUME_POINTS = 600_000  # per windrow, for its volume
+VOLUME_POINTS = 200_000  # per windrow, for its volume
 
 
 @dataclass(frozen=True)
