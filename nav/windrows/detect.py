@@ -27,9 +27,15 @@ Pipeline (each stage's time and counts land in ``Detection.stats``):
    an occlusion hole (end to end, aligned, windrow-like in section) are
    merged. A windrow is long, narrow and triangular: clusters outside the
    ranges of ``DetectParams`` are obstacles, each with the reason.
-5. **Ridge** (nav/windrows/ridge.py) on the full points, base outline,
-   figures, the turning line with its coverage (nav/windrows/turning.py),
-   and a confidence.
+5. **Ridge** (nav/windrows/ridge.py) on the full points, its ends where the
+   material ends (every point around the provisional ends, windrow and
+   ground: the height along the crest line falls to the noise floor), base
+   outline, figures, the turning line tip to tip with its coverage
+   (nav/windrows/turning.py), and a confidence.
+
+The cloud is never copied whole nor changed (a 20 M point cloud is 490 MB):
+each stage takes the rows it needs, shifted to the local origin. Each
+stage's wall and CPU seconds land in ``stats`` (``<stage>_s``, ``<stage>_cpu_s``).
 
 Ids follow nav.windrows.model.number_windrows. Output coordinates are the
 cloud's own (the origin added back in float64).
@@ -424,7 +430,8 @@ def _end_points(
     ground: GroundGrid,
     air: np.ndarray,
 ) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Per windrow, every point (windrow and ground, full resolution) within
+    """Per windrow, the points (windrow and ground; an even share of at most
+    ``END_SCAN_POINTS`` of a big cloud) within
     ``END_BOX_M`` of its provisional ends: local xy and height above ground.
     One pass over the cloud through a 1 m raster of the boxes."""
     ny, nx = ground.z_m.shape
