@@ -62,9 +62,9 @@ from nav.windrows.ridge import fit_ridge
 from nav.windrows.turning import turning_line
 
 Progress = Callable[[str], None]
-FIT_POINTS = 80_000  # per windrow, for the ridge and edges
+FIT_POINTS = 40_000  # per windrow, for the ridge and edges
 END_BOX_M = 9.0  # the points within this of a provisional end say where the material ends
-END_POINTS = 40_000  # per end, at most (an even share of them)
+END_POINTS = 20_000  # per end, at most (an even share of them)
 END_SCAN_POINTS = 5_000_000  # the ends are looked for in an even share of this many
 ASSIGN_CELL_M = 0.2
 GROUND_FIT_POINTS = 2_000_000  # the ground grid from an even share of the cloud
