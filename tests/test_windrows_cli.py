@@ -146,10 +146,11 @@ def test_route_plan_writes_a_route(short_site, tmp_path, capsys):
     assert rc == 0, capsys.readouterr()
     data = json.loads(out.read_text())
     assert data["route"]["checks"]["violations"] == []
-    assert [f["properties"]["kind"] for f in data["features"]][:4] == [
+    assert [f["properties"]["kind"] for f in data["features"]][:5] == [
         "approach",
         "lead_in",
         "windrow",
+        "lead_out",
         "run_out",
     ]
 
@@ -293,3 +294,18 @@ def test_map_refuses_bad_poses_and_scans(tmp_path, capsys):
     )
     assert rc == 2 and "no such folder" in err, err
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--points", "many"], "--points/--anchor-points: expected numbers"),
+        (["--anchor-points", "x"], "--points/--anchor-points: expected numbers"),
+        (["--points", "500"], "sizes of at least 10000"),
+        (["--repeat", "0"], "--repeat: 1..10"),
+    ],
+)
+def test_perf_windrows_refuses_bad_arguments(capsys, args, message):
+    rc, err = _run(capsys, "perf", "windrows", *args)
+    assert rc == 2
+    assert message in err

@@ -11,13 +11,15 @@ Pipeline (each stage's time and counts land in ``Detection.stats``):
    (dust, birds, noise) are dropped.
 3. **Downsample, then cluster.** Points higher than ``min_height_m`` are
    reduced to voxel centroids (``voxel_m``, x, y and height above ground),
-   isolated voxels are dropped (open3d radius outlier removal), and open3d's
-   DBSCAN clusters the voxels. DBSCAN on the raw cloud is quadratic in memory
-   where points are dense (it fails past a few million points); on voxels it
-   is the same clustering at a fixed, small size. The full cloud is assigned
+   isolated voxels are dropped (radius outlier removal) and DBSCAN clusters
+   the voxels (both on a scipy k-d tree: open3d is not imported). DBSCAN on
+   the raw cloud is quadratic in memory where points are dense (it fails
+   past a few million points); on voxels it is the same clustering at a
+   fixed, small size. The full cloud is assigned
    afterwards: every point above ``assign_min_height_m`` takes the label of
-   its nearest windrow voxel within ``assign_radius_m`` (scipy k-d tree), so
-   the flanks down to their foot belong to their windrow.
+   its nearest windrow voxel within ``assign_radius_m`` in plan view (a
+   raster and its distance transform), so the flanks down to their foot
+   belong to their windrow.
 4. **Shape.** Per cluster a provisional centreline (crest-weighted across
    position in 2 m bins along its main axis) gives length, width, height and
    the fill ratio (volume over length x width x height: 0.6 for a
@@ -25,9 +27,15 @@ Pipeline (each stage's time and counts land in ``Detection.stats``):
    an occlusion hole (end to end, aligned, windrow-like in section) are
    merged. A windrow is long, narrow and triangular: clusters outside the
    ranges of ``DetectParams`` are obstacles, each with the reason.
-5. **Ridge** (nav/windrows/ridge.py) on the full points, base outline,
-   figures, the turning line with its coverage (nav/windrows/turning.py),
-   and a confidence.
+5. **Ridge** (nav/windrows/ridge.py) on the full points, its ends where the
+   material ends (every point around the provisional ends, windrow and
+   ground: the height along the crest line falls to the noise floor), base
+   outline, figures, the turning line tip to tip with its coverage
+   (nav/windrows/turning.py), and a confidence.
+
+The cloud is never copied whole nor changed (a 20 M point cloud is 490 MB):
+each stage takes the rows it needs, shifted to the local origin. Each
+stage's wall and CPU seconds land in ``stats`` (``<stage>_s``, ``<stage>_cpu_s``).
 
 Ids follow nav.windrows.model.number_windrows. Output coordinates are the
 cloud's own (the origin added back in float64).
@@ -54,8 +62,13 @@ from nav.windrows.ridge import fit_ridge
 from nav.windrows.turning import turning_line
 
 Progress = Callable[[str], None]
-FIT_POINTS = 150_000  # per windrow, for the ridge, edges and tips
-CONTEXT_POINTS = 2_000_000  # ground points kept for the tips' context
+FIT_POINTS = 40_000  # per windrow, for the ridge and edges
+END_BOX_M = 9.0  # the points within this of a provisional end say where the material ends
+END_POINTS = 20_000  # per end, at most (an even share of them)
+END_SCAN_POINTS = 5_000_000  # the ends are looked for in an even share of this many
+ASSIGN_CELL_M = 0.2
+GROUND_FIT_POINTS = 2_000_000  # the ground grid from an even share of the cloud
+VOLUME_POINTS = 200_000  # per windrow, for its volume
 
 
 @dataclass(frozen=True)
@@ -117,6 +130,87 @@ def _voxelise(p: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
     _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     cent = np.column_stack([np.bincount(inverse, weights=p[:, k]) / counts for k in range(3)])
     return cent, inverse
+
+
+def _cluster_voxels(vox: np.ndarray, p: DetectParams) -> tuple[np.ndarray, np.ndarray]:
+    """(kept voxels, DBSCAN label per kept voxel, -1 noise) on a scipy k-d tree.
+
+    Radius outlier removal first (a voxel with fewer than
+    ``outlier_min_neighbours`` others within ``outlier_radius_m`` is dropped),
+    then DBSCAN (eps ``dbscan_eps_m``, ``dbscan_min_points`` including the
+    voxel itself, as open3d counts them): core voxels linked within eps form
+    the clusters, a border voxel takes the label of a core voxel within eps.
+    The same clustering as open3d's, without importing open3d (a second of
+    start-up and a few hundred MB)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    if len(vox) == 0:
+        return vox, np.zeros(0, dtype=np.int64)
+    tree = cKDTree(vox)
+    count = tree.query_ball_point(vox, p.outlier_radius_m, return_length=True, workers=1)
+    vox = vox[count - 1 >= p.outlier_min_neighbours]
+    if len(vox) == 0:
+        return vox, np.zeros(0, dtype=np.int64)
+    tree = cKDTree(vox)
+    pairs = tree.query_pairs(p.dbscan_eps_m, output_type="ndarray")
+    n = len(vox)
+    degree = np.bincount(pairs.ravel(), minlength=n) + 1
+    core = degree >= p.dbscan_min_points
+    both = core[pairs[:, 0]] & core[pairs[:, 1]]
+    cp = pairs[both]
+    graph = coo_matrix((np.ones(len(cp), dtype=np.int8), (cp[:, 0], cp[:, 1])), shape=(n, n))
+    _, comp = connected_components(graph, directed=False)
+    labels = np.full(n, -1, dtype=np.int64)
+    core_idx = np.flatnonzero(core)
+    # Clusters numbered 0.. over the core voxels' components.
+    _, dense = np.unique(comp[core_idx], return_inverse=True)
+    labels[core_idx] = dense
+    # Border voxels: the label of a core neighbour.
+    one = pairs[core[pairs[:, 0]] ^ core[pairs[:, 1]]]
+    if len(one):
+        c_side = np.where(core[one[:, 0]], one[:, 0], one[:, 1])
+        b_side = np.where(core[one[:, 0]], one[:, 1], one[:, 0])
+        labels[b_side] = labels[c_side]
+    return vox, labels
+
+
+def _assign(
+    xy: np.ndarray,
+    h: np.ndarray,
+    vox: np.ndarray,
+    vox_label: np.ndarray,
+    radius_m: float,
+) -> np.ndarray:
+    """The label of the nearest windrow voxel column within ``radius_m`` of each
+    point (-1: none), in plan view, for points no higher than ``radius_m``
+    above that column's top voxel (a stray return above a windrow is not the
+    windrow's): a 0.2 m raster of the voxels' labels and tops, its distance
+    transform (scipy, with the nearest labelled cell), one lookup per point.
+    Millions of points at the cost of a gather, not of a tree query each."""
+    from scipy import ndimage
+
+    cell = ASSIGN_CELL_M
+    vox_xy = vox[:, :2]
+    lo = vox_xy.min(axis=0) - radius_m - 2 * cell
+    hi = vox_xy.max(axis=0) + radius_m + 2 * cell
+    nx, ny = (np.ceil((hi - lo) / cell).astype(np.int64) + 1).tolist()
+    grid = np.full((ny, nx), -1, dtype=np.int32)
+    top = np.full((ny, nx), -np.inf, dtype=np.float32)
+    vi = ((vox_xy - lo) / cell).astype(np.int64)
+    grid[vi[:, 1], vi[:, 0]] = vox_label
+    np.maximum.at(top, (vi[:, 1], vi[:, 0]), vox[:, 2].astype(np.float32))
+    dist, (ii, jj) = ndimage.distance_transform_edt(grid < 0, return_indices=True)
+    near = np.where(dist * cell <= radius_m, grid[ii, jj], -1).astype(np.int32)
+    top = top[ii, jj] + np.float32(radius_m)
+    del dist, ii, jj
+    out = np.full(len(xy), -1, dtype=np.int64)
+    pi = np.floor((xy - lo) / cell).astype(np.int64)
+    inside = np.flatnonzero((pi[:, 0] >= 0) & (pi[:, 0] < nx) & (pi[:, 1] >= 0) & (pi[:, 1] < ny))
+    r, c = pi[inside, 1], pi[inside, 0]
+    ok = h[inside] <= top[r, c]
+    out[inside[ok]] = near[r[ok], c[ok]]
+    return out
 
 
 def _centreline(xy: np.ndarray, h: np.ndarray, bin_m: float = 2.0) -> np.ndarray:
@@ -311,45 +405,114 @@ def _confidence(fit, c: _Cluster, p: DetectParams) -> tuple[float, dict]:
     }
 
 
+class _Local:
+    """The cloud in local metres without a copy of it: rows taken on demand
+    (a slice or indices), shifted by the origin in float64."""
+
+    def __init__(self, xyz: np.ndarray, origin: tuple[float, float]) -> None:
+        self.xyz = xyz
+        self.origin = origin
+
+    def __len__(self) -> int:
+        return len(self.xyz)
+
+    def rows(self, idx) -> np.ndarray:
+        out = np.array(self.xyz[idx], dtype=np.float64)
+        out[:, 0] -= self.origin[0]
+        out[:, 1] -= self.origin[1]
+        return out
+
+
+def _end_points(
+    local: _Local,
+    h: np.ndarray,
+    centrelines: list[np.ndarray],
+    ground: GroundGrid,
+    air: np.ndarray,
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per windrow, the points (windrow and ground; an even share of at most
+    ``END_SCAN_POINTS`` of a big cloud) within
+    ``END_BOX_M`` of its provisional ends: local xy and height above ground.
+    One pass over the cloud through a 1 m raster of the boxes."""
+    ny, nx = ground.z_m.shape
+    cell = ground.cell_m
+    xe, ye = ground.x0_m - 0.5 * cell, ground.y0_m - 0.5 * cell
+    r = int(np.ceil(END_BOX_M / cell))
+    wanted = np.zeros((ny, nx), dtype=bool)
+    for line in centrelines:
+        for e in (line[0], line[-1]):
+            i = int((e[1] - ye) / cell)
+            j = int((e[0] - xe) / cell)
+            wanted[max(0, i - r) : max(0, i + r + 1), max(0, j - r) : max(0, j + r + 1)] = True
+    # Tens of points per square metre are plenty for an end: big clouds are
+    # read at a stride (the end finder's slices adapt to the density).
+    stride = max(1, len(local) // END_SCAN_POINTS)
+    parts = []
+    step = 4_000_000
+    for a in range(0, len(local), step * stride):
+        part = local.rows(slice(a, a + step * stride, stride))
+        ix = np.clip(((part[:, 0] - xe) / cell).astype(np.int32), 0, nx - 1)
+        iy = np.clip(((part[:, 1] - ye) / cell).astype(np.int32), 0, ny - 1)
+        keep = wanted[iy, ix] & ~air[a : a + step * stride : stride]
+        parts.append(np.flatnonzero(keep) * stride + a)
+    picked = np.concatenate(parts)
+    pxy = local.rows(picked)[:, :2]
+    out = []
+    for line in centrelines:
+        near = np.zeros(len(picked), dtype=bool)
+        for e in (line[0], line[-1]):
+            near |= (np.abs(pxy[:, 0] - e[0]) < END_BOX_M) & (np.abs(pxy[:, 1] - e[1]) < END_BOX_M)
+        idx = picked[near]
+        idx = idx[:: max(1, len(idx) // (2 * END_POINTS))]
+        out.append((local.rows(idx)[:, :2], h[idx].astype(np.float64)))
+    return out
+
+
 def detect(
     xyz: np.ndarray,
     params: DetectParams | None = None,
     progress: Progress | None = None,
     in_place: bool = False,
+    validated: bool = False,
 ) -> Detection:
     """Windrows and obstacles in a cloud (N, 3) float64 in map coordinates.
 
-    ``in_place``: the caller's array may be shifted to the local origin
-    (saves a copy of the cloud on big inputs). Raises WindrowError when no
-    windrow is found (the message says what was found instead)."""
+    The cloud is never copied whole nor changed: each stage takes the rows
+    it needs, shifted to the local origin (``in_place`` is kept for callers;
+    it changes nothing). ``validated``: the cloud
+    comes from ``read_cloud`` (float64, finite, in range), not checked again.
+    Raises WindrowError when no windrow is found (the message says what was
+    found instead)."""
     p = params or DetectParams()
     say = progress or (lambda _msg: None)
     stats: dict = {"points": int(len(xyz))}
-    timer = time.perf_counter()
+    timer, cpu = time.perf_counter(), time.process_time()
 
     def lap(name: str) -> None:
-        nonlocal timer
-        now = time.perf_counter()
+        """Wall and CPU seconds of a stage (on a busy machine the CPU time is the steadier)."""
+        nonlocal timer, cpu
+        now, now_cpu = time.perf_counter(), time.process_time()
         stats[f"{name}_s"] = round(now - timer, 3)
-        timer = now
+        stats[f"{name}_cpu_s"] = round(now_cpu - cpu, 3)
+        timer, cpu = now, now_cpu
 
-    xyz = validate(xyz)
+    if not validated:  # read_cloud has validated what it read
+        xyz = validate(xyz)
     if p.crop is not None:
         x0, y0, x1, y1 = p.crop
         keep = (xyz[:, 0] >= x0) & (xyz[:, 0] <= x1) & (xyz[:, 1] >= y0) & (xyz[:, 1] <= y1)
         xyz = xyz[keep]
-        in_place = True
         if not len(xyz):
             raise WindrowError(f"the crop box {p.crop} holds no point of the cloud")
     sample = xyz[:: max(1, len(xyz) // 100_000), :2]
     origin = (float(np.round(np.median(sample[:, 0]))), float(np.round(np.median(sample[:, 1]))))
-    local = xyz if in_place else xyz.copy()
-    local[:, 0] -= origin[0]
-    local[:, 1] -= origin[1]
+    local = _Local(xyz, origin)
     lap("origin")
     say("ground model")
-    ground = fit_ground(local, p.ground)
-    h = ground.height_above_m(local)
+    ground = fit_ground(
+        local.rows(slice(None, None, max(1, len(xyz) // GROUND_FIT_POINTS))), p.ground
+    )
+    h = ground.height_above_m(xyz, origin)
     air = h > p.max_height_m
     stats["ground_cells"] = int(ground.support.sum())
     stats["points_in_the_air"] = int(air.sum())
@@ -362,20 +525,14 @@ def detect(
             f"no windrow in the cloud: only {len(high)} points stand more than "
             f"{p.min_height_m:g} m above the ground"
         )
-    pts = np.column_stack([local[high, 0], local[high, 1], h[high].astype(np.float64)])
+    pts = local.rows(high)
+    pts[:, 2] = h[high]
     vox, _ = _voxelise(pts, p.voxel_m)
     del pts
     stats["voxels"] = int(len(vox))
     lap("voxels")
     say(f"clustering {len(vox)} voxels")
-    import open3d as o3d
-
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(vox))
-    pc, kept = pc.remove_radius_outlier(p.outlier_min_neighbours, p.outlier_radius_m)
-    vox = vox[np.asarray(kept, dtype=np.int64)]
-    labels = np.asarray(
-        pc.cluster_dbscan(p.dbscan_eps_m, p.dbscan_min_points, print_progress=False), dtype=np.int64
-    )
+    vox, labels = _cluster_voxels(vox, p)
     stats["voxel_outliers"] = int(stats["voxels"] - len(vox))
     lap("dbscan")
     clusters: list[_Cluster] = []
@@ -404,15 +561,10 @@ def detect(
         for k, c in enumerate(candidates):
             vox_label[c.voxels] = k
         sel = np.flatnonzero(vox_label >= 0)
-        tree = cKDTree(vox[sel])
         cand = np.flatnonzero((h > p.assign_min_height_m) & ~air)
-        labels_full = np.full(len(cand), -1, dtype=np.int64)
-        for a in range(0, len(cand), 1_000_000):
-            part = cand[a : a + 1_000_000]
-            q = np.column_stack([local[part, 0], local[part, 1], h[part].astype(np.float64)])
-            dist, nn = tree.query(q, distance_upper_bound=p.assign_radius_m, workers=-1)
-            ok = np.isfinite(dist)
-            labels_full[a : a + len(part)][ok] = vox_label[sel[nn[ok]]]
+        labels_full = _assign(
+            local.rows(cand)[:, :2], h[cand], vox[sel], vox_label[sel], p.assign_radius_m
+        )
         order = np.argsort(labels_full, kind="stable")
         bounds = np.searchsorted(labels_full[order], np.arange(len(candidates) + 1))
         members = [cand[order[bounds[k] : bounds[k + 1]]] for k in range(len(candidates))]
@@ -420,25 +572,16 @@ def detect(
     lap("assign")
     say("ridges, outlines and turning lines")
     found = []
-    # The ground around the windrows (for the tips): an even share of the
-    # ground points is plenty, and keeps a 20 M point cloud cheap.
-    stride = max(1, len(h) // CONTEXT_POINTS)
-    low = np.flatnonzero(h[::stride] <= p.assign_min_height_m) * stride
-    low_xy = local[low, :2]
-    for c, idx in zip(candidates, members, strict=True):
+    ends_of = _end_points(local, h, [c.centreline for c in candidates], ground, air)
+    for c, idx, (end_xy, end_h) in zip(candidates, members, ends_of, strict=True):
         # The shape needs a few hundred thousand points, not millions.
         fit_idx = idx[:: max(1, len(idx) // FIT_POINTS)]
-        xy = local[fit_idx, :2]
+        # The volume: a mean height per 0.25 m cell, tens of points per cell suffice.
+        vol_idx = idx[:: max(1, len(idx) // VOLUME_POINTS)]
+        xy = local.rows(fit_idx)[:, :2]
         hh = h[fit_idx].astype(np.float64)
-        # The ground just around the windrow's ends: where the compost stops.
-        ends = np.vstack([c.centreline[:1], c.centreline[-1:]])
-        near = np.zeros(len(low), dtype=bool)
-        for e in ends:
-            near |= (np.abs(low_xy[:, 0] - e[0]) < 5.0) & (np.abs(low_xy[:, 1] - e[1]) < 5.0)
         try:
-            fit = fit_ridge(
-                xy, hh, c.centreline, ground_xy=low_xy[near], ground_h=h[low[near]].astype(float)
-            )
+            fit = fit_ridge(xy, hh, c.centreline, ground_xy=end_xy, ground_h=end_h)
         except ValueError as err:
             obstacles.append((c, f"no crest line ({err})"))
             continue
@@ -460,7 +603,10 @@ def detect(
                 length_m=round(length, 3),
                 base_width_m=round(fit.base_width_m, 3),
                 height_m=round(fit.height_m, 3),
-                volume_m3=round(_volume(local[idx, :2], h[idx].astype(np.float64), outline), 2),
+                volume_m3=round(
+                    _volume(local.rows(vol_idx)[:, :2], h[vol_idx].astype(np.float64), outline),
+                    2,
+                ),
                 confidence=conf,
                 points=int(len(idx)),
                 figures=figures,
