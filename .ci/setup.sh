@@ -50,12 +50,16 @@ if [ ! -x .venv/bin/python ]; then
   echo "setup: creating .venv"
   "$PY" -m venv .venv
 fi
+# The dependencies come from requirements.lock (every distribution pinned with its
+# hashes; .ci/lock.sh refreshes it), then the project itself with --no-deps: the same
+# commit installs the same set on every machine. `turner doctor` compares the venv
+# with the lock.
 stamp=.venv/.turner-installed
-want=$(sha256sum pyproject.toml | cut -d' ' -f1)
+want=$(cat pyproject.toml requirements.lock | sha256sum | cut -d' ' -f1)
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
-  echo "setup: installing turner and its dependencies into .venv (a few minutes the first time)"
-  .venv/bin/python -m pip install -q --upgrade pip
-  .venv/bin/python -m pip install -q -e '.[test]'
+  echo "setup: installing the locked dependencies into .venv (a few minutes the first time)"
+  .venv/bin/python -m pip install -q --require-hashes --no-deps -r requirements.lock
+  .venv/bin/python -m pip install -q --no-deps --no-build-isolation -e .
   echo "$want" > "$stamp"
 fi
 # An independent OPC-UA client for tests/test_opcua_peer.py: node-opcua, pinned, in a
