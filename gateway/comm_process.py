@@ -78,6 +78,12 @@ def run_comm(fds: str, generation: int = 1, parent_pid: int = 0) -> int:
         return extra
 
     side.extra_status = extra_status
+    try:  # Prometheus /metrics here, off the scan's process (gateway/metrics.py)
+        from gateway.metrics import start_comm_metrics
+
+        start_comm_metrics(config, gateway, time.monotonic)
+    except OSError as err:
+        print(f"turner plc: metrics.comm_address: cannot listen: {err}", file=sys.stderr)
     if config.comm.rt_priority > 0:
         from plc.runtime import set_realtime_priority
 

@@ -92,6 +92,9 @@ class PlcProcess:
                     config.opcua.pki_dir,
                     config.opcua.pki_dir,
                 )
+            from gateway.pki_modes import check_pki_modes
+
+            check_pki_modes(config.opcua.pki_dir, users_file)  # refuses, naming the file
 
             if config.comm.process:
                 # Freedom from interference: OPC-UA and the uplink in a process of
@@ -124,6 +127,12 @@ class PlcProcess:
         self._status: dict[str, float | int | str | bool] = {}
         self._held = EventHold()  # the last event and refusal, for the Status
         self.events: queue.SimpleQueue[tuple[float, str, str]] = queue.SimpleQueue()
+        # systemd (gateway/sd_notify.py): READY after the first scan, WATCHDOG=1 from
+        # the scan itself while it is healthy; no-ops outside systemd.
+        from gateway.sd_notify import Notifier, Watchdog
+
+        self.notifier = Notifier()
+        self.watchdog = Watchdog(self.notifier)
 
     def cycle(self, now_s: float) -> None:
         image = self.image
@@ -159,6 +168,7 @@ class PlcProcess:
             self.events.put((now_s, out.mode.name, out.last_event))
             self._held.update(out.last_event)  # shown from the next status rebuild on
         self.last_output = out
+        self.watchdog.beat(not self.task.overrun_fault)  # a starved or hung scan: no ping
 
     def status(self, out: OutputImage) -> dict[str, float | int | str | bool]:
         """What the OPC-UA Status shows beyond the output image (which the
@@ -186,6 +196,10 @@ class PlcProcess:
         }
         for key, value in self.can.counters.items():
             status[f"Can_{key}"] = value
+        if self.north is not None and self.config.metrics.comm_address:
+            from gateway.metrics import e2e_status  # per frame, for /metrics only
+
+            status.update(e2e_status(self.can.counters_by_message))
         if self.uplink is not None:
             status.update({f"Uplink.{k}": v for k, v in self.uplink.status().items()})
         if self.compost is not None:
@@ -232,6 +246,11 @@ class PlcProcess:
             gc.collect()
             gc.freeze()
         thread.start()
+        from gateway.sd_notify import ready_when
+
+        ready_when(
+            self.notifier, lambda: self.task.stats.scans > 0, f"mode={self.program.mode.name}"
+        )
         print(f"READY mode={self.program.mode.name}", flush=True)
         deadline = None if duration_s is None else time.monotonic() + duration_s
         try:

@@ -24,6 +24,7 @@ from pydantic import BaseModel, Field, ValidationError
 
 from dbc.contract import BITRATE_BPS
 from safety.params import Limits, Machine, Stop, Strict
+from siteconf.deploy import Deploy, Metrics
 
 # The bench site, the default local ENU origin (lat_deg, lon_deg, h_m) of
 # navigation and of the MCU simulator's GNSS.
@@ -183,6 +184,8 @@ class SiteConfig(Strict):
     route: Route = Field(default_factory=Route)
     guard: Guard = Field(default_factory=Guard)
     identification: Identification = Field(default_factory=Identification)
+    deploy: Deploy = Field(default_factory=Deploy)  # systemd units (siteconf/deploy.py)
+    metrics: Metrics = Field(default_factory=Metrics)  # the Prometheus endpoints
 
 
 def describe(err: ValidationError) -> str:

@@ -37,6 +37,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "vm": ("turner.vm", "run a command in a small VM whose kernel has vcan0 (SocketCAN bench)"),
     "gnss-model": ("turner.gnss_model", "plot the GNSS error model beside its published figures"),
     "safety": ("turner.safety_case", "the safety case: report, prove, explore, mutate"),
+    "deploy": ("turner.deploy", "write the systemd units of a host (iiot, nav, server)"),
+    "doctor": ("turner.doctor", "check this host before the first drive (CAN, RT, PKI, ...)"),
 }
 
 

@@ -304,6 +304,11 @@ def run(args: argparse.Namespace) -> int:
     period = cycle_time_s(GUARD_STATUS)
     next_s = 0.0
     rc = 0
+    from gateway.sd_notify import Notifier, Watchdog
+
+    notifier = Notifier()  # systemd: READY now, WATCHDOG=1 from the cycle (no-ops outside it)
+    watchdog = Watchdog(notifier)
+    notifier.ready("guard cycling")
     print(f"READY guard, field {node.params}", flush=True)
     try:
         while not stop.is_set():
@@ -317,6 +322,7 @@ def run(args: argparse.Namespace) -> int:
                             arbitration_id=node.msg.frame_id, data=data, is_extended_id=False
                         )
                     )
+                watchdog.beat(data is not None)  # a silent or stalled cycle: no ping
                 next_s += period
                 if next_s <= now:
                     next_s = now + period

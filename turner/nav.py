@@ -137,6 +137,20 @@ def _fmt_status(status: dict[str, object]) -> str:
     return f"mode={mode}"
 
 
+async def _run_notified(args: argparse.Namespace, endpoint: str, pki_dir: Path) -> int:
+    """``_run`` under systemd: READY once the loop runs, WATCHDOG=1 from the loop."""
+    from gateway.sd_notify import Notifier, Watchdog, loop_watchdog
+
+    notifier = Notifier()
+    pinger = asyncio.ensure_future(loop_watchdog(Watchdog(notifier)))
+    notifier.ready("navigation running")
+    try:
+        return await _run(args, endpoint, pki_dir)
+    finally:
+        pinger.cancel()
+        notifier.close()
+
+
 async def _run(args: argparse.Namespace, endpoint: str, pki_dir: Path) -> int:
     pw_file = (
         Path(args.password_file)
@@ -332,7 +346,7 @@ def run(args: argparse.Namespace) -> int:
     endpoint = args.endpoint or config.opcua.endpoint
     pki_dir = Path(args.pki_dir or config.opcua.pki_dir)
     try:
-        return asyncio.run(_run(args, endpoint, pki_dir))
+        return asyncio.run(_run_notified(args, endpoint, pki_dir))
     except (ScriptError, UsersFileError, NavClientError, *_follow_errors(args)) as err:
         print(f"turner nav: {err}", file=sys.stderr)
         return 2

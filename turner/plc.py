@@ -99,6 +99,9 @@ def run(args: argparse.Namespace) -> int:
         from plc.runtime import set_realtime_priority
 
         set_realtime_priority(config.runtime.rt_priority - 1)
+    from gateway.sd_notify import lock_memory
+
+    plc_process.log.info("%s", lock_memory(config.deploy.lock_memory))
     can_log = args.can_log or str(Path(config.can.log_dir) / time.strftime("plc-%Y%m%d-%H%M%S.log"))
     Path(can_log).parent.mkdir(parents=True, exist_ok=True)
     try:

@@ -42,6 +42,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--token", help="with --add-turner: use this token instead of a new one")
     parser.add_argument("--plant", default="plant-1", help="plant of --add-turner / --windrows")
     parser.add_argument("--windrows", metavar="FILE", help="detected-windrows GeoJSON to load")
+    parser.add_argument(
+        "--migrate-only", action="store_true", help="migrate the schema and exit (ExecStartPre)"
+    )
+    parser.add_argument(
+        "--metrics", metavar="HOST:PORT", help="serve Prometheus /metrics here (port 0: any)"
+    )
 
 
 def _fail(message: str) -> int:
@@ -70,6 +76,9 @@ def run(args: argparse.Namespace) -> int:
         return _fail(str(err))
     except Exception as err:  # a bad URL, a missing driver
         return _fail(f"--database: cannot open {args.database!r}: {err}")
+    if args.migrate_only:
+        print(f"migrated {store.dialect} database", flush=True)
+        return 0
     if args.add_turner:
         token = store.add_turner(args.add_turner, args.plant, args.token)
         print(token)
@@ -100,16 +109,31 @@ def run(args: argparse.Namespace) -> int:
 
     import uvicorn
 
+    from gateway.sd_notify import Notifier
+
+    metrics = None
+    if args.metrics:
+        from server.metrics import ServerMetrics
+
+        metrics = ServerMetrics()
+        metrics.instrument(store)
+        try:
+            m_host, m_port = metrics.serve(args.metrics)
+        except (OSError, ValueError) as err:
+            return _fail(f"--metrics: cannot listen on {args.metrics}: {err}")
+        print(f"METRICS url=http://{m_host}:{m_port}/metrics", flush=True)
     app = create_app(store)
+    notifier = Notifier()  # systemd: READY=1 once uvicorn listens (a no-op outside it)
 
     @asynccontextmanager
     async def lifespan(_app):  # type: ignore[no-untyped-def]
         print(f"READY url={url} database={store.dialect}", flush=True)
+        notifier.ready(f"serving {url}")
         yield
 
     app.router.lifespan_context = lifespan
     config = uvicorn.Config(
-        app,
+        metrics.wrap(app) if metrics is not None else app,
         ssl_certfile=str(cert),
         ssl_keyfile=str(key),
         log_level="warning",
