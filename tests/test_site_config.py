@@ -56,6 +56,8 @@ SECTIONS = [
     "route",
     "guard",
     "identification",
+    "deploy",  # the systemd units (siteconf/deploy.py)
+    "metrics",  # the Prometheus endpoints
 ]
 
 
@@ -63,7 +65,8 @@ def test_the_keys_are_the_ones_files_hold():
     """Splitting the model moved no key: the same sections, every key under its old name."""
     assert sorted(TurnerConfig.model_fields) == sorted(SECTIONS)
     keys = {key for key, _, _ in iter_keys()}
-    assert len(keys) == 105 + 5  # as before the split (checked against main) + identification
+    # As before the split (checked against main) + identification + deploy (16), metrics (2).
+    assert len(keys) == 105 + 5 + 16 + 2
     assert {"machine.track_gauge_m", "limits.drum_on.max_linear_mps", "can.channel"} <= keys
     assert set(SiteConfig.model_fields) < set(TurnerConfig.model_fields)
 

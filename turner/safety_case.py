@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from safety.hazards import BY_ID, HAZARDS
+from turner.versions import made_with
 
 ROOT = Path(__file__).resolve().parents[1]
 TESTS_DIR = ROOT / "tests"
@@ -146,6 +147,7 @@ def report_data(claims: list[Claim]) -> dict:
             for h in HAZARDS
         ],
         "problems": problems(claims),
+        "made_with": made_with(),  # exact versions (turner/versions.py)
     }
 
 
@@ -175,6 +177,9 @@ def report_markdown(claims: list[Claim]) -> str:
             lines.append("- **no test**")
     if data["problems"]:
         lines += ["", "## Problems", ""] + [f"- {p}" for p in data["problems"]]
+    lines += ["", "## Made with", "", "The versions this report was generated and its tests run"]
+    lines += ["with (requirements.lock pins them; `.ci/setup.sh` installs them):", ""]
+    lines += [f"- {name} {version}" for name, version in data["made_with"].items()]
     return "\n".join(lines) + "\n"
 
 
