@@ -16,6 +16,7 @@ import importlib
 BENCHMARKS: dict[str, tuple[str, str]] = {
     "scan": ("turner.perf_scan", "program execution time and scan jitter of the real runtime"),
     "opcua": ("turner.perf_opcua", "OPC-UA write -> program input latency, jitter under writes"),
+    "metrics": ("turner.perf_metrics", "scan jitter while /metrics is scraped at 10 Hz"),
     "nav": ("turner.perf_nav", "EKF update and path-tracker step times"),
     "can": (
         "turner.perf_can",
