@@ -61,6 +61,8 @@ def _scraper(url: str, out: str, rate_hz: float) -> None:
             ok = False
         rows.append((t0, time.monotonic() - t0, ok))
         nxt += period
+        if nxt < time.monotonic():  # resumed after a SIGSTOP: no burst to catch up
+            nxt = time.monotonic() + period
         done.wait(max(0.0, nxt - time.monotonic()))
     Path(out).write_text(json.dumps(rows))
 
@@ -273,8 +275,22 @@ def measure(
         for name in ("idle", "scrape")
         if result["phases"][name]["jitter_s"]
     }
+    # Per block, the median p99: one stall of the shared host in one block moves the
+    # pooled p99 of a phase; the median of the blocks' p99s shows the typical block.
+    med = {
+        n: float(np.median(result["phases"][n]["jitter_p99_per_block_s"] or [math.nan]))
+        for n in PHASES
+    }
+    result["ratio_to_floor_median_block"] = {
+        n: round(med[n] / med["floor"], 3) for n in ("idle", "scrape")
+    }
+    # The scraping's own share: the same full cycle, scraped against unscraped.
+    idle_p99 = (result["phases"]["idle"]["jitter_s"] or {}).get("p99") or math.nan
+    scrape_p99 = (result["phases"]["scrape"]["jitter_s"] or {}).get("p99") or math.nan
+    result["ratio_scrape_to_idle"] = round(scrape_p99 / idle_p99, 3)
     result["targets"] = {
         "jitter_p99_within_1.5x_floor": result["ratio_to_floor"].get("scrape", math.inf) <= 1.5,
+        "jitter_p99_within_1.5x_idle": result["ratio_scrape_to_idle"] <= 1.5,
         "overruns": result["phases"]["scrape"]["overruns"],
         "overruns_floor_idle": sum(result["phases"][k]["overruns"] for k in ("floor", "idle")),
         "scrapes_failed": result["phases"]["scrape"].get("scrapes_failed", 0),
