@@ -274,7 +274,7 @@ def test_the_plc_refuses_a_pki_secret_others_can_read(tmp_path):
 
 
 @pytest.mark.bench
-@pytest.mark.hazard("H5")
+@pytest.mark.hazard("H1")
 def test_a_restarted_plc_comes_back_in_stock_and_does_not_arm(tmp_path):
     """Killed in AUTO as systemd's watchdog kills it (SIGABRT), started again with the
     same configuration and state folder while navigation keeps commanding: STOCK at
