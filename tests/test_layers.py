@@ -52,7 +52,7 @@ PLC_CONFIG_READERS: dict[str, str] = {
 WHITE_BOX: dict[str, tuple[str, str]] = {
     "bench/perf_scan.py": ("plc", "benchmarks the scan task and the program in-process"),
     "bench/perf_opcua.py": ("plc gateway", "benchmarks the OPC-UA gateway beside a scan task"),
-    "bench/perf_metrics.py": ("plc gateway", "benchmarks the scan beside a scraped /metrics"),
+    "bench/perf_metrics.py": ("plc", "benchmarks the scan beside a scraped /metrics"),
     "bench/perf_can.py": ("plc gateway", "benchmarks the CAN link's codec and E2E"),
     "bench/perf_compost.py": ("plc gateway server", "benchmarks uplink, store and the scan"),
     "bench/compost_season.py": ("server", "a season's readings straight into the store"),
