@@ -237,3 +237,43 @@ def test_navigation_loop_pings_and_stops_while_blocked(notify):
 
     running, blocked = asyncio.run(main())
     assert running >= 6 and blocked == 0, (running, blocked)
+
+
+def test_turner_guard_pings_from_its_cycle_and_not_while_silent(tmp_path, notify):
+    """The guard's cycle pings with each Guard_Status it sends; told to send nothing
+    (``silent S`` on its console, a stalled cycle as the PLC sees it) it stops."""
+    closed = socket.socket()
+    closed.bind(("127.0.0.1", 0))
+    port = closed.getsockname()[1]
+    closed.close()  # no LiDAR: the guard sends FAULT statuses, still one per cycle
+    env = {
+        **os.environ,
+        "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+        "NOTIFY_SOCKET": notify.path,
+        "WATCHDOG_USEC": "400000",
+    }
+    cmd = [sys.executable, "-m", "turner", "guard", "--can-interface", "virtual"]
+    cmd += ["--can-channel", f"guard-{uuid.uuid4().hex}", "--lidar", f"tcp://127.0.0.1:{port}"]
+    proc = subprocess.Popen(
+        cmd,
+        env=env,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        _wait(lambda: notify.ready_at() is not None, 60.0, "no READY=1 from the guard")
+        time.sleep(1.5)
+        running = notify.pings(notify.ready_at(), time.monotonic())
+        proc.stdin.write("silent 3\n")
+        proc.stdin.flush()
+        time.sleep(0.5)
+        t0 = time.monotonic()
+        time.sleep(1.5)
+        silent = notify.pings(t0, time.monotonic())
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=30)
+    assert running >= 4, running  # ~7 at one per 0.2 s
+    assert silent == 0, silent
