@@ -40,7 +40,7 @@ else
   "$PY" -m venv "$VENV"
   echo "newest: installing the newest versions into $VENV (unlocked)"
   "$VENV/bin/python" -m pip install -q --upgrade pip >/dev/null 2>&1
-  if ! "$VENV/bin/python" -m pip install -q --upgrade "$SRC[test]" >"$OUT/newest-install.txt" 2>&1; then
+  if ! "$VENV/bin/python" -m pip install -q --upgrade --upgrade-strategy eager "$SRC[test]" >"$OUT/newest-install.txt" 2>&1; then
     echo "newest: the unlocked install failed (see $OUT/newest-install.txt)"
     status=install-failed
   else
@@ -73,7 +73,7 @@ summary = [l for l in pytest_text.splitlines() if re.search(r"\d+ (passed|failed
 failed = [l for l in pytest_text.splitlines() if l.startswith(("FAILED", "ERROR"))]
 lines = ["# The fast tests on the newest versions (unlocked)", "",
          f"install: {status}; pytest exit code: {rc}; " + (summary[-1] if summary else "no summary"), "",
-         f"## {len(moved)} distributions newer than requirements.lock", "",
+         f"## {len(moved)} distributions at other versions than requirements.lock", "",
          "| distribution | locked | newest |", "| --- | --- | --- |"]
 lines += [f"| {n} | {a} | {b} |" for n, a, b in moved]
 lines += ["", f"new in the unlocked set: {', '.join(added) or 'none'}",
