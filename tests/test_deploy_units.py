@@ -65,7 +65,10 @@ def units(tmp_path_factory):
     turner.parent.mkdir()
     turner.write_text(f'#!/bin/sh\nexec {sys.executable} -m turner "$@"\n')
     turner.chmod(0o755)
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
+    }
     files: dict[str, dict[str, Path]] = {}
     for host in ("iiot", "nav", "server"):
         proc = subprocess.run(
@@ -219,7 +222,10 @@ def test_migrate_only_migrates_and_exits(tmp_path):
         [sys.executable, "-m", "turner", "server", "--database", db, "--migrate-only"],
         capture_output=True,
         text=True,
-        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        env={
+            **os.environ,
+            "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
+        },
         timeout=120,
     )
     assert p.returncode == 0 and "migrated sqlite" in p.stdout, p.stderr
@@ -233,7 +239,10 @@ def test_bad_site_configuration_stops_naming_the_key(tmp_path):
         + ["--host", "iiot", "--out", str(tmp_path / "o")],
         capture_output=True,
         text=True,
-        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        env={
+            **os.environ,
+            "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
+        },
         timeout=60,
     )
     assert p.returncode == 2 and "deploy.plc_watchdog_s" in p.stderr, p.stderr
@@ -266,7 +275,10 @@ def test_the_plc_refuses_a_pki_secret_others_can_read(tmp_path):
         + ["virtual", "--duration-s", "1", "--can-log", str(tmp_path / "can.log")],
         capture_output=True,
         text=True,
-        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        env={
+            **os.environ,
+            "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
+        },
         timeout=120,
     )
     assert p.returncode == 2, p.stdout + p.stderr
@@ -301,3 +313,71 @@ def test_a_restarted_plc_comes_back_in_stock_and_does_not_arm(tmp_path):
         again.terminate(timeout_s=8.0)
     modes = re.findall(r"EVENT .*?mode=(\w+)", log)
     assert not {"ARMING", "AUTO"} & set(modes), modes
+
+
+@pytest.mark.bench
+def test_the_server_units_commands_migrate_then_serve_on_postgresql(tmp_path):
+    """The server unit's own ExecStartPre and ExecStart, run as written, against the
+    distribution's PostgreSQL (a private cluster of its binaries): the migration
+    creates the schema, then the server answers /health and /metrics."""
+    import shlex
+    import ssl
+
+    import httpx
+    import sqlalchemy as sa
+
+    from bench.pg_cluster import fresh_database, pg_cluster
+    from bench.procs import spawn
+    from tests.opcua_helpers import free_port
+
+    turner = tmp_path / "turner"
+    turner.write_text(f'#!/bin/sh\nexec {sys.executable} -m turner "$@"\n')
+    turner.chmod(0o755)
+    port, mport = free_port(), free_port()
+    with pg_cluster() as cluster:
+        db = fresh_database(cluster)
+        site = tmp_path / "site.toml"
+        site.write_text(
+            tomli_w.dumps(
+                {
+                    "deploy": {
+                        "server_database_url": db,
+                        "server_listen": f"127.0.0.1:{port}",
+                        "state_dir": str(tmp_path / "state"),
+                    },
+                    "metrics": {"server_address": f"127.0.0.1:{mport}"},
+                }
+            )
+        )
+        config = __import__("plc.config", fromlist=["load_config"]).load_config(site)
+        text = next(u for u in host_units(config, "server", str(turner)) if "service" in u.path)
+        service = parse_unit(text.text)["Service"]
+        (tmp_path / "state" / "server").mkdir(parents=True)
+        env = {
+            **os.environ,
+            "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
+        }
+        pre = subprocess.run(
+            shlex.split(service["ExecStartPre"][0]),
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=120,
+        )
+        assert pre.returncode == 0, pre.stderr
+        engine = sa.create_engine(db.replace("postgresql://", "postgresql+psycopg://"))
+        assert {"readings", "batches"} <= set(sa.inspect(engine).get_table_names())
+        engine.dispose()
+        args = shlex.split(service["ExecStart"][0])
+        assert Path(args[0]) == turner
+        proc = spawn(args[1:], tmp_path / "server.log", env=env, name="server")
+        try:
+            proc.wait_for_line(r"READY url=", 60.0)
+            cafile = tmp_path / "state" / "server" / "tls" / "cert.pem"
+            http = httpx.Client(verify=ssl.create_default_context(cafile=cafile), timeout=10)
+            health = http.get(f"https://127.0.0.1:{port}/health").json()
+            metrics = httpx.get(f"http://127.0.0.1:{mport}/metrics", timeout=10).text
+        finally:
+            proc.terminate()
+    assert health == {"status": "ok", "database": "postgresql"}
+    assert "turner_server_database_seconds_count" in metrics

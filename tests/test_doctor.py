@@ -253,7 +253,10 @@ def test_doctor_bench_without_a_hub_fails_with_a_checklist(tmp_path):
         + ["--timeout-s", "0.3", "--gnss", "tcp://127.0.0.1:9", "--lidar", "tcp://127.0.0.1:9"],
         capture_output=True,
         text=True,
-        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        env={
+            **os.environ,
+            "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
+        },
         cwd=tmp_path,
         timeout=120,
     )
