@@ -131,6 +131,25 @@ class ManagedProcess:
                     )
                 self._cond.wait(remaining)
 
+    def wait_for_latest(self, pattern: str, wanted: str, timeout_s: float = 10.0) -> bool:
+        """Wait until the last stdout line matching ``pattern`` has ``wanted`` as its
+        first group; the lines stay for :meth:`wait_for_line` (no cursor moves).
+        False on timeout or when the process ended."""
+        regex = re.compile(pattern)
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                for line in reversed(self._lines):
+                    m = regex.search(line)
+                    if m:
+                        if m.group(1) == wanted:
+                            return True
+                        break
+                remaining = deadline - time.monotonic()
+                if self._eof or remaining <= 0:
+                    return False
+                self._cond.wait(remaining)
+
     def tail(self, n: int = 20) -> str:
         try:
             text = self.log_path.read_text(errors="replace")

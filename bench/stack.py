@@ -34,6 +34,9 @@ from bench.procs import ManagedProcess, ProcessGroup, free_port, spawn, start_hu
 from bench.vm import time_scale
 
 READY_TIMEOUT_S = 30.0
+# The MCU status stream proven for an arm: e2e.arm_sequence_frames at the DBC cycle
+# (2.4 s at 100 Hz), with room for a slow start.
+ARM_PROOF_TIMEOUT_S = 15.0
 GUARD_BENCH = {"frame_timeout_s": 1.0, "timeout_s": 0.5, "reaction_time_s": 0.8}
 _GNSS_LINE = re.compile(r"GNSS NMEA on tcp://127\.0\.0\.1:(\d+)")
 _LIDAR_LINE = re.compile(r"LIDAR frames on tcp://127\.0\.0\.1:(\d+)")
@@ -323,7 +326,15 @@ class Stack:
             args = ["nav", "--script", str(script), "--config", str(self.config_path)]
         if arm:
             # The bench acts for the operator: with the operator's own credentials,
-            # given explicitly (navigation's never include them).
+            # given explicitly (navigation's never include them). Like a person who
+            # waits for the HMI to offer the Arm, it waits for the PLC to have proven
+            # the MCU's status stream (an arm before is refused; if the proof does
+            # not come, the arm goes anyway and the PLC's refusal says why).
+            plc = self.procs.get("plc")
+            if plc is not None:
+                plc.wait_for_latest(
+                    r"^MCU_STREAM (\w+)", "proven", ARM_PROOF_TIMEOUT_S * time_scale()
+                )
             args += ["--arm", "--operator-password-file", str(self.credentials("operator"))]
         proc = spawn([*args, *(extra or [])], self.run_dir / "nav.log", name="nav")
         self.group.add(proc)

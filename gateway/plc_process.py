@@ -66,6 +66,7 @@ class PlcProcess:
         self.last_output = OutputImage()
         self._lock = threading.Lock()
         self._disable_pulse = 0
+        self._mcu_stream_proven = False
         apply_switch_interval(config.runtime.switch_interval_s)
         from dbc import receive_filters
 
@@ -97,6 +98,9 @@ class PlcProcess:
                     config.opcua.pki_dir,
                     config.opcua.pki_dir,
                 )
+            from gateway.pki_modes import check_pki_modes
+
+            check_pki_modes(config.opcua.pki_dir, users_file)  # refuses, naming the file
 
             if config.comm.process:
                 # Freedom from interference: OPC-UA and the uplink in a process of
@@ -129,6 +133,12 @@ class PlcProcess:
         self._status: dict[str, float | int | str | bool] = {}
         self._held = EventHold()  # the last event and refusal, for the Status
         self.events: queue.SimpleQueue[tuple[float, str, str]] = queue.SimpleQueue()
+        # systemd (gateway/sd_notify.py): READY after the first scan, WATCHDOG=1 from
+        # the scan itself while it is healthy; no-ops outside systemd.
+        from gateway.sd_notify import Notifier, Watchdog
+
+        self.notifier = Notifier()
+        self.watchdog = Watchdog(self.notifier)
 
     def cycle(self, now_s: float) -> None:
         image = self.image
@@ -164,6 +174,7 @@ class PlcProcess:
             self.events.put((now_s, out.mode.name, out.last_event))
             self._held.update(out.last_event)  # shown from the next status rebuild on
         self.last_output = out
+        self.watchdog.beat(not self.task.overrun_fault)  # a starved or hung scan: no ping
 
     def status(self, out: OutputImage) -> dict[str, float | int | str | bool]:
         """What the OPC-UA Status shows beyond the output image (which the
@@ -193,6 +204,10 @@ class PlcProcess:
             status[flag] = key in self.config_warnings
         for key, value in self.can.counters.items():
             status[f"Can_{key}"] = value
+        if self.north is not None and self.config.metrics.comm_address:
+            from gateway.metrics import e2e_status  # per frame, for /metrics only
+
+            status.update(e2e_status(self.can.counters_by_message))
         if self.uplink is not None:
             status.update({f"Uplink.{k}": v for k, v in self.uplink.status().items()})
         if self.compost is not None:
@@ -239,6 +254,11 @@ class PlcProcess:
             gc.collect()
             gc.freeze()
         thread.start()
+        from gateway.sd_notify import ready_when
+
+        ready_when(
+            self.notifier, lambda: self.task.stats.scans > 0, f"mode={self.program.mode.name}"
+        )
         print(f"READY mode={self.program.mode.name}", flush=True)
         deadline = None if duration_s is None else time.monotonic() + duration_s
         try:
@@ -247,6 +267,7 @@ class PlcProcess:
                     self.north.publish_status(self.last_output, self._status)
                     self.supervisor.check()  # type: ignore[union-attr]
                 self._report_events()
+                self._report_mcu_stream()
                 if stats_every_s and time.monotonic() >= next_stats:
                     next_stats += stats_every_s
                     self._print_stats()
@@ -284,6 +305,20 @@ class PlcProcess:
             f"plc={self.last_output.mode.name}",
             flush=True,
         )
+
+    def _report_mcu_stream(self) -> None:
+        """``MCU_STREAM proven|unproven frames=N`` when the MCU status stream's proof
+        for an arm changes, so that whoever arms (a person at the HMI, the bench)
+        can see that an arm now would be refused for a stream too young or broken."""
+        health = self.image.health
+        proven = not health.mcu_sequence_unproven and health.mcu_in_sequence_frames > 0
+        if proven != self._mcu_stream_proven:
+            self._mcu_stream_proven = proven
+            state = "proven" if proven else "unproven"
+            log.info(
+                "MCU status stream %s (%d frames in sequence)", state, health.mcu_in_sequence_frames
+            )
+            print(f"MCU_STREAM {state} frames={health.mcu_in_sequence_frames}", flush=True)
 
     def _report_events(self) -> None:
         """Print mode events and the OPC-UA audit trail in time order, on stdout for
