@@ -7,7 +7,7 @@
 then prints one JSON object: killed / survived / other per module, the score
 (killed / (all - not checked)), the surviving mutants, and the commit it ran
 on. Equivalent mutants are listed with why in
-bench/results/2026-12-21/safety/mutation-small/ (README.md and survivors-*.md).
+results/2026-12-21/safety/mutation-small/ (README.md and survivors-*.md).
 The whole run takes about 15 min with ``--max-children 2`` on two quiet cores.
 """
 

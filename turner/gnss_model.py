@@ -13,7 +13,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--out",
         metavar="DIR",
-        help="folder for gnss_model.png and gnss_model.json (default: bench/results/<date>)",
+        help="folder for gnss_model.png and gnss_model.json (default: results/<date>)",
     )
     parser.add_argument("--minutes", type=float, default=10.0, help="length of the series (10)")
     parser.add_argument("--seed", type=int, default=1, help="seed of the series (1)")
@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
         except (ScenarioError, ValueError) as err:
             print(f"turner gnss-model: {err}", file=sys.stderr)
             return 2
-    out = Path(args.out or Path("bench/results") / time.strftime("%Y-%m-%d"))
+    out = Path(args.out or Path("results") / time.strftime("%Y-%m-%d"))
     stats = make_figure(out, params, args.minutes, args.seed)
     print(json.dumps({k: stats[k] for k in stats if k != "params"}, indent=2))
     print(f"plot: {(out / 'gnss_model.png').resolve()}")
