@@ -1,6 +1,6 @@
 """The drum's spin-down after a stop with the drum on: a clean disable, no FAULT.
 
-Real processes (`turner bench`, bench/runner.py): the machine drives a 5 m
+Real processes (`turner bench run`, bench/runner.py): the machine drives a 5 m
 circle with the drum at 3 rev/s; the plant's drum lags 0.6 s (the scenarios'
 ``plant.drum_tau_s``, default 0.4 s), so after the PLC's stop ramp the
 measured drum still coasts for well over a second above
@@ -40,7 +40,7 @@ pytestmark = pytest.mark.bench
 def test_the_drum_coasting_down_after_a_stop_ends_in_stock(tmp_path, scenario, modes):
     out = tmp_path / scenario
     proc = subprocess.run(
-        [sys.executable, "-m", "turner", "bench", scenario, "--out", str(out)],
+        [sys.executable, "-m", "turner", "bench", "run", scenario, "--out", str(out)],
         capture_output=True,
         text=True,
         timeout=240,

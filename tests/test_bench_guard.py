@@ -6,7 +6,7 @@ hub records it, the scene's objects.csv, and the windrow job's own checks;
 stop the object provoked, and fail one with anything else on top (a FAULT in
 the spin-down after it, a stop for another cause, a second stop).
 
-Bench: `turner bench guard_loader` on the short plant, the whole stack with
+Bench: `turner bench guard loader` on the short plant, the whole stack with
 the guard (real processes), so a guard scenario is in the suite.
 """
 
@@ -144,7 +144,7 @@ def test_guard_loader_on_the_short_plant_stops_once_and_disables_cleanly(tmp_pat
     out = tmp_path / "guard_loader"
     proc = subprocess.run(
         [
-            sys.executable, "-m", "turner", "bench", "guard_loader", "--layout", "short",
+            sys.executable, "-m", "turner", "bench", "guard", "loader", "--layout", "short",
             "--windrows", "1", "--survey-spacing-m", "1.5", "--out", str(out),
         ],
         capture_output=True,

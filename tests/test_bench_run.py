@@ -1,4 +1,4 @@
-"""`turner bench short` end to end: real processes, the run folder, summary.json."""
+"""`turner bench run short` end to end: real processes, the run folder, summary.json."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ pytestmark = pytest.mark.bench
 def test_short_scenario_run_folder_and_summary(tmp_path):
     out = tmp_path / "short"
     proc = subprocess.run(
-        [sys.executable, "-m", "turner", "bench", "short", "--out", str(out)],
+        [sys.executable, "-m", "turner", "bench", "run", "short", "--out", str(out)],
         capture_output=True,
         text=True,
         timeout=180,

@@ -5,7 +5,7 @@ The fusion test drives SensorFusion with the bench's own sensor models
 (bench/sensors.py: GNSS as NMEA text through the real parser, gyro with bias,
 encoders) on a known trajectory; the process tests use `turner hub`,
 `turner mcu-sim --gnss-port` and, for the bench run, the whole stack via
-`turner bench FILE`.
+`turner bench run FILE`.
 """
 
 from __future__ import annotations
@@ -500,7 +500,7 @@ STALL_TRIPS = ("SAFE_STOP: MCU status lost", "SAFE_STOP: MCU left remote", "FAUL
 
 def _bench(scenario, out):
     proc = subprocess.run(
-        [sys.executable, "-m", "turner", "bench", str(scenario), "--out", str(out)],
+        [sys.executable, "-m", "turner", "bench", "run", str(scenario), "--out", str(out)],
         capture_output=True,
         text=True,
         timeout=110,

@@ -4,7 +4,7 @@ One VM boot (TCG on this machine kind: KVM guests hang here) runs two things:
 the CAN link's SocketCAN-only checks (bench/socketcan_checks.py: kernel
 filters, receive buffer, foreign sender through the filters, bus-off error
 frame, ENOBUFS on a full transmit queue, kernel timestamps) and `turner bench
-short` on socketcan/vcan0 with can-utils' `candump -L vcan0` as the bus's
+run short` on socketcan/vcan0 with can-utils' `candump -L vcan0` as the bus's
 witness; the host then decodes that log with `cantools decode`.
 
 Real components throughout: qemu, Debian's kernel, vcan, python-can's socketcan
@@ -54,7 +54,7 @@ def vm_run(tmp_path_factory):
         f"date +start_short=%s.%N >> {out}/times.txt\n"
         # the run's logs go to the guest's tmpfs (each write to a 9p share is a
         # round trip through qemu), then to the share
-        f"{py} -m turner bench short --can-interface socketcan --can-channel vcan0 "
+        f"{py} -m turner bench run short --can-interface socketcan --can-channel vcan0 "
         f"--out /tmp/short --pki-dir {out}/pki > {out}/short.txt 2>&1\n"
         f"rc=$?\necho short_rc=$rc >> {out}/times.txt\ncp -r /tmp/short {out}/short\n"
         f"date +end_short=%s.%N >> {out}/times.txt\nexit $rc\n"

@@ -1,4 +1,12 @@
-"""`turner bench SCENARIO [--out DIR]` and `turner bench faults [--out DIR]`.
+"""`turner bench JOB ...`: the hardware-in-loop bench, one subcommand per job.
+
+  turner bench run SCENARIO   a scenario on the whole stack (`turner bench run --list`)
+  turner bench windrow        scenario 3: survey, map, detect, plan, turn the windrows
+  turner bench guard SCENE    scenario 3 with the protective field and one moving object
+  turner bench faults         the fault campaign: a fresh stack per fault, one table
+  turner bench compost        a compost season: probe, uplink, plant server and page
+
+Each job's `--help` shows its own options and an example.
 
 A scenario run starts the whole stack as real processes (bench/stack.py),
 replays the scenario's command script through `turner nav` over OPC-UA
@@ -13,86 +21,133 @@ every process's log, the bus log, the truth CSV, summary.json (with
 "ideal"``) and the plots.
 
 Examples:
-  turner bench --list                     # the scenarios with their descriptions
-  turner bench circle --out runs/circle   # one closed-loop run
+  turner bench run --list                     # the scenarios with their descriptions
+  turner bench run circle --out runs/circle   # one closed-loop run
   turner bench faults --only nav_killed,mcu_silent
   turner bench windrow --windrows 2,4
+  turner bench guard person --layout short
+
+The spellings of the single parser before the jobs had their own
+(`turner bench circle`, `turner bench --list`, `turner bench guard_person`,
+a job given options of another job) still work for one release: each prints
+one deprecation line on stderr naming the new spelling.
 """
 
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 from bench import runner
 
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")  # as turner/cli.py's --log-level
+GUARD_SCENES = ("person", "loader", "hidden")  # bench/guard_bench.py: guard_<scene>
+# The jobs that had a scenario name of the same spelling in the single parser.
+OLD_JOB_NAMES = ("faults", "windrow", "compost")
 
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "scenario",
-        nargs="?",
-        help="a shipped scenario name (circle, lemniscate, circle_ideal, circle_replay, "
-        "maintenance, ...: `turner bench --list`), a scenario file, 'faults' for the fault "
-        "campaign, 'windrow' for scenario 3, 'guard_person', 'guard_loader', 'guard_hidden' "
-        "for the protective field or 'compost' for the compost season",
-    )
-    parser.add_argument("--out", metavar="DIR", help="run folder (default: runs/<name>-<time>)")
-    parser.add_argument(
-        "--only", metavar="NAMES", help="faults: comma-separated subset of fault names"
-    )
-    parser.add_argument(
-        "--list",
-        action="store_true",
-        help="list the scenarios with their descriptions (with 'faults': the faults) and exit",
-    )
-    parser.add_argument(
+
+# -- the options, each group once -------------------------------------------------
+
+
+def _add_out(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", metavar="DIR", help="run folder (default: runs/<name>-<time>)")
+
+
+def _add_can(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
         "--can-interface",
         help="use this existing bus instead of a loopback hub "
         "(e.g. socketcan), with --can-channel (e.g. vcan0)",
     )
-    parser.add_argument("--can-channel", default="vcan0", help="channel with --can-interface")
-    parser.add_argument(
+    p.add_argument("--can-channel", default="vcan0", help="channel with --can-interface")
+
+
+def _add_pki(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
         "--pki-dir",
         metavar="DIR",
         help="certificates and users made earlier by `turner certs --pki-dir DIR` "
         "(default: made in the run folder; slow under an emulated CPU)",
     )
-    parser.add_argument("--days", type=int, default=150, help="compost: days of the season")
-    parser.add_argument("--windrow-count", type=int, default=4, help="compost: number of windrows")
-    parser.add_argument("--database", help="compost: plant server database URL (default SQLite)")
-    parser.add_argument(
-        "--serve", action="store_true", help="compost: keep serving the page at the end"
-    )
-    _configure_windrow(parser)
 
 
-def _configure_windrow(parser: argparse.ArgumentParser) -> None:
-    """The windrow scenario's options (added to `turner bench`)."""
-    g = parser.add_argument_group("windrow (scenario 3)")
-    g.add_argument("--windrows", metavar="IDS", help="windrow: the windrows to turn, e.g. 2,4")
-    g.add_argument(
-        "--layout", default="demo", help="windrow: plant layout (demo, rows, blocks, short)"
+def _add_plant(p: argparse.ArgumentParser, *, windrows_help: str) -> None:
+    """Scenario 3's plant, survey and route (bench/windrow.py: WindrowSettings)."""
+    p.add_argument("--windrows", metavar="IDS", help=windrows_help)
+    p.add_argument("--layout", default="demo", help="plant layout (demo, rows, blocks, short)")
+    p.add_argument("--seed", type=int, default=1, help="plant seed")
+    p.add_argument("--order", choices=("given", "optimal"), default="given", help="route order")
+    p.add_argument("--map", metavar="CLOUD", help="use this map instead of surveying")
+    p.add_argument(
+        "--survey-spacing-m", type=float, default=1.0, help="one scan per this much travel"
     )
-    g.add_argument("--seed", type=int, default=1, help="windrow: plant seed")
-    g.add_argument(
-        "--order", choices=("given", "optimal"), default="given", help="windrow: route order"
+    p.add_argument("--config", metavar="FILE", help="turner TOML configuration")
+
+
+def _configure_run(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "scenario",
+        nargs="?",
+        help="a shipped scenario name (circle, lemniscate, circle_ideal, circle_replay, "
+        "maintenance, ...: `turner bench run --list`) or a scenario file",
     )
-    g.add_argument("--map", metavar="CLOUD", help="windrow: use this map instead of surveying")
-    g.add_argument("--no-park", action="store_true", help="windrow: end after the last windrow")
-    g.add_argument(
-        "--survey-spacing-m", type=float, default=1.0, help="windrow: one scan per this much travel"
+    p.add_argument(
+        "--list", action="store_true", help="list the scenarios with their descriptions and exit"
     )
-    g.add_argument("--config", metavar="FILE", help="windrow: turner TOML configuration")
-    g.add_argument(
+    _add_out(p)
+    _add_can(p)
+    _add_pki(p)
+
+
+def _configure_windrow(p: argparse.ArgumentParser) -> None:
+    _add_plant(p, windrows_help="the windrows to turn, e.g. 2,4")
+    p.add_argument("--no-park", action="store_true", help="end after the last windrow")
+    p.add_argument(
         "--guard",
         nargs="?",
         const="none",
         default=None,
         metavar="SCRIPT",
-        help="windrow: run the protective field guard (live LiDAR; SCRIPT: moving objects)",
+        help="run the protective field guard (live LiDAR; SCRIPT: moving objects)",
     )
+    _add_out(p)
+    _add_can(p)
+
+
+def _configure_guard(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "scene",
+        choices=GUARD_SCENES,
+        help="person: walks in and stands in the path; loader: a wheel loader crosses the "
+        "road; hidden: a person lying beyond the windrow's end",
+    )
+    _add_plant(p, windrows_help="the windrows to turn (default: 2)")
+    _add_out(p)
+    _add_can(p)
+
+
+def _configure_faults(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--only", metavar="NAMES", help="comma-separated subset of fault names")
+    p.add_argument("--list", action="store_true", help="list the faults and exit")
+    _add_out(p)
+    _add_can(p)
+    _add_pki(p)
+
+
+def _configure_compost(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--days", type=int, default=150, help="days of the season")
+    p.add_argument("--windrow-count", type=int, default=4, help="number of windrows")
+    p.add_argument("--database", help="plant server database URL (default SQLite)")
+    p.add_argument("--serve", action="store_true", help="keep serving the page at the end")
+    _add_out(p)
+
+
+# -- the jobs ------------------------------------------------------------------------
 
 
 def _windrow_settings(args: argparse.Namespace):  # -> bench.windrow.WindrowSettings
@@ -102,36 +157,32 @@ def _windrow_settings(args: argparse.Namespace):  # -> bench.windrow.WindrowSett
     return from_args(WindrowSettings, args)
 
 
-def run(args: argparse.Namespace) -> int:
-    if args.scenario is None or (args.list and args.scenario != "faults"):
-        if args.list and args.scenario is None:
-            print(runner.list_scenarios())
-            return 0
-        if args.list:
+def _run_scenario(args: argparse.Namespace) -> int:
+    """`turner bench run SCENARIO`: one scenario on the whole stack (bench/runner.py)."""
+    if args.list:
+        if args.scenario is not None:
             print(
-                f"turner bench: --list goes alone (the scenarios) or with 'faults' (its rows), "
-                f"not with {args.scenario!r}",
+                f"turner bench run: --list goes alone (the scenarios), not with "
+                f"{args.scenario!r}; `turner bench faults --list` names the fault rows",
                 file=sys.stderr,
             )
-        else:
-            print(
-                "turner bench: name a scenario; `turner bench --list` shows them", file=sys.stderr
-            )
+            return 2
+        print(runner.list_scenarios())
+        return 0
+    if args.scenario is None:
+        print(
+            "turner bench run: name a scenario; `turner bench run --list` shows them",
+            file=sys.stderr,
+        )
         return 2
-    if args.scenario == "faults":
-        from bench.fault_campaign import run_campaign
-
-        return run_campaign(args)
-    if args.scenario == "compost":
-        return _run_compost(args)
-    if args.scenario in ("guard_person", "guard_loader", "guard_hidden"):  # issue 15
-        from bench.guard_bench import run_guard_scenario
-
-        return run_guard_scenario(args.scenario, _windrow_settings(args))
-    if args.scenario == "windrow":  # scenario 3: map, detect, plan, turn (bench/windrow.py)
-        from bench.windrow import run_windrow
-
-        return run_windrow(_windrow_settings(args))
+    job = _job_of_scenario(args.scenario)
+    if job[0] != "run":
+        print(
+            f"turner bench run: {args.scenario!r} is a job of its own: "
+            f"`turner bench {shlex.join(job)} --help`",
+            file=sys.stderr,
+        )
+        return 2
     from bench.scenario import ScenarioError, load_scenario
 
     try:
@@ -156,6 +207,27 @@ def run(args: argparse.Namespace) -> int:
     return 0 if summary.get("passed", True) else 1
 
 
+def _run_windrow(args: argparse.Namespace) -> int:
+    """`turner bench windrow`: scenario 3, map, detect, plan, turn (bench/windrow.py)."""
+    from bench.windrow import run_windrow
+
+    return run_windrow(_windrow_settings(args))
+
+
+def _run_guard(args: argparse.Namespace) -> int:
+    """`turner bench guard SCENE`: scenario 3, the guard, one object (bench/guard_bench.py)."""
+    from bench.guard_bench import run_guard_scenario
+
+    return run_guard_scenario(f"guard_{args.scene}", _windrow_settings(args))
+
+
+def _run_faults(args: argparse.Namespace) -> int:
+    """`turner bench faults`: the fault campaign (bench/fault_campaign.py)."""
+    from bench.fault_campaign import run_campaign
+
+    return run_campaign(args)
+
+
 def _run_compost(args: argparse.Namespace) -> int:
     """`turner bench compost`: the compost data season (bench/compost_season.py)."""
     from bench.compost_season import run_season
@@ -177,3 +249,194 @@ def _run_compost(args: argparse.Namespace) -> int:
         return 130
     print(f"run folder: {out.resolve()}")
     return 0 if summary["lost"] == 0 and summary["duplicates"] == 0 else 1
+
+
+@dataclass(frozen=True)
+class Job:
+    help: str
+    example: str
+    configure: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+
+
+JOBS: dict[str, Job] = {
+    "run": Job(
+        "run a shipped scenario or a scenario file on the whole stack",
+        "  turner bench run --list                     # the scenarios with their descriptions\n"
+        "  turner bench run circle --out runs/circle   # scenario 1, closed loop\n"
+        "  turner bench run my_scenario.toml           # a scenario file",
+        _configure_run,
+        _run_scenario,
+    ),
+    "windrow": Job(
+        "scenario 3: survey, map, detect, plan and turn the selected windrows",
+        "  turner bench windrow --windrows 2,4                 # the demo plant, windrows 2 and 4\n"
+        "  turner bench windrow --layout short --windrows 1    # the suite's two-windrow plant\n"
+        "  turner bench windrow --windrows 2,4 --guard         # with the protective field",
+        _configure_windrow,
+        _run_windrow,
+    ),
+    "guard": Job(
+        "scenario 3 with the protective field and one scripted object",
+        "  turner bench guard person                   # a person stands in the path\n"
+        "  turner bench guard loader --layout short    # a wheel loader crosses the road",
+        _configure_guard,
+        _run_guard,
+    ),
+    "faults": Job(
+        "the fault campaign: each fault on a fresh stack, the reaction measured on the bus",
+        "  turner bench faults --list                  # the rows and what each expects\n"
+        "  turner bench faults --only nav_killed,mcu_silent --out runs/faults\n"
+        "  sudo -E turner bench faults --can-interface socketcan --can-channel vcan0",
+        _configure_faults,
+        _run_faults,
+    ),
+    "compost": Job(
+        "a compost season: probe, uplink with outages, plant server and page",
+        "  turner bench compost --out runs/compost --days 150 --windrow-count 4\n"
+        "  turner bench compost --days 30 --serve      # then open the page it prints",
+        _configure_compost,
+        _run_compost,
+    ),
+}
+
+
+def _add_log_level(p: argparse.ArgumentParser, default: object) -> None:
+    p.add_argument(
+        "--log-level",
+        choices=LOG_LEVELS,
+        default=default,
+        help="log messages from this level on (default: the command's own, mostly INFO)",
+    )
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    # `turner bench JOB ... --log-level X` as before; the top-level --log-level
+    # (turner/cli.py) stays for `turner bench --log-level X JOB ...`.
+    common = argparse.ArgumentParser(add_help=False)
+    _add_log_level(common, argparse.SUPPRESS)
+    sub = parser.add_subparsers(dest="job", metavar="JOB", required=True)
+    for name, job in JOBS.items():
+        p = sub.add_parser(
+            name,
+            help=job.help,
+            description=job.help,
+            epilog="example:\n" + job.example,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+            parents=[common],
+        )
+        job.configure(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    return JOBS[args.job].run(args)
+
+
+# -- the single parser's spellings, kept for one release ---------------------------
+
+
+class _OldSpellingError(Exception):
+    pass
+
+
+class _OldParser(argparse.ArgumentParser):
+    def error(self, message: str):  # type: ignore[override]
+        raise _OldSpellingError(message)
+
+
+def _old_parser() -> argparse.ArgumentParser:
+    """The single parser `turner bench` had before its jobs had their own: every
+    job's options at once, the scenario or job as the one positional."""
+    p = _OldParser(prog="turner bench", add_help=False)
+    p.add_argument("scenario", nargs="?")
+    p.add_argument("--only")
+    p.add_argument("--list", action="store_true")
+    _add_out(p)
+    _add_can(p)
+    _add_pki(p)
+    p.add_argument("--days", type=int, default=150)
+    p.add_argument("--windrow-count", type=int, default=4)
+    p.add_argument("--database")
+    p.add_argument("--serve", action="store_true")
+    _add_plant(p, windrows_help="")
+    p.add_argument("--no-park", action="store_true")
+    p.add_argument("--guard", nargs="?", const="none", default=None)
+    _add_log_level(p, None)
+    return p
+
+
+def _job_of_scenario(name: str | None) -> list[str]:
+    """The new spelling's job (and its positional) for the single parser's scenario."""
+    if name in OLD_JOB_NAMES:
+        return [name]
+    if name is not None and name.startswith("guard_") and name[6:] in GUARD_SCENES:
+        return ["guard", name[6:]]
+    return ["run", *([name] if name is not None else [])]
+
+
+def _job_options(job: str) -> list[argparse.Action]:
+    p = argparse.ArgumentParser(add_help=False)
+    JOBS[job].configure(p)
+    _add_log_level(p, None)
+    return [a for a in p._actions if a.option_strings]
+
+
+def _spelled(action: argparse.Action, value: object) -> list[str]:
+    opt = action.option_strings[-1]
+    if isinstance(action, argparse._StoreTrueAction) or (
+        action.nargs == "?" and value == action.const
+    ):
+        return [opt]
+    return [opt, str(value)]
+
+
+def new_spelling(argv: list[str]) -> tuple[list[str], list[str]] | None:
+    """The new spelling of an old one, with the old options the job never used
+    (dropped, as the single parser ignored them); None if ``argv`` is already new."""
+    if argv[:1] == ["--log-level"] or argv[:1] and argv[0].startswith("--log-level="):
+        # `turner bench --log-level X JOB ...`: the top-level option, then the rest
+        n = 1 if "=" in argv[0] else 2
+        found = new_spelling(argv[n:])
+        return None if found is None else ([*argv[:n], *found[0]], found[1])
+    if not argv or argv[0] in ("-h", "--help"):
+        return None
+    first = argv[0]
+    if first in JOBS and first not in OLD_JOB_NAMES:
+        return None
+    try:
+        old, extras = _old_parser().parse_known_args(argv)
+    except _OldSpellingError:
+        # A malformed old spelling: the job's own parser says what is wrong.
+        if first in JOBS:
+            return None
+        return (["run", *argv] if first.startswith("-") else _job_of_scenario(first) + argv[1:]), []
+    job = _job_of_scenario(old.scenario)
+    used, dropped = [], []
+    defaults = _old_parser().parse_args([])
+    taken = {a.dest for a in _job_options(job[0])}
+    for action in _job_options(job[0]):
+        value = getattr(old, action.dest)
+        if value is not None and value != action.default:
+            used += _spelled(action, value)
+    for name, value in vars(old).items():
+        if name != "scenario" and name not in taken and value != getattr(defaults, name):
+            dropped.append("--" + name.replace("_", "-"))
+    if first in OLD_JOB_NAMES and not dropped:
+        return None  # the old spelling is the new one
+    return [*job, *used, *extras], dropped
+
+
+def upgrade_argv(argv: list[str]) -> list[str]:
+    """Called by turner/cli.py before parsing: an old spelling becomes the new one,
+    with one deprecation line on stderr."""
+    found = new_spelling(argv)
+    if found is None:
+        return argv
+    new, dropped = found
+    ignored = f" ({', '.join(dropped)} ignored, as before)" if dropped else ""
+    print(
+        f"turner bench: `turner bench {shlex.join(argv)}` is deprecated and goes in the "
+        f"next release; use `turner bench {shlex.join(new)}`{ignored}",
+        file=sys.stderr,
+    )
+    return new

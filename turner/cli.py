@@ -2,7 +2,9 @@
 
 Subcommand modules are imported only when chosen, so `turner nav` never
 loads the PLC and `turner mcu-sim` never loads OPC-UA. Each module exposes
-``configure(parser)`` and ``run(args) -> int``.
+``configure(parser)`` and ``run(args) -> int``; a module whose spellings
+changed also ``upgrade_argv(argv) -> argv`` (the old spelling to the new one,
+with a deprecation line), called before parsing.
 """
 
 from __future__ import annotations
@@ -75,7 +77,11 @@ def main(argv: list[str] | None = None) -> int:
         choices=LOG_LEVELS,
         help="log messages from this level on (default: the command's own, mostly INFO)",
     )
-    args = cmd_parser.parse_args(argv[1:])
+    rest = argv[1:]
+    upgrade = getattr(module, "upgrade_argv", None)
+    if upgrade is not None:  # the command's old spellings, kept for a release
+        rest = upgrade(rest)
+    args = cmd_parser.parse_args(rest)
     if args.log_level:
         # Set before the command configures logging: its own basicConfig is then a no-op.
         logging.basicConfig(
