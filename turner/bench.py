@@ -64,7 +64,7 @@ def _add_can(p: argparse.ArgumentParser) -> None:
         help="use this existing bus instead of a loopback hub "
         "(e.g. socketcan), with --can-channel (e.g. vcan0)",
     )
-    p.add_argument("--can-channel", default="vcan0", help="channel with --can-interface")
+    p.add_argument("--can-channel", default="vcan0", help="channel with --can-interface (vcan0)")
 
 
 def _add_pki(p: argparse.ArgumentParser) -> None:
@@ -79,12 +79,16 @@ def _add_pki(p: argparse.ArgumentParser) -> None:
 def _add_plant(p: argparse.ArgumentParser, *, windrows_help: str) -> None:
     """Scenario 3's plant, survey and route (bench/windrow.py: WindrowSettings)."""
     p.add_argument("--windrows", metavar="IDS", help=windrows_help)
-    p.add_argument("--layout", default="demo", help="plant layout (demo, rows, blocks, short)")
-    p.add_argument("--seed", type=int, default=1, help="plant seed")
-    p.add_argument("--order", choices=("given", "optimal"), default="given", help="route order")
+    p.add_argument(
+        "--layout", default="demo", help="plant layout: demo, rows, blocks, short (demo)"
+    )
+    p.add_argument("--seed", type=int, default=1, help="plant seed (1)")
+    p.add_argument(
+        "--order", choices=("given", "optimal"), default="given", help="route order (given)"
+    )
     p.add_argument("--map", metavar="CLOUD", help="use this map instead of surveying")
     p.add_argument(
-        "--survey-spacing-m", type=float, default=1.0, help="one scan per this much travel"
+        "--survey-spacing-m", type=float, default=1.0, help="one scan per this much travel, m (1.0)"
     )
     p.add_argument("--config", metavar="FILE", help="turner TOML configuration")
 
@@ -140,8 +144,8 @@ def _configure_faults(p: argparse.ArgumentParser) -> None:
 
 
 def _configure_compost(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--days", type=int, default=150, help="days of the season")
-    p.add_argument("--windrow-count", type=int, default=4, help="number of windrows")
+    p.add_argument("--days", type=int, default=150, help="days of the season (150)")
+    p.add_argument("--windrow-count", type=int, default=4, help="number of windrows (4)")
     p.add_argument("--database", help="plant server database URL (default SQLite)")
     p.add_argument("--serve", action="store_true", help="keep serving the page at the end")
     _add_out(p)

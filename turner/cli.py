@@ -32,7 +32,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "panel": ("turner.panel", "run the IO/operator panel node (maintenance switch, e-stop)"),
     "certs": ("turner.certs", "create OPC-UA certificates, trust list and users"),
     "nav": ("turner.nav", "run navigation (OPC-UA client; --script replays commands)"),
-    "bench": ("turner.bench", "run a bench scenario or the fault campaign"),
+    "bench": (
+        "turner.bench",
+        "the bench's jobs: a scenario run, windrows, the guard, the fault campaign, compost",
+    ),
     "server": ("turner.server", "run the plant server (compost data, database, web page)"),
     "windrows": ("turner.windrows", "map the plant from LiDAR scans; detect its windrows"),
     "route": ("turner.route", "plan the route through selected windrows"),
