@@ -1,4 +1,4 @@
-"""`turner bench guard_person | guard_loader | guard_hidden`: the protective field on the bench.
+"""`turner bench guard person | loader | hidden`: the protective field on the bench.
 
 Each is scenario 3 (bench/windrow.py: survey, map, detect, plan, drive the
 whole stack) with the guard on (`turner guard` judging live LiDAR frames

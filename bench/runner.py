@@ -1,4 +1,4 @@
-"""One bench scenario run (`turner bench SCENARIO`, turner/bench.py): ``run_scenario``.
+"""One bench scenario run (`turner bench run SCENARIO`, turner/bench.py): ``run_scenario``.
 
 What it does and why, its options and examples: the manual in turner/bench.py
 (`--help` shows it).

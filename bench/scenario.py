@@ -374,7 +374,7 @@ def resolve(name_or_path: str | Path) -> Path:
         if not p.is_file():
             raise ScenarioError(
                 f"no scenario {p.name!r}; shipped scenarios: {', '.join(available())} "
-                "(or a scenario file; `turner bench --list` describes them)"
+                "(or a scenario file; `turner bench run --list` describes them)"
             )
     if p.is_dir():
         raise ScenarioError(f"{p} is a folder, not a scenario file")
