@@ -20,7 +20,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
-from pydantic import BaseModel, Field, ValidationError
+from pydantic import BaseModel, Field, ValidationError, model_validator
 
 from dbc.contract import BITRATE_BPS
 from safety.params import Limits, Machine, Stop, Strict
@@ -102,6 +102,12 @@ class Route(Strict):
     run_out_m: float = Field(
         default=4.0, gt=0, allow_inf_nan=False, description="straight after it: drum ramps down"
     )
+    lead_out_m: float = Field(
+        default=1.0,
+        ge=0,
+        allow_inf_nan=False,
+        description="of the run-out: the drum stays on this far past the material's end",
+    )
     clearance_m: float = Field(
         default=0.3, ge=0, allow_inf_nan=False, description="kept from obstacles and boundary"
     )
@@ -111,6 +117,16 @@ class Route(Strict):
     speed_mps: float = Field(
         default=0.8, gt=0, allow_inf_nan=False, description="cruise speed off the windrows"
     )
+
+    @model_validator(mode="after")
+    def _lead_out_inside_run_out(self) -> Route:
+        # the drum ramps down on the rest of the run-out: the lead-out cannot take all of it
+        if self.lead_out_m >= self.run_out_m:
+            raise ValueError(
+                f"lead_out_m = {self.lead_out_m} must be shorter than "
+                f"run_out_m = {self.run_out_m} (the drum ramps down on the rest)"
+            )
+        return self
 
 
 class Guard(Strict):

@@ -159,3 +159,26 @@ def test_dubins_paths_end_on_the_goal_and_never_turn_tighter(a, b, r):
         turn = np.abs(np.remainder(np.diff(pts[:, 2]) + math.pi, 2 * math.pi) - math.pi)
         ok = step > 1e-6
         assert np.all(turn[ok] / step[ok] <= 1.0 / r * (1 + 1e-3) + 1e-6)
+
+
+def test_the_configured_lead_out_is_the_drum_on_stretch_past_the_end(demo):
+    """route.lead_out_m from the site configuration reaches the planner: the drum stays on
+    exactly that far past each windrow's end; a lead-out that takes the whole run-out
+    (no room for the drum to ramp down) stops start-up naming the key."""
+    from plc.config import config_from_dict
+    from siteconf.config import ConfigError
+    from turner.route import route_params
+
+    plant, site, windrows, _route = demo
+    params = route_params(config_from_dict({"route": {"lead_out_m": 2.5, "run_out_m": 4.0}}))
+    assert params.lead_out_m == 2.5
+    route = plan_route(
+        windrows, [2, 4], _start(plant), site.boundary, site.obstacles, site.park, params=params
+    )
+    outs = [s for s in route.segments if s.kind == "lead_out"]
+    assert len(outs) == 2
+    for seg in outs:
+        length = float(np.sum(np.hypot(*np.diff(seg.poses[:, :2], axis=0).T)))
+        assert seg.drum and abs(length - 2.5) < 0.15, length
+    with pytest.raises(ConfigError, match="route.*lead_out_m"):
+        config_from_dict({"route": {"lead_out_m": 4.0, "run_out_m": 4.0}})

@@ -84,6 +84,7 @@ def route_params(config):  # -> nav.route.planner.RouteParams
         min_turn_radius_m=r.min_turn_radius_m,
         lead_in_m=r.lead_in_m,
         run_out_m=r.run_out_m,
+        lead_out_m=r.lead_out_m,
         clearance_m=r.clearance_m,
         length_m=m.length_m,
         outer_width_m=m.outer_width_m,
