@@ -133,6 +133,9 @@ class ScanLoop:
     The MCU and the panel are stand-ins at the level of the process image (an
     honest MCU that is ready for remote, acknowledges a zero-setpoint request
     and measures what it was told, without lag), as in tests/program_harness.py.
+    The person at the panel confirms each Arm and ResetFault request that arrives
+    over OPC-UA (the site default, operator.require_panel_confirmation): the
+    panel's reset button pressed on the next scan and released on the one after.
     """
 
     def __init__(self, gw: OpcUaGateway, clock: FakeClock, config: TurnerConfig) -> None:
@@ -149,6 +152,8 @@ class ScanLoop:
         self.image.mcu.remote_ready = True
         self.out = OutputImage()
         self._mcu_mode = McuMode
+        self._requested = False  # an Arm or ResetFault request seen last scan
+        self._press_scans = 0  # scans the panel's reset button is still held
 
     def scan(self) -> Any:
         img, out, McuMode = self.image, self.out, self._mcu_mode
@@ -161,7 +166,13 @@ class ScanLoop:
         img.mcu.right_track_speed_mps = out.right_track_setpoint_mps
         img.mcu.drum_speed_rps = out.drum_setpoint_rps
         img.mcu.received_s = img.panel.received_s = now
+        img.panel.reset_button = self._press_scans > 0
+        self._press_scans = max(0, self._press_scans - 1)
         self.gw.update_inputs(img)
+        requested = img.operator.arm or img.operator.reset
+        if requested and not self._requested:
+            self._press_scans = 1  # pressed next scan, released the scan after
+        self._requested = requested
         self.out = self.program.scan(img, now)
         self.gw.publish(self.out, {})
         self.clock.t = now + self.config.runtime.period_s
