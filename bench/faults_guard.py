@@ -21,7 +21,8 @@ long as the sensor misbehaved, its Guard_Status frames E2E-valid (the PLC
 stops on the guard's word, not on a broken stream), the guard judged frames
 again once the sensor was well (a bad frame is dropped, it does not kill the
 judge; before the fix the first NaN stamp ended the reader thread for good),
-and the PLC's stop names the guard's fault.
+and the PLC's stop names the guard's fault (for the NaN stamps: or its own
+check that FrameCounter stands, which fires at the same timeout).
 """
 
 from __future__ import annotations
@@ -79,13 +80,15 @@ def guard_states(bus_log: Path) -> list[tuple[float, int, int, E2EStatus]]:
 
 
 def _guard_faulted(
-    bound_s: float, counter_stands: bool
+    bound_s: float, counter_stands: bool, stop_causes: tuple[str, ...] = ("guard fault",)
 ) -> Callable[[dict[str, Any], list[str]], bool]:
     """The row's own condition: the guard's FAULT on the bus within bound_s of
     the onset, E2E-valid, for as long as the sensor misbehaves; with
     ``counter_stands`` its FrameCounter stands meanwhile (no frame judged);
     afterwards it judges frames again (its judging path did not die); the
-    PLC's stop names the guard's fault."""
+    PLC's stop names one of ``stop_causes`` (the guard's fault; for frames the
+    guard cannot judge also the PLC's own check that FrameCounter stands: both
+    fire at guard.frame_timeout_s, whichever scan sees it first)."""
     fault = int(GuardState.FAULT)
 
     def check(detail: dict[str, Any], plc: list[str]) -> bool:
@@ -116,7 +119,7 @@ def _guard_faulted(
             ln for ln in plc if ln.startswith("EVENT ") and ("SAFE_STOP" in ln or "FAULT" in ln)
         ]
         detail["plc_event"] = stops[0] if stops else ""
-        ok &= bool(stops) and "guard fault" in stops[0]
+        ok &= bool(stops) and any(cause in stops[0] for cause in stop_causes)
         return bool(ok)
 
     return check
@@ -131,7 +134,9 @@ GUARD_FAULTS: list[Fault] = [
         NAN_STAMP_BOUND_S,
         after_s=FAULT_S + 2.0,
         stack_kw=_KW,
-        check=_guard_faulted(NAN_STAMP_BOUND_S, counter_stands=True),
+        check=_guard_faulted(
+            NAN_STAMP_BOUND_S, counter_stands=True, stop_causes=("guard fault", "FrameCounter")
+        ),
     ),
     Fault(
         "guard_blind_nan",
