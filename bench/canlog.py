@@ -47,8 +47,8 @@ def record(log_path: str, interface: str | None = None, channel: str | None = No
     # here, not at the top: the candump witness starts without python-can's imports
     import can
 
-    from bench.hub import FlushingLogWriter
     from gateway.can_bus import CanBusOpenError, close_bus, open_bus
+    from sim.hub import FlushingLogWriter
     from siteconf.config import Can
 
     try:

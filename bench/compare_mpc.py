@@ -1,7 +1,7 @@
 """The MPC (nav/mpc.py) against the Stanley path tracker (`turner perf mpc`).
 
 Both controllers drive the same closed-loop simulation: the bench's plant
-(``bench.plant.Plant``: first-order lag 0.15 s on each track, the paper's
+(``sim.plant.Plant``: first-order lag 0.15 s on each track, the paper's
 kinematic model, optional track slip), the command reaching the drives after
 a dead time (30 ms: PLC scan + CAN), the controller seeing either the true
 pose or the EKF's estimate from the bench's noisy sensors (RTK GNSS as NMEA
@@ -14,7 +14,7 @@ Bernoulli lemniscate a = 8 m, cruise 0.4 m/s. Scenarios:
   the kinematic model (``PlantParams.yaw_slip``, as skid steering does): in
   neither controller's model. (Equal track slip alone keeps the curvature
   and only slows the machine: it costs neither controller anything.)
-- ``sensors``: the EKF's estimate from bench/sensors.py (RTK 1 cm, heading
+- ``sensors``: the EKF's estimate from sim/sensors.py (RTK 1 cm, heading
   0.15 deg, gyro bias, encoder noise, 50 ms GNSS latency) plus that slip.
 
 Per run: cross-track error of the true pose (max, RMS) after the first 5 s
@@ -39,8 +39,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bench.plant import Plant, PlantParams
-from bench.sensors import (
+from nav.controller import CONTROLLERS, make_controller
+from nav.ekf import PoseEkf
+from nav.mpc import MpcParams
+from nav.path import Path
+from nav.tracker import TrackerState, oscillation_metrics
+from safety.kinematics import body_to_tracks
+from safety.limiter import MotionLimiter
+from safety.params import Limits, Machine
+from sensing.frames import LocalFrame, Pose2D
+from sensing.nmea import GgaFix, HdtHeading, NmeaParser, utc_age_s
+from sim.plant import Plant, PlantParams
+from sim.sensors import (
     EncoderSimParams,
     EncoderSimulator,
     GnssSimParams,
@@ -49,16 +59,6 @@ from bench.sensors import (
     ImuSimulator,
     TrueState,
 )
-from nav.controller import CONTROLLERS, make_controller
-from nav.ekf import PoseEkf
-from nav.frames import LocalFrame, Pose2D
-from nav.mpc import MpcParams
-from nav.nmea import GgaFix, HdtHeading, NmeaParser, utc_age_s
-from nav.path import Path
-from nav.tracker import TrackerState, oscillation_metrics
-from safety.kinematics import body_to_tracks
-from safety.limiter import MotionLimiter
-from safety.params import Limits, Machine
 
 SIM_STEP_S = 0.005
 PLC_SCAN_S = 0.01

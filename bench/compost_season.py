@@ -37,9 +37,9 @@ from typing import Any
 
 import numpy as np
 
-from bench.compost_probe import CompostModel, ProbeNode, ProbeSite
 from bench.compost_stack import CompostChain
 from nav.compost import ProbeReader, ProbeSample, TaggedPose, WindrowMap, tag
+from sim.compost_probe import CompostModel, ProbeNode, ProbeSite
 
 SEASON_START = dt.datetime(2026, 4, 1, 6, 0, tzinfo=dt.UTC)
 SAMPLE_PERIOD_MS = 20  # wall time per sample on the bench (the machine: 1000 ms)

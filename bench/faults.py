@@ -385,7 +385,7 @@ FAULTS: list[Fault] = [
 # The protective field guard (issue 15): its Guard_Status lost or invalid
 # stops the machine as a violated field does. The stack streams LiDAR frames
 # of the demo plant from its start pose (an empty approach ahead).
-_GUARD_POSE = (36.36766, -11.47273, 3.014469)  # bench.plants.generate(1, "demo").start_pose
+_GUARD_POSE = (36.36766, -11.47273, 3.014469)  # sim.plants.generate(1, "demo").start_pose
 _GUARD_KW: dict[str, Any] = {"guard": "none", "guard_plant": "demo:1", "start_pose": _GUARD_POSE}
 _GUARD_E2E_S = CFG.e2e.max_consecutive_errors * 0.05  # Guard_Status frames of 50 ms
 _GUARD_TIMEOUT_S = GUARD_BENCH["timeout_s"]  # what the bench stack configures

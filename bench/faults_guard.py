@@ -3,7 +3,7 @@
 The stack runs as the other guard rows do (bench/faults.py: the guard judging
 the demo plant's frames from its start pose, an empty approach ahead); while
 the machine cruises in AUTO, a console line to mcu-sim (which casts the
-frames, bench/guard_scene.py ``GuardLidar.control``) makes the sensor
+frames, sim/guard_scene.py ``GuardLidar.control``) makes the sensor
 misbehave for ``FAULT_S``:
 
 - ``guard_nan_stamp``: the frames' capture time is NaN. The guard judges no

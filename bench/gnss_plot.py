@@ -29,9 +29,8 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from bench.gnss_errors import GnssErrorModel, GnssErrorParams
-from nav.nmea import FixQuality
-from nav.sensor_specs import (
+from sensing.nmea import FixQuality
+from sensing.sensor_specs import (
     DEFAULT_BASELINE_KM,
     HEADING_BASELINE_M,
     RTK_LONG_TAU_S,
@@ -40,6 +39,7 @@ from nav.sensor_specs import (
     heading_sigma_rad,
     rtk_rms_m,
 )
+from sim.gnss_errors import GnssErrorModel, GnssErrorParams
 
 DPI = 110
 

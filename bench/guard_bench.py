@@ -2,7 +2,7 @@
 
 Each is scenario 3 (bench/windrow.py: survey, map, detect, plan, drive the
 whole stack) with the guard on (`turner guard` judging live LiDAR frames
-that mcu-sim casts from the true pose, bench/guard_scene.py) and one
+that mcu-sim casts from the true pose, sim/guard_scene.py) and one
 scripted object:
 
 * ``guard_person``: a person walks in from the side and stands in the path

@@ -1,6 +1,6 @@
 """The guard's time per LiDAR frame (`turner perf guard`).
 
-Frames of the demo plant (bench/lidar.py, 32 x 1024 at the configured
+Frames of the demo plant (sim/lidar.py, 32 x 1024 at the configured
 mount) cast from poses along windrow 2's crest, the machine turning it, with
 a person in the path in every third frame (never two frames in a row, so
 the two-frame confirmation keeps them unconfirmed: the verdicts stay CLEAR,
@@ -32,11 +32,11 @@ def _stats(ms: list[float]) -> dict[str, float]:
 
 def measure(frames: int = 200) -> dict[str, object]:
     """The guard's time per frame over ``frames`` (>= 10) frames, with its baseline."""
-    from bench.guard_scene import PERSON_STANDING, dust
-    from bench.lidar import Lidar, MovingObject, Scene, pose_on_ground
-    from bench.plants import generate
     from dbc.contract import MCU_STATUS_ID
-    from nav.windrows.mapping import Mount
+    from sensing.lidar_mount import Mount
+    from sim.guard_scene import PERSON_STANDING, dust
+    from sim.lidar import Lidar, MovingObject, Scene, pose_on_ground
+    from sim.plants import generate
     from siteconf.config import SiteConfig
     from turner.guard import GuardNode
 

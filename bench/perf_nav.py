@@ -1,6 +1,6 @@
 """EKF predict/update and path-tracker step times (`turner perf nav`).
 
-Runs the filter and the tracker on a simulated lemniscate drive (bench/sensors.py
+Runs the filter and the tracker on a simulated lemniscate drive (sim/sensors.py
 noise models), timing each call with perf_counter; prints p50/p99/max in
 microseconds. Pure CPU: no bus, no network.
 """
@@ -11,13 +11,13 @@ import math
 import statistics
 import time
 
-from bench.sensors import EncoderSimulator, ImuSimulator
 from nav.ekf import PoseEkf
-from nav.frames import Pose2D
-from nav.nmea import FixQuality
 from nav.path import Path
 from nav.tracker import PathTracker
 from safety.params import Limits, Machine
+from sensing.frames import Pose2D
+from sensing.nmea import FixQuality
+from sim.sensors import EncoderSimulator, ImuSimulator
 
 
 def _stats(samples: list[float]) -> dict[str, float]:

@@ -1,6 +1,6 @@
 """Detection's runtime and peak memory at 1, 5 and 20 M points (`turner perf windrows`).
 
-For each size a generated plant (bench/plants.py, ``blocks`` layout: six
+For each size a generated plant (sim/plants.py, ``blocks`` layout: six
 windrows, two blocks, clutter; ``tapered`` for the tapered ends) is sampled
 to that many points and written as a PLY in a child process; then ``turner
 windrows detect`` runs on it as its own process, exactly as an operator
@@ -65,8 +65,8 @@ def _child(args: list[str], log: Path) -> tuple[int, float, float]:
 def _generate(layout: str, seed: int, n: int, path: Path) -> int:
     """Write the cloud in a child process (so this one stays small); its point count."""
     code = (
-        "import sys; from bench.plants import generate, sample_cloud; "
-        "from nav.windrows.cloud_io import write_cloud; "
+        "import sys; from sim.plants import generate, sample_cloud; "
+        "from sensing.cloud_io import write_cloud; "
         f"c = sample_cloud(generate({seed}, {layout!r}), n_points={n}, seed={seed}); "
         f"write_cloud({str(path)!r}, c); print(len(c))"
     )
@@ -110,7 +110,7 @@ def measure(
     def say(msg: str) -> None:
         print(f"perf windrows: {msg}", file=sys.stderr, flush=True)
 
-    from bench.plants import generate
+    from sim.plants import generate
 
     truth_count = len(generate(seed, layout).windrows)
     say(f"baseline: the command on a tiny cloud ({work})")
@@ -274,11 +274,11 @@ def live_rate(seed: int = 1, frames: int = 60, layout: str = "demo") -> dict[str
 
     import numpy as np
 
-    from bench.lidar import Lidar, LidarParams, Scene, pose_on_ground
-    from bench.plants import generate
-    from bench.survey import survey_loop
     from nav.windrows.live import LiveMap
-    from nav.windrows.mapping import Mount
+    from sensing.lidar_mount import Mount
+    from sim.lidar import Lidar, LidarParams, Scene, pose_on_ground
+    from sim.plants import generate
+    from sim.survey import survey_loop
 
     plant = generate(seed, layout)
     mount = Mount(math.radians(15.0), 0.0, 0.0, (2.2, 0.0, 3.0))
@@ -329,8 +329,8 @@ def end_table(plants=END_PLANTS) -> list[dict[str, Any]]:
     """Per test plant and windrow, the signed error of each end along the true
     ridge (+ beyond the material, - short of it), the end's shape, and the
     ridge's lateral RMS: detection on the plant's sampled cloud, in this process."""
-    from bench.plants import generate, sample_cloud
     from nav.windrows.detect import detect
+    from sim.plants import generate, sample_cloud
     from tests.windrow_truth import compare
 
     rows = []

@@ -24,7 +24,7 @@ disables cleanly after ``duration_s`` (``disable_at_end``).
     final_mcu_mode = "STOCK"
 
 A closed-loop scenario (``driver = "follower"``) also says which world the
-sensors live in: its ``[sensors]`` table (bench/sensor_model.py), realistic
+sensors live in: its ``[sensors]`` table (sim/sensor_model.py), realistic
 errors by default, ``model = "ideal"`` for the textbook bench. A scenario
 can ``extends = "other"`` (a shipped name or a file next to it): the other
 file's keys, with this file's tables merged over them, so a variant states
@@ -214,12 +214,12 @@ class Scenario(_Strict):
     sensors_table: dict[str, Any] | None = Field(
         default=None,
         alias="sensors",
-        description="the sensors' world (bench/sensor_model.py); None: realistic defaults",
+        description="the sensors' world (sim/sensor_model.py); None: realistic defaults",
     )
 
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:
-        from bench import sensor_model
+        from sim import sensor_model
 
         sensor_model.from_table(self.sensors_table)  # ValueError names the key
         if self.path is None and self.script is None:
@@ -245,9 +245,9 @@ class Scenario(_Strict):
         return self
 
     @property
-    def sensors(self):  # -> bench.sensor_model.SensorModel
+    def sensors(self):  # -> sim.sensor_model.SensorModel
         """The sensors' world of a closed-loop run (realistic unless the table says ideal)."""
-        from bench import sensor_model
+        from sim import sensor_model
 
         return sensor_model.from_table(self.sensors_table)
 

@@ -1,9 +1,9 @@
 """`turner bench windrow --windrows 2,4 [--out DIR]`: the paper's scenario 3, end to end.
 
-The machine's real job on a generated plant (bench/plants.py), each step a
+The machine's real job on a generated plant (sim/plants.py), each step a
 real command as an operator would run it:
 
-1. **Survey**: the tilted LiDAR driven round the windrows (bench/survey.py):
+1. **Survey**: the tilted LiDAR driven round the windrows (sim/survey.py):
    scans in the sensor frame and the fused poses recorded, and each scan
    mapped as it arrives into the live voxel map (nav/windrows/live.py).
 2. The windrows detected from the live map as the drive ends (timed from
@@ -15,7 +15,7 @@ real command as an operator would run it:
    simulator -> EKF -> tracker -> OPC-UA -> PLC -> CAN -> MCU simulator and
    plant), navigation following the route (``turner nav --follow``) with the
    drum requested on the lead-ins and windrows only; the plant slips and the
-   drum loads the tracks (bench/plant.py). Disabled cleanly at the end.
+   drum loads the tracks (sim/plant.py). Disabled cleanly at the end.
 4. **The figures and summary.json**: the standard ones (bench/report.py:
    2D error to the route, limit violations, clean disable) plus
    ``windrows_turned``, ``coverage``, ``lateral_error_max_m``,
@@ -91,7 +91,7 @@ class ScenarioStepError(RuntimeError):
 
 
 def run_windrow(args: WindrowSettings) -> int:
-    from bench.plants import generate
+    from sim.plants import generate
     from siteconf.config import ConfigError, load_site_config
 
     t_start = time.monotonic()
@@ -207,10 +207,10 @@ def _mm(v: float | None) -> str:
 
 def _survey(plant, folder: Path, config, spacing_m: float, stage):
     """The survey drive, each scan into a live map as it arrives: (counts, the LiveMap)."""
-    from bench.lidar import Lidar
-    from bench.survey import SurveyParams, run_survey
     from nav.windrows.live import LiveMap
-    from nav.windrows.mapping import Mount
+    from sensing.lidar_mount import Mount
+    from sim.lidar import Lidar
+    from sim.survey import SurveyParams, run_survey
 
     mount = Mount.from_config(config.lidar)
     lidar = Lidar(mount=mount, seed=plant.seed)
@@ -225,9 +225,9 @@ def _detect_live(out: Path, plant, config, live, stage) -> dict[str, Any]:
     """Windrows from the live map the moment the drive ends (in this process,
     as the mapping process would), timed from the survey's end; then the map
     (plant.ply) and its top view (map.png) for the record."""
-    from nav.windrows.cloud_io import write_cloud
     from nav.windrows.detect import DetectParams, detect
     from nav.windrows.geojson import write_windrows
+    from sensing.cloud_io import write_cloud
 
     t_end = time.perf_counter()
     cloud = live.cloud()
@@ -515,9 +515,9 @@ def _route_for_plot(windrows, out: Path):
 def _heightmap(out: Path, plant, origin_xy):
     """Height above ground of the LiDAR map on a 0.25 m grid (for the route figure)."""
     try:
-        from nav.windrows.cloud_io import read_cloud
         from nav.windrows.ground import fit_ground
         from nav.windrows.plot import height_raster
+        from sensing.cloud_io import read_cloud
 
         cloud = read_cloud(out / "plant.ply") if (out / "plant.ply").exists() else None
     except Exception:  # noqa: BLE001 - the figure can do without it

@@ -3,7 +3,7 @@
 * ``coverage``: the share of the selected windrows' *true* base area that
   passed under the drum: the clear width swept along the true track
   (truth.csv) wherever the drum turned at more than half its nominal speed,
-  intersected with the true footprints (bench/plants.py), over their area.
+  intersected with the true footprints (sim/plants.py), over their area.
 * ``lateral_error_*``: the true position's distance across the detected
   turning line while the machine is on the windrow (between the turning
   line's ends) with the drum turning.
@@ -24,9 +24,9 @@ import numpy as np
 import shapely
 from shapely.geometry import LineString, Polygon
 
-from bench.plants import CompostPlant
 from nav.windrows.geometry import Stationing
 from nav.windrows.model import DetectedWindrow
+from sim.plants import CompostPlant
 
 DRUM_TURNING_SHARE = 0.5  # of the nominal drum speed
 TURNED_SHARE = 0.95
@@ -114,7 +114,7 @@ def summarise(
         t_s, xy_local, drum_rps, sel_windrows, plant.origin_xy, nominal_drum_rps
     )
     swath = drum_swath(xy_local, drum_rps, clear_width_m, nominal_drum_rps)
-    # Detected ids are numbered as the truth's (nav.windrows.model.number_windrows).
+    # Detected ids are numbered as the truth's (sensing.windrow_ids.number_windrows).
     per = coverage(plant, [w.id for w in sel_windrows], swath)
     total_area = sum(plant.windrow(w).footprint().area for w in per)
     covered_area = sum(per[w] * plant.windrow(w).footprint().area for w in per)
@@ -142,7 +142,7 @@ def summarise(
 
 def end_errors(plant: CompostPlant, windrows: list[DetectedWindrow]) -> dict[str, dict]:
     """Signed error of each detected ridge end along the true ridge, by id
-    (ids are the truth's: nav.windrows.model.number_windrows). Each detected
+    (ids are the truth's: sensing.windrow_ids.number_windrows). Each detected
     end is compared with the true end it lies nearest (either direction)."""
     out: dict[str, dict] = {}
     o = np.asarray(plant.origin_xy)

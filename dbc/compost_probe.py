@@ -4,7 +4,7 @@ configuration its reader writes.
 The EDS is the probe's object dictionary (types, limits, scale, unit); this
 module adds what CiA 301 leaves to the integrator: the node id, which objects
 each TPDO carries, the event timer and the heartbeat time. The probe
-simulator (bench/compost_probe.py) and the reader (nav/compost.py) both take
+simulator (sim/compost_probe.py) and the reader (nav/compost.py) both take
 them from here, and the DBC's Compost_* messages describe the same frames for
 cantools and candump users (tests/test_compost_probe.py keeps them equal).
 

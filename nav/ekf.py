@@ -1,7 +1,7 @@
 """Pose filter: an EKF (filterpy) fusing gyro, track encoders, RTK position, GNSS heading
 and the IMU's attitude, with the GNSS and attitude errors' correlation in its state.
 
-State (local ENU frame, ``nav.frames``)::
+State (local ENU frame, ``sensing.frames``)::
 
     0 x_m, 1 y_m      reference point of the machine (between the tracks, on the ground)
     2 yaw_rad         CCW from east, kept in (-pi, pi]
@@ -22,7 +22,7 @@ way dead reckoning really drifts. During a GNSS outage nothing else
 happens: the covariance grows and the gate widens with it.
 
 **Coloured noise: state augmentation, not inflated covariance.** RTK error
-is not white (nav/sensor_specs.py: correlation times of 2 and 17 min). A
+is not white (sensing/sensor_specs.py: correlation times of 2 and 17 min). A
 filter that treats it as white averages it away and believes its own error
 shrinks with every fix, while the truth keeps the slow part: its NEES goes
 far above its band (tests/test_ekf.py shows it). Inflating R by the
@@ -84,9 +84,9 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.stats import chi2
 
-from nav.frames import wrap_angle
-from nav.nmea import FixQuality
-from nav.sensor_specs import (
+from sensing.frames import wrap_angle
+from sensing.nmea import FixQuality
+from sensing.sensor_specs import (
     ANTENNA_VIBRATION_M,
     DEFAULT_BASELINE_KM,
     FLOAT_SIGMA_M,
@@ -138,7 +138,7 @@ def _gyro_vibration_density() -> float:
 class EkfParams:
     """Noise figures and filter settings; densities are one-sigma per sqrt(Hz).
 
-    Defaults: the published figures of nav/sensor_specs.py. A Gauss-Markov
+    Defaults: the published figures of sensing/sensor_specs.py. A Gauss-Markov
     sigma of 0 switches its state off (the white-noise filter of old)."""
 
     gyro_noise_radps_rthz: float = IMU_GYRO_NOISE_RADPS_RTHZ  # white noise density
@@ -221,7 +221,7 @@ class EkfParams:
 
 @dataclass(frozen=True, slots=True)
 class NavEstimate:
-    """What the filter believes; has x_m, y_m, yaw_rad like ``nav.frames.Pose2D``."""
+    """What the filter believes; has x_m, y_m, yaw_rad like ``sensing.frames.Pose2D``."""
 
     x_m: float
     y_m: float

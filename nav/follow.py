@@ -15,7 +15,7 @@ The nav process of the design, as ``turner nav --follow PLAN``:
 
 The antennas' mounting (lever arm forward, left, up; heading baseline offset)
 and the filter's noise model come from ``--sensors FILE`` (its ``[mounting]``
-and ``[filter]`` tables, as the bench writes them), else nav/sensor_specs.py's
+and ``[filter]`` tables, as the bench writes them), else sensing/sensor_specs.py's
 turner mounting and the correlated (datasheet) error model.
 
 Phases: wait for a fix and a heading (the filter initialises from them),

@@ -29,10 +29,10 @@ import numpy as np
 
 from nav.controller import CONTROLLERS
 from nav.ekf import EkfParams
-from nav.frames import LocalFrame
-from nav.nmea import FixQuality
 from nav.path import Path
-from nav.sensor_specs import ANTENNA_LEVER_M, HEADING_OFFSET_RAD
+from sensing.frames import LocalFrame
+from sensing.nmea import FixQuality
+from sensing.sensor_specs import ANTENNA_LEVER_M, HEADING_OFFSET_RAD
 
 
 class FollowError(ValueError):
@@ -285,7 +285,7 @@ def load_mounting(file: str | FilePath | None) -> tuple[tuple[float, float, floa
 
 def ekf_params_for(sensors: SensorConfig | None = None) -> EkfParams:
     """The filter for this mounting and noise model; the figures are
-    nav/sensor_specs.py's: "correlated" as EkfParams' defaults, "white" the same
+    sensing/sensor_specs.py's: "correlated" as EkfParams' defaults, "white" the same
     datasheet sigmas as white noise (no Gauss-Markov states, no drum vibration)."""
     cfg = sensors or SensorConfig()
     lever = cfg.antenna_lever_m

@@ -26,9 +26,9 @@ from nav.follow import (
     open_can,
 )
 from nav.follow_plan import ekf_params_for
-from nav.frames import LocalFrame
 from nav.fusion import CanReader, Inbox, InputCounters, SensorFusion, read_gnss, sensor_filters
-from nav.nmea import NmeaTcpSource
+from nav.nmea_tcp import NmeaTcpSource
+from sensing.frames import LocalFrame
 from siteconf.config import SiteConfig
 
 

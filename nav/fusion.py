@@ -5,7 +5,7 @@
   DBC; frames of the wrong length or that do not decode are counted and
   dropped), each stamped with the bus's wall-clock time (the hub's, or
   socketcan's), into an ``Inbox``.
-* ``read_gnss``: the receiver's NMEA over TCP (nav.nmea, strict checksums),
+* ``read_gnss``: the receiver's NMEA over TCP (nav/nmea_tcp.py, sensing.nmea's strict checksums),
   each sentence stamped on arrival; HDT carries the UTC of the GGA before it,
   its epoch. Reconnects with backoff.
 * ``SensorFusion``: applies the samples to ``PoseEkf`` in time order. Every
@@ -35,8 +35,9 @@ import can
 from dbc import load_database
 from dbc.contract import IMU_ATTITUDE, IMU_MOTION, MCU_ENCODERS, MCU_STATUS
 from nav.ekf import PoseEkf
-from nav.frames import LocalFrame, Pose2D, wrap_angle
-from nav.nmea import FixQuality, GgaFix, HdtHeading, NmeaTcpSource, utc_age_s
+from nav.nmea_tcp import NmeaTcpSource
+from sensing.frames import LocalFrame, Pose2D, wrap_angle
+from sensing.nmea import FixQuality, GgaFix, HdtHeading, utc_age_s
 
 DRUM_ON_RPS = 0.5  # the drum counts as turning (vibration, load) above this
 STANDSTILL_MPS = 1e-3  # both tracks slower than this: standing (zero-rate update)

@@ -64,11 +64,11 @@ from scipy.linalg import cho_factor, cho_solve, solve_triangular
 from scipy.optimize import nnls
 from threadpoolctl import ThreadpoolController
 
-from nav.frames import wrap_angle
 from nav.path import Path, Projection
 from nav.tracker import PathTracker, PoseLike, TrackerParams, TrackerState
 from safety.limiter import MotionLimiter
 from safety.params import Limits, Machine, MotionLimits
+from sensing.frames import wrap_angle
 
 NX, NU = 5, 2  # state (x, y, yaw, v, omega), input (v_cmd, omega_cmd)
 

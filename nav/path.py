@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nav.frames import angle_diff, wrap_angle, wrap_angles
+from sensing.frames import angle_diff, wrap_angle, wrap_angles
 
 DEFAULT_SPACING_M = 0.01
 

@@ -51,10 +51,10 @@ from typing import Protocol
 
 import numpy as np
 
-from nav.frames import wrap_angle
 from nav.path import Path, Projection
 from safety.limiter import MotionLimiter, rate_limit
 from safety.params import Limits, Machine, MotionLimits
+from sensing.frames import wrap_angle
 
 
 class PoseLike(Protocol):

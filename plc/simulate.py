@@ -49,7 +49,7 @@ SCRIPT = [
 
 
 class PlainMcu:
-    """The MCU's handoff rules as plain data (the real simulator is bench/mcu.py)."""
+    """The MCU's handoff rules as plain data (the real simulator is sim/mcu.py)."""
 
     def __init__(self, lag_s: float = 0.15) -> None:
         self.mode = McuMode.STOCK

@@ -21,7 +21,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bench import commands, metrics, paths, plots, report
-from bench.plant import Plant, PlantParams
 from bench.scenario import ScenarioError, available, load_scenario, scenario_from_dict
 from dbc import e2e_profile, load_database
 from dbc.contract import McuMode, Mode
@@ -29,6 +28,7 @@ from nav.script import load_script
 from plc.config import TurnerConfig
 from safety.e2e import E2ESender
 from safety.kinematics import body_to_tracks
+from sim.plant import Plant, PlantParams
 
 
 def _zeros(msg) -> dict:

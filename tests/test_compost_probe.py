@@ -14,7 +14,6 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from bench.compost_probe import CompostModel, ProbeNode, ProbeSite
 from dbc import bus_load, load_database
 from dbc.compost_probe import (
     HEARTBEAT_MESSAGE,
@@ -31,6 +30,7 @@ from dbc.compost_probe import (
     tpdo_cob_id,
 )
 from nav.compost import ProbeReader, ProbeSample, TaggedPose, WindrowMap, classify, tag
+from sim.compost_probe import CompostModel, ProbeNode, ProbeSite
 
 DB = load_database()
 

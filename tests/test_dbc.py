@@ -238,7 +238,20 @@ def test_the_can_contract_has_one_owner():
     ids = {m.frame_id for m in DB.messages}
     root = Path(__file__).resolve().parents[1]
     found = []
-    for pkg in ("siteconf", "plc", "gateway", "safety", "nav", "bench", "server", "turner"):
+    for pkg in (
+        "siteconf",
+        "plc",
+        "gateway",
+        "safety",
+        "sensing",
+        "nav",
+        "sim",
+        "guard",
+        "bench",
+        "benchmarks",
+        "server",
+        "turner",
+    ):
         for path in (root / pkg).rglob("*.py"):
             text = path.read_text()
             lines = text.splitlines()

@@ -117,7 +117,20 @@ def test_every_extra_and_no_unused_dependency():
     assert _requirements(("all",)) == _requirements(tuple(e for e in extras if e != "test"))
     sources = "\n".join(
         p.read_text()
-        for pkg in ("plc", "gateway", "safety", "dbc", "nav", "bench", "server", "turner")
+        for pkg in (
+            "plc",
+            "gateway",
+            "safety",
+            "dbc",
+            "sensing",
+            "nav",
+            "sim",
+            "guard",
+            "bench",
+            "benchmarks",
+            "server",
+            "turner",
+        )
         for p in (ROOT / pkg).rglob("*.py")
     )
     imported = set(re.findall(r"^\s*(?:from|import) ([A-Za-z_]\w*)", sources, re.M))

@@ -1,14 +1,14 @@
 """The navigation EKF against simulated truth.
 
 The truth is a kinematic unicycle integrated exactly in the test; the
-sensors are bench/sensors.py's models (the bench's own), and GNSS goes the
+sensors are sim/sensors.py's models (the bench's own), and GNSS goes the
 whole way as NMEA text: simulator -> GGA/HDT sentences -> parser -> local
 frame -> filter. The filter is told the simulator's noise figures, so its
 covariance must match its errors (NEES), not merely be small.
 
 Two sensor worlds: ``WHITE`` (the textbook receiver: white noise only, flat
 ground; the filter's Gauss-Markov states off), and the realistic one
-(bench/gnss_errors.py's correlated RTK error, heading wander, IMU attitude
+(sim/gnss_errors.py's correlated RTK error, heading wander, IMU attitude
 error, bumpy sloping ground with the antenna 2.4 m up), against which the
 augmented filter must stay consistent.
 """
@@ -24,8 +24,11 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from bench.gnss_errors import GnssErrorParams
-from bench.sensors import (
+from nav.ekf import EkfParams, PoseEkf
+from sensing.frames import LocalFrame, angle_diff, wrap_angle
+from sensing.nmea import FixQuality, GgaFix, HdtHeading, NmeaParser, format_gga, utc_age_s
+from sim.gnss_errors import GnssErrorParams
+from sim.sensors import (
     EncoderSimParams,
     EncoderSimulator,
     GnssSimParams,
@@ -34,10 +37,7 @@ from bench.sensors import (
     ImuSimulator,
     TrueState,
 )
-from bench.terrain import Terrain, TerrainParams, track_attitude
-from nav.ekf import EkfParams, PoseEkf
-from nav.frames import LocalFrame, angle_diff, wrap_angle
-from nav.nmea import FixQuality, GgaFix, HdtHeading, NmeaParser, format_gga, utc_age_s
+from sim.terrain import Terrain, TerrainParams, track_attitude
 
 DT_S = 0.01  # IMU rate; encoders sampled with it
 GAUGE_M = 3.3

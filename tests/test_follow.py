@@ -2,7 +2,7 @@
 process, and one short closed-loop bench run across real processes.
 
 The fusion test drives SensorFusion with the bench's own sensor models
-(bench/sensors.py: GNSS as NMEA text through the real parser, gyro with bias,
+(sim/sensors.py: GNSS as NMEA text through the real parser, gyro with bias,
 encoders) on a known trajectory; the process tests use `turner hub`,
 `turner mcu-sim --gnss-port` and, for the bench run, the whole stack via
 `turner bench FILE`.
@@ -23,13 +23,10 @@ import can
 import numpy as np
 import pytest
 
-from bench import mcu_sim
 from bench.follow_analysis import analyse_log, consistency_figures
-from bench.gnss_errors import GnssErrorParams
 from bench.paths import circle as bench_circle
 from bench.paths import lemniscate as bench_lemniscate
 from bench.procs import ProcessGroup, start_hub
-from bench.sensors import GnssSimParams, GnssSimulator, ImuSimParams, ImuSimulator, TrueState
 from dbc import load_database
 from nav.ekf import EkfParams, PoseEkf
 from nav.follow import Follower, FollowSettings
@@ -41,7 +38,6 @@ from nav.follow_plan import (
     load_sensor_config,
     path_from_spec,
 )
-from nav.frames import LocalFrame, angle_diff
 from nav.fusion import (
     AttitudeSample,
     DrumSample,
@@ -52,9 +48,13 @@ from nav.fusion import (
     SensorFusion,
 )
 from nav.mpc import MpcTracker
-from nav.nmea import FixQuality, GgaFix, NmeaParser
 from nav.tracker import PathTracker
 from plc.config import TurnerConfig
+from sensing.frames import LocalFrame, angle_diff
+from sensing.nmea import FixQuality, GgaFix, NmeaParser
+from sim import mcu_sim
+from sim.gnss_errors import GnssErrorParams
+from sim.sensors import GnssSimParams, GnssSimulator, ImuSimParams, ImuSimulator, TrueState
 from siteconf.config import DEFAULT_ORIGIN
 
 # -- the plan -----------------------------------------------------------------------------

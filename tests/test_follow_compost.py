@@ -2,7 +2,7 @@
 
 hub + MCU simulator (sensors) + panel + PLC (uplink on) + `turner nav --follow
 --compost-probe --compost-windrows`, each its own process; the probe is a real
-CANopen node (bench/compost_probe.py) on the same bus, run by the test. Every
+CANopen node (sim/compost_probe.py) on the same bus, run by the test. Every
 reading the PLC queues for the plant server carries navigation's fused pose (on
 the driven arc, with its covariance), the windrow it was taken in (by position,
 from the detected-windrows GeoJSON) and the drum state the MCU measured; the drive
@@ -19,9 +19,9 @@ import time
 import can
 import pytest
 
-from bench.compost_probe import ProbeNode, ProbeSite
 from bench.observe import BENCH_PROFILE, TOLERANT_STACK
 from bench.stack import Stack
+from sim.compost_probe import ProbeNode, ProbeSite
 
 pytestmark = pytest.mark.bench
 

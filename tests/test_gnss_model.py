@@ -1,5 +1,5 @@
-"""The simulator's error statistics against their parameters (bench/gnss_errors.py,
-bench/sensors.py): mean, sigma and correlation time of every component, the fix
+"""The simulator's error statistics against their parameters (sim/gnss_errors.py,
+sim/sensors.py): mean, sigma and correlation time of every component, the fix
 process, multipath, vibration, heading dropouts, IMU attitude.
 
 Each statistic is estimated over many independent, seeded realisations, so the
@@ -16,16 +16,16 @@ import math
 import numpy as np
 import pytest
 
-from bench.gnss_errors import GaussMarkov, GnssErrorModel, GnssErrorParams, Reflector
-from bench.sensors import GnssSimParams, GnssSimulator, ImuSimParams, ImuSimulator, TrueState
-from nav.frames import LocalFrame
-from nav.nmea import FixQuality
-from nav.sensor_specs import (
+from sensing.frames import LocalFrame
+from sensing.nmea import FixQuality
+from sensing.sensor_specs import (
     RTK_LONG_TAU_S,
     RTK_SHORT_TAU_S,
     heading_sigma_rad,
     rtk_rms_m,
 )
+from sim.gnss_errors import GaussMarkov, GnssErrorModel, GnssErrorParams, Reflector
+from sim.sensors import GnssSimParams, GnssSimulator, ImuSimParams, ImuSimulator, TrueState
 
 QUIET = dict(rtk_loss_rate_per_s=0.0, heading_dropout_rate_per_s=0.0)
 
@@ -207,7 +207,7 @@ def test_multipath_is_strong_at_a_wall_and_gone_far_from_it():
     far = math.sqrt(np.mean(np.square(rms_far)))
     assert near == pytest.approx(p.multipath_sigma_m * math.exp(-0.5 / 3.0), rel=0.3)
     assert far / near == pytest.approx(math.exp(-3.0), rel=0.4)
-    from bench.gnss_errors import multipath_bias
+    from sim.gnss_errors import multipath_bias
 
     across = multipath_bias(np.zeros_like(ys), ys, 0.0, p, np.zeros((1, 3)))[1]
     crossings = np.count_nonzero(np.diff(np.sign(across)) != 0)

@@ -1,6 +1,6 @@
 """The guard process's core (turner/guard.py GuardNode) with the real DBC and
 the receiver's E2E state machine; the LiDAR frames are the bench's real ray
-caster (bench/lidar.py) on a generated plant."""
+caster (sim/lidar.py) on a generated plant."""
 
 from __future__ import annotations
 
@@ -33,10 +33,10 @@ def _decode(data: bytes) -> dict:
 def frames():
     """Two frames from the demo plant's start pose (the approach is empty) and
     one with a person standing 4 m ahead of the front."""
-    from bench.guard_scene import PERSON_STANDING
-    from bench.lidar import Lidar, MovingObject, Scene, pose_on_ground
-    from bench.plants import generate
-    from nav.windrows.mapping import Mount
+    from sensing.lidar_mount import Mount
+    from sim.guard_scene import PERSON_STANDING
+    from sim.lidar import Lidar, MovingObject, Scene, pose_on_ground
+    from sim.plants import generate
 
     plant = generate(1, "demo")
     scene = Scene(plant)
@@ -203,12 +203,12 @@ def test_the_frame_counter_counts_the_frames_judged(frames):
 
 
 def _serve(node: GuardNode):
-    """A real frame stream on loopback (bench/guard_scene.py's FrameServer) read
+    """A real frame stream on loopback (sim/guard_scene.py's FrameServer) read
     by the guard's reader thread, as `turner guard` runs it."""
     import threading
     import time
 
-    from bench.guard_scene import FrameServer
+    from sim.guard_scene import FrameServer
     from turner.guard import _judge_frames
 
     server = FrameServer(0)

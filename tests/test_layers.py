@@ -15,7 +15,19 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("safety", "dbc", "siteconf", "plc", "gateway", "nav", "server", "bench", "turner")
+PACKAGES = (
+    "safety",
+    "dbc",
+    "siteconf",
+    "sensing",
+    "plc",
+    "gateway",
+    "nav",
+    "server",
+    "sim",
+    "bench",
+    "turner",
+)
 
 # Contracts owned by gateway/ that the processes beside the PLC speak.
 GATEWAY_CONTRACTS = (
@@ -32,11 +44,14 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "safety": (),
     "dbc": (),
     "siteconf": ("safety", "dbc"),  # the sections every process shares
+    "sensing": (),  # frames, sensor formats and figures: below the world and navigation
     "plc": ("safety", "dbc", "siteconf"),
     "gateway": ("safety", "dbc", "siteconf", "plc"),
-    "nav": ("safety", "dbc", "siteconf", *GATEWAY_CONTRACTS, *EMULATION),
+    "nav": ("safety", "dbc", "siteconf", "sensing", *GATEWAY_CONTRACTS, *EMULATION),
     "server": ("gateway.compost_record",),
-    "bench": ("safety", "dbc", "siteconf", "nav", *GATEWAY_CONTRACTS, *EMULATION),
+    # The simulated machine: the contracts only, never a process it stands beside.
+    "sim": ("safety", "dbc", "siteconf", "sensing", *GATEWAY_CONTRACTS, *EMULATION),
+    "bench": ("safety", "dbc", "siteconf", "sensing", "sim", "nav", *GATEWAY_CONTRACTS, *EMULATION),
     "turner": PACKAGES,  # the applications: wiring of every process
 }
 

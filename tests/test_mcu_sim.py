@@ -15,12 +15,12 @@ import can
 import cantools
 import pytest
 
-from bench.mcu import McuParams, McuSimulator
-from bench.plant import Plant, PlantParams
 from bench.procs import ProcessGroup, start_hub
 from dbc import cycle_time_s, e2e_profile, load_database
 from dbc.contract import McuMode, SwitchState
 from safety.e2e import ACCEPTED, E2EReceiver, E2ESender, E2EStatus, protect
+from sim.mcu import McuParams, McuSimulator
+from sim.plant import Plant, PlantParams
 
 DB = load_database()
 DRIVE = DB.get_message_by_name("PLC_DriveCommand")

@@ -1,7 +1,7 @@
 """The MPC path follower (nav/mpc.py) on the bench's plant.
 
 Closed loop from ``bench.compare_mpc.simulate``: the bench's plant
-(``bench.plant.Plant``, 0.15 s lag on each track, the paper's kinematics), a
+(``sim.plant.Plant``, 0.15 s lag on each track, the paper's kinematics), a
 30 ms command dead time, the MPC at 20 Hz on the true pose. No mock.
 """
 
@@ -18,13 +18,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bench.compare_mpc import metrics, plc_check, simulate
-from bench.plant import Plant, PlantParams
-from nav.frames import Pose2D
 from nav.mpc import MpcParams, MpcTracker
 from nav.path import Path
 from nav.tracker import TrackerState
 from safety.kinematics import body_to_tracks
 from safety.params import Limits, Machine
+from sensing.frames import Pose2D
+from sim.plant import Plant, PlantParams
 from turner.perf_mpc import configure, run
 
 GAUGE_M = Machine().track_gauge_m

@@ -14,19 +14,19 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bench.gnss_errors import GnssErrorParams
-from bench.sensors import GnssSimParams, GnssSimulator, NmeaTcpServer, TrueState
-from nav.frames import LocalFrame, heading_deg_to_yaw
-from nav.nmea import (
+from nav.nmea_tcp import NmeaTcpSource
+from sensing.frames import LocalFrame, heading_deg_to_yaw
+from sensing.nmea import (
     FixQuality,
     GgaFix,
     HdtHeading,
     NmeaParser,
-    NmeaTcpSource,
     format_gga,
     format_hdt,
     utc_age_s,
 )
+from sim.gnss_errors import GnssErrorParams
+from sim.sensors import GnssSimParams, GnssSimulator, NmeaTcpServer, TrueState
 
 # The textbook receiver: the datasheet's sigmas as white noise, no fix changes.
 WHITE = GnssErrorParams().ideal()

@@ -596,7 +596,19 @@ def test_the_opcua_contract_has_one_owner():
     }
     root = Path(__file__).resolve().parents[1]
     found = []
-    for pkg in ("siteconf", "plc", "gateway", "nav", "bench", "server", "turner"):
+    for pkg in (
+        "siteconf",
+        "plc",
+        "gateway",
+        "sensing",
+        "nav",
+        "sim",
+        "guard",
+        "bench",
+        "benchmarks",
+        "server",
+        "turner",
+    ):
         for path in (root / pkg).rglob("*.py"):
             if path.name == "opcua_contract.py":
                 continue

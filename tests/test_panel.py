@@ -8,11 +8,11 @@ import time
 import can
 import pytest
 
-from bench.panel import RESET_PULSE_S, PanelNode
 from bench.procs import ProcessGroup, start_hub
 from dbc import e2e_profile, load_database
 from dbc.contract import SwitchState
 from safety.e2e import E2EReceiver, E2EStatus
+from sim.panel import RESET_PULSE_S, PanelNode
 
 DB = load_database()
 PANEL = DB.get_message_by_name("IO_Panel")

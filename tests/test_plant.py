@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bench.plant import Plant, PlantParams, wrap_angle
+from sim.plant import Plant, PlantParams, wrap_angle
 
 
 def run(plant: Plant, left: float, right: float, duration_s: float, dt_s: float = 0.005):

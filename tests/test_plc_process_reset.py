@@ -11,11 +11,11 @@ import uuid
 import can
 import pytest
 
-from bench.panel import PanelNode
 from dbc.contract import Mode
 from gateway.opcua_contract import CONFIG_WARNING_FLAGS
 from gateway.plc_process import PlcProcess
 from plc.config import config_from_dict
+from sim.panel import PanelNode
 
 
 def _wait_panel(

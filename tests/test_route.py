@@ -16,10 +16,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Point, Polygon
 
-from bench.plants import generate
 from nav.route.dubins import candidates
 from nav.route.planner import RouteParams, check_route, plan_route
 from nav.route.site import RouteError, read_site
+from sim.plants import generate
 from tests.windrow_truth import windrows_from_truth
 
 PARAMS = RouteParams()

@@ -575,7 +575,19 @@ def test_limiter_settles_on_the_commanded_curvature(limits, machine, v_cmd, w_cm
 
 def test_safety_package_imports_no_io_layer():
     """safety/ is pure logic: nothing from plc, nav, gateway or bench, no I/O libraries."""
-    forbidden = {"plc", "nav", "gateway", "bench", "can", "asyncua", "socket", "time", "os"}
+    forbidden = {
+        "plc",
+        "nav",
+        "gateway",
+        "sim",
+        "guard",
+        "bench",
+        "can",
+        "asyncua",
+        "socket",
+        "time",
+        "os",
+    }
     for path in (Path(__file__).parents[1] / "safety").glob("*.py"):
         tree = ast.parse(path.read_text())
         for node in ast.walk(tree):

@@ -1,4 +1,4 @@
-"""A scenario's sensors' world (bench/sensor_model.py) and the scenarios built on it:
+"""A scenario's sensors' world (sim/sensor_model.py) and the scenarios built on it:
 realistic by default, ideal twins, strict tables, extends-variants, loop and sensors."""
 
 from __future__ import annotations
@@ -7,11 +7,11 @@ import math
 
 import pytest
 
-from bench import sensor_model
-from bench.gnss_errors import GnssErrorParams
 from bench.scenario import ScenarioError, available, load_scenario, scenario_from_dict
-from bench.terrain import Flat, Terrain
-from nav.sensor_specs import ANTENNA_LEVER_M, rtk_rms_m
+from sensing.sensor_specs import ANTENNA_LEVER_M, rtk_rms_m
+from sim import sensor_model
+from sim.gnss_errors import GnssErrorParams
+from sim.terrain import Flat, Terrain
 
 
 def test_realistic_defaults_come_from_the_datasheets():

@@ -112,10 +112,10 @@ def test_each_reader_refuses_a_bad_key_of_its_sections(tmp_path):
 
 
 def test_one_default_origin():
-    import bench.mcu_sim
     import nav.follow
+    import sim.mcu_sim
 
-    assert nav.follow.DEFAULT_ORIGIN is DEFAULT_ORIGIN is bench.mcu_sim.DEFAULT_ORIGIN
+    assert nav.follow.DEFAULT_ORIGIN is DEFAULT_ORIGIN is sim.mcu_sim.DEFAULT_ORIGIN
 
 
 # -- plausibility: every timeout bounded by the machine, every band inside its signal

@@ -1,4 +1,4 @@
-"""The ground (bench/terrain.py): the height interface, its statistics, the attitude it gives."""
+"""The ground (sim/terrain.py): the height interface, its statistics, the attitude it gives."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from bench.terrain import Flat, Terrain, TerrainParams, rotate_body_to_enu, track_attitude
+from sim.terrain import Flat, Terrain, TerrainParams, rotate_body_to_enu, track_attitude
 
 
 def test_height_interface_is_vectorised_and_seeded():

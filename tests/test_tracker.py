@@ -3,7 +3,7 @@
 The plant is simulated here: each track follows its command with a lag of
 0.15 s (exact exponential per sub-step), the body moves as the paper's
 differential-drive model. The tracker runs at 50 Hz on the true pose for the
-algorithm tests, and on the EKF's estimate from bench/sensors.py's noisy
+algorithm tests, and on the EKF's estimate from sim/sensors.py's noisy
 sensors for the closed-loop test.
 
 "No sustained oscillation" is measured two ways (``nav.tracker.oscillation_metrics``):
@@ -26,8 +26,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bench.gnss_errors import GnssErrorParams
-from bench.sensors import (
+from nav.ekf import EkfParams, PoseEkf
+from nav.path import Path
+from nav.tracker import PathTracker, TrackerParams, TrackerState, oscillation_metrics
+from safety.kinematics import body_to_tracks, tracks_to_body
+from safety.limiter import MotionLimiter
+from safety.params import Limits, Machine
+from sensing.frames import LocalFrame, Pose2D, angle_diff, wrap_angle
+from sensing.nmea import GgaFix, HdtHeading, NmeaParser, utc_age_s
+from sim.gnss_errors import GnssErrorParams
+from sim.sensors import (
     EncoderSimParams,
     EncoderSimulator,
     GnssSimParams,
@@ -36,14 +44,6 @@ from bench.sensors import (
     ImuSimulator,
     TrueState,
 )
-from nav.ekf import EkfParams, PoseEkf
-from nav.frames import LocalFrame, Pose2D, angle_diff, wrap_angle
-from nav.nmea import GgaFix, HdtHeading, NmeaParser, utc_age_s
-from nav.path import Path
-from nav.tracker import PathTracker, TrackerParams, TrackerState, oscillation_metrics
-from safety.kinematics import body_to_tracks, tracks_to_body
-from safety.limiter import MotionLimiter
-from safety.params import Limits, Machine
 
 GAUGE_M = Machine().track_gauge_m
 TAU_S = 0.15  # drive lag
@@ -438,7 +438,7 @@ def closed_loop(
     slip: float = 0.02,
     gp: GnssSimParams | None = None,
 ) -> dict:
-    """Sensors (bench/sensors.py, GNSS as NMEA text) -> EKF -> tracker -> a command
+    """Sensors (sim/sensors.py, GNSS as NMEA text) -> EKF -> tracker -> a command
     delay (PLC scan + CAN) -> lagged plant with track slip. Errors against the truth."""
     frame = LocalFrame(48.2082, 16.3738, 171.0)
     gp = gp or GnssSimParams()  # the realistic defaults: correlated RTK error, RTK losses

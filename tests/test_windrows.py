@@ -1,4 +1,4 @@
-"""Windrow detection and mapping on generated plants (bench/plants.py) against their truth.
+"""Windrow detection and mapping on generated plants (sim/plants.py) against their truth.
 
 The figures the issue asks for: every windrow found, no false windrow (the
 wheel loader, the walls, the loading station and the compost heap are
@@ -16,12 +16,13 @@ import json
 import numpy as np
 import pytest
 
-from bench.plants import LAYOUTS, generate, sample_cloud
-from nav.windrows.cloud_io import CloudError, read_cloud, validate, write_cloud
 from nav.windrows.detect import DetectParams, detect
 from nav.windrows.geojson import read_windrows, write_windrows
-from nav.windrows.model import WindrowError, number_windrows
+from nav.windrows.model import WindrowError
 from nav.windrows.turning import turning_line
+from sensing.cloud_io import CloudError, read_cloud, validate, write_cloud
+from sensing.windrow_ids import number_windrows
+from sim.plants import LAYOUTS, generate, sample_cloud
 from tests.windrow_truth import compare
 
 # (layout, seed, points per m^2): paper-sized plants with clutter, holes and
@@ -42,7 +43,7 @@ def test_every_windrow_found_and_nothing_else(detected):
     matches, false = compare(truth, det.windrows)
     assert [m.truth_id for m in matches if m.detected_id is None] == []
     assert false == []
-    # ids are the truth's: one numbering rule (nav.windrows.model.number_windrows)
+    # ids are the truth's: one numbering rule (sensing.windrow_ids.number_windrows)
     assert [m.detected_id for m in matches] == [m.truth_id for m in matches]
     kinds = {c["kind"] for c in truth["clutter"]}
     assert {"wall", "wheel_loader", "heap", "loading_station"} <= kinds
@@ -76,10 +77,11 @@ def test_figures_close_to_the_truth(detected):
 def test_map_then_detect_from_simulated_scans(tmp_path):
     """The survey drive's sensor-frame scans and noisy fused poses, through the
     map step, give a cloud where every windrow is found within 5 cm RMS."""
-    from bench.lidar import Lidar
-    from bench.survey import SurveyParams, run_survey
-    from nav.windrows.mapping import Mount, build_map, read_poses, read_scan_index
+    from nav.windrows.mapping import build_map, read_poses, read_scan_index
     from plc.config import TurnerConfig
+    from sensing.lidar_mount import Mount
+    from sim.lidar import Lidar
+    from sim.survey import SurveyParams, run_survey
 
     plant = generate(2, "short")
     mount = Mount.from_config(TurnerConfig().lidar)
@@ -101,9 +103,10 @@ def test_map_then_detect_from_simulated_scans(tmp_path):
 def test_mount_wrong_in_the_map_moves_the_windrows(tmp_path):
     """The map step really uses the mount: scans mapped with a wrong tilt put
     the crests elsewhere (a check that the lever arm and tilt are applied)."""
-    from bench.lidar import Lidar
-    from bench.survey import SurveyParams, run_survey
-    from nav.windrows.mapping import Mount, build_map, read_poses, read_scan_index
+    from nav.windrows.mapping import build_map, read_poses, read_scan_index
+    from sensing.lidar_mount import Mount
+    from sim.lidar import Lidar
+    from sim.survey import SurveyParams, run_survey
 
     plant = generate(2, "short")
     mount = Mount(np.radians(15.0), 0.0, 0.0, (2.2, 0.0, 3.0))

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from plyfile import PlyData, PlyElement
 
-from bench.plants import generate, sample_cloud
-from nav.windrows.cloud_io import write_cloud
 from nav.windrows.geojson import write_windrows
+from sensing.cloud_io import write_cloud
+from sim.plants import generate, sample_cloud
 from tests.windrow_truth import windrows_from_truth
 from turner.cli import main
 

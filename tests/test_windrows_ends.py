@@ -1,6 +1,6 @@
 """Windrow ends where the material ends, on plants whose piles taper, round off or stop short.
 
-The generated ``tapered`` plants (bench/plants.py) end their windrows in every
+The generated ``tapered`` plants (sim/plants.py) end their windrows in every
 shape a loader leaves: linear tapers over 1-3 m to a low lip (4-12 cm) or to
 nothing, rounded ends, steep faces, and one end lost in an occlusion hole, at
 starts and at ends (both directions); six curved windrows with lanes of 1-1.6 m,
@@ -17,10 +17,10 @@ import pytest
 from scipy.spatial import cKDTree
 from shapely.geometry import Point, Polygon
 
-from bench.plants import generate, sample_cloud
 from nav.route.planner import RouteParams, plan_route
 from nav.route.site import read_site
 from nav.windrows.detect import detect
+from sim.plants import generate, sample_cloud
 from tests.windrow_truth import compare
 
 MAX_END_ERROR_M = 0.3

@@ -12,12 +12,13 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from bench.lidar import Lidar
-from bench.plants import generate
-from bench.survey import SurveyParams, run_survey
 from nav.windrows.detect import detect
 from nav.windrows.live import LiveMap
-from nav.windrows.mapping import Mount, build_map, read_poses, read_scan_index
+from nav.windrows.mapping import build_map, read_poses, read_scan_index
+from sensing.lidar_mount import Mount
+from sim.lidar import Lidar
+from sim.plants import generate
+from sim.survey import SurveyParams, run_survey
 from tests.windrow_truth import compare
 
 MOUNT = Mount(math.radians(15.0), 0.0, 0.0, (2.2, 0.0, 3.0))

@@ -1,6 +1,6 @@
 """`turner guard`: the protective field guard as its own process (issue 15).
 
-LiDAR frames in (a TCP stream, bench/guard_scene.py's format), the verdict
+LiDAR frames in (a TCP stream, sim/guard_scene.py's format), the verdict
 out on CAN as Guard_Status (E2E Profile 11, 50 ms cycle), like a safety
 laser scanner's OSSD. The decision is safety/protective_field.py's (pure);
 this module only wires it:
@@ -47,8 +47,8 @@ from dbc.contract import DRIVE_COMMAND, GUARD_STATUS, MCU_STATUS
 def field_params(config):
     """The protective field from the configuration (one source for the guard
     and the bench): machine footprint, stop ramp, [guard], [lidar] mount."""
-    from nav.windrows.mapping import Mount
     from safety.protective_field import FieldParams
+    from sensing.lidar_mount import Mount
 
     g, m = config.guard, config.machine
     front = 0.5 * m.length_m
@@ -193,8 +193,8 @@ class GuardNode:
                 self.failed = why
 
     def on_frame(self, counter: int, points_sensor_m: np.ndarray, now_s: float):
-        from nav.windrows.mapping import Mount
         from safety.protective_field import judge
+        from sensing.lidar_mount import Mount
 
         if not math.isfinite(now_s):
             raise ValueError(f"LiDAR frame {counter}: its time is no number ({now_s!r})")
@@ -276,7 +276,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def _reader(node: GuardNode, host: str, port: int, log, stop: threading.Event, t0: float) -> None:
-    from bench.guard_scene import read_frame
+    from sim.guard_scene import read_frame
 
     while not stop.is_set():
         try:
@@ -335,9 +335,9 @@ def _judge_frames(
 def run(args: argparse.Namespace) -> int:
     import can
 
-    from bench.mcu_sim import close_bus, open_bus, serve_console, start_stdin_reader
     from dbc import cycle_time_s
     from plc.config import ConfigError, load_config
+    from sim.mcu_sim import close_bus, open_bus, serve_console, start_stdin_reader
 
     try:
         config = load_config(args.config)

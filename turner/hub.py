@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import argparse
 
-from bench.hub import DEFAULT_PORT, serve
+from sim.hub import DEFAULT_PORT, serve
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

@@ -1,6 +1,6 @@
 """`turner mcu-sim`: the MCU simulator as a process on a real CAN bus.
 
-A real-time loop around bench.mcu.McuSimulator: it sleeps in ``bus.recv``
+A real-time loop around sim.mcu.McuSimulator: it sleeps in ``bus.recv``
 until the simulator's next deadline (a cyclic frame or the PLC timeout), so
 timeouts are caught when they expire, not at the next poll. Stdin takes
 fault-injection lines (acknowledged on stdout); mode changes are printed as
@@ -10,21 +10,21 @@ The sensor simulator runs in the same loop, from the same true state, so
 what the sensors say is exactly what the plant did:
 
 * ``--gnss-port PORT`` (0: any free port, printed as ``GNSS NMEA on
-  tcp://127.0.0.1:PORT``): the dual-antenna RTK receiver (bench.sensors
+  tcp://127.0.0.1:PORT``): the dual-antenna RTK receiver (sim.sensors
   GnssSimulator) at 10 Hz, GGA + HDT over TCP (NmeaTcpServer), with
-  bench/gnss_errors.py's errors and latency. Its UTC is the wall clock's, as
+  sim/gnss_errors.py's errors and latency. Its UTC is the wall clock's, as
   a real receiver's is GPS time, so the nav process can tell a fix's age.
   Without ``--sensor-model`` RTK loss events (float / no fix) are off unless
   ``--gnss-rtk-loss-rate-per-s``; the console's ``gnss-outage SECONDS`` and
   ``gnss-float SECONDS`` script them (a scenario's ``mcu`` event).
 * ``--imu-sim``: IMU_Motion (gyro noise, turn-on bias and its random walk,
   drum vibration) and IMU_Attitude (roll and pitch with the IMU's own error)
-  from bench.sensors ImuSimulator instead of the MCU's own white-noise IMU;
+  from sim.sensors ImuSimulator instead of the MCU's own white-noise IMU;
   the encoders stay the MCU's (MCU_Encoders: the sprocket, so track slip in
   the plant is invisible to them, as on the machine).
-* ``--sensor-model FILE``: the world around the sensors (bench/sensor_model.py,
+* ``--sensor-model FILE``: the world around the sensors (sim/sensor_model.py,
   a scenario's ``[sensors]`` table): realistic or ideal errors, the ground
-  (bench/terrain.py: roll, pitch and height under the tracks, soft patches
+  (sim/terrain.py: roll, pitch and height under the tracks, soft patches
   that add slip), the antenna's lever arm, the drum's extra slip. Without
   it: realistic GNSS and IMU errors on flat ground.
 
@@ -37,8 +37,8 @@ from __future__ import annotations
 
 import argparse
 
-from bench.mcu_sim import McuSimSettings
-from bench.sensors import GnssSimParams
+from sim.mcu_sim import McuSimSettings
+from sim.sensors import GnssSimParams
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
@@ -113,14 +113,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--sensor-model",
         metavar="FILE",
-        help="the world around the sensors: a [sensors] table (bench/sensor_model.py)",
+        help="the world around the sensors: a [sensors] table (sim/sensor_model.py)",
     )
     _configure_guard_lidar(parser)
 
 
 def _configure_guard_lidar(parser: argparse.ArgumentParser) -> None:
-    """The guard's live LiDAR (bench/guard_scene.py) for the protective field bench."""
-    from bench.guard_scene import SCRIPTS
+    """The guard's live LiDAR (sim/guard_scene.py) for the protective field bench."""
+    from sim.guard_scene import SCRIPTS
 
     g = parser.add_argument_group("LiDAR for the protective field guard")
     g.add_argument(
@@ -133,7 +133,7 @@ def _configure_guard_lidar(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.mcu_sim import run_mcu_sim
+    from sim.mcu_sim import run_mcu_sim
     from turner.settings import from_args
 
     return run_mcu_sim(from_args(McuSimSettings, args))

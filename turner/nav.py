@@ -107,7 +107,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--sensors",
         metavar="FILE",
         help="a TOML with [mounting] (antenna_lever_m = [fwd, left, up], heading_offset_deg) "
-        "and [filter] (noise = correlated|white); default: the turner's (nav/sensor_specs.py)",
+        "and [filter] (noise = correlated|white); default: the turner's (sensing/sensor_specs.py)",
     )
     f.add_argument(
         "--compost-probe",

@@ -32,7 +32,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.panel import run_panel
+    from sim.panel import run_panel
 
     return run_panel(
         args.config, args.can_interface, args.can_channel, args.maintenance, args.estop

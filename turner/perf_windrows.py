@@ -33,7 +33,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=",".join(str(n) for n in SIZES),
         help="comma-separated cloud sizes (default 1M, 5M, 20M)",
     )
-    parser.add_argument("--layout", default="blocks", help="plant layout (bench/plants.py)")
+    parser.add_argument("--layout", default="blocks", help="plant layout (sim/plants.py)")
     parser.add_argument("--seed", type=int, default=0, help="plant seed")
     parser.add_argument("--keep", metavar="DIR", help="keep the clouds and results in DIR")
     parser.add_argument(

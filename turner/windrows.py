@@ -70,9 +70,9 @@ def _numbers(text: str, n: int, name: str) -> tuple[float, ...]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from nav.windrows.cloud_io import CloudError
     from nav.windrows.model import WindrowError
     from plc.config import ConfigError, load_config
+    from sensing.cloud_io import CloudError
 
     try:
         config = load_config(args.config)
@@ -92,9 +92,9 @@ def run(args: argparse.Namespace) -> int:
 def _detect(args: argparse.Namespace, config) -> int:
     from dataclasses import replace
 
-    from nav.windrows.cloud_io import read_cloud
     from nav.windrows.detect import DetectParams, detect
     from nav.windrows.geojson import write_windrows
+    from sensing.cloud_io import read_cloud
 
     out = Path(args.out)
     if out.suffix.lower() not in (".geojson", ".json"):
@@ -155,8 +155,9 @@ def _detect(args: argparse.Namespace, config) -> int:
 
 
 def _map(args: argparse.Namespace, config) -> int:
-    from nav.windrows.cloud_io import write_cloud
-    from nav.windrows.mapping import Mount, build_map, read_poses, read_scan_index
+    from nav.windrows.mapping import build_map, read_poses, read_scan_index
+    from sensing.cloud_io import write_cloud
+    from sensing.lidar_mount import Mount
 
     out = Path(args.out)
     if args.voxel_m < 0 or args.voxel_m > 1.0:

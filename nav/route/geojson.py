@@ -24,7 +24,7 @@ import numpy as np
 
 from nav.route.planner import Route
 from nav.route.site import RouteError
-from nav.windrows.cloud_io import write_text_atomic
+from sensing.cloud_io import write_text_atomic
 
 KINDS = ("approach", "lead_in", "windrow", "lead_out", "run_out", "turn", "park")
 

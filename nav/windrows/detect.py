@@ -37,7 +37,7 @@ The cloud is never copied whole nor changed (a 20 M point cloud is 490 MB):
 each stage takes the rows it needs, shifted to the local origin. Each
 stage's wall and CPU seconds land in ``stats`` (``<stage>_s``, ``<stage>_cpu_s``).
 
-Ids follow nav.windrows.model.number_windrows. Output coordinates are the
+Ids follow sensing.windrow_ids.number_windrows. Output coordinates are the
 cloud's own (the origin added back in float64).
 """
 
@@ -53,13 +53,14 @@ import shapely
 from scipy.spatial import cKDTree
 from shapely.geometry import MultiPoint, Polygon
 
-from nav.windrows.cloud_io import validate
 from nav.windrows.fill import harmonic_fill
 from nav.windrows.geometry import Stationing, arc_length
 from nav.windrows.ground import GroundGrid, GroundParams, fit_ground
-from nav.windrows.model import DetectedWindrow, Obstacle, WindrowError, number_windrows
+from nav.windrows.model import DetectedWindrow, Obstacle, WindrowError
 from nav.windrows.ridge import fit_ridge
 from nav.windrows.turning import turning_line
+from sensing.cloud_io import validate
+from sensing.windrow_ids import number_windrows
 
 Progress = Callable[[str], None]
 FIT_POINTS = 40_000  # per windrow, for the ridge and edges

@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from nav.windrows.cloud_io import write_text_atomic
 from nav.windrows.model import DetectedWindrow, Obstacle, WindrowError
+from sensing.cloud_io import write_text_atomic
 
 DECIMALS = 4  # 0.1 mm, also on UTM-sized coordinates
 

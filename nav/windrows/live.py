@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from nav.windrows.mapping import Mount
+from sensing.lidar_mount import Mount
 
 _BITS = 21  # per axis in the key: 2^21 voxels of 5 cm = 105 km
 _HALF = 1 << (_BITS - 1)

@@ -36,39 +36,13 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from nav.windrows.cloud_io import SUFFIXES, read_cloud
 from nav.windrows.model import WindrowError
+from sensing.cloud_io import SUFFIXES, read_cloud
+from sensing.lidar_mount import Mount
 
 
 class PoseError(WindrowError):
     """A pose or scan index that cannot be used (the message names file and line)."""
-
-
-@dataclass(frozen=True)
-class Mount:
-    """Sensor -> body: rotation (tilt about y, + nose down; roll about x; yaw about z)
-    and the lever arm (sensor origin in the body frame)."""
-
-    tilt_rad: float
-    roll_rad: float
-    yaw_rad: float
-    lever_arm_m: tuple[float, float, float]
-
-    @classmethod
-    def from_config(cls, lidar) -> Mount:
-        return cls(
-            math.radians(lidar.tilt_deg),
-            math.radians(lidar.roll_deg),
-            math.radians(lidar.yaw_deg),
-            (lidar.lever_arm_x_m, lidar.lever_arm_y_m, lidar.lever_arm_z_m),
-        )
-
-    @property
-    def rotation(self) -> Rotation:
-        return Rotation.from_euler("ZYX", [self.yaw_rad, self.tilt_rad, self.roll_rad])
-
-    def to_body(self, p_sensor: np.ndarray) -> np.ndarray:
-        return self.rotation.apply(p_sensor) + np.asarray(self.lever_arm_m)
 
 
 @dataclass(frozen=True)
@@ -186,21 +160,6 @@ def _read_tum(path: Path, lines: list[str]) -> Trajectory:
     if len(t) < 2:
         raise PoseError(f"{path}: needs at least two poses, found {len(t)}")
     return _trajectory(t, xyz, Rotation.from_quat(quat), False, str(path))
-
-
-def write_tum(path: str | Path, t_s: np.ndarray, xyz_m: np.ndarray, attitude: Rotation) -> Path:
-    """A TUM trajectory (float64 text, 4 decimals in position, 9 in the quaternion)."""
-    from nav.windrows.cloud_io import write_text_atomic
-
-    q = attitude.as_quat()
-    rows = ["# t x y z qx qy qz qw"]
-    for k in range(len(t_s)):
-        x, y, z = xyz_m[k]
-        rows.append(
-            f"{t_s[k]:.6f} {x:.4f} {y:.4f} {z:.4f} "
-            f"{q[k, 0]:.9f} {q[k, 1]:.9f} {q[k, 2]:.9f} {q[k, 3]:.9f}"
-        )
-    return write_text_atomic(path, "\n".join(rows) + "\n")
 
 
 def read_scan_index(path: str | Path) -> list[tuple[float, Path]]:

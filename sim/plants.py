@@ -26,7 +26,7 @@ clouds written for the map are ``origin + local`` in float64, never float32.
 Truth: every windrow's crest line (the centreline, z the crest height),
 its tips (the base's ends along the centreline: where the compost starts
 and ends), base width, height, length tip to tip, volume, footprint.
-Windrow ids follow nav.windrows.model.number_windrows, the rule detection
+Windrow ids follow sensing.windrow_ids.number_windrows, the rule detection
 numbers by, so a detected id names the same windrow.
 
 ``generate(seed, layout)`` makes a plant; layouts: ``rows`` (one block of
@@ -50,7 +50,7 @@ import shapely
 from scipy.spatial import cKDTree
 from shapely.geometry import Polygon
 
-from nav.windrows.model import number_windrows
+from sensing.windrow_ids import number_windrows
 
 LAYOUTS = ("rows", "blocks", "demo", "short", "tapered")
 PROFILE_EXPONENT = 1.6
@@ -676,7 +676,7 @@ def generate(seed: int = 0, layout: str = "rows") -> CompostPlant:
             shift = main_t * (prev.max() - here.min() + 28.0)
             block = [(line + shift, *rest) for line, *rest in block]
         raw += block
-    # Number them as detection will (nav.windrows.model.number_windrows).
+    # Number them as detection will (sensing.windrow_ids.number_windrows).
     order = number_windrows([line for line, *_ in raw])
     ends = _tapered_ends(rng, len(raw)) if spec.tapered else [(CONE, CONE)] * len(raw)
     windrows = tuple(

@@ -2,7 +2,7 @@
 
 As in the paper, the machine is driven once round the windrow field (a loop
 ``offset_m`` outside the windrows' footprints, its corners rounded by the
-buffer) and the LiDAR (bench/lidar.py) scans from the true pose on the
+buffer) and the LiDAR (sim/lidar.py) scans from the true pose on the
 ground; a scan is kept every ``spacing_m`` of travel (keyframes). What is
 written is what a real drive leaves: the scans in the *sensor frame*
 (``scans/<t_s>.pcd``, float32 as a driver writes them) and the fused pose
@@ -11,7 +11,8 @@ those of a fused RTK + IMU pose: position about 1 cm, heading 0.05 deg, roll
 and pitch 0.03 deg, each a first-order Gauss-Markov process (correlation
 ``noise.tau_s``), not white noise (a filter's error wanders, it does not
 jump). ``turner windrows map`` turns them into the plant's cloud (the batch
-path, for recorded drives); with a ``LiveMap`` each scan also goes into the
+path, for recorded drives); with a live map (``FrameSink``, navigation's
+``LiveMap`` on the bench) each scan also goes into the
 live map as it arrives, so the windrows can be detected as the drive ends.
 """
 
@@ -21,16 +22,26 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 import shapely
 from scipy.spatial.transform import Rotation
 
-from bench.lidar import Lidar, Scene, pose_on_ground
-from bench.plants import CompostPlant
-from nav.windrows.cloud_io import write_cloud
-from nav.windrows.live import LiveMap
-from nav.windrows.mapping import write_tum
+from sensing.cloud_io import write_cloud
+from sensing.tum import write_tum
+from sim.lidar import Lidar, Scene, pose_on_ground
+from sim.plants import CompostPlant
+
+
+class FrameSink(Protocol):
+    """Where each scan goes as it arrives (nav/windrows/live.py's ``LiveMap`` is one)."""
+
+    origin_xy: tuple[float, float]
+
+    def add_frame(
+        self, points_sensor: np.ndarray, position_m: np.ndarray, rotation_wb: np.ndarray
+    ) -> int: ...
 
 
 @dataclass(frozen=True)
@@ -83,7 +94,7 @@ def run_survey(
     params: SurveyParams | None = None,
     progress: Callable[[str], None] | None = None,
     scene: Scene | None = None,
-    live: LiveMap | None = None,
+    live: FrameSink | None = None,
 ) -> dict:
     """Drive the loop, write ``scans/`` and ``poses.tum`` into ``out_dir``; returns counts.
 

@@ -1,7 +1,7 @@
 """What the sensors' datasheets and the GNSS literature say: the one owner of those figures.
 
 The navigation filter's noise model (nav/ekf.py) and the bench's sensor
-simulator (bench/gnss_errors.py, bench/sensors.py) both start from these
+simulator (sim/gnss_errors.py, sim/sensors.py) both start from these
 published figures, so neither is tuned to the other:
 
 * **RTK position** (network or single-base RTK, fixed ambiguities): 8 mm +

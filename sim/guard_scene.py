@@ -1,6 +1,6 @@
 """Live LiDAR frames for the protective field guard (issue 15), on the bench.
 
-The windrow bench's LiDAR (bench/lidar.py: the plant's meshes in one
+The windrow bench's LiDAR (sim/lidar.py: the plant's meshes in one
 raycasting scene, the sensor's mount and tilt from ``[lidar]``) cast at
 10 Hz from the machine's *true* pose, with moving objects and dust:
 
@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.lidar import Lidar, MovingObject, Scene, box_mesh, pose_on_ground
+from sim.lidar import Lidar, MovingObject, Scene, box_mesh, pose_on_ground
 
 FRAME_MAGIC = b"TLF1"
 FRAME_HEADER = struct.Struct("<4sIdI")
@@ -361,11 +361,11 @@ class GuardLidar:
 
 def start(args: Any, config, pose: Callable[[], tuple[float, float, float]]):
     """The frame loop for `turner mcu-sim --lidar-port`, or None without it; ``args``:
-    bench.mcu_sim.McuSimSettings (its lidar_* fields)."""
+    sim.mcu_sim.McuSimSettings (its lidar_* fields)."""
     if args.lidar_port is None:
         return None
-    from bench.plants import generate
-    from nav.windrows.mapping import Mount
+    from sensing.lidar_mount import Mount
+    from sim.plants import generate
 
     layout, _, seed = args.lidar_plant.partition(":")
     plant = generate(int(seed or 1), layout)

@@ -9,21 +9,18 @@ common 4-5 decimals would quantise an RTK fix to 2-18 cm).
 
 GGA's altitude is above mean sea level and its geoidal separation is given
 separately; ``GgaFix.h_m`` is their sum, the ellipsoidal height the WGS84
-frame in ``nav.frames`` expects.
+frame in ``sensing.frames`` expects.
 """
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import math
-from collections.abc import AsyncIterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import IntEnum
 
 import pynmea2
 
-from nav.frames import heading_deg_to_yaw
+from sensing.frames import heading_deg_to_yaw
 
 MAX_LINE_BYTES = 120  # NMEA allows 82; generous, but a runaway line cannot grow without end
 
@@ -299,33 +296,3 @@ def format_hdt(heading_deg: float | None, talker: str = "GN") -> str:
 def utc_age_s(utc_s: float, now_utc_s: float) -> float:
     """How old a fix stamped ``utc_s`` (seconds of day) is at ``now_utc_s``, across midnight."""
     return (now_utc_s - utc_s + 43200.0) % 86400.0 - 43200.0
-
-
-# -- TCP input (the nav process's side) ------------------------------------------------
-
-
-@dataclass(slots=True)
-class NmeaTcpSource:
-    """Reads NMEA from a TCP server (the receiver or the bench's simulator)."""
-
-    host: str = "127.0.0.1"
-    port: int = 0
-    parser: NmeaParser = field(default_factory=NmeaParser)
-    connect_timeout_s: float = 2.0
-
-    async def messages(self) -> AsyncIterator[NmeaMessage]:
-        """Yield parsed messages until the server closes the connection."""
-        reader, writer = await asyncio.wait_for(
-            asyncio.open_connection(self.host, self.port), self.connect_timeout_s
-        )
-        try:
-            while True:
-                chunk = await reader.read(4096)
-                if not chunk:
-                    return
-                for msg in self.parser.feed(chunk):
-                    yield msg
-        finally:
-            writer.close()
-            with contextlib.suppress(ConnectionError, OSError):
-                await writer.wait_closed()

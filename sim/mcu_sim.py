@@ -21,10 +21,15 @@ from typing import Protocol, TextIO
 
 import can
 
-from bench import sensor_model
-from bench.mcu import IMU_MOTION, McuParams, McuSimulator, plant_params_from
-from bench.plant import Plant
-from bench.sensors import (
+from dbc import cycle_time_s, load_database
+from dbc.contract import IMU_ATTITUDE
+from gateway.can_bus import recv_tolerant
+from sensing.frames import LocalFrame
+from sensing.nmea import FixQuality
+from sim import sensor_model
+from sim.mcu import IMU_MOTION, McuParams, McuSimulator, plant_params_from
+from sim.plant import Plant
+from sim.sensors import (
     GnssSimParams,
     GnssSimulator,
     ImuSimParams,
@@ -32,12 +37,7 @@ from bench.sensors import (
     NmeaTcpServer,
     TrueState,
 )
-from bench.terrain import Flat, Ground, track_attitude
-from dbc import cycle_time_s, load_database
-from dbc.contract import IMU_ATTITUDE
-from gateway.can_bus import recv_tolerant
-from nav.frames import LocalFrame
-from nav.nmea import FixQuality
+from sim.terrain import Flat, Ground, track_attitude
 from siteconf.config import DEFAULT_ORIGIN, Can, ConfigError, load_site_config
 
 TRUTH_COLUMNS = (
@@ -398,7 +398,7 @@ class SensorSim:
 @dataclasses.dataclass(frozen=True)
 class McuSimSettings:
     """Everything `turner mcu-sim` is told: the bus, the plant, the MCU's
-    parameters, the sensors, the guard's LiDAR (bench/guard_scene.py)."""
+    parameters, the sensors, the guard's LiDAR (sim/guard_scene.py)."""
 
     config: str | None = None
     can_interface: str | None = None
@@ -548,7 +548,7 @@ def run_mcu_sim(settings: McuSimSettings) -> int:
 
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
-    from bench import guard_scene
+    from sim import guard_scene
 
     try:
         lidar = guard_scene.start(

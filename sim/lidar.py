@@ -12,7 +12,7 @@ Two parts, kept apart so the protective field (issue 15) can reuse them:
   hit wins, so the big static BVH is never rebuilt.
 * **The sensor** (``Lidar``): beams x columns rays (default an OS1-32-like
   32 x 1024, +-22.5 deg, 10 Hz), the mount (tilt, roll, yaw and the lever
-  arm, nav.windrows.mapping.Mount: the configuration's ``[lidar]``), range
+  arm, sensing.lidar_mount.Mount: the configuration's ``[lidar]``), range
   limits, range noise (Gaussian, along the ray) and random dropouts.
   ``scan(scene, position, attitude, objects)`` returns the returns in the
   *sensor frame*, as the real sensor's driver would, plus ring, azimuth and
@@ -33,8 +33,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from bench.plants import Box, CompostPlant, Heap, WindrowTruth
-from nav.windrows.mapping import Mount
+from sensing.lidar_mount import Mount
+from sim.plants import Box, CompostPlant, Heap, WindrowTruth
 
 GROUND_CELL_M = 0.25
 KIND_NAMES = ("ground", "windrow", "heap", "wall", "loading_station", "wheel_loader", "object")

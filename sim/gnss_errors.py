@@ -1,6 +1,6 @@
 """The RTK receiver's errors as receivers make them (pure, seeded, no I/O).
 
-Defaults come from the published figures in nav/sensor_specs.py (8 mm + 1
+Defaults come from the published figures in sensing/sensor_specs.py (8 mm + 1
 ppm horizontal and 15 mm + 1 ppm vertical RMS, Leica GS25/GS12; correlation
 times 115 s and 17 / 36 min, GPS Solutions 2012 and Miller et al. 2012;
 dual-antenna heading sigma = sigma_baseline / L, Spectra SP90m manual). The
@@ -31,7 +31,7 @@ model, per epoch:
   and dropouts (a Poisson process of short gaps, e.g. a cycle slip on one
   antenna), none without a fix.
 
-Latency and jitter of the sentences are the receiver's (bench/sensors.py).
+Latency and jitter of the sentences are the receiver's (sim/sensors.py).
 Everything is drawn from one ``numpy`` generator per model: a seed repeats a
 run exactly. ``GaussMarkov`` steps exactly for any step length, so the
 statistics tests (tests/test_gnss_model.py) can run hours of it in
@@ -45,8 +45,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from nav.nmea import FixQuality
-from nav.sensor_specs import (
+from sensing.nmea import FixQuality
+from sensing.sensor_specs import (
     ANTENNA_VIBRATION_M,
     DEFAULT_BASELINE_KM,
     FLOAT_SIGMA_M,
@@ -115,7 +115,7 @@ def _default_rtk(part: str, vertical: bool = False) -> float:
 
 @dataclass(frozen=True)
 class GnssErrorParams:
-    """Error model parameters (SI units, 1 sigma); defaults from nav.sensor_specs."""
+    """Error model parameters (SI units, 1 sigma); defaults from sensing.sensor_specs."""
 
     # RTK fixed, per horizontal axis
     white_m: float = field(default_factory=lambda: _default_rtk("white_m"))

@@ -1,24 +1,24 @@
 """A scenario's ``[sensors]`` table: which world the bench simulates around the machine.
 
 ``model = "realistic"`` (the default) is every error a compost yard makes:
-bench/gnss_errors.py's correlated RTK error with fix changes, multipath
+sim/gnss_errors.py's correlated RTK error with fix changes, multipath
 from the ``reflectors`` and the mast's vibration; the IMU's attitude error
-and drum vibration; bench/terrain.py's sloping, bumpy ground with soft
+and drum vibration; sim/terrain.py's sloping, bumpy ground with soft
 patches; slip that grows with the drum's load. ``model = "ideal"`` is the
 textbook bench: the same sigmas as white noise, flat ground, no vibration,
 no fix changes, no multipath, the slip constant (the scenario's ``[plant]``
-only). Sub-tables override the defaults (which come from nav/sensor_specs.py):
+only). Sub-tables override the defaults (which come from sensing/sensor_specs.py):
 
     [sensors]
     model = "realistic"
     seed = 3
-    [sensors.gnss]            # bench.gnss_errors.GnssErrorParams fields, and baseline_km
+    [sensors.gnss]            # sim.gnss_errors.GnssErrorParams fields, and baseline_km
     baseline_km = 2.0
     rtk_loss_rate_per_s = 0.005
     reflectors = [{x0_m = -10, y0_m = 14, x1_m = 10, y1_m = 14, height_m = 6}]
-    [sensors.terrain]         # bench.terrain.TerrainParams fields
+    [sensors.terrain]         # sim.terrain.TerrainParams fields
     slope_east = 0.015
-    [sensors.imu]             # bench.sensors.ImuSimParams fields
+    [sensors.imu]             # sim.sensors.ImuSimParams fields
     [sensors.mounting]        # where the antennas are (navigation reads this too)
     antenna_lever_m = [0.0, 1.5, 2.4]
     heading_offset_deg = -90
@@ -39,15 +39,15 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from bench.gnss_errors import GnssErrorParams, Reflector
-from bench.sensors import GnssSimParams, ImuSimParams
-from bench.terrain import Flat, Ground, Terrain, TerrainParams
-from nav.sensor_specs import (
+from sensing.sensor_specs import (
     ANTENNA_LEVER_M,
     DEFAULT_BASELINE_KM,
     HEADING_OFFSET_RAD,
     rtk_budget,
 )
+from sim.gnss_errors import GnssErrorParams, Reflector
+from sim.sensors import GnssSimParams, ImuSimParams
+from sim.terrain import Flat, Ground, Terrain, TerrainParams
 
 MODELS = ("realistic", "ideal")
 

@@ -3,7 +3,7 @@ independent second safety layer behind the PLC.
 
 Logic only: frames go in through ``on_frame(msg, now_s)``, due frames come
 out of ``tick(now_s)``, and time is whatever the caller says, so the same
-class runs on a real-time loop (bench/mcu_sim.py) or under a virtual clock
+class runs on a real-time loop (sim/mcu_sim.py) or under a virtual clock
 in tests. It owns the tracked-vehicle plant and advances it to ``now_s``.
 
 Strict by design, as a machine builder would make it:
@@ -37,7 +37,6 @@ import can
 import cantools
 import numpy as np
 
-from bench.plant import Plant, PlantParams
 from dbc import cycle_time_s, e2e_profile, load_database
 from dbc.contract import (
     DRIVE_COMMAND,
@@ -50,6 +49,7 @@ from dbc.contract import (
 )
 from safety.e2e import ACCEPTED, E2EReceiver, E2ESender, E2EState, E2EStatus, protect
 from safety.params import Machine
+from sim.plant import Plant, PlantParams
 
 
 def protected(msg: cantools.database.can.Message) -> dict:

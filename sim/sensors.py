@@ -1,14 +1,14 @@
 """Sensor simulator building blocks: GNSS, IMU and encoder values from the true state.
 
-The plant (bench/plant.py) knows where the machine really is; these blocks
+The plant (sim/plant.py) knows where the machine really is; these blocks
 turn that into what the real sensors would say, with seeded RNGs so a run
 can be repeated:
 
 - ``GnssSimulator``: the dual-antenna RTK receiver at 10 Hz. Where the
-  antenna really is: the reference point on the ground (bench/terrain.py)
+  antenna really is: the reference point on the ground (sim/terrain.py)
   plus the lever arm (forward, left, up: 2-3 m up on the machine) turned by
   roll, pitch and yaw, so the ground's tilt moves it sideways. What the
-  receiver says: that plus bench/gnss_errors.py's errors (white noise and
+  receiver says: that plus sim/gnss_errors.py's errors (white noise and
   two Gauss-Markov parts per axis, fix changes with their jumps, multipath
   near walls, drum-on vibration of the mast, heading wander and dropouts),
   the sentence leaving ``latency_s`` (+ jitter) after its epoch, injected
@@ -41,11 +41,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bench.gnss_errors import GnssErrorModel, GnssErrorParams
-from bench.terrain import rotate_body_to_enu
-from nav.frames import LocalFrame, wrap_angle, yaw_to_heading_deg
-from nav.nmea import FixQuality, format_gga, format_hdt
-from nav.sensor_specs import (
+from sensing.frames import LocalFrame, wrap_angle, yaw_to_heading_deg
+from sensing.nmea import FixQuality, format_gga, format_hdt
+from sensing.sensor_specs import (
     IMU_ACCEL_NOISE_MPS2_RTHZ,
     IMU_ATTITUDE_TAU_S,
     IMU_ATTITUDE_VIBRATION_RAD,
@@ -56,6 +54,8 @@ from nav.sensor_specs import (
     IMU_GYRO_VIBRATION_RADPS,
     NOMINAL_DRUM_RPS,
 )
+from sim.gnss_errors import GnssErrorModel, GnssErrorParams
+from sim.terrain import rotate_body_to_enu
 
 
 @dataclass(frozen=True, slots=True)
@@ -159,7 +159,7 @@ class GnssSimulator:
         self._queue: deque[GnssMeasurement] = deque()
         self._offsets: deque[tuple[float, float]] = deque()
         self.epochs = 0
-        self.last_error = None  # bench.gnss_errors.GnssError of the last epoch
+        self.last_error = None  # sim.gnss_errors.GnssError of the last epoch
 
     # -- fault injection ----------------------------------------------------------
     def inject_offset(self, de_m: float, dn_m: float, epochs: int = 1) -> None:
