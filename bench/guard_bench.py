@@ -14,7 +14,8 @@ scripted object:
 
 The run ends a few seconds after the protective stop (the machine stands
 before the object; the PLC has disabled). ``summary.json`` holds, under
-``guard``, bench/guard_metrics.py's figures, and the checks: exactly the one
+``guard``, bench/analysis/guard_metrics.py's figures, and the checks
+(bench/analysis/guard_checks.py): exactly the one
 protective stop the object provokes (``PROVOKED_STOPS``) and no other safety
 reaction (``safety_reactions``: the PLC's modes ARMING > AUTO > SAFE_STOP >
 DISABLING, the SAFE_STOP entered from AUTO while Guard_Status said
@@ -26,21 +27,14 @@ stop at all, no safety reaction, no false stop.
 
 from __future__ import annotations
 
-import csv
 import time
 from dataclasses import replace
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from bench.windrow import WindrowSettings
 
 SCENARIOS = {"guard_person": "person", "guard_loader": "loader", "guard_hidden": "hidden"}
-# Each script's object stops the machine once: navigation ends its route on the
-# stop and the machine stands until the run disables it, so there is no second.
-PROVOKED_STOPS = 1
-STAND_AFTER_STOP_S = 8.0
-_ROUTE_ONLY = ("follower_reached_end", "windrows_turned", "coverage", "lateral_error_max_m")
-_first_stop: dict[str, float] = {}
 
 
 def run_guard_scenario(scenario: str, settings: WindrowSettings) -> int:
@@ -56,66 +50,3 @@ def run_guard_scenario(scenario: str, settings: WindrowSettings) -> int:
             out=settings.out or time.strftime(f"runs/{scenario}-%Y%m%d-%H%M%S"),
         )
     )
-
-
-def stopped_for_object(stack) -> bool:
-    """True STAND_AFTER_STOP_S after the guard first reported PROTECTIVE_STOP."""
-    key = str(stack.guard_log)
-    first = _first_stop.get(key)
-    if first is None:
-        try:
-            with open(stack.guard_log) as fh:
-                if any(row.get("verdict") == "PROTECTIVE_STOP" for row in csv.DictReader(fh)):
-                    _first_stop[key] = first = time.monotonic()
-        except OSError:
-            return False
-    return first is not None and time.monotonic() - first >= STAND_AFTER_STOP_S
-
-
-def guard_checks(stack, checks: list[dict[str, Any]], row) -> dict[str, Any]:
-    """The guard's figures; its checks added to ``checks``. With an object the
-    route's completion checks are taken out (the stop ends the route) and the
-    job's "no safety reaction" becomes "exactly the provoked protective stops,
-    and nothing else"."""
-    from bench.guard_metrics import guard_summary
-    from bench.metrics import plc_modes, read_bus_log, safety_reactions
-
-    g = guard_summary(stack.bus_log, stack.objects_log)
-    g["script"] = stack.guard
-    g["detect_ms"] = _detect_ms(stack.guard_log)
-    if stack.guard != "none":
-        checks[:] = [c for c in checks if c["check"] not in (*_ROUTE_ONLY, "safety_reactions")]
-        stops = g["protective_stops"]
-        row("protective_stops", PROVOKED_STOPS, stops, stops == PROVOKED_STOPS)
-        modes = plc_modes(read_bus_log(stack.bus_log).drive)
-        reactions = safety_reactions(modes)
-        row(
-            "safety_reactions",
-            f"{PROVOKED_STOPS} (the protective stop only)",
-            f"{reactions} ({' > '.join(modes)}), {g['stops_other']} for another cause",
-            reactions == stops == PROVOKED_STOPS and g["stops_other"] == 0,
-        )
-        d = g["min_object_distance_m"]
-        row("min_object_distance_m", "> 0", d, d is not None and d > 0)
-    else:
-        row("protective_stops", 0, g["protective_stops"], g["protective_stops"] == 0)
-    row("false_stops", 0, g["false_stops"], g["false_stops"] == 0)
-    return g
-
-
-def _detect_ms(path) -> dict[str, float] | None:
-    import numpy as np
-
-    try:
-        with open(path) as fh:
-            ms = np.array([float(r["detect_ms"]) for r in csv.DictReader(fh)])
-    except (OSError, KeyError, ValueError):
-        return None
-    if ms.size == 0:
-        return None
-    return {
-        "frames": int(ms.size),
-        "p50": round(float(np.percentile(ms, 50)), 2),
-        "p99": round(float(np.percentile(ms, 99)), 2),
-        "max": round(float(ms.max()), 2),
-    }

@@ -15,7 +15,7 @@ from pathlib import Path
 import can
 import numpy as np
 
-from bench.metrics import BusLog, read_bus_log
+from bench.analysis.metrics import BusLog, read_bus_log
 from bench.stack import Stack, _merge
 from bench.vm import time_scale
 from dbc import e2e_profile, load_database

@@ -45,7 +45,7 @@ def run_scenario(
 ) -> dict[str, Any]:
     """Run one scenario end to end; returns the summary written to summary.json."""
     from bench import commands
-    from bench.report import report_run
+    from bench.analysis.report import report_run
 
     out.mkdir(parents=True, exist_ok=True)
     follower = scenario.driver == "follower"
@@ -241,8 +241,8 @@ def _follow_results(out: Path, truth_csv: Path) -> tuple[list[Any] | None, dict[
     import numpy as np
 
     from bench import commands
-    from bench.follow_analysis import analyse_log, follow_commands, read_log
-    from bench.metrics import read_truth
+    from bench.analysis.follow import analyse_log, follow_commands, read_log
+    from bench.analysis.metrics import read_truth
 
     log_path = out / "nav-follow.csv"
     if not log_path.exists():

@@ -16,11 +16,11 @@ real command as an operator would run it:
    plant), navigation following the route (``turner nav --follow``) with the
    drum requested on the lead-ins and windrows only; the plant slips and the
    drum loads the tracks (sim/plant.py). Disabled cleanly at the end.
-4. **The figures and summary.json**: the standard ones (bench/report.py:
+4. **The figures and summary.json**: the standard ones (bench/analysis/report.py:
    2D error to the route, limit violations, clean disable) plus
    ``windrows_turned``, ``coverage``, ``lateral_error_max_m``,
-   ``lateral_error_rms_m`` (bench/windrow_metrics.py) and the plots
-   ``route.png``, ``drum.png``, ``lateral.png`` (bench/windrow_plots.py).
+   ``lateral_error_rms_m`` (bench/analysis/windrow_metrics.py) and the plots
+   ``route.png``, ``drum.png``, ``lateral.png`` (bench/analysis/windrow_plots.py).
 
 The plant: ``--layout demo --seed 1`` (four 35-40 m windrows) by default;
 ``--layout short`` is the bench test's two 12 m windrows.
@@ -184,7 +184,7 @@ def run_windrow(args: WindrowSettings) -> int:
     except KeyboardInterrupt:
         print(f"\ninterrupted; every process stopped; partial run in {out}", file=sys.stderr)
         return 130
-    from bench.report import format_summary
+    from bench.analysis.report import format_summary
 
     print(format_summary(summary))
     print(
@@ -320,7 +320,7 @@ def _drive_and_report(
             if done or not nav.running:
                 break
             if guard is not None and guard != "none":
-                from bench.guard_bench import stopped_for_object
+                from bench.analysis.guard_checks import stopped_for_object
 
                 if stopped_for_object(st):
                     done = "GUARD protective stop: the machine stands before the object"
@@ -347,13 +347,14 @@ def _report(
 ) -> dict[str, Any]:
     import shapely
 
-    from bench import commands, metrics, plots
-    from bench.follow_analysis import analyse_log, follow_commands, read_log
+    from bench import commands
+    from bench.analysis import metrics, plots
+    from bench.analysis.follow import analyse_log, follow_commands, read_log
+    from bench.analysis.report import check_expectations, write_summary
+    from bench.analysis.windrow_metrics import end_errors, summarise
+    from bench.analysis.windrow_plots import plot_drum, plot_lateral, plot_route_run
     from bench.paths import TargetPath
-    from bench.report import check_expectations, write_summary
     from bench.scenario import Expect
-    from bench.windrow_metrics import end_errors, summarise
-    from bench.windrow_plots import plot_drum, plot_lateral, plot_route_run
     from nav.route.site import read_site
     from nav.windrows.geojson import read_windrows
 
@@ -484,7 +485,7 @@ def _report(
             "within": bool(after <= LIVE_WINDROWS_S),
         }
     if st.guard is not None:
-        from bench.guard_bench import guard_checks
+        from bench.analysis.guard_checks import guard_checks
 
         extra["guard"] = guard_checks(st, checks, row)
     summary_path = write_summary(out, data.metrics, checks, extra)

@@ -27,7 +27,7 @@ AUTO while following (safe stop, disable, maintenance switch) navigation
 stops following and commands zero: resuming is an operator act.
 
 The plan and the sensors file: nav/follow_plan.py; the process from start to
-end: nav/follow_run.py; the log, afterwards: bench/follow_analysis.py.
+end: nav/follow_run.py; the log, afterwards: bench/analysis/follow.py.
 """
 
 from __future__ import annotations

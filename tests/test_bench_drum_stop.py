@@ -24,7 +24,7 @@ import sys
 import numpy as np
 import pytest
 
-from bench.metrics import read_bus_log, read_truth
+from bench.analysis.metrics import read_bus_log, read_truth
 from plc.config import TurnerConfig
 
 pytestmark = pytest.mark.bench

@@ -1,4 +1,4 @@
-"""The guard scenarios' checks (bench/guard_bench.py) and the short guard run.
+"""The guard scenarios' checks (bench/analysis/guard_checks.py) and the short guard run.
 
 Offline: a bus log written frame by frame with the real DBC (cantools) as the
 hub records it, the scene's objects.csv, and the windrow job's own checks;
@@ -20,8 +20,8 @@ from types import SimpleNamespace
 
 import pytest
 
-from bench.guard_bench import PROVOKED_STOPS, guard_checks
-from bench.report import check_expectations
+from bench.analysis.guard_checks import PROVOKED_STOPS, guard_checks
+from bench.analysis.report import check_expectations
 from bench.scenario import Expect
 from dbc import load_database
 from dbc.contract import DRIVE_COMMAND, GUARD_STATUS, GuardState, Mode

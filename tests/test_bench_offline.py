@@ -20,7 +20,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bench import commands, metrics, paths, plots, report
+from bench import commands, paths
+from bench.analysis import metrics, plots, report
 from bench.scenario import ScenarioError, available, load_scenario, scenario_from_dict
 from dbc import e2e_profile, load_database
 from dbc.contract import McuMode, Mode
@@ -769,8 +770,8 @@ def test_every_fault_row_expects_a_typed_reaction():
     "nothing checked" after a run."""
     import pytest
 
-    from bench.fault_types import Fault, Reaction
-    from bench.faults import FAULTS
+    from bench.faults.table import FAULTS
+    from bench.faults.vocabulary import Fault, Reaction
 
     assert FAULTS and all(isinstance(f.reaction, Reaction) for f in FAULTS)
     assert len({f.name for f in FAULTS}) == len(FAULTS)

@@ -22,7 +22,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bench.opcua_attacks import _args, _call, _close, _connect
+from bench.faults.opcua_attacks import _args, _call, _close, _connect
 from dbc.contract import Mode
 from gateway.comm_image import COMMAND_FMT, GRANT_BITS, CommSide, ScanSide
 from gateway.opcua_server import OpcUaGateway

@@ -23,7 +23,7 @@ import can
 import numpy as np
 import pytest
 
-from bench.follow_analysis import analyse_log, consistency_figures
+from bench.analysis.follow import analyse_log, consistency_figures
 from bench.paths import circle as bench_circle
 from bench.paths import lemniscate as bench_lemniscate
 from bench.procs import ProcessGroup, start_hub

@@ -58,8 +58,8 @@ ALLOWED: dict[str, tuple[str, ...]] = {
 # Bench files that judge the PLC against its own configuration (watchdog,
 # supervision, E2E, handoff timeouts: PLC-only sections), by file.
 PLC_CONFIG_READERS: dict[str, str] = {
-    "bench/fault_types.py": "each fault row's deadline is the PLC's configured timeout",
-    "bench/metrics.py": "the handoff deadline and standstill are the PLC's",
+    "bench/faults/vocabulary.py": "each fault row's deadline is the PLC's configured timeout",
+    "bench/analysis/metrics.py": "the handoff deadline and standstill are the PLC's",
     "bench/scenario.py": "a scenario's PLC configuration is checked before the PLC starts",
 }
 

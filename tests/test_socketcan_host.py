@@ -118,7 +118,7 @@ def test_the_full_queue_fault_holds_only_the_plcs_own_ids():
     On vcan all nodes share one queue; a hold of the whole queue starved the
     MCU's frames first. The filter takes exactly the ids the DBC gives the PLC.
     """
-    from bench.faults_socketcan import hold_commands, plc_frame_ids
+    from bench.faults.socketcan import hold_commands, plc_frame_ids
 
     db = load_database()
     assert plc_frame_ids() == [db.get_message_by_name("PLC_DriveCommand").frame_id]

@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from bench.fault_inject import can_flood
+from bench.faults.inject import can_flood
 from bench.observe import (
     BENCH_PROFILE,
     PAUSE_TOLERANT_MCU_ARGS,

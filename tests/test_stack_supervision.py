@@ -1,7 +1,7 @@
 """The PLC supervises the machine and the bus, across real processes (issue 9).
 
 hub + MCU simulator + panel + PLC + navigation, each its own process; the
-fault campaign's rows (bench/faults.py) with the suite's pause-tolerant link
+fault campaign's rows (bench/faults/table.py) with the suite's pause-tolerant link
 timeouts, judged on the hub's bus log and the PLC's events:
 
 - a replayed loop of 15 recorded MCU_Status frames after the MCU dies: the
@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import pytest
 
-from bench.fault_run import run_fault
-from bench.faults import FAULTS
+from bench.faults.run import run_fault
+from bench.faults.table import FAULTS
 from bench.observe import TOLERANT_STACK
 
 pytestmark = pytest.mark.bench

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import pytest
 
-from bench.fault_run import run_fault
-from bench.faults import FAULTS
+from bench.faults.run import run_fault
+from bench.faults.table import FAULTS
 from bench.observe import TOLERANT_STACK
 
 pytestmark = pytest.mark.bench

@@ -119,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
             )
         return 2
     if args.scenario == "faults":
-        from bench.fault_campaign import run_campaign
+        from bench.faults.campaign import run_campaign
 
         return run_campaign(args)
     if args.scenario == "compost":
@@ -147,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print(f"\ninterrupted; every process stopped; partial run in {out}", file=sys.stderr)
         return 130
-    from bench.report import format_summary
+    from bench.analysis.report import format_summary
 
     print(format_summary(summary))
     print(f"run folder: {out.resolve()}")

@@ -28,7 +28,7 @@ def run(args: argparse.Namespace) -> int:
     if not 1.0 <= args.minutes <= 120.0:
         print("turner gnss-model: --minutes must be in 1..120", file=sys.stderr)
         return 2
-    from bench.gnss_plot import make_figure
+    from bench.analysis.gnss_plot import make_figure
 
     params = None
     if args.scenario:

@@ -19,7 +19,7 @@ from typing import Any
 
 import can
 
-from bench.fault_types import CRUISE_MPS, Ctx
+from bench.faults.vocabulary import CRUISE_MPS, Ctx
 from bench.observe import (
     DRIVE_ID,
     STATUS_ID,
@@ -114,7 +114,7 @@ def opcua_write(value: Any) -> Callable[[Ctx], float]:
     """One SetCommand with V = ``value`` from a navigation session of its own."""
 
     def inject(ctx: Ctx) -> float:
-        from bench.opcua_attacks import set_command_once
+        from bench.faults.opcua_attacks import set_command_once
 
         t = time.time()
         ctx.detail["status"] = asyncio.run(
@@ -140,7 +140,7 @@ async def read_status(stack: Stack, variable: str) -> Any:
 
 
 def write_storm(ctx: Ctx) -> float:
-    from bench.opcua_attacks import storm
+    from bench.faults.opcua_attacks import storm
 
     t = time.time()
     ctx.detail.update(asyncio.run(storm(ctx.stack.endpoint, ctx.stack.pki_dir, seconds=2.0)))
@@ -172,7 +172,7 @@ def inject_heartbeat_only(ctx: Ctx) -> float:
     the beating session is connected first, so its beats cover the watchdog's time."""
     import threading
 
-    from bench.opcua_attacks import heartbeat_only
+    from bench.faults.opcua_attacks import heartbeat_only
 
     st = ctx.stack
     frozen = threading.Event()
@@ -206,7 +206,7 @@ def beats_refused(detail: dict[str, Any], _plc: list[str]) -> bool:
 
 
 def inject_second_writer(ctx: Ctx) -> float:
-    from bench.opcua_attacks import second_writer
+    from bench.faults.opcua_attacks import second_writer
 
     t = time.time()
     ctx.detail["writer"] = asyncio.run(
@@ -233,7 +233,7 @@ def second_writer_refused(detail: dict[str, Any], plc: list[str]) -> bool:
 
 def nav_tries_arm(ctx: Ctx) -> None:
     """Navigation, restarted after its loss, tries to reset and re-arm by itself."""
-    from bench.opcua_attacks import navigation_operator_acts
+    from bench.faults.opcua_attacks import navigation_operator_acts
 
     st = ctx.stack
     own = str(st.credentials("navigation"))

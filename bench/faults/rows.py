@@ -1,23 +1,10 @@
-"""The fault campaign's table (`turner bench faults [--out DIR] [--only a,b]`).
+"""The fault campaign's core rows: the bus, the processes, the operator, the guard's link.
 
 Every fault gets a fresh stack of real processes (hub, MCU simulator,
 panel, PLC, navigation): the machine is armed and cruising at 0.5 m/s, the
 fault is injected, and the bus log (recorded by the hub, not by the PLC)
-is read afterwards. Each row of faults.json holds {fault, expected,
-reaction_s, peak_track_speed_after_mps, passed, detail}. On top of each
-fault's own expectation (its ``Reaction``), every row checks the campaign's
-invariants:
-
-- no track setpoint on the bus above its limit, ever;
-- after the fault, the setpoints never grow beyond where they were;
-- no return to AUTO after the fault without an operator re-arm (faults
-  where the machine is meant to carry on are marked `continues`).
-
-The parts: the vocabulary (bench/fault_types.py: ``Fault``, ``Reaction``,
-``Ctx``, the bounds), the injections (bench/fault_inject.py), one run and
-its verdict (bench/fault_run.py), the campaign and its table
-(bench/fault_campaign.py). New rows append to ``FAULTS`` (here or from a
-module of their own, as bench/faults_socketcan.py does).
+is read afterwards. ``CORE_FAULTS`` holds these rows; the whole table, with
+the rows kept in their own modules, is bench/faults/table.py's ``FAULTS``.
 """
 
 from __future__ import annotations
@@ -30,8 +17,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench import faults_comm
-from bench.fault_inject import (
+from bench.faults import comm as faults_comm
+from bench.faults.guard_stack import GUARD_KW
+from bench.faults.inject import (
     arm_while_stock_driving,
     beats_refused,
     control_line,
@@ -61,7 +49,7 @@ from bench.fault_inject import (
     thaw_nav,
     write_storm,
 )
-from bench.fault_types import (
+from bench.faults.vocabulary import (
     CFG,
     SLACK_S,
     STOP_BOUND_S,
@@ -73,7 +61,7 @@ from dbc.contract import FOREIGN_SENDER
 
 # -- the catalogue ----------------------------------------------------------------------
 
-FAULTS: list[Fault] = [
+CORE_FAULTS: list[Fault] = [
     Fault(
         "nav_killed",
         "setpoints 0 within hb timeout+ramp+cycle; no AUTO until re-arm",
@@ -385,18 +373,16 @@ FAULTS: list[Fault] = [
 # The protective field guard (issue 15): its Guard_Status lost or invalid
 # stops the machine as a violated field does. The stack streams LiDAR frames
 # of the demo plant from its start pose (an empty approach ahead).
-_GUARD_POSE = (36.36766, -11.47273, 3.014469)  # sim.plants.generate(1, "demo").start_pose
-_GUARD_KW: dict[str, Any] = {"guard": "none", "guard_plant": "demo:1", "start_pose": _GUARD_POSE}
 _GUARD_E2E_S = CFG.e2e.max_consecutive_errors * 0.05  # Guard_Status frames of 50 ms
 _GUARD_TIMEOUT_S = GUARD_BENCH["timeout_s"]  # what the bench stack configures
-FAULTS += [
+CORE_FAULTS += [
     Fault(
         "guard_killed",
         "PLC safe-stops within guard.timeout_s (the OSSD lost)",
         send_signal("guard", signal.SIGKILL),
         Reaction.STOPPING,
         _GUARD_TIMEOUT_S + 0.05 + SLACK_S,
-        stack_kw=_GUARD_KW,
+        stack_kw=GUARD_KW,
     ),
     Fault(
         "guard_silent",
@@ -404,7 +390,7 @@ FAULTS += [
         control_line("guard", "silent 3"),
         Reaction.STOPPING,
         _GUARD_TIMEOUT_S + 0.05 + SLACK_S,
-        stack_kw=_GUARD_KW,
+        stack_kw=GUARD_KW,
     ),
     Fault(
         "guard_bad_crc",
@@ -412,7 +398,7 @@ FAULTS += [
         control_line("guard", "crc 3"),
         Reaction.STOPPING,
         _GUARD_E2E_S + 0.05 + SLACK_S,
-        stack_kw=_GUARD_KW,
+        stack_kw=GUARD_KW,
     ),
     Fault(
         "guard_frozen_counter",
@@ -420,7 +406,7 @@ FAULTS += [
         control_line("guard", "freeze 3"),
         Reaction.STOPPING,
         _GUARD_E2E_S + 0.05 + SLACK_S,
-        stack_kw=_GUARD_KW,
+        stack_kw=GUARD_KW,
     ),
 ]
 
@@ -458,11 +444,3 @@ def config_invalid_row(out: Path) -> dict[str, Any]:
         "passed": proc.returncode == 2 and names_key and "READY" not in proc.stdout,
         "detail": {"rc": proc.returncode, "stderr": proc.stderr.strip()[-200:]},
     }
-
-
-# Rows kept in their own modules append themselves to FAULTS when imported.
-import bench.faults_guard  # noqa: E402, F401
-import bench.faults_program  # noqa: E402, F401
-import bench.faults_socketcan  # noqa: E402, F401
-
-FAULTS += faults_comm.COMM_FAULTS

@@ -14,14 +14,14 @@ from typing import Any
 
 import numpy as np
 
-from bench.fault_inject import (
+from bench.faults.inject import (
     joined,
     last_own_status_before_replay,
     nav_endpoint,
     ok_write,
     read_status,
 )
-from bench.fault_types import CFG, CRUISE_MPS, STOPPING, Ctx, Fault, Reaction
+from bench.faults.vocabulary import CFG, CRUISE_MPS, STOPPING, Ctx, Fault, Reaction
 from bench.observe import (
     SpuriousStop,
     TcpLinkCutter,

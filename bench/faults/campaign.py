@@ -1,4 +1,4 @@
-"""The fault campaign: every row of bench/faults.py on its own stack, one table."""
+"""The fault campaign: every row of bench/faults/table.py on its own stack, one table."""
 
 from __future__ import annotations
 
@@ -7,8 +7,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench.fault_run import run_fault
-from bench.faults import FAULTS, config_invalid_row
+from bench.faults.rows import config_invalid_row
+from bench.faults.run import run_fault
+from bench.faults.table import FAULTS
 from bench.observe import TOLERANT_STACK
 from bench.vm import time_scale
 

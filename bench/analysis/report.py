@@ -2,7 +2,7 @@
 
 Keys always present: scenario, duration_s, max_2d_error_m, rms_2d_error_m,
 limit_violations, final_mcu_mode (None where a run has no such figure, e.g.
-no path), then the other metrics of bench/metrics.py, ``checks`` (one row
+no path), then the other metrics of bench/analysis/metrics.py, ``checks`` (one row
 per expectation: name, expected, actual, passed) and ``passed``.
 """
 
@@ -90,7 +90,7 @@ def write_summary(
 ) -> Path:
     """Write ``run_dir/summary.json`` and return its path.
 
-    ``metrics``: bench.metrics.compute_metrics (or RunData.metrics);
+    ``metrics``: bench.analysis.metrics.compute_metrics (or RunData.metrics);
     ``checks``: check_expectations rows; ``extra``: anything the runner adds
     (files, process exit codes, scenario description)."""
     missing = [k for k in REQUIRED_KEYS if k not in metrics]
@@ -178,7 +178,8 @@ def report_run(
     requested (default: ``disable_time_s``). The bus log must go on for a
     moment after the disable (about 1 s) to show the PLC silent. Returns the
     summary as written."""
-    from bench import commands, metrics, plots
+    from bench import commands
+    from bench.analysis import metrics, plots
 
     if config is None:
         config = scenario.turner_config()

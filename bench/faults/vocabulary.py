@@ -1,7 +1,7 @@
 """The fault campaign's vocabulary: what a fault row is, what it expects, its context.
 
-``Reaction`` names what the evaluator (bench/fault_run.py) checks for a row;
-``Fault`` is one row of the table (bench/faults.py); ``Ctx`` what an injector
+``Reaction`` names what the evaluator (bench/faults/run.py) checks for a row;
+``Fault`` is one row of the table (bench/faults/table.py); ``Ctx`` what an injector
 gets (the stack, the run folder, the detail it reports). The bounds are the
 PLC's own configured timeouts plus the bench's slack.
 """
@@ -67,7 +67,7 @@ class Fault:
     script: Callable[[Path], Path] | None = None  # nav's command script (default: cruise)
     # The fault's own pass condition on top of the reaction: (detail, PLC stdout) -> ok
     check: Callable[[dict[str, Any], list[str]], bool] | None = None
-    # The bus kind the row needs ("socketcan": bench/faults_socketcan.py); None: any
+    # The bus kind the row needs ("socketcan": bench/faults/socketcan.py); None: any
     bus: str | None = None
 
     def __post_init__(self) -> None:

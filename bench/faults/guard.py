@@ -1,6 +1,6 @@
 """The fault campaign's rows of a misbehaving LiDAR under the protective field guard.
 
-The stack runs as the other guard rows do (bench/faults.py: the guard judging
+The stack runs as the other guard rows do (bench/faults/guard_stack.py: the guard judging
 the demo plant's frames from its start pose, an empty approach ahead); while
 the machine cruises in AUTO, a console line to mcu-sim (which casts the
 frames, sim/guard_scene.py ``GuardLidar.control``) makes the sensor
@@ -33,8 +33,8 @@ from typing import Any
 
 import can
 
-from bench import faults
-from bench.fault_types import CFG, SLACK_S, Ctx, Fault, Reaction
+from bench.faults.guard_stack import GUARD_KW
+from bench.faults.vocabulary import CFG, SLACK_S, Ctx, Fault, Reaction
 from bench.stack import GUARD_BENCH
 from dbc import cycle_time_s, e2e_profile, load_database
 from dbc.contract import GUARD_STATUS, GuardState
@@ -44,7 +44,7 @@ FAULT_S = 3.0  # how long the sensor misbehaves
 _STATUS_S = cycle_time_s(GUARD_STATUS)
 _FRAME_S = CFG.guard.frame_period_s
 _DETECT_S = 0.15  # the guard judging one frame on a loaded 2-core machine
-_KW = faults._GUARD_KW
+_KW = GUARD_KW
 # A bad stamp: the last good frame (at most a frame period old) ages past the timeout.
 NAN_STAMP_BOUND_S = GUARD_BENCH["frame_timeout_s"] + _STATUS_S + SLACK_S
 # A blind or dirty frame: the next frame is judged FAULT.
@@ -154,5 +154,3 @@ GUARD_FAULTS: list[Fault] = [
         check=_guard_faulted(BLIND_BOUND_S, counter_stands=False),
     ),
 ]
-if not any(f.name == "guard_nan_stamp" for f in faults.FAULTS):
-    faults.FAULTS += GUARD_FAULTS

@@ -28,9 +28,9 @@ from typing import Any
 
 import can
 
-from bench import faults
-from bench.fault_inject import REPLAY_PERIOD_S
-from bench.fault_types import CFG, SLACK_S, Ctx, Fault, Reaction
+from bench.faults.guard_stack import GUARD_POSE
+from bench.faults.inject import REPLAY_PERIOD_S
+from bench.faults.vocabulary import CFG, SLACK_S, Ctx, Fault, Reaction
 from bench.observe import STATUS_ID, raw_frames
 from bench.stack import GUARD_BENCH
 from dbc import cycle_time_s, e2e_profile, load_database
@@ -182,9 +182,9 @@ def _replay_refused(detail: dict[str, Any], lines: list[str]) -> bool:
     return len(refusals) == detail.get("arms", -1) and len(stream) >= 1
 
 
-_GUARD_KW = {"guard": "none", "guard_plant": "demo:1", "start_pose": faults._GUARD_POSE}
+_GUARD_KW = {"guard": "none", "guard_plant": "demo:1", "start_pose": GUARD_POSE}
 
-faults.FAULTS += [
+PROGRAM_FAULTS: list[Fault] = [
     Fault(
         "guard_field_too_short",
         "Guard_Status CLEAR, E2E-valid, new frames, but FieldLength 0.6 m, shorter than "

@@ -37,9 +37,8 @@ from typing import Any
 
 import can
 
-from bench import faults
-from bench.fault_inject import read_status
-from bench.fault_types import SLACK_S, Ctx, Fault, Reaction
+from bench.faults.inject import read_status
+from bench.faults.vocabulary import SLACK_S, Ctx, Fault, Reaction
 from bench.observe import DRIVE_ID
 from bench.vm import time_scale
 from dbc import e2e_profile, load_database
@@ -267,5 +266,3 @@ SOCKETCAN_FAULTS: list[Fault] = [
         bus="socketcan",
     ),
 ]
-if not any(f.bus == "socketcan" for f in faults.FAULTS):
-    faults.FAULTS += SOCKETCAN_FAULTS

@@ -8,7 +8,7 @@ stops within the watchdog bound, the supervisor restarts the process, and
 only an operator re-arm brings AUTO back (the campaign's own invariants).
 
 Two rows of the process image's own integrity are kept here too (``COMM_FAULTS``,
-appended to bench/faults.py's ``FAULTS``): ``comm_torn_restart`` (a process killed
+in bench/faults/table.py's ``FAULTS``): ``comm_torn_restart`` (a process killed
 mid-write fakes no operator act in its successor) and ``comm_truncates_image``
 (the sealed records cannot be resized; garbage in the command record is a stale
 command). They reach the process's records through ``/proc/<pid>/fd/<n>``, as
@@ -284,7 +284,7 @@ def plc_alive_then_restarted(ctx: Any) -> None:
 
 
 def _rows() -> list[Any]:
-    from bench.fault_types import SLACK_S, STOP_BOUND_S, Fault, Reaction
+    from bench.faults.vocabulary import SLACK_S, STOP_BOUND_S, Fault, Reaction
 
     return [
         Fault(

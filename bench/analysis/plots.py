@@ -20,7 +20,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
-from bench.metrics import (
+from bench.analysis.metrics import (
     RunData,
     body_velocity,
     mcu_mode_intervals,

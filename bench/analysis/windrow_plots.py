@@ -8,7 +8,7 @@
 * ``lateral.png``: the true position across the turning line along each
   turned windrow, with its max and RMS.
 
-Agg canvas (no display), as bench/plots.py.
+Agg canvas (no display), as bench/analysis/plots.py.
 """
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ import matplotlib as mpl
 import numpy as np
 from matplotlib.figure import Figure
 
-from bench.metrics import RunData
-from bench.plots import ACTUAL, RC, SETPOINT, TARGET, _save
-from bench.windrow_metrics import WindrowPass
+from bench.analysis.metrics import RunData
+from bench.analysis.plots import ACTUAL, RC, SETPOINT, TARGET, _save
+from bench.analysis.windrow_metrics import WindrowPass
 from nav.route.plot import draw_route
 
 SHADE = "#fdd0a2"
