@@ -94,7 +94,7 @@ def _single_thread_blas():
 class MpcParams:
     """Horizon, model, weights (SI: cost per m^2, rad^2, (m/s)^2 per node) and limits' margins.
 
-    The weights come from the comparison (bench/compare_mpc.py): heading at
+    The weights come from the comparison (benchmarks/mpc.py): heading at
     0.4 of the lateral weight and a terminal weight of 10 bring the machine
     onto the path from a 0.3 m offset without overshoot (a heading weight of
     0.04 overshot by 5 cm); the angular-rate penalty trades reaction to

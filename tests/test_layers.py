@@ -26,6 +26,7 @@ PACKAGES = (
     "server",
     "sim",
     "bench",
+    "benchmarks",
     "turner",
 )
 
@@ -40,6 +41,8 @@ GATEWAY_CONTRACTS = (
 # The start-up scale under emulation: the VM sets it, every process reads it.
 EMULATION = ("plc.emulation",)
 
+BENCH_ROW = ("safety", "dbc", "siteconf", "sensing", "sim", "nav", *GATEWAY_CONTRACTS, *EMULATION)
+
 ALLOWED: dict[str, tuple[str, ...]] = {
     "safety": (),
     "dbc": (),
@@ -51,7 +54,9 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "server": ("gateway.compost_record",),
     # The simulated machine: the contracts only, never a process it stands beside.
     "sim": ("safety", "dbc", "siteconf", "sensing", *GATEWAY_CONTRACTS, *EMULATION),
-    "bench": ("safety", "dbc", "siteconf", "sensing", "sim", "nav", *GATEWAY_CONTRACTS, *EMULATION),
+    "bench": BENCH_ROW,
+    # The benchmarks: beside the bench, each measuring one part; white-box ones below.
+    "benchmarks": BENCH_ROW + ("bench",),
     "turner": PACKAGES,  # the applications: wiring of every process
 }
 
@@ -65,14 +70,14 @@ PLC_CONFIG_READERS: dict[str, str] = {
 
 # Files that import below their row on purpose.
 WHITE_BOX: dict[str, tuple[str, str]] = {
-    "bench/perf_scan.py": ("plc", "benchmarks the scan task and the program in-process"),
-    "bench/perf_opcua.py": ("plc gateway", "benchmarks the OPC-UA gateway beside a scan task"),
-    "bench/perf_metrics.py": ("plc", "benchmarks the scan beside a scraped /metrics"),
-    "bench/perf_can.py": ("plc gateway", "benchmarks the CAN link's codec and E2E"),
-    "bench/perf_compost.py": ("plc gateway server", "benchmarks uplink, store and the scan"),
+    "benchmarks/scan.py": ("plc", "benchmarks the scan task and the program in-process"),
+    "benchmarks/opcua.py": ("plc gateway", "benchmarks the OPC-UA gateway beside a scan task"),
+    "benchmarks/metrics.py": ("plc", "benchmarks the scan beside a scraped /metrics"),
+    "benchmarks/can.py": ("plc gateway", "benchmarks the CAN link's codec and E2E"),
+    "benchmarks/compost.py": ("plc gateway server", "benchmarks uplink, store and the scan"),
     "bench/compost_season.py": ("server", "a season's readings straight into the store"),
     "bench/socketcan_checks.py": ("plc gateway", "the CAN link's socketcan paths, white-box"),
-    "bench/perf_guard.py": ("turner", "times the guard process's detector in-process"),
+    "benchmarks/guard.py": ("turner", "times the guard process's detector in-process"),
 }
 
 

@@ -1,6 +1,6 @@
 """The MPC path follower (nav/mpc.py) on the bench's plant.
 
-Closed loop from ``bench.compare_mpc.simulate``: the bench's plant
+Closed loop from ``benchmarks.mpc.simulate``: the bench's plant
 (``sim.plant.Plant``, 0.15 s lag on each track, the paper's kinematics), a
 30 ms command dead time, the MPC at 20 Hz on the true pose. No mock.
 """
@@ -17,7 +17,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bench.compare_mpc import metrics, plc_check, simulate
+from benchmarks.mpc import metrics, plc_check, simulate
 from nav.mpc import MpcParams, MpcTracker
 from nav.path import Path
 from nav.tracker import TrackerState
@@ -223,7 +223,7 @@ def test_any_pose_sequence_stays_in_the_envelope(steps, drum_on):
 
 
 def test_comparison_prints_json(capsys):
-    """`turner perf mpc --json` (bench/compare_mpc.py), cut to one short run."""
+    """`turner perf mpc --json` (benchmarks/mpc.py), cut to one short run."""
     parser = argparse.ArgumentParser()
     configure(parser)
     args = parser.parse_args(

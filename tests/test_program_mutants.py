@@ -1,5 +1,5 @@
 """Tests written to kill mutants of plc/program.py that survived mutation
-testing (bench/mutation.py); each names the mutant it kills. The ones that
+testing (benchmarks/mutation.py); each names the mutant it kills. The ones that
 cannot be killed are in bench/results/2026-12-21/safety/equivalent_mutants.md."""
 
 from __future__ import annotations

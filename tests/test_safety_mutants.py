@@ -1,5 +1,5 @@
 """Tests written to kill mutants that survived mutation testing of safety/
-(bench/mutation.py); each names the mutant it kills. The ones that cannot be
+(benchmarks/mutation.py); each names the mutant it kills. The ones that cannot be
 killed are in bench/results/2026-12-21/safety/equivalent_mutants.md."""
 
 from __future__ import annotations

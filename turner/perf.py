@@ -1,7 +1,7 @@
 """`turner perf BENCH ...`: benchmarks that print JSON.
 
 Each benchmark's command is its own module (``turner.perf_<name>``, over the
-``measure`` function of its ``bench.perf_<name>``), with
+function of its module in benchmarks/, which returns the JSON object), with
 ``configure(parser)`` and ``run(args) -> int``, imported only when chosen:
 `turner perf scan` never loads asyncua. The chosen benchmark parses its own
 arguments, so ``turner perf scan --help`` shows that benchmark's options.

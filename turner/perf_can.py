@@ -1,6 +1,6 @@
 """`turner perf can`: CAN codec rates, the bus load of the DBC, the link's scan cost.
 
-Prints one JSON object (``--json``) or a short table (bench/perf_can.py):
+Prints one JSON object (``--json``) or a short table (benchmarks/can.py):
 cantools encode/decode rates with E2E, the worst-case bus load per message
 at its DBC cycle time against the 30 % budget (exit status 1 if over), what
 the CAN link costs the scan thread, and the link's reaction times to bad
@@ -33,7 +33,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.perf_can import measure
+    from benchmarks.can import measure
 
     report = measure(args.frames, args.scans, args.bitrate, hub=not args.no_hub)
     if args.json:

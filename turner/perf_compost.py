@@ -1,7 +1,7 @@
 """`turner perf compost --json`: the compost chain's figures: ingest rate into
 SQLite and PostgreSQL, the 6-month daily query over a year of 10 turners, and
 the PLC scan's jitter with the uplink running against without it
-(bench/perf_compost.py has how).
+(benchmarks/compost.py has how).
 
 Examples:
   turner perf compost --json
@@ -45,7 +45,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.perf_compost import CompostBenchSettings, measure
+    from benchmarks.compost import CompostBenchSettings, measure
     from turner.settings import from_args
 
     settings = from_args(CompostBenchSettings, args)

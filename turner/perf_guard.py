@@ -2,7 +2,7 @@
 
 Frames of the demo plant cast from poses along windrow 2's crest go through
 what `turner guard` does per frame, interleaved frame by frame with an
-empty baseline (bench/perf_guard.py); prints p50/p99/max in milliseconds and
+empty baseline (benchmarks/guard.py); prints p50/p99/max in milliseconds and
 the p99 as a share of the LiDAR period.
 
 Example:
@@ -25,7 +25,7 @@ def run(args: argparse.Namespace) -> int:
     if args.frames < 10:
         print("turner perf guard: --frames must be >= 10", file=sys.stderr)
         return 2
-    from bench.perf_guard import measure
+    from benchmarks.guard import measure
 
     print(json.dumps(measure(args.frames), indent=None if args.json else 2))
     return 0

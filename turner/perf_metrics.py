@@ -1,6 +1,6 @@
 """`turner perf metrics`: the scan's jitter while /metrics of the communication process
 is scraped at 10 Hz, interleaved with the unscraped scan and the empty task's floor
-(bench/perf_metrics.py has how); the target is perf opcua's: p99 within 1.5 x floor,
+(benchmarks/metrics.py has how); the target is perf opcua's: p99 within 1.5 x floor,
 no overrun while scraped.
 
 Examples:
@@ -25,7 +25,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.perf_metrics import human, measure
+    from benchmarks.metrics import human, measure
 
     result = measure(
         rounds=args.rounds,

@@ -1,6 +1,6 @@
 """`turner perf mpc`: the MPC (nav/mpc.py) against the Stanley path tracker, as JSON.
 
-Both controllers drive the same closed-loop simulation (bench/compare_mpc.py:
+Both controllers drive the same closed-loop simulation (benchmarks/mpc.py:
 the plant, a 30 ms dead time, the true pose or the EKF's estimate) on the
 paper's circle and lemniscate, in the scenarios nominal, offset, slip and
 sensors; per run the cross-track error, the oscillation metrics, the
@@ -15,9 +15,8 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import asdict
 
-from bench.compare_mpc import PATHS, SCENARIOS, compare, format_table
+from benchmarks.mpc import PATHS, SCENARIOS, format_table, measure
 from nav.controller import CONTROLLERS
 from nav.mpc import MpcParams
 
@@ -53,11 +52,10 @@ def run(args: argparse.Namespace) -> int:
         if c not in CONTROLLERS:
             raise SystemExit(f"--controllers: unknown {c!r} (choose from {', '.join(CONTROLLERS)})")
     mpc = MpcParams() if args.horizon is None else MpcParams(horizon_steps=args.horizon)
-    rows = compare(paths, scenarios, args.tracker_hz, args.mpc_hz, mpc, args.seed, controllers)
-    result = {"benchmark": "mpc", "mpc_params": asdict(mpc), "runs": rows}
+    result = measure(paths, scenarios, args.tracker_hz, args.mpc_hz, mpc, args.seed, controllers)
     if args.json:
         print(json.dumps(result))
     else:
-        print(format_table(rows))
+        print(format_table(result["runs"]))
         print(json.dumps(result, indent=2))
     return 0

@@ -1,7 +1,7 @@
 """`turner perf nav`: EKF predict/update and path-tracker step times, as JSON.
 
 Runs the filter and the tracker on a simulated lemniscate drive; prints
-p50/p99/max in microseconds (bench/perf_nav.py). Pure CPU: no bus, no network.
+p50/p99/max in microseconds (benchmarks/nav.py). Pure CPU: no bus, no network.
 
 Example:
   turner perf nav --steps 5000 --json
@@ -21,7 +21,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.perf_nav import measure
+    from benchmarks.nav import measure
 
     print(json.dumps(measure(args.steps), indent=None if args.json else 2))
     return 0

@@ -1,6 +1,6 @@
 """`turner perf opcua`: OPC-UA command -> program input latency, and the scan's
 jitter while navigation commands at 50 Hz and a second client storms the
-server, interleaved with the empty task's floor (bench/perf_opcua.py has how).
+server, interleaved with the empty task's floor (benchmarks/opcua.py has how).
 
 Examples:
   turner perf opcua --json
@@ -77,7 +77,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.perf_opcua import OpcuaBenchSettings, human, measure
+    from benchmarks.opcua import OpcuaBenchSettings, human, measure
     from turner.settings import from_args
 
     settings = from_args(OpcuaBenchSettings, args)

@@ -85,7 +85,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.perf_scan import measure, print_table
+    from benchmarks.scan import measure, print_table
 
     try:
         config = load_config(args.config)

@@ -3,7 +3,7 @@
 Each size: a generated plant sampled to that many points, then `turner
 windrows detect` on it as its own process, timed by the wall clock, its peak
 resident memory from the kernel; a baseline child on a tiny cloud in the same
-run (bench/perf_windrows.py), each run with the detection's per-stage
+run (benchmarks/windrows.py), each run with the detection's per-stage
 table (wall and CPU seconds). The target: 20 M points in at most 8 s and
 1 GiB on this 2-core machine, start-up included. ``--anchor`` also runs the
 paper's recipe done naively with open3d (RANSAC ground plane, DBSCAN on
@@ -24,7 +24,7 @@ import argparse
 import json
 import sys
 
-from bench.perf_windrows import SIZES
+from benchmarks.windrows import SIZES
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -57,7 +57,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.perf_windrows import measure, passed
+    from benchmarks.windrows import measure, passed
 
     try:
         sizes = [int(float(x)) for x in args.points.split(",") if x.strip()]
@@ -76,12 +76,12 @@ def run(args: argparse.Namespace) -> int:
         print("turner perf windrows: --points: sizes of at least 10000", file=sys.stderr)
         return 2
     if args.ends:
-        from bench.perf_windrows import end_table
+        from benchmarks.windrows import end_errors
 
-        rows = end_table()
-        worst = max(max(abs(r["start_error_m"]), abs(r["end_error_m"])) for r in rows)
-        print(json.dumps({"end_errors": rows, "worst_m": worst}, indent=None if args.json else 1))
-        return 0 if worst <= 0.3 and all(r["found"] for r in rows) else 1
+        ends = end_errors()
+        print(json.dumps(ends, indent=None if args.json else 1))
+        found = all(r["found"] for r in ends["end_errors"])
+        return 0 if ends["worst_m"] <= 0.3 and found else 1
     result = measure(
         sizes,
         args.layout,

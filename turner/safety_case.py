@@ -5,7 +5,7 @@ claim each hazard (``@pytest.mark.hazard("H3")``, found by an AST scan of
 tests/, so nothing is imported or run), as Markdown or JSON. ``prove`` runs
 the safety properties under the ``thorough`` hypothesis profile, ``explore``
 the exhaustive mode-machine exploration, ``mutate`` the mutation run
-(bench/mutation.py). The report is generated, never written by hand, so it
+(benchmarks/mutation.py). The report is generated, never written by hand, so it
 cannot drift from the tests: tests/test_safety_case.py compares the committed
 copy with a fresh one.
 """
@@ -232,9 +232,10 @@ def run(args: argparse.Namespace) -> int:
     if args.action == "explore":
         return _explore(args.alphabet, args.out)
     if args.action == "mutate":
-        from bench.mutation import run_mutation
+        from benchmarks.mutation import mutate
 
-        return run_mutation(args.max_children, args.summary_only, args.mutants)
+        print(json.dumps(mutate(args.max_children, args.summary_only, args.mutants), indent=2))
+        return 0
     raise AssertionError(args.action)
 
 

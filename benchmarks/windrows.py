@@ -194,7 +194,7 @@ def measure(
 
 def _anchor(cloud: Path, made: int, work: Path, runs: list[dict]) -> dict[str, Any]:
     code = (
-        "import sys, json; from bench.perf_windrows import anchor_child; "
+        "import sys, json; from benchmarks.windrows import anchor_child; "
         f"print(json.dumps(anchor_child({str(cloud)!r})))"
     )
     log = work / f"anchor-{made}.log"
@@ -258,7 +258,7 @@ def anchor_child(path: str) -> dict[str, Any]:
 
 def _live_child(seed: int) -> dict[str, Any]:
     code = (
-        "import json; from bench.perf_windrows import live_rate; "
+        "import json; from benchmarks.windrows import live_rate; "
         f"print(json.dumps(live_rate({seed})))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
@@ -357,6 +357,13 @@ def end_table(plants=END_PLANTS) -> list[dict[str, Any]]:
                 }
             )
     return rows
+
+
+def end_errors(plants=END_PLANTS) -> dict[str, Any]:
+    """`turner perf windrows --ends`' JSON object: the end table and its worst error."""
+    rows = end_table(plants)
+    worst = max(max(abs(r["start_error_m"]), abs(r["end_error_m"])) for r in rows)
+    return {"end_errors": rows, "worst_m": worst}
 
 
 def passed(result: dict[str, Any]) -> bool:

@@ -4,7 +4,7 @@
 (configuration in pyproject.toml, [tool.mutmut]: the relevant tests only) at
 ``nice -n 10`` with one worker by default, under the hypothesis profile
 ``mutation`` (derandomized, no shrinking: a mutant only needs to be killed),
-then prints one JSON object: killed / survived / other per module, the score
+then returns one JSON object: killed / survived / other per module, the score
 (killed / (all - not checked)), the surviving mutants, and the commit it ran
 on. Equivalent mutants are listed with why in
 bench/results/2026-12-21/safety/mutation-small/ (README.md and survivors-*.md).
@@ -13,7 +13,6 @@ The whole run takes about 15 min with ``--max-children 2`` on two quiet cores.
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
@@ -59,11 +58,11 @@ def summarise(results_text: str, commit: str) -> dict:
     return {"commit": commit, "modules": modules}
 
 
-def run_mutation(
+def mutate(
     max_children: int = 1, summary_only: bool = False, mutants: list[str] | None = None
-) -> int:
+) -> dict:
     """Run mutmut (unless ``summary_only``; only the ``mutants`` globs if given,
-    e.g. ``safety.e2e.*``), then print the summary as JSON."""
+    e.g. ``safety.e2e.*``), then return the summary (`turner safety mutate`'s JSON)."""
     env = {**os.environ, "HYPOTHESIS_PROFILE": "mutation", "PYTHONPATH": str(ROOT)}
     if not summary_only:
         cmd = ["nice", "-n", "10", sys.executable, "-m", "mutmut", "run"]
@@ -73,5 +72,4 @@ def run_mutation(
     commit = subprocess.run(
         ["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=False
     ).stdout.strip()
-    print(json.dumps(summarise(done.stdout, commit), indent=2))
-    return 0
+    return summarise(done.stdout, commit)

@@ -1,6 +1,6 @@
 """`turner perf metrics`: the scan's jitter while Prometheus scrapes the communication
 process's /metrics at 10 Hz, interleaved with the same scan unscraped and with the
-empty task's floor (the style of bench/perf_opcua.py).
+empty task's floor (the style of benchmarks/opcua.py).
 
 In this process: the real 10 ms ScanTask running the PLC program behind the
 shared-memory process image, as `turner plc` runs it; the communication process
@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.perf_opcua import _North, _pct, _pin
+from benchmarks.opcua import _North, _pct, _pin
 
 PHASES = ("floor", "idle", "scrape")
 
@@ -181,7 +181,7 @@ def measure(
                 if time.monotonic() > deadline:
                     raise RuntimeError(f"perf metrics: {url} did not answer") from None
                 time.sleep(0.1)
-        cmd = [sys.executable, "-m", "bench.perf_metrics", url, str(scrape_out), str(scrape_hz)]
+        cmd = [sys.executable, "-m", "benchmarks.metrics", url, str(scrape_out), str(scrape_hz)]
         scraper = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
         set_normal_priority(scraper.pid)
         while not Path(str(scrape_out) + ".ready").exists():
@@ -311,5 +311,5 @@ def human(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-if __name__ == "__main__":  # the scraper role: python -m bench.perf_metrics URL OUT HZ
+if __name__ == "__main__":  # the scraper role: python -m benchmarks.metrics URL OUT HZ
     _scraper(sys.argv[1], sys.argv[2], float(sys.argv[3]))

@@ -172,7 +172,7 @@ def _program_factory(kind: str) -> tuple[str, Callable[[TurnerConfig], Any]]:
             )
         else:
             return "plc.program.TurnerProgram", TurnerProgram
-    return "stand-in (bench.perf_scan.StandInProgram)", StandInProgram
+    return "stand-in (benchmarks.scan.StandInProgram)", StandInProgram
 
 
 class ScriptedCycle:

@@ -293,8 +293,8 @@ def measure_scan_process(args: CompostBenchSettings) -> dict[str, Any]:
     import subprocess
 
     from bench.compost_stack import register_turner, start_server
-    from bench.perf_scan import ScriptedCycle, _program_factory, measure_runtime
     from bench.procs import free_port
+    from benchmarks.scan import ScriptedCycle, _program_factory, measure_runtime
     from gateway.certs import PkiLayout, create_pki
     from gateway.comm_image import ScanSide
     from gateway.comm_supervisor import CommSupervisor
@@ -441,8 +441,8 @@ def _uplink_status(endpoint: str, pki_dir: str, password: str) -> dict[str, Any]
 
 def measure_scan_thread(args: CompostBenchSettings) -> dict[str, Any]:
     from bench.compost_stack import register_turner, start_server
-    from bench.perf_scan import ScriptedCycle, _program_factory, measure_runtime
     from bench.procs import free_port
+    from benchmarks.scan import ScriptedCycle, _program_factory, measure_runtime
     from gateway.certs import PkiLayout, create_pki
     from gateway.opcua_compost import CompostEndpoint
     from gateway.opcua_server import OpcUaGateway

@@ -35,7 +35,7 @@ import statistics
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -298,6 +298,21 @@ def compare(
                     }
                 )
     return rows
+
+
+def measure(
+    paths: list[str],
+    scenarios: list[str],
+    tracker_hz: float = 50.0,
+    mpc_hz: float = 20.0,
+    mpc: MpcParams | None = None,
+    seed: int = 11,
+    controllers: tuple[str, ...] = CONTROLLERS,
+) -> dict:
+    """`turner perf mpc`'s JSON object: the MPC's parameters and one row per run."""
+    mpc = mpc or MpcParams()
+    rows = compare(paths, scenarios, tracker_hz, mpc_hz, mpc, seed, controllers)
+    return {"benchmark": "mpc", "mpc_params": asdict(mpc), "runs": rows}
 
 
 def format_table(rows: list[dict]) -> str:

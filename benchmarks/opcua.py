@@ -76,7 +76,7 @@ class OpcuaBenchSettings:
 
 @dataclass
 class ClientRole:
-    """One client process of the benchmark (``python -m bench.perf_opcua ROLE JSON``)."""
+    """One client process of the benchmark (``python -m benchmarks.opcua ROLE JSON``)."""
 
     role: str  # nav | storm
     endpoint: str
@@ -402,7 +402,7 @@ def measure(args: OpcuaBenchSettings) -> dict[str, Any]:
             args.storm_inflight,
             args.nav_rt_priority if role == "nav" else 0,
         )
-        cmd = [sys.executable, "-m", "bench.perf_opcua", role, json.dumps(asdict(spec))]
+        cmd = [sys.executable, "-m", "benchmarks.opcua", role, json.dumps(asdict(spec))]
         p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
         set_normal_priority(p.pid)  # the clients never inherit this process's SCHED_FIFO
         procs.append(p)
