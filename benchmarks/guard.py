@@ -33,12 +33,12 @@ def _stats(ms: list[float]) -> dict[str, float]:
 def measure(frames: int = 200) -> dict[str, object]:
     """The guard's time per frame over ``frames`` (>= 10) frames, with its baseline."""
     from dbc.contract import MCU_STATUS_ID
+    from guard.node import GuardNode
     from sensing.lidar_mount import Mount
     from sim.guard_scene import PERSON_STANDING, dust
     from sim.lidar import Lidar, MovingObject, Scene, pose_on_ground
     from sim.plants import generate
     from siteconf.config import SiteConfig
-    from turner.guard import GuardNode
 
     if frames < 10:
         raise ValueError(f"frames must be >= 10, got {frames}")

@@ -3,7 +3,7 @@
 Pure and deterministic: points in the body frame (x forward, y left, z up,
 origin on the ground between the tracks under the drum) and the machine's
 motion in, a verdict out. No clock, no I/O; the guard process
-(turner/guard.py) does the wiring.
+(guard/) does the wiring.
 
 Geometry. The field lies ahead of the machine's front along the arc of the
 commanded curvature (omega / V), as wide as the machine plus a margin each

@@ -14,10 +14,8 @@ raycasting scene, the sensor's mount and tilt from ``[lidar]``) cast at
 * dust: a few dozen returns per frame within 10 m come back early, from the
   air along their ray (``DUST_RETURNS``), as a turned windrow throws up.
 * ``FrameServer``: the frames as a binary stream on a TCP port on loopback
-  (one client, the guard): per frame a header ``<4sIdI`` (b"TLF1", frame
-  counter, capture time as Unix seconds, number of returns) and the returns
-  as float32 x, y, z in the *sensor frame*, as a sensor's driver delivers
-  them.
+  (one client, the guard), in sensing/lidar_stream.py's format: the returns
+  in the *sensor frame*, as a sensor's driver delivers them.
 * fault lines (mcu-sim's console, ``GuardLidar.control``) for S seconds:
   ``lidar nan-stamp S`` (the frames' capture time NaN), ``lidar nan-points S``
   (every return NaN: a blind sensor), ``lidar dirty-window S`` (every return
@@ -35,7 +33,6 @@ from __future__ import annotations
 
 import math
 import socket
-import struct
 import threading
 import time
 from collections.abc import Callable
@@ -45,10 +42,9 @@ from typing import Any
 
 import numpy as np
 
+from sensing.lidar_stream import encode_frame
 from sim.lidar import Lidar, MovingObject, Scene, box_mesh, pose_on_ground
 
-FRAME_MAGIC = b"TLF1"
-FRAME_HEADER = struct.Struct("<4sIdI")
 DUST_RETURNS = 40  # mean stray returns per frame
 SCRIPTS = ("none", "person", "loader", "hidden")
 HIDDEN_BEYOND_M = 3.0  # the lying person, beyond the tip of the windrow's base
@@ -215,14 +211,13 @@ class FrameServer:
                 self._client = conn
 
     def send(self, counter: int, t_unix: float, points_sensor_m: np.ndarray) -> bool:
-        data = np.ascontiguousarray(points_sensor_m, dtype="<f4").tobytes()
-        header = FRAME_HEADER.pack(FRAME_MAGIC, counter & 0xFFFFFFFF, t_unix, len(points_sensor_m))
+        frame = encode_frame(counter, t_unix, points_sensor_m)
         with self._lock:
             conn = self._client
             if conn is None:
                 return False
             try:
-                conn.sendall(header + data)
+                conn.sendall(frame)
             except OSError:
                 conn.close()
                 self._client = None
@@ -235,20 +230,6 @@ class FrameServer:
             if self._client is not None:
                 self._client.close()
         self._sock.close()
-
-
-def read_frame(sock_file) -> tuple[int, float, np.ndarray] | None:
-    """One frame from the stream (None at its end); a bad header raises ValueError."""
-    header = sock_file.read(FRAME_HEADER.size)
-    if len(header) < FRAME_HEADER.size:
-        return None
-    magic, counter, t_unix, n = FRAME_HEADER.unpack(header)
-    if magic != FRAME_MAGIC or n > 10_000_000:
-        raise ValueError(f"not a LiDAR frame (magic {magic!r}, {n} returns)")
-    body = sock_file.read(12 * n)
-    if len(body) < 12 * n:
-        return None
-    return counter, t_unix, np.frombuffer(body, dtype="<f4").reshape(n, 3).astype(np.float64)
 
 
 class GuardLidar:

@@ -9,21 +9,19 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
-import os
-import queue
 import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
-from typing import Protocol, TextIO
+from typing import TextIO
 
 import can
 
 from dbc import cycle_time_s, load_database
 from dbc.contract import IMU_ATTITUDE
 from gateway.can_bus import recv_tolerant
+from gateway.node_io import close_bus, open_bus, serve_console, start_stdin_reader
 from sensing.frames import LocalFrame
 from sensing.nmea import FixQuality
 from sim import sensor_model
@@ -76,73 +74,6 @@ def parse_origin(text: str) -> tuple[float, float, float]:
     lat, lon, h = values
     LocalFrame(lat, lon, h)  # validates ranges and finiteness
     return lat, lon, h
-
-
-class BusFlags(Protocol):
-    """What a node was told about its bus (the --can-interface/--can-channel flags)."""
-
-    can_interface: str | None
-    can_channel: str | None
-
-
-def open_bus(flags: BusFlags, config_can: Can) -> can.BusABC:
-    """``open_node_bus`` with a node's bus flags."""
-    return open_node_bus(config_can, flags.can_interface, flags.can_channel)
-
-
-def open_node_bus(
-    config_can: Can, interface: str | None = None, channel: str | None = None
-) -> can.BusABC:
-    """Arguments first, then CAN_INTERFACE/CAN_CHANNEL and python-can's own config
-    files, then the [can] section of the turner configuration."""
-    if interface or channel:
-        return can.Bus(
-            interface=interface or config_can.interface, channel=channel or config_can.channel
-        )
-    if os.environ.get("CAN_INTERFACE"):
-        return can.Bus()
-    return can.Bus(interface=config_can.interface, channel=config_can.channel)
-
-
-def close_bus(bus: can.BusABC) -> None:
-    """Shut a bus down, also one whose hub has gone (no traceback at exit)."""
-    try:
-        bus.shutdown()
-    except Exception:  # noqa: BLE001 - a remote bus with a dead hub fails here
-        bus._is_shutdown = True  # python-can would retry (and fail again) in __del__
-
-
-def start_stdin_reader() -> queue.Queue[str]:
-    """Lines from stdin on a queue; EOF just ends the reader (no quit)."""
-    lines: queue.Queue[str] = queue.Queue()
-
-    def read() -> None:
-        for line in sys.stdin:
-            if line.strip():
-                lines.put(line.strip())
-
-    threading.Thread(target=read, name="stdin", daemon=True).start()
-    return lines
-
-
-def serve_console(
-    console: queue.Queue[str],
-    control: Callable[[str, float], str],
-    now_s: float,
-    stop: threading.Event,
-) -> None:
-    """Answer the console lines queued so far: ``quit`` sets ``stop``, a refused
-    command prints ``ERR`` and the loop goes on."""
-    while not console.empty():
-        line = console.get_nowait()
-        if line.split()[0].lower() == "quit":
-            print("OK quit", flush=True)
-            stop.set()
-            return
-        try:
-            print(control(line, now_s), flush=True)
-        except ValueError as err:
-            print(f"ERR {err}", flush=True)
 
 
 class TruthLog:

@@ -20,14 +20,9 @@ import cantools
 from dbc import cycle_time_s, load_database
 from dbc.contract import SwitchState
 from gateway.can_bus import is_transient, recv_tolerant
+from gateway.node_io import close_bus, open_node_bus, serve_console, start_stdin_reader
 from safety.e2e import E2ESender
 from sim.mcu import IO_PANEL, protected
-from sim.mcu_sim import (
-    close_bus,
-    open_node_bus,
-    serve_console,
-    start_stdin_reader,
-)
 from siteconf.config import ConfigError, load_site_config
 
 RESET_PULSE_S = 0.2

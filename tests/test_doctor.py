@@ -200,7 +200,7 @@ def test_gnss_port():
 
 
 def test_lidar_stream_and_packets():
-    from sim.guard_scene import FRAME_HEADER, FRAME_MAGIC
+    from sensing.lidar_stream import FRAME_HEADER, FRAME_MAGIC
 
     pts = struct.pack("<6f", 1, 2, 3, 4, 5, 6)
     port = _serve_once(FRAME_HEADER.pack(FRAME_MAGIC, 7, time.time(), 2) + pts)

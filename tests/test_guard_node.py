@@ -1,4 +1,4 @@
-"""The guard process's core (turner/guard.py GuardNode) with the real DBC and
+"""The guard process's core (guard/node.py GuardNode) with the real DBC and
 the receiver's E2E state machine; the LiDAR frames are the bench's real ray
 caster (sim/lidar.py) on a generated plant."""
 
@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from dbc import e2e_profile, load_database
+from guard.node import GuardNode
 from plc.config import TurnerConfig
 from safety.e2e import E2EReceiver, E2ESender, E2EStatus
-from turner.guard import GuardNode
 
 pytestmark = pytest.mark.hazard("H16")
 
@@ -208,14 +208,14 @@ def _serve(node: GuardNode):
     import threading
     import time
 
+    from guard.frames import judge_frames
     from sim.guard_scene import FrameServer
-    from turner.guard import _judge_frames
 
     server = FrameServer(0)
     stop = threading.Event()
     t0 = time.monotonic()
     reader = threading.Thread(
-        target=_judge_frames, args=(node, "127.0.0.1", server.port, None, stop, t0), daemon=True
+        target=judge_frames, args=(node, "127.0.0.1", server.port, None, stop, t0), daemon=True
     )
     reader.start()
     deadline = time.monotonic() + 5.0

@@ -23,6 +23,7 @@ PACKAGES = (
     "plc",
     "gateway",
     "nav",
+    "guard",
     "server",
     "sim",
     "bench",
@@ -37,6 +38,7 @@ GATEWAY_CONTRACTS = (
     "gateway.certs",  # the PKI layout every OPC-UA client reads its certificate from
     "gateway.users",  # reading one's own credentials file
     "gateway.can_bus",  # opening a bus from the [can] section, for every node
+    "gateway.node_io",  # a bench node's bus from its flags and its stdin console
 )
 # The start-up scale under emulation: the VM sets it, every process reads it.
 EMULATION = ("plc.emulation",)
@@ -51,6 +53,8 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "plc": ("safety", "dbc", "siteconf"),
     "gateway": ("safety", "dbc", "siteconf", "plc"),
     "nav": ("safety", "dbc", "siteconf", "sensing", *GATEWAY_CONTRACTS, *EMULATION),
+    # The protective field's process: a node beside the PLC, like navigation.
+    "guard": ("safety", "dbc", "siteconf", "sensing", *GATEWAY_CONTRACTS, *EMULATION),
     "server": ("gateway.compost_record",),
     # The simulated machine: the contracts only, never a process it stands beside.
     "sim": ("safety", "dbc", "siteconf", "sensing", *GATEWAY_CONTRACTS, *EMULATION),
@@ -77,7 +81,7 @@ WHITE_BOX: dict[str, tuple[str, str]] = {
     "benchmarks/compost.py": ("plc gateway server", "benchmarks uplink, store and the scan"),
     "bench/compost_season.py": ("server", "a season's readings straight into the store"),
     "bench/socketcan_checks.py": ("plc gateway", "the CAN link's socketcan paths, white-box"),
-    "benchmarks/guard.py": ("turner", "times the guard process's detector in-process"),
+    "benchmarks/guard.py": ("guard", "times the guard process's detector in-process"),
 }
 
 

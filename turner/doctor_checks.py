@@ -325,7 +325,7 @@ def lidar_check(source: str, timeout_s: float) -> Check:
                 sock.settimeout(timeout_s)
                 data = sock.recv(65535)
                 return Check(name, PASS, f"a {len(data)}-byte packet")
-        from sim.guard_scene import read_frame
+        from sensing.lidar_stream import read_frame
 
         with socket.create_connection((host, port), timeout=timeout_s) as sock:
             sock.settimeout(timeout_s)

@@ -1,0 +1,109 @@
+"""The guard's verdict cycle: the process around ``GuardNode`` (`turner guard`).
+
+Opens the bus (gateway/node_io.py: the flags, else the environment, else
+``[can]``) with filters for MCU_Status and PLC_DriveCommand, starts the
+LiDAR reader thread (guard/frames.py), then every Guard_Status cycle (50 ms)
+sends the latest verdict (guard/status.py), pings systemd's watchdog from the
+cycle itself (a silent or stalled cycle: no ping), answers the bench's fault
+lines on stdin and feeds the CAN frames it receives to the node, bounded so a
+flood cannot starve the cycle. A dead reader thread latches FAULT.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+
+import can
+
+from dbc import cycle_time_s, load_database
+from dbc.contract import DRIVE_COMMAND, GUARD_STATUS, MCU_STATUS
+from gateway.node_io import close_bus, open_node_bus, serve_console, start_stdin_reader
+from guard.frames import judge_frames
+from guard.log import open_log
+from guard.node import GuardNode
+
+
+def run(
+    config,
+    lidar_host: str,
+    lidar_port: int,
+    *,
+    log_path: str | None,
+    can_interface: str | None,
+    can_channel: str | None,
+    notifier,
+    watchdog,
+) -> int:
+    """Run the guard until SIGTERM, SIGINT, ``quit`` or a lost bus; the exit code.
+
+    ``notifier`` and ``watchdog``: systemd's (gateway/sd_notify.py; no-ops outside it)."""
+    try:
+        bus = open_node_bus(config.can, can_interface, can_channel)
+    except Exception as err:  # python-can raises many kinds; all mean "no bus"
+        print(f"guard: cannot open CAN bus: {err}", file=sys.stderr)
+        return 1
+    db = load_database()
+    bus.set_filters(
+        [
+            {"can_id": db.get_message_by_name(n).frame_id, "can_mask": 0x7FF, "extended": False}
+            for n in (MCU_STATUS, DRIVE_COMMAND)
+        ]
+    )
+    node = GuardNode(config)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    log = open_log(log_path) if log_path else None
+    t0 = time.monotonic()
+    reader = threading.Thread(
+        target=judge_frames,
+        args=(node, lidar_host, lidar_port, log, stop, t0),
+        name="guard-lidar-reader",
+        daemon=True,
+    )
+    reader.start()
+    console = start_stdin_reader()
+    period = cycle_time_s(GUARD_STATUS)
+    next_s = 0.0
+    rc = 0
+    notifier.ready("guard cycling")  # systemd: READY now, WATCHDOG=1 from the cycle
+    print(f"READY guard, field {node.params}", flush=True)
+    try:
+        while not stop.is_set():
+            now = time.monotonic() - t0
+            serve_console(console, node.control, now, stop)
+            if not reader.is_alive() and not stop.is_set():
+                node.fail("LiDAR reader thread not running")  # a watch on top of its own
+            if now >= next_s:
+                data = node.status_frame(now)
+                if data is not None:
+                    bus.send(
+                        can.Message(
+                            arbitration_id=node.status.msg.frame_id, data=data, is_extended_id=False
+                        )
+                    )
+                watchdog.beat(data is not None)  # a silent or stalled cycle: no ping
+                next_s += period
+                if next_s <= now:
+                    next_s = now + period
+            wait = max(0.0, min(next_s - (time.monotonic() - t0), 0.02))
+            msg = bus.recv(wait)
+            for _ in range(500):  # bounded: a flood cannot starve the cycle
+                if msg is None:
+                    break
+                if not msg.is_extended_id and not msg.is_error_frame:
+                    node.on_can(msg.arbitration_id, msg.data, time.monotonic() - t0)
+                msg = bus.recv(0)
+    except Exception as err:  # the bus went away
+        print(f"guard: CAN bus lost: {err!r}", file=sys.stderr)
+        rc = 1
+    finally:
+        stop.set()
+        close_bus(bus)
+        if log is not None:
+            log.close()
+    print("STOPPED", flush=True)
+    return rc

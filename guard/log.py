@@ -1,0 +1,33 @@
+"""The guard's log (``--log FILE``): one CSV row per judged LiDAR frame.
+
+When it was judged and captured, the frame's counter, the verdict, the nearest
+object, the protective and warning lengths, the field's curvature, the cells
+with objects and remembered ones, the returns and the detector's time. Line
+buffered, so a killed guard leaves its rows (bench/analysis reads them).
+"""
+
+from __future__ import annotations
+
+from typing import TextIO
+
+HEADER = (
+    "t_unix,capture_unix,frame,verdict,object_distance_m,protective_m,warning_m,"
+    "curvature_1pm,object_cells,remembered_cells,returns,detect_ms\n"
+)
+
+
+def open_log(path: str) -> TextIO:
+    """The log file, line-buffered, with its header."""
+    log = open(path, "w", buffering=1)  # noqa: SIM115 - closed by the cycle
+    log.write(HEADER)
+    return log
+
+
+def write_row(log: TextIO, t_unix: float, capture_unix: float, counter: int, fv, dt: float) -> None:
+    """One judged frame's row (``fv``: its FieldVerdict, ``dt``: the detector's seconds)."""
+    log.write(
+        f"{t_unix:.3f},{capture_unix:.3f},{counter},{fv.verdict.name},"
+        f"{fv.object_distance_m:.3f},{fv.protective_length_m:.3f},"
+        f"{fv.warning_length_m:.3f},{fv.curvature_1pm:.4f},{fv.object_cells},"
+        f"{fv.remembered_cells},{fv.returns},{dt * 1e3:.2f}\n"
+    )
