@@ -4,9 +4,20 @@ Contracts at the bottom, applications at the top. Each package may import
 only what its row allows; an import across the line fails here. The rows
 name whole packages, or single contract modules where a lower layer owns a
 contract that a process beside it must speak (the OPC-UA names, the compost
-record, the PKI layout, the bus opener). White-box benchmarks and bench
-harnesses that reach into a process on purpose are listed by file, each
-with its reason.
+record, the PKI layout, the bus opener, a bench node's console). White-box
+benchmarks and bench harnesses that reach into a process on purpose are
+listed by file, each with its reason. No module takes part in an import
+circle, inside a package or across packages.
+
+The table, bottom to top (a row may import the rows it names):
+
+    contracts   safety, dbc, siteconf, sensing (frames, sensor formats and figures)
+    processes   plc; gateway (+ plc); nav and guard (the nodes: the contracts,
+                gateway's contract modules, plc.emulation); server (the compost record)
+    the world   sim: the simulated machine, on the contracts only (as nav and guard)
+    the bench   bench: the contracts, sim and nav
+    the top     benchmarks (the bench's row and bench; white-box files below)
+                and turner (everything: the applications wire the processes)
 """
 
 from __future__ import annotations
@@ -42,8 +53,9 @@ GATEWAY_CONTRACTS = (
 )
 # The start-up scale under emulation: the VM sets it, every process reads it.
 EMULATION = ("plc.emulation",)
-
-BENCH_ROW = ("safety", "dbc", "siteconf", "sensing", "sim", "nav", *GATEWAY_CONTRACTS, *EMULATION)
+# What a node beside the PLC may import: the contracts, never another process.
+NODE = ("safety", "dbc", "siteconf", "sensing", *GATEWAY_CONTRACTS, *EMULATION)
+BENCH = (*NODE, "sim", "nav")
 
 ALLOWED: dict[str, tuple[str, ...]] = {
     "safety": (),
@@ -52,15 +64,13 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "sensing": (),  # frames, sensor formats and figures: below the world and navigation
     "plc": ("safety", "dbc", "siteconf"),
     "gateway": ("safety", "dbc", "siteconf", "plc"),
-    "nav": ("safety", "dbc", "siteconf", "sensing", *GATEWAY_CONTRACTS, *EMULATION),
-    # The protective field's process: a node beside the PLC, like navigation.
-    "guard": ("safety", "dbc", "siteconf", "sensing", *GATEWAY_CONTRACTS, *EMULATION),
+    "nav": NODE,
+    "guard": NODE,  # the protective field's process: a node like navigation
     "server": ("gateway.compost_record",),
-    # The simulated machine: the contracts only, never a process it stands beside.
-    "sim": ("safety", "dbc", "siteconf", "sensing", *GATEWAY_CONTRACTS, *EMULATION),
-    "bench": BENCH_ROW,
-    # The benchmarks: beside the bench, each measuring one part; white-box ones below.
-    "benchmarks": BENCH_ROW + ("bench",),
+    # The simulated machine: the contracts only, never a process it stands in for or beside.
+    "sim": NODE,
+    "bench": BENCH,  # the hardware-in-loop bench: runs the processes, imports the world
+    "benchmarks": (*BENCH, "bench"),  # beside turner; white-box ones in WHITE_BOX
     "turner": PACKAGES,  # the applications: wiring of every process
 }
 
@@ -137,8 +147,8 @@ def test_plc_config_readers_still_read_it():
         assert "plc.config" in {m for _, m in _imports(path)}, f"{rel}: drop its exception"
 
 
-# Library modules that still parse their own arguments (issue 14 item 4): none
-# left; argparse lives in turner/, one module per subcommand.
+# Library modules that still parse their own arguments: none left; argparse
+# lives in turner/, one module per subcommand.
 STILL_PARSING_ARGUMENTS: set[str] = set()
 
 
@@ -156,3 +166,99 @@ def test_only_the_applications_parse_arguments():
     assert not new, f"argument parsing outside turner/: {new}"
     moved = sorted(STILL_PARSING_ARGUMENTS - parsing)
     assert not moved, f"no longer parse arguments, drop from the list: {moved}"
+
+
+def _module_files() -> dict[str, Path]:
+    """Every module of the packages by its dotted name (a package by its __init__)."""
+    files = {}
+    for pkg in PACKAGES:
+        for path in (ROOT / pkg).rglob("*.py"):
+            parts = path.relative_to(ROOT).with_suffix("").parts
+            files[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    return files
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Module -> the project's modules it imports, at any depth of its body.
+
+    Imports inside functions count too: a lazy import still makes the two
+    modules need each other (the windrow run and the guard scenarios made a
+    circle of lazy imports only); so do ``if TYPE_CHECKING`` ones. ``from
+    pkg import name`` is an edge to ``pkg.name`` where that is a module, else
+    to ``pkg``."""
+    files = _module_files()
+    graph: dict[str, set[str]] = {}
+    for name, path in files.items():
+        out: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                subs = {f"{node.module}.{a.name}" for a in node.names} & files.keys()
+                out |= subs or ({node.module} & files.keys())
+            elif isinstance(node, ast.Import):
+                out |= {a.name for a in node.names} & files.keys()
+        graph[name] = out - {name}
+    return graph
+
+
+def circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components with more than one module (Tarjan, iterative)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+    for root in sorted(graph):
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = len(index)
+        stack.append(root)
+        on_stack.add(root)
+        while work:
+            v, edges = work[-1]
+            w = next(edges, None)
+            if w is not None:
+                if w not in index:
+                    index[w] = low[w] = len(index)
+                    stack.append(w)
+                    on_stack.add(w)
+                    work.append((w, iter(sorted(graph.get(w, ())))))
+                elif w in on_stack:
+                    low[v] = min(low[v], index[w])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[v])
+            if low[v] == index[v]:
+                component = []
+                while True:
+                    w = stack.pop()
+                    on_stack.discard(w)
+                    component.append(w)
+                    if w == v:
+                        break
+                if len(component) > 1:
+                    found.append(sorted(component))
+    return found
+
+
+def test_no_import_circles_anywhere():
+    """No two modules need each other, directly or round a loop, inside a package too."""
+    found = circles(import_graph())
+    assert not found, "import circles:\n" + "\n".join(" <-> ".join(c) for c in found)
+
+
+def test_the_circle_finder_finds_a_circle_inside_a_package_and_a_longer_loop():
+    graph = {
+        "bench.faults.rows": {"bench.faults.socketcan"},
+        "bench.faults.socketcan": {"bench.faults.rows"},
+        "a": {"b"},
+        "b": {"c"},
+        "c": {"a", "d"},
+        "d": set(),
+    }
+    assert sorted(circles(graph)) == [
+        ["a", "b", "c"],
+        ["bench.faults.rows", "bench.faults.socketcan"],
+    ]
+    assert circles({"a": {"b"}, "b": set()}) == []
