@@ -28,7 +28,7 @@ need=()
 [ -x /usr/lib/postgresql/15/bin/initdb ] || ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || need+=(postgresql)
 command -v chromium >/dev/null 2>&1 || need+=(chromium)
 command -v chromedriver >/dev/null 2>&1 || need+=(chromium-driver)
-# The vcan bench in a small VM (issue 18): qemu, a static busybox for its initramfs,
+# The vcan bench in a small VM (a kernel with CAN): qemu, a static busybox for its initramfs,
 # cpio and kmod to build it, can-utils for candump (the bus's independent witness).
 command -v qemu-system-x86_64 >/dev/null 2>&1 || need+=(qemu-system-x86)
 [ -x /bin/busybox ] || [ -x /usr/bin/busybox ] || need+=(busybox-static)
@@ -79,7 +79,7 @@ if command -v npm >/dev/null 2>&1; then
 else
   echo "setup: node/npm missing: the OPC-UA peer test (node-opcua) will be skipped" >&2
 fi
-# The vcan bench's VM (issue 18) is built on first use (`turner vm build`: Debian's
+# The vcan bench's VM is built on first use (`turner vm build`: Debian's
 # kernel and a busybox initramfs into ~/.cache/turner/vm, ~70 MB); the default test
 # run leaves its tests out until they are proven on an idle machine (`pytest -m vm`).
 echo "setup: ready (.venv/bin/turner)"

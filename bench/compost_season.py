@@ -83,7 +83,7 @@ def make_plant(n_windrows: int, seed: int) -> list[Windrow]:
 
 
 def plant_geojson(windrows: list[Windrow]) -> dict[str, Any]:
-    """The detected-windrows format (issue 12's detection output)."""
+    """The detected-windrows format (windrow detection's output)."""
     return {
         "type": "FeatureCollection",
         "features": [

@@ -104,7 +104,7 @@ class Stack:
         self.gnss = gnss  # the MCU simulator also runs the sensor simulator
         self.gnss_args = list(gnss_args or [])  # more mcu-sim --gnss-* options
         self.gnss_port: int | None = None  # its NMEA port, once started
-        # The protective field guard (issue 15): None, or the LiDAR scene's
+        # The protective field guard: None, or the LiDAR scene's
         # script ("none", "person", ...): mcu-sim streams frames of the plant
         # ``guard_plant`` (LAYOUT:SEED), `turner guard` judges them, the PLC
         # needs its Guard_Status ([guard] enabled).

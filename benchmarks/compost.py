@@ -17,7 +17,7 @@
    the uplink sending zstd batches over HTTPS to a real `turner server`,
    while navigation submits readings from another process (navigation and
    the server run at nice 19 here: on the machine they are other computers).
-   ``--layout thread`` measures the layout before issue 17 (the OPC-UA server
+   ``--layout thread`` measures the single-process layout (the OPC-UA server
    and the uplink threads in the scan's process). Phases interleave (floor,
    without, with, without, with, ..., floor); the floor is an empty cycle in
    the same run, and the result is given as ratios.
@@ -58,7 +58,7 @@ class CompostBenchSettings:
     rounds: int = 2  # without/with pairs of scan phases
     submit_rate_hz: float = 200.0
     no_sender: bool = False  # scan: readings only into the queue, to split the cost
-    layout: str = "process"  # scan: process (as `turner plc` runs) | thread (before issue 17)
+    layout: str = "process"  # scan: process (as `turner plc` runs) | thread (one process)
     only: str = "ingest,query,scan"
 
 

@@ -6,7 +6,7 @@ program (plc.program.TurnerProgram) and, by ``--layout``, its north side as
 `turner plc` has it: ``process`` (default) the communication process
 (`turner plc-comm`, OPC-UA server) behind the shared-memory process image,
 supervised as in the PLC; ``thread`` the OpcUaGateway in this process, the
-layout before issue 17. In real subprocesses: a NavClient calling SetCommand
+single-process layout. In real subprocesses: a NavClient calling SetCommand
 at 50 Hz (it holds the command authority) and a storm client (a second
 navigation session calling SetCommand with NaN arguments, which the gateway
 must decrypt, decode, check and refuse, several requests in flight, as fast
@@ -219,7 +219,7 @@ def _pin(cpu: int | None) -> bool:
 
 class _North:
     """The north side of the scan as `turner plc` has it: the OpcUaGateway in this
-    process (layout "thread", the code before issue 17) or the communication
+    process (layout "thread", the single-process layout) or the communication
     process behind shared memory (layout "process")."""
 
     def __init__(self, layout: str, config: Any, rate_limit: float | None) -> None:

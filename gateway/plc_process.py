@@ -10,7 +10,7 @@ die of or hang on takes the scan's interpreter lock (freedom from
 interference). The main thread publishes the slow status, supervises and
 restarts the communication process (gateway/comm_supervisor.py) and prints
 the event log. With ``comm.process = false`` the server runs as a thread
-here instead, as before issue 17.
+here instead, the single-process layout.
 
 SIGTERM or Ctrl-C first performs a clean disable (ramp to zero, withdraw the
 remote request, wait for the MCU to report stock) and then exits; SIGKILL

@@ -9,7 +9,7 @@
   ``stopped`` marks (one per sample period) instead of samples.
 * ``WindrowMap`` finds the windrow a position is in, from a detected-windrows
   GeoJSON FeatureCollection (LineString ridges, ``id``, ``base_width_m``; the
-  format issue 12's detection writes), in the same plant frame as the pose.
+  format windrow detection writes), in the same plant frame as the pose.
 * ``tag`` makes the contract record (gateway.compost_record) from a sample,
   the fused pose and its covariance, the UTC time and the drum state.
 * ``ReadingForwarder`` submits records to the PLC's own method

@@ -36,7 +36,7 @@ reference for the cell (only the side behind and the frames before are),
 and it is an object at ``shadow_object_height_m`` above that side. A person
 lying on the ground casts such a shadow; the ground seen beyond it, raised
 by the slope allowance over the shadow's length, would otherwise hide the
-low object (issue 15, guard_hidden). A windrow's face or crest seen from
+low object (the guard_hidden scenario). A windrow's face or crest seen from
 before it casts none (the next ring meets it at about its height); the end
 of the crest seen from on the windrow does, but rises over nothing behind.
 The cell's top for this is its ``min_points``-th highest return, so a few

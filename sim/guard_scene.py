@@ -1,4 +1,4 @@
-"""Live LiDAR frames for the protective field guard (issue 15), on the bench.
+"""Live LiDAR frames for the protective field guard, on the bench.
 
 The windrow bench's LiDAR (sim/lidar.py: the plant's meshes in one
 raycasting scene, the sensor's mount and tilt from ``[lidar]``) cast at

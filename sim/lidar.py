@@ -1,6 +1,6 @@
 """A spinning LiDAR on the bench: rays cast into a scene of triangle meshes (open3d).
 
-Two parts, kept apart so the protective field (issue 15) can reuse them:
+Two parts, kept apart so the protective field can reuse them:
 
 * **The scene** (``Scene``): the static plant as triangle meshes in one
   open3d ``RaycastingScene`` (BVH built once): the ground as a height field

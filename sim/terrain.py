@@ -1,6 +1,6 @@
 """The ground under the machine: a height function, and the attitude it gives the tracks.
 
-Interface (shared with the synthetic compost plants of issue 12, so a
+Interface (shared with the synthetic compost plants (sim/plants.py), so a
 plant's ground can replace this one): anything with
 
     height_m(x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray

@@ -1,4 +1,4 @@
-"""The PLC process and its CAN link supervise the bus (issue 9).
+"""The PLC process and its CAN link supervise the bus.
 
 Real python-can ``virtual`` buses (a unique channel per test), the real DBC
 and the real PLC process object (`gateway.plc_process.PlcProcess`, without

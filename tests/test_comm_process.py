@@ -1,4 +1,4 @@
-"""The scan process and the communication process (issue 17): the process image
+"""The scan process and the communication process: the process image
 in shared memory, and the supervisor that restarts a dead or hung OPC-UA process.
 
 Real components: the asyncua server (OpcUaGateway) on loopback, real clients,

@@ -1,4 +1,4 @@
-"""Compost readings tagged inside navigation (issue 13, build item 2), across processes.
+"""Compost readings tagged inside navigation, across processes.
 
 hub + MCU simulator (sensors) + panel + PLC (uplink on) + `turner nav --follow
 --compost-probe --compost-windrows`, each its own process; the probe is a real

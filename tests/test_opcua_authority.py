@@ -1,4 +1,4 @@
-"""Whole commands and one command authority, over the wire (issue 10).
+"""Whole commands and one command authority, over the wire.
 
 A real asyncua server (OpcUaGateway, own thread) and real clients on
 loopback. Where the program's reaction matters, the real TurnerProgram

@@ -1,4 +1,4 @@
-"""The PLC supervises the machine, not only the commands (issue 9).
+"""The PLC supervises the machine, not only the commands.
 
 One test per defect found in review: each failed on the program before the
 fix. The MCU stand-in (tests/program_harness.py) reports measured speeds

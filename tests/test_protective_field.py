@@ -208,7 +208,7 @@ def lying(x: float) -> tuple[float, float, float, float, float]:
 
 
 def test_a_low_object_in_its_own_shadow_is_an_object():
-    """guard_hidden's case (issue 15): the ground beyond a lying person is seen
+    """guard_hidden's case: the ground beyond a lying person is seen
     only past its shadow and the rings' gap, and the slope allowance over that
     stretch raised the reference from that side to the person's top. Failed
     before the fix (CLEAR)."""

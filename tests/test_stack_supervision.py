@@ -1,4 +1,4 @@
-"""The PLC supervises the machine and the bus, across real processes (issue 9).
+"""The PLC supervises the machine and the bus, across real processes.
 
 hub + MCU simulator + panel + PLC + navigation, each its own process; the
 fault campaign's rows (bench/faults/table.py) with the suite's pause-tolerant link

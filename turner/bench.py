@@ -124,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
         return run_campaign(args)
     if args.scenario == "compost":
         return _run_compost(args)
-    if args.scenario in ("guard_person", "guard_loader", "guard_hidden"):  # issue 15
+    if args.scenario in ("guard_person", "guard_loader", "guard_hidden"):  # the protective field
         from bench.guard_bench import run_guard_scenario
 
         return run_guard_scenario(args.scenario, _windrow_settings(args))

@@ -6,7 +6,7 @@ the PLC scan's jitter with the uplink running against without it
 Examples:
   turner perf compost --json
   turner perf compost --only scan --rounds 3             # as turner plc runs
-  turner perf compost --only scan --layout thread        # before issue 17
+  turner perf compost --only scan --layout thread        # one process
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         choices=("process", "thread"),
         default="process",
         help="scan: process (the communication process, as `turner plc` runs) or thread "
-        "(the OPC-UA server and uplink in the scan's process, before issue 17)",
+        "(the OPC-UA server and uplink in the scan's process)",
     )
     parser.add_argument(
         "--only", default="ingest,query,scan", help="comma-separated subset of ingest,query,scan"

@@ -4,7 +4,7 @@ server, interleaved with the empty task's floor (benchmarks/opcua.py has how).
 
 Examples:
   turner perf opcua --json
-  turner perf opcua --layout thread --rt-priority 0 --no-gc-freeze   # before issue 17
+  turner perf opcua --layout thread --rt-priority 0 --no-gc-freeze   # one process
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         choices=("process", "thread"),
         default="process",
         help="process: OPC-UA in the communication process, as `turner plc` runs it; "
-        "thread: the gateway in the scan's process (the layout before issue 17)",
+        "thread: the gateway in the scan's process (the single-process layout)",
     )
     parser.add_argument("--rounds", type=int, default=4, help="rounds of the four phases")
     parser.add_argument("--block-s", type=float, default=5.0, help="length of one phase block")

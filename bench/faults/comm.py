@@ -1,4 +1,4 @@
-"""Fault rows of the communication process (freedom from interference, issue 17).
+"""Fault rows of the communication process (freedom from interference).
 
 The PLC runs with ``--stats-s`` so it prints the scan's jitter every
 ``STATS_S``; each row reads those lines for the window of the fault and puts

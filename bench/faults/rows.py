@@ -370,7 +370,7 @@ CORE_FAULTS: list[Fault] = [
 ]
 
 
-# The protective field guard (issue 15): its Guard_Status lost or invalid
+# The protective field guard: its Guard_Status lost or invalid
 # stops the machine as a violated field does. The stack streams LiDAR frames
 # of the demo plant from its start pose (an empty approach ahead).
 _GUARD_E2E_S = CFG.e2e.max_consecutive_errors * 0.05  # Guard_Status frames of 50 ms
