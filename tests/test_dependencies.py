@@ -72,11 +72,26 @@ DEPLOYMENTS = {
     (): _modules("plc/*.py", "gateway/*.py", "safety/*.py", "dbc/__init__.py") + ["turner.cli"],
     ("nav",): [
         m
-        for m in _modules("nav/*.py", "nav/route/*.py", "dbc/compost_probe.py")
+        for m in _modules(
+            "nav/*.py",
+            "nav/route/*.py",
+            "dbc/compost_probe.py",
+            "sensing/frames.py",  # the contracts navigation reads its sensors by
+            "sensing/nmea.py",
+            "sensing/sensor_specs.py",
+        )
         if m != "nav.route.plot"  # the route's figure: with the windrow stack's plotting
     ]
     + ["turner.route"],
-    ("windrows",): _modules("nav/windrows/*.py", "nav/route/plot.py") + ["turner.windrows"],
+    ("windrows",): _modules(
+        "nav/windrows/*.py",
+        "nav/route/plot.py",
+        "sensing/cloud_io.py",  # the contracts of the mapping drive's files
+        "sensing/lidar_mount.py",
+        "sensing/tum.py",
+        "sensing/windrow_ids.py",
+    )
+    + ["turner.windrows"],
     ("server",): _modules("server/*.py") + ["turner.server"],
 }
 
