@@ -1,9 +1,9 @@
 """`turner bench windrow --windrows 2,4 [--out DIR]`: the paper's scenario 3, end to end.
 
-The machine's real job on a generated plant (bench/plants.py), each step a
+The machine's real job on a generated plant (sim/plants.py), each step a
 real command as an operator would run it:
 
-1. **Survey**: the tilted LiDAR driven round the windrows (bench/survey.py):
+1. **Survey**: the tilted LiDAR driven round the windrows (sim/survey.py):
    scans in the sensor frame and the fused poses recorded, and each scan
    mapped as it arrives into the live voxel map (nav/windrows/live.py).
 2. The windrows detected from the live map as the drive ends (timed from
@@ -15,12 +15,12 @@ real command as an operator would run it:
    simulator -> EKF -> tracker -> OPC-UA -> PLC -> CAN -> MCU simulator and
    plant), navigation following the route (``turner nav --follow``) with the
    drum requested on the lead-ins and windrows only; the plant slips and the
-   drum loads the tracks (bench/plant.py). Disabled cleanly at the end.
-4. **The figures and summary.json**: the standard ones (bench/report.py:
+   drum loads the tracks (sim/plant.py). Disabled cleanly at the end.
+4. **The figures and summary.json**: the standard ones (bench/analysis/report.py:
    2D error to the route, limit violations, clean disable) plus
    ``windrows_turned``, ``coverage``, ``lateral_error_max_m``,
-   ``lateral_error_rms_m`` (bench/windrow_metrics.py) and the plots
-   ``route.png``, ``drum.png``, ``lateral.png`` (bench/windrow_plots.py).
+   ``lateral_error_rms_m`` (bench/analysis/windrow_metrics.py) and the plots
+   ``route.png``, ``drum.png``, ``lateral.png`` (bench/analysis/windrow_plots.py).
 
 The plant: ``--layout demo --seed 1`` (four 35-40 m windrows) by default;
 ``--layout short`` is the bench test's two 12 m windrows.
@@ -91,7 +91,7 @@ class ScenarioStepError(RuntimeError):
 
 
 def run_windrow(args: WindrowSettings) -> int:
-    from bench.plants import generate
+    from sim.plants import generate
     from siteconf.config import ConfigError, load_site_config
 
     t_start = time.monotonic()
@@ -184,7 +184,7 @@ def run_windrow(args: WindrowSettings) -> int:
     except KeyboardInterrupt:
         print(f"\ninterrupted; every process stopped; partial run in {out}", file=sys.stderr)
         return 130
-    from bench.report import format_summary
+    from bench.analysis.report import format_summary
 
     print(format_summary(summary))
     print(
@@ -207,10 +207,10 @@ def _mm(v: float | None) -> str:
 
 def _survey(plant, folder: Path, config, spacing_m: float, stage):
     """The survey drive, each scan into a live map as it arrives: (counts, the LiveMap)."""
-    from bench.lidar import Lidar
-    from bench.survey import SurveyParams, run_survey
     from nav.windrows.live import LiveMap
-    from nav.windrows.mapping import Mount
+    from sensing.lidar_mount import Mount
+    from sim.lidar import Lidar
+    from sim.survey import SurveyParams, run_survey
 
     mount = Mount.from_config(config.lidar)
     lidar = Lidar(mount=mount, seed=plant.seed)
@@ -225,9 +225,9 @@ def _detect_live(out: Path, plant, config, live, stage) -> dict[str, Any]:
     """Windrows from the live map the moment the drive ends (in this process,
     as the mapping process would), timed from the survey's end; then the map
     (plant.ply) and its top view (map.png) for the record."""
-    from nav.windrows.cloud_io import write_cloud
     from nav.windrows.detect import DetectParams, detect
     from nav.windrows.geojson import write_windrows
+    from sensing.cloud_io import write_cloud
 
     t_end = time.perf_counter()
     cloud = live.cloud()
@@ -320,7 +320,7 @@ def _drive_and_report(
             if done or not nav.running:
                 break
             if guard is not None and guard != "none":
-                from bench.guard_bench import stopped_for_object
+                from bench.analysis.guard_checks import stopped_for_object
 
                 if stopped_for_object(st):
                     done = "GUARD protective stop: the machine stands before the object"
@@ -347,13 +347,14 @@ def _report(
 ) -> dict[str, Any]:
     import shapely
 
-    from bench import commands, metrics, plots
-    from bench.follow_analysis import analyse_log, follow_commands, read_log
+    from bench import commands
+    from bench.analysis import metrics, plots
+    from bench.analysis.follow import analyse_log, follow_commands, read_log
+    from bench.analysis.report import check_expectations, write_summary
+    from bench.analysis.windrow_metrics import end_errors, summarise
+    from bench.analysis.windrow_plots import plot_drum, plot_lateral, plot_route_run
     from bench.paths import TargetPath
-    from bench.report import check_expectations, write_summary
     from bench.scenario import Expect
-    from bench.windrow_metrics import end_errors, summarise
-    from bench.windrow_plots import plot_drum, plot_lateral, plot_route_run
     from nav.route.site import read_site
     from nav.windrows.geojson import read_windrows
 
@@ -484,7 +485,7 @@ def _report(
             "within": bool(after <= LIVE_WINDROWS_S),
         }
     if st.guard is not None:
-        from bench.guard_bench import guard_checks
+        from bench.analysis.guard_checks import guard_checks
 
         extra["guard"] = guard_checks(st, checks, row)
     summary_path = write_summary(out, data.metrics, checks, extra)
@@ -515,9 +516,9 @@ def _route_for_plot(windrows, out: Path):
 def _heightmap(out: Path, plant, origin_xy):
     """Height above ground of the LiDAR map on a 0.25 m grid (for the route figure)."""
     try:
-        from nav.windrows.cloud_io import read_cloud
         from nav.windrows.ground import fit_ground
         from nav.windrows.plot import height_raster
+        from sensing.cloud_io import read_cloud
 
         cloud = read_cloud(out / "plant.ply") if (out / "plant.ply").exists() else None
     except Exception:  # noqa: BLE001 - the figure can do without it

@@ -15,7 +15,7 @@ The nav process of the design, as ``turner nav --follow PLAN``:
 
 The antennas' mounting (lever arm forward, left, up; heading baseline offset)
 and the filter's noise model come from ``--sensors FILE`` (its ``[mounting]``
-and ``[filter]`` tables, as the bench writes them), else nav/sensor_specs.py's
+and ``[filter]`` tables, as the bench writes them), else sensing/sensor_specs.py's
 turner mounting and the correlated (datasheet) error model.
 
 Phases: wait for a fix and a heading (the filter initialises from them),
@@ -27,7 +27,7 @@ AUTO while following (safe stop, disable, maintenance switch) navigation
 stops following and commands zero: resuming is an operator act.
 
 The plan and the sensors file: nav/follow_plan.py; the process from start to
-end: nav/follow_run.py; the log, afterwards: bench/follow_analysis.py.
+end: nav/follow_run.py; the log, afterwards: bench/analysis/follow.py.
 """
 
 from __future__ import annotations

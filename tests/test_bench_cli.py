@@ -23,7 +23,7 @@ TARGETS = {
     "run": ("bench.runner", "run_scenario"),
     "windrow": ("bench.windrow", "run_windrow"),
     "guard": ("bench.guard_bench", "run_guard_scenario"),
-    "faults": ("bench.fault_campaign", "run_campaign"),
+    "faults": ("bench.faults.campaign", "run_campaign"),
     "compost": ("bench.compost_season", "run_season"),
 }
 COMMON = {"-h", "--help", "--log-level"}

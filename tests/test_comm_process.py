@@ -1,4 +1,4 @@
-"""The scan process and the communication process (issue 17): the process image
+"""The scan process and the communication process: the process image
 in shared memory, and the supervisor that restarts a dead or hung OPC-UA process.
 
 Real components: the asyncua server (OpcUaGateway) on loopback, real clients,
@@ -22,7 +22,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bench.opcua_attacks import _args, _call, _close, _connect
+from bench.faults.opcua_attacks import _args, _call, _close, _connect
 from dbc.contract import Mode
 from gateway.comm_image import COMMAND_FMT, GRANT_BITS, CommSide, ScanSide
 from gateway.opcua_server import OpcUaGateway

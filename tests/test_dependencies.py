@@ -72,11 +72,26 @@ DEPLOYMENTS = {
     (): _modules("plc/*.py", "gateway/*.py", "safety/*.py", "dbc/__init__.py") + ["turner.cli"],
     ("nav",): [
         m
-        for m in _modules("nav/*.py", "nav/route/*.py", "dbc/compost_probe.py")
+        for m in _modules(
+            "nav/*.py",
+            "nav/route/*.py",
+            "dbc/compost_probe.py",
+            "sensing/frames.py",  # the contracts navigation reads its sensors by
+            "sensing/nmea.py",
+            "sensing/sensor_specs.py",
+        )
         if m != "nav.route.plot"  # the route's figure: with the windrow stack's plotting
     ]
     + ["turner.route"],
-    ("windrows",): _modules("nav/windrows/*.py", "nav/route/plot.py") + ["turner.windrows"],
+    ("windrows",): _modules(
+        "nav/windrows/*.py",
+        "nav/route/plot.py",
+        "sensing/cloud_io.py",  # the contracts of the mapping drive's files
+        "sensing/lidar_mount.py",
+        "sensing/tum.py",
+        "sensing/windrow_ids.py",
+    )
+    + ["turner.windrows"],
     ("server",): _modules("server/*.py") + ["turner.server"],
 }
 
@@ -117,7 +132,20 @@ def test_every_extra_and_no_unused_dependency():
     assert _requirements(("all",)) == _requirements(tuple(e for e in extras if e != "test"))
     sources = "\n".join(
         p.read_text()
-        for pkg in ("plc", "gateway", "safety", "dbc", "nav", "bench", "server", "turner")
+        for pkg in (
+            "plc",
+            "gateway",
+            "safety",
+            "dbc",
+            "sensing",
+            "nav",
+            "sim",
+            "guard",
+            "bench",
+            "benchmarks",
+            "server",
+            "turner",
+        )
         for p in (ROOT / pkg).rglob("*.py")
     )
     imported = set(re.findall(r"^\s*(?:from|import) ([A-Za-z_]\w*)", sources, re.M))

@@ -1,6 +1,6 @@
-"""The guard process's core (turner/guard.py GuardNode) with the real DBC and
+"""The guard process's core (guard/node.py GuardNode) with the real DBC and
 the receiver's E2E state machine; the LiDAR frames are the bench's real ray
-caster (bench/lidar.py) on a generated plant."""
+caster (sim/lidar.py) on a generated plant."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from dbc import e2e_profile, load_database
+from guard.node import GuardNode
 from plc.config import TurnerConfig
 from safety.e2e import E2EReceiver, E2ESender, E2EStatus
-from turner.guard import GuardNode
 
 pytestmark = pytest.mark.hazard("H16")
 
@@ -33,10 +33,10 @@ def _decode(data: bytes) -> dict:
 def frames():
     """Two frames from the demo plant's start pose (the approach is empty) and
     one with a person standing 4 m ahead of the front."""
-    from bench.guard_scene import PERSON_STANDING
-    from bench.lidar import Lidar, MovingObject, Scene, pose_on_ground
-    from bench.plants import generate
-    from nav.windrows.mapping import Mount
+    from sensing.lidar_mount import Mount
+    from sim.guard_scene import PERSON_STANDING
+    from sim.lidar import Lidar, MovingObject, Scene, pose_on_ground
+    from sim.plants import generate
 
     plant = generate(1, "demo")
     scene = Scene(plant)
@@ -203,19 +203,19 @@ def test_the_frame_counter_counts_the_frames_judged(frames):
 
 
 def _serve(node: GuardNode):
-    """A real frame stream on loopback (bench/guard_scene.py's FrameServer) read
+    """A real frame stream on loopback (sim/guard_scene.py's FrameServer) read
     by the guard's reader thread, as `turner guard` runs it."""
     import threading
     import time
 
-    from bench.guard_scene import FrameServer
-    from turner.guard import _judge_frames
+    from guard.frames import judge_frames
+    from sim.guard_scene import FrameServer
 
     server = FrameServer(0)
     stop = threading.Event()
     t0 = time.monotonic()
     reader = threading.Thread(
-        target=_judge_frames, args=(node, "127.0.0.1", server.port, None, stop, t0), daemon=True
+        target=judge_frames, args=(node, "127.0.0.1", server.port, None, stop, t0), daemon=True
     )
     reader.start()
     deadline = time.monotonic() + 5.0

@@ -202,7 +202,7 @@ def _run_scenario(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print(f"\ninterrupted; every process stopped; partial run in {out}", file=sys.stderr)
         return 130
-    from bench.report import format_summary
+    from bench.analysis.report import format_summary
 
     print(format_summary(summary))
     print(f"run folder: {out.resolve()}")
@@ -227,7 +227,7 @@ def _run_guard(args: argparse.Namespace) -> int:
 
 def _run_faults(args: argparse.Namespace) -> int:
     """`turner bench faults`: the fault campaign (bench/fault_campaign.py)."""
-    from bench.fault_campaign import run_campaign
+    from bench.faults.campaign import run_campaign
 
     return run_campaign(args)
 

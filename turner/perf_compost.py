@@ -1,12 +1,12 @@
 """`turner perf compost --json`: the compost chain's figures: ingest rate into
 SQLite and PostgreSQL, the 6-month daily query over a year of 10 turners, and
 the PLC scan's jitter with the uplink running against without it
-(bench/perf_compost.py has how).
+(benchmarks/compost.py has how).
 
 Examples:
   turner perf compost --json
   turner perf compost --only scan --rounds 3             # as turner plc runs
-  turner perf compost --only scan --layout thread        # before issue 17
+  turner perf compost --only scan --layout thread        # one process
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         choices=("process", "thread"),
         default="process",
         help="scan: process (the communication process, as `turner plc` runs) or thread "
-        "(the OPC-UA server and uplink in the scan's process, before issue 17)",
+        "(the OPC-UA server and uplink in the scan's process)",
     )
     parser.add_argument(
         "--only", default="ingest,query,scan", help="comma-separated subset of ingest,query,scan"
@@ -45,7 +45,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.perf_compost import CompostBenchSettings, measure
+    from benchmarks.compost import CompostBenchSettings, measure
     from turner.settings import from_args
 
     settings = from_args(CompostBenchSettings, args)

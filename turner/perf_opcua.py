@@ -1,10 +1,10 @@
 """`turner perf opcua`: OPC-UA command -> program input latency, and the scan's
 jitter while navigation commands at 50 Hz and a second client storms the
-server, interleaved with the empty task's floor (bench/perf_opcua.py has how).
+server, interleaved with the empty task's floor (benchmarks/opcua.py has how).
 
 Examples:
   turner perf opcua --json
-  turner perf opcua --layout thread --rt-priority 0 --no-gc-freeze   # before issue 17
+  turner perf opcua --layout thread --rt-priority 0 --no-gc-freeze   # one process
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         choices=("process", "thread"),
         default="process",
         help="process: OPC-UA in the communication process, as `turner plc` runs it; "
-        "thread: the gateway in the scan's process (the layout before issue 17)",
+        "thread: the gateway in the scan's process (the single-process layout)",
     )
     parser.add_argument("--rounds", type=int, default=4, help="rounds of the four phases")
     parser.add_argument("--block-s", type=float, default=5.0, help="length of one phase block")
@@ -77,7 +77,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.perf_opcua import OpcuaBenchSettings, human, measure
+    from benchmarks.opcua import OpcuaBenchSettings, human, measure
     from turner.settings import from_args
 
     settings = from_args(OpcuaBenchSettings, args)
