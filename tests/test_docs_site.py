@@ -4,10 +4,11 @@ The site is built once, into a temporary folder, by the same command a reader ru
 Strict mode turns every warning into a failure, and mkdocs.yml's `validation` makes
 warnings of what mkdocs can check: a link to a page that does not exist, a link to a
 heading that does not exist (anchors), a page left out of the navigation, an absolute
-link. Files outside docs/ (the code, `results/<date>/...`) cannot be checked by mkdocs
-and would be dead links on the built site, so the pages name them as code spans, never
-as links; `test_no_page_links_out_of_the_site` fails on such a link. The README is not
-part of the site: its links into docs/ are checked here, file by file.
+link. Files outside docs/ (the code, `results/<date>/...`) are not part of the site:
+mkdocs cannot check them and they would be dead links on the built site, so the pages
+name them as code spans, never as links (mkdocs reports such a link as not found, and
+`test_no_page_links_out_of_the_site` names each one). The README is not part of the
+site: its links into docs/ are checked here, file by file.
 
 The configuration reference is generated when the site is built (docs/hooks/
 config_reference.py), so it cannot be stale; the build test checks that every key of
@@ -16,6 +17,7 @@ config_reference.py), so it cannot be stale; the build test checks that every ke
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -76,10 +78,12 @@ def site(tmp_path_factory) -> Path:
         capture_output=True,
         text=True,
         timeout=300,
+        # Material's banner about MkDocs 2.0 is not a build warning; its switch is this.
+        env={**os.environ, "NO_MKDOCS_2_WARNING": "1"},
     )
     log = proc.stdout + proc.stderr
     assert proc.returncode == 0, log[-5000:]
-    assert "WARNING" not in log, log[-5000:]
+    assert not re.search(r"^(WARNING|ERROR)\b", log, re.M), log[-5000:]
     return out
 
 
