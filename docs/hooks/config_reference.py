@@ -40,14 +40,18 @@ def render() -> str:
             value = getattr(model, name)
             (tables if isinstance(value, Strict) else scalars).append((name, info, value))
         if scalars:
-            readers = "every process" if top in site_sections else "the PLC"
+            readers = (
+                "Shared: every process reads and checks it (`siteconf/config.py`)."
+                if top in site_sections
+                else "The PLC's own: only the PLC reads it (`plc/config.py`)."
+            )
             out.append(f"### `[{prefix}]`")
             out.append("")
             doc = (type(model).__doc__ or "").strip().split("\n\n")[0]
             if doc:
                 out.append(" ".join(line.strip() for line in doc.splitlines()))
                 out.append("")
-            out.append(f"Read by {readers}.")
+            out.append(readers)
             out.append("")
             out.append("| key | default | unit | description |")
             out.append("| --- | --- | --- | --- |")
