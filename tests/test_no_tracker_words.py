@@ -2,8 +2,7 @@
 
 A reader of the code meets "the protective field" or "the communication
 process", not the number of the ticket that asked for it. Only the run
-artefacts (results/, and bench/results/ until they move there) keep the
-words they were written with.
+artefacts (results/) keep the words they were written with.
 """
 
 from __future__ import annotations
@@ -16,8 +15,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 TRACKER_WORD = re.compile(rb"issue \d+", re.IGNORECASE)
-KEPT_AS_WRITTEN = ("results/", "bench/results/")  # run artefacts
-NOT_YET = ("README.md", "docs/")  # TODO docs and README: reworded on the docs branch
+KEPT_AS_WRITTEN = ("results/",)  # run artefacts
 
 
 def _tracked_files() -> list[str]:
@@ -36,7 +34,7 @@ def _tracked_files() -> list[str]:
 def test_no_issue_numbers_outside_the_results():
     found = []
     for name in _tracked_files():
-        if name.startswith(KEPT_AS_WRITTEN + NOT_YET):
+        if name.startswith(KEPT_AS_WRITTEN):
             continue
         path = ROOT / name
         if not path.is_file():
