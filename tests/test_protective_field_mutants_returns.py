@@ -83,3 +83,14 @@ def test_a_stop_or_warning_verdict_reports_its_returns_in_the_field_and_near_the
     assert v.field_returns == returns_in_field(cloud, 0.0, v.warning_length_m + P.lookahead_m, P)
     assert v.field_returns >= P.min_returns
     assert v.near_returns == 3
+
+
+def test_a_cloud_given_as_rows_with_a_missing_value_counts_it_as_no_return():
+    """A cloud may come as any array-like of numbers, e.g. a list of rows;
+    each is read as float, and a missing value (None, read as NaN) is no
+    return: not counted among the finite ones, not near the sensor."""
+    # returns_near_sensor_7 / _9 (the rows kept as objects: no float, TypeError)
+    at_window = [P.sensor_x_m, P.sensor_y_m, P.sensor_z_m - 0.1]
+    rows = [[None, 0.0, 0.0], at_window, [P.front_x_m + 0.5, 0.0, 0.0]]
+    assert returns_near_sensor(rows, P) == (2, 1)
+    assert returns_in_field(rows, 0.0, 1.0, P) == 1
