@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.opcua import _North, _pct, _pin
+from benchmarks.opcua import _North, _pct, _pin, pool_phase
 
 PHASES = ("floor", "idle", "scrape")
 
@@ -240,15 +240,7 @@ def measure(
         "phases": {},
     }
     for name in PHASES:
-        js: list[float] = []
-        es: list[float] = []
-        p99s: list[float] = []
-        for s0, s1, _t0, _t1, _o in blocks[name]:
-            lo, hi = max(s0 - offset, 0), max(s1 - offset, 0)
-            js += jitter[lo:hi]
-            es += execs[lo:hi]
-            if hi > lo:
-                p99s.append(float(np.percentile(jitter[lo:hi], 99)))
+        js, es, p99s = pool_phase(blocks[name], jitter, execs, offset)
         entry: dict[str, Any] = {
             "scans": sum(b[1] - b[0] for b in blocks[name]),
             "overruns": sum(b[4] for b in blocks[name]),

@@ -182,6 +182,24 @@ async def _storm_role(args: ClientRole) -> None:
 # ---------------------------------------------------------------- the bench
 
 
+def pool_phase(
+    phase_blocks: list, jitter: list[float], execs: list[float], offset: int
+) -> tuple[list[float], list[float], list[float]]:
+    """One phase's interleaved blocks pooled: its scans' jitter and execution
+    times, and each block's own p99 jitter (the blocks are (first scan, end scan,
+    t0, t1, overruns), the scan indices ``offset`` ahead of the lists)."""
+    js: list[float] = []
+    es: list[float] = []
+    p99s: list[float] = []
+    for s0, s1, _t0, _t1, _o in phase_blocks:
+        lo, hi = max(s0 - offset, 0), max(s1 - offset, 0)
+        js += jitter[lo:hi]
+        es += execs[lo:hi]
+        if hi > lo:
+            p99s.append(float(np.percentile(jitter[lo:hi], 99)))
+    return js, es, p99s
+
+
 def _pct(values: Any) -> dict[str, float] | None:
     a = np.asarray(values, dtype=float)
     if a.size == 0:
@@ -528,20 +546,8 @@ def measure(args: OpcuaBenchSettings) -> dict[str, Any]:
         "storm_requests": storm_data["requests"],
     }
 
-    def pooled(phase: str) -> tuple[list[float], list[float], list[float]]:
-        js: list[float] = []
-        es: list[float] = []
-        p99s: list[float] = []
-        for s0, s1, _t0, _t1, _o in blocks[phase]:
-            lo, hi = max(s0 - offset, 0), max(s1 - offset, 0)
-            js += jitter[lo:hi]
-            es += execs[lo:hi]
-            if hi > lo:
-                p99s.append(float(np.percentile(jitter[lo:hi], 99)))
-        return js, es, p99s
-
     for name in PHASES:
-        js, es, p99s = pooled(name)
+        js, es, p99s = pool_phase(blocks[name], jitter, execs, offset)
         entry: dict[str, Any] = {
             "scans": sum(b[1] - b[0] for b in blocks[name]),
             "overruns": sum(b[4] for b in blocks[name]),
