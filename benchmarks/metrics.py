@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.opcua import _North, _pct, _pin, pool_phase
+from benchmarks.opcua import _North, _pct, _pin, phase_entry
 
 PHASES = ("floor", "idle", "scrape")
 
@@ -240,14 +240,7 @@ def measure(
         "phases": {},
     }
     for name in PHASES:
-        js, es, p99s = pool_phase(blocks[name], jitter, execs, offset)
-        entry: dict[str, Any] = {
-            "scans": sum(b[1] - b[0] for b in blocks[name]),
-            "overruns": sum(b[4] for b in blocks[name]),
-            "jitter_s": _pct(js),
-            "jitter_p99_per_block_s": p99s,
-            "exec_s": _pct(es) if name != "floor" else None,
-        }
+        entry: dict[str, Any] = phase_entry(name, blocks[name], jitter, execs, offset)
         if name == "scrape":
             inside = [
                 row

@@ -200,6 +200,21 @@ def pool_phase(
     return js, es, p99s
 
 
+def phase_entry(
+    name: str, phase_blocks: list, jitter: list[float], execs: list[float], offset: int
+) -> dict[str, Any]:
+    """A phase's JSON entry: scans, overruns, pooled jitter and execution time (none
+    for the empty floor task), each block's p99 jitter."""
+    js, es, p99s = pool_phase(phase_blocks, jitter, execs, offset)
+    return {
+        "scans": sum(b[1] - b[0] for b in phase_blocks),
+        "overruns": sum(b[4] for b in phase_blocks),
+        "jitter_s": _pct(js),
+        "jitter_p99_per_block_s": p99s,
+        "exec_s": _pct(es) if name != "floor" else None,
+    }
+
+
 def _pct(values: Any) -> dict[str, float] | None:
     a = np.asarray(values, dtype=float)
     if a.size == 0:
@@ -547,14 +562,7 @@ def measure(args: OpcuaBenchSettings) -> dict[str, Any]:
     }
 
     for name in PHASES:
-        js, es, p99s = pool_phase(blocks[name], jitter, execs, offset)
-        entry: dict[str, Any] = {
-            "scans": sum(b[1] - b[0] for b in blocks[name]),
-            "overruns": sum(b[4] for b in blocks[name]),
-            "jitter_s": _pct(js),
-            "jitter_p99_per_block_s": p99s,
-            "exec_s": _pct(es) if name != "floor" else None,
-        }
+        entry: dict[str, Any] = phase_entry(name, blocks[name], jitter, execs, offset)
         if name in ("nav", "nav_storm"):
             sends = [
                 (hb, t)
