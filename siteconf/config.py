@@ -25,6 +25,7 @@ from pydantic import BaseModel, Field, ValidationError, model_validator
 from dbc.contract import BITRATE_BPS
 from safety.params import Limits, Machine, Stop, Strict
 from siteconf.deploy import Deploy, Metrics
+from siteconf.sensors import Sensors
 
 # The bench site, the default local ENU origin (lat_deg, lon_deg, h_m) of
 # navigation and of the MCU simulator's GNSS.
@@ -217,6 +218,7 @@ class SiteConfig(Strict):
     can: Can = Field(default_factory=Can)
     opcua: OpcUa = Field(default_factory=OpcUa)
     lidar: Lidar = Field(default_factory=Lidar)
+    sensors: Sensors = Field(default_factory=Sensors)  # the wire (siteconf/sensors.py)
     route: Route = Field(default_factory=Route)
     guard: Guard = Field(default_factory=Guard)
     identification: Identification = Field(default_factory=Identification)
