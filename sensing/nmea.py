@@ -1,4 +1,5 @@
-"""NMEA 0183 for the dual-antenna RTK receiver: GGA (position, fix) and HDT (heading).
+"""NMEA 0183 for the dual-antenna RTK receiver: GGA (position, fix), HDT (heading),
+GST (the receiver's own error estimate), ZDA and RMC (the date).
 
 Parsing uses pynmea2 with strict checksums: a sentence with a wrong or a
 missing checksum is counted and dropped, never half-used; so is a sentence
@@ -7,6 +8,11 @@ counted as ignored. The formatters write what the bench's GNSS simulator
 sends: latitude and longitude with 8 decimals of minutes (1.9e-5 m; the
 common 4-5 decimals would quantise an RTK fix to 2-18 cm).
 
+GST's latitude and longitude sigmas are what the receiver believes its
+position error is (one sigma, metres); navigation takes them as the fix's
+measurement noise. GGA carries only the time of day: ZDA (or RMC) gives the
+date, so the receiver's UTC becomes a full time for the clock estimate.
+
 GGA's altitude is above mean sea level and its geoidal separation is given
 separately; ``GgaFix.h_m`` is their sum, the ellipsoidal height the WGS84
 frame in ``sensing.frames`` expects.
@@ -14,6 +20,8 @@ frame in ``sensing.frames`` expects.
 
 from __future__ import annotations
 
+import calendar
+import datetime as dt
 import math
 from dataclasses import dataclass
 from enum import IntEnum
@@ -70,18 +78,69 @@ class HdtHeading:
         return heading_deg_to_yaw(self.heading_deg)
 
 
+@dataclass(frozen=True, slots=True)
+class GstError:
+    """A GST sentence: the receiver's error estimate of the epoch at ``utc_s`` (1 sigma, m).
+
+    Any figure may be empty (None): a receiver without an estimate says nothing."""
+
+    utc_s: float | None
+    rms_m: float | None  # RMS of the range residuals
+    semi_major_m: float | None  # error ellipse
+    semi_minor_m: float | None
+    orientation_deg: float | None  # of the semi-major axis, clockwise from true north
+    lat_sigma_m: float | None  # north
+    lon_sigma_m: float | None  # east
+    alt_sigma_m: float | None
+
+
+@dataclass(frozen=True, slots=True)
+class ZdaTime:
+    """A ZDA sentence: the receiver's UTC date and time."""
+
+    utc_s: float  # seconds of the UTC day
+    date: dt.date
+
+    @property
+    def unix_s(self) -> float:
+        return calendar.timegm(self.date.timetuple()) + self.utc_s
+
+
+@dataclass(frozen=True, slots=True)
+class RmcFix:
+    """An RMC sentence: time, date, validity, position, speed and course over ground."""
+
+    utc_s: float | None
+    date: dt.date | None
+    valid: bool  # status A (else V: no fix)
+    lat_deg: float | None
+    lon_deg: float | None
+    speed_mps: float | None
+    course_deg: float | None  # clockwise from true north
+
+    @property
+    def unix_s(self) -> float | None:
+        if self.utc_s is None or self.date is None:
+            return None
+        return calendar.timegm(self.date.timetuple()) + self.utc_s
+
+
 @dataclass(slots=True)
 class NmeaCounters:
     sentences: int = 0  # lines seen (non-empty)
     gga: int = 0
     hdt: int = 0
+    gst: int = 0
+    zda: int = 0
+    rmc: int = 0
     checksum_errors: int = 0  # wrong or missing checksum: dropped
     malformed: int = 0  # unparsable fields, out of range, overlong line: dropped
     ignored: int = 0  # valid sentences of other types
     no_heading: int = 0  # HDT with an empty heading (baseline not resolved)
 
 
-NmeaMessage = GgaFix | HdtHeading
+NmeaMessage = GgaFix | HdtHeading | GstError | ZdaTime | RmcFix
+KNOTS_TO_MPS = 1852.0 / 3600.0
 
 
 def _utc_seconds(raw: str) -> float | None:
@@ -150,8 +209,69 @@ def _gga(msg: pynmea2.GGA) -> GgaFix:
     )
 
 
+def _sigma(raw: str) -> float | None:
+    v = _opt_float(raw)
+    if v is not None and v < 0.0:
+        raise ValueError(f"negative sigma {raw!r}")
+    return v
+
+
+def _gst(d: list[str]) -> GstError:
+    orient = _opt_float(d[4])
+    if orient is not None and not 0.0 <= orient <= 360.0:
+        raise ValueError(f"orientation out of range {d[4]!r}")
+    return GstError(
+        utc_s=_utc_seconds(d[0]),
+        rms_m=_sigma(d[1]),
+        semi_major_m=_sigma(d[2]),
+        semi_minor_m=_sigma(d[3]),
+        orientation_deg=orient,
+        lat_sigma_m=_sigma(d[5]),
+        lon_sigma_m=_sigma(d[6]),
+        alt_sigma_m=_sigma(d[7]),
+    )
+
+
+def _zda(d: list[str]) -> ZdaTime:
+    utc = _utc_seconds(d[0])
+    if utc is None:
+        raise ValueError("ZDA without a time")
+    return ZdaTime(utc, dt.date(int(d[3]), int(d[2]), int(d[1])))
+
+
+def _rmc(d: list[str]) -> RmcFix:
+    if d[1] not in ("A", "V"):
+        raise ValueError(f"bad RMC status {d[1]!r}")
+    lat = lon = None
+    if d[2] != "" or d[4] != "":
+        lat = _dm_to_deg(d[2], d[3], "N", "S", 2)
+        lon = _dm_to_deg(d[4], d[5], "E", "W", 3)
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            raise ValueError("coordinate out of range")
+    date = None
+    if d[8] != "":
+        raw = d[8]
+        if len(raw) != 6 or not raw.isdigit():
+            raise ValueError(f"bad RMC date {raw!r}")
+        year = int(raw[4:6])
+        date = dt.date(2000 + year if year < 80 else 1900 + year, int(raw[2:4]), int(raw[0:2]))
+    speed = _opt_float(d[6])
+    course = _opt_float(d[7])
+    if speed is not None and speed < 0.0:
+        raise ValueError("negative speed")
+    return RmcFix(
+        utc_s=_utc_seconds(d[0]),
+        date=date,
+        valid=d[1] == "A",
+        lat_deg=lat,
+        lon_deg=lon,
+        speed_mps=None if speed is None else speed * KNOTS_TO_MPS,
+        course_deg=course,
+    )
+
+
 class NmeaParser:
-    """Turns NMEA text (lines or a byte stream) into GgaFix / HdtHeading, counting rejects."""
+    """Turns NMEA text (lines or a byte stream) into messages, counting rejects."""
 
     def __init__(self) -> None:
         self.counters = NmeaCounters()
@@ -188,6 +308,18 @@ class NmeaParser:
                     raise ValueError(f"heading out of range {raw!r}")
                 c.hdt += 1
                 return HdtHeading(heading % 360.0)
+            if isinstance(msg, pynmea2.GST):
+                gst = _gst(msg.data)
+                c.gst += 1
+                return gst
+            if isinstance(msg, pynmea2.ZDA):
+                zda = _zda(msg.data)
+                c.zda += 1
+                return zda
+            if isinstance(msg, pynmea2.RMC):
+                rmc = _rmc(msg.data)
+                c.rmc += 1
+                return rmc
         except (ValueError, IndexError, TypeError):
             c.malformed += 1
             return None
@@ -291,6 +423,89 @@ def format_hdt(heading_deg: float | None, talker: str = "GN") -> str:
     """An HDT sentence with checksum; None gives the empty heading of an unresolved baseline."""
     text = "" if heading_deg is None else f"{heading_deg % 360.0:.3f}"
     return str(pynmea2.HDT(talker, "HDT", (text, "T")))
+
+
+def _fmt_sigma(value_m: float | None) -> str:
+    return "" if value_m is None else f"{value_m:.4f}"
+
+
+def format_gst(
+    utc_s: float,
+    lat_sigma_m: float | None,
+    lon_sigma_m: float | None,
+    alt_sigma_m: float | None,
+    rms_m: float | None = None,
+    semi_major_m: float | None = None,
+    semi_minor_m: float | None = None,
+    orientation_deg: float | None = None,
+    talker: str = "GN",
+) -> str:
+    """A GST sentence with checksum. Without an ellipse given, it is the axis-aligned one
+    of the two sigmas (semi-major along the larger)."""
+    if semi_major_m is None and lat_sigma_m is not None and lon_sigma_m is not None:
+        semi_major_m, semi_minor_m = max(lat_sigma_m, lon_sigma_m), min(lat_sigma_m, lon_sigma_m)
+        orientation_deg = 0.0 if lat_sigma_m >= lon_sigma_m else 90.0
+    fields = (
+        _fmt_utc(utc_s),
+        _fmt_sigma(rms_m),
+        _fmt_sigma(semi_major_m),
+        _fmt_sigma(semi_minor_m),
+        "" if orientation_deg is None else f"{orientation_deg % 360.0:.1f}",
+        _fmt_sigma(lat_sigma_m),
+        _fmt_sigma(lon_sigma_m),
+        _fmt_sigma(alt_sigma_m),
+    )
+    return str(pynmea2.GST(talker, "GST", fields))
+
+
+def format_zda(unix_s: float, talker: str = "GN") -> str:
+    """A ZDA sentence (UTC, no local zone) with checksum."""
+    day = math.floor(unix_s / 86400.0)
+    date = dt.date(1970, 1, 1) + dt.timedelta(days=day)
+    utc = unix_s - day * 86400.0
+    if _fmt_utc(utc).startswith("24") or round(utc * 100.0) >= 8_640_000:
+        date, utc = date + dt.timedelta(days=1), 0.0  # rounded into the next day
+    fields = (_fmt_utc(utc), f"{date.day:02d}", f"{date.month:02d}", f"{date.year:04d}", "00", "00")
+    return str(pynmea2.ZDA(talker, "ZDA", fields))
+
+
+def format_rmc(
+    unix_s: float,
+    lat_deg: float | None,
+    lon_deg: float | None,
+    speed_mps: float | None = 0.0,
+    course_deg: float | None = None,
+    talker: str = "GN",
+) -> str:
+    """An RMC sentence with checksum; status V (no position) without a position."""
+    day = math.floor(unix_s / 86400.0)
+    utc = unix_s - day * 86400.0
+    if round(utc * 100.0) >= 8_640_000:
+        day, utc = day + 1, 0.0
+    date = dt.date(1970, 1, 1) + dt.timedelta(days=day)
+    valid = lat_deg is not None and lon_deg is not None
+    if valid:
+        lat, lat_dir = _fmt_dm(lat_deg, 2), ("N" if lat_deg >= 0.0 else "S")  # type: ignore[arg-type]
+        lon, lon_dir = _fmt_dm(lon_deg, 3), ("E" if lon_deg >= 0.0 else "W")  # type: ignore[arg-type]
+        mode = "R"  # RTK (the receiver's own mode letter: a detail)
+    else:
+        lat = lat_dir = lon = lon_dir = ""
+        mode = "N"
+    fields = (
+        _fmt_utc(utc),
+        "A" if valid else "V",
+        lat,
+        lat_dir,
+        lon,
+        lon_dir,
+        "" if speed_mps is None else f"{speed_mps / KNOTS_TO_MPS:.3f}",
+        "" if course_deg is None else f"{course_deg % 360.0:.2f}",
+        f"{date.day:02d}{date.month:02d}{date.year % 100:02d}",
+        "",
+        "",
+        mode,
+    )
+    return str(pynmea2.RMC(talker, "RMC", fields))
 
 
 def utc_age_s(utc_s: float, now_utc_s: float) -> float:
