@@ -136,6 +136,7 @@ class NmeaCounters:
     checksum_errors: int = 0  # wrong or missing checksum: dropped
     malformed: int = 0  # unparsable fields, out of range, overlong line: dropped
     ignored: int = 0  # valid sentences of other types
+    garbage: int = 0  # lines that are no sentence at all (no '$', not ASCII, overlong): dropped
     no_heading: int = 0  # HDT with an empty heading (baseline not resolved)
 
 
@@ -277,6 +278,7 @@ class NmeaParser:
         self.counters = NmeaCounters()
         self._buffer = bytearray()
         self._overlong = False
+        self.last_gga_line = ""  # the latest good GGA as received (the NTRIP client sends it)
 
     def feed_line(self, line: str) -> NmeaMessage | None:
         """One sentence (with or without line ending) -> message, or None if dropped."""
@@ -285,6 +287,9 @@ class NmeaParser:
             return None
         c = self.counters
         c.sentences += 1
+        if not line.startswith(("$", "!")):
+            c.garbage += 1
+            return None
         try:
             msg = pynmea2.parse(line, check=True)
         except pynmea2.ChecksumError:
@@ -342,17 +347,19 @@ class NmeaParser:
             if self._overlong or len(raw) > MAX_LINE_BYTES:
                 self._overlong = False
                 self.counters.sentences += 1
-                self.counters.malformed += 1
+                self.counters.garbage += 1
                 continue
             try:
                 text = raw.decode("ascii")
             except UnicodeDecodeError:
                 self.counters.sentences += 1
-                self.counters.malformed += 1
+                self.counters.garbage += 1
                 continue
             msg = self.feed_line(text)
             if msg is not None:
                 out.append(msg)
+                if isinstance(msg, GgaFix):
+                    self.last_gga_line = text.strip()
         return out
 
 

@@ -154,8 +154,8 @@ def test_malformed_fields_counted_and_dropped(body):
 
 def test_other_sentences_ignored():
     parser = NmeaParser()
-    rmc = _with_checksum("GPRMC,123519,A,4807.038,N,01131.000,E,022.4,084.4,230394,003.1,W")
-    assert parser.feed_line(rmc) is None
+    vtg = _with_checksum("GPVTG,054.7,T,034.4,M,005.5,N,010.2,K")
+    assert parser.feed_line(vtg) is None
     assert parser.counters.ignored == 1
 
 
@@ -173,7 +173,8 @@ def test_stream_framing_and_garbage():
     for i in range(0, len(stream), 7):  # arbitrary chunking
         msgs.extend(parser.feed(stream[i : i + 7]))
     assert [type(m) for m in msgs] == [GgaFix, HdtHeading]
-    assert parser.counters.malformed == 2
+    assert parser.counters.garbage == 2  # not ASCII, overlong: no sentence at all
+    assert parser.counters.malformed == 0
 
 
 @given(cuts=st.lists(st.integers(0, 400), max_size=20))
