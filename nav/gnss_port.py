@@ -17,6 +17,7 @@ trusted, for the nav log.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections.abc import Callable
@@ -86,10 +87,8 @@ class GnssPort:
         with self._lock:
             port, self._serial = self._serial, None
         if port is not None:
-            try:
+            with contextlib.suppress(OSError, serial.SerialException):
                 port.close()
-            except (OSError, serial.SerialException):
-                pass
 
     def write(self, data: bytes) -> bool:
         """Send bytes (RTCM) to the receiver; False if the port is not open or failed."""

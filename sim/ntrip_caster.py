@@ -12,6 +12,7 @@ outage); ``start`` brings it back on the same port.
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import threading
 import time
@@ -130,10 +131,8 @@ class NtripCaster:
         with self._lock:
             clients, self._clients = self._clients, []
         for c in clients:
-            try:
+            with contextlib.suppress(OSError):
                 c.shutdown(socket.SHUT_RDWR)
-            except OSError:
-                pass
             c.close()
         for t in self._threads:
             t.join(timeout=2.0)
