@@ -2,7 +2,9 @@
 
 hub (python-can-remote, virtual backend, candump log of every frame) ->
 MCU simulator with the plant (truth CSV; with ``gnss=True`` also the sensor
-simulator: GNSS NMEA on a TCP port and the IMU with bias) -> IO/operator
+simulator: the RTK receiver's NMEA on a TCP port, its fix following the RTCM
+that navigation forwards from the bench's NTRIP caster, a thread here on
+loopback with a credentials file written for it; and the IMU with bias) -> IO/operator
 panel -> PLC (CAN link + OPC-UA server) -> navigation (`turner nav --script`,
 or `--follow` closed loop on the simulated sensors). Each process
 logs to `<run_dir>/<name>.log`; `bus.log` is the hub's record of the bus,
@@ -18,6 +20,8 @@ state.
 from __future__ import annotations
 
 import asyncio
+import json
+import os
 import re
 import shutil
 import subprocess
@@ -104,6 +108,8 @@ class Stack:
         self.gnss = gnss  # the MCU simulator also runs the sensor simulator
         self.gnss_args = list(gnss_args or [])  # more mcu-sim --gnss-* options
         self.gnss_port: int | None = None  # its NMEA port, once started
+        self.caster = None  # the NTRIP caster (sim/ntrip_caster.py) with gnss=True
+        self.ntrip_credentials_file = self.run_dir / "ntrip.toml"
         # The protective field guard: None, or the LiDAR scene's
         # script ("none", "person", ...): mcu-sim streams frames of the plant
         # ``guard_plant`` (LAYOUT:SEED), `turner guard` judges them, the PLC
@@ -187,6 +193,8 @@ class Stack:
             },
             self.extra_config,
         )
+        if self.gnss:
+            config = _merge(config, self._start_caster())
         if self.guard is not None:
             # Pause-tolerant like the rest of the bench profile: on a loaded
             # 2-core VM the ray-cast frames come up to 0.5 s apart and late;
@@ -196,7 +204,9 @@ class Stack:
         self.config_path.write_text(tomli_w.dumps(config))
         can = ["--can-interface", interface, "--can-channel", self.channel]
         x0, y0, yaw0 = self.start_pose
-        sensors = ["--gnss-port", "0", "--imu-sim", *self.gnss_args] if self.gnss else []
+        sensors = (
+            ["--gnss-port", "0", "--gnss-rtcm", "--imu-sim", *self.gnss_args] if self.gnss else []
+        )
         # The nodes start together and are then awaited one by one: their imports
         # overlap (on two cores, and a lot under an emulated CPU, bench/vm.py).
         if self.guard is not None:
@@ -262,6 +272,54 @@ class Stack:
             )  # fmt: skip
         self.t0_monotonic = time.monotonic()
 
+    def _start_caster(self) -> dict[str, Any]:
+        """The NTRIP caster on loopback and navigation's credentials for it: the config."""
+        from sensing.ntrip import NtripCredentials, write_credentials
+        from sim.ntrip_caster import NtripCaster
+        from siteconf.config import DEFAULT_ORIGIN
+
+        credentials = NtripCredentials("turner-bench", "rtk-" + os.urandom(6).hex())
+        write_credentials(self.ntrip_credentials_file, credentials)
+        self.caster = caster = NtripCaster(credentials, station_llh=DEFAULT_ORIGIN)
+        caster.start()
+        return {
+            "sensors": {
+                "gnss": {
+                    "ntrip": {
+                        "enabled": True,
+                        "url": caster.url,
+                        "mountpoint": caster.mountpoint,
+                        "credentials_file": str(self.ntrip_credentials_file),
+                    }
+                }
+            }
+        }
+
+    def _scheduled_outage(self, nav: ManagedProcess) -> None:
+        """TURNER_BENCH_NTRIP_OUTAGE=AFTER_S:FOR_S: the caster gone for a while."""
+        spec = os.environ.get("TURNER_BENCH_NTRIP_OUTAGE", "")
+        if not spec or self.caster is None:
+            return
+        after_s, for_s = (float(v) for v in spec.split(":"))
+        caster = self.caster
+
+        def run() -> None:
+            # A copy of the lines, not wait_for_line: its cursor is the caller's.
+            deadline = time.monotonic() + 300.0 * time_scale()
+            while not any(ln.startswith("SCRIPT START") for ln in nav.lines):
+                if time.monotonic() > deadline or not nav.running:
+                    return
+                time.sleep(0.1)
+            time.sleep(after_s)
+            t0 = time.time()
+            caster.stop()
+            time.sleep(for_s)
+            caster.start()
+            record = {"stopped_unix_s": t0, "restarted_unix_s": time.time(), "port": caster.port}
+            (self.run_dir / "ntrip_outage.json").write_text(json.dumps(record) + "\n")
+
+        threading.Thread(target=run, name="ntrip-outage", daemon=True).start()
+
     def _spawn(
         self,
         name: str,
@@ -292,6 +350,8 @@ class Stack:
             proc = self.procs.get(name)
             if proc is not None:
                 proc.terminate(timeout_s=8.0)
+        if self.caster is not None:
+            self.caster.stop()
 
     # -- actions ----------------------------------------------------------------------
 
@@ -343,6 +403,8 @@ class Stack:
             threading.Thread(
                 target=self._confirm_nav_arm, args=(proc,), name="panel-confirm", daemon=True
             ).start()
+        if follow is not None:
+            self._scheduled_outage(proc)
         if ready:
             proc.wait_for_line(ready, READY_TIMEOUT_S * time_scale())
         return proc

@@ -484,6 +484,28 @@ class PoseEkf:
         """The white noise used for a fix of this quality; None: not used."""
         return self.params.gnss_sigma_m.get(int(quality))
 
+    def gst_white_sigma_m(
+        self, sigma_m: float, quality: FixQuality | int, floor_m: float
+    ) -> float | None:
+        """The white noise of a fix whose receiver reports ``sigma_m`` (GST, one axis).
+
+        GST's figure is the receiver's whole error; the filter's state already
+        carries its correlated parts (the short and long Gauss-Markov errors, and
+        the float or single solution's own), so only what the receiver reports
+        beyond them is white: sqrt(sigma^2 - carried^2), at least ``floor_m``
+        (``[sensors.gnss] min_sigma_m``: a receiver's estimate is never perfect).
+        None for a quality the filter does not use."""
+        q = int(quality)
+        if q not in self.params.gnss_sigma_m or not (math.isfinite(sigma_m) and sigma_m >= 0.0):
+            return None
+        p = self.params
+        carried2 = p.gnss_short_sigma_m**2 + p.gnss_long_sigma_m**2
+        if q in _FLOAT_QUALITIES:
+            carried2 += p.float_sigma_m**2
+        elif q in _SINGLE_QUALITIES:
+            carried2 += p.single_sigma_m**2
+        return max(math.sqrt(max(sigma_m * sigma_m - carried2, 0.0)), floor_m)
+
     def update_position(
         self,
         e_m: float,
@@ -493,18 +515,28 @@ class PoseEkf:
         sigma_m: float | None = None,
         roll_rad: float = 0.0,
         pitch_rad: float = 0.0,
+        sigma_en_m: tuple[float, float] | None = None,
     ) -> bool:
         """Fuse a GNSS antenna position (local ENU) measured with the machine at
-        (roll, pitch) (the IMU's). True if it was used."""
+        (roll, pitch) (the IMU's). The white noise: ``sigma_en_m`` (east, north: the
+        receiver's GST), else ``sigma_m``, else the table by quality. True if it was used."""
         c = self.counters
         values = (e_m, n_m, age_s, roll_rad, pitch_rad)
         if not all(math.isfinite(v) for v in values):
             c.invalid += 1
             return False
-        sigma = sigma_m if sigma_m is not None else self.position_sigma_m(quality)
-        if sigma is None or not (math.isfinite(sigma) and sigma > 0.0):
-            c.position_unused += 1
-            return False
+        if sigma_en_m is not None:
+            se, sn = sigma_en_m
+            if not all(math.isfinite(v) and v > 0.0 for v in (se, sn)):
+                c.position_unused += 1
+                return False
+            sigma: float | None = max(se, sn)
+        else:
+            sigma = sigma_m if sigma_m is not None else self.position_sigma_m(quality)
+            if sigma is None or not (math.isfinite(sigma) and sigma > 0.0):
+                c.position_unused += 1
+                return False
+            se = sn = sigma
         if not self.initialized:
             self._pending_fix = (e_m, n_m, sigma)
             self._pending_attitude = (roll_rad, pitch_rad)
@@ -514,11 +546,11 @@ class PoseEkf:
         p, kf = self.params, self._kf
         hx, H, J_att = self._antenna(kf.x, age_s, roll_rad, pitch_rad)
         att_white2 = p.attitude_white_rad**2
-        white2 = sigma * sigma
+        white2 = np.array([se * se, sn * sn])
         if self.drum_on:
             att_white2 += p.attitude_vibration_rad**2
-            white2 += p.antenna_vibration_m**2
-        R = white2 * np.eye(2) + att_white2 * (J_att @ J_att.T)
+            white2 = white2 + p.antenna_vibration_m**2
+        R = np.diag(white2) + att_white2 * (J_att @ J_att.T)
         z = np.array([[e_m], [n_m]])
         y = z - hx
         S = H @ kf.P @ H.T + R

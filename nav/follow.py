@@ -73,6 +73,12 @@ LOG_COLUMNS = (
     "p_xy_m2",
     "p_yy_m2",
     "nis",
+    "gst_sigma_m",
+    "gnss_clock_offset_s",
+    "gnss_clock_drift_ppm",
+    "gnss_clock_trusted",
+    "gnss_clock_jumps",
+    "ntrip_rtcm_age_s",
 )
 
 
@@ -85,6 +91,7 @@ class FollowSettings:
     origin: tuple[float, float, float] = DEFAULT_ORIGIN
     gnss_host: str = "127.0.0.1"
     gnss_port: int = 0
+    gnss_url: str = ""  # the receiver's pyserial URL or device; "": [sensors.gnss] port
     can_interface: str | None = None
     can_channel: str | None = None
     log_path: str | None = None
@@ -292,7 +299,26 @@ class Follower:
             self.plc_mode,
             f.fix_quality.name,
             *cov_row,
+            *_gnss_row(f, now),
         )
+
+
+def _gnss_row(f: Any, now: float) -> tuple[object, ...]:
+    """The receiver's GST sigma, its clock against ours, the corrections' age."""
+    nan = float("nan")
+    clock = f.gnss_clock.estimate if f.gnss_clock is not None else None
+    ntrip = f.ntrip
+    age = nan
+    if ntrip is not None and ntrip.counters.last_rtcm_unix > 0.0:
+        age = now - ntrip.counters.last_rtcm_unix
+    return (
+        f"{f.gst_sigma_m:.4f}",
+        nan if clock is None else f"{clock.offset_s:.4f}",
+        nan if clock is None else f"{clock.drift_ppm:.2f}",
+        "" if clock is None else int(clock.trusted),
+        "" if clock is None else clock.jumps,
+        f"{age:.2f}",
+    )
 
 
 class CompostTagging:

@@ -1,5 +1,11 @@
-"""The nav process's closed loop from start to end: open the bus and the GNSS
-stream, initialise the filter, settle, follow, stop (``run_follow``).
+"""The nav process's closed loop from start to end: open the bus, the receiver's
+port and the NTRIP corrections, initialise the filter, settle, follow, stop
+(``run_follow``).
+
+A missing or unreadable NTRIP credentials file, or a caster that refuses
+them (401), stops navigation at start with exit 2 and a message naming the
+file; a caster that cannot be reached at start does not (the corrections
+may come later: the receiver's fix says how good the position is).
 
 The wiring around the control loop (nav/follow.py): which connections open
 in which order, how the PLC is armed and watched, what is printed.
@@ -26,9 +32,10 @@ from nav.follow import (
     open_can,
 )
 from nav.follow_plan import ekf_params_for
-from nav.fusion import CanReader, Inbox, InputCounters, SensorFusion, read_gnss, sensor_filters
-from nav.nmea_tcp import NmeaTcpSource
+from nav.fusion import CanReader, GnssInput, Inbox, InputCounters, SensorFusion, sensor_filters
+from nav.ntrip_client import NtripClient
 from sensing.frames import LocalFrame
+from sensing.ntrip import NtripCredentialsError, read_credentials
 from siteconf.config import SiteConfig
 
 
@@ -56,8 +63,19 @@ async def run_follow(
     counters = InputCounters()
     inbox = Inbox()
     frame = LocalFrame(*settings.origin)
+    gnss_cfg = config.sensors.gnss
+    gnss_url = settings.gnss_url or gnss_cfg.port
+    credentials = None
+    if gnss_cfg.ntrip.enabled:
+        try:
+            credentials = read_credentials(gnss_cfg.ntrip.credentials_file)
+        except NtripCredentialsError as err:
+            print(f"turner nav: {err}", file=sys.stderr)
+            return 2
     ekf = PoseEkf(ekf_params_for(settings.sensors))
-    fusion = SensorFusion(ekf, frame, config.machine.sprocket_radius_m)
+    fusion = SensorFusion(
+        ekf, frame, config.machine.sprocket_radius_m, min_sigma_m=gnss_cfg.min_sigma_m
+    )
     follower = Follower(settings, config, fusion)
     plan = settings.plan
     log = FollowLog(settings.log_path)
@@ -77,10 +95,22 @@ async def run_follow(
             close_bus(bus)
             print(f"turner nav: compost probe: {err}", file=sys.stderr)
             return 1
-    source = NmeaTcpSource(settings.gnss_host, settings.gnss_port)
-    gnss_task = asyncio.create_task(
-        read_gnss(settings.gnss_host, settings.gnss_port, inbox, counters, source), name="gnss"
-    )
+    gnss = GnssInput(gnss_url, gnss_cfg.baud_rate, inbox, counters)
+    gnss.start()
+    fusion.gnss_clock = gnss.port.clock
+    ntrip = ntrip_task = None
+    if credentials is not None:
+        n = gnss_cfg.ntrip
+        ntrip = NtripClient(
+            n.url,
+            n.mountpoint,
+            credentials,
+            gnss.port.write,
+            lambda: gnss.port.parser.last_gga_line,
+            n.gga_interval_s,
+        )
+        fusion.ntrip = ntrip
+        ntrip_task = asyncio.create_task(ntrip.run(), name="ntrip")
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
@@ -91,13 +121,25 @@ async def run_follow(
     out(
         f"follow {plan.name}: {plan.path.length_m:.2f} m at up to {plan.speed_mps:.2f} m/s "
         f"with the {settings.controller_kind} at {settings.control_rate_hz:g} Hz; "
-        f"GNSS {settings.gnss_host}:{settings.gnss_port}, origin {settings.origin}"
+        f"GNSS {gnss_url}, origin {settings.origin}"
+        + (f"; NTRIP {ntrip.host}:{ntrip.port}/{ntrip.mountpoint}" if ntrip is not None else "")
     )
     control = asyncio.create_task(_control_loop(settings, follower, inbox, nav, log, stop, out))
     if compost is not None:
         compost.start()
     rc = 0
     try:
+        if ntrip is not None:
+            first = await ntrip.first_result(5.0)
+            if first.startswith("refused"):
+                print(
+                    f"turner nav: NTRIP caster {gnss_cfg.ntrip.url}/{ntrip.mountpoint} "
+                    f"{first.removeprefix('refused: ')}: check [sensors.gnss.ntrip] "
+                    f"credentials_file {gnss_cfg.ntrip.credentials_file} and mountpoint",
+                    file=sys.stderr,
+                )
+                return 2
+            out(f"NTRIP {first}")
         if not await _first(nav.wait_connected(10.0), stop, control):
             if nav_task.done() and nav_task.exception() is not None:
                 raise nav_task.exception()  # type: ignore[misc]
@@ -155,24 +197,28 @@ async def run_follow(
             await asyncio.wait_for(control, 2.0)
         if compost is not None:
             await compost.stop()
-        gnss_task.cancel()
-        with contextlib.suppress(asyncio.CancelledError, Exception):
-            await gnss_task
+        if ntrip_task is not None:
+            ntrip_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await ntrip_task
+        gnss.stop()
         await nav.stop()
         reader.stop()
         close_bus(bus)
         log.close()
         if compost is not None:
             out(compost.summary())
-        c, e, n = counters, fusion.ekf.counters, source.parser.counters
+        c, e, n = counters, fusion.ekf.counters, gnss.port.parser.counters
         why = f" ({follower.reason})" if follower.reason else ""
         out(
             f"done: phase {follower.phase}{why};"
             f" {nav.stats['commands_ok']} commands ok, {nav.stats['commands_refused']} refused; "
             f"IMU {c.imu_frames}, encoders {c.encoder_frames}, bad frames {c.bad_frames}"
             f"{', CAN: ' + reader.error if reader.error else ''}; "
-            f"GGA {c.gga}, HDT {c.hdt}, NMEA checksum errors {n.checksum_errors}, "
-            f"malformed {n.malformed}; EKF position used {e.position_accepted}, gated "
+            f"GGA {c.gga}, HDT {c.hdt}, GST {c.gst}, ZDA {c.zda}, RMC {c.rmc}, "
+            f"NMEA checksum errors {n.checksum_errors}, malformed {n.malformed}, "
+            f"garbage {n.garbage}; {_gnss_summary(gnss, ntrip)}; "
+            f"EKF position used {e.position_accepted}, gated "
             f"{e.position_gated}, heading used {e.heading_accepted}, gated {e.heading_gated}, "
             f"resets {e.resets}; stale fixes {fusion.counters.stale_fixes}, IMU gaps "
             f"{fusion.counters.imu_gaps}"
@@ -180,6 +226,23 @@ async def run_follow(
     if nav.stats["commands_refused"]:
         rc = 1
     return rc
+
+
+def _gnss_summary(gnss: GnssInput, ntrip: NtripClient | None) -> str:
+    """The receiver's port, its clock against ours, the corrections."""
+    p, k = gnss.port.counters, gnss.port.clock.estimate
+    text = (
+        f"GNSS port opens {p.connects}, bytes in {p.bytes_in}, RTCM out {p.bytes_out}; "
+        f"receiver clock offset {k.offset_s * 1e3:+.1f} ms, drift {k.drift_ppm:+.1f} ppm, "
+        f"jumps {k.jumps}, trusted {'yes' if k.trusted else 'no'}"
+    )
+    if ntrip is not None:
+        c = ntrip.counters
+        text += (
+            f"; NTRIP connects {c.connects}, failures {c.failures}, refusals {c.refusals}, "
+            f"RTCM {c.rtcm_bytes} bytes, GGA sent {c.gga_sent}"
+        )
+    return text
 
 
 def _summary_line(f: Follower) -> str:

@@ -5,15 +5,19 @@
   DBC; frames of the wrong length or that do not decode are counted and
   dropped), each stamped with the bus's wall-clock time (the hub's, or
   socketcan's), into an ``Inbox``.
-* ``read_gnss``: the receiver's NMEA over TCP (nav/nmea_tcp.py, sensing.nmea's strict checksums),
-  each sentence stamped on arrival; HDT carries the UTC of the GGA before it,
-  its epoch. Reconnects with backoff.
+* ``GnssInput``: the receiver's NMEA over pyserial (nav/gnss_port.py: a
+  device, a pty or socket://; sensing.nmea's strict checksums), each
+  sentence stamped on arrival; a GGA carries its epoch's GST, HDT the UTC of
+  the GGA before it, its epoch. Reopens the port with backoff.
 * ``SensorFusion``: applies the samples to ``PoseEkf`` in time order. Every
   IMU frame predicts (gyro + the latest encoder speed, the filter's time is
   the frame's); a fix updates with its age, the receiver's UTC against this
   computer's clock (on the machine both are GNSS/NTP time; on the bench the
   simulator's UTC is the wall clock), so 50-100 ms of receiver latency cost
-  nothing; both tracks stopped updates the gyro bias (zero yaw rate). The
+  nothing; its white noise is the receiver's GST sigma beyond what the
+  filter's state carries, floored at ``[sensors.gnss] min_sigma_m`` (the
+  table by fix quality without a GST); both tracks stopped updates the gyro
+  bias (zero yaw rate). The
   latest roll and pitch go with each fix (the antenna's lever arm tilts with
   the machine); the drum turning switches the filter's vibration noise on
   and, when it starts or stops, widens the speed scale (the load changes the
@@ -22,7 +26,6 @@
 
 from __future__ import annotations
 
-import asyncio
 import math
 import threading
 import time
@@ -35,14 +38,24 @@ import can
 from dbc import load_database
 from dbc.contract import IMU_ATTITUDE, IMU_MOTION, MCU_ENCODERS, MCU_STATUS
 from nav.ekf import PoseEkf
-from nav.nmea_tcp import NmeaTcpSource
+from nav.gnss_port import GnssPort
 from sensing.frames import LocalFrame, Pose2D, wrap_angle
-from sensing.nmea import FixQuality, GgaFix, HdtHeading, utc_age_s
+from sensing.nmea import (
+    FixQuality,
+    GgaFix,
+    GstError,
+    HdtHeading,
+    NmeaMessage,
+    RmcFix,
+    ZdaTime,
+    utc_age_s,
+)
 
 DRUM_ON_RPS = 0.5  # the drum counts as turning (vibration, load) above this
 STANDSTILL_MPS = 1e-3  # both tracks slower than this: standing (zero-rate update)
 MAX_PREDICT_GAP_S = 0.2  # an IMU gap longer than this is counted (dead reckoning goes on)
 MAX_FIX_AGE_S = 1.0  # older fixes are stale: dropped
+MAX_GST_LAG_S = 1.5  # a GST this much older than its GGA still describes the solution
 
 
 # -- sensor input ---------------------------------------------------------------------
@@ -80,8 +93,9 @@ class GnssSample:
     GGA before it on the stream (the receiver sends an epoch's GGA, then its HDT)."""
 
     t: float  # unix s, received
-    message: GgaFix | HdtHeading
+    message: NmeaMessage
     epoch_utc_s: float | None = None
+    gst: GstError | None = None  # with a GGA: its epoch's error estimate
 
 
 Sample = ImuSample | EncoderSample | GnssSample | AttitudeSample | DrumSample
@@ -96,7 +110,9 @@ class InputCounters:
     bad_frames: int = 0  # wrong length / undecodable: dropped
     gga: int = 0
     hdt: int = 0
-    gnss_connects: int = 0
+    gst: int = 0
+    zda: int = 0
+    rmc: int = 0
 
 
 class Inbox:
@@ -207,28 +223,37 @@ class CanReader:
                 c.bad_frames += 1
 
 
-async def read_gnss(
-    host: str, port: int, inbox: Inbox, counters: InputCounters, source: NmeaTcpSource
-) -> None:
-    """Messages from the receiver's port into the inbox; reconnects with backoff."""
-    backoff = 0.1
-    while True:
-        epoch_utc: float | None = None
-        try:
-            source.host, source.port = host, port
-            counters.gnss_connects += 1
-            async for message in source.messages():
-                backoff = 0.1
-                if isinstance(message, GgaFix):
-                    counters.gga += 1
-                    epoch_utc = message.utc_s
-                else:
-                    counters.hdt += 1
-                inbox.put(GnssSample(time.time(), message, epoch_utc))
-        except (OSError, TimeoutError):
-            pass
-        await asyncio.sleep(backoff)
-        backoff = min(2.0 * backoff, 2.0)
+class GnssInput:
+    """The receiver's port (nav/gnss_port.py) feeding the inbox: GGA (with its GST), GST,
+    HDT (with its GGA's epoch), ZDA and RMC; garbage is the parser's to count."""
+
+    def __init__(self, url: str, baud_rate: int, inbox: Inbox, counters: InputCounters) -> None:
+        self.inbox, self.counters = inbox, counters
+        self._epoch_utc: float | None = None
+        self.port = GnssPort(url, baud_rate, self._on_message)
+
+    def start(self) -> None:
+        self.port.start()
+
+    def stop(self) -> None:
+        self.port.stop()
+
+    def _on_message(self, t_rx: float, message: NmeaMessage, gst: GstError | None) -> None:
+        c = self.counters
+        if isinstance(message, GgaFix):
+            c.gga += 1
+            self._epoch_utc = message.utc_s
+        elif isinstance(message, HdtHeading):
+            c.hdt += 1
+        elif isinstance(message, GstError):
+            c.gst += 1
+        elif isinstance(message, ZdaTime):
+            c.zda += 1
+            return  # the date: the port's clock took it
+        elif isinstance(message, RmcFix):
+            c.rmc += 1
+            return
+        self.inbox.put(GnssSample(t_rx, message, self._epoch_utc, gst))
 
 
 # -- fusion ---------------------------------------------------------------------------
@@ -253,6 +278,7 @@ class SensorFusion:
         frame: LocalFrame,
         sprocket_radius_m: float,
         load_slip_sigma: float = 0.02,
+        min_sigma_m: float = 0.005,
     ) -> None:
         self.ekf = ekf
         self.frame = frame
@@ -267,6 +293,12 @@ class SensorFusion:
         self.standing = True
         self.standstill_s = 0.0  # time standing since the filter started
         self.fix_quality = FixQuality.INVALID
+        self.min_sigma_m = min_sigma_m  # the floor of GST's sigma ([sensors.gnss])
+        self.last_gst: GstError | None = None
+        self.gst_sigma_m = math.nan  # the latest GST's horizontal sigma (for the log)
+        self.fix_sigma_en_m: tuple[float, float] | None = None  # the last fix's white noise
+        self.gnss_clock: Any = None  # the receiver's SensorClock (nav/gnss_port.py), for the log
+        self.ntrip: Any = None  # the NTRIP client (nav/ntrip_client.py), for the log
 
     @property
     def ready(self) -> bool:
@@ -293,9 +325,11 @@ class SensorFusion:
                 self.ekf.drum_on = on
                 self.ekf.inflate_speed_scale(self.load_slip_sigma)
         elif isinstance(sample.message, GgaFix):
-            self._gga(sample.t, sample.message)
-        else:
+            self._gga(sample.t, sample.message, sample.gst)
+        elif isinstance(sample.message, HdtHeading):
             self._hdt(sample.t, sample.message, sample.epoch_utc_s)
+        elif isinstance(sample.message, GstError):
+            self._gst(sample.message)
 
     def _imu(self, s: ImuSample) -> None:
         if self.t is None or not self.ekf.initialized:
@@ -314,7 +348,29 @@ class SensorFusion:
             self.ekf.update_standstill()
             self.standstill_s += dt
 
-    def _gga(self, t_rx: float, fix: GgaFix) -> None:
+    def _gst(self, gst: GstError) -> None:
+        self.last_gst = gst
+        if gst.lat_sigma_m is not None and gst.lon_sigma_m is not None:
+            self.gst_sigma_m = math.hypot(gst.lat_sigma_m, gst.lon_sigma_m)
+
+    def _fix_sigma(self, fix: GgaFix, gst: GstError | None) -> tuple[float, float] | None:
+        """(east, north) white noise from the epoch's GST (or the latest within
+        MAX_GST_LAG_S); None: no GST, the filter's table by quality."""
+        if gst is None:
+            gst = self.last_gst
+            if gst is None or gst.utc_s is None or fix.utc_s is None:
+                return None
+            if not 0.0 <= utc_age_s(gst.utc_s, fix.utc_s) <= MAX_GST_LAG_S:
+                return None
+        else:
+            self._gst(gst)
+        if gst.lat_sigma_m is None or gst.lon_sigma_m is None:
+            return None
+        e = self.ekf.gst_white_sigma_m(gst.lon_sigma_m, fix.quality, self.min_sigma_m)
+        n = self.ekf.gst_white_sigma_m(gst.lat_sigma_m, fix.quality, self.min_sigma_m)
+        return None if e is None or n is None else (e, n)
+
+    def _gga(self, t_rx: float, fix: GgaFix, gst: GstError | None = None) -> None:
         self.fix_quality = fix.quality
         if fix.utc_s is None:
             return
@@ -327,8 +383,15 @@ class SensorFusion:
             self.counters.stale_fixes += 1
             return
         e, n, _ = self.frame.to_enu(fix.lat_deg, fix.lon_deg, fix.h_m)  # type: ignore[arg-type]
+        self.fix_sigma_en_m = self._fix_sigma(fix, gst)
         self.ekf.update_position(
-            e, n, fix.quality, age, roll_rad=self.roll_rad, pitch_rad=self.pitch_rad
+            e,
+            n,
+            fix.quality,
+            age,
+            roll_rad=self.roll_rad,
+            pitch_rad=self.pitch_rad,
+            sigma_en_m=self.fix_sigma_en_m,
         )
 
     def _hdt(self, t_rx: float, hdt: HdtHeading, epoch_utc_s: float | None) -> None:

@@ -18,6 +18,14 @@ model, per epoch:
   drawn afresh at each loss: the position *jumps* when the fix is lost and
   jumps back when it returns. Scripted outages and forced qualities (fault
   injection, scenario events) override the process.
+* **Correction age** (network RTK): the receiver fixes its ambiguities only
+  while RTCM corrections arrive. ``CorrectionState`` turns the age of the
+  last correction into the solution: RTK fixed (after ``fix_after_s`` of
+  corrections since they resumed), float once they have been missing for
+  ``float_after_s`` (10 s), DGPS after ``dgps_after_s``, autonomous after
+  ``single_after_s`` or without any; the error model then draws the
+  statistics of that solution (the float and single errors above), and
+  ``reported_sigma_m`` is what the receiver's GST says for it.
 * **Multipath near walls and tall windrows**: a position-dependent bias from
   each reflector (a wall segment with a height) in the spirit of carrier-
   phase multipath: its amplitude falls off with the distance d to the
@@ -311,6 +319,68 @@ def multipath_bias(
     return out
 
 
+@dataclass(frozen=True)
+class CorrectionTimes:
+    """How the solution follows the age of the RTCM corrections (s)."""
+
+    fix_after_s: float = 3.0  # corrections again for this long: RTK fixed (the receiver's time)
+    float_after_s: float = 10.0  # no correction for this long: float
+    dgps_after_s: float = 60.0  # then code-differential
+    single_after_s: float = 120.0  # then autonomous
+
+    def __post_init__(self) -> None:
+        t = (self.fix_after_s, self.float_after_s, self.dgps_after_s, self.single_after_s)
+        if not (all(math.isfinite(v) and v >= 0.0 for v in t) and t[1] <= t[2] <= t[3]):
+            raise ValueError("correction times: finite, >= 0, float <= dgps <= single")
+
+
+class CorrectionState:
+    """The receiver's solution from the age of its corrections (call in time order)."""
+
+    def __init__(self, times: CorrectionTimes | None = None) -> None:
+        self.times = times or CorrectionTimes()
+        self.last_s: float | None = None  # the last correction received
+        self.since_s: float | None = None  # corrections without a long gap since then
+
+    def received(self, t_s: float) -> None:
+        """A correction (any good RTCM message) arrived at ``t_s``."""
+        if self.last_s is None or t_s - self.last_s > self.times.float_after_s:
+            self.since_s = t_s  # the fix was lost: the ambiguities are resolved afresh
+        self.last_s = t_s
+
+    def age_s(self, t_s: float) -> float | None:
+        return None if self.last_s is None else max(0.0, t_s - self.last_s)
+
+    def quality(self, t_s: float) -> FixQuality:
+        age = self.age_s(t_s)
+        tm = self.times
+        if age is None or age > tm.single_after_s:
+            return FixQuality.SINGLE
+        if age > tm.dgps_after_s:
+            return FixQuality.DGPS
+        if age > tm.float_after_s:
+            return FixQuality.RTK_FLOAT
+        assert self.since_s is not None
+        return (
+            FixQuality.RTK_FIXED if t_s - self.since_s >= tm.fix_after_s else (FixQuality.RTK_FLOAT)
+        )
+
+
+def reported_sigma_m(params: GnssErrorParams, quality: FixQuality) -> tuple[float, float] | None:
+    """(horizontal per axis, vertical) one sigma the receiver reports (GST) for a solution:
+    the error model's own statistics for it; None without a fix."""
+    h, v = params.horizontal_sigma_m, params.vertical_sigma_m
+    if quality == FixQuality.RTK_FIXED:
+        return h, v
+    if quality == FixQuality.RTK_FLOAT:
+        f = params.float_sigma_m
+        return math.hypot(h, f), math.hypot(v, 1.5 * f)
+    if quality in (FixQuality.SINGLE, FixQuality.DGPS):
+        s = params.single_sigma_m
+        return math.hypot(h, s), math.hypot(v, 1.5 * s)
+    return None
+
+
 class GnssErrorModel:
     """The receiver's error process; call ``step(t_s, e_m, n_m, drum_rps)`` once per epoch."""
 
@@ -339,8 +409,9 @@ class GnssErrorModel:
         """Fix quality ``quality`` (RTK_FLOAT, SINGLE, INVALID...) in [t0, t1)."""
         self._scripted.append((t0_s, t1_s, FixQuality(quality)))
 
-    def quality_at(self, t_s: float) -> FixQuality:
-        """Advance the fix-state process to ``t_s`` (call in time order)."""
+    def quality_at(self, t_s: float, base: FixQuality = FixQuality.RTK_FIXED) -> FixQuality:
+        """Advance the fix-state process to ``t_s`` (call in time order). ``base``: the
+        solution the corrections allow (RTK losses happen only to a fix)."""
         p = self.params
         lost = self._loss.active(t_s)  # runs always, so scripts do not shift it
         if self._loss.started:
@@ -352,6 +423,8 @@ class GnssErrorModel:
         for t0, t1, q in self._scripted:
             if t0 <= t_s < t1:
                 return q
+        if base != FixQuality.RTK_FIXED:
+            return base
         return self._loss_quality if lost else FixQuality.RTK_FIXED
 
     def vibration(self, t_s: float, dt_s: float, drum_rps: float) -> np.ndarray:
@@ -368,12 +441,20 @@ class GnssErrorModel:
         amp = math.sqrt(2.0) * p.vibration_m * min(2.0, drum_rps / p.nominal_drum_rps)
         return amp * np.sin(2.0 * math.pi * drum_rps * t_s + self._vib_phase)
 
-    def step(self, t_s: float, e_m: float, n_m: float, drum_rps: float = 0.0) -> GnssError:
-        """The error of the epoch at ``t_s`` for an antenna at (e_m, n_m)."""
+    def step(
+        self,
+        t_s: float,
+        e_m: float,
+        n_m: float,
+        drum_rps: float = 0.0,
+        base: FixQuality = FixQuality.RTK_FIXED,
+    ) -> GnssError:
+        """The error of the epoch at ``t_s`` for an antenna at (e_m, n_m); ``base``: the
+        solution the corrections allow (``CorrectionState``)."""
         p = self.params
         dt = 0.0 if self._t is None else max(0.0, t_s - self._t)
         self._t = t_s
-        quality = self.quality_at(t_s)
+        quality = self.quality_at(t_s, base)
         short = self.short.step(dt) * self._short_scale
         long = np.concatenate([self.long_h.step(dt), self.long_v.step(dt)])
         white = self.white * self._rng.standard_normal(3)
@@ -387,7 +468,10 @@ class GnssErrorModel:
             # A new float (or single) solution starts with an error of its own: the jump.
             if quality == FixQuality.RTK_FLOAT:
                 fl = self.float_err.redraw()
-            elif quality == FixQuality.SINGLE:
+            elif quality in (FixQuality.SINGLE, FixQuality.DGPS) and self._quality not in (
+                FixQuality.SINGLE,
+                FixQuality.DGPS,
+            ):
                 si = self.single_err.redraw()
             self._quality = quality
         mp = multipath_bias(np.array([e_m]), np.array([n_m]), t_s, p, self._phases)[:, 0]

@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
+import random
 import signal
 import sys
 import threading
@@ -24,6 +25,7 @@ from gateway.can_bus import recv_tolerant
 from gateway.node_io import close_bus, open_bus, serve_console, start_stdin_reader
 from sensing.frames import LocalFrame
 from sensing.nmea import FixQuality
+from sensing.rtcm import RtcmReader
 from sim import sensor_model
 from sim.mcu import IMU_MOTION, McuParams, McuSimulator, plant_params_from
 from sim.plant import Plant
@@ -142,6 +144,8 @@ class SensorSim:
     ) -> None:
         self.gnss = GnssSimulator(gnss, frame, seed) if gnss is not None else None
         self.server = NmeaTcpServer(port=gnss_port) if gnss is not None else None
+        self.rtcm = RtcmReader()  # what navigation forwards from the caster
+        self._garbage_rng = random.Random(seed)
         self.imu = ImuSimulator(imu, seed + 1) if imu is not None else None
         self.ground = ground or Flat()
         db = load_database()
@@ -159,6 +163,7 @@ class SensorSim:
         self._gnss_next_s = 0.0
         self._epoch_next_s = 0.0
         self.gnss_epochs_sent = 0
+        self.garbage_bytes_sent = 0
 
     def next_due_s(self) -> float:
         due = math.inf
@@ -177,6 +182,8 @@ class SensorSim:
         words = line.split()
         cmd = words[0].lower() if words else ""
         kinds = {"gnss-outage": FixQuality.INVALID, "gnss-float": FixQuality.RTK_FLOAT}
+        if cmd == "gnss-garbage":
+            return self._garbage(words)
         if cmd not in kinds:
             return None
         if self.gnss is None:
@@ -190,10 +197,31 @@ class SensorSim:
         self.gnss.force_quality(now_s, now_s + duration_s, kinds[cmd])
         return f"OK {cmd} {duration_s:g} s from t={now_s:.2f} s"
 
-    def set_clock(self, utc_start_s: float) -> None:
-        """UTC of day at the loop's t = 0 (the receiver's clock is the wall clock)."""
+    def _garbage(self, words: list[str]) -> str:
+        """``gnss-garbage BYTES``: that many random bytes (and a broken sentence) on the
+        receiver's line, between two epochs: line noise, a baud-rate mismatch."""
+        if self.server is None:
+            raise ValueError("gnss-garbage: no GNSS simulator (start with --gnss-port)")
+        try:
+            n = int(words[1]) if len(words) == 2 else -1
+        except ValueError:
+            n = -1
+        if not 0 < n <= 1_000_000:
+            raise ValueError("usage: gnss-garbage BYTES (1..1000000)")
+        noise = bytes(self._garbage_rng.getrandbits(8) for _ in range(n))
+        broken = b"$GNGGA,120000.00,4800.0,N,01600.0,E,4,12,0.8,200.0,M,0.0,M,1.0,0001*00\r\n"
+        self.server.publish_bytes(b"\r\n" + noise + b"\r\n" + broken)
+        self.garbage_bytes_sent += n + len(broken) + 4
+        return f"OK gnss-garbage {n} bytes"
+
+    def set_clock(self, utc_start_s: float, date_unix_s: float | None = None) -> None:
+        """UTC of day at the loop's t = 0 (the receiver's clock is the wall clock), and
+        midnight UTC of that day (ZDA's date)."""
         if self.gnss is not None:
-            self.gnss.params = dataclasses.replace(self.gnss.params, utc_start_s=utc_start_s)
+            kw = {"utc_start_s": utc_start_s}
+            if date_unix_s is not None:
+                kw["utc_date_unix_s"] = date_unix_s
+            self.gnss.params = dataclasses.replace(self.gnss.params, **kw)
 
     def follow_wall_clock(self, wall_minus_loop_s: float) -> float | None:
         """Keep the receiver's UTC on the wall clock when the wall clock steps against
@@ -257,10 +285,15 @@ class SensorSim:
         out: list[can.Message] = []
         if self.gnss is not None and now_s >= self._gnss_next_s:
             self._gnss_next_s = now_s + SENSOR_STEP_S
+            if self.server is not None and self.gnss is not None:
+                rtcm = self.server.take_received()
+                if rtcm:
+                    frames = len(self.rtcm.feed(rtcm))
+                    self.gnss.corrections_received(sim.plant.state.t_s, frames)
             lines = self._gnss_step(sim)
             if lines and self.server is not None:
                 self.server.publish(lines)
-                self.gnss_epochs_sent += len(lines) // 2
+                self.gnss_epochs_sent += sum(1 for ln in lines if ln[3:6] == "GGA")
         if self.imu is not None and now_s >= self._imu_next_s:
             self._imu_next_s += self._imu_period_s
             if self._imu_next_s <= now_s:  # a stalled loop: no burst
@@ -359,6 +392,7 @@ class McuSimSettings:
     gnss_origin: str = ",".join(map(repr, DEFAULT_ORIGIN))
     gnss_rtk_loss_rate_per_s: float = 0.0
     gnss_latency_s: float = GnssSimParams.latency_s
+    gnss_rtcm: bool = False  # the fix follows the RTCM navigation forwards (network RTK)
     imu_sim: bool = False
     sensor_model: str | None = None
     lidar_port: int | None = None
@@ -425,7 +459,10 @@ def _sensor_params(
         return None, frame
     if not 0 <= settings.gnss_port <= 65535:
         raise ValueError(f"--gnss-port must be 0..65535, got {settings.gnss_port}")
-    return model.gnss_sim_params(latency_s=settings.gnss_latency_s), frame
+    params = model.gnss_sim_params(latency_s=settings.gnss_latency_s)
+    if settings.gnss_rtcm:
+        params = dataclasses.replace(params, corrections=True)
+    return params, frame
 
 
 def run_mcu_sim(settings: McuSimSettings) -> int:
@@ -503,7 +540,8 @@ def run_mcu_sim(settings: McuSimSettings) -> int:
         wall, mono = time.time(), time.monotonic()
         frac = wall % 0.1
         t0 = mono - frac
-        sensors.set_clock(round((wall - frac) % 86400.0, 1))
+        start = wall - frac
+        sensors.set_clock(round(start % 86400.0, 1), start - start % 86400.0)
 
     def control(line: str, now_s: float) -> str:
         """The sensors' console lines first, the LiDAR's, then the MCU's."""

@@ -12,7 +12,11 @@ can be repeated:
   two Gauss-Markov parts per axis, fix changes with their jumps, multipath
   near walls, drum-on vibration of the mast, heading wander and dropouts),
   the sentence leaving ``latency_s`` (+ jitter) after its epoch, injected
-  offsets (a datum jump, an outlier) for fault tests. Output: NMEA GGA + HDT.
+  offsets (a datum jump, an outlier) for fault tests. Output: NMEA GGA, GST
+  (the error model's sigma for the solution), HDT, and ZDA once a second.
+  With ``corrections=True`` (the bench's network RTK) the solution follows
+  the age of the RTCM the receiver reads on its port (``CorrectionState``):
+  fixed while corrections arrive, float, DGPS, autonomous without.
 - ``ImuSimulator``: gyro white noise (datasheet density), a random turn-on
   bias and its random walk; accelerometer noise and bias; the attitude (roll,
   pitch) as the IMU's own filter estimates it: white noise plus a slow
@@ -23,7 +27,8 @@ can be repeated:
 - ``EncoderSimulator``: track-speed noise and slip (ground speed is
   (1 - slip) times what the sprocket drives), slip wandering slowly.
 - ``NmeaTcpServer``: the receiver's TCP port on 127.0.0.1 that the nav
-  process connects to; non-blocking ``publish`` from any thread.
+  process connects to; non-blocking ``publish`` from any thread; what the
+  clients write (RTCM) is kept for ``take_received``.
 
 The CAN frames for the IMU and the encoders are made by the MCU simulator;
 it takes the noisy values from here. Noise densities are one-sigma per
@@ -42,7 +47,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sensing.frames import LocalFrame, wrap_angle, yaw_to_heading_deg
-from sensing.nmea import FixQuality, format_gga, format_hdt
+from sensing.nmea import FixQuality, format_gga, format_gst, format_hdt, format_zda
 from sensing.sensor_specs import (
     IMU_ACCEL_NOISE_MPS2_RTHZ,
     IMU_ATTITUDE_TAU_S,
@@ -54,7 +59,13 @@ from sensing.sensor_specs import (
     IMU_GYRO_VIBRATION_RADPS,
     NOMINAL_DRUM_RPS,
 )
-from sim.gnss_errors import GnssErrorModel, GnssErrorParams
+from sim.gnss_errors import (
+    CorrectionState,
+    CorrectionTimes,
+    GnssErrorModel,
+    GnssErrorParams,
+    reported_sigma_m,
+)
 from sim.terrain import rotate_body_to_enu
 
 
@@ -92,7 +103,10 @@ class GnssSimParams:
     correction_age_s: float = 1.0
     station_id: str = "0001"
     utc_start_s: float = 12 * 3600.0  # UTC time of day at t_s = 0
+    utc_date_unix_s: float = 1_798_156_800.0  # midnight UTC of that day (ZDA's date)
     talker: str = "GN"
+    corrections: bool = False  # the fix follows the RTCM corrections' age (network RTK)
+    correction_times: CorrectionTimes = field(default_factory=CorrectionTimes)
 
     def __post_init__(self) -> None:
         if not self.rate_hz > 0.0:
@@ -120,6 +134,10 @@ class GnssMeasurement:
     lon_deg: float | None
     h_m: float | None
     heading_deg: float | None  # true heading of the baseline, None without a heading
+    sigma_m: tuple[float, float] | None = None  # GST: (horizontal per axis, vertical)
+    unix_utc_s: float | None = None  # the full UTC (ZDA's date and time)
+    correction_age_s: float | None = None  # measured (corrections mode); None: the fixed one
+    zda: bool = False  # a ZDA goes with this epoch (once a second)
 
     def sentences(
         self,
@@ -129,7 +147,10 @@ class GnssMeasurement:
         age_s: float | None = 1.0,
         station_id: str = "0001",
     ) -> list[str]:
-        """GGA then HDT, as a receiver sends them (no position and no heading without a fix)."""
+        """GGA, GST, HDT (and ZDA on the second), as a receiver sends an epoch (no
+        position, no sigma and no heading without a fix)."""
+        if self.correction_age_s is not None:
+            age_s = self.correction_age_s
         fixed = self.quality != FixQuality.INVALID
         differential = self.quality in _DIFFERENTIAL
         gga = format_gga(
@@ -144,7 +165,19 @@ class GnssMeasurement:
             station_id=station_id if differential else "",
             talker=talker,
         )
-        return [gga, format_hdt(self.heading_deg, talker=talker)]
+        sig = self.sigma_m if fixed else None
+        gst = format_gst(
+            self.utc_s,
+            None if sig is None else sig[0],
+            None if sig is None else sig[0],
+            None if sig is None else sig[1],
+            rms_m=None if sig is None else 0.5 * sig[0],
+            talker=talker,
+        )
+        out = [gga, gst, format_hdt(self.heading_deg, talker=talker)]
+        if self.zda and self.unix_utc_s is not None:
+            out.append(format_zda(self.unix_utc_s, talker=talker))
+        return out
 
 
 class GnssSimulator:
@@ -160,6 +193,14 @@ class GnssSimulator:
         self._offsets: deque[tuple[float, float]] = deque()
         self.epochs = 0
         self.last_error = None  # sim.gnss_errors.GnssError of the last epoch
+        self.corrections = CorrectionState(params.correction_times)
+        self.rtcm_frames = 0
+
+    def corrections_received(self, t_s: float, frames: int = 1) -> None:
+        """``frames`` good RTCM messages arrived at ``t_s`` (the receiver's port)."""
+        if frames > 0:
+            self.rtcm_frames += frames
+            self.corrections.received(t_s)
 
     # -- fault injection ----------------------------------------------------------
     def inject_offset(self, de_m: float, dn_m: float, epochs: int = 1) -> None:
@@ -187,11 +228,21 @@ class GnssSimulator:
         utc = (p.utc_start_s + t) % 86400.0
         deliver = t + p.latency_s + p.latency_jitter_s * float(self._rng.random())
         antenna = self.antenna_enu(truth)
-        err = self.model.step(t, float(antenna[0]), float(antenna[1]), truth.drum_rps)
+        base = self.corrections.quality(t) if p.corrections else FixQuality.RTK_FIXED
+        err = self.model.step(t, float(antenna[0]), float(antenna[1]), truth.drum_rps, base)
         self.last_error = err
         self.epochs += 1
+        unix = p.utc_date_unix_s + p.utc_start_s + t
+        extra = {
+            "unix_utc_s": unix,
+            "zda": abs(unix - round(unix)) < 0.5 / p.rate_hz,
+            "sigma_m": reported_sigma_m(p.errors, err.quality),
+            "correction_age_s": self.corrections.age_s(t) if p.corrections else None,
+        }
         if err.quality == FixQuality.INVALID:
-            return GnssMeasurement(t, deliver, utc, err.quality, None, None, None, None, None, None)
+            return GnssMeasurement(
+                t, deliver, utc, err.quality, None, None, None, None, None, None, **extra
+            )
         e = float(antenna[0]) + err.de_m
         n = float(antenna[1]) + err.dn_m
         if self._offsets:
@@ -202,7 +253,7 @@ class GnssSimulator:
         if err.dheading_rad is not None:
             yaw_meas = wrap_angle(truth.yaw_rad + p.heading_offset_rad + err.dheading_rad)
             heading = yaw_to_heading_deg(float(yaw_meas))
-        return GnssMeasurement(t, deliver, utc, err.quality, e, n, lat, lon, h, heading)
+        return GnssMeasurement(t, deliver, utc, err.quality, e, n, lat, lon, h, heading, **extra)
 
     def due(self, truth: TrueState) -> list[GnssMeasurement]:
         """Advance to ``truth.t_s``: make the epoch if one is due, return the epochs delivered."""
@@ -432,6 +483,8 @@ class NmeaTcpServer:
         self._stop = threading.Event()
         self.dropped_clients = 0
         self.sent_lines = 0
+        self._received = bytearray()  # what the clients wrote (RTCM), for take_received
+        self.received_bytes = 0
         self._thread = threading.Thread(target=self._accept, name="nmea-accept", daemon=True)
         self._thread.start()
 
@@ -459,8 +512,30 @@ class NmeaTcpServer:
             with self._lock:
                 self._clients.append(_Client(sock))
 
+    def take_received(self) -> bytes:
+        """Everything the clients wrote since the last call (non-blocking)."""
+        with self._lock:
+            for c in self._clients:
+                while True:
+                    try:
+                        chunk = c.sock.recv(65536)
+                    except (BlockingIOError, InterruptedError):
+                        break
+                    except OSError:
+                        break  # publish finds it broken
+                    if not chunk:
+                        break
+                    self._received.extend(chunk)
+            data = bytes(self._received)
+            self._received.clear()
+        self.received_bytes += len(data)
+        return data
+
     def publish(self, lines: Iterable[str]) -> None:
-        data = "".join(f"{line}\r\n" for line in lines).encode("ascii")
+        self.publish_bytes("".join(f"{line}\r\n" for line in lines).encode("ascii"))
+
+    def publish_bytes(self, data: bytes) -> None:
+        """Raw bytes to every client (garbage on the line, for the fault rows)."""
         if not data:
             return
         with self._lock:

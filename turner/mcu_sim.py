@@ -11,8 +11,12 @@ what the sensors say is exactly what the plant did:
 
 * ``--gnss-port PORT`` (0: any free port, printed as ``GNSS NMEA on
   tcp://127.0.0.1:PORT``): the dual-antenna RTK receiver (sim.sensors
-  GnssSimulator) at 10 Hz, GGA + HDT over TCP (NmeaTcpServer), with
-  sim/gnss_errors.py's errors and latency. Its UTC is the wall clock's, as
+  GnssSimulator) at 10 Hz, GGA + GST + HDT (+ ZDA each second) over TCP
+  (NmeaTcpServer, which also reads the RTCM 3 navigation forwards), with
+  sim/gnss_errors.py's errors and latency. With ``--gnss-rtcm`` its fix
+  follows the corrections' age (fixed while they arrive, float after 10 s
+  without, DGPS, autonomous later); the console's ``gnss-garbage BYTES``
+  puts line noise on the port. Its UTC is the wall clock's, as
   a real receiver's is GPS time, so the nav process can tell a fix's age.
   Without ``--sensor-model`` RTK loss events (float / no fix) are off unless
   ``--gnss-rtk-loss-rate-per-s``; the console's ``gnss-outage SECONDS`` and
@@ -86,7 +90,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=None,
         metavar="PORT",
-        help="serve simulated GNSS (NMEA GGA + HDT, 10 Hz) on 127.0.0.1:PORT (0: any free port)",
+        help="serve simulated GNSS (NMEA GGA, GST, HDT, ZDA; 10 Hz) on 127.0.0.1:PORT (0: any)",
     )
     parser.add_argument(
         "--gnss-origin",
@@ -104,6 +108,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--gnss-latency-s", type=float, default=s.gnss_latency_s, help="fix latency"
+    )
+    parser.add_argument(
+        "--gnss-rtcm",
+        action="store_true",
+        help="network RTK: the fix follows the age of the RTCM 3 read on the GNSS port",
     )
     parser.add_argument(
         "--imu-sim",

@@ -1,14 +1,18 @@
 """`turner nav`: follow a path closed-loop, replay a command script, or operator actions.
 
     turner nav --follow bench/scenarios/circle.toml --gnss-port 5018
+    turner nav --follow plan.toml --gnss-url /dev/ttyUSB0   # or [sensors.gnss] port
     turner nav --script bench/scenarios/example_nav.toml --arm --disable \\
         --operator-password-file pki/credentials/operator.toml
     turner nav --reset --operator-password-file FILE   # operator: ResetFault
     turner nav --arm --operator-password-file FILE     # operator: Arm (navigation commanding)
 
 With --follow (nav/follow.py, nav/follow_run.py), navigation reads IMU and encoders from the CAN
-bus (--can-interface/--can-channel, else the configuration's [can]) and GNSS
-NMEA from --gnss-host:--gnss-port, fuses them (EKF) in the local ENU frame of
+bus (--can-interface/--can-channel, else the configuration's [can]) and the
+receiver's NMEA from --gnss-url (a serial device or pyserial URL; else
+socket://--gnss-host:--gnss-port; else [sensors.gnss] port), with the NTRIP
+corrections of [sensors.gnss.ntrip] forwarded to the receiver on the same
+port, fuses them (EKF) in the local ENU frame of
 --origin, follows the plan's path and sends (V, omega) to the PLC; it prints
 ``SCRIPT START unix_s=...`` when it starts to follow, the cross-track error
 every second, and logs every control tick to --log.
@@ -92,8 +96,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         type=float,
         help="control loop rate (default: 50 for the tracker, 20 for the MPC)",
     )
-    f.add_argument("--gnss-host", default="127.0.0.1", help="GNSS receiver's NMEA TCP host")
-    f.add_argument("--gnss-port", type=int, help="GNSS receiver's NMEA TCP port")
+    f.add_argument(
+        "--gnss-url",
+        metavar="URL",
+        help="the receiver's port: a device or pyserial URL (default: [sensors.gnss] port)",
+    )
+    f.add_argument("--gnss-host", default="127.0.0.1", help="with --gnss-port: socket://HOST")
+    f.add_argument("--gnss-port", type=int, help="the receiver's TCP port: socket://HOST:PORT")
     f.add_argument(
         "--origin",
         default=None,
@@ -254,7 +263,9 @@ async def _follow(
         plan=plan,
         origin=parse_origin(args.origin) if args.origin else DEFAULT_ORIGIN,
         gnss_host=args.gnss_host,
-        gnss_port=args.gnss_port,
+        gnss_port=args.gnss_port or 0,
+        gnss_url=args.gnss_url
+        or (f"socket://{args.gnss_host}:{args.gnss_port}" if args.gnss_port else ""),
         can_interface=args.can_interface,
         can_channel=args.can_channel,
         log_path=args.log,
@@ -327,8 +338,8 @@ def run(args: argparse.Namespace) -> int:
     if args.compost_probe and not args.follow:
         print("turner nav: --compost-probe needs --follow (the fused pose)", file=sys.stderr)
         return 2
-    if args.follow and args.gnss_port is None:
-        print("turner nav: --follow needs --gnss-port (the receiver's NMEA port)", file=sys.stderr)
+    if args.gnss_url and args.gnss_port is not None:
+        print("turner nav: --gnss-url and --gnss-port exclude each other", file=sys.stderr)
         return 2
     if (
         args.follow
