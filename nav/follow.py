@@ -194,7 +194,7 @@ class Follower:
         if self.phase == "wait_fix" and f.ready:
             self.phase = "settle"
             f.standstill_s = 0.0
-        if self.phase == "settle" and self.start_requested and self.can_start():
+        if self.phase == "settle" and self.start_requested and self.can_start(now):
             self.phase = "follow"
             self.start_unix = now
             self.tracker.reset()
@@ -239,9 +239,13 @@ class Follower:
         pose = self.fusion.pose_at(now)
         return self.plan.path.project(pose.x_m, pose.y_m, 0.0, 0.5, 1.5)
 
-    def can_start(self) -> bool:
+    def can_start(self, now: float | None = None) -> bool:
+        """Standing long enough to know the gyro bias, in AUTO, and on an RTK fixed
+        solution for as long (a float or single start would jump when it fixes)."""
         f = self.fusion
-        return f.ready and f.standstill_s >= self.settings.settle_s and self.plc_mode == "AUTO"
+        settle = self.settings.settle_s
+        fixed = f.fixed_since_t is not None and (now is None or now - f.fixed_since_t >= settle)
+        return f.ready and fixed and f.standstill_s >= settle and self.plc_mode == "AUTO"
 
     def log_row(self, now: float) -> tuple[object, ...]:
         f = self.fusion

@@ -256,7 +256,7 @@ def test_fusion_tracks_the_truth_from_shuffled_timestamped_samples():
         for line in gnss.step(TrueState(t, x, y, yaw, v, w)):
             msg = parser.feed_line(line)
             assert msg is not None
-            if isinstance(msg, GgaFix):  # as read_gnss does: HDT gets its GGA's epoch
+            if isinstance(msg, GgaFix):  # as GnssInput does: HDT gets its GGA's epoch
                 epoch_utc = msg.utc_s
             pending.append(GnssSample(unix0 + t + 0.001, msg, epoch_utc))
         if k % 4 == 3:  # the 50 Hz control tick: a shuffled batch
