@@ -1,8 +1,7 @@
-"""NMEA GGA/HDT: round trips, checksums, stream framing, and the simulator's TCP port."""
+"""NMEA GGA/HDT/GST/ZDA/RMC: round trips, checksums, stream framing, the simulator's TCP port."""
 
 from __future__ import annotations
 
-import asyncio
 import math
 import socket
 import time
@@ -14,15 +13,21 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from nav.nmea_tcp import NmeaTcpSource
+from nav.gnss_port import GnssPort
 from sensing.frames import LocalFrame, heading_deg_to_yaw
 from sensing.nmea import (
     FixQuality,
     GgaFix,
+    GstError,
     HdtHeading,
     NmeaParser,
+    RmcFix,
+    ZdaTime,
     format_gga,
+    format_gst,
     format_hdt,
+    format_rmc,
+    format_zda,
     utc_age_s,
 )
 from sim.gnss_errors import GnssErrorParams
@@ -222,36 +227,40 @@ def test_simulator_sentences_parse_back_to_the_truth():
     assert hdt.yaw_rad == pytest.approx(2.5, abs=1e-4)
 
 
-async def test_tcp_server_to_nav_source():
-    """The simulator's TCP port on 127.0.0.1 (free port) to the nav side's reader."""
+def test_tcp_server_to_nav_port_and_rtcm_back():
+    """The simulator's TCP port on 127.0.0.1 to navigation's pyserial reader
+    (socket://), and bytes written on that port (RTCM) back to the simulator."""
     frame = LocalFrame(48.0, 16.0, 0.0)
     sim = GnssSimulator(GnssSimParams(errors=QUIET), frame, seed=1)
+    received: list = []
     with NmeaTcpServer("127.0.0.1", 0) as server:
-        source = NmeaTcpSource("127.0.0.1", server.port)
-        received: list = []
-
-        async def reader() -> None:
-            async for msg in source.messages():
-                received.append(msg)
-                if len(received) >= 10:
-                    return
-
-        task = asyncio.create_task(reader())
-        for _ in range(200):
-            if server.clients:
-                break
-            await asyncio.sleep(0.01)
-        assert server.clients == 1
-        t = 0.0
-        while not task.done() and t < 5.0:
-            server.publish(sim.step(TrueState(t, 1.0, 2.0, 0.3, 0.0, 0.0)))
-            t += 0.01
-            await asyncio.sleep(0.001)
-        await asyncio.wait_for(task, 5.0)
-    kinds = {type(m) for m in received}
-    assert kinds == {GgaFix, HdtHeading}
-    assert source.parser.counters.checksum_errors == 0
-    fix = next(m for m in received if isinstance(m, GgaFix))
+        port = GnssPort(
+            f"socket://127.0.0.1:{server.port}", 115200, lambda t, m, g: received.append((m, g))
+        )
+        port.start()
+        try:
+            deadline = time.monotonic() + 5.0
+            while not server.clients and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert server.clients == 1
+            t = 0.0
+            while len(received) < 16 and time.monotonic() < deadline:
+                server.publish(sim.step(TrueState(t, 1.0, 2.0, 0.3, 0.0, 0.0)))
+                t += 0.01
+                time.sleep(0.002)
+            assert port.write(b"\xd3\x00\x00RTCM")
+            back = b""
+            while len(back) < 7 and time.monotonic() < deadline:
+                back += server.take_received()
+                time.sleep(0.01)
+        finally:
+            port.stop()
+    assert back == b"\xd3\x00\x00RTCM"
+    kinds = {type(m) for m, _ in received}
+    assert {GgaFix, GstError, HdtHeading} <= kinds
+    assert port.parser.counters.checksum_errors == 0
+    fix, gst = next((m, g) for m, g in received if isinstance(m, GgaFix))
+    assert gst is not None and gst.utc_s == fix.utc_s  # the epoch's GST goes with its GGA
     e, n, _ = frame.to_enu(fix.lat_deg, fix.lon_deg, fix.h_m)
     assert math.hypot(e - 1.0, n - 2.0) < 0.06  # RTK noise, 1 cm sigma
 
@@ -318,8 +327,9 @@ def test_gnss_occasional_rtk_loss():
     assert FixQuality.RTK_FLOAT in q and FixQuality.INVALID in q
     none = next(m for m in epochs if m.quality == FixQuality.INVALID)
     assert none.e_m is None and none.heading_deg is None
-    gga, hdt = none.sentences()
+    gga, gst, hdt, *_ = none.sentences()
     assert NmeaParser().feed_line(gga).has_position is False
+    assert NmeaParser().feed_line(gst).lat_sigma_m is None  # no fix, no error estimate
     assert NmeaParser().feed_line(hdt) is None
     floats = [m for m in epochs if m.quality == FixQuality.RTK_FLOAT]
     err = np.hypot([m.e_m for m in floats], [m.n_m for m in floats])
@@ -340,3 +350,63 @@ def test_gnss_scripted_outage_and_offset_are_repeatable():
     second = sim.measure(TrueState(0.1, 0.0, 0.0, 0.0))
     assert (first.e_m, first.n_m) == (pytest.approx(5.0, abs=0.05), pytest.approx(-2.0, abs=0.05))
     assert math.hypot(second.e_m, second.n_m) < 0.05
+
+
+# -- GST, ZDA, RMC --------------------------------------------------------------------
+
+
+def test_gst_round_trip():
+    line = format_gst(45296.25, 0.012, 0.009, 0.021, rms_m=0.004)
+    gst = NmeaParser().feed_line(line)
+    assert isinstance(gst, GstError)
+    assert gst.utc_s == pytest.approx(45296.25)
+    assert (gst.lat_sigma_m, gst.lon_sigma_m, gst.alt_sigma_m) == (0.012, 0.009, 0.021)
+    assert (gst.semi_major_m, gst.semi_minor_m, gst.orientation_deg) == (0.012, 0.009, 0.0)
+    assert gst.rms_m == 0.004
+    empty = NmeaParser().feed_line(format_gst(1.0, None, None, None))
+    assert isinstance(empty, GstError) and empty.lat_sigma_m is None  # no estimate: no sigma
+
+
+def test_zda_and_rmc_round_trip_the_date():
+    unix = 1_798_199_999.95  # 2026-12-25 11:59:59.95 UTC
+    p = NmeaParser()
+    zda = p.feed_line(format_zda(unix))
+    assert isinstance(zda, ZdaTime) and zda.unix_s == pytest.approx(unix, abs=1e-6)
+    rmc = p.feed_line(format_rmc(unix, 48.2, -16.3, 1.25, 271.5))
+    assert isinstance(rmc, RmcFix) and rmc.valid
+    assert rmc.unix_s == pytest.approx(unix, abs=1e-6)
+    assert (rmc.lat_deg, rmc.lon_deg) == (pytest.approx(48.2), pytest.approx(-16.3))
+    assert rmc.speed_mps == pytest.approx(1.25, abs=1e-3) and rmc.course_deg == 271.5
+    late = p.feed_line(format_zda(1_798_243_199.999))  # rounds into the next day
+    assert isinstance(late, ZdaTime) and late.unix_s == pytest.approx(1_798_243_200.0)
+    void = p.feed_line(format_rmc(unix, None, None))
+    assert isinstance(void, RmcFix) and not void.valid and void.lat_deg is None
+    assert (p.counters.zda, p.counters.rmc) == (2, 2)
+
+
+@pytest.mark.parametrize("make", [
+    lambda: format_gst(1.0, 0.01, 0.01, 0.02),
+    lambda: format_zda(1_798_199_999.0),
+    lambda: format_rmc(1_798_199_999.0, 48.0, 16.0),
+])  # fmt: skip
+def test_gst_zda_rmc_bad_or_missing_checksum_dropped(make):
+    line = make()
+    body, cs = line.rsplit("*", 1)
+    bad = f"{body}*{int(cs, 16) ^ 0x55:02X}"
+    p = NmeaParser()
+    assert p.feed_line(bad) is None and p.feed_line(body) is None
+    assert p.counters.checksum_errors + p.counters.malformed == 2
+    assert (p.counters.gst, p.counters.zda, p.counters.rmc) == (0, 0, 0)
+
+
+@pytest.mark.parametrize("body", [
+    "GNGST,120000.00,0.01,0.02,0.01,400.0,0.01,0.01,0.02",  # orientation > 360
+    "GNGST,120000.00,0.01,0.02,0.01,10.0,-0.01,0.01,0.02",  # negative sigma
+    "GNZDA,120000.00,32,12,2026,00,00",  # no 32nd
+    "GNRMC,120000.00,X,4800.0,N,01600.0,E,0.0,,251226,,,A",  # status X
+    "GNRMC,120000.00,A,4800.0,N,01600.0,E,0.0,,2512,,,A",  # short date
+])  # fmt: skip
+def test_gst_zda_rmc_out_of_range_fields_dropped(body):
+    p = NmeaParser()
+    assert p.feed_line(_with_checksum(body)) is None
+    assert p.counters.malformed == 1
