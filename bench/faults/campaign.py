@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from bench.faults.gnss import GNSS_ROWS
 from bench.faults.rows import config_invalid_row
 from bench.faults.run import run_fault
 from bench.faults.table import FAULTS
@@ -18,6 +19,8 @@ def run_campaign(args: Any) -> int:
     if args.list:
         for f in FAULTS:
             print(f"{f.name:26s} {f.expected}")
+        for name, (expected, _) in GNSS_ROWS.items():
+            print(f"{name:26s} {expected}")
         print(f"{'config_invalid':26s} start-up refused, the message names the key")
         return 0
     out = Path(args.out or Path("runs") / time.strftime("faults-%Y%m%d-%H%M%S"))
@@ -42,7 +45,11 @@ def run_campaign(args: Any) -> int:
         chosen = [f for f in FAULTS if f.name in names]
     rows = []
     with_config_row = (not args.only and not interface) or "config_invalid" in (args.only or "")
-    total = len(chosen) + int(with_config_row)
+    # The receiver's rows run their own jobs (navigation following on the simulated
+    # receiver): in the whole campaign on the hub, or by name.
+    only = set((args.only or "").split(","))
+    gnss_rows = [n for n in GNSS_ROWS if (not args.only and not interface) or n in only]
+    total = len(chosen) + len(gnss_rows) + int(with_config_row)
     for i, fault in enumerate(chosen, 1):
         print(f"[{i:2d}/{total}] {fault.name} ...", flush=True)
         try:
@@ -59,6 +66,22 @@ def run_campaign(args: Any) -> int:
         rows.append(row)
         _print_row(row)
         (out / "faults.json").write_text(json.dumps(rows, indent=2) + "\n")  # so far
+    for name in gnss_rows:
+        print(f"[{len(rows) + 1:2d}/{total}] {name} ...", flush=True)
+        try:
+            row = GNSS_ROWS[name][1](out)
+        except Exception as err:  # a broken run is a failed row, not a broken campaign
+            row = {
+                "fault": name,
+                "expected": GNSS_ROWS[name][0],
+                "reaction_s": None,
+                "peak_track_speed_after_mps": None,
+                "passed": False,
+                "detail": {"error": f"{type(err).__name__}: {err}"},
+            }
+        rows.append(row)
+        _print_row(row)
+        (out / "faults.json").write_text(json.dumps(rows, indent=2) + "\n")
     if with_config_row:
         print(f"[{total:2d}/{total}] config_invalid ...", flush=True)
         rows.append(config_invalid_row(out / "config_invalid"))
