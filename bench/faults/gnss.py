@@ -188,6 +188,7 @@ def ntrip_bad_credentials_row(out: Path, stack_kw: dict[str, Any] | None = None)
                 lambda err: "credentials_file" in err and "'password'" in err and str(cred) in err,
             ),
         ]
+        seen = 0
         for text, case, names_it in cases:
             cred.write_text(text)
             t0 = time.monotonic()
@@ -197,8 +198,9 @@ def ntrip_bad_credentials_row(out: Path, stack_kw: dict[str, Any] | None = None)
             except subprocess.TimeoutExpired:
                 rc = None
             took = time.monotonic() - t0
-            lines = (run / "nav.log").read_text().splitlines()
-            err = next((ln for ln in lines if ln.startswith("turner nav: ")), "")
+            lines = (run / "nav.log").read_text().splitlines()[seen:]  # this start's (appended)
+            seen += len(lines)
+            err = next((ln for ln in reversed(lines) if ln.startswith("turner nav: ")), "")
             detail[case] = {"rc": rc, "s": round(took, 2), "message": err[:240]}
             ok &= rc == 2 and names_it(err)
             ok &= not any(ln.startswith(("connected to", "SCRIPT START")) for ln in lines)
