@@ -538,7 +538,18 @@ class PoseEkf:
                 return False
             se = sn = sigma
         if not self.initialized:
-            self._pending_fix = (e_m, n_m, sigma)
+            # A float or single fix is uncertain by its solution's own error too: a
+            # start on it must not be held to its white noise (the jump to the fix
+            # when the corrections come would be gated, then re-seeded).
+            q = int(quality)
+            own = (
+                self.params.float_sigma_m
+                if q in _FLOAT_QUALITIES
+                else self.params.single_sigma_m
+                if q in _SINGLE_QUALITIES
+                else 0.0
+            )
+            self._pending_fix = (e_m, n_m, math.hypot(sigma, own))
             self._pending_attitude = (roll_rad, pitch_rad)
             c.position_unused += 1
             return False

@@ -363,7 +363,9 @@ class CompostTagging:
         from nav.ekf import YAW, X, Y
 
         ekf = self.fusion.ekf
-        if not self.fusion.ready:
+        # Before the first RTK fix the filter holds an autonomous start (metres):
+        # no reading is placed on it. Later degradations keep their honest covariance.
+        if not self.fusion.ready or self.fusion.first_fixed_t is None:
             return None
         return pose_of(ekf.x, ekf.P, X, Y, YAW)
 

@@ -298,6 +298,7 @@ class SensorFusion:
         self.gst_sigma_m = math.nan  # the latest GST's horizontal sigma (for the log)
         self.fix_sigma_en_m: tuple[float, float] | None = None  # the last fix's white noise
         self.fixed_since_t: float | None = None  # RTK fixed without a break since (unix s)
+        self.first_fixed_t: float | None = None  # the first RTK fixed solution (unix s)
         self.gnss_clock: Any = None  # the receiver's SensorClock (nav/gnss_port.py), for the log
         self.ntrip: Any = None  # the NTRIP client (nav/ntrip_client.py), for the log
 
@@ -376,6 +377,8 @@ class SensorFusion:
             self.fixed_since_t = None
         elif self.fix_quality != FixQuality.RTK_FIXED or self.fixed_since_t is None:
             self.fixed_since_t = t_rx
+            if self.first_fixed_t is None:
+                self.first_fixed_t = t_rx
         self.fix_quality = fix.quality
         if fix.utc_s is None:
             return

@@ -300,3 +300,22 @@ def test_a_larger_gst_sigma_grows_the_fused_covariance():
             ekf.update_position(0.0, 0.0, FixQuality.RTK_FIXED, sigma_en_m=(sigma, sigma))
         results.append(ekf.P[0, 0] + ekf.P[1, 1])
     assert results[1] > 2.0 * results[0]
+
+
+def test_a_start_on_an_autonomous_fix_takes_the_rtk_fix_without_gating():
+    """The receiver starts autonomous (no corrections yet) and fixes a metre away
+    once they flow: the filter started on the single fix must take the fix as
+    the expected jump, not gate it until a re-seed. (Failed before the start's
+    sigma included the single solution's own error: 20 gated fixes, a reset.)"""
+    ekf = PoseEkf()
+    ekf.update_position(1.2, -0.8, FixQuality.SINGLE, sigma_en_m=(0.005, 0.005))
+    assert ekf.update_heading(0.0)  # initialises on the pending single fix
+    for _ in range(30):
+        ekf.predict(0.1, 0.0, 0.0)
+        ekf.update_position(1.2, -0.8, FixQuality.SINGLE, sigma_en_m=(0.005, 0.005))
+    for _ in range(30):
+        ekf.predict(0.1, 0.0, 0.0)
+        ekf.update_position(0.0, 0.0, FixQuality.RTK_FIXED, sigma_en_m=(0.005, 0.005))
+    assert ekf.counters.position_gated == 0 and ekf.counters.resets == 0
+    est = ekf.estimate()
+    assert abs(est.x_m) < 0.02 and abs(est.y_m) < 0.02
