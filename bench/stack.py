@@ -43,6 +43,7 @@ READY_TIMEOUT_S = 30.0
 ARM_PROOF_TIMEOUT_S = 15.0
 GUARD_BENCH = {"frame_timeout_s": 1.0, "timeout_s": 0.5, "reaction_time_s": 0.8}
 _GNSS_LINE = re.compile(r"GNSS NMEA on tcp://127\.0\.0\.1:(\d+)")
+_GNSS_PTY_LINE = re.compile(r"GNSS NMEA on pty (\S+)")
 _LIDAR_LINE = re.compile(r"LIDAR frames on tcp://127\.0\.0\.1:(\d+)")
 
 
@@ -93,6 +94,7 @@ class Stack:
         can_bus: tuple[str, str] | None = None,
         guard: str | None = None,
         guard_plant: str = "demo:1",
+        gnss_pty: bool = False,
     ) -> None:
         self.run_dir = Path(run_dir)
         # (interface, channel) of a bus that exists already, e.g. ("socketcan",
@@ -108,6 +110,8 @@ class Stack:
         self.gnss = gnss  # the MCU simulator also runs the sensor simulator
         self.gnss_args = list(gnss_args or [])  # more mcu-sim --gnss-* options
         self.gnss_port: int | None = None  # its NMEA port, once started
+        self.gnss_pty = gnss_pty  # the receiver's line on a pty (a real tty) instead of TCP
+        self.gnss_url = ""  # what navigation opens (socket://... or the pty's path)
         self.caster = None  # the NTRIP caster (sim/ntrip_caster.py) with gnss=True
         self.ntrip_credentials_file = self.run_dir / "ntrip.toml"
         # The protective field guard: None, or the LiDAR scene's
@@ -207,6 +211,7 @@ class Stack:
         sensors = (
             ["--gnss-port", "0", "--gnss-rtcm", "--imu-sim", *self.gnss_args] if self.gnss else []
         )
+        sensors += ["--gnss-pty"] if self.gnss and self.gnss_pty else []
         # The nodes start together and are then awaited one by one: their imports
         # overlap (on two cores, and a lot under an emulated CPU, bench/vm.py).
         if self.guard is not None:
@@ -255,10 +260,15 @@ class Stack:
         for name in together:
             self._wait_ready(name, share=len(together))  # they share the CPU
         if self.gnss:
+            pty = [m for m in map(_GNSS_PTY_LINE.search, mcu.lines) if m]
             found = [m for m in map(_GNSS_LINE.search, mcu.lines) if m]
-            if not found:
+            if pty:
+                self.gnss_url, self.gnss_port = pty[0].group(1), 0
+            elif found:
+                self.gnss_port = int(found[0].group(1))
+                self.gnss_url = f"socket://127.0.0.1:{self.gnss_port}"
+            else:
                 raise RuntimeError(f"mcu-sim did not report its GNSS port:\n{mcu.tail()}")
-            self.gnss_port = int(found[0].group(1))
         if self.guard is not None:
             lidar = [m for m in map(_LIDAR_LINE.search, mcu.lines) if m]
             if not lidar:
@@ -377,8 +387,8 @@ class Stack:
                 str(follow),
                 "--config",
                 str(self.config_path),
-                "--gnss-port",
-                str(self.gnss_port),
+                "--gnss-url",
+                self.gnss_url,
                 "--log",
                 str(self.run_dir / "nav-follow.csv"),
             ]

@@ -34,6 +34,7 @@ from sim.sensors import (
     GnssSimulator,
     ImuSimParams,
     ImuSimulator,
+    NmeaPty,
     NmeaTcpServer,
     TrueState,
 )
@@ -141,9 +142,12 @@ class SensorSim:
         imu: ImuSimParams | None,
         seed: int,
         ground: Ground | None = None,
+        gnss_pty: bool = False,
     ) -> None:
         self.gnss = GnssSimulator(gnss, frame, seed) if gnss is not None else None
-        self.server = NmeaTcpServer(port=gnss_port) if gnss is not None else None
+        self.server: NmeaTcpServer | NmeaPty | None = None
+        if gnss is not None:
+            self.server = NmeaPty() if gnss_pty else NmeaTcpServer(port=gnss_port)
         self.rtcm = RtcmReader()  # what navigation forwards from the caster
         self._garbage_rng = random.Random(seed)
         self.imu = ImuSimulator(imu, seed + 1) if imu is not None else None
@@ -393,6 +397,7 @@ class McuSimSettings:
     gnss_rtk_loss_rate_per_s: float = 0.0
     gnss_latency_s: float = GnssSimParams.latency_s
     gnss_rtcm: bool = False  # the fix follows the RTCM navigation forwards (network RTK)
+    gnss_pty: bool = False  # the receiver's line on a pty instead of the TCP port
     imu_sim: bool = False
     sensor_model: str | None = None
     lidar_port: int | None = None
@@ -495,6 +500,7 @@ def run_mcu_sim(settings: McuSimSettings) -> int:
                 model.imu_params() if settings.imu_sim else None,
                 settings.seed + 100 + model.seed,
                 model.ground(),
+                gnss_pty=settings.gnss_pty,
             )
         except OSError as err:
             print(
@@ -502,10 +508,15 @@ def run_mcu_sim(settings: McuSimSettings) -> int:
             )
             close_bus(bus)
             return 1
-        if sensors.server is not None:
+        server = sensors.server
+        if server is not None:
+            where = (
+                f"pty {server.path}"
+                if isinstance(server, NmeaPty)
+                else f"tcp://{server.host}:{server.port}"
+            )
             print(
-                f"GNSS NMEA on tcp://{sensors.server.host}:{sensors.server.port} "
-                f"(origin {frame.lat0_deg},{frame.lon0_deg},{frame.h0_m})",
+                f"GNSS NMEA on {where} (origin {frame.lat0_deg},{frame.lon0_deg},{frame.h0_m})",
                 flush=True,
             )
 

@@ -26,6 +26,9 @@ can be repeated:
   noisier attitude.
 - ``EncoderSimulator``: track-speed noise and slip (ground speed is
   (1 - slip) times what the sprocket drives), slip wandering slowly.
+- ``NmeaPty``: the receiver's serial line as a pseudo-terminal (``os.openpty``,
+  raw): navigation opens the slave's path as a serial device (pyserial), the
+  same interface as the TCP port.
 - ``NmeaTcpServer``: the receiver's TCP port on 127.0.0.1 that the nav
   process connects to; non-blocking ``publish`` from any thread; what the
   clients write (RTCM) is kept for ``take_received``.
@@ -37,9 +40,13 @@ sqrt(Hz): a sample at period dt has white noise std = density / sqrt(dt).
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import math
+import os
 import socket
 import threading
+import tty
 from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -452,6 +459,79 @@ class EncoderSimulator:
         half = 0.5 * yaw_rate_radps * track_gauge_m
         left, right = self.tracks(v_mps - half, v_mps + half, dt_s)
         return 0.5 * (left + right)
+
+
+# -- the receiver's serial line: a pty ---------------------------------------------------
+
+
+class NmeaPty:
+    """The receiver's serial line as a pty: ``path`` is the tty navigation opens.
+
+    The simulator holds the master end (non-blocking): ``publish`` writes NMEA,
+    ``take_received`` reads what navigation wrote (RTCM). Nobody reading for
+    ``max_backlog_bytes``: the oldest output is lost, as on a serial line."""
+
+    def __init__(self, max_backlog_bytes: int = 65536) -> None:
+        self._os = os
+        self.master, self._slave = os.openpty()
+        tty.setraw(self._slave)  # no echo, no line discipline: a plain 8-bit line
+        fl = fcntl.fcntl(self.master, fcntl.F_GETFL)
+        fcntl.fcntl(self.master, fcntl.F_SETFL, fl | os.O_NONBLOCK)
+        self.path = os.ttyname(self._slave)
+        self.max_backlog_bytes = max_backlog_bytes
+        self._pending = bytearray()
+        self._lock = threading.Lock()
+        self.sent_lines = 0
+        self.dropped_bytes = 0
+        self.received_bytes = 0
+
+    @property
+    def clients(self) -> int:
+        return 1  # a line has its other end whether or not it is open
+
+    def __enter__(self) -> NmeaPty:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def publish(self, lines: Iterable[str]) -> None:
+        self.publish_bytes("".join(f"{line}\r\n" for line in lines).encode("ascii"))
+
+    def publish_bytes(self, data: bytes) -> None:
+        with self._lock:
+            self.sent_lines += data.count(b"\n")
+            self._pending.extend(data)
+            try:
+                n = self._os.write(self.master, self._pending)
+                del self._pending[:n]
+            except (BlockingIOError, InterruptedError):
+                pass
+            except OSError:
+                self._pending.clear()
+            if len(self._pending) > self.max_backlog_bytes:
+                drop = len(self._pending) - self.max_backlog_bytes
+                self.dropped_bytes += drop
+                del self._pending[:drop]
+
+    def take_received(self) -> bytes:
+        out = bytearray()
+        with self._lock:
+            while True:
+                try:
+                    chunk = self._os.read(self.master, 65536)
+                except (BlockingIOError, InterruptedError, OSError):
+                    break
+                if not chunk:
+                    break
+                out.extend(chunk)
+        self.received_bytes += len(out)
+        return bytes(out)
+
+    def close(self) -> None:
+        for fd in (self.master, self._slave):
+            with contextlib.suppress(OSError):
+                self._os.close(fd)
 
 
 # -- the receiver's TCP port ------------------------------------------------------------

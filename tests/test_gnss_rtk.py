@@ -38,7 +38,7 @@ from sensing.ntrip import (
 from sensing.rtcm import RtcmReader, msm7, station_1005
 from sim.gnss_errors import CorrectionState, CorrectionTimes, GnssErrorParams, reported_sigma_m
 from sim.ntrip_caster import NtripCaster, rtcm_epoch
-from sim.sensors import GnssSimParams, GnssSimulator, TrueState
+from sim.sensors import GnssSimParams, GnssSimulator, NmeaPty, TrueState
 
 ROVER = NtripCredentials("rover", "s3cret")
 GGA = format_gga(43200.0, 48.2, 16.37, 171.0, FixQuality.RTK_FIXED)
@@ -319,3 +319,38 @@ def test_a_start_on_an_autonomous_fix_takes_the_rtk_fix_without_gating():
     assert ekf.counters.position_gated == 0 and ekf.counters.resets == 0
     est = ekf.estimate()
     assert abs(est.x_m) < 0.02 and abs(est.y_m) < 0.02
+
+
+def test_simulated_receiver_on_a_pty_fixes_on_the_rtcm_navigation_writes():
+    """The bench's receiver on a real pty, navigation's pyserial reader on its tty:
+    NMEA one way, the caster's RTCM the other, and the fix follows it."""
+    errors = GnssErrorParams(rtk_loss_rate_per_s=0.0)
+    sim = GnssSimulator(
+        GnssSimParams(errors=errors, corrections=True), LocalFrame(48.0, 16.0, 0.0), seed=4
+    )
+    got: list = []
+    rtcm = RtcmReader()
+    with NmeaPty() as line:
+        port = GnssPort(line.path, 115200, lambda t, m, g: got.append(m))
+        port.start()
+        try:
+            deadline = time.monotonic() + 10.0
+            t = 0.0
+            while time.monotonic() < deadline:
+                if int(t * 100) % 50 == 0:  # the NTRIP client's forwarding, 2 Hz
+                    port.write(rtcm_epoch(1_798_200_000.0 + t, 1, (4.0e6, 1.2e6, 4.7e6)))
+                frames = len(rtcm.feed(line.take_received()))
+                sim.corrections_received(t, frames)
+                line.publish(sim.step(TrueState(t, 0.0, 0.0, 0.0)))
+                t += 0.01
+                time.sleep(0.0005)
+                fixes = [m for m in got if hasattr(m, "quality")]
+                if fixes and fixes[-1].quality == FixQuality.RTK_FIXED:
+                    break
+        finally:
+            port.stop()
+    qualities = [m.quality for m in got if hasattr(m, "quality")]
+    assert qualities[0] == FixQuality.SINGLE  # no corrections yet
+    assert FixQuality.RTK_FLOAT in qualities and qualities[-1] == FixQuality.RTK_FIXED
+    assert rtcm.counters.crc_errors == 0 and rtcm.counters.frames >= 3 * 6
+    assert port.parser.counters.checksum_errors == 0

@@ -110,6 +110,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--gnss-latency-s", type=float, default=s.gnss_latency_s, help="fix latency"
     )
     parser.add_argument(
+        "--gnss-pty",
+        action="store_true",
+        help="with --gnss-port: the receiver's line on a pty (printed as 'GNSS NMEA on pty PATH')",
+    )
+    parser.add_argument(
         "--gnss-rtcm",
         action="store_true",
         help="network RTK: the fix follows the age of the RTCM 3 read on the GNSS port",
