@@ -474,4 +474,14 @@ def _progress(f: Follower, t: float) -> str:
         f"e_y={st.cross_track_m * 1e3:+6.1f} mm  e_psi={math.degrees(st.heading_error_rad):+6.2f} "
         f"deg  V={v:+.3f} m/s  w={w:+.4f} rad/s  drum={'on ' if drum else 'off'}  "
         f"sigma={sigma * 1e3:.1f} mm  fix={f.fusion.fix_quality.name}  PLC {f.plc_mode}"
+        f"{_clock_note(f.fusion)}"
     )
+
+
+def _clock_note(fusion: Any) -> str:
+    """The receiver's clock against ours, when it is known."""
+    clock = fusion.gnss_clock
+    if clock is None or not clock.estimate.samples:
+        return ""
+    k = clock.estimate
+    return f"  GNSS clock {k.offset_s * 1e3:+.1f} ms{'' if k.trusted else ' (not trusted)'}"
