@@ -61,8 +61,10 @@ class GnssPort:
         self.on_message = on_message
         self.parser = parser or NmeaParser()
         self.counters = PortCounters()
-        # NMEA UTC has 10 ms resolution; the latency a few 10 ms: a jump is > 0.2 s.
-        self.clock = clock or SensorClock(window=200, warmup=5, jump_s=0.2, spacing_s=0.5)
+        # NMEA UTC has 10 ms resolution, the latency is a few 10 ms, and a loaded
+        # computer stalls its reader for up to a few 100 ms (measured on the bench's
+        # 2-core machine): a jump of the receiver's clock is > 0.5 s.
+        self.clock = clock or SensorClock(window=200, warmup=5, jump_s=0.5, spacing_s=0.5)
         self.date_unix_s: float | None = None  # midnight UTC of the receiver's date
         self._dated_unix_s = 0.0  # the full UTC the date came with
         self.error = ""
