@@ -110,7 +110,8 @@ async def test_ntrip_client_streams_forwards_byte_exact_and_sends_gga_every_inte
             assert bytes(forwarded) == sent[: len(forwarded)]  # byte for byte
             times = [t for t, _ in caster.stats.gga]
             gaps = [b - a for a, b in zip(times, times[1:], strict=False)]
-            assert all(0.15 < g < 0.5 for g in gaps), gaps
+            assert all(0.15 < g < 1.0 for g in gaps), gaps  # a loaded machine sleeps long
+            assert 0.18 < sorted(gaps)[len(gaps) // 2] < 0.35, gaps  # every 0.2 s
             assert {line for _, line in caster.stats.gga} == {GGA}
             reader = RtcmReader()
             reader.feed(bytes(forwarded))
@@ -334,19 +335,20 @@ def test_simulated_receiver_on_a_pty_fixes_on_the_rtcm_navigation_writes():
         port = GnssPort(line.path, 115200, lambda t, m, g: got.append(m))
         port.start()
         try:
-            deadline = time.monotonic() + 10.0
-            t = 0.0
-            while time.monotonic() < deadline:
-                if int(t * 100) % 50 == 0:  # the NTRIP client's forwarding, 2 Hz
+            for k in range(800):  # 8 s of the receiver's time, faster than real time
+                t = k * 0.01
+                if k % 50 == 0:  # the NTRIP client's forwarding, 2 Hz
                     port.write(rtcm_epoch(1_798_200_000.0 + t, 1, (4.0e6, 1.2e6, 4.7e6)))
                 frames = len(rtcm.feed(line.take_received()))
                 sim.corrections_received(t, frames)
                 line.publish(sim.step(TrueState(t, 0.0, 0.0, 0.0)))
-                t += 0.01
                 time.sleep(0.0005)
+            deadline = time.monotonic() + 10.0  # the reader's thread catches up
+            while time.monotonic() < deadline:
                 fixes = [m for m in got if hasattr(m, "quality")]
                 if fixes and fixes[-1].quality == FixQuality.RTK_FIXED:
                     break
+                time.sleep(0.01)
         finally:
             port.stop()
     qualities = [m.quality for m in got if hasattr(m, "quality")]
