@@ -97,6 +97,13 @@ class InputCounters:
     gga: int = 0
     hdt: int = 0
     gnss_connects: int = 0
+    # The MTi over Xbus (nav/imu_xbus.py): the decoder's counters.
+    xbus_messages: int = 0
+    xbus_bad_checksums: int = 0
+    xbus_resyncs: int = 0
+    xbus_unknown_ids: int = 0
+    xbus_oversize: int = 0
+    xbus_malformed: int = 0
 
 
 class Inbox:
@@ -119,20 +126,25 @@ class Inbox:
         return out
 
 
-def sensor_filters() -> list[dict[str, Any]]:
-    """python-can filters for the sensor frames (the remote hub applies them)."""
+def sensor_filters(imu_on_can: bool = True) -> list[dict[str, Any]]:
+    """python-can filters for the sensor frames (the remote hub applies them); the
+    IMU's frames only when the IMU is on the bus (``[sensors.imu] kind = "can"``)."""
     db = load_database()
+    names = (IMU_MOTION, IMU_ATTITUDE) if imu_on_can else ()
     return [
         {"can_id": db.get_message_by_name(n).frame_id, "can_mask": 0x7FF, "extended": False}
-        for n in (IMU_MOTION, IMU_ATTITUDE, MCU_ENCODERS, MCU_STATUS)
+        for n in (*names, MCU_ENCODERS, MCU_STATUS)
     ]
 
 
 class CanReader:
     """A thread that reads the sensor frames and puts samples in the inbox."""
 
-    def __init__(self, bus: can.BusABC, inbox: Inbox, counters: InputCounters) -> None:
+    def __init__(
+        self, bus: can.BusABC, inbox: Inbox, counters: InputCounters, imu_on_can: bool = True
+    ) -> None:
         db = load_database()
+        self.imu_on_can = imu_on_can  # else IMU frames on the bus are not navigation's input
         self._imu = db.get_message_by_name(IMU_MOTION)
         self._att = db.get_message_by_name(IMU_ATTITUDE)
         self._enc = db.get_message_by_name(MCU_ENCODERS)
@@ -165,6 +177,11 @@ class CanReader:
             if msg is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
                 continue
             data = bytes(msg.data)[: msg.dlc]
+            if not self.imu_on_can and msg.arbitration_id in (
+                self._imu.frame_id,
+                self._att.frame_id,
+            ):
+                continue
             try:
                 if msg.arbitration_id == self._imu.frame_id:
                     if len(data) != self._imu.length:
@@ -242,6 +259,7 @@ class FusionCounters:
     stale_fixes: int = 0
     no_fix: int = 0
     untimed_headings: int = 0  # HDT with no GGA before it: not used
+    imu_timeouts: int = 0  # times the IMU fell silent for longer than imu_timeout_s
 
 
 class SensorFusion:
@@ -253,8 +271,12 @@ class SensorFusion:
         frame: LocalFrame,
         sprocket_radius_m: float,
         load_slip_sigma: float = 0.02,
+        imu_timeout_s: float = MAX_PREDICT_GAP_S,
     ) -> None:
         self.ekf = ekf
+        self.imu_timeout_s = imu_timeout_s  # [sensors.imu] timeout_s: silent longer = degraded
+        self.imu_t: float | None = None  # the last IMU sample's time
+        self._imu_silent = False
         self.frame = frame
         self.sprocket_radius_m = sprocket_radius_m
         self.load_slip_sigma = load_slip_sigma  # how much the slip may change with the drum
@@ -297,7 +319,17 @@ class SensorFusion:
         else:
             self._hdt(sample.t, sample.message, sample.epoch_utc_s)
 
+    def imu_silent(self, now: float) -> bool:
+        """No IMU sample for longer than ``imu_timeout_s`` (or none yet): the
+        prediction has no yaw rate, so navigation runs degraded (the follower stops)."""
+        silent = self.imu_t is None or now - self.imu_t > self.imu_timeout_s
+        if silent and not self._imu_silent and self.imu_t is not None:
+            self.counters.imu_timeouts += 1
+        self._imu_silent = silent
+        return silent
+
     def _imu(self, s: ImuSample) -> None:
+        self.imu_t = s.t if self.imu_t is None else max(self.imu_t, s.t)
         if self.t is None or not self.ekf.initialized:
             self.t = s.t
             return
