@@ -39,6 +39,7 @@ READY_TIMEOUT_S = 30.0
 ARM_PROOF_TIMEOUT_S = 15.0
 GUARD_BENCH = {"frame_timeout_s": 1.0, "timeout_s": 0.5, "reaction_time_s": 0.8}
 _GNSS_LINE = re.compile(r"GNSS NMEA on tcp://127\.0\.0\.1:(\d+)")
+_IMU_LINE = re.compile(r"IMU XBUS on (\S+)")
 _LIDAR_LINE = re.compile(r"LIDAR frames on tcp://127\.0\.0\.1:(\d+)")
 
 
@@ -104,6 +105,11 @@ class Stack:
         self.gnss = gnss  # the MCU simulator also runs the sensor simulator
         self.gnss_args = list(gnss_args or [])  # more mcu-sim --gnss-* options
         self.gnss_port: int | None = None  # its NMEA port, once started
+        # The IMU: Xbus on a pty (the default, [sensors.imu] kind = "xbus") or CAN frames.
+        imu = dict(dict(self.extra_config.get("sensors", {})).get("imu", {}))
+        self.imu_kind = str(imu.get("kind", "xbus"))
+        self.imu_port: str | None = None  # the pty's path, once started
+        self.imu_log = self.run_dir / "imu-xbus.bin"  # the bytes navigation read
         # The protective field guard: None, or the LiDAR scene's
         # script ("none", "person", ...): mcu-sim streams frames of the plant
         # ``guard_plant`` (LAYOUT:SEED), `turner guard` judges them, the PLC
@@ -197,6 +203,8 @@ class Stack:
         can = ["--can-interface", interface, "--can-channel", self.channel]
         x0, y0, yaw0 = self.start_pose
         sensors = ["--gnss-port", "0", "--imu-sim", *self.gnss_args] if self.gnss else []
+        if self.gnss and self.imu_kind == "xbus":
+            sensors += ["--imu-xbus", "pty"]
         # The nodes start together and are then awaited one by one: their imports
         # overlap (on two cores, and a lot under an emulated CPU, bench/vm.py).
         if self.guard is not None:
@@ -249,6 +257,10 @@ class Stack:
             if not found:
                 raise RuntimeError(f"mcu-sim did not report its GNSS port:\n{mcu.tail()}")
             self.gnss_port = int(found[0].group(1))
+            imu = [m for m in map(_IMU_LINE.search, mcu.lines) if m]
+            if self.imu_kind == "xbus" and not imu:
+                raise RuntimeError(f"mcu-sim did not report its Xbus IMU port:\n{mcu.tail()}")
+            self.imu_port = imu[0].group(1) if imu else None
         if self.guard is not None:
             lidar = [m for m in map(_LIDAR_LINE.search, mcu.lines) if m]
             if not lidar:
@@ -322,6 +334,8 @@ class Stack:
                 "--log",
                 str(self.run_dir / "nav-follow.csv"),
             ]
+            if self.imu_port is not None:
+                args += ["--imu-port", self.imu_port, "--imu-raw-log", str(self.imu_log)]
         else:
             args = ["nav", "--script", str(script), "--config", str(self.config_path)]
         if arm:

@@ -73,6 +73,11 @@ LOG_COLUMNS = (
     "p_xy_m2",
     "p_yy_m2",
     "nis",
+    "imu_ok",  # an IMU sample within [sensors.imu] timeout_s
+    "imu_clock_offset_s",  # the IMU's own clock against this computer's (Xbus)
+    "imu_clock_drift_ppm",
+    "imu_clock_jumps",
+    "imu_clock_trusted",
 )
 
 
@@ -97,6 +102,8 @@ class FollowSettings:
     sensors: SensorConfig = field(default_factory=SensorConfig)
     compost_probe: bool = False  # read the compost probe on the bus, tag, forward
     compost_windrows: str | None = None  # detected windrows (GeoJSON) to name a reading's
+    imu_port: str | None = None  # None: [sensors.imu] port
+    imu_raw_log: str | None = None  # the Xbus bytes as they came off the port
 
     def __post_init__(self) -> None:
         if self.controller is not None and self.controller not in CONTROLLERS:
@@ -173,6 +180,12 @@ class Follower:
         self.status = None
         self.command = (0.0, 0.0, False)
         self.reason = ""
+        self.imu_clock: Any = None  # the Xbus reader's SensorClock, when the IMU has one
+        # Degraded: the IMU is silent (no yaw rate to predict with). While following,
+        # the machine is brought to a stop and held; once the IMU is back and the
+        # machine stands, following resumes from where it stands.
+        self.degraded = ""
+        self.degraded_events = 0
         self.max_abs_cross_track_m = 0.0
         self._sum_e2 = 0.0
         self._n_e = 0
@@ -187,7 +200,7 @@ class Follower:
         if self.phase == "wait_fix" and f.ready:
             self.phase = "settle"
             f.standstill_s = 0.0
-        if self.phase == "settle" and self.start_requested and self.can_start():
+        if self.phase == "settle" and self.start_requested and self.can_start(now):
             self.phase = "follow"
             self.start_unix = now
             self.tracker.reset()
@@ -202,6 +215,9 @@ class Follower:
             self.command = (0.0, 0.0, False)
             if f.ready and self.start_unix is None:  # before the start: where it stands
                 self.status = self.tracker_status(now)
+            return self.command
+        if self._degraded(now):
+            self.command = (0.0, 0.0, False)
             return self.command
         t = now - (self.start_unix or now)
         if self.plan.drum_s:  # a route: by where the machine is on it
@@ -227,14 +243,38 @@ class Follower:
         self.command = (v, w, drum and self.phase == "follow")
         return self.command
 
+    def _degraded(self, now: float) -> bool:
+        """The IMU-silence policy (see ``degraded``): True while the command is a stop."""
+        f = self.fusion
+        if f.imu_silent(now):
+            if not self.degraded:
+                self.degraded_events += 1
+            self.degraded = "IMU silent: stopping"
+            return True
+        if not self.degraded:
+            return False
+        if not f.standing:
+            self.degraded = "IMU back: waiting for standstill"
+            return True
+        # Back, standing: resume on the path from here, from standstill.
+        s = float(getattr(self.status, "s_m", 0.0))
+        self.tracker.reset(s)
+        self.degraded = ""
+        return False
+
     def tracker_status(self, now: float):
         """Where the machine is on the path, without stepping the tracker."""
         pose = self.fusion.pose_at(now)
         return self.plan.path.project(pose.x_m, pose.y_m, 0.0, 0.5, 1.5)
 
-    def can_start(self) -> bool:
+    def can_start(self, now: float | None = None) -> bool:
         f = self.fusion
-        return f.ready and f.standstill_s >= self.settings.settle_s and self.plc_mode == "AUTO"
+        return (
+            f.ready
+            and f.standstill_s >= self.settings.settle_s
+            and self.plc_mode == "AUTO"
+            and not f.imu_silent(time.time() if now is None else now)
+        )
 
     def log_row(self, now: float) -> tuple[object, ...]:
         f = self.fusion
@@ -292,7 +332,16 @@ class Follower:
             self.plc_mode,
             f.fix_quality.name,
             *cov_row,
+            *self._imu_row(now),
         )
+
+    def _imu_row(self, now: float) -> tuple[object, ...]:
+        f = self.fusion
+        ok = int(f.imu_t is not None and now - f.imu_t <= f.imu_timeout_s)
+        if self.imu_clock is None:
+            return (ok, "", "", "", "")
+        e = self.imu_clock.estimate
+        return (ok, f"{e.offset_s:.6f}", f"{e.drift_ppm:.2f}", e.jumps, int(e.trusted))
 
 
 class CompostTagging:
@@ -442,4 +491,17 @@ def _progress(f: Follower, t: float) -> str:
         f"e_y={st.cross_track_m * 1e3:+6.1f} mm  e_psi={math.degrees(st.heading_error_rad):+6.2f} "
         f"deg  V={v:+.3f} m/s  w={w:+.4f} rad/s  drum={'on ' if drum else 'off'}  "
         f"sigma={sigma * 1e3:.1f} mm  fix={f.fusion.fix_quality.name}  PLC {f.plc_mode}"
+        f"{_imu_progress(f)}"
     )
+
+
+def _imu_progress(f: Follower) -> str:
+    """The IMU's state on the progress line: degraded, and its clock (Xbus)."""
+    text = f"  DEGRADED ({f.degraded})" if f.degraded else ""
+    if f.imu_clock is not None:
+        e = f.imu_clock.estimate
+        text += (
+            f"  imu clock {e.offset_s * 1e3:+.1f} ms {e.drift_ppm:+.0f} ppm"
+            f"{'' if e.trusted else ' NOT trusted'}{f' jumps {e.jumps}' if e.jumps else ''}"
+        )
+    return text

@@ -27,6 +27,7 @@ from nav.follow import (
 )
 from nav.follow_plan import ekf_params_for
 from nav.fusion import CanReader, Inbox, InputCounters, SensorFusion, read_gnss, sensor_filters
+from nav.imu_xbus import XbusReader
 from nav.nmea_tcp import NmeaTcpSource
 from sensing.frames import LocalFrame
 from siteconf.config import SiteConfig
@@ -57,17 +58,33 @@ async def run_follow(
     inbox = Inbox()
     frame = LocalFrame(*settings.origin)
     ekf = PoseEkf(ekf_params_for(settings.sensors))
-    fusion = SensorFusion(ekf, frame, config.machine.sprocket_radius_m)
+    imu_wire = config.sensors.imu
+    fusion = SensorFusion(
+        ekf, frame, config.machine.sprocket_radius_m, imu_timeout_s=imu_wire.timeout_s
+    )
     follower = Follower(settings, config, fusion)
     plan = settings.plan
+    imu_on_can = imu_wire.kind == "can"
+    xbus: XbusReader | None = None
+    if not imu_on_can:
+        xbus = XbusReader(
+            settings.imu_port or imu_wire.port,
+            imu_wire.baud_rate,
+            inbox,
+            counters,
+            raw_log=settings.imu_raw_log,
+        )
+        follower.imu_clock = xbus.clock
     log = FollowLog(settings.log_path)
     try:
-        bus = open_can(settings, config.can, sensor_filters())
+        bus = open_can(settings, config.can, sensor_filters(imu_on_can))
     except CanBusOpenError as err:
         print(f"turner nav: {err}", file=sys.stderr)
         return 1
-    reader = CanReader(bus, inbox, counters)
+    reader = CanReader(bus, inbox, counters, imu_on_can=imu_on_can)
     reader.start()
+    if xbus is not None:
+        xbus.start()
     compost = None
     if settings.compost_probe:
         try:
@@ -91,7 +108,8 @@ async def run_follow(
     out(
         f"follow {plan.name}: {plan.path.length_m:.2f} m at up to {plan.speed_mps:.2f} m/s "
         f"with the {settings.controller_kind} at {settings.control_rate_hz:g} Hz; "
-        f"GNSS {settings.gnss_host}:{settings.gnss_port}, origin {settings.origin}"
+        f"GNSS {settings.gnss_host}:{settings.gnss_port}, origin {settings.origin}; IMU "
+        + (f"Xbus on {xbus.port}" if xbus is not None else "on the CAN bus")
     )
     control = asyncio.create_task(_control_loop(settings, follower, inbox, nav, log, stop, out))
     if compost is not None:
@@ -160,6 +178,9 @@ async def run_follow(
             await gnss_task
         await nav.stop()
         reader.stop()
+        if xbus is not None:
+            xbus.stop()
+            out(xbus.summary())
         close_bus(bus)
         log.close()
         if compost is not None:
@@ -175,7 +196,7 @@ async def run_follow(
             f"malformed {n.malformed}; EKF position used {e.position_accepted}, gated "
             f"{e.position_gated}, heading used {e.heading_accepted}, gated {e.heading_gated}, "
             f"resets {e.resets}; stale fixes {fusion.counters.stale_fixes}, IMU gaps "
-            f"{fusion.counters.imu_gaps}"
+            f"{fusion.counters.imu_gaps}, IMU timeouts {fusion.counters.imu_timeouts}"
         )
     if nav.stats["commands_refused"]:
         rc = 1

@@ -81,8 +81,8 @@ class XbusReader:
         self.inbox, self.counters = inbox, counters
         self.decoder = XbusDecoder()
         self.clock = SensorClock(
-            window=200, warmup=20, jump_s=CLOCK_JUMP_S, settle=20,
-            wrap_s=SAMPLE_TIME_FINE_WRAP_S, spacing_s=0.25,
+            window=600, warmup=5, jump_s=CLOCK_JUMP_S, settle=20,
+            wrap_s=SAMPLE_TIME_FINE_WRAP_S, spacing_s=0.1,
         )  # fmt: skip
         self.status = XbusStatus()
         self._raw_path = Path(raw_log) if raw_log else None

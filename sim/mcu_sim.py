@@ -36,6 +36,7 @@ from sim.sensors import (
     TrueState,
 )
 from sim.terrain import Flat, Ground, track_attitude
+from sim.xbus_imu import XbusImu, XbusPort
 from siteconf.config import DEFAULT_ORIGIN, Can, ConfigError, load_site_config
 
 TRUTH_COLUMNS = (
@@ -139,8 +140,12 @@ class SensorSim:
         imu: ImuSimParams | None,
         seed: int,
         ground: Ground | None = None,
+        xbus: XbusImu | None = None,
     ) -> None:
         self.gnss = GnssSimulator(gnss, frame, seed) if gnss is not None else None
+        # The IMU's values as Xbus on a serial line (sim/xbus_imu.py), else as CAN frames.
+        self.xbus = xbus if imu is not None else None
+        self._xbus_last_s: float | None = None
         self.server = NmeaTcpServer(port=gnss_port) if gnss is not None else None
         self.imu = ImuSimulator(imu, seed + 1) if imu is not None else None
         self.ground = ground or Flat()
@@ -164,7 +169,9 @@ class SensorSim:
         due = math.inf
         if self.gnss is not None:
             due = self._gnss_next_s
-        if self.imu is not None:
+        if self.xbus is not None:
+            due = min(due, self.xbus.next_s)
+        elif self.imu is not None:
             due = min(due, self._imu_next_s, self._att_next_s)
         return due
 
@@ -176,6 +183,8 @@ class SensorSim:
         slowly wandering) instead of the fix. Plant time is the loop's time."""
         words = line.split()
         cmd = words[0].lower() if words else ""
+        if cmd in ("imu-silence", "imu-garbage"):
+            return self._imu_control(cmd, words, now_s)
         kinds = {"gnss-outage": FixQuality.INVALID, "gnss-float": FixQuality.RTK_FLOAT}
         if cmd not in kinds:
             return None
@@ -189,6 +198,23 @@ class SensorSim:
             raise ValueError(f"usage: {cmd} SECONDS (finite, > 0)")
         self.gnss.force_quality(now_s, now_s + duration_s, kinds[cmd])
         return f"OK {cmd} {duration_s:g} s from t={now_s:.2f} s"
+
+    def _imu_control(self, cmd: str, words: list[str], now_s: float) -> str:
+        """``imu-silence SECONDS``: no Xbus message for SECONDS (a pulled cable);
+        ``imu-garbage BYTES``: random bytes on the line now."""
+        if self.xbus is None:
+            raise ValueError(f"{cmd}: no Xbus IMU (start with --imu-xbus)")
+        try:
+            value = float(words[1]) if len(words) == 2 else math.nan
+        except ValueError:
+            value = math.nan
+        if not (math.isfinite(value) and 0.0 < value <= 1e6):
+            raise ValueError(f"usage: {cmd} {'SECONDS' if cmd == 'imu-silence' else 'BYTES'}")
+        if cmd == "imu-silence":
+            self.xbus.stop_until_s = now_s + value
+            return f"OK {cmd} {value:g} s from t={now_s:.2f} s"
+        self.xbus.garbage(int(value))
+        return f"OK {cmd} {int(value)} bytes at t={now_s:.2f} s"
 
     def set_clock(self, utc_start_s: float) -> None:
         """UTC of day at the loop's t = 0 (the receiver's clock is the wall clock)."""
@@ -261,6 +287,10 @@ class SensorSim:
             if lines and self.server is not None:
                 self.server.publish(lines)
                 self.gnss_epochs_sent += len(lines) // 2
+        if self.xbus is not None:
+            if self.xbus.due(now_s):
+                self._xbus_step(plant, now_s)
+            return out
         if self.imu is not None and now_s >= self._imu_next_s:
             self._imu_next_s += self._imu_period_s
             if self._imu_next_s <= now_s:  # a stalled loop: no burst
@@ -294,6 +324,20 @@ class SensorSim:
             out.append(self._attitude_frame(plant, now_s))
         return out
 
+    def _xbus_step(self, plant: Plant, now_s: float) -> None:
+        """One MTData2 message: the same simulator values the CAN frames carry."""
+        assert self.imu is not None and self.xbus is not None
+        dt = self.xbus.period_s if self._xbus_last_s is None else now_s - self._xbus_last_s
+        dt = max(dt, 1e-3)
+        self._xbus_last_s = now_s
+        truth = plant.imu()
+        s = plant.state
+        gyro = self.imu.gyro(truth.yaw_rate_radps, dt, s.drum_rps)
+        accel = self.imu.accel(truth.accel_x_mps2, truth.accel_y_mps2, dt, s.drum_rps)
+        att = track_attitude(self.ground, s.x_m, s.y_m, s.yaw_rad, plant.params.track_gauge_m)
+        roll, pitch = self.imu.attitude(att.roll_rad, att.pitch_rad, dt, s.drum_rps)
+        self.xbus.send(now_s, gyro, accel, roll, pitch, s.yaw_rad)
+
     def _attitude_frame(self, plant: Plant, now_s: float) -> can.Message:
         """IMU_Attitude: roll and pitch of the machine on the ground, as the IMU sees them."""
         assert self.imu is not None
@@ -324,6 +368,8 @@ class SensorSim:
     def close(self) -> None:
         if self.server is not None:
             self.server.close()
+        if self.xbus is not None:
+            self.xbus.close()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -360,6 +406,7 @@ class McuSimSettings:
     gnss_rtk_loss_rate_per_s: float = 0.0
     gnss_latency_s: float = GnssSimParams.latency_s
     imu_sim: bool = False
+    imu_xbus: str | None = None  # "pty" or "tcp:PORT": the IMU as Xbus on a serial line
     sensor_model: str | None = None
     lidar_port: int | None = None
     lidar_plant: str = "demo:1"
@@ -377,7 +424,7 @@ def _build(
         track_accel_mps2=settings.track_accel_mps2,
         plc_timeout_s=settings.plc_timeout_s,
         max_e2e_errors=settings.max_e2e_errors,
-        send_imu=not (settings.no_imu or settings.imu_sim),
+        send_imu=not (settings.no_imu or settings.imu_sim or settings.imu_xbus),
     )
     plant_params = plant_params_from(
         config.machine,
@@ -449,15 +496,27 @@ def run_mcu_sim(settings: McuSimSettings) -> int:
         print(f"mcu-sim: cannot open CAN bus: {err}", file=sys.stderr)
         return 1
     sensors: SensorSim | None = None
-    if gnss_params is not None or settings.imu_sim:
+    imu_sim = settings.imu_sim or settings.imu_xbus is not None
+    if gnss_params is not None or imu_sim:
+        try:
+            xbus = (
+                XbusImu(XbusPort(settings.imu_xbus), settings.seed + 300 + model.seed)
+                if settings.imu_xbus
+                else None
+            )
+        except (OSError, ValueError) as err:
+            print(f"mcu-sim: cannot open the Xbus IMU port: {err}", file=sys.stderr)
+            close_bus(bus)
+            return 1
         try:
             sensors = SensorSim(
                 gnss_params,
                 frame,
                 settings.gnss_port or 0,
-                model.imu_params() if settings.imu_sim else None,
+                model.imu_params() if imu_sim else None,
                 settings.seed + 100 + model.seed,
                 model.ground(),
+                xbus,
             )
         except OSError as err:
             print(
@@ -471,6 +530,8 @@ def run_mcu_sim(settings: McuSimSettings) -> int:
                 f"(origin {frame.lat0_deg},{frame.lon0_deg},{frame.h0_m})",
                 flush=True,
             )
+        if sensors.xbus is not None:
+            print(f"IMU XBUS on {sensors.xbus.port.url}", flush=True)
 
     stop = threading.Event()
 

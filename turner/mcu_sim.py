@@ -22,6 +22,12 @@ what the sensors say is exactly what the plant did:
   from sim.sensors ImuSimulator instead of the MCU's own white-noise IMU;
   the encoders stay the MCU's (MCU_Encoders: the sprocket, so track slip in
   the plant is invisible to them, as on the machine).
+* ``--imu-xbus pty|tcp:PORT``: the same IMU values as the MTi-G-710 sends
+  them, Xbus MTData2 at 100 Hz (sim/xbus_imu.py; SampleTimeFine from the
+  MTi's own drifting clock, quaternion, acceleration, rate of turn, status
+  word) on a pseudo-terminal or a TCP port, and no IMU frames on the bus;
+  the console's ``imu-silence SECONDS`` and ``imu-garbage BYTES`` script a
+  pulled cable and line noise.
 * ``--sensor-model FILE``: the world around the sensors (sim/sensor_model.py,
   a scenario's ``[sensors]`` table): realistic or ideal errors, the ground
   (sim/terrain.py: roll, pitch and height under the tracks, soft patches
@@ -31,6 +37,7 @@ what the sensors say is exactly what the plant did:
 Examples:
   turner mcu-sim --truth-log runs/truth.csv --gnss-port 0 --imu-sim
   turner mcu-sim --sensor-model bench/scenarios/circle.toml --gnss-port 5018
+  turner mcu-sim --gnss-port 0 --imu-xbus pty
 """
 
 from __future__ import annotations
@@ -109,6 +116,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--imu-sim",
         action="store_true",
         help="IMU_Motion and IMU_Attitude from the sensor simulator instead of the MCU's IMU",
+    )
+    parser.add_argument(
+        "--imu-xbus",
+        metavar="pty|tcp:PORT",
+        help="the IMU simulator's values as Xbus MTData2 (the MTi-G-710) at 100 Hz on a "
+        "pseudo-terminal (its path printed as `IMU XBUS on /dev/pts/N`) or a TCP port "
+        "(`IMU XBUS on socket://127.0.0.1:PORT`; 0: any free port) instead of CAN frames",
     )
     parser.add_argument(
         "--sensor-model",

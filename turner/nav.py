@@ -6,8 +6,9 @@
     turner nav --reset --operator-password-file FILE   # operator: ResetFault
     turner nav --arm --operator-password-file FILE     # operator: Arm (navigation commanding)
 
-With --follow (nav/follow.py, nav/follow_run.py), navigation reads IMU and encoders from the CAN
-bus (--can-interface/--can-channel, else the configuration's [can]) and GNSS
+With --follow (nav/follow.py, nav/follow_run.py), navigation reads the encoders from the CAN
+bus (--can-interface/--can-channel, else the configuration's [can]), the IMU (the MTi's
+Xbus on [sensors.imu] port or --imu-port; on the bus with [sensors.imu] kind = "can") and GNSS
 NMEA from --gnss-host:--gnss-port, fuses them (EKF) in the local ENU frame of
 --origin, follows the plan's path and sends (V, omega) to the PLC; it prints
 ``SCRIPT START unix_s=...`` when it starts to follow, the cross-track error
@@ -119,6 +120,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--compost-windrows",
         metavar="GEOJSON",
         help="detected windrows (turner windrows detect) that name each reading's windrow",
+    )
+    f.add_argument(
+        "--imu-port",
+        metavar="URL",
+        help="the MTi's serial port: a device, a pty or socket://host:port (default: "
+        '[sensors.imu] port; with kind = "can" the IMU is read from the bus)',
+    )
+    f.add_argument(
+        "--imu-raw-log", metavar="FILE", help="the Xbus bytes as they came off the IMU's port"
     )
     f.add_argument(
         "--settle-s",
@@ -265,6 +275,8 @@ async def _follow(
         sensors=sensors,
         compost_probe=args.compost_probe,
         compost_windrows=args.compost_windrows,
+        imu_port=args.imu_port,
+        imu_raw_log=args.imu_raw_log,
     )
     password = read_own_password(pw_file, args.user)
 
