@@ -501,7 +501,7 @@ def _imu_progress(f: Follower) -> str:
     if f.imu_clock is not None:
         e = f.imu_clock.estimate
         text += (
-            f"  imu clock {e.offset_s * 1e3:+.1f} ms {e.drift_ppm:+.0f} ppm"
+            f"  imu clock {e.offset_s:+.4f} s {e.drift_ppm:+.0f} ppm"
             f"{'' if e.trusted else ' NOT trusted'}{f' jumps {e.jumps}' if e.jumps else ''}"
         )
     return text

@@ -5,6 +5,10 @@
   DBC; frames of the wrong length or that do not decode are counted and
   dropped), each stamped with the bus's wall-clock time (the hub's, or
   socketcan's), into an ``Inbox``.
+* The MTi over Xbus instead of the IMU frames (``[sensors.imu] kind = "xbus"``,
+  the default): nav/imu_xbus.py's reader puts the same ``ImuSample`` and
+  ``AttitudeSample`` here; ``SensorFusion.imu_silent`` tells the follower when
+  no IMU sample came for ``[sensors.imu] timeout_s`` (degraded: it stops).
 * ``read_gnss``: the receiver's NMEA over TCP (nav/nmea_tcp.py, sensing.nmea's strict checksums),
   each sentence stamped on arrival; HDT carries the UTC of the GGA before it,
   its epoch. Reconnects with backoff.

@@ -183,6 +183,6 @@ class XbusReader:
             f"Xbus {c.messages} messages, bad checksums {c.bad_checksums}, resyncs "
             f"{c.resyncs}, unknown ids {c.unknown_ids}, oversize {c.oversize}, malformed "
             f"{c.malformed}, port opens {self.status.connects}; IMU clock offset "
-            f"{e.offset_s * 1e3:+.2f} ms, drift {e.drift_ppm:+.1f} ppm, jumps {e.jumps}, "
+            f"{e.offset_s:+.4f} s, drift {e.drift_ppm:+.1f} ppm, jumps {e.jumps}, "
             f"{'trusted' if e.trusted else 'NOT trusted'}"
         )

@@ -173,3 +173,52 @@ def test_no_imu_no_start(tmp_path) -> None:
         follower.tick(t, 0.02)
     assert follower.phase == "settle"
     assert math.isfinite(fusion.t or math.nan)
+
+
+@pytest.mark.bench
+def test_mcu_sim_writes_xbus_to_a_pty_and_its_console_silences_it(tmp_path) -> None:
+    """`turner mcu-sim --imu-xbus pty`: the path printed, MTData2 at 100 Hz read through
+    pyserial, no IMU frames on the bus; `imu-silence 0.5` leaves a half-second gap."""
+    import can
+    import serial
+
+    from bench.procs import ProcessGroup, start_hub
+    from dbc import load_database
+    from sensing.xbus import XbusDecoder
+
+    imu_ids = {
+        load_database().get_message_by_name(n).frame_id for n in ("IMU_Motion", "IMU_Attitude")
+    }
+    with ProcessGroup() as group:
+        hub, channel = start_hub(tmp_path / "hub.log")
+        group.add(hub)
+        mcu = group.spawn(
+            ["mcu-sim", "--can-interface", "remote", "--can-channel", channel, "--imu-xbus", "pty"],
+            tmp_path / "mcu.log",
+            name="mcu-sim",
+        )
+        path = mcu.wait_for_line(r"IMU XBUS on (\S+)", 20.0).group(1)
+        mcu.wait_for_line(r"^READY", 20.0)
+        port = serial.serial_for_url(path, baudrate=115200, timeout=0.1)
+        bus = can.Bus(interface="remote", channel=channel)
+        dec = XbusDecoder()
+        arrivals: list[float] = []
+        try:
+            port.reset_input_buffer()
+            end = time.monotonic() + 2.5
+            silenced = False
+            while time.monotonic() < end:
+                for _ in dec.feed(port.read(4096)):
+                    arrivals.append(time.monotonic())
+                if len(arrivals) >= 50 and not silenced:
+                    mcu.send("imu-silence 0.5")
+                    silenced = True
+            frames = [bus.recv(0.05) for _ in range(20)]
+        finally:
+            bus.shutdown()
+            port.close()
+    assert len(arrivals) >= 100, mcu.tail()
+    assert dec.counters.bad_checksums == 0 and dec.counters.messages == len(arrivals)
+    gaps = [b - a for a, b in zip(arrivals, arrivals[1:], strict=False)]
+    assert max(gaps) > 0.4  # the silence
+    assert not [f for f in frames if f is not None and f.arbitration_id in imu_ids]

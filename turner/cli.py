@@ -32,6 +32,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "panel": ("turner.panel", "run the IO/operator panel node (maintenance switch, e-stop)"),
     "certs": ("turner.certs", "create OPC-UA certificates, trust list and users"),
     "nav": ("turner.nav", "run navigation (OPC-UA client; --script replays commands)"),
+    "imu": ("turner.imu", "read the MTi's Xbus (a recording or a live port): samples, counters"),
     "bench": (
         "turner.bench",
         "the bench's jobs: a scenario run, windrows, the guard, the fault campaign, compost",
