@@ -199,6 +199,34 @@ def test_gnss_port():
     assert row.failed and "cannot read" in row.detail
 
 
+def test_imu_xbus_port():
+    """The MTi's port: MTData2 on a real pty passes; line noise only, or no port, fails."""
+    import os
+    import threading
+    import tty
+
+    from sensing.xbus import MtData2, encode_mtdata2
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    try:
+        path = os.ttyname(slave)
+        def later(data: bytes) -> threading.Timer:  # once the check has the port open
+            timer = threading.Timer(0.2, os.write, (master, data))
+            timer.start()
+            return timer
+
+        later(b"noise" * 20)
+        assert dc.xbus_check(path, 115200, 0.5).failed
+        later(encode_mtdata2(MtData2(sample_time_fine=1)) * 3)
+        assert dc.xbus_check(path, 115200, 2.0).state == "PASS"
+    finally:
+        os.close(master)
+        os.close(slave)
+    row = dc.xbus_check("/dev/no-such-tty", 115200, 0.3)
+    assert row.failed and "cannot open" in row.detail
+
+
 def test_lidar_stream_and_packets():
     from sensing.lidar_stream import FRAME_HEADER, FRAME_MAGIC
 
@@ -277,7 +305,7 @@ def test_doctor_bench_passes_on_the_bench(tmp_path):
         p = subprocess.run(
             [sys.executable, "-m", "turner", "doctor", "--bench", "--config"]
             + [str(stack.config_path), "--gnss", f"tcp://127.0.0.1:{stack.gnss_port}"]
-            + ["--lidar", lidar],
+            + ["--lidar", lidar, "--imu", stack.imu_port],
             capture_output=True,
             text=True,
             timeout=120,

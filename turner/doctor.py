@@ -1,11 +1,12 @@
 """`turner doctor`: check this host before the first drive; a checklist, exit 1 on any failure.
 
 On the machine (the IIoT module, the navigation module): the CAN interface up at
-the DBC's bit rate and ERROR-ACTIVE (``ip -details -json link``), MCU_Status and
-the IMU's frames on the bus, the real-time rights (RLIMIT_RTPRIO, RLIMIT_MEMLOCK),
-the clock synchronised (adjtimex), the PKI present with its owner and modes, the
-site configuration valid, GNSS and LiDAR data arriving on their ports, free disk
-for recordings, and the installed versions equal to requirements.lock.
+the DBC's bit rate and ERROR-ACTIVE (``ip -details -json link``), MCU_Status on the
+bus, the IMU (the MTi's Xbus on [sensors.imu] port, or its frames on the bus with
+kind = "can"), the real-time rights (RLIMIT_RTPRIO, RLIMIT_MEMLOCK), the clock
+synchronised (adjtimex), the PKI present with its owner and modes, the site
+configuration valid, GNSS and LiDAR data arriving on their ports, free disk for
+recordings, and the installed versions equal to requirements.lock.
 
 ``--bench``: the bench's own bus instead of can0 (the loopback hub, `turner hub`,
 through the configuration's [can] section) and the simulator's ports; the clock
@@ -38,6 +39,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--interface", default="can0", help="the SocketCAN interface (default can0)"
     )
     parser.add_argument("--gnss", default="tcp://127.0.0.1:10110", help="the GNSS receiver's NMEA")
+    parser.add_argument(
+        "--imu", metavar="URL", help="the MTi's Xbus port (default: [sensors.imu] port)"
+    )
     parser.add_argument(
         "--lidar",
         help="tcp://HOST:PORT frames or udp://HOST:PORT packets (default: deploy.guard_lidar)",
@@ -105,7 +109,11 @@ def checks(args: argparse.Namespace) -> list:
                 bus = can.Bus(interface="socketcan", channel=args.interface)
             except Exception as err:  # noqa: BLE001
                 rows.append(dc.Check(f"{args.interface} open", dc.FAIL, str(err)))
-    ids = {MCU_STATUS: frame_id(MCU_STATUS), IMU_MOTION: frame_id(IMU_MOTION)}
+    ids = {MCU_STATUS: frame_id(MCU_STATUS)}
+    imu = getattr(getattr(config, "sensors", None), "imu", None)
+    imu_on_can = imu is None or imu.kind == "can"
+    if imu_on_can:
+        ids[IMU_MOTION] = frame_id(IMU_MOTION)
     if bus is not None:
         try:
             rows += dc.frames_seen(bus, ids, args.timeout_s)
@@ -119,6 +127,8 @@ def checks(args: argparse.Namespace) -> list:
     rows += dc.pki_checks(config.opcua.pki_dir, config.opcua.users_file, _owner_uid(args))
     host, port = _split(args.gnss)
     rows.append(dc.nmea_check(host, port, args.timeout_s))
+    if not imu_on_can:
+        rows.append(dc.xbus_check(args.imu or imu.port, imu.baud_rate, args.timeout_s))
     rows.append(dc.lidar_check(args.lidar or config.deploy.guard_lidar, args.timeout_s))
     rows.append(dc.disk_check(config.can.log_dir, int(args.min_free_gib * 2**30)))
     rows.append(dc.versions_check(_lock_path(args, config)))

@@ -386,3 +386,28 @@ def versions_check(lock_path: str | Path, installed: dict[str, str] | None = Non
         f"{len(pins) - len(wrong)}/{len(pins)} as locked in {path.name}"
         + (": " + ", ".join(wrong[:8]) + (" ..." if len(wrong) > 8 else "") if wrong else ""),
     )
+
+
+def xbus_check(port: str, baud_rate: int, timeout_s: float) -> Check:
+    """IMU: MTData2 messages from the MTi arrive on its serial port (Xbus, sensing.xbus)."""
+    import serial
+
+    from sensing.xbus import XbusDecoder
+
+    name = f"IMU Xbus on {port}"
+    try:
+        line = serial.serial_for_url(port, baudrate=baud_rate, timeout=0.1)
+    except (serial.SerialException, OSError, ValueError) as err:
+        return Check(name, FAIL, f"cannot open: {err}")
+    dec = XbusDecoder()
+    try:
+        limit = time.monotonic() + timeout_s
+        while time.monotonic() < limit:
+            if dec.feed(line.read(4096)):
+                c = dec.counters
+                return Check(name, PASS, f"MTData2 ok ({c.bad_checksums} bad checksums)")
+    except (serial.SerialException, OSError) as err:
+        return Check(name, FAIL, f"cannot read: {err}")
+    finally:
+        line.close()
+    return Check(name, FAIL, f"no MTData2 message within {timeout_s:.1f} s")
