@@ -52,7 +52,8 @@ SCENARIO_DIR = Path(__file__).with_name("scenarios")
 PROCESSES = ("nav", "plc", "mcu", "panel", "sensors")
 _MCU_LINE = re.compile(
     r"^(?:(?:silent|freeze-counter|bad-crc|wrong-dlc|estop) (?:on|off)|fault \d{1,3}"
-    r"|gnss-(?:outage|float) \d+(?:\.\d+)?)$"
+    r"|gnss-(?:outage|float) \d+(?:\.\d+)?"
+    r"|imu-silence \d+(?:\.\d+)?|imu-garbage \d{1,6})$"
 )
 _PANEL_LINE = re.compile(r"^silent (?:on|off)$")
 
@@ -159,7 +160,8 @@ class Event(_Strict):
             if v is None or not _MCU_LINE.match(v):
                 raise ValueError(
                     "value: mcu needs a simulator command (silent|freeze-counter|bad-crc|"
-                    f"wrong-dlc|estop on|off, fault N, gnss-outage|gnss-float SECONDS), got {v!r}"
+                    f"wrong-dlc|estop on|off, fault N, gnss-outage|gnss-float SECONDS, "
+                    f"imu-silence SECONDS, imu-garbage BYTES), got {v!r}"
                 )
         elif a == "panel":
             if v is None or not _PANEL_LINE.match(v):

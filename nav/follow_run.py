@@ -60,7 +60,11 @@ async def run_follow(
     ekf = PoseEkf(ekf_params_for(settings.sensors))
     imu_wire = config.sensors.imu
     fusion = SensorFusion(
-        ekf, frame, config.machine.sprocket_radius_m, imu_timeout_s=imu_wire.timeout_s
+        ekf,
+        frame,
+        config.machine.sprocket_radius_m,
+        imu_timeout_s=imu_wire.timeout_s,
+        track_gauge_m=config.machine.track_gauge_m,
     )
     follower = Follower(settings, config, fusion)
     plan = settings.plan
@@ -196,7 +200,8 @@ async def run_follow(
             f"malformed {n.malformed}; EKF position used {e.position_accepted}, gated "
             f"{e.position_gated}, heading used {e.heading_accepted}, gated {e.heading_gated}, "
             f"resets {e.resets}; stale fixes {fusion.counters.stale_fixes}, IMU gaps "
-            f"{fusion.counters.imu_gaps}, IMU timeouts {fusion.counters.imu_timeouts}"
+            f"{fusion.counters.imu_gaps}, IMU timeouts {fusion.counters.imu_timeouts}, "
+            f"encoder predictions {fusion.counters.encoder_predictions}"
         )
     if nav.stats["commands_refused"]:
         rc = 1

@@ -264,6 +264,7 @@ class FusionCounters:
     no_fix: int = 0
     untimed_headings: int = 0  # HDT with no GGA before it: not used
     imu_timeouts: int = 0  # times the IMU fell silent for longer than imu_timeout_s
+    encoder_predictions: int = 0  # predictions on the tracks alone, the IMU silent
 
 
 class SensorFusion:
@@ -276,9 +277,11 @@ class SensorFusion:
         sprocket_radius_m: float,
         load_slip_sigma: float = 0.02,
         imu_timeout_s: float = MAX_PREDICT_GAP_S,
+        track_gauge_m: float | None = None,
     ) -> None:
         self.ekf = ekf
         self.imu_timeout_s = imu_timeout_s  # [sensors.imu] timeout_s: silent longer = degraded
+        self.track_gauge_m = track_gauge_m  # given: the tracks dead-reckon while it is
         self.imu_t: float | None = None  # the last IMU sample's time
         self._imu_silent = False
         self.frame = frame
@@ -307,6 +310,7 @@ class SensorFusion:
             self.standing = max(abs(sample.left_radps), abs(sample.right_radps)) * r < (
                 STANDSTILL_MPS
             )
+            self._dead_reckon(sample)
         elif isinstance(sample, AttitudeSample):
             self.roll_rad, self.pitch_rad, self.attitude_t = (
                 sample.roll_rad,
@@ -331,6 +335,22 @@ class SensorFusion:
             self.counters.imu_timeouts += 1
         self._imu_silent = silent
         return silent
+
+    def _dead_reckon(self, s: EncoderSample) -> None:
+        """While the IMU is silent the tracks carry the prediction: the yaw rate from
+        their speeds' difference (the gyro's bias added back, the filter takes it off),
+        so the pose follows a machine that is still stopping and the fixes stay timely."""
+        if self.track_gauge_m is None or self.t is None or not self.ekf.initialized:
+            return
+        if self.imu_t is not None and s.t - self.imu_t <= self.imu_timeout_s:
+            return
+        dt = s.t - self.t
+        if dt <= 0.0:
+            return
+        rate = self.sprocket_radius_m * (s.right_radps - s.left_radps) / self.track_gauge_m
+        self.ekf.predict(dt, rate + self.ekf.estimate().gyro_bias_radps, self.speed_mps)
+        self.counters.encoder_predictions += 1
+        self.t = s.t
 
     def _imu(self, s: ImuSample) -> None:
         self.imu_t = s.t if self.imu_t is None else max(self.imu_t, s.t)

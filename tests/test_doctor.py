@@ -211,6 +211,7 @@ def test_imu_xbus_port():
     tty.setraw(slave)
     try:
         path = os.ttyname(slave)
+
         def later(data: bytes) -> threading.Timer:  # once the check has the port open
             timer = threading.Timer(0.2, os.write, (master, data))
             timer.start()

@@ -114,7 +114,11 @@ def _following(tmp_path, timeout_s: float = 0.2):
     plan_file = tmp_path / "line.toml"
     plan_file.write_text('path = {kind = "circle", radius_m = 5, speed_mps = 0.3}\n')
     fusion = SensorFusion(
-        PoseEkf(), LocalFrame(*DEFAULT_ORIGIN), sprocket_radius_m=0.3, imu_timeout_s=timeout_s
+        PoseEkf(),
+        LocalFrame(*DEFAULT_ORIGIN),
+        sprocket_radius_m=0.3,
+        imu_timeout_s=timeout_s,
+        track_gauge_m=3.3,
     )
     fusion.ekf.initialize(0.0, 0.0, 0.0)
     follower = Follower(FollowSettings(plan=load_plan(plan_file)), TurnerConfig(), fusion)
@@ -145,11 +149,15 @@ def test_imu_silence_stops_the_follower_and_its_return_resumes(tmp_path) -> None
     for _ in range(50):
         v, _, _ = step(0.02, True, 0.5)
     assert v > 0.01 and not follower.degraded
+    x_before = fusion.ekf.estimate().x_m
     cmds = [step(0.02, False, 0.5) for _ in range(30)]  # the IMU falls silent
     assert cmds[5][0] > 0.0  # within the timeout: still following
     assert all(c[:2] == (0.0, 0.0) for c in cmds[12:])
     assert follower.degraded.startswith("IMU silent") and follower.degraded_events == 1
     assert fusion.counters.imu_timeouts == 1
+    # Meanwhile the tracks dead-reckon: the filter's time and pose go on.
+    assert fusion.counters.encoder_predictions >= 15 and fusion.t == pytest.approx(t)
+    assert fusion.ekf.estimate().x_m > x_before + 0.05
     assert follower.log_row(t)[-5] == 0  # imu_ok in the log
     # The IMU returns while the machine still rolls: held until it stands.
     assert step(0.02, True, 0.5)[:2] == (0.0, 0.0)
