@@ -3,6 +3,7 @@ inbox; the IMU's clock; the IMU-silence degraded state of the follower."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -230,3 +231,33 @@ def test_mcu_sim_writes_xbus_to_a_pty_and_its_console_silences_it(tmp_path) -> N
     gaps = [b - a for a, b in zip(arrivals, arrivals[1:], strict=False)]
     assert max(gaps) > 0.4  # the silence
     assert not [f for f in frames if f is not None and f.arbitration_id in imu_ids]
+
+
+def test_turner_imu_replays_a_recording(tmp_path, capsys) -> None:
+    """`turner imu --replay FILE`: samples in the machine's frame, the counters, a gap."""
+    import argparse
+    import json
+
+    from turner import imu as imu_cmd
+
+    sample = MtData2(
+        sample_time_fine=2**32 - 150,  # wraps inside the recording
+        quaternion=quaternion_from_euler(0.0, 0.0, 0.0),
+        rate_of_turn_radps=(0.0, 0.0, 0.1),
+    )
+    data = b"".join(
+        encode_mtdata2(
+            dataclasses.replace(sample, sample_time_fine=(2**32 - 150 + 100 * k) % 2**32)
+        )
+        for k in [*range(10), *range(30, 40)]  # 0.2 s missing
+    )
+    f = tmp_path / "imu.bin"
+    f.write_bytes(b"\xfa\xff\x36\x05" + data[3:-3])  # cut at both ends, as a recording is
+    ns = argparse.Namespace(replay=str(f), port=None, samples=2, json=True, baud_rate=115200)
+    assert imu_cmd.run(ns) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("t_sensor=") and "yaw_rate=+0.10000 rad/s" in out[0]
+    figures = json.loads(out[-1])
+    assert figures["messages"] == 18 and figures["gaps"] == 1
+    assert figures["longest_gap_s"] == pytest.approx(0.21)
+    assert figures["rate_hz"] == pytest.approx(17 / 0.37, abs=0.01)

@@ -22,6 +22,8 @@ import sys
 import time
 from pathlib import Path
 
+GAP_S = 0.1  # sensor time between two messages (100 Hz: 0.01 s) longer than this is a gap
+
 
 def configure(parser: argparse.ArgumentParser) -> None:
     src = parser.add_mutually_exclusive_group(required=True)
@@ -86,18 +88,27 @@ def run(args: argparse.Namespace) -> int:
     for m in messages[: max(0, args.samples)]:
         print(_line(m))
     ticks = [m.sample_time_fine for m in messages if m.sample_time_fine is not None]
-    span_s = 0.0
+    steps: list[float] = []
     if len(ticks) > 1:  # unwrapped: the counter wraps at 2**32
         pairs = zip(ticks, ticks[1:], strict=False)
         steps = [((b - a) % 2**32) / SAMPLE_TIME_FINE_HZ for a, b in pairs]
-        span_s = sum(s for s in steps if s < 0.5 * SAMPLE_TIME_FINE_WRAP_S)
+        steps = [s for s in steps if s < 0.5 * SAMPLE_TIME_FINE_WRAP_S]
+    span_s = sum(steps)
     rate_hz = (len(ticks) - 1) / span_s if span_s > 0 else math.nan
+    gaps = [s for s in steps if s > GAP_S]  # the sensor silent (or its messages lost)
     counters = dec.counters.as_dict()
+    figures = {
+        "sensor_span_s": round(span_s, 4),
+        "rate_hz": round(rate_hz, 2),
+        "gaps": len(gaps),
+        "longest_gap_s": round(max(gaps, default=0.0), 4),
+    }
     if args.json:
-        print(json.dumps({**counters, "sensor_span_s": span_s, "rate_hz": rate_hz}))
+        print(json.dumps({**counters, **figures}))
     else:
         print(
             "counters: " + ", ".join(f"{k} {v}" for k, v in counters.items())
-            + f"; sensor time {span_s:.2f} s at {rate_hz:.1f} Hz"
+            + f"; sensor time {span_s:.2f} s at {rate_hz:.1f} Hz; gaps over {GAP_S:g} s: "
+            f"{len(gaps)} (longest {figures['longest_gap_s']:.3f} s)"
         )  # fmt: skip
     return 0 if messages else 1
