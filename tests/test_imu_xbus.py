@@ -261,3 +261,37 @@ def test_turner_imu_replays_a_recording(tmp_path, capsys) -> None:
     assert figures["messages"] == 18 and figures["gaps"] == 1
     assert figures["longest_gap_s"] == pytest.approx(0.21)
     assert figures["rate_hz"] == pytest.approx(17 / 0.37, abs=0.01)
+
+
+def test_kind_can_keeps_the_imu_frames_and_xbus_leaves_them_alone() -> None:
+    """With the IMU on Xbus, IMU frames on the bus are not navigation's input (not in
+    the hub's filters, ignored if they come); with kind = "can" they are read."""
+    import can
+
+    from dbc import load_database
+    from nav.fusion import CanReader, sensor_filters
+
+    db = load_database()
+    imu = db.get_message_by_name("IMU_Motion")
+    ids = {f["can_id"] for f in sensor_filters(imu_on_can=False)}
+    assert imu.frame_id not in ids and imu.frame_id in {f["can_id"] for f in sensor_filters()}
+    data = imu.encode(
+        {"YawRate": 0.1, "AccelX": 0, "AccelY": 0, "Counter": 0, "ImuStatus": 0, "Reserved": 0}
+    )
+    for on_can, expected in ((False, 0), (True, 1)):
+        channel = f"imu-kind-{on_can}"
+        rx, tx = (
+            can.Bus(interface="virtual", channel=channel),
+            can.Bus(interface="virtual", channel=channel),
+        )
+        inbox, counters = Inbox(), InputCounters()
+        reader = CanReader(rx, inbox, counters, imu_on_can=on_can)
+        reader.start()
+        try:
+            tx.send(can.Message(arbitration_id=imu.frame_id, data=data, is_extended_id=False))
+            _wait(lambda c=counters: c.imu_frames >= 1, 0.5)
+        finally:
+            reader.stop()
+            rx.shutdown()
+            tx.shutdown()
+        assert counters.imu_frames == expected and counters.bad_frames == 0
