@@ -314,7 +314,7 @@ class Follower:
                 f"{st.s_m:.4f}",
                 f"{st.curvature_1pm:.5f}",
             )
-            state = st.state.value
+            state = "degraded" if self.degraded else st.state.value
         else:  # a projection while not following
             path_row = (f"{st.cross_track_m:.5f}", "", f"{st.s_m:.4f}", f"{st.curvature_1pm:.5f}")
             state = ""

@@ -7,10 +7,11 @@ import dataclasses
 import math
 import time
 
+import numpy as np
 import pytest
 
 from nav.ekf import PoseEkf
-from nav.follow import Follower, FollowSettings
+from nav.follow import LOG_COLUMNS, Follower, FollowSettings
 from nav.follow_plan import load_plan
 from nav.fusion import AttitudeSample, EncoderSample, ImuSample, Inbox, InputCounters, SensorFusion
 from nav.imu_xbus import XbusReader, machine_attitude, machine_yaw_rate
@@ -159,7 +160,8 @@ def test_imu_silence_stops_the_follower_and_its_return_resumes(tmp_path) -> None
     # Meanwhile the tracks dead-reckon: the filter's time and pose go on.
     assert fusion.counters.encoder_predictions >= 15 and fusion.t == pytest.approx(t)
     assert fusion.ekf.estimate().x_m > x_before + 0.05
-    assert follower.log_row(t)[-5] == 0  # imu_ok in the log
+    row = dict(zip(LOG_COLUMNS, follower.log_row(t), strict=True))
+    assert row["imu_ok"] == 0 and row["tracker"] == "degraded"  # in the log
     # The IMU returns while the machine still rolls: held until it stands.
     assert step(0.02, True, 0.5)[:2] == (0.0, 0.0)
     assert "standstill" in follower.degraded
@@ -295,3 +297,13 @@ def test_kind_can_keeps_the_imu_frames_and_xbus_leaves_them_alone() -> None:
             rx.shutdown()
             tx.shutdown()
         assert counters.imu_frames == expected and counters.bad_frames == 0
+
+
+def test_the_restart_after_a_degraded_spell_is_not_cruise() -> None:
+    """The log analysis leaves the stop and restart out of the weave measure, as the start."""
+    from bench.analysis.follow import _since
+
+    t = np.arange(0.0, 20.0, 1.0)
+    since = _since(t, (t >= 8.0) & (t <= 9.0))
+    assert np.isinf(since[:8]).all() and since[9] == 0.0 and since[14] == 5.0
+    assert np.isinf(_since(t, np.zeros(len(t), dtype=bool))).all()

@@ -50,6 +50,16 @@ def follow_commands(log: Mapping[str, np.ndarray]) -> list[tuple[float, float, f
     ]
 
 
+def _since(t: np.ndarray, event: np.ndarray) -> np.ndarray:
+    """Time since the last tick where ``event`` was true (inf before the first): a
+    degraded spell's stop and restart are transients like the start's."""
+    times = t[event]
+    if not len(times):
+        return np.full(len(t), np.inf)
+    i = np.searchsorted(times, t, side="right") - 1
+    return np.where(i >= 0, t - times[np.clip(i, 0, None)], np.inf)
+
+
 def analyse_log(
     log: Mapping[str, np.ndarray],
     truth: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
@@ -63,7 +73,8 @@ def analyse_log(
     to a uniform ``dt_s``, while cruising: from ``cruise_after_s`` after the
     start to the final stop ramp (the start's turn-in and the stop are
     transients, not a weave; the tracker's tests use the same window);
-    ``angular_residual_rms_radps``: the RMS of that difference (noise);
+    (and ``cruise_after_s`` after a degraded spell: the IMU silent, the stop,
+    the restart); ``angular_residual_rms_radps``: the RMS of that difference (noise);
     ``estimated_cross_track_*``: what the nav saw; ``completed``: it followed
     to the end; with ``truth`` (unix_s, x_m, y_m, yaw_rad arrays of the true
     pose), ``estimate_error_*`` and ``estimate_cross_track_error_*``: how far
@@ -78,6 +89,7 @@ def analyse_log(
         return out
     cruise = (log["tracker"] == "following") & (log["phase"] == "follow")
     cruise &= log["t_s"] >= cruise_after_s
+    cruise &= _since(log["t_s"], log["tracker"] == "degraded") >= cruise_after_s
     if cruise.sum() >= 32:
         t = log["t_s"][cruise]
         grid = np.arange(t[0], t[-1], dt_s)
