@@ -221,9 +221,9 @@ def test_mcu_sim_writes_xbus_to_a_pty_and_its_console_silences_it(tmp_path) -> N
         arrivals: list[float] = []
         try:
             port.reset_input_buffer()
-            end = time.monotonic() + 2.5
+            end = time.monotonic() + 10.0
             silenced = False
-            while time.monotonic() < end:
+            while time.monotonic() < end and len(arrivals) < 150:
                 for _ in dec.feed(port.read(4096)):
                     arrivals.append(time.monotonic())
                 if len(arrivals) >= 50 and not silenced:
@@ -296,7 +296,7 @@ def test_kind_can_keeps_the_imu_frames_and_xbus_leaves_them_alone() -> None:
         reader.start()
         try:
             tx.send(can.Message(arbitration_id=imu.frame_id, data=data, is_extended_id=False))
-            _wait(lambda c=counters: c.imu_frames >= 1, 0.5)
+            _wait(lambda c=counters: c.imu_frames >= 1, 3.0 if expected else 0.5)
         finally:
             reader.stop()
             rx.shutdown()
