@@ -44,6 +44,7 @@ ARM_PROOF_TIMEOUT_S = 15.0
 GUARD_BENCH = {"frame_timeout_s": 1.0, "timeout_s": 0.5, "reaction_time_s": 0.8}
 _GNSS_LINE = re.compile(r"GNSS NMEA on tcp://127\.0\.0\.1:(\d+)")
 _GNSS_PTY_LINE = re.compile(r"GNSS NMEA on pty (\S+)")
+_IMU_LINE = re.compile(r"IMU XBUS on (\S+)")
 _LIDAR_LINE = re.compile(r"LIDAR frames on tcp://127\.0\.0\.1:(\d+)")
 
 
@@ -114,6 +115,11 @@ class Stack:
         self.gnss_url = ""  # what navigation opens (socket://... or the pty's path)
         self.caster = None  # the NTRIP caster (sim/ntrip_caster.py) with gnss=True
         self.ntrip_credentials_file = self.run_dir / "ntrip.toml"
+        # The IMU: Xbus on a pty (the default, [sensors.imu] kind = "xbus") or CAN frames.
+        imu = dict(dict(self.extra_config.get("sensors", {})).get("imu", {}))
+        self.imu_kind = str(imu.get("kind", "xbus"))
+        self.imu_port: str | None = None  # the pty's path, once started
+        self.imu_log = self.run_dir / "imu-xbus.bin"  # the bytes navigation read
         # The protective field guard: None, or the LiDAR scene's
         # script ("none", "person", ...): mcu-sim streams frames of the plant
         # ``guard_plant`` (LAYOUT:SEED), `turner guard` judges them, the PLC
@@ -212,6 +218,8 @@ class Stack:
             ["--gnss-port", "0", "--gnss-rtcm", "--imu-sim", *self.gnss_args] if self.gnss else []
         )
         sensors += ["--gnss-pty"] if self.gnss and self.gnss_pty else []
+        if self.gnss and self.imu_kind == "xbus":
+            sensors += ["--imu-xbus", "pty"]
         # The nodes start together and are then awaited one by one: their imports
         # overlap (on two cores, and a lot under an emulated CPU, bench/vm.py).
         if self.guard is not None:
@@ -269,6 +277,10 @@ class Stack:
                 self.gnss_url = f"socket://127.0.0.1:{self.gnss_port}"
             else:
                 raise RuntimeError(f"mcu-sim did not report its GNSS port:\n{mcu.tail()}")
+            imu = [m for m in map(_IMU_LINE.search, mcu.lines) if m]
+            if self.imu_kind == "xbus" and not imu:
+                raise RuntimeError(f"mcu-sim did not report its Xbus IMU port:\n{mcu.tail()}")
+            self.imu_port = imu[0].group(1) if imu else None
         if self.guard is not None:
             lidar = [m for m in map(_LIDAR_LINE.search, mcu.lines) if m]
             if not lidar:
@@ -392,6 +404,8 @@ class Stack:
                 "--log",
                 str(self.run_dir / "nav-follow.csv"),
             ]
+            if self.imu_port is not None:
+                args += ["--imu-port", self.imu_port, "--imu-raw-log", str(self.imu_log)]
         else:
             args = ["nav", "--script", str(script), "--config", str(self.config_path)]
         if arm:

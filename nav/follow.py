@@ -73,6 +73,11 @@ LOG_COLUMNS = (
     "p_xy_m2",
     "p_yy_m2",
     "nis",
+    "imu_ok",  # an IMU sample within [sensors.imu] timeout_s
+    "imu_clock_offset_s",  # the IMU's own clock against this computer's (Xbus)
+    "imu_clock_drift_ppm",
+    "imu_clock_jumps",
+    "imu_clock_trusted",
     "gst_sigma_m",
     "gnss_clock_offset_s",
     "gnss_clock_drift_ppm",
@@ -104,6 +109,8 @@ class FollowSettings:
     sensors: SensorConfig = field(default_factory=SensorConfig)
     compost_probe: bool = False  # read the compost probe on the bus, tag, forward
     compost_windrows: str | None = None  # detected windrows (GeoJSON) to name a reading's
+    imu_port: str | None = None  # None: [sensors.imu] port
+    imu_raw_log: str | None = None  # the Xbus bytes as they came off the port
 
     def __post_init__(self) -> None:
         if self.controller is not None and self.controller not in CONTROLLERS:
@@ -180,6 +187,12 @@ class Follower:
         self.status = None
         self.command = (0.0, 0.0, False)
         self.reason = ""
+        self.imu_clock: Any = None  # the Xbus reader's SensorClock, when the IMU has one
+        # Degraded: the IMU is silent (no yaw rate to predict with). While following,
+        # the machine is brought to a stop and held; once the IMU is back and the
+        # machine stands, following resumes from where it stands.
+        self.degraded = ""
+        self.degraded_events = 0
         self.max_abs_cross_track_m = 0.0
         self._sum_e2 = 0.0
         self._n_e = 0
@@ -210,6 +223,9 @@ class Follower:
             if f.ready and self.start_unix is None:  # before the start: where it stands
                 self.status = self.tracker_status(now)
             return self.command
+        if self._degraded(now):
+            self.command = (0.0, 0.0, False)
+            return self.command
         t = now - (self.start_unix or now)
         if self.plan.drum_s:  # a route: by where the machine is on it
             s = float(getattr(self.status, "s_m", 0.0))
@@ -234,18 +250,45 @@ class Follower:
         self.command = (v, w, drum and self.phase == "follow")
         return self.command
 
+    def _degraded(self, now: float) -> bool:
+        """The IMU-silence policy (see ``degraded``): True while the command is a stop."""
+        f = self.fusion
+        if f.imu_silent(now):
+            if not self.degraded:
+                self.degraded_events += 1
+            self.degraded = "IMU silent: stopping"
+            return True
+        if not self.degraded:
+            return False
+        if not f.standing:
+            self.degraded = "IMU back: waiting for standstill"
+            return True
+        # Back, standing: resume on the path from here, from standstill.
+        s = float(getattr(self.status, "s_m", 0.0))
+        self.tracker.reset(s)
+        self.degraded = ""
+        return False
+
     def tracker_status(self, now: float):
         """Where the machine is on the path, without stepping the tracker."""
         pose = self.fusion.pose_at(now)
         return self.plan.path.project(pose.x_m, pose.y_m, 0.0, 0.5, 1.5)
 
     def can_start(self, now: float | None = None) -> bool:
-        """Standing long enough to know the gyro bias, in AUTO, and on an RTK fixed
-        solution for as long (a float or single start would jump when it fixes)."""
+        """Standing long enough to know the gyro bias, in AUTO, the IMU alive, and on
+        an RTK fixed solution for as long (a float or single start would jump when it
+        fixes)."""
         f = self.fusion
         settle = self.settings.settle_s
-        fixed = f.fixed_since_t is not None and (now is None or now - f.fixed_since_t >= settle)
-        return f.ready and fixed and f.standstill_s >= settle and self.plc_mode == "AUTO"
+        t = time.time() if now is None else now
+        fixed = f.fixed_since_t is not None and t - f.fixed_since_t >= settle
+        return (
+            f.ready
+            and fixed
+            and f.standstill_s >= settle
+            and self.plc_mode == "AUTO"
+            and not f.imu_silent(t)
+        )
 
     def log_row(self, now: float) -> tuple[object, ...]:
         f = self.fusion
@@ -285,7 +328,7 @@ class Follower:
                 f"{st.s_m:.4f}",
                 f"{st.curvature_1pm:.5f}",
             )
-            state = st.state.value
+            state = "degraded" if self.degraded else st.state.value
         else:  # a projection while not following
             path_row = (f"{st.cross_track_m:.5f}", "", f"{st.s_m:.4f}", f"{st.curvature_1pm:.5f}")
             state = ""
@@ -303,8 +346,17 @@ class Follower:
             self.plc_mode,
             f.fix_quality.name,
             *cov_row,
+            *self._imu_row(now),
             *_gnss_row(f, now),
         )
+
+    def _imu_row(self, now: float) -> tuple[object, ...]:
+        f = self.fusion
+        ok = int(f.imu_t is not None and now - f.imu_t <= f.imu_timeout_s)
+        if self.imu_clock is None:
+            return (ok, "", "", "", "")
+        e = self.imu_clock.estimate
+        return (ok, f"{e.offset_s:.6f}", f"{e.drift_ppm:.2f}", e.jumps, int(e.trusted))
 
 
 def _gnss_row(f: Any, now: float) -> tuple[object, ...]:
@@ -474,7 +526,7 @@ def _progress(f: Follower, t: float) -> str:
         f"e_y={st.cross_track_m * 1e3:+6.1f} mm  e_psi={math.degrees(st.heading_error_rad):+6.2f} "
         f"deg  V={v:+.3f} m/s  w={w:+.4f} rad/s  drum={'on ' if drum else 'off'}  "
         f"sigma={sigma * 1e3:.1f} mm  fix={f.fusion.fix_quality.name}  PLC {f.plc_mode}"
-        f"{_clock_note(f.fusion)}"
+        f"{_imu_progress(f)}{_clock_note(f.fusion)}"
     )
 
 
@@ -485,3 +537,15 @@ def _clock_note(fusion: Any) -> str:
         return ""
     k = clock.estimate
     return f"  GNSS clock {k.offset_s * 1e3:+.1f} ms{'' if k.trusted else ' (not trusted)'}"
+
+
+def _imu_progress(f: Follower) -> str:
+    """The IMU's state on the progress line: degraded, and its clock (Xbus)."""
+    text = f"  DEGRADED ({f.degraded})" if f.degraded else ""
+    if f.imu_clock is not None:
+        e = f.imu_clock.estimate
+        text += (
+            f"  imu clock {e.offset_s:+.4f} s {e.drift_ppm:+.0f} ppm"
+            f"{'' if e.trusted else ' NOT trusted'}{f' jumps {e.jumps}' if e.jumps else ''}"
+        )
+    return text
