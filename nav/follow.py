@@ -73,17 +73,17 @@ LOG_COLUMNS = (
     "p_xy_m2",
     "p_yy_m2",
     "nis",
-    "imu_ok",  # an IMU sample within [sensors.imu] timeout_s
-    "imu_clock_offset_s",  # the IMU's own clock against this computer's (Xbus)
-    "imu_clock_drift_ppm",
-    "imu_clock_jumps",
-    "imu_clock_trusted",
     "gst_sigma_m",
     "gnss_clock_offset_s",
     "gnss_clock_drift_ppm",
     "gnss_clock_trusted",
     "gnss_clock_jumps",
     "ntrip_rtcm_age_s",
+    "imu_ok",  # an IMU sample within [sensors.imu] timeout_s
+    "imu_clock_offset_s",  # the IMU's own clock against this computer's (Xbus)
+    "imu_clock_drift_ppm",
+    "imu_clock_jumps",
+    "imu_clock_trusted",
 )
 
 
@@ -346,8 +346,8 @@ class Follower:
             self.plc_mode,
             f.fix_quality.name,
             *cov_row,
-            *self._imu_row(now),
             *_gnss_row(f, now),
+            *self._imu_row(now),
         )
 
     def _imu_row(self, now: float) -> tuple[object, ...]:

@@ -128,6 +128,8 @@ def _following(tmp_path, timeout_s: float = 0.2):
         track_gauge_m=3.3,
     )
     fusion.ekf.initialize(0.0, 0.0, 0.0)
+    # The start also waits for an RTK fixed solution held for the settle time: held.
+    fusion.fixed_since_t = fusion.first_fixed_t = 1_799_999_000.0
     follower = Follower(FollowSettings(plan=load_plan(plan_file)), TurnerConfig(), fusion)
     return fusion, follower
 
