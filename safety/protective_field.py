@@ -152,6 +152,64 @@ def field_half_width_m(p: FieldParams) -> float:
     return p.half_width_m + 0.5 * p.cell_across_m
 
 
+CROP_PAD_M = 0.01  # the crop's box is this much larger than the regions it holds
+
+
+def region_box_m(k: float, length_m: float, p: FieldParams) -> tuple[float, float, float, float]:
+    """The body-frame box (x_lo, x_hi, y_lo, y_hi) that holds every return a
+    frame's judgement with a region ``length_m`` beyond the front looks at:
+    ``object_cells``' region along the arc of curvature k (and the envelope
+    beyond it), the straight corridor ``returns_in_field`` counts too, and the
+    ball of ``min_range_m`` around the sensor (``returns_near_sensor``).
+    Returns outside it change no count and no cell, so the frame is cut to it
+    before any per-return arithmetic; ``CROP_PAD_M`` on every side keeps a
+    return that rounding puts on a region's edge inside."""
+    front = p.front_x_m
+    far = front + length_m + p.envelope_m
+    wide = p.half_width_m + p.cell_across_m  # object_cells' width, wider than the count's
+    r_near = p.min_range_m
+    xs = [front, front + length_m, p.sensor_x_m - r_near, p.sensor_x_m + r_near]
+    ys = [-wide, wide, p.sensor_y_m - r_near, p.sensor_y_m + r_near]
+    pad = CROP_PAD_M
+    if abs(k) < 1e-6:
+        xs.append(far)
+    else:
+        # The region is an annulus' sector about the turn centre (0, r): radii
+        # r -+ wide, angles from front / r to far / r (arctan2 stops at pi).
+        r = 1.0 / abs(k)
+        t0, t1 = front / r, min(far / r, math.pi)
+        angles = [t0, t1] + ([0.5 * math.pi] if t0 < 0.5 * math.pi < t1 else [])
+        if t0 <= math.pi:
+            for rho in (max(0.0, r - wide), r + wide):
+                for th in angles:
+                    y = r - rho * math.cos(th)
+                    xs.append(rho * math.sin(th))
+                    ys.append(y if k > 0 else -y)
+        pad += 1e-9 * (r + wide + min(far, 10.0 * r))
+    return min(xs) - pad, max(xs) + pad, min(ys) - pad, max(ys) + pad
+
+
+@dataclass(frozen=True)
+class FrameReturns:
+    """A frame cut to ``region_box_m``: its rows, its finite returns (over the
+    whole frame, for the blocked share) and the finite returns in the box
+    (body frame, float64, in the frame's order)."""
+
+    rows: int
+    finite: int
+    points_body_m: np.ndarray
+
+
+def crop(points_body_m: np.ndarray, box: tuple[float, float, float, float]) -> FrameReturns:
+    """A body-frame frame cut to ``box`` (``region_box_m``)."""
+    pts = np.asarray(points_body_m, dtype=float).reshape(-1, 3)
+    x_lo, x_hi, y_lo, y_hi = box
+    x, y = pts[:, 0], pts[:, 1]
+    fin = np.isfinite(pts).all(axis=1)
+    keep = fin & (x >= x_lo) & (x <= x_hi) & (y >= y_lo) & (y <= y_hi)
+    return FrameReturns(len(points_body_m), int(np.count_nonzero(fin)), pts[keep])
+
+
 def arc_coordinates(xy: np.ndarray, k: float) -> tuple[np.ndarray, np.ndarray]:
     """(s, d) of body-frame points on the arc of curvature k through the body
     origin, heading +x: s along it (arc length), d across it (+ left)."""
@@ -209,13 +267,19 @@ def returns_in_field(points_body_m: np.ndarray, k: float, length_m: float, p: Fi
     pts = pts[np.isfinite(pts).all(axis=1)]
     if len(pts) == 0:
         return 0
+    return _in_field(pts, *arc_coordinates(pts[:, :2], k), length_m, p)
+
+
+def _in_field(
+    pts: np.ndarray, s: np.ndarray, d: np.ndarray, length_m: float, p: FieldParams
+) -> int:
+    """``returns_in_field`` of finite returns whose arc coordinates are known."""
     front, half = p.front_x_m, field_half_width_m(p)
 
     def corridor(s: np.ndarray, d: np.ndarray) -> np.ndarray:
         return (s >= front) & (s < front + length_m) & (np.abs(d) <= half)
 
-    on_path = corridor(*arc_coordinates(pts[:, :2], k))
-    return int((on_path | corridor(pts[:, 0], pts[:, 1])).sum())
+    return int(np.count_nonzero(corridor(s, d) | corridor(pts[:, 0], pts[:, 1])))
 
 
 def returns_near_sensor(points_body_m: np.ndarray, p: FieldParams) -> tuple[int, int]:
@@ -223,9 +287,13 @@ def returns_near_sensor(points_body_m: np.ndarray, p: FieldParams) -> tuple[int,
     origin): mud or a cover on the window returns right in front of it."""
     pts = np.asarray(points_body_m, dtype=float).reshape(-1, 3)
     pts = pts[np.isfinite(pts).all(axis=1)]
+    return len(pts), _near(pts, p)
+
+
+def _near(pts: np.ndarray, p: FieldParams) -> int:
+    """Of these finite returns, how many lie within ``min_range_m`` of the sensor."""
     rel = pts - np.array([p.sensor_x_m, p.sensor_y_m, p.sensor_z_m])
-    near = (rel * rel).sum(axis=1) < p.min_range_m * p.min_range_m
-    return len(pts), int(near.sum())
+    return int(np.count_nonzero((rel * rel).sum(axis=1) < p.min_range_m * p.min_range_m))
 
 
 def blocked(finite: int, near: int, p: FieldParams) -> bool:
@@ -313,7 +381,20 @@ def object_cells(
     if len(pts) == 0:
         return Cells.empty()
     s, d = arc_coordinates(pts[:, :2], k)
-    z = pts[:, 2]
+    return _object_cells(s, d, pts[:, 2], k, length_m, p, surface_xy_m, surface_z_m)
+
+
+def _object_cells(
+    s: np.ndarray,
+    d: np.ndarray,
+    z: np.ndarray,
+    k: float,
+    length_m: float,
+    p: FieldParams,
+    surface_xy_m: np.ndarray | None = None,
+    surface_z_m: np.ndarray | None = None,
+) -> Cells:
+    """``object_cells`` of returns whose arc coordinates (s, d) are known."""
     front = p.front_x_m
     far = front + length_m + p.envelope_m  # the envelope looks beyond the field
     wide = p.half_width_m + p.cell_across_m
@@ -526,11 +607,32 @@ def judge(
     curvature. With a ``memory`` (already moved to this frame's pose) an
     object cell counts only if the frame before had one near it, and object
     cells in the blind zone from earlier frames count too."""
-    n = len(points_body_m)
+    k = curvature_1pm(linear_mps, angular_radps, p)
+    box = region_box_m(k, warning_length_m(linear_mps, p) + p.lookahead_m, p)
+    return judge_returns(
+        crop(points_body_m, box), linear_mps, angular_radps, p, memory, now_s, keep_s
+    )
+
+
+def judge_returns(
+    frame: FrameReturns,
+    linear_mps: float,
+    angular_radps: float,
+    p: FieldParams,
+    memory: ObjectMemory | None = None,
+    now_s: float = 0.0,
+    keep_s: float = 30.0,
+) -> FieldVerdict:
+    """``judge`` of a frame already cut to ``region_box_m`` (of this motion's
+    curvature and warning length plus the look-ahead): the same verdict as
+    judging the whole frame, since the returns left out are in no region."""
+    n = frame.rows
     k = curvature_1pm(linear_mps, angular_radps, p)
     lp, lw = protective_length_m(linear_mps, p), warning_length_m(linear_mps, p)
-    n_field = returns_in_field(points_body_m, k, lw + p.lookahead_m, p)
-    finite, n_near = returns_near_sensor(points_body_m, p)
+    pts = frame.points_body_m
+    s, d = arc_coordinates(pts[:, :2], k)
+    n_field = _in_field(pts, s, d, lw + p.lookahead_m, p)
+    finite, n_near = frame.finite, _near(pts, p)
     # A blind sensor (too few returns where the machine goes, or a dirty
     # window), or a speed that is no number (the lengths would take it as
     # standing: the shortest fields, the unsafe side): the field cannot be judged.
@@ -545,12 +647,14 @@ def judge(
     if memory is not None:
         # Beyond the warning field too: what is seen there now may be in the
         # blind zone when it reaches the field.
-        cells = object_cells(
-            points_body_m, k, lw + p.lookahead_m, p, memory.surface_xy_m, memory.surface_z_m
+        cells = _object_cells(
+            s, d, pts[:, 2], k, lw + p.lookahead_m, p, memory.surface_xy_m, memory.surface_z_m
         )
         memory.surface_xy_m, memory.surface_z_m = cells.surface_xy_m, cells.surface_z_m
+    elif len(pts):
+        cells = _object_cells(s, d, pts[:, 2], k, lw, p)
     else:
-        cells = object_cells(points_body_m, k, lw, p)
+        cells = Cells.empty()
     hs, hd, top, base, shadow = cells.s_m, cells.d_m, cells.top_z_m, cells.base_z_m, cells.shadow
     seen_xy = from_arc(hs, hd, k)
     remembered = 0
