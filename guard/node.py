@@ -24,6 +24,10 @@ from dbc.contract import DRIVE_COMMAND, MCU_STATUS
 from guard.field import field_params
 from guard.status import StatusSender
 
+# Sensor-frame returns within this (each coordinate) are cut in their own
+# float type: its rounding (under 1 mm here) stays well inside the crop's pad.
+CROP_RANGE_M = 1000.0
+
 
 @dataclass
 class Motion:
@@ -38,9 +42,12 @@ class GuardNode:
     def __init__(self, config) -> None:
         from dbc import load_database
         from safety.protective_field import NO_OBJECT_M, ObjectMemory
+        from sensing.lidar_mount import Mount
 
         self.config = config
         self.params = field_params(config)
+        self.mount = Mount.from_config(config.lidar)
+        self._rotation = self.mount.rotation.as_matrix()  # sensor -> body
         db = load_database()
         self.status = StatusSender(db)  # Guard_Status: the DBC's layout, E2E, bench faults
         self.mcu = db.get_message_by_name(MCU_STATUS)
@@ -131,8 +138,12 @@ class GuardNode:
                 self.failed = why
 
     def on_frame(self, counter: int, points_sensor_m: np.ndarray, now_s: float):
-        from safety.protective_field import judge
-        from sensing.lidar_mount import Mount
+        from safety.protective_field import (
+            curvature_1pm,
+            judge_returns,
+            region_box_m,
+            warning_length_m,
+        )
 
         if not math.isfinite(now_s):
             raise ValueError(f"LiDAR frame {counter}: its time is no number ({now_s!r})")
@@ -141,14 +152,18 @@ class GuardNode:
         if self._last_frame_s is not None:
             self.memory.move(mv, mw, now_s - self._last_frame_s)
         self._last_frame_s = now_s
-        body = Mount.from_config(self.config.lidar).to_body(points_sensor_m)
         # The length from the larger speed, the curvature from the command.
         scale = speed / abs(v) if abs(v) > 1e-6 else 0.0
-        fv = judge(
-            body,
-            speed if abs(v) <= 1e-6 else math.copysign(speed, v),
-            w * scale if scale else 0.0,
-            self.params,
+        linear = speed if abs(v) <= 1e-6 else math.copysign(speed, v)
+        angular = w * scale if scale else 0.0
+        p = self.params
+        k = curvature_1pm(linear, angular, p)
+        box = region_box_m(k, warning_length_m(linear, p) + p.lookahead_m, p)
+        fv = judge_returns(
+            self.crop(points_sensor_m, box),
+            linear,
+            angular,
+            p,
             self.memory,
             now_s,
             self.config.guard.memory_s,
@@ -158,6 +173,41 @@ class GuardNode:
             self.verdict, self.frame_s, self.detect_s = fv, now_s, dt
             self.frame_counter += 1
         return fv, dt
+
+    def crop(self, points_sensor_m: np.ndarray, box: tuple[float, float, float, float]):
+        """The frame (sensor frame, the ``[lidar]`` mount) cut to the body-frame
+        ``box`` (safety.protective_field.region_box_m) before the transform:
+        each return's body x and y in the frame's own float type picks the few
+        in the box (with the box's pad for its rounding), and only those go to
+        the body frame, by the mount's own transform (the same numbers as
+        transforming the whole frame). A frame of another shape or type, or
+        with a coordinate beyond ``CROP_RANGE_M`` (the rounding's bound), goes
+        to the body frame whole."""
+        from safety.protective_field import FrameReturns, crop
+
+        pts = np.asarray(points_sensor_m)
+        if pts.ndim != 2 or pts.shape[1] != 3 or pts.dtype not in (np.float32, np.float64):
+            return crop(self.mount.to_body(pts), box)
+        if len(pts) == 0:
+            return FrameReturns(0, 0, np.empty((0, 3)))
+        flat = pts.reshape(-1)
+        if not (np.fmin.reduce(flat) >= -CROP_RANGE_M and np.fmax.reduce(flat) <= CROP_RANGE_M):
+            return crop(self.mount.to_body(pts), box)  # huge, infinite or no number at all
+        r = self._rotation.astype(pts.dtype)
+        x_lo, x_hi, y_lo, y_hi = box
+        lx, ly, _ = self.mount.lever_arm_m
+        x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
+        bx = x * r[0, 0]
+        bx += y * r[0, 1]
+        bx += z * r[0, 2]
+        by = x * r[1, 0]
+        by += y * r[1, 1]
+        by += z * r[1, 2]
+        # A row with any coordinate no number has bx no number (NaN * 0 is NaN).
+        finite = int(np.count_nonzero(np.isfinite(bx)))
+        keep = (bx >= x_lo - lx) & (bx <= x_hi - lx) & (by >= y_lo - ly) & (by <= y_hi - ly)
+        near = crop(self.mount.to_body(pts[keep]), box)
+        return FrameReturns(len(points_sensor_m), finite, near.points_body_m)
 
     # -- CAN out ---------------------------------------------------------------------
     def status_frame(self, now_s: float) -> bytes | None:

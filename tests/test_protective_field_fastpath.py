@@ -474,12 +474,13 @@ def drive(world, start, what: str, n: int, v_mps: float, w_radps: float, seed: i
 
 def spoilt(frames: list[np.ndarray], seed: int) -> list[np.ndarray]:
     """The same frames as a faulty sensor or link would give them: NaN rows,
-    one coordinate NaN, a dirty window, too few returns, all NaN, empty, float32."""
+    one coordinate NaN, a dirty window, too few returns, all NaN, empty, float32,
+    returns far off."""
     rng = np.random.default_rng(seed)
     out = []
     for i, f in enumerate(frames):
         g = np.array(f, dtype=float)
-        kind = i % 7
+        kind = i % 9
         if kind == 0:  # a share of rows no number
             g[rng.random(len(g)) < 0.2] = np.nan
         elif kind == 1:  # one coordinate no number, an infinity
@@ -494,8 +495,12 @@ def spoilt(frames: list[np.ndarray], seed: int) -> list[np.ndarray]:
             g = np.full_like(g, np.nan)
         elif kind == 5:
             g = np.empty((0, 3))
-        else:
+        elif kind == 6:
             g = g.astype(np.float32)
+        else:  # returns far off (the crop's own rounding bound, and beyond it)
+            far = 999.0 if kind == 7 else 5e3
+            g[rng.integers(0, len(g), 20)] = rng.uniform(-far, far, (20, 3))
+            g[:8] = [[far, 0.0, 0.0], [0.0, far, 0.0], [0.0, 0.0, far], [-far, 0.0, -far]] * 2
         out.append(g)
     return out
 
@@ -519,7 +524,7 @@ def _sequences(world):
 @pytest.fixture(scope="module")
 def sequences(world):
     seqs = _sequences(world)
-    faulty = spoilt([f for _, fr, _, _ in seqs for f in fr[:2]], 9)
+    faulty = spoilt([f for _, fr, _, _ in seqs for f in fr[:3]], 9)
     return seqs + [("faulty frames", faulty, 0.3, 0.05)]
 
 
@@ -533,7 +538,11 @@ def test_the_node_judges_caster_frames_as_before(world, sequences):
     blind-zone memory carried): the same verdicts and memory as the old path."""
     cfg = world[0]
     kinds = set()
-    for name, frames, v, w in sequences:
+    # As the ray caster gives them (float64), and as a driver does (float32).
+    runs = sequences + [
+        (f"{n} float32", [f.astype(np.float32) for f in fr], v, w) for n, fr, v, w in sequences[:3]
+    ]
+    for name, frames, v, w in runs:
         new, old = GuardNode(cfg), ReferenceNode(cfg)
         for i, pts in enumerate(frames):
             t = 0.1 * i
