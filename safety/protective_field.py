@@ -355,14 +355,41 @@ def hides_beyond(
 
 
 def _kth_highest(z: np.ndarray, cell: np.ndarray, n: int, k: int) -> np.ndarray:
-    """Per cell the k-th highest of its values (-inf with fewer than k)."""
-    order = np.lexsort((z, cell))
+    """Per cell the k-th highest of its values (-inf with fewer than k).
+    Sorted by value, then stably by cell (a radix sort while the cells fit in
+    16 bits): the order of a cell's values up to equal ones (0.0 and -0.0
+    among them, which nothing downstream tells apart)."""
     counts = np.bincount(cell, minlength=n)
-    end = np.cumsum(counts)
-    out = np.full(n, -np.inf)
     ok = counts >= k
+    out = np.full(n, -np.inf)
+    if not ok.any():
+        return out
+    mine = ok[cell]  # only the values of cells that have k
+    z, cell = z[mine], cell[mine]
+    counts = np.where(ok, counts, 0)
+    by_z = np.argsort(z)
+    key = cell.astype(np.uint16) if n <= 1 << 16 else cell
+    order = by_z[np.argsort(key[by_z], kind="stable")]
+    end = np.cumsum(counts)
     out[ok] = z[order][end[ok] - k]
     return out
+
+
+def _sliding_minima(low: np.ndarray, w: int, g: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per cell (rows across, columns along the path) the lowest of
+    ``low[j] + g * |i - j|`` over the ``w`` cells behind it and over the ``w``
+    ahead of it (inf where none): one-sided sliding minima along the path.
+    Worked along the path as rows (contiguous blocks)."""
+    lt = np.ascontiguousarray(low.T)
+    n_s = len(lt)
+    behind, ahead, tmp = np.full_like(lt, np.inf), np.full_like(lt, np.inf), np.empty_like(lt)
+    for k_shift in range(1, min(w, n_s - 1) + 1):
+        t = tmp[: n_s - k_shift]
+        np.add(lt[:-k_shift], g * k_shift, out=t)
+        np.minimum(behind[k_shift:], t, out=behind[k_shift:])
+        np.add(lt[k_shift:], g * k_shift, out=t)
+        np.minimum(ahead[:-k_shift], t, out=ahead[:-k_shift])
+    return np.ascontiguousarray(behind.T), np.ascontiguousarray(ahead.T)
 
 
 def object_cells(
@@ -415,11 +442,7 @@ def _object_cells(
     low = low.reshape(n_d, n_s)
     w = max(1, int(round(p.envelope_m / c)))
     g = p.surface_slope * c  # the surface may rise or fall this much per cell
-    behind = np.full_like(low, np.inf)
-    ahead = np.full_like(low, np.inf)
-    for k_shift in range(1, w + 1):  # one-sided sliding minima along the path
-        behind[:, k_shift:] = np.minimum(behind[:, k_shift:], low[:, :-k_shift] + g * k_shift)
-        ahead[:, :-k_shift] = np.minimum(ahead[:, :-k_shift], low[:, k_shift:] + g * k_shift)
+    behind, ahead = _sliding_minima(low, w, g)
     # What lies beyond a cell's shadow is no reference for the cell.
     top_k = _kth_highest(z, cell, n_s * n_d, p.min_points).reshape(n_d, n_s)
     hides = hides_beyond(low, top_k, s0, p)
@@ -445,11 +468,12 @@ def _object_cells(
     known = known.reshape(n_d, n_s)
     # Fill a hole in the remembered surface from its neighbours (the cells of
     # two frames do not line up).
-    pad = np.pad(known, 1, constant_values=-np.inf)
-    around = np.max(
-        [pad[1 + i : 1 + i + n_d, 1 + j : 1 + j + n_s] for i in (-1, 0, 1) for j in (-1, 0, 1)],
-        axis=0,
-    )
+    pad = np.full((n_d + 2, n_s + 2), -np.inf)
+    pad[1:-1, 1:-1] = known
+    around = pad[:n_d, :n_s].copy()
+    for i in range(3):
+        for j in range(3):
+            np.maximum(around, pad[i : i + n_d, j : j + n_s], out=around)
     known = np.where(np.isfinite(known), known, around)
     # The remembered surface stands in only for a side behind that is not seen.
     ref = np.where(seen_behind, ref, np.maximum(ref, known))
