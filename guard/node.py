@@ -193,21 +193,33 @@ class GuardNode:
         flat = pts.reshape(-1)
         if not (np.fmin.reduce(flat) >= -CROP_RANGE_M and np.fmax.reduce(flat) <= CROP_RANGE_M):
             return crop(self.mount.to_body(pts), box)  # huge, infinite or no number at all
-        r = self._rotation.astype(pts.dtype)
         x_lo, x_hi, y_lo, y_hi = box
         lx, ly, _ = self.mount.lever_arm_m
-        x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
-        bx = x * r[0, 0]
-        bx += y * r[0, 1]
-        bx += z * r[0, 2]
-        by = x * r[1, 0]
-        by += y * r[1, 1]
-        by += z * r[1, 2]
-        # A row with any coordinate no number has bx no number (NaN * 0 is NaN).
-        finite = int(np.count_nonzero(np.isfinite(bx)))
-        keep = (bx >= x_lo - lx) & (bx <= x_hi - lx) & (by >= y_lo - ly) & (by <= y_hi - ly)
-        near = crop(self.mount.to_body(pts[keep]), box)
+        cols = np.ascontiguousarray(pts.T)  # x, y, z: contiguous rows
+        bx, by = self._rotated(cols, 0), self._rotated(cols, 1)
+        # A row with any coordinate no number has bx + by no number (NaN * 0 is NaN).
+        finite = int(np.count_nonzero(np.isfinite(bx + by)))
+        idx = np.flatnonzero((by >= y_lo - ly) & (by <= y_hi - ly))
+        b = bx[idx]
+        idx = idx[(b >= x_lo - lx) & (b <= x_hi - lx)]
+        near = crop(self.mount.to_body(pts[idx]), box)
         return FrameReturns(len(points_sensor_m), finite, near.points_body_m)
+
+    def _rotated(self, cols: np.ndarray, axis: int) -> np.ndarray:
+        """Body ``axis`` (0: x, 1: y) of the sensor-frame columns, without the
+        lever arm, in their float type. Terms whose factor is 0 are left out,
+        but every column is in x or y, so a coordinate that is no number
+        still makes one of them no number."""
+        r = self._rotation
+        used = [j for j in range(3) if r[axis, j] != 0.0]
+        if axis == 0:  # a column in neither row goes into x with its 0
+            used += [j for j in range(3) if r[0, j] == 0.0 and r[1, j] == 0.0]
+        if used == [axis] and r[axis, axis] == 1.0:
+            return cols[axis]
+        out = cols[used[0]] * cols.dtype.type(r[axis, used[0]])
+        for j in used[1:]:
+            out += cols[j] * cols.dtype.type(r[axis, j])
+        return out
 
     # -- CAN out ---------------------------------------------------------------------
     def status_frame(self, now_s: float) -> bytes | None:

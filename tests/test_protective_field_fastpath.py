@@ -542,7 +542,17 @@ def test_the_node_judges_caster_frames_as_before(world, sequences):
     runs = sequences + [
         (f"{n} float32", [f.astype(np.float32) for f in fr], v, w) for n, fr, v, w in sequences[:3]
     ]
-    for name, frames, v, w in runs:
+    # A mount turned about every axis: each body coordinate from all three.
+    turned = cfg.model_copy(
+        update={
+            "lidar": cfg.lidar.model_copy(
+                update={"roll_deg": 2.0, "yaw_deg": -3.0, "lever_arm_y_m": 0.3}
+            )
+        }
+    )
+    runs = [(n, fr, v, w, cfg) for n, fr, v, w in runs]
+    runs += [(f"{n} turned mount", fr, v, w, turned) for n, fr, v, w in sequences[:2]]
+    for name, frames, v, w, cfg in runs:
         new, old = GuardNode(cfg), ReferenceNode(cfg)
         for i, pts in enumerate(frames):
             t = 0.1 * i
