@@ -291,7 +291,9 @@ def returns_near_sensor(points_body_m: np.ndarray, p: FieldParams) -> tuple[int,
 
 
 def _near(pts: np.ndarray, p: FieldParams) -> int:
-    """Of these finite returns, how many lie within ``min_range_m`` of the sensor."""
+    """Of these finite returns, how many lie within ``min_range_m`` of the sensor
+    (the rule on those within that of it along x, the same numbers row by row)."""
+    pts = pts[np.abs(pts[:, 0] - p.sensor_x_m) <= p.min_range_m + CROP_PAD_M]
     rel = pts - np.array([p.sensor_x_m, p.sensor_y_m, p.sensor_z_m])
     return int(np.count_nonzero((rel * rel).sum(axis=1) < p.min_range_m * p.min_range_m))
 
@@ -485,7 +487,8 @@ def _object_cells(
         step = np.abs(np.diff(low, axis=0))
     up = np.vstack([step, np.full((1, n_s), np.nan)])
     down = np.vstack([np.full((1, n_s), np.nan), step])
-    allow = np.nan_to_num(np.fmin(up, down), nan=0.0, posinf=0.0)
+    allow = np.fmin(up, down)  # >= 0, inf or NaN: those allow nothing
+    allow = np.where(np.isfinite(allow), allow, 0.0)
     # A cell that hides the surface beyond it stands out of it: a lower rise
     # over the side behind makes it an object.
     height = np.where(hides, p.shadow_object_height_m, p.min_object_height_m)
