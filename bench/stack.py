@@ -30,7 +30,7 @@ from typing import Any
 
 import tomli_w
 
-from bench.procs import ManagedProcess, ProcessGroup, free_port, spawn, start_hub
+from bench.procs import ManagedProcess, ProcessGroup, free_port, free_udp_port, spawn, start_hub
 from bench.vm import time_scale
 
 READY_TIMEOUT_S = 30.0
@@ -39,7 +39,7 @@ READY_TIMEOUT_S = 30.0
 ARM_PROOF_TIMEOUT_S = 15.0
 GUARD_BENCH = {"frame_timeout_s": 1.0, "timeout_s": 0.5, "reaction_time_s": 0.8}
 _GNSS_LINE = re.compile(r"GNSS NMEA on tcp://127\.0\.0\.1:(\d+)")
-_LIDAR_LINE = re.compile(r"LIDAR frames on tcp://127\.0\.0\.1:(\d+)")
+_LIDAR_LINE = re.compile(r"LIDAR VLP-32C packets to udp://")
 
 
 def _merge(base: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
@@ -112,6 +112,8 @@ class Stack:
         self.guard_plant = guard_plant
         self.objects_log = self.run_dir / "objects.csv"
         self.guard_log = self.run_dir / "guard.csv"
+        # The VLP-32C's packets as a PCAP, 3 s from the script's object (or the start).
+        self.lidar_pcap = self.run_dir / "lidar.pcap" if guard is not None else None
         self.group = ProcessGroup()
         self.procs: dict[str, ManagedProcess] = {}
         self._ready: dict[str, tuple[str, float]] = {}  # name -> (READY regex, timeout)
@@ -193,6 +195,12 @@ class Stack:
             # a longer reaction time gives the field the length those delays need.
             config = _merge({"guard": dict(GUARD_BENCH)}, config)
             config = _merge(config, {"guard": {"enabled": True}})
+            # The VLP-32C's ports: free ones, so that stacks side by side do not share a sensor.
+            data_port, position_port = free_udp_port(), free_udp_port()
+            while position_port == data_port:
+                position_port = free_udp_port()
+            wire = {"host": "127.0.0.1", "data_port": data_port, "position_port": position_port}
+            config = _merge({"sensors": {"lidar": wire}}, config)
         self.config_path.write_text(tomli_w.dumps(config))
         can = ["--can-interface", interface, "--can-channel", self.channel]
         x0, y0, yaw0 = self.start_pose
@@ -203,6 +211,7 @@ class Stack:
             sensors += [
                 "--lidar-port", "0", "--lidar-plant", self.guard_plant,
                 "--lidar-script", self.guard, "--lidar-objects-log", str(self.objects_log),
+                *(["--lidar-pcap", str(self.lidar_pcap)] if self.lidar_pcap else []),
             ]  # fmt: skip
         mcu = self._spawn(
             "mcu-sim",
@@ -250,16 +259,12 @@ class Stack:
                 raise RuntimeError(f"mcu-sim did not report its GNSS port:\n{mcu.tail()}")
             self.gnss_port = int(found[0].group(1))
         if self.guard is not None:
-            lidar = [m for m in map(_LIDAR_LINE.search, mcu.lines) if m]
-            if not lidar:
-                raise RuntimeError(f"mcu-sim did not report its LiDAR port:\n{mcu.tail()}")
+            if not any(map(_LIDAR_LINE.search, mcu.lines)):
+                raise RuntimeError(f"mcu-sim did not start its LiDAR:\n{mcu.tail()}")
             self._spawn(
                 "guard",
-                [
-                    "guard", *can, "--config", str(self.config_path),
-                    "--lidar", f"tcp://127.0.0.1:{lidar[0].group(1)}", "--log", str(self.guard_log),
-                ],
-            )  # fmt: skip
+                ["guard", *can, "--config", str(self.config_path), "--log", str(self.guard_log)],
+            )
         self.t0_monotonic = time.monotonic()
 
     def _spawn(

@@ -2,11 +2,13 @@
 
 Opens the bus (gateway/node_io.py: the flags, else the environment, else
 ``[can]``) with filters for MCU_Status and PLC_DriveCommand, starts the
-LiDAR reader thread (guard/frames.py), then every Guard_Status cycle (50 ms)
-sends the latest verdict (guard/status.py), pings systemd's watchdog from the
-cycle itself (a silent or stalled cycle: no ping), answers the bench's fault
-lines on stdin and feeds the CAN frames it receives to the node, bounded so a
-flood cannot starve the cycle. A dead reader thread latches FAULT.
+LiDAR reader thread (guard/frames.py: the VLP-32C's UDP packets, its ports
+bound before READY), then every Guard_Status cycle (50 ms) sends the latest
+verdict (guard/status.py), pings systemd's watchdog from the cycle itself (a
+silent or stalled cycle: no ping), answers the bench's fault lines on stdin
+and feeds the CAN frames it receives to the node, bounded so a flood cannot
+starve the cycle. A dead reader thread latches FAULT. At the end the LiDAR
+input's counters and clock go to stdout.
 """
 
 from __future__ import annotations
@@ -21,15 +23,15 @@ import can
 from dbc import cycle_time_s, load_database
 from dbc.contract import DRIVE_COMMAND, GUARD_STATUS, MCU_STATUS
 from gateway.node_io import close_bus, open_node_bus, serve_console, start_stdin_reader
-from guard.frames import judge_frames
+from guard.frames import LidarInput, judge_frames
 from guard.log import open_log
 from guard.node import GuardNode
+from sensing.velodyne.decoder import Vlp32cDecoder
 
 
 def run(
     config,
-    lidar_host: str,
-    lidar_port: int,
+    lidar: LidarInput,
     *,
     log_path: str | None,
     can_interface: str | None,
@@ -58,19 +60,34 @@ def run(
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     log = open_log(log_path) if log_path else None
     t0 = time.monotonic()
+    decoder = Vlp32cDecoder()
+    bound = threading.Event()
     reader = threading.Thread(
         target=judge_frames,
-        args=(node, lidar_host, lidar_port, log, stop, t0),
+        args=(node, lidar, log, stop, t0, decoder, lambda _ports: bound.set()),
         name="guard-lidar-reader",
         daemon=True,
     )
     reader.start()
+    if not bound.wait(5.0):  # the ports bound before READY: no packet of the sensor's is missed
+        print(
+            f"guard: cannot receive the LiDAR's packets on [sensors.lidar] host {lidar.host} "
+            f"data_port {lidar.data_port} position_port {lidar.position_port}: {node.failed}",
+            file=sys.stderr,
+        )
+        stop.set()
+        close_bus(bus)
+        return 2
     console = start_stdin_reader()
     period = cycle_time_s(GUARD_STATUS)
     next_s = 0.0
     rc = 0
     notifier.ready("guard cycling")  # systemd: READY now, WATCHDOG=1 from the cycle
-    print(f"READY guard, field {node.params}", flush=True)
+    print(
+        f"READY guard, VLP-32C on udp://{lidar.host}:{lidar.data_port} "
+        f"(position {lidar.position_port}), field {node.params}",
+        flush=True,
+    )
     try:
         while not stop.is_set():
             now = time.monotonic() - t0
@@ -105,5 +122,6 @@ def run(
         close_bus(bus)
         if log is not None:
             log.close()
+    print(f"guard: LiDAR input {decoder.status()}", flush=True)
     print("STOPPED", flush=True)
     return rc

@@ -1,70 +1,147 @@
-"""The guard's LiDAR input: frames off the sensor's TCP stream, judged as they arrive.
+"""The guard's LiDAR input: the VLP-32C's packets, decoded and judged frame by frame.
 
-A reader thread (``judge_frames``) connects to the stream
-(sensing/lidar_stream.py's format), hands each frame to
-``GuardNode.on_stamped_frame`` (a frame whose capture time is no number, lies
-in the future beyond ``guard.clock_tolerance_s`` or is already older than
-``guard.frame_timeout_s`` is a bad frame: counted, not judged) and writes the
-frame's row to the log (guard/log.py). Whatever ends the thread latches FAULT.
+A reader thread (``judge_frames``) receives the sensor's UDP packets (data and
+position ports, sensing/velodyne/io.py), decodes them with velodyne-decoder
+(sensing/velodyne/decoder.py: bad packets counted and dropped, the capture
+time from the packets' timestamps and the position packet's hour) and hands
+each frame to ``GuardNode.on_stamped_frame`` (a frame whose capture time is
+no number, lies in the future beyond ``guard.clock_tolerance_s`` or is
+already older than ``guard.frame_timeout_s`` is a bad frame: counted, not
+judged), then writes the frame's row to the log (guard/log.py) with the
+input's counters and the sensor clock's estimate. Whatever ends the thread
+latches FAULT.
+
+``judge_pcap`` runs the same decoder and node over a recording, offline, at
+the recording's own times: one row per frame, as the live log.
 """
 
 from __future__ import annotations
 
-import socket
 import sys
 import threading
 import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 
 from guard.log import write_row
-from guard.node import GuardNode
-from sensing.lidar_stream import read_frame
+from guard.node import GuardNode, Motion
+from sensing.velodyne.decoder import LidarFrame, Vlp32cDecoder
+from sensing.velodyne.io import UdpPackets, pcap_packets
+
+STATUS_EVERY_S = 10.0  # the input's counters on stderr this often
 
 
-def _read(node: GuardNode, host: str, port: int, log, stop: threading.Event, t0: float) -> None:
-    while not stop.is_set():
-        try:
-            sock = socket.create_connection((host, port), timeout=2.0)
-        except OSError:
-            stop.wait(0.2)
-            continue
-        sock.settimeout(None)
-        with sock, sock.makefile("rb") as f:
-            while not stop.is_set():
-                try:
-                    got = read_frame(f)
-                except (OSError, ValueError) as err:
-                    print(f"guard: LiDAR stream: {err}", file=sys.stderr, flush=True)
-                    break
-                if got is None:
-                    break
-                counter, t_unix, pts = got
-                judged = node.on_stamped_frame(
-                    counter, t_unix, pts, time.time(), time.monotonic() - t0
-                )
-                if judged is None:
-                    if node.bad_frames % 50 == 1:
-                        print(
-                            f"guard: LiDAR frame {counter}: bad capture time {t_unix!r} "
-                            f"({node.bad_frames} so far): not judged",
-                            file=sys.stderr,
-                            flush=True,
-                        )
-                    continue
-                fv, dt = judged
-                if log is not None:
-                    write_row(log, time.time(), t_unix, counter, fv, dt)
+@dataclass(frozen=True)
+class LidarInput:
+    """Where the packets come from: the sensor's host and ports ([sensors.lidar])."""
+
+    host: str
+    data_port: int
+    position_port: int
+
+    @classmethod
+    def from_config(cls, config, data_port: int | None = None) -> LidarInput:
+        w = config.sensors.lidar
+        return cls(w.host, data_port or w.data_port, w.position_port)
+
+
+def _judge(
+    node: GuardNode,
+    decoder: Vlp32cDecoder,
+    frame: LidarFrame,
+    log,
+    wall_s: float,
+    mono_s: float,
+) -> None:
+    pts = frame.points_sensor_m
+    judged = node.on_stamped_frame(frame.counter, frame.t_unix, pts, wall_s, mono_s)
+    if judged is None:
+        if node.bad_frames % 50 == 1:
+            print(
+                f"guard: LiDAR frame {frame.counter}: bad capture time {frame.t_unix!r} "
+                f"({node.bad_frames} so far): not judged",
+                file=sys.stderr,
+                flush=True,
+            )
+        return
+    fv, dt = judged
+    if log is not None:
+        write_row(log, wall_s, frame.t_unix, frame.counter, fv, dt, decoder.status())
+
+
+def _read(
+    node: GuardNode,
+    source: LidarInput,
+    log,
+    stop: threading.Event,
+    t0: float,
+    decoder: Vlp32cDecoder,
+    ready,
+) -> None:
+    with UdpPackets(source.host, source.data_port, source.position_port) as udp:
+        if ready is not None:
+            ready(udp.ports)
+        next_status = time.monotonic() + STATUS_EVERY_S
+        while not stop.is_set():
+            for received, kind, payload in udp.recv(0.2):
+                frame = decoder.feed(kind, payload, received)
+                if frame is not None:
+                    _judge(node, decoder, frame, log, time.time(), time.monotonic() - t0)
+            if time.monotonic() >= next_status:
+                next_status += STATUS_EVERY_S
+                print(f"guard: LiDAR input {decoder.status()}", file=sys.stderr, flush=True)
 
 
 def judge_frames(
-    node: GuardNode, host: str, port: int, log, stop: threading.Event, t0: float
+    node: GuardNode,
+    source: LidarInput,
+    log,
+    stop: threading.Event,
+    t0: float,
+    decoder: Vlp32cDecoder | None = None,
+    ready: Callable[[dict[str, int]], None] | None = None,
 ) -> None:
     """The reader thread: whatever ends it (an error, or the end of its loop
-    while the guard runs) latches FAULT."""
+    while the guard runs) latches FAULT. ``decoder`` (the caller's, to read its
+    counters; else a new one); ``ready`` gets the bound ports."""
     try:
-        _read(node, host, port, log, stop, t0)
+        _read(node, source, log, stop, t0, decoder or Vlp32cDecoder(), ready)
     except BaseException as err:  # noqa: BLE001 - whatever it is, the judge is gone
         node.fail(f"LiDAR reader: {err!r}")
         print(f"guard: the LiDAR reader died: {err!r}: FAULT", file=sys.stderr, flush=True)
         return
     if not stop.is_set():
         node.fail("LiDAR reader ended")
+
+
+def judge_packets(
+    node: GuardNode, packets: Iterable[tuple[float, str, bytes]], speed_mps: float, log
+) -> Vlp32cDecoder:
+    """A recording's packets judged offline at its own times (the capture
+    time of each frame's last packet is "now"), the machine taken as going
+    straight at ``speed_mps`` (commanded and measured). The recording's last,
+    partial turn is not judged (it is no whole frame)."""
+    decoder = Vlp32cDecoder()
+    first: float | None = None
+
+    def judge(frame: LidarFrame) -> None:
+        nonlocal first
+        now = frame.received_unix
+        first = now if first is None else first
+        mono = now - first
+        with node.lock:
+            node.commanded = Motion(speed_mps, 0.0, mono)
+            node.measured = Motion(speed_mps, 0.0, mono)
+        _judge(node, decoder, frame, log, now, mono)
+
+    for received, kind, payload in packets:
+        frame = decoder.feed(kind, payload, received)
+        if frame is not None:
+            judge(frame)
+    return decoder
+
+
+def judge_pcap(node: GuardNode, path: str, speed_mps: float, log, config) -> Vlp32cDecoder:
+    """``judge_packets`` over a PCAP file (the ports from ``[sensors.lidar]``)."""
+    w = config.sensors.lidar
+    return judge_packets(node, pcap_packets(path, w.data_port, w.position_port), speed_mps, log)

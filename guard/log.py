@@ -2,8 +2,10 @@
 
 When it was judged and captured, the frame's counter, the verdict, the nearest
 object, the protective and warning lengths, the field's curvature, the cells
-with objects and remembered ones, the returns and the detector's time. Line
-buffered, so a killed guard leaves its rows (bench/analysis reads them).
+with objects and remembered ones, the returns and the detector's time; then
+the LiDAR input's state: data packets received and dropped so far, and the
+sensor clock's estimate (offset of the receive time from the sensor's, drift,
+trusted). Line buffered, so a killed guard leaves its rows (bench/analysis reads them).
 """
 
 from __future__ import annotations
@@ -12,7 +14,8 @@ from typing import TextIO
 
 HEADER = (
     "t_unix,capture_unix,frame,verdict,object_distance_m,protective_m,warning_m,"
-    "curvature_1pm,object_cells,remembered_cells,returns,detect_ms\n"
+    "curvature_1pm,object_cells,remembered_cells,returns,detect_ms,"
+    "packets,dropped,clock_offset_s,clock_drift_ppm,clock_trusted\n"
 )
 
 
@@ -23,11 +26,24 @@ def open_log(path: str) -> TextIO:
     return log
 
 
-def write_row(log: TextIO, t_unix: float, capture_unix: float, counter: int, fv, dt: float) -> None:
-    """One judged frame's row (``fv``: its FieldVerdict, ``dt``: the detector's seconds)."""
+def write_row(
+    log: TextIO,
+    t_unix: float,
+    capture_unix: float,
+    counter: int,
+    fv,
+    dt: float,
+    lidar: dict | None = None,
+) -> None:
+    """One judged frame's row (``fv``: its FieldVerdict, ``dt``: the detector's
+    seconds, ``lidar``: the input's status, sensing/velodyne/decoder.py)."""
+    s = lidar or {}
+    offset = s.get("clock_offset_s", float("nan"))
     log.write(
         f"{t_unix:.3f},{capture_unix:.3f},{counter},{fv.verdict.name},"
         f"{fv.object_distance_m:.3f},{fv.protective_length_m:.3f},"
         f"{fv.warning_length_m:.3f},{fv.curvature_1pm:.4f},{fv.object_cells},"
-        f"{fv.remembered_cells},{fv.returns},{dt * 1e3:.2f}\n"
+        f"{fv.remembered_cells},{fv.returns},{dt * 1e3:.2f},"
+        f"{s.get('packets', '')},{s.get('dropped', '')},{offset:.6f},"
+        f"{s.get('clock_drift_ppm', float('nan')):.1f},{int(bool(s.get('clock_trusted')))}\n"
     )

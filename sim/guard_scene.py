@@ -1,8 +1,9 @@
-"""Live LiDAR frames for the protective field guard, on the bench.
+"""The live VLP-32C for the protective field guard, on the bench.
 
 The windrow bench's LiDAR (sim/lidar.py: the plant's meshes in one
-raycasting scene, the sensor's mount and tilt from ``[lidar]``) cast at
-10 Hz from the machine's *true* pose, with moving objects and dust:
+raycasting scene, the VLP-32C's beams, the sensor's mount and tilt from
+``[lidar]``) cast at 10 Hz from the machine's *true* pose, with moving
+objects and dust, and sent as the sensor's own UDP packets (sim/velodyne.py):
 
 * ``GuardScript``: what moves in the scene, scripted against the machine's
   true pose so each scenario meets the machine where it means to:
@@ -11,15 +12,20 @@ raycasting scene, the sensor's mount and tilt from ``[lidar]``) cast at
   during the approach and stops across it), ``hidden`` (a person lies on the
   ground just beyond the far end of the windrow being turned, behind its
   cap) and ``none`` (scenario 3 as it is: ground, windrows, dust).
-* dust: a few dozen returns per frame within 10 m come back early, from the
-  air along their ray (``DUST_RETURNS``), as a turned windrow throws up.
-* ``FrameServer``: the frames as a binary stream on a TCP port on loopback
-  (one client, the guard), in sensing/lidar_stream.py's format: the returns
-  in the *sensor frame*, as a sensor's driver delivers them.
-* fault lines (mcu-sim's console, ``GuardLidar.control``) for S seconds:
-  ``lidar nan-stamp S`` (the frames' capture time NaN), ``lidar nan-points S``
-  (every return NaN: a blind sensor), ``lidar dirty-window S`` (every return
-  ``DIRTY_RANGE_M`` in front of the window: mud on it).
+* dust: a few dozen rays per frame within 10 m meet dust on their way
+  (``DUST_RETURNS``), as a turned windrow throws up: in strongest return the
+  dust's return replaces the surface's, in dual return it comes as the
+  strongest beside the surface's last (sim/velodyne.py ``dust_ranges``).
+* the packets: VLP-32C data packets to ``[sensors.lidar]`` host:data_port and a
+  position packet ($GPRMC, PPS locked) a second to its position_port, in the
+  configured return mode; ``--lidar-pcap`` records them (from the script's
+  object, or the start) for ``--lidar-pcap-s`` seconds.
+* fault lines (mcu-sim's console, ``GuardLidar.control``) for S seconds, in
+  the wire's own terms: ``lidar nan-stamp S`` (the sensor's clock jumps
+  ``CLOCK_JUMP_S`` ahead: its timestamps make no sense against the receiver's
+  clock), ``lidar nan-points S`` (every distance 0: no return at all, a blind
+  sensor), ``lidar dirty-window S`` (every return ``DIRTY_RANGE_M`` in front
+  of the window: mud on it).
 * ``objects.csv``: per frame the true distance from the machine's footprint
   (``machine.length_m`` x ``machine.outer_width_m``, centred on the drum) to
   each object's (shapely), the scenario's ``min_object_distance_m``.
@@ -32,7 +38,6 @@ process holds the plant's true state; the guard itself is its own process
 from __future__ import annotations
 
 import math
-import socket
 import threading
 import time
 from collections.abc import Callable
@@ -42,13 +47,14 @@ from typing import Any
 
 import numpy as np
 
-from sensing.lidar_stream import encode_frame
-from sim.lidar import Lidar, MovingObject, Scene, box_mesh, pose_on_ground
+from sim.lidar import Lidar, MovingObject, Scene, Vlp32cParams, box_mesh, pose_on_ground
+from sim.velodyne import VelodyneSender, Vlp32cSim, dust_ranges
 
 DUST_RETURNS = 40  # mean stray returns per frame
 SCRIPTS = ("none", "person", "loader", "hidden")
 HIDDEN_BEYOND_M = 3.0  # the lying person, beyond the tip of the windrow's base
 DIRTY_RANGE_M = 0.05  # mud on the window: returns this far from the sensor
+CLOCK_JUMP_S = 1200.0  # the sensor's clock leaps 20 minutes ahead
 SCENE_FAULTS = ("nan-stamp", "nan-points", "dirty-window")
 
 PERSON_STANDING = box_mesh(0.35, 0.5, 1.75)
@@ -184,56 +190,8 @@ def dust(rng: np.random.Generator, points_sensor_m: np.ndarray, n_mean: int = DU
     return pts
 
 
-class FrameServer:
-    """One client at a time on 127.0.0.1:port; a frame that finds no client is dropped."""
-
-    def __init__(self, port: int = 0) -> None:
-        self._sock = socket.create_server(("127.0.0.1", port))
-        self.port = self._sock.getsockname()[1]
-        self._client: socket.socket | None = None
-        self._lock = threading.Lock()
-        self._sock.settimeout(0.2)
-        self._closed = False
-        threading.Thread(target=self._accept, name="lidar-accept", daemon=True).start()
-
-    def _accept(self) -> None:
-        while not self._closed:
-            try:
-                conn, _ = self._sock.accept()
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            with self._lock:
-                if self._client is not None:
-                    self._client.close()
-                self._client = conn
-
-    def send(self, counter: int, t_unix: float, points_sensor_m: np.ndarray) -> bool:
-        frame = encode_frame(counter, t_unix, points_sensor_m)
-        with self._lock:
-            conn = self._client
-            if conn is None:
-                return False
-            try:
-                conn.sendall(frame)
-            except OSError:
-                conn.close()
-                self._client = None
-                return False
-        return True
-
-    def close(self) -> None:
-        self._closed = True
-        with self._lock:
-            if self._client is not None:
-                self._client.close()
-        self._sock.close()
-
-
 class GuardLidar:
-    """The 10 Hz frame loop: pose -> objects -> ray cast + dust -> stream + objects.csv."""
+    """The 10 Hz loop: pose -> objects -> the firings cast + dust -> packets + objects.csv."""
 
     def __init__(
         self,
@@ -241,14 +199,15 @@ class GuardLidar:
         script: GuardScript,
         lidar: Lidar,
         pose: Callable[[], tuple[float, float, float]],
-        server: FrameServer,
+        sender: VelodyneSender,
         objects_log: Path | None,
         machine,
         rate_hz: float = 10.0,
         seed: int = 0,
+        origin_deg: tuple[float, float] = (0.0, 0.0),
     ) -> None:
         self.plant, self.script, self.lidar, self.pose = plant, script, lidar, pose
-        self.server, self.machine, self.period_s = server, machine, 1.0 / rate_hz
+        self.sender, self.machine, self.period_s = sender, machine, 1.0 / rate_hz
         self._rng = np.random.default_rng(seed + 15)
         self._stop = threading.Event()
         self._log = open(objects_log, "w", buffering=1) if objects_log else None  # noqa: SIM115
@@ -257,6 +216,8 @@ class GuardLidar:
         self.frames = 0
         self.faults: dict[str, float] = {}  # kind -> until (time.monotonic())
         self.scene = Scene(plant)  # the BVH, once (1-2 s)
+        self.origin_deg = origin_deg
+        self.sensor: Vlp32cSim | None = None
         self._thread = threading.Thread(target=self._loop, name="guard-lidar", daemon=True)
 
     def start(self) -> None:
@@ -264,6 +225,11 @@ class GuardLidar:
 
     def _loop(self) -> None:
         start = t0 = time.monotonic()
+        wall0 = time.time()
+        # The head passes the frames' cut 2 ms before each tick: a frame leaves whole.
+        self.sensor = Vlp32cSim(
+            self.lidar, self.scene, self.sender, self.origin_deg, phase_unix=wall0 - 0.002
+        )
         k = 0
         while not self._stop.is_set():
             due = t0 + k * self.period_s
@@ -276,18 +242,31 @@ class GuardLidar:
             # Scene time never restarts (the scripts' triggers count on it).
             self.frame(time.monotonic() - start, time.time())
 
-    def frame(self, t_s: float, t_unix: float) -> np.ndarray:
+    def frame(self, t_s: float, t_unix: float) -> int:
+        """One tick: the data packets sent."""
+        if self.sensor is None:
+            self.sensor = Vlp32cSim(
+                self.lidar, self.scene, self.sender, self.origin_deg, phase_unix=t_unix - 0.002
+            )
         x, y, yaw = self.pose()
         self.script.step(t_s, x, y, yaw, self.period_s)
         objects = self.script.objects()
+        if self.script.triggered_s is not None or self.script.kind == "none":
+            self.sender.start_recording(t_unix)
         position, attitude = pose_on_ground(
             self.plant, x, y, yaw, self.machine.length_m, self.machine.track_gauge_m
         )
-        scan = self.lidar.scan(self.scene, position, attitude, objects)
-        points = dust(self._rng, scan.points_m)
-        self.last_kind = scan.kind  # what each return hit (tests, diagnosis)
-        points, t_unix = self._misbehave(points, t_unix)
-        self.server.send(self.frames, t_unix, points)
+        mode = self.lidar.params.return_mode
+        now = time.monotonic()
+        on = {kind for kind, until in self.faults.items() if until > now}
+        self.sensor.clock_offset_s = CLOCK_JUMP_S if "nan-stamp" in on else 0.0
+
+        def distances(r: np.ndarray) -> np.ndarray:
+            return self._misbehave(dust_ranges(self._rng, r, DUST_RETURNS, mode), on)
+
+        sent = self.sensor.tick(t_unix, position, attitude, objects, distances)
+        if self.sensor.last_kind is not None:
+            self.last_kind = self.sensor.last_kind  # what each ray hit (tests, diagnosis)
         self.frames += 1
         if self._log is not None:
             fp = machine_footprint(x, y, yaw, self.machine.length_m, self.machine.outer_width_m)
@@ -297,20 +276,16 @@ class GuardLidar:
                     f"{t_unix:.3f},{t_s:.3f},{x:.3f},{y:.3f},{yaw:.4f},{name},"
                     f"{ox:.3f},{oy:.3f},{dist:.3f}\n"
                 )
-        return points
+        return sent
 
-    def _misbehave(self, points: np.ndarray, t_unix: float) -> tuple[np.ndarray, float]:
-        """The frame as a faulty sensor would deliver it (``control``)."""
-        now = time.monotonic()
-        on = {k for k, until in self.faults.items() if until > now}
+    @staticmethod
+    def _misbehave(range_m: np.ndarray, on: set[str]) -> np.ndarray:
+        """The distances as a faulty sensor sends them (``control``)."""
         if "nan-points" in on:
-            points = np.full_like(points, math.nan)
-        if "dirty-window" in on and len(points):
-            r = np.linalg.norm(points, axis=1)
-            points = points / np.maximum(r, 1e-9)[:, None] * DIRTY_RANGE_M
-        if "nan-stamp" in on:
-            t_unix = math.nan
-        return points, t_unix
+            return np.full_like(range_m, math.nan)  # 0 on the wire: no return
+        if "dirty-window" in on:
+            return np.full_like(range_m, DIRTY_RANGE_M)
+        return range_m
 
     def control(self, line: str, now_s: float) -> str | None:
         """``lidar KIND SECONDS`` (KIND one of SCENE_FAULTS), or None when the
@@ -332,7 +307,7 @@ class GuardLidar:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(2.0)
-        self.server.close()
+        self.sender.close()
         if self._log:
             self._log.close()
 
@@ -340,30 +315,48 @@ class GuardLidar:
 # -- the mcu-sim hook ---------------------------------------------------------------------
 
 
+def _origin_deg(args: Any) -> tuple[float, float]:
+    """The bench site's latitude and longitude (the position packets' RMC)."""
+    lat, lon, *_ = (float(v) for v in str(args.gnss_origin).split(","))
+    return lat, lon
+
+
 def start(args: Any, config, pose: Callable[[], tuple[float, float, float]]):
-    """The frame loop for `turner mcu-sim --lidar-port`, or None without it; ``args``:
-    sim.mcu_sim.McuSimSettings (its lidar_* fields)."""
+    """The loop for `turner mcu-sim --lidar-port`, or None without it; ``args``:
+    sim.mcu_sim.McuSimSettings (its lidar_* fields). The packets go to
+    ``[sensors.lidar]`` host and ports (``--lidar-port`` other than 0: that data port)."""
     if args.lidar_port is None:
         return None
     from sensing.lidar_mount import Mount
     from sim.plants import generate
 
+    wire = config.sensors.lidar
     layout, _, seed = args.lidar_plant.partition(":")
     plant = generate(int(seed or 1), layout)
     script = GuardScript(args.lidar_script, plant, front_x_m=0.5 * config.machine.length_m)
-    lidar = Lidar(mount=Mount.from_config(config.lidar), seed=plant.seed + 7)
-    server = FrameServer(args.lidar_port)
+    rate_hz = 1.0 / config.guard.frame_period_s
+    params = Vlp32cParams(rpm=60.0 * rate_hz, return_mode=wire.return_mode)
+    lidar = Lidar(params=params, mount=Mount.from_config(config.lidar), seed=plant.seed + 7)
+    data_port = args.lidar_port or wire.data_port
+    sender = VelodyneSender(
+        wire.host, data_port, wire.position_port, args.lidar_pcap, args.lidar_pcap_s
+    )
     loop = GuardLidar(
         plant,
         script,
         lidar,
         pose,
-        server,
+        sender,
         Path(args.lidar_objects_log) if args.lidar_objects_log else None,
         config.machine,
-        rate_hz=1.0 / config.guard.frame_period_s,
+        rate_hz=rate_hz,
         seed=plant.seed,
+        origin_deg=_origin_deg(args),
     )
     loop.start()
-    print(f"LIDAR frames on tcp://127.0.0.1:{server.port} (script {script.kind})", flush=True)
+    print(
+        f"LIDAR VLP-32C packets to udp://{wire.host}:{data_port} (position "
+        f"{wire.position_port}, {wire.return_mode}, {params.rpm:g} rpm; script {script.kind})",
+        flush=True,
+    )
     return loop

@@ -10,13 +10,19 @@ Two parts, kept apart so the protective field can reuse them:
   walking person, a wheel loader) are ``MovingObject``s given per scan: they
   go into a small scene of their own, cast in the same call, and the nearer
   hit wins, so the big static BVH is never rebuilt.
-* **The sensor** (``Lidar``): beams x columns rays (default an OS1-32-like
-  32 x 1024, +-22.5 deg, 10 Hz), the mount (tilt, roll, yaw and the lever
+* **The sensor** (``Lidar``): beams x columns rays (``LidarParams``, default
+  an OS1-32-like 32 x 1024, +-22.5 deg, 10 Hz), or the VLP-32C's own pattern
+  (``Vlp32cParams``: its 32 lasers at -25..+15 deg with their azimuth offsets,
+  a firing sequence every 55.296 us, about 1808 sequences a turn at 600 rpm,
+  sensing/velodyne/: exactly the rays velodyne-decoder puts its returns on),
+  the mount (tilt, roll, yaw and the lever
   arm, sensing.lidar_mount.Mount: the configuration's ``[lidar]``), range
   limits, range noise (Gaussian, along the ray) and random dropouts.
   ``scan(scene, position, attitude, objects)`` returns the returns in the
   *sensor frame*, as the real sensor's driver would, plus ring, azimuth and
   what each return hit. A scan is one instant (no motion skew).
+  ``cast_rays`` casts any rays given in the sensor frame (the bench's VLP-32C
+  casts each tick's firings so, sim/guard_scene.py).
 
 The vehicle's attitude on the yard (z, pitch, roll from the ground under it)
 comes from ``pose_on_ground``, a rigid-body stand-in for the terrain model.
@@ -73,6 +79,45 @@ class LidarParams:
             [np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim), np.sin(elev)]
         )
         return d, ring, azim
+
+
+@dataclass(frozen=True)
+class Vlp32cParams:
+    """The VLP-32C (sensing/velodyne/vlp32c.py): one turn of firings from the
+    cut behind the sensor, each laser's azimuth as the packets carry it."""
+
+    rpm: float = 600.0
+    return_mode: str = "strongest"
+    min_range_m: float = 0.5
+    max_range_m: float = 200.0
+    range_noise_m: float = 0.015
+    dropout: float = 0.002
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.min_range_m < self.max_range_m:
+            raise ValueError("min_range_m must be >= 0 and below max_range_m")
+        if self.range_noise_m < 0 or not 0 <= self.dropout < 1:
+            raise ValueError("range_noise_m must be >= 0 and dropout in [0, 1)")
+
+    def stream(self, phase_unix: float = 0.0):
+        from sensing.velodyne.decoder import CUT_AZIMUTH_DEG
+        from sensing.velodyne.stream import FiringStream
+
+        return FiringStream(self.rpm, self.return_mode, phase_unix, CUT_AZIMUTH_DEG)
+
+    def directions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        d, _ = self.rays()
+        return d[0], d[1], d[2]
+
+    def rays(self) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
+        """((unit rays, ring, azimuth) per ray, the rays' origins) of one turn."""
+        from sensing.velodyne.vlp32c import AZIMUTH_UNIT_DEG, beams
+
+        f = self.stream().turn()
+        d, o = f.rays_sensor()
+        ring = np.broadcast_to(beams().ring, f.laser_cdeg.shape).reshape(-1)
+        az = -np.radians(f.laser_cdeg.reshape(-1) * AZIMUTH_UNIT_DEG)  # CCW, as the grid's
+        return (d.reshape(-1, 3), ring, np.mod(az, 2 * math.pi)), o.reshape(-1, 3)
 
 
 # -- meshes -----------------------------------------------------------------------------
@@ -252,14 +297,18 @@ class Scan:
 
 @dataclass
 class Lidar:
-    params: LidarParams = field(default_factory=LidarParams)
+    params: LidarParams | Vlp32cParams = field(default_factory=LidarParams)
     mount: Mount = field(
         default_factory=lambda: Mount(math.radians(15.0), 0.0, 0.0, (2.2, 0.0, 3.0))
     )
     seed: int = 0
 
     def __post_init__(self) -> None:
-        self._dirs, self._ring, self._az = self.params.directions()
+        if isinstance(self.params, Vlp32cParams):
+            (self._dirs, self._ring, self._az), self._origins = self.params.rays()
+        else:
+            self._dirs, self._ring, self._az = self.params.directions()
+            self._origins = np.zeros_like(self._dirs)
         self._rng = np.random.default_rng(self.seed)
 
     def sensor_pose(
@@ -269,6 +318,31 @@ class Lidar:
         origin = attitude.apply(np.asarray(self.mount.lever_arm_m)) + np.asarray(position_m)
         return origin, attitude * self.mount.rotation
 
+    def cast_rays(
+        self,
+        scene: Scene,
+        position_m: np.ndarray,
+        attitude: Rotation,
+        dirs_sensor: np.ndarray,
+        origins_sensor: np.ndarray | None = None,
+        objects: Sequence[MovingObject] = (),
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(range along each ray from its origin, NaN for no return; kind) for
+        rays in the sensor frame: range limits, noise and dropouts applied."""
+        p = self.params
+        origin, rot = self.sensor_pose(position_m, attitude)
+        dirs_w = rot.apply(dirs_sensor)
+        starts = np.broadcast_to(origin, dirs_w.shape)
+        if origins_sensor is not None:
+            starts = starts + rot.apply(origins_sensor)
+        t, kind = scene.cast(starts, dirs_w, objects)
+        keep = np.isfinite(t) & (t >= p.min_range_m) & (t <= p.max_range_m)
+        if p.dropout > 0:
+            keep &= self._rng.random(len(t)) >= p.dropout
+        r = np.full(len(t), np.nan)
+        r[keep] = t[keep] + self._rng.normal(0.0, p.range_noise_m, int(keep.sum()))
+        return r, kind
+
     def scan(
         self,
         scene: Scene,
@@ -277,15 +351,9 @@ class Lidar:
         objects: Sequence[MovingObject] = (),
     ) -> Scan:
         """One frame from the body pose (local metres, world <- body attitude)."""
-        p = self.params
-        origin, rot = self.sensor_pose(position_m, attitude)
-        dirs_w = rot.apply(self._dirs)
-        t, kind = scene.cast(np.broadcast_to(origin, dirs_w.shape), dirs_w, objects)
-        keep = np.isfinite(t) & (t >= p.min_range_m) & (t <= p.max_range_m)
-        if p.dropout > 0:
-            keep &= self._rng.random(len(t)) >= p.dropout
-        r = t[keep] + self._rng.normal(0.0, p.range_noise_m, int(keep.sum()))
-        pts = self._dirs[keep] * r[:, None]
+        r, kind = self.cast_rays(scene, position_m, attitude, self._dirs, self._origins, objects)
+        keep = np.isfinite(r)
+        pts = self._origins[keep] + self._dirs[keep] * r[keep, None]
         return Scan(pts, self._ring[keep], self._az[keep], kind[keep])
 
 

@@ -365,6 +365,8 @@ class McuSimSettings:
     lidar_plant: str = "demo:1"
     lidar_script: str = "none"
     lidar_objects_log: str | None = None
+    lidar_pcap: str | None = None
+    lidar_pcap_s: float = 3.0
 
 
 def _build(

@@ -88,9 +88,6 @@ class Deploy(Strict):
         default="--follow /etc/turner/route.json --gnss-port 10110",
         description="the navigation unit's arguments after `turner nav --config ...`",
     )
-    guard_lidar: str = Field(
-        default="tcp://127.0.0.1:2368", description="the guard's LiDAR frame stream"
-    )
     server_listen: str = Field(
         default="0.0.0.0:8443", description="the plant server's HTTPS address (uvicorn)"
     )

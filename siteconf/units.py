@@ -169,7 +169,8 @@ def _guard(config, turner: str, base: str) -> list[Unit]:  # noqa: ANN001
     home = posixpath.join(base, "guard")
     logs = posixpath.join(d.log_dir, "guard")
     watchdog = _seconds(d.guard_watchdog_s)
-    text = f"""# The protective field guard (`turner guard`): LiDAR frames in, Guard_Status on CAN.
+    text = f"""# The protective field guard (`turner guard`): the VLP-32C's UDP packets in
+# ([sensors.lidar] host, data_port, position_port), Guard_Status on CAN.
 # Ready once its cycle runs; WATCHDOG=1 from the cycle each time it sends a
 # Guard_Status; stalled: systemd kills it after WatchdogSec={watchdog}
 # (deploy.guard_watchdog_s), and the PLC, missing Guard_Status, stops the machine.
@@ -181,7 +182,7 @@ Wants=sys-subsystem-net-devices-can0.device
 [Service]
 Type=notify
 NotifyAccess=main
-ExecStart={turner} guard --config {d.config_path} --lidar {d.guard_lidar} --log {logs}/guard.csv
+ExecStart={turner} guard --config {d.config_path} --log {logs}/guard.csv
 WorkingDirectory={home}
 WatchdogSec={watchdog}
 {_restart(d)}{_hardening(USERS["guard"], [logs])}StandardOutput=journal

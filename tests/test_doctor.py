@@ -16,7 +16,6 @@ import json
 import os
 import re
 import socket
-import struct
 import subprocess
 import sys
 import threading
@@ -199,30 +198,36 @@ def test_gnss_port():
     assert row.failed and "cannot read" in row.detail
 
 
-def test_lidar_stream_and_packets():
-    from sensing.lidar_stream import FRAME_HEADER, FRAME_MAGIC
+def test_lidar_packets():
+    """UDP: the sensor's own data packets (a VLP-32C's from the bench's encoder
+    pass; garbage alone and silence fail)."""
+    import numpy as np
 
-    pts = struct.pack("<6f", 1, 2, 3, 4, 5, 6)
-    port = _serve_once(FRAME_HEADER.pack(FRAME_MAGIC, 7, time.time(), 2) + pts)
-    row = dc.lidar_check(f"tcp://127.0.0.1:{port}", 2.0)
-    assert row.state == "PASS" and "frame 7, 2 points" in row.detail
-    port = _serve_once(b"garbage" * 10)
-    assert dc.lidar_check(f"tcp://127.0.0.1:{port}", 1.0).failed
-    # UDP: the sensor's own packets, and silence.
+    from sensing.velodyne.stream import FiringStream
+
+    stream = FiringStream(600.0, "strongest", time.time())
+    f = stream.packets(0, 1)
+    good = stream.encode(f, np.full(f.laser_cdeg.shape, 5.0))[0]
     probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     probe.bind(("127.0.0.1", 0))
     uport = probe.getsockname()[1]
     probe.close()
 
-    def send_later():
+    def send_later(payloads):
         time.sleep(0.3)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.sendto(b"\x00" * 1206, ("127.0.0.1", uport))
+            for p in payloads:
+                s.sendto(p, ("127.0.0.1", uport))
 
-    threading.Thread(target=send_later, daemon=True).start()
-    assert dc.lidar_check(f"udp://127.0.0.1:{uport}", 2.0).state == "PASS"
+    threading.Thread(target=send_later, args=([b"\x00" * 1206, good],), daemon=True).start()
+    row = dc.lidar_check(f"udp://127.0.0.1:{uport}", 2.0)
+    assert row.state == "PASS" and "VLP-32C data packet (strongest return)" in row.detail
+    assert "garbage" in row.detail
+    threading.Thread(target=send_later, args=([b"\x00" * 1206],), daemon=True).start()
+    row = dc.lidar_check(f"udp://127.0.0.1:{uport}", 1.0)
+    assert row.failed and "garbage" in row.detail
     assert dc.lidar_check(f"udp://127.0.0.1:{uport}", 0.3).failed
-    assert dc.lidar_check("http://x", 0.1).failed
+    assert dc.lidar_check("tcp://127.0.0.1:9", 0.1).failed
 
 
 def test_disk(tmp_path):
@@ -250,7 +255,7 @@ def test_doctor_bench_without_a_hub_fails_with_a_checklist(tmp_path):
     cfg.write_text(tomli_w.dumps({"can": {"channel": "ws://127.0.0.1:9/"}}))
     p = subprocess.run(
         [sys.executable, "-m", "turner", "doctor", "--bench", "--config", str(cfg)]
-        + ["--timeout-s", "0.3", "--gnss", "tcp://127.0.0.1:9", "--lidar", "tcp://127.0.0.1:9"],
+        + ["--timeout-s", "0.3", "--gnss", "tcp://127.0.0.1:9", "--lidar", "udp://127.0.0.1:9"],
         capture_output=True,
         text=True,
         env={
@@ -269,15 +274,16 @@ def test_doctor_bench_without_a_hub_fails_with_a_checklist(tmp_path):
 def test_doctor_bench_passes_on_the_bench(tmp_path):
     """The bench's hub, MCU simulator (with its GNSS, IMU and LiDAR) and PKI: every
     check passes (the clock is informational on one host)."""
+    from bench.procs import free_udp_port
     from bench.stack import Stack
 
-    with Stack(tmp_path / "run", gnss=True, mcu_args=["--lidar-port", "0"]) as stack:
-        lines = "\n".join(stack.procs["mcu-sim"].lines)
-        lidar = re.search(r"LIDAR frames on (tcp://127\.0\.0\.1:\d+)", lines).group(1)
+    port = free_udp_port()
+    config = {"sensors": {"lidar": {"data_port": port, "position_port": free_udp_port()}}}
+    with Stack(tmp_path / "run", gnss=True, config=config, mcu_args=["--lidar-port", "0"]) as stack:
         p = subprocess.run(
             [sys.executable, "-m", "turner", "doctor", "--bench", "--config"]
             + [str(stack.config_path), "--gnss", f"tcp://127.0.0.1:{stack.gnss_port}"]
-            + ["--lidar", lidar],
+            + ["--lidar", f"udp://127.0.0.1:{port}"],
             capture_output=True,
             text=True,
             timeout=120,

@@ -30,16 +30,24 @@ def _decode(data: bytes) -> dict:
 
 
 @pytest.fixture(scope="module")
-def frames():
+def demo():
+    """The demo plant and its scene (the BVH, once)."""
+    from sim.lidar import Scene
+    from sim.plants import generate
+
+    plant = generate(1, "demo")
+    return plant, Scene(plant)
+
+
+@pytest.fixture(scope="module")
+def frames(demo):
     """Two frames from the demo plant's start pose (the approach is empty) and
     one with a person standing 4 m ahead of the front."""
     from sensing.lidar_mount import Mount
     from sim.guard_scene import PERSON_STANDING
-    from sim.lidar import Lidar, MovingObject, Scene, pose_on_ground
-    from sim.plants import generate
+    from sim.lidar import Lidar, MovingObject, pose_on_ground
 
-    plant = generate(1, "demo")
-    scene = Scene(plant)
+    plant, scene = demo
     lidar = Lidar(mount=Mount.from_config(TurnerConfig().lidar), seed=1)
     x, y, yaw = plant.start_pose
     pos, att = pose_on_ground(plant, x, y, yaw)
@@ -202,26 +210,66 @@ def test_the_frame_counter_counts_the_frames_judged(frames):
     assert seen == [1, 1, 2, 2, 3, 3, 4, 4]
 
 
-def _serve(node: GuardNode):
-    """A real frame stream on loopback (sim/guard_scene.py's FrameServer) read
-    by the guard's reader thread, as `turner guard` runs it."""
+class _Sensor:
+    """The bench's VLP-32C (sim/velodyne.py) at the demo plant's start pose,
+    sending real UDP packets to the guard's reader."""
+
+    def __init__(self, demo, ports: dict[str, int]) -> None:
+        import time
+
+        from sensing.lidar_mount import Mount
+        from sim.lidar import Lidar, Vlp32cParams, pose_on_ground
+        from sim.velodyne import VelodyneSender, Vlp32cSim
+
+        plant, scene = demo
+        lidar = Lidar(Vlp32cParams(), Mount.from_config(TurnerConfig().lidar), seed=2)
+        self.pose = pose_on_ground(plant, *plant.start_pose)
+        sender = VelodyneSender("127.0.0.1", ports["data"], ports["position"])
+        self.phase = time.time()
+        self.sim = Vlp32cSim(lidar, scene, sender, (48.2, 16.4), phase_unix=self.phase - 0.002)
+        self.sim.tick(time.time(), *self.pose)  # the stream starts
+
+    def turns(self, n: int, clock_offset_s: float = 0.0) -> None:
+        """``n`` turns, in real time (each one's packets when the head passes the cut)."""
+        import time
+
+        self.sim.clock_offset_s = clock_offset_s
+        for _ in range(n):
+            k = math.floor((time.time() - self.phase) / 0.1) + 1
+            time.sleep(max(0.0, self.phase + 0.1 * k - time.time()))
+            self.sim.tick(time.time(), *self.pose)
+
+    def close(self) -> None:
+        self.sim.close()
+
+
+def _serve(node: GuardNode, demo):
+    """The guard's reader thread (guard/frames.py) on loopback UDP ports, and
+    the bench's sensor sending to them, as `turner guard` runs on the bench."""
     import threading
     import time
 
-    from guard.frames import judge_frames
-    from sim.guard_scene import FrameServer
+    from guard.frames import LidarInput, judge_frames
+    from sensing.velodyne.decoder import Vlp32cDecoder
 
-    server = FrameServer(0)
     stop = threading.Event()
     t0 = time.monotonic()
+    ports: dict[str, int] = {}
+    bound = threading.Event()
+    decoder = Vlp32cDecoder()
+
+    def ready(p):
+        ports.update(p)
+        bound.set()
+
     reader = threading.Thread(
-        target=judge_frames, args=(node, "127.0.0.1", server.port, None, stop, t0), daemon=True
+        target=judge_frames,
+        args=(node, LidarInput("127.0.0.1", 0, 0), None, stop, t0, decoder, ready),
+        daemon=True,
     )
     reader.start()
-    deadline = time.monotonic() + 5.0
-    while server._client is None and time.monotonic() < deadline:
-        time.sleep(0.01)
-    return server, stop, reader, t0
+    assert bound.wait(5.0)
+    return _Sensor(demo, ports), stop, reader, t0, decoder
 
 
 def _wait_judged(node: GuardNode, n: int) -> None:
@@ -233,37 +281,40 @@ def _wait_judged(node: GuardNode, n: int) -> None:
     assert node.frame_counter >= n
 
 
-def test_nan_capture_times_on_the_stream_end_in_fault_not_the_last_clear(frames):
-    """Frames with a NaN capture time on the stream: the guard goes on reading
-    (its judging path does not die) and its Guard_Status turns FAULT within
-    guard.frame_timeout_s; the last CLEAR does not stand."""
+def test_a_jumping_sensor_clock_ends_in_fault_not_the_last_clear(demo):
+    """The sensor's clock jumps (its packets' timestamps 20 minutes ahead of
+    the receiver's clock): the guard goes on reading (its judging path does not
+    die), refuses those frames' capture times, and its Guard_Status turns FAULT
+    within guard.frame_timeout_s; the last CLEAR does not stand. The clock
+    back: judged again. The input counts the leaps and drops no packet."""
     import time
 
-    empty, _ = frames
     cfg = TurnerConfig()
     node = GuardNode(cfg)
-    server, stop, reader, t0 = _serve(node)
+    sensor, stop, reader, t0, decoder = _serve(node, demo)
     try:
         _stand(node, time.monotonic() - t0)
-        for i in range(2):
-            server.send(i, time.time(), empty)
+        sensor.turns(3)
         _wait_judged(node, 2)
         assert _decode(node.status_frame(time.monotonic() - t0))["GuardState"] == "CLEAR"
-        end = time.monotonic() + cfg.guard.frame_timeout_s + 0.3
-        while time.monotonic() < end:
-            server.send(5, math.nan, empty)
-            time.sleep(0.1)
+        judged = node.frame_counter
+        sensor.turns(int((cfg.guard.frame_timeout_s + 0.3) / 0.1), clock_offset_s=1200.0)
+        time.sleep(0.05)
         d = _decode(node.status_frame(time.monotonic() - t0))
         assert d["GuardState"] == "FAULT"
-        assert d["FrameCounter"] == 2
-        assert reader.is_alive()
-        # The stream recovers: the next good frame is judged.
-        server.send(9, time.time(), empty)
-        _wait_judged(node, 3)
+        assert d["FrameCounter"] <= judged + 1  # the frame across the jump at most
+        assert reader.is_alive() and node.bad_frames >= 4
+        # The clock recovers: the next good frames are judged.
+        sensor.turns(3)
+        _wait_judged(node, judged + 2)
+        _stand(node, time.monotonic() - t0)
         assert _decode(node.status_frame(time.monotonic() - t0))["GuardState"] == "CLEAR"
+        c = decoder.counters
+        assert c.clock_jumps == 2 and c.dropped == 0 and c.frames >= 8
+        assert decoder.clock.jumps >= 1
     finally:
         stop.set()
-        server.close()
+        sensor.close()
 
 
 class _BreakingJudge(GuardNode):
@@ -279,7 +330,7 @@ class _BreakingJudge(GuardNode):
         return super().on_frame(counter, points_sensor_m, now_s)
 
 
-def test_an_error_on_the_judging_path_latches_fault(frames):
+def test_an_error_on_the_judging_path_latches_fault(frames, demo):
     """An exception while judging a frame ends the reader: Guard_Status is
     FAULT from then on (E2E-valid, so the PLC reads it as the guard's word),
     never the last verdict, even while that verdict is still fresh."""
@@ -288,14 +339,13 @@ def test_an_error_on_the_judging_path_latches_fault(frames):
     empty, _ = frames
     node = _BreakingJudge(TurnerConfig())
     rx = _receiver()
-    server, stop, reader, t0 = _serve(node)
+    sensor, stop, reader, t0, _ = _serve(node, demo)
     try:
         _stand(node, time.monotonic() - t0)
-        for i in range(2):
-            server.send(i, time.time(), empty)
+        sensor.turns(3)  # frames 0 (the stream's partial first), 1, 2
         _wait_judged(node, 2)
         assert _decode(node.status_frame(time.monotonic() - t0))["GuardState"] == "CLEAR"
-        server.send(3, time.time(), empty)
+        sensor.turns(1)  # frame 3: the judge breaks
         reader.join(5.0)
         assert not reader.is_alive()
         assert node.failed is not None and "ZeroDivisionError" in node.failed
@@ -307,4 +357,4 @@ def test_an_error_on_the_judging_path_latches_fault(frames):
         assert node.on_stamped_frame(4, time.time(), empty, time.time(), 1.0) is None
     finally:
         stop.set()
-        server.close()
+        sensor.close()

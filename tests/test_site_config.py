@@ -79,9 +79,10 @@ def test_the_keys_are_the_ones_files_hold():
     keys = {key for key, _, _ in iter_keys()}
     # as before the split + identification + limits.max_blind_travel_m + the guard's
     # clock_tolerance_s, min_range_m, blocked_share + handoff.standstill_timeout_s,
-    # e2e.arm_sequence_frames + deploy (16), metrics (2) + route.lead_out_m
+    # e2e.arm_sequence_frames + deploy (15: its guard_lidar went with the frame
+    # stream, [sensors.lidar] says where the packets come) , metrics (2) + route.lead_out_m
     # + sensors.lidar (5), sensors.imu (4), sensors.gnss (3), sensors.gnss.ntrip (5)
-    assert len(keys) == 105 + 5 + 1 + 3 + 2 + 16 + 2 + 1 + 5 + 4 + 3 + 5
+    assert len(keys) == 105 + 5 + 1 + 3 + 2 + 15 + 2 + 1 + 5 + 4 + 3 + 5
     assert {"machine.track_gauge_m", "limits.drum_on.max_linear_mps", "can.channel"} <= keys
     assert set(SiteConfig.model_fields) < set(TurnerConfig.model_fields)
 

@@ -14,7 +14,7 @@ check is informational there (one host, one clock).
 Examples:
   sudo -u turner-plc turner doctor --config /etc/turner/site.toml
   turner doctor --bench --config runs/bench/turner.toml --gnss tcp://127.0.0.1:5018 \\
-      --lidar tcp://127.0.0.1:5019
+      --lidar udp://127.0.0.1:2368
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gnss", default="tcp://127.0.0.1:10110", help="the GNSS receiver's NMEA")
     parser.add_argument(
         "--lidar",
-        help="tcp://HOST:PORT frames or udp://HOST:PORT packets (default: deploy.guard_lidar)",
+        help="udp://HOST:PORT: the VLP-32C's data packets (default: [sensors.lidar])",
     )
     parser.add_argument("--lock", metavar="FILE", help="requirements.lock (default: found)")
     parser.add_argument(
@@ -119,7 +119,8 @@ def checks(args: argparse.Namespace) -> list:
     rows += dc.pki_checks(config.opcua.pki_dir, config.opcua.users_file, _owner_uid(args))
     host, port = _split(args.gnss)
     rows.append(dc.nmea_check(host, port, args.timeout_s))
-    rows.append(dc.lidar_check(args.lidar or config.deploy.guard_lidar, args.timeout_s))
+    wire = config.sensors.lidar
+    rows.append(dc.lidar_check(args.lidar or f"udp://{wire.host}:{wire.data_port}", args.timeout_s))
     rows.append(dc.disk_check(config.can.log_dir, int(args.min_free_gib * 2**30)))
     rows.append(dc.versions_check(_lock_path(args, config)))
     return rows

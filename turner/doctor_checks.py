@@ -310,33 +310,33 @@ def _nmea_valid(text: str) -> bool:
 
 
 def lidar_check(source: str, timeout_s: float) -> Check:
-    """LiDAR: frames on the guard's stream (tcp://, the bench's and the guard's
-    format) or packets on a UDP port (udp://0.0.0.0:PORT, the sensor's own)."""
+    """LiDAR: the VLP-32C's data packets arriving on a UDP port (udp://HOST:PORT),
+    checked as the guard's reader checks them (sensing/velodyne/packets.py)."""
+    from sensing.velodyne.packets import RETURN_MODE_NAMES, check_data_packet
+
     name = f"LiDAR on {source}"
     kind, _, rest = source.partition("://")
     host, _, port_text = rest.rstrip("/").rpartition(":")
-    if kind not in ("tcp", "udp") or not port_text.isdigit():
-        return Check(name, FAIL, "expected tcp://HOST:PORT or udp://HOST:PORT")
-    port = int(port_text)
+    if kind != "udp" or not port_text.isdigit():
+        return Check(name, FAIL, "expected udp://HOST:PORT (the sensor's data port)")
+    bad: dict[str, int] = {}
     try:
-        if kind == "udp":
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-                sock.bind((host or "0.0.0.0", port))
-                sock.settimeout(timeout_s)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.bind((host or "0.0.0.0", int(port_text)))
+            deadline = time.monotonic() + timeout_s
+            while (left := deadline - time.monotonic()) > 0:
+                sock.settimeout(left)
                 data = sock.recv(65535)
-                return Check(name, PASS, f"a {len(data)}-byte packet")
-        from sensing.lidar_stream import read_frame
-
-        with socket.create_connection((host, port), timeout=timeout_s) as sock:
-            sock.settimeout(timeout_s)
-            with sock.makefile("rb") as f:
-                got = read_frame(f)
-        if got is None:
-            return Check(name, FAIL, "the stream closed before a frame")
-        counter, _t, pts = got
-        return Check(name, PASS, f"frame {counter}, {len(pts)} points")
+                why = check_data_packet(data)
+                if why is None:
+                    mode = RETURN_MODE_NAMES[data[1204]]
+                    extra = f", {sum(bad.values())} bad before it {bad}" if bad else ""
+                    return Check(name, PASS, f"a VLP-32C data packet ({mode} return){extra}")
+                bad[why] = bad.get(why, 0) + 1
     except (OSError, ValueError) as err:
-        return Check(name, FAIL, f"no frame: {err}")
+        if not bad:
+            return Check(name, FAIL, f"no packet: {err}")
+    return Check(name, FAIL, f"no VLP-32C data packet in {timeout_s:g} s; bad packets {bad}")
 
 
 def disk_check(path: str | Path, min_free_bytes: int) -> Check:

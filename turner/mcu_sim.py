@@ -125,11 +125,18 @@ def _configure_guard_lidar(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("LiDAR for the protective field guard")
     g.add_argument(
         "--lidar-port", type=int, default=None, metavar="PORT",
-        help="stream live LiDAR frames (10 Hz) on 127.0.0.1:PORT (0: any free port)",
+        help="send VLP-32C packets to [sensors.lidar] host:PORT (0: its data_port); "
+        "position packets to its position_port",
     )  # fmt: skip
     g.add_argument("--lidar-plant", default="demo:1", metavar="LAYOUT:SEED", help="the plant")
     g.add_argument("--lidar-script", default="none", choices=SCRIPTS, help="moving objects")
     g.add_argument("--lidar-objects-log", metavar="FILE", help="CSV: objects and their distance")
+    g.add_argument(
+        "--lidar-pcap", metavar="FILE", help="record the packets (from the object, or the start)"
+    )
+    g.add_argument(
+        "--lidar-pcap-s", type=float, default=3.0, metavar="S", help="for this long (default 3)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
