@@ -256,6 +256,8 @@ class Scene:
             )
             self._kinds[int(gid)] = KIND_NAMES.index(kind)
             self.triangles += len(mesh.triangles)
+        # open3d builds the BVH at the first cast: build it now, not in a frame.
+        self._scene.cast_rays(o3d.core.Tensor(np.array([[0, 0, 100, 0, 0, -1]], np.float32)))
 
     def cast(
         self, origins: np.ndarray, directions: np.ndarray, objects: Sequence[MovingObject] = ()

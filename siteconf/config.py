@@ -185,7 +185,11 @@ class Guard(Strict):
         default=30.0, gt=0, allow_inf_nan=False, description="an object seen stays known this long"
     )
     lidar_fov_down_deg: float = Field(
-        default=-22.5, ge=-90, lt=0, allow_inf_nan=False, description="the LiDAR's lowest beam"
+        default=-25.0,
+        ge=-90,
+        lt=0,
+        allow_inf_nan=False,
+        description="the LiDAR's lowest beam (the VLP-32C's laser 0: -25)",
     )
     min_range_m: float = Field(
         default=0.3,

@@ -1,6 +1,7 @@
 """The guard process's core (guard/node.py GuardNode) with the real DBC and
 the receiver's E2E state machine; the LiDAR frames are the bench's real ray
-caster (sim/lidar.py) on a generated plant."""
+caster (sim/lidar.py, the VLP-32C's beams) on a generated plant, and on
+loopback UDP the bench's sensor's own packets (sim/velodyne.py)."""
 
 from __future__ import annotations
 
@@ -45,10 +46,10 @@ def frames(demo):
     one with a person standing 4 m ahead of the front."""
     from sensing.lidar_mount import Mount
     from sim.guard_scene import PERSON_STANDING
-    from sim.lidar import Lidar, MovingObject, pose_on_ground
+    from sim.lidar import Lidar, MovingObject, Vlp32cParams, pose_on_ground
 
     plant, scene = demo
-    lidar = Lidar(mount=Mount.from_config(TurnerConfig().lidar), seed=1)
+    lidar = Lidar(Vlp32cParams(), mount=Mount.from_config(TurnerConfig().lidar), seed=1)
     x, y, yaw = plant.start_pose
     pos, att = pose_on_ground(plant, x, y, yaw)
     empty = lidar.scan(scene, pos, att).points_m

@@ -6,11 +6,14 @@ the machine cruises in AUTO, a console line to mcu-sim (which casts the
 frames, sim/guard_scene.py ``GuardLidar.control``) makes the sensor
 misbehave for ``FAULT_S``:
 
-- ``guard_nan_stamp``: the frames' capture time is NaN. The guard judges no
-  such frame, so its latest good frame ages past ``guard.frame_timeout_s``:
-  FAULT on the bus (never the last CLEAR), and the frame counter stands.
-- ``guard_blind_nan``: every return is NaN (a blind sensor): fewer than
-  ``min_returns`` returns in the field, FAULT from the next frame.
+- ``guard_nan_stamp``: the sensor's clock jumps 20 minutes ahead (its
+  packets' timestamps make no sense against the guard's clock; the frame
+  across the jump has no capture time at all). The guard judges no such
+  frame, so its latest good frame ages past ``guard.frame_timeout_s``: FAULT
+  on the bus (never the last CLEAR), and the frame counter stands.
+- ``guard_blind_nan``: every distance 0 in the data packets (no return at
+  all: a blind sensor): fewer than ``min_returns`` returns in the field,
+  FAULT from the next frame.
 - ``guard_dirty_window``: every return a few centimetres in front of the
   window (mud on it): more than ``guard.blocked_share`` within
   ``guard.min_range_m``, FAULT from the next frame.
@@ -128,7 +131,7 @@ def _guard_faulted(
 GUARD_FAULTS: list[Fault] = [
     Fault(
         "guard_nan_stamp",
-        "guard FAULT within guard.frame_timeout_s (frames with a NaN capture time), PLC stops",
+        "guard FAULT within guard.frame_timeout_s (the sensor's clock jumps), PLC stops",
         _sensor("nan-stamp"),
         Reaction.STOPPING,
         NAN_STAMP_BOUND_S,
@@ -140,7 +143,7 @@ GUARD_FAULTS: list[Fault] = [
     ),
     Fault(
         "guard_blind_nan",
-        "guard FAULT from the next frame (every return NaN), PLC stops",
+        "guard FAULT from the next frame (every distance 0: no return), PLC stops",
         _sensor("nan-points"),
         Reaction.STOPPING,
         BLIND_BOUND_S,

@@ -7,9 +7,9 @@ packet reaches velodyne-decoder's ``StreamDecoder`` it is checked
 its timestamp: one that repeats the last timestamp is ``duplicated``, one
 older than it (by less than ``JUMP_S``) ``reordered``; both are dropped, as
 the decoder would otherwise cut a turn short. A timestamp that leaps (either
-way, by more than ``JUMP_S``) is the sensor's clock jumping: taken, counted
-(``clock_jumps``) and flagged by the ``SensorClock``. Nothing here raises on
-bad input.
+way, by more than ``JUMP_S``) is the sensor's clock jumping (or a long gap):
+taken, counted (``clock_jumps``) and flagged by the ``SensorClock``; the frame
+across it has no capture time (NaN). Nothing here raises on bad input.
 
 The model (product id) and the return mode come from the packets, the
 rotation speed from their azimuths and timestamps (``rpm``). The turn is cut
@@ -116,6 +116,7 @@ class _Turn:
     azimuth_cdeg: int = 0  # travelled
     last_azimuth: int | None = None
     last_received: float = math.nan
+    leapt: bool = False  # the timestamps leapt within it: its times make no sense
 
 
 class Vlp32cDecoder:
@@ -174,6 +175,7 @@ class Vlp32cDecoder:
             return "reordered"
         if step > JUMP_S * 1e6 and back > JUMP_S * 1e6:
             self.counters.clock_jumps += 1
+            self._turn.leapt = True
         return None
 
     def feed_data(self, payload: bytes, received_unix: float) -> LidarFrame | None:
@@ -235,7 +237,9 @@ class Vlp32cDecoder:
         end_toh_s = float(stamp.device) % 3600.0  # the last packet's us past the hour
         self.clock.update(end_toh_s, turn.last_received)
         est = self.clock.estimate
-        if self._pps_locked and self._position_utc_s is not None:
+        if turn.leapt:
+            t_unix = math.nan  # a turn across a leap of the clock has no one time
+        elif self._pps_locked and self._position_utc_s is not None:
             hour_s = math.floor(self._position_utc_s / 3600.0) * 3600.0
             end_utc = _resolve_hour(hour_s + end_toh_s, self._position_utc_s)
             t_unix = end_utc + first

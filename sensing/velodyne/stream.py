@@ -71,7 +71,7 @@ class FiringStream:
         return_mode: str = "strongest",
         phase_unix: float = 0.0,
         phase_azimuth_deg: float = 180.0,
-        max_backlog_s: float = 0.5,
+        max_backlog_s: float = 0.15,
     ) -> None:
         if return_mode not in RETURN_MODE_BYTES:
             raise ValueError(f"return_mode: expected one of {sorted(RETURN_MODE_BYTES)}")
@@ -120,7 +120,8 @@ class FiringStream:
     def due(self, until_unix: float) -> Firings | None:
         """The whole packets fired since the last call, up to ``until_unix`` (None:
         nothing new). A backlog beyond ``max_backlog_s`` (a stalled simulator) is
-        skipped: the sensor's packets of that time are lost, as on a busy link."""
+        skipped: the sensor's packets of that time are lost, as on a busy link
+        (casting them all would only make the next tick later still)."""
         last = self._packet_at(until_unix - (self.per_packet - 1) * FIRING_CYCLE_S) - 1
         if self.next_packet is None:
             self.next_packet = self._packet_at(until_unix)
