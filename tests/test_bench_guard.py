@@ -57,6 +57,11 @@ def _write_run(folder: Path, plc: list[tuple[float, Mode]], guard: list[tuple[fl
             objects.append(f"{T0_UNIX + t:.3f},{t:.3f},0,0,0,person,1,0,0.5")
     (folder / "bus.log").write_text("\n".join(lines) + "\n")
     (folder / "objects.csv").write_text("\n".join(objects) + "\n")
+    # The guard process's last report of its LiDAR input (guard/cycle.py).
+    (folder / "guard.log").write_text(
+        "READY guard\nguard: LiDAR input {'packets': 9000, 'dropped': 0, 'frames': 60, "
+        "'rpm': 600.0, 'clock_offset_s': nan}\nSTOPPED\n"
+    )
     return SimpleNamespace(
         bus_log=folder / "bus.log",
         objects_log=folder / "objects.csv",
@@ -101,6 +106,8 @@ def test_the_provoked_protective_stop_is_the_runs_one_expected_reaction(tmp_path
     assert not failed, failed
     by = {c["check"]: c for c in checks}
     assert by["protective_stops"]["actual"] == PROVOKED_STOPS == 1
+    lidar = {"packets": 9000, "dropped": 0, "frames": 60, "rpm": 600.0}
+    assert by["lidar_input"]["actual"] == lidar
     assert by["safety_reactions"]["actual"].startswith("1 (ARMING > AUTO > SAFE_STOP > DISABLING)")
     assert [c["check"] for c in checks].count("safety_reactions") == 1
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import time
+from pathlib import Path
 from typing import Any
 
 # Each script's object stops the machine once: navigation ends its route on the
@@ -46,6 +47,15 @@ def guard_checks(stack, checks: list[dict[str, Any]], row) -> dict[str, Any]:
     g = guard_summary(stack.bus_log, stack.objects_log)
     g["script"] = stack.guard
     g["detect_ms"] = _detect_ms(stack.guard_log)
+    g["lidar_input"] = lidar_input(Path(stack.guard_log).with_name("guard.log"))
+    lid = g["lidar_input"] or {}
+    # On loopback nothing mangles a packet: any dropped one is the encoder's or the reader's.
+    row(
+        "lidar_input",
+        "VLP-32C frames decoded, no packet dropped",
+        {k: lid.get(k) for k in ("packets", "dropped", "frames", "rpm")},
+        bool(lid) and lid.get("frames", 0) > 0 and lid.get("dropped") == 0,
+    )
     if stack.guard != "none":
         checks[:] = [c for c in checks if c["check"] not in (*_ROUTE_ONLY, "safety_reactions")]
         stops = g["protective_stops"]
@@ -64,6 +74,25 @@ def guard_checks(stack, checks: list[dict[str, Any]], row) -> dict[str, Any]:
         row("protective_stops", 0, g["protective_stops"], g["protective_stops"] == 0)
     row("false_stops", 0, g["false_stops"], g["false_stops"] == 0)
     return g
+
+
+def lidar_input(guard_process_log: Path) -> dict[str, Any] | None:
+    """The guard's last report of its LiDAR input (packets, dropped, frames,
+    rpm, the sensor clock's estimate), from its process log."""
+    import ast
+
+    try:
+        lines = guard_process_log.read_text(errors="replace").splitlines()
+    except OSError:
+        return None
+    for line in reversed(lines):
+        head, sep, tail = line.partition("LiDAR input ")
+        if sep and tail.startswith("{"):
+            try:
+                return ast.literal_eval(tail.replace("nan", "None"))
+            except (ValueError, SyntaxError):
+                continue
+    return None
 
 
 def _detect_ms(path) -> dict[str, float] | None:
