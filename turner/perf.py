@@ -31,7 +31,10 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
         "turner.perf_windrows",
         "windrow detection runtime and peak memory, 1-20 M points",
     ),
-    "guard": ("turner.perf_guard", "protective field guard: detector time per LiDAR frame"),
+    "guard": (
+        "turner.perf_guard",
+        "protective field guard: decode + judge per VLP-32C frame from packets",
+    ),
 }
 
 

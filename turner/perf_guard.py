@@ -1,9 +1,14 @@
-"""`turner perf guard [--frames N] [--json]`: the guard's time per LiDAR frame.
+"""`turner perf guard [--frames N] [--return-mode MODE] [--no-dual] [--json]`.
 
-Frames of the demo plant cast from poses along windrow 2's crest go through
-what `turner guard` does per frame, interleaved frame by frame with an
-empty baseline (benchmarks/guard.py); prints p50/p99/max in milliseconds and
-the p99 as a share of the LiDAR period.
+The guard's time per LiDAR frame, from the VLP-32C's packets.
+
+Frames of the demo plant cast with the VLP-32C's firings along windrow 2's
+crest are encoded to the sensor's packets once; then, frame by frame and
+interleaved, the packets are decoded alone (the floor) and decoded and
+judged as `turner guard` does per frame, beside an empty loop
+(benchmarks/guard.py). Prints p50/p99/max in milliseconds of each, returns
+and packets per frame, the p99 as a share of the LiDAR period and the
+verdicts; in dual return too unless ``--no-dual``.
 
 Example:
   turner perf guard --frames 200 --json
@@ -15,9 +20,18 @@ import argparse
 import json
 import sys
 
+RETURN_MODES = ("strongest", "last", "dual")
+
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, default=200, help="frames to time (default 200)")
+    parser.add_argument(
+        "--return-mode",
+        choices=RETURN_MODES,
+        default="strongest",
+        help="the sensor's return mode of the main figures (default strongest)",
+    )
+    parser.add_argument("--no-dual", action="store_true", help="leave out the dual-return section")
     parser.add_argument("--json", action="store_true", help="JSON only")
 
 
@@ -27,5 +41,6 @@ def run(args: argparse.Namespace) -> int:
         return 2
     from benchmarks.guard import measure
 
-    print(json.dumps(measure(args.frames), indent=None if args.json else 2))
+    out = measure(args.frames, args.return_mode, dual=not args.no_dual)
+    print(json.dumps(out, indent=None if args.json else 2))
     return 0
