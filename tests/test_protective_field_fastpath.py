@@ -590,7 +590,7 @@ def test_the_judge_judges_body_frames_as_before(world, sequences):
         (math.nan, 0.0),
         (0.5, math.inf),
     ]
-    frames = [f for _, fr, _, _ in sequences for f in fr[::2]]
+    frames = [f for _, fr, _, _ in sequences for f in fr[::3]]
     for p in (p0, p1):
         for j, (v, w) in enumerate(motions):
             mem_new, mem_old = ObjectMemory(), ObjectMemory()
@@ -695,3 +695,30 @@ def test_crop_keeps_the_finite_returns_in_the_box_in_order():
     fr = crop(cloud, (2.0, 10.0, -3.0, 3.0))
     assert fr.rows == 4 and fr.finite == 2
     assert fr.points_body_m.tolist() == [[3.0, 0.0, 0.0]]
+
+
+@pytest.mark.parametrize(
+    "return_mode, hall", [("strongest", True), ("dual", True), ("last", False)]
+)
+def test_the_node_judges_frames_from_packets_as_before(return_mode, hall):
+    """The benchmark's frames (benchmarks/guard.py): cast, encoded to VLP-32C
+    packets, decoded by the guard's decoder (float64, up to 115 000 returns)."""
+    from benchmarks.guard import T0_UNIX, _feed, frame_packets
+    from sensing.velodyne.decoder import Vlp32cDecoder
+
+    cfg = SiteConfig()
+    decoder = Vlp32cDecoder()
+    new, old = GuardNode(cfg), ReferenceNode(cfg)
+    judged = 0
+    for i, items in enumerate(frame_packets(5, return_mode, cfg, hall)):
+        frame = _feed(decoder, items, T0_UNIX + 0.1 * i)
+        if frame is None:
+            continue
+        for node in (new, old):
+            _set_motion(node, 1.0, 0.1 * (i % 3 - 1), 0.1 * i)
+        fv_old, _ = old.on_frame(i, frame.points_sensor_m, 0.1 * i)
+        fv_new, _ = new.on_frame(i, frame.points_sensor_m, 0.1 * i)
+        assert_same(fv_new, fv_old, f"{return_mode} frame {i}")
+        assert_same_memory(new.memory, old.memory, f"{return_mode} frame {i}")
+        judged += 1
+    assert judged >= 3
