@@ -307,6 +307,12 @@ class GuardLidar:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(2.0)
+        skipped = self.sensor.stream.skipped_turns if self.sensor is not None else 0
+        print(
+            f"LIDAR sent {self.sender.sent} packets ({self.sender.send_errors} errors), "
+            f"{self.frames} ticks, {skipped} turns skipped (the simulator behind)",
+            flush=True,
+        )
         self.sender.close()
         if self._log:
             self._log.close()

@@ -144,6 +144,20 @@ def test_the_encoders_bytes():
     assert check_data_packet(packets[0][:-1] + b"\x22") == "garbage"  # another product
 
 
+def test_a_simulator_that_falls_behind_skips_whole_turns():
+    """A tick 1 s late sends at most max_backlog_s of firings, from where a whole
+    number of turns after the last tick's end: the azimuths go on with no gap."""
+    stream = FiringStream(600.0, "strongest", phase_unix=1000.0)
+    a = stream.due(1000.1)
+    a = stream.due(1000.2)
+    b = stream.due(1001.2)
+    assert b.packets * 12 * FIRING_CYCLE_S <= stream.max_backlog_s + 12 * FIRING_CYCLE_S
+    assert stream.skipped_turns >= 8
+    step = (b.sequence_cdeg[0, 0] - a.sequence_cdeg[-1, -1] + 18000) % 36000 - 18000
+    assert abs(step) < 12 * 20  # within a packet of where the head left off
+    assert b.toh_us[0] > a.toh_us[-1]
+
+
 def test_bad_packets_on_udp_are_counted_and_dropped(world):
     """Truncated, garbage, reordered and duplicated packets among a real
     stream on a UDP socket: each counted once, dropped, the frames complete."""
@@ -240,6 +254,24 @@ def test_a_bench_run_as_pcap_reads_back_with_velodyne_decoders_own_reader(world,
         assert len(mine.points_sensor_m) == len(live_fr.points_sensor_m) == len(full)
         assert np.allclose(mine.points_sensor_m, full[:, :3], atol=1e-6)
     assert offline.counters.dropped == 0 and offline.counters.position_packets >= 1
+    # `turner guard --pcap`: the recording judged offline, one log row per whole frame.
+    import subprocess
+    import sys
+
+    log = tmp_path / "guard.csv"
+    done = subprocess.run(
+        [sys.executable, "-m", "turner", "guard", "--pcap", str(pcap), "--speed-mps", "0.3"]
+        + ["--log", str(log)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    rows = log.read_text().splitlines()
+    assert rows[0].startswith("t_unix,capture_unix,frame,verdict,")
+    assert len(rows) - 1 == len(ours)  # every whole frame judged (their times are the recording's)
+    assert f"{len(ours)} frames ({len(ours)} judged" in done.stdout
+    assert "'dropped': 0" in done.stdout
 
 
 def test_pcap_writer_gzip_and_a_cut_off_recording(tmp_path):

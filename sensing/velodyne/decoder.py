@@ -131,7 +131,9 @@ class Vlp32cDecoder:
         self._config = vd.Config(cut_angle=cut_azimuth_deg, min_range=min_range_m)
         self._stream = vd.StreamDecoder(self._config)
         self.counters = InputCounters()
-        self.clock = SensorClock(wrap_s=3600.0)
+        # A jump is a leap of half a second: a loaded host delays packets by a few
+        # hundred milliseconds, which is latency, not the sensor's clock.
+        self.clock = SensorClock(wrap_s=3600.0, jump_s=0.5)
         self._last_toh_us: int | None = None
         self._turn = _Turn()
         self._pps_locked = False

@@ -71,7 +71,7 @@ class FiringStream:
         return_mode: str = "strongest",
         phase_unix: float = 0.0,
         phase_azimuth_deg: float = 180.0,
-        max_backlog_s: float = 0.15,
+        max_backlog_s: float = 0.16,
     ) -> None:
         if return_mode not in RETURN_MODE_BYTES:
             raise ValueError(f"return_mode: expected one of {sorted(RETURN_MODE_BYTES)}")
@@ -84,6 +84,7 @@ class FiringStream:
         self.phase_unix, self.phase_cdeg = phase_unix, phase_azimuth_deg * 100.0
         self.max_backlog_s = max_backlog_s
         self.next_packet: int | None = None
+        self.skipped_turns = 0
         self.beams = beams()
 
     @property
@@ -119,14 +120,20 @@ class FiringStream:
 
     def due(self, until_unix: float) -> Firings | None:
         """The whole packets fired since the last call, up to ``until_unix`` (None:
-        nothing new). A backlog beyond ``max_backlog_s`` (a stalled simulator) is
-        skipped: the sensor's packets of that time are lost, as on a busy link
-        (casting them all would only make the next tick later still)."""
+        nothing new). A backlog beyond ``max_backlog_s`` (a simulator that cannot
+        keep up) skips whole turns of it: those frames are lost, as on a busy
+        link, but no frame has a gap (casting the backlog would only make the
+        next tick later still)."""
         last = self._packet_at(until_unix - (self.per_packet - 1) * FIRING_CYCLE_S) - 1
         if self.next_packet is None:
             self.next_packet = self._packet_at(until_unix)
-        backlog = int(self.max_backlog_s / (self.per_packet * FIRING_CYCLE_S))
-        first = max(self.next_packet, last + 1 - backlog)
+        first = self.next_packet
+        allowed = int(self.max_backlog_s / (self.per_packet * FIRING_CYCLE_S))
+        per_turn = self.sequences_per_turn / self.per_packet
+        if last + 1 - first > allowed:
+            turns = math.ceil((last + 1 - first - allowed) / per_turn)
+            first += round(turns * per_turn)
+            self.skipped_turns += turns
         if last < first:
             return None
         self.next_packet = last + 1
