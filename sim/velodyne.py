@@ -10,11 +10,13 @@ data packets to the receiver's data port; once a second a position packet
 UDP side, optionally recording every packet into a PCAP
 (sensing/velodyne/io.py ``PcapWriter``) for ``record_s`` seconds.
 
-The schedule's phase puts the head at the frames' cut (behind the sensor)
-just before each tick of a 10 Hz caller, so a frame's packets leave in one
-burst and the receiver completes it at once. A tick that comes late sends
-what was fired meanwhile (cast from the pose of the tick: motion within a
-turn is not modelled); a stall of more than half a second loses packets.
+A tick sends the packets up to the last one that ends a frame (the turn cut
+behind the sensor, as the receiver cuts it), the rest waits for the next
+tick: every burst is whole frames, which the receiver completes at once. The
+schedule's phase puts the cut just before each tick of a 10 Hz caller. A
+tick that comes late sends what was fired meanwhile (cast from the pose of
+the tick: motion within a turn is not modelled); a simulator that falls
+further behind skips whole turns (sensing/velodyne/stream.py).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sensing.velodyne.decoder import CUT_AZIMUTH_DEG
 from sensing.velodyne.packets import position_packet_for
 
 DistanceHook = Callable[[np.ndarray], np.ndarray]
@@ -118,7 +121,7 @@ class Vlp32cSim:
             lat, lon = self.origin_deg
             packet = position_packet_for(now_unix, lat, lon, clock_offset_s=self.clock_offset_s)
             self.sender.send("position", packet, now_unix)
-        f = self.stream.due(now_unix)
+        f = self.stream.due(now_unix, CUT_AZIMUTH_DEG)
         if f is None:
             return 0
         d, o = f.rays_sensor()

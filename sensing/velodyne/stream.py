@@ -118,12 +118,27 @@ class FiringStream:
         count = math.ceil(self.sequences_per_turn / self.per_packet)
         return self.packets(first, count)
 
-    def due(self, until_unix: float) -> Firings | None:
+    def _cut_ends(self, first: int, last: int, cut_deg: float) -> np.ndarray:
+        """The packets in [first, last] that end a frame cut at ``cut_deg``:
+        their last sequence is the first past the cut (velodyne-decoder's rule)."""
+        n = self.per_packet
+        p = np.arange(first - 1, last + 1, dtype=np.int64)
+        k = (p + 1) * n - 1  # each packet's last sequence
+        az = np.mod(
+            np.rint(self.phase_cdeg + self.rate_cdeg_per_s * (k * FIRING_CYCLE_S)), AZIMUTH_UNITS
+        )
+        cover = np.mod(az - round(cut_deg * 100.0), AZIMUTH_UNITS)
+        ends = (cover[1:] < cover[:-1]) & (cover[:-1] > AZIMUTH_UNITS // 2)
+        return p[1:][ends]
+
+    def due(self, until_unix: float, cut_deg: float | None = None) -> Firings | None:
         """The whole packets fired since the last call, up to ``until_unix`` (None:
-        nothing new). A backlog beyond ``max_backlog_s`` (a simulator that cannot
-        keep up) skips whole turns of it: those frames are lost, as on a busy
-        link, but no frame has a gap (casting the backlog would only make the
-        next tick later still)."""
+        nothing new); with ``cut_deg`` only up to the last packet that ends a
+        frame cut there (the rest waits for the next call), so each call's
+        packets are whole frames. A backlog beyond ``max_backlog_s`` (a simulator
+        that cannot keep up) skips whole turns of it: those frames are lost, as
+        on a busy link, but no frame has a gap (casting the backlog would only
+        make the next tick later still)."""
         last = self._packet_at(until_unix - (self.per_packet - 1) * FIRING_CYCLE_S) - 1
         if self.next_packet is None:
             self.next_packet = self._packet_at(until_unix)
@@ -134,8 +149,14 @@ class FiringStream:
             turns = math.ceil((last + 1 - first - allowed) / per_turn)
             first += round(turns * per_turn)
             self.skipped_turns += turns
+            self.next_packet = first
         if last < first:
             return None
+        if cut_deg is not None:
+            ends = self._cut_ends(first, last, cut_deg)
+            if not len(ends):
+                return None
+            last = int(ends[-1])
         self.next_packet = last + 1
         return self.packets(first, last + 1 - first)
 
