@@ -20,6 +20,10 @@ all three:
   memory); ``judge`` is B's on_frame part alone;
 * C, the empty loop (``empty``).
 
+Wall-clock times (what the period is about) and, for A and B, this thread's
+CPU time (``*_cpu``: the work without the waits for a CPU that the other
+processes on the host cause).
+
 Prints p50/p99/max in milliseconds of each, the returns and packets per
 frame, the p99 of B as a share of the LiDAR period and the verdicts; the
 ``dual`` section does the same in dual return (two returns a firing: twice
@@ -155,28 +159,32 @@ def measure_mode(frames: int, return_mode: str, config, hall: bool = True) -> di
     node.on_can(MCU_STATUS_ID, b"", 0.0)  # nothing valid: the guard sizes the field for full speed
     dec_a, dec_b = Vlp32cDecoder(), Vlp32cDecoder()
     decode_ms, total_ms, judge_ms, empty_ms = [], [], [], []
+    decode_cpu_ms, total_cpu_ms = [], []
     returns, packets = [], []
     verdicts: dict[str, int] = {}
+    clock, cpu = time.perf_counter, time.thread_time
     for i, items in enumerate(ticks):
         t_rx = T0_UNIX + 0.1 * i + 0.001
-        t0 = time.perf_counter()
+        t0, c0 = clock(), cpu()
         frame_a = _feed(dec_a, items, t_rx)
-        t_a = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        t_a, c_a = clock() - t0, cpu() - c0
+        t0, c0 = clock(), cpu()
         frame_b = _feed(dec_b, items, t_rx)
         fv = dt = None
         if frame_b is not None:
             fv, dt = node.on_frame(frame_b.counter, frame_b.points_sensor_m, 0.1 * i)
-        t_b = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        t_b, c_b = clock() - t0, cpu() - c0
+        t0 = clock()
         _ = (i, items, t_rx)
-        t_c = time.perf_counter() - t0
+        t_c = clock() - t0
         if frame_a is None or frame_b is None or frame_b.counter == 0:
             continue  # no frame yet, or the first (warming up)
         decode_ms.append(t_a * 1e3)
         total_ms.append(t_b * 1e3)
         judge_ms.append(dt * 1e3)
         empty_ms.append(t_c * 1e3)
+        decode_cpu_ms.append(c_a * 1e3)
+        total_cpu_ms.append(c_b * 1e3)
         returns.append(len(frame_b.points_sensor_m))
         packets.append(frame_b.packets)
         verdicts[fv.verdict.name] = verdicts.get(fv.verdict.name, 0) + 1
@@ -196,6 +204,9 @@ def measure_mode(frames: int, return_mode: str, config, hall: bool = True) -> di
         "decode": _stats(decode_ms),
         "judge": _stats(judge_ms),
         "empty": _stats(empty_ms),
+        # This thread's CPU time (not the time it waited for a CPU): the work itself.
+        "decode_judge_cpu": _stats(total_cpu_ms),
+        "decode_cpu": _stats(decode_cpu_ms),
         "p99_share_of_lidar_period": round(total["p99_ms"] / period_ms, 4),
         "verdicts": verdicts,
         "input": dec_b.counters.as_dict(),
