@@ -190,17 +190,27 @@ class GuardNode:
             return crop(self.mount.to_body(pts), box)
         if len(pts) == 0:
             return FrameReturns(0, 0, np.empty((0, 3)))
-        flat = pts.reshape(-1)
-        if not (np.fmin.reduce(flat) >= -CROP_RANGE_M and np.fmax.reduce(flat) <= CROP_RANGE_M):
-            return crop(self.mount.to_body(pts), box)  # huge, infinite or no number at all
         x_lo, x_hi, y_lo, y_hi = box
         lx, ly, _ = self.mount.lever_arm_m
-        cols = np.ascontiguousarray(pts.T)  # x, y, z: contiguous rows
-        bx, by = self._rotated(cols, 0), self._rotated(cols, 1)
-        # A row with any coordinate no number has bx + by no number (NaN * 0 is NaN).
-        finite = int(np.count_nonzero(np.isfinite(bx + by)))
-        idx = np.flatnonzero((by >= y_lo - ly) & (by <= y_hi - ly))
-        b = bx[idx]
+        flat = pts.reshape(-1)
+        if flat.min() >= -CROP_RANGE_M and flat.max() <= CROP_RANGE_M:
+            # Every coordinate a number within range (the usual frame): every
+            # row finite; y for all, x only for those within y's bounds.
+            finite = len(pts)
+            cols = np.ascontiguousarray(pts.T)  # x, y, z: contiguous rows
+            by = self._rotated(cols, 1)
+            idx = np.flatnonzero((by >= y_lo - ly) & (by <= y_hi - ly))
+            b = self._rotated(cols[:, idx], 0)
+        elif np.fmin.reduce(flat) >= -CROP_RANGE_M and np.fmax.reduce(flat) <= CROP_RANGE_M:
+            # Rows with a coordinate no number among numbers within range.
+            cols = np.ascontiguousarray(pts.T)
+            bx, by = self._rotated(cols, 0), self._rotated(cols, 1)
+            # A row with any coordinate no number has bx + by no number (NaN * 0 is NaN).
+            finite = int(np.count_nonzero(np.isfinite(bx + by)))
+            idx = np.flatnonzero((by >= y_lo - ly) & (by <= y_hi - ly))
+            b = bx[idx]
+        else:
+            return crop(self.mount.to_body(pts), box)  # huge, infinite or no number at all
         idx = idx[(b >= x_lo - lx) & (b <= x_hi - lx)]
         near = crop(self.mount.to_body(pts[idx]), box)
         return FrameReturns(len(points_sensor_m), finite, near.points_body_m)
