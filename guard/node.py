@@ -47,7 +47,9 @@ class GuardNode:
         self.config = config
         self.params = field_params(config)
         self.mount = Mount.from_config(config.lidar)
-        self._rotation = self.mount.rotation.as_matrix()  # sensor -> body
+        self._to_body = self.mount.rotation  # sensor -> body (scipy builds it in 0.2 ms: once)
+        self._rotation = self._to_body.as_matrix()
+        self._lever_arm_m = np.asarray(self.mount.lever_arm_m)
         db = load_database()
         self.status = StatusSender(db)  # Guard_Status: the DBC's layout, E2E, bench faults
         self.mcu = db.get_message_by_name(MCU_STATUS)
@@ -187,7 +189,7 @@ class GuardNode:
 
         pts = np.asarray(points_sensor_m)
         if pts.ndim != 2 or pts.shape[1] != 3 or pts.dtype not in (np.float32, np.float64):
-            return crop(self.mount.to_body(pts), box)
+            return crop(self.to_body(pts), box)
         if len(pts) == 0:
             return FrameReturns(0, 0, np.empty((0, 3)))
         x_lo, x_hi, y_lo, y_hi = box
@@ -210,10 +212,15 @@ class GuardNode:
             idx = np.flatnonzero((by >= y_lo - ly) & (by <= y_hi - ly))
             b = bx[idx]
         else:
-            return crop(self.mount.to_body(pts), box)  # huge, infinite or no number at all
+            return crop(self.to_body(pts), box)  # huge, infinite or no number at all
         idx = idx[(b >= x_lo - lx) & (b <= x_hi - lx)]
-        near = crop(self.mount.to_body(pts[idx]), box)
+        near = crop(self.to_body(pts[idx]), box)
         return FrameReturns(len(points_sensor_m), finite, near.points_body_m)
+
+    def to_body(self, points_sensor_m: np.ndarray) -> np.ndarray:
+        """The mount's sensor -> body (sensing.lidar_mount.Mount.to_body: the
+        same rotation, built once)."""
+        return self._to_body.apply(points_sensor_m) + self._lever_arm_m
 
     def _rotated(self, cols: np.ndarray, axis: int) -> np.ndarray:
         """Body ``axis`` (0: x, 1: y) of the sensor-frame columns, without the
