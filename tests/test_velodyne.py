@@ -145,17 +145,23 @@ def test_the_encoders_bytes():
 
 
 def test_a_simulator_that_falls_behind_skips_whole_turns():
-    """A tick 1 s late sends at most max_backlog_s of firings, from where a whole
-    number of turns after the last tick's end: the azimuths go on with no gap."""
+    """A tick 1 s late sends less than two turns of firings, from a whole number
+    of turns after the last tick's end: the azimuths go on with no gap; cut at
+    the frames' azimuth, each late tick still sends a whole frame."""
     stream = FiringStream(600.0, "strongest", phase_unix=1000.0)
     a = stream.due(1000.1)
     a = stream.due(1000.2)
     b = stream.due(1001.2)
-    assert b.packets * 12 * FIRING_CYCLE_S <= stream.max_backlog_s + 12 * FIRING_CYCLE_S
+    assert 1 < b.packets * 12 / stream.sequences_per_turn < 2
     assert stream.skipped_turns >= 8
     step = (b.sequence_cdeg[0, 0] - a.sequence_cdeg[-1, -1] + 18000) % 36000 - 18000
     assert abs(step) < 12 * 20  # within a packet of where the head left off
     assert b.toh_us[0] > a.toh_us[-1]
+    cut = FiringStream(600.0, "strongest", phase_unix=1000.0)
+    cut.due(1000.0, 180.0)
+    for t in (1000.1, 1000.35, 1001.0, 1001.1, 1002.7):
+        f = cut.due(t, 180.0)
+        assert 18000 <= f.sequence_cdeg[-1, -1] < 18000 + 12 * 20  # it ends a frame
 
 
 def test_bad_packets_on_udp_are_counted_and_dropped(world):

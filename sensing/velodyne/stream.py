@@ -145,11 +145,14 @@ class FiringStream:
         first = self.next_packet
         allowed = int(self.max_backlog_s / (self.per_packet * FIRING_CYCLE_S))
         per_turn = self.sequences_per_turn / self.per_packet
-        if last + 1 - first > allowed:
-            turns = math.ceil((last + 1 - first - allowed) / per_turn)
-            first += round(turns * per_turn)
-            self.skipped_turns += turns
-            self.next_packet = first
+        backlog = last + 1 - first
+        if backlog > allowed:
+            # Skip whole turns, keeping more than one: the rest still ends a frame.
+            turns = math.floor((backlog - per_turn - 1) / per_turn)
+            if turns > 0:
+                first += round(turns * per_turn)
+                self.skipped_turns += turns
+                self.next_packet = first
         if last < first:
             return None
         if cut_deg is not None:
