@@ -102,6 +102,7 @@ class GuardScript:
     _start_xy: tuple[float, float] | None = None
     _on_windrow_since: float | None = None
     log: list[str] = field(default_factory=list)
+    _footprints: list | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in SCRIPTS:
@@ -110,9 +111,11 @@ class GuardScript:
     def _windrow_under(self, x_m: float, y_m: float):
         import shapely
 
+        if self._footprints is None:  # once: each is a simplified polygon
+            self._footprints = [(w, w.footprint()) for w in self.plant.windrows]
         p = shapely.Point(x_m, y_m)
-        for w in self.plant.windrows:
-            if w.footprint().contains(p):
+        for w, fp in self._footprints:
+            if fp.contains(p):
                 return w
         return None
 

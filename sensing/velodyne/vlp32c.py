@@ -106,16 +106,36 @@ def rpm_for_period(frame_period_s: float) -> float:
     return 60.0 / frame_period_s
 
 
+@lru_cache(maxsize=1)
+def _azimuth_table() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """cos and sin of every 0.01 deg, and each laser's offset in 0.01 deg (the
+    VLP-32C's are whole hundredths: 1.4 and 4.2 deg) with its elevation's cos."""
+    a = np.radians(np.arange(AZIMUTH_UNITS) * AZIMUTH_UNIT_DEG)
+    b = beams()
+    offset = np.rint(np.degrees(b.azimuth_offset_rad) / AZIMUTH_UNIT_DEG).astype(np.int64)
+    exact = np.allclose(np.radians(offset * AZIMUTH_UNIT_DEG), b.azimuth_offset_rad, atol=1e-9)
+    return np.cos(a), np.sin(a), offset if exact else None, np.cos(b.elevation_rad)
+
+
 def ray_directions(azimuth_cdeg: np.ndarray, b: Beams | None = None) -> tuple[np.ndarray, ...]:
     """Unit rays and their origins (sensor frame: x forward, y left, z up) of
     (..., 32) laser azimuths: velodyne-decoder's geometry (the azimuth turns
     clockwise seen from above; the laser's origin sits its vertical offset
     above the sensor's: z = d sin(elevation) + offset, measured against 3.1)."""
     b = b or beams()
-    a = np.radians(np.asarray(azimuth_cdeg, dtype=np.float64) * AZIMUTH_UNIT_DEG)
-    a = a - b.azimuth_offset_rad
-    ce, se = np.cos(b.elevation_rad), np.sin(b.elevation_rad)
-    d = np.stack([ce * np.cos(a), -ce * np.sin(a), np.broadcast_to(se, a.shape)], axis=-1)
+    cos_t, sin_t, offset_cdeg, ce = _azimuth_table()
+    cdeg = np.asarray(azimuth_cdeg)
+    d = np.empty((*cdeg.shape, 3))
+    if offset_cdeg is not None and b is beams() and np.issubdtype(cdeg.dtype, np.integer):
+        i = np.mod(cdeg - offset_cdeg, AZIMUTH_UNITS)  # whole hundredths: a table lookup
+        d[..., 0] = ce * cos_t[i]
+        d[..., 1] = -ce * sin_t[i]
+    else:
+        a = np.radians(cdeg * AZIMUTH_UNIT_DEG) - b.azimuth_offset_rad
+        ce = np.cos(b.elevation_rad)
+        d[..., 0] = ce * np.cos(a)
+        d[..., 1] = -ce * np.sin(a)
+    d[..., 2] = np.sin(b.elevation_rad)
     o = np.zeros(d.shape)
     o[..., 2] = b.vertical_offset_m
     return d, o
