@@ -112,8 +112,9 @@ class Stack:
         self.guard_plant = guard_plant
         self.objects_log = self.run_dir / "objects.csv"
         self.guard_log = self.run_dir / "guard.csv"
-        # The VLP-32C's packets as a PCAP, 3 s from the script's object (or the start).
-        self.lidar_pcap = self.run_dir / "lidar.pcap" if guard is not None else None
+        # The VLP-32C's packets as a PCAP, 30 s from the script's object on (about
+        # 55 MB, in the run folder); none for a scene without an object.
+        self.lidar_pcap = self.run_dir / "lidar.pcap" if guard not in (None, "none") else None
         self.group = ProcessGroup()
         self.procs: dict[str, ManagedProcess] = {}
         self._ready: dict[str, tuple[str, float]] = {}  # name -> (READY regex, timeout)
@@ -211,7 +212,8 @@ class Stack:
             sensors += [
                 "--lidar-port", "0", "--lidar-plant", self.guard_plant,
                 "--lidar-script", self.guard, "--lidar-objects-log", str(self.objects_log),
-                *(["--lidar-pcap", str(self.lidar_pcap)] if self.lidar_pcap else []),
+                *(["--lidar-pcap", str(self.lidar_pcap), "--lidar-pcap-s", "30"]
+                  if self.lidar_pcap else []),
             ]  # fmt: skip
         mcu = self._spawn(
             "mcu-sim",
