@@ -242,10 +242,14 @@ def test_navigation_loop_pings_and_stops_while_blocked(notify):
 def test_turner_guard_pings_from_its_cycle_and_not_while_silent(tmp_path, notify):
     """The guard's cycle pings with each Guard_Status it sends; told to send nothing
     (``silent S`` on its console, a stalled cycle as the PLC sees it) it stops."""
-    closed = socket.socket()
-    closed.bind(("127.0.0.1", 0))
-    port = closed.getsockname()[1]
-    closed.close()  # no LiDAR: the guard sends FAULT statuses, still one per cycle
+    ports = []
+    for _ in range(2):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as free:
+            free.bind(("127.0.0.1", 0))
+            ports.append(free.getsockname()[1])
+    # No LiDAR sends there: the guard sends FAULT statuses, still one per cycle.
+    config = tmp_path / "turner.toml"
+    config.write_text(f"[sensors.lidar]\ndata_port = {ports[0]}\nposition_port = {ports[1]}\n")
     env = {
         **os.environ,
         "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
@@ -253,7 +257,7 @@ def test_turner_guard_pings_from_its_cycle_and_not_while_silent(tmp_path, notify
         "WATCHDOG_USEC": "400000",
     }
     cmd = [sys.executable, "-m", "turner", "guard", "--can-interface", "virtual"]
-    cmd += ["--can-channel", f"guard-{uuid.uuid4().hex}", "--lidar", f"tcp://127.0.0.1:{port}"]
+    cmd += ["--can-channel", f"guard-{uuid.uuid4().hex}", "--config", str(config)]
     proc = subprocess.Popen(
         cmd,
         env=env,

@@ -38,8 +38,9 @@ class UdpPackets:
         self.ports: dict[str, int] = {}
         self._socks: list[socket.socket] = []
         for kind, port in (("data", data_port), ("position", position_port)):
+            # No SO_REUSEADDR: a second reader of the same port fails here, loudly,
+            # instead of sharing the sensor's packets with the first.
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             with contextlib.suppress(OSError):  # the kernel's limit: a smaller one works too
                 s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
             s.bind((host, port))
