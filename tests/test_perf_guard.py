@@ -7,10 +7,14 @@ full frame (the hall: every firing returns), judged, and nothing was dropped.
 
 from __future__ import annotations
 
+import argparse
 import json
+
+import pytest
 
 from benchmarks.guard import measure_mode
 from siteconf.config import SiteConfig
+from turner import perf_guard
 
 
 def test_the_benchmark_times_full_frames_from_packets():
@@ -34,3 +38,14 @@ def test_in_dual_return_every_firing_gives_two_returns():
     assert out["return_mode"] == "dual"
     assert 110_000 <= out["returns_per_frame"] <= 116_000
     assert 300 <= out["packets_per_frame"] <= 303
+
+
+def test_the_command_refuses_too_few_frames_and_knows_the_return_modes(capsys):
+    parser = argparse.ArgumentParser()
+    perf_guard.configure(parser)
+    assert perf_guard.run(parser.parse_args(["--frames", "5"])) == 2
+    assert "--frames must be >= 10" in capsys.readouterr().err
+    args = parser.parse_args(["--return-mode", "dual", "--no-dual", "--json"])
+    assert (args.return_mode, args.no_dual, args.json) == ("dual", True, True)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--return-mode", "both"])
