@@ -3,7 +3,11 @@
 Pure and deterministic: points in the body frame (x forward, y left, z up,
 origin on the ground between the tracks under the drum) and the machine's
 motion in, a verdict out. No clock, no I/O; the guard process
-(guard/) does the wiring.
+(guard/) does the wiring. A frame is first cut to the box that holds every
+region the rules below look at (``region_box_m``; the guard cuts it in the
+sensor frame, before the transform): a full VLP-32C frame is ~57 600
+returns, of which a few thousand lie there, and the rest change no count
+and no cell.
 
 Geometry. The field lies ahead of the machine's front along the arc of the
 commanded curvature (omega / V), as wide as the machine plus a margin each
