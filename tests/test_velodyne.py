@@ -297,16 +297,17 @@ def test_pcap_writer_gzip_and_a_cut_off_recording(tmp_path):
     assert len(list(pcap_packets(tmp_path / "cut.pcap"))) == 3
 
 
-@pytest.mark.parametrize("fault", ["no-returns", "dirty-window", "clock-jump"])
+@pytest.mark.parametrize("fault", ["none", "dual", "no-returns", "dirty-window", "clock-jump"])
 def test_a_blind_dirty_or_jumping_sensor_is_no_clear_frame(world, fault):
     """Every distance 0 (no return anywhere: blind), every return at the
     window, or the sensor's clock jumping: the guard judges FAULT (too few
-    returns, a blocked window) or refuses the frame's time; never CLEAR."""
+    returns, a blocked window) or refuses the frame's time; never CLEAR. A
+    well sensor's frames, single or dual return (twice the returns): CLEAR."""
     from guard.node import GuardNode
     from safety.protective_field import Verdict
 
     _, scene, pos, att, make = world
-    lidar = make()
+    lidar = make("dual" if fault == "dual" else "strongest")
     now = time.time()
     t0 = now - 0.35
     stream = lidar.params.stream(phase_unix=t0 - 0.002)
@@ -325,15 +326,21 @@ def test_a_blind_dirty_or_jumping_sensor_is_no_clear_frame(world, fault):
             r[:] = np.nan
         elif fault == "dirty-window":
             r[:] = 0.05
-        else:
+        elif fault == "clock-jump":
             f.toh_us = np.mod(f.toh_us + round(offset * 1e6), 3_600_000_000)
+        elif fault == "dual":  # a second return on every ray (one distance twice: decoded once)
+            r = np.stack([r, r * 0.98], axis=-1)
         for payload in stream.encode(f, r):
             fr = decoder.feed_data(payload, t0 + 0.1 * k)
             if fr is not None:
                 got = node.on_stamped_frame(fr.counter, fr.t_unix, fr.points_sensor_m, now, 1.0)
                 verdicts.append(None if got is None else got[0].verdict)
+                returns = len(fr.points_sensor_m)
     assert verdicts
-    if fault == "clock-jump":
+    if fault in ("none", "dual"):
+        assert set(verdicts) == {Verdict.CLEAR}
+        assert returns > (40_000 if fault == "dual" else 20_000)
+    elif fault == "clock-jump":
         assert verdicts == [None] * len(verdicts) and node.bad_frames == len(verdicts)
     else:
         assert set(verdicts) == {Verdict.FAULT}
