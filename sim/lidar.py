@@ -43,6 +43,8 @@ from sensing.lidar_mount import Mount
 from sim.plants import Box, CompostPlant, Heap, WindrowTruth
 
 GROUND_CELL_M = 0.25
+CAST_THREADS = 1  # open3d's threads per cast: one, so the simulator's others keep a core
+CAST_CHUNK_RAYS = 8192  # rays per open3d call (it holds the GIL for the call)
 KIND_NAMES = ("ground", "windrow", "heap", "wall", "loading_station", "wheel_loader", "object")
 
 
@@ -264,10 +266,17 @@ class Scene:
     ) -> tuple[np.ndarray, np.ndarray]:
         """(distance, kind index) per ray; inf where nothing is hit."""
         o3d = self._o3d
-        rays = o3d.core.Tensor(np.hstack([origins, directions]).astype(np.float32))
-        res = self._scene.cast_rays(rays)
-        t = res["t_hit"].numpy().astype(np.float64)
-        gid = res["geometry_ids"].numpy()
+        rays_np = np.hstack([origins, directions]).astype(np.float32)
+        rays = o3d.core.Tensor(rays_np)
+        # In chunks: open3d holds the GIL while it casts, and the simulator's
+        # other threads (the MCU's 100 Hz status) must not wait a whole frame.
+        t = np.empty(len(rays_np))
+        gid = np.empty(len(rays_np), dtype=np.int64)
+        for i in range(0, len(rays_np), CAST_CHUNK_RAYS):
+            chunk = o3d.core.Tensor(rays_np[i : i + CAST_CHUNK_RAYS])
+            res = self._scene.cast_rays(chunk, nthreads=CAST_THREADS)
+            t[i : i + CAST_CHUNK_RAYS] = res["t_hit"].numpy()
+            gid[i : i + CAST_CHUNK_RAYS] = res["geometry_ids"].numpy()
         kind = np.full(len(t), -1, dtype=np.int64)
         hit = np.isfinite(t)
         lut = np.full(max(self._kinds) + 2, -1, dtype=np.int64)
@@ -282,7 +291,7 @@ class Scene:
                     o3d.core.Tensor(m.vertices.astype(np.float32)),
                     o3d.core.Tensor(m.triangles.astype(np.uint32)),
                 )
-            t2 = movers.cast_rays(rays)["t_hit"].numpy().astype(np.float64)
+            t2 = movers.cast_rays(rays, nthreads=CAST_THREADS)["t_hit"].numpy().astype(np.float64)
             nearer = t2 < t
             t[nearer] = t2[nearer]
             kind[nearer] = KIND_NAMES.index("object")
