@@ -34,7 +34,7 @@ from typing import Any
 
 import tomli_w
 
-from bench.procs import ManagedProcess, ProcessGroup, free_port, spawn, start_hub
+from bench.procs import ManagedProcess, ProcessGroup, free_port, free_udp_port, spawn, start_hub
 from bench.vm import time_scale
 
 READY_TIMEOUT_S = 30.0
@@ -45,7 +45,7 @@ GUARD_BENCH = {"frame_timeout_s": 1.0, "timeout_s": 0.5, "reaction_time_s": 0.8}
 _GNSS_LINE = re.compile(r"GNSS NMEA on tcp://127\.0\.0\.1:(\d+)")
 _GNSS_PTY_LINE = re.compile(r"GNSS NMEA on pty (\S+)")
 _IMU_LINE = re.compile(r"IMU XBUS on (\S+)")
-_LIDAR_LINE = re.compile(r"LIDAR frames on tcp://127\.0\.0\.1:(\d+)")
+_LIDAR_LINE = re.compile(r"LIDAR VLP-32C packets to udp://")
 
 
 def _merge(base: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
@@ -128,6 +128,9 @@ class Stack:
         self.guard_plant = guard_plant
         self.objects_log = self.run_dir / "objects.csv"
         self.guard_log = self.run_dir / "guard.csv"
+        # The VLP-32C's packets as a PCAP, 30 s from the script's object on (about
+        # 55 MB, in the run folder); none for a scene without an object.
+        self.lidar_pcap = self.run_dir / "lidar.pcap" if guard not in (None, "none") else None
         self.group = ProcessGroup()
         self.procs: dict[str, ManagedProcess] = {}
         self._ready: dict[str, tuple[str, float]] = {}  # name -> (READY regex, timeout)
@@ -211,6 +214,12 @@ class Stack:
             # a longer reaction time gives the field the length those delays need.
             config = _merge({"guard": dict(GUARD_BENCH)}, config)
             config = _merge(config, {"guard": {"enabled": True}})
+            # The VLP-32C's ports: free ones, so that stacks side by side do not share a sensor.
+            data_port, position_port = free_udp_port(), free_udp_port()
+            while position_port == data_port:
+                position_port = free_udp_port()
+            wire = {"host": "127.0.0.1", "data_port": data_port, "position_port": position_port}
+            config = _merge({"sensors": {"lidar": wire}}, config)
         self.config_path.write_text(tomli_w.dumps(config))
         can = ["--can-interface", interface, "--can-channel", self.channel]
         x0, y0, yaw0 = self.start_pose
@@ -226,6 +235,8 @@ class Stack:
             sensors += [
                 "--lidar-port", "0", "--lidar-plant", self.guard_plant,
                 "--lidar-script", self.guard, "--lidar-objects-log", str(self.objects_log),
+                *(["--lidar-pcap", str(self.lidar_pcap), "--lidar-pcap-s", "30"]
+                  if self.lidar_pcap else []),
             ]  # fmt: skip
         mcu = self._spawn(
             "mcu-sim",
@@ -282,16 +293,12 @@ class Stack:
                 raise RuntimeError(f"mcu-sim did not report its Xbus IMU port:\n{mcu.tail()}")
             self.imu_port = imu[0].group(1) if imu else None
         if self.guard is not None:
-            lidar = [m for m in map(_LIDAR_LINE.search, mcu.lines) if m]
-            if not lidar:
-                raise RuntimeError(f"mcu-sim did not report its LiDAR port:\n{mcu.tail()}")
+            if not any(map(_LIDAR_LINE.search, mcu.lines)):
+                raise RuntimeError(f"mcu-sim did not start its LiDAR:\n{mcu.tail()}")
             self._spawn(
                 "guard",
-                [
-                    "guard", *can, "--config", str(self.config_path),
-                    "--lidar", f"tcp://127.0.0.1:{lidar[0].group(1)}", "--log", str(self.guard_log),
-                ],
-            )  # fmt: skip
+                ["guard", *can, "--config", str(self.config_path), "--log", str(self.guard_log)],
+            )
         self.t0_monotonic = time.monotonic()
 
     def _start_caster(self) -> dict[str, Any]:

@@ -24,6 +24,10 @@ from dbc.contract import DRIVE_COMMAND, MCU_STATUS
 from guard.field import field_params
 from guard.status import StatusSender
 
+# Sensor-frame returns within this (each coordinate) are cut in their own
+# float type: its rounding (under 1 mm here) stays well inside the crop's pad.
+CROP_RANGE_M = 1000.0
+
 
 @dataclass
 class Motion:
@@ -38,9 +42,14 @@ class GuardNode:
     def __init__(self, config) -> None:
         from dbc import load_database
         from safety.protective_field import NO_OBJECT_M, ObjectMemory
+        from sensing.lidar_mount import Mount
 
         self.config = config
         self.params = field_params(config)
+        self.mount = Mount.from_config(config.lidar)
+        self._to_body = self.mount.rotation  # sensor -> body (scipy builds it in 0.2 ms: once)
+        self._rotation = self._to_body.as_matrix()
+        self._lever_arm_m = np.asarray(self.mount.lever_arm_m)
         db = load_database()
         self.status = StatusSender(db)  # Guard_Status: the DBC's layout, E2E, bench faults
         self.mcu = db.get_message_by_name(MCU_STATUS)
@@ -131,8 +140,12 @@ class GuardNode:
                 self.failed = why
 
     def on_frame(self, counter: int, points_sensor_m: np.ndarray, now_s: float):
-        from safety.protective_field import judge
-        from sensing.lidar_mount import Mount
+        from safety.protective_field import (
+            curvature_1pm,
+            judge_returns,
+            region_box_m,
+            warning_length_m,
+        )
 
         if not math.isfinite(now_s):
             raise ValueError(f"LiDAR frame {counter}: its time is no number ({now_s!r})")
@@ -141,14 +154,18 @@ class GuardNode:
         if self._last_frame_s is not None:
             self.memory.move(mv, mw, now_s - self._last_frame_s)
         self._last_frame_s = now_s
-        body = Mount.from_config(self.config.lidar).to_body(points_sensor_m)
         # The length from the larger speed, the curvature from the command.
         scale = speed / abs(v) if abs(v) > 1e-6 else 0.0
-        fv = judge(
-            body,
-            speed if abs(v) <= 1e-6 else math.copysign(speed, v),
-            w * scale if scale else 0.0,
-            self.params,
+        linear = speed if abs(v) <= 1e-6 else math.copysign(speed, v)
+        angular = w * scale if scale else 0.0
+        p = self.params
+        k = curvature_1pm(linear, angular, p)
+        box = region_box_m(k, warning_length_m(linear, p) + p.lookahead_m, p)
+        fv = judge_returns(
+            self.crop(points_sensor_m, box),
+            linear,
+            angular,
+            p,
             self.memory,
             now_s,
             self.config.guard.memory_s,
@@ -158,6 +175,68 @@ class GuardNode:
             self.verdict, self.frame_s, self.detect_s = fv, now_s, dt
             self.frame_counter += 1
         return fv, dt
+
+    def crop(self, points_sensor_m: np.ndarray, box: tuple[float, float, float, float]):
+        """The frame (sensor frame, the ``[lidar]`` mount) cut to the body-frame
+        ``box`` (safety.protective_field.region_box_m) before the transform:
+        each return's body x and y in the frame's own float type picks the few
+        in the box (with the box's pad for its rounding), and only those go to
+        the body frame, by the mount's own transform (the same numbers as
+        transforming the whole frame). A frame of another shape or type, or
+        with a coordinate beyond ``CROP_RANGE_M`` (the rounding's bound), goes
+        to the body frame whole."""
+        from safety.protective_field import FrameReturns, crop
+
+        pts = np.asarray(points_sensor_m)
+        if pts.ndim != 2 or pts.shape[1] != 3 or pts.dtype not in (np.float32, np.float64):
+            return crop(self.to_body(pts), box)
+        if len(pts) == 0:
+            return FrameReturns(0, 0, np.empty((0, 3)))
+        x_lo, x_hi, y_lo, y_hi = box
+        lx, ly, _ = self.mount.lever_arm_m
+        flat = pts.reshape(-1)
+        if flat.min() >= -CROP_RANGE_M and flat.max() <= CROP_RANGE_M:
+            # Every coordinate a number within range (the usual frame): every
+            # row finite; y for all, x only for those within y's bounds.
+            finite = len(pts)
+            cols = np.ascontiguousarray(pts.T)  # x, y, z: contiguous rows
+            by = self._rotated(cols, 1)
+            idx = np.flatnonzero((by >= y_lo - ly) & (by <= y_hi - ly))
+            b = self._rotated(cols[:, idx], 0)
+        elif np.fmin.reduce(flat) >= -CROP_RANGE_M and np.fmax.reduce(flat) <= CROP_RANGE_M:
+            # Rows with a coordinate no number among numbers within range.
+            cols = np.ascontiguousarray(pts.T)
+            bx, by = self._rotated(cols, 0), self._rotated(cols, 1)
+            # A row with any coordinate no number has bx + by no number (NaN * 0 is NaN).
+            finite = int(np.count_nonzero(np.isfinite(bx + by)))
+            idx = np.flatnonzero((by >= y_lo - ly) & (by <= y_hi - ly))
+            b = bx[idx]
+        else:
+            return crop(self.to_body(pts), box)  # huge, infinite or no number at all
+        idx = idx[(b >= x_lo - lx) & (b <= x_hi - lx)]
+        near = crop(self.to_body(pts[idx]), box)
+        return FrameReturns(len(points_sensor_m), finite, near.points_body_m)
+
+    def to_body(self, points_sensor_m: np.ndarray) -> np.ndarray:
+        """The mount's sensor -> body (sensing.lidar_mount.Mount.to_body: the
+        same rotation, built once)."""
+        return self._to_body.apply(points_sensor_m) + self._lever_arm_m
+
+    def _rotated(self, cols: np.ndarray, axis: int) -> np.ndarray:
+        """Body ``axis`` (0: x, 1: y) of the sensor-frame columns, without the
+        lever arm, in their float type. Terms whose factor is 0 are left out,
+        but every column is in x or y, so a coordinate that is no number
+        still makes one of them no number."""
+        r = self._rotation
+        used = [j for j in range(3) if r[axis, j] != 0.0]
+        if axis == 0:  # a column in neither row goes into x with its 0
+            used += [j for j in range(3) if r[0, j] == 0.0 and r[1, j] == 0.0]
+        if used == [axis] and r[axis, axis] == 1.0:
+            return cols[axis]
+        out = cols[used[0]] * cols.dtype.type(r[axis, used[0]])
+        for j in used[1:]:
+            out += cols[j] * cols.dtype.type(r[axis, j])
+        return out
 
     # -- CAN out ---------------------------------------------------------------------
     def status_frame(self, now_s: float) -> bytes | None:

@@ -15,7 +15,7 @@ check is informational there (one host, one clock).
 Examples:
   sudo -u turner-plc turner doctor --config /etc/turner/site.toml
   turner doctor --bench --config runs/bench/turner.toml --gnss tcp://127.0.0.1:5018 \\
-      --lidar tcp://127.0.0.1:5019
+      --lidar udp://127.0.0.1:2368
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--lidar",
-        help="tcp://HOST:PORT frames or udp://HOST:PORT packets (default: deploy.guard_lidar)",
+        help="udp://HOST:PORT: the VLP-32C's data packets (default: [sensors.lidar])",
     )
     parser.add_argument("--lock", metavar="FILE", help="requirements.lock (default: found)")
     parser.add_argument(
@@ -129,7 +129,8 @@ def checks(args: argparse.Namespace) -> list:
     rows.append(dc.nmea_check(host, port, args.timeout_s))
     if not imu_on_can:
         rows.append(dc.xbus_check(args.imu or imu.port, imu.baud_rate, args.timeout_s))
-    rows.append(dc.lidar_check(args.lidar or config.deploy.guard_lidar, args.timeout_s))
+    wire = config.sensors.lidar
+    rows.append(dc.lidar_check(args.lidar or f"udp://{wire.host}:{wire.data_port}", args.timeout_s))
     rows.append(dc.disk_check(config.can.log_dir, int(args.min_free_gib * 2**30)))
     rows.append(dc.versions_check(_lock_path(args, config)))
     return rows
