@@ -136,12 +136,19 @@ def run_windrow(args: WindrowSettings) -> int:
         else:
             cloud = out / "plant.ply"
             stage("survey: the LiDAR driven round the windrows, mapped live")
-            survey, live = _survey(plant, out / "survey", config, args.survey_spacing_m, stage)
-            live_info = _detect_live(out, plant, config, live, stage)
-            stage(
-                f"survey: {survey['scans']} scans, {survey['points']:,} returns; the windrows "
-                f"{live_info['seconds_survey_end_to_windrows']:.1f} s after the drive's end"
+            survey, counters, live = _survey(
+                plant, out / "survey", config, args.survey_spacing_m, stage
             )
+            live_info = _detect_live(out, plant, config, live, counters, survey, stage)
+            stage(
+                f"survey: {survey['scans']} rotations, {survey['points']:,} returns, "
+                f"{survey['packets']} packets ({survey['pcap_bytes'] / 1e6:.0f} MB PCAP); the "
+                f"windrows {live_info['seconds_survey_end_to_windrows']:.1f} s after the "
+                "drive's end"
+            )
+            stage("the batch map from the survey's PCAP (turner windrows map)")
+            batch = _batch_map(out, survey, cfg_args)
+            (out / "batch_map.json").write_text(json.dumps(batch, indent=1) + "\n")
         if args.map:
             stage("detecting the windrows")
             _step(
@@ -192,6 +199,14 @@ def run_windrow(args: WindrowSettings) -> int:
         f"coverage {summary['coverage']:.1%}, lateral error to the turning line max "
         f"{_mm(summary['lateral_error_max_m'])} rms {_mm(summary['lateral_error_rms_m'])}"
     )
+    for name, key in (("live mapper", "live_map"), ("batch mapper", "batch_map")):
+        c = summary.get(key, {})
+        c = c.get("input", c)
+        if "packets" in c:
+            print(
+                f"  {name} input: {c['packets']} packets, {c['dropped']} dropped, "
+                f"{c['frames']} frames, {c.get('frames_mapped', 0)} mapped"
+            )
     print(f"run folder: {out.resolve()}  ({time.monotonic() - t_start:.0f} s)")
     print(f"  map: {cloud.resolve()}  (top view {(out / 'map.png').resolve()})")
     print(f"  windrows: {(out / 'windrows.geojson').resolve()}")
@@ -206,8 +221,10 @@ def _mm(v: float | None) -> str:
 
 
 def _survey(plant, folder: Path, config, spacing_m: float, stage):
-    """The survey drive, each scan into a live map as it arrives: (counts, the LiveMap)."""
-    from nav.windrows.live import LiveMap
+    """The survey drive, the LiDAR's packets into a PCAP and over UDP to the live
+    mapper, which maps each frame as it arrives: (counts, the LiveMapper's counters,
+    the LiveMap)."""
+    from nav.windrows.live import LiveMap, LiveMapper
     from sensing.lidar_mount import Mount
     from sim.lidar import Lidar
     from sim.survey import SurveyParams, run_survey
@@ -215,13 +232,49 @@ def _survey(plant, folder: Path, config, spacing_m: float, stage):
     mount = Mount.from_config(config.lidar)
     lidar = Lidar(mount=mount, seed=plant.seed)
     live = LiveMap(mount, plant.origin_xy, voxel_m=LIVE_VOXEL_M)
-    info = run_survey(
-        plant, folder, lidar, SurveyParams(spacing_m=spacing_m, seed=plant.seed), stage, live=live
+    mapper = LiveMapper(live, mount)
+    port = mapper.listen(0)
+    params = SurveyParams(spacing_m=spacing_m, seed=plant.seed, start_unix_s=round(time.time()))
+    try:
+        info = run_survey(
+            plant, folder, lidar, params, stage, live=mapper, udp_to=("127.0.0.1", port)
+        )
+    finally:
+        counters = mapper.finish()
+    stage(
+        f"live mapper input: {counters['packets']} packets, {counters['dropped']} dropped, "
+        f"{counters['frames']} frames ({counters['frames_mapped']} mapped)"
     )
-    return info, live
+    return info, counters, live
 
 
-def _detect_live(out: Path, plant, config, live, stage) -> dict[str, Any]:
+def _batch_map(out: Path, survey: dict, cfg_args: list[str]) -> dict[str, Any]:
+    """`turner windrows map` on the survey's PCAP and poses (the batch path a
+    recorded drive takes): its input counters, for the summary."""
+    import re
+
+    log = out / "map.log"
+    _step(
+        "turner windrows map",
+        [
+            "windrows", "map", survey["pcap"], "--poses", survey["poses"],
+            "--out", str(out / "survey" / "batch_map.ply"), "--voxel-m", str(LIVE_VOXEL_M),
+            *cfg_args,
+        ],
+        log,
+    )  # fmt: skip
+    m = re.search(
+        r"lidar input: (\d+) packets, (\d+) dropped, (\d+) frames, ([\d,]+) returns; "
+        r"(\d+) frames within the poses",
+        log.read_text(),
+    )
+    if m is None:
+        raise ScenarioStepError("turner windrows map printed no input counters", 1)
+    keys = ("packets", "dropped", "frames", "returns", "frames_mapped")
+    return {k: int(v.replace(",", "")) for k, v in zip(keys, m.groups(), strict=True)}
+
+
+def _detect_live(out: Path, plant, config, live, counters, survey, stage) -> dict[str, Any]:
     """Windrows from the live map the moment the drive ends (in this process,
     as the mapping process would), timed from the survey's end; then the map
     (plant.ply) and its top view (map.png) for the record."""
@@ -248,6 +301,10 @@ def _detect_live(out: Path, plant, config, live, stage) -> dict[str, Any]:
             "voxel_m": live.voxel_m,
             "mapper_cpu_s": round(live.stats.seconds, 3),
             "returns_per_s_cpu": round(live.stats.returns / max(live.stats.seconds, 1e-9)),
+            "input": counters,
+            "survey": {
+                k: survey[k] for k in ("scans", "points", "packets", "pcap_bytes", "udp_sent")
+            },
         },
         **det.stats,
     }
@@ -484,6 +541,8 @@ def _report(
             "within_s": LIVE_WINDROWS_S,
             "within": bool(after <= LIVE_WINDROWS_S),
         }
+    if (out / "batch_map.json").exists():
+        extra["batch_map"] = json.loads((out / "batch_map.json").read_text())
     if st.guard is not None:
         from bench.analysis.guard_checks import guard_checks
 

@@ -1,7 +1,9 @@
 """The live map: the survey's scans mapped as they arrive, one voxel map in the local frame.
 
 Real components: the bench's LiDAR (open3d ray casting) on a generated plant,
-the survey drive with its fused-pose errors, the batch mapper for comparison.
+the survey drive with its fused-pose errors sending the VLP-32C's packets
+over a real UDP socket on loopback to the live mapper, the PCAP it writes
+read back by the batch mapper for comparison.
 """
 
 from __future__ import annotations
@@ -13,8 +15,9 @@ import pytest
 from scipy.spatial import cKDTree
 
 from nav.windrows.detect import detect
-from nav.windrows.live import LiveMap
-from nav.windrows.mapping import build_map, read_poses, read_scan_index
+from nav.windrows.live import LiveMap, LiveMapper
+from nav.windrows.mapping import build_map_from_frames, read_poses
+from nav.windrows.scans import InputCounters, pcap_frames
 from sensing.lidar_mount import Mount
 from sim.lidar import Lidar
 from sim.plants import generate
@@ -28,19 +31,33 @@ MOUNT = Mount(math.radians(15.0), 0.0, 0.0, (2.2, 0.0, 3.0))
 def surveyed(tmp_path_factory):
     plant = generate(2, "short")
     live = LiveMap(MOUNT, plant.origin_xy, voxel_m=0.1)
+    mapper = LiveMapper(live, MOUNT)
+    port = mapper.listen(0)
     folder = tmp_path_factory.mktemp("survey")
-    info = run_survey(plant, folder, Lidar(mount=MOUNT), SurveyParams(spacing_m=1.5), live=live)
-    return plant, live, info
+    info = run_survey(
+        plant,
+        folder,
+        Lidar(mount=MOUNT),
+        SurveyParams(spacing_m=1.5),
+        live=mapper,
+        udp_to=("127.0.0.1", port),
+    )
+    return plant, live, info, mapper.finish()
 
 
 def test_live_map_is_the_batch_map_voxelised(surveyed):
-    """Every live voxel centroid lies on the batch map (scans + poses after the
-    drive) and every batch point has a live centroid within a voxel."""
-    plant, live, info = surveyed
-    batch, _ = build_map(read_scan_index(info["scans_dir"]), read_poses(info["poses"]), MOUNT)
+    """Every live voxel centroid lies on the batch map (the PCAP + poses after the
+    drive) and every batch point has a live centroid within a voxel; the live
+    mapper got every datagram the survey sent."""
+    plant, live, info, counters = surveyed
+    poses = read_poses(info["poses"])
+    frames = pcap_frames(info["pcap"], float(poses.t_s[0]), InputCounters())
+    batch, _ = build_map_from_frames(frames, poses, MOUNT)
     cloud = live.cloud()
-    assert live.stats.frames == info["scans"]
-    assert live.stats.returns == info["points"]
+    assert counters["packets"] == info["packets"] == info["udp_sent"]
+    assert counters["dropped"] == 0 and counters["frames_outside_poses"] == 0
+    assert live.stats.frames == counters["frames"] == counters["frames_mapped"] == info["scans"]
+    assert live.stats.returns == info["points"] == counters["returns"]
     assert 0 < len(cloud) < len(batch)
     d_live, _ = cKDTree(batch).query(cloud)
     d_batch, _ = cKDTree(cloud).query(batch[::7])
@@ -50,7 +67,7 @@ def test_live_map_is_the_batch_map_voxelised(surveyed):
 
 
 def test_windrows_from_the_live_map(surveyed):
-    plant, live, _info = surveyed
+    plant, live, _info, _counters = surveyed
     det = detect(live.cloud(), in_place=True, validated=True)
     matches, false = compare(plant.truth(), det.windrows)
     assert false == [] and all(m.detected_id is not None for m in matches)

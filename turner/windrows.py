@@ -1,11 +1,15 @@
 """`turner windrows map|detect`: the LiDAR map of the plant, and the windrows in it.
 
-``turner windrows map SCANS --poses POSES --out plant.ply``: per-scan clouds
-in the sensor frame (a folder of PCD/PLY named by their time in seconds, or
-a CSV index ``file,t_s``) and the fused poses (nav's follow log, a
+``turner windrows map SCANS --poses POSES --out plant.ply``: the LiDAR's
+recording of the drive and the fused poses (nav's follow log, a
 ``t_s,x_m,y_m[,z_m],yaw_rad[,pitch_rad,roll_rad]`` CSV, or a TUM trajectory)
 become one georeferenced cloud, float64 (nav/windrows/mapping.py); the
-LiDAR's mount comes from the configuration's ``[lidar]`` section.
+LiDAR's mount comes from the configuration's ``[lidar]`` section. SCANS is
+the sensor's packets as a PCAP (``.pcap``: decoded through
+sensing/velodyne/, every return deskewed with the pose at its firing time;
+the input's counters, packets, dropped and frames, are printed), or per-scan
+clouds in the sensor frame from another driver (a folder of PCD/PLY named by
+their time in seconds, or a CSV index ``file,t_s``).
 
 ``turner windrows detect CLOUD --out windrows.geojson [--plot map.png]``:
 PLY, PCD, LAS or LAZ in; the windrows as GeoJSON out (nav/windrows/geojson.py);
@@ -29,7 +33,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
     m = sub.add_parser("map", help="scans + poses -> one georeferenced cloud")
     m.add_argument(
-        "scans", help="folder of per-scan PCD/PLY files (named by time, s) or a CSV index"
+        "scans",
+        help="the LiDAR's packets (.pcap), or a folder of per-scan PCD/PLY files "
+        "(named by time, s) or a CSV index",
     )
     m.add_argument("--poses", required=True, help="nav follow log, pose CSV or TUM trajectory")
     m.add_argument(
@@ -166,23 +172,38 @@ def _map(args: argparse.Namespace, config) -> int:
         raise ValueError("--min-range-m must be >= 0 and below --max-range-m")
     offset = _numbers(args.origin_xy, 2, "--origin-xy") if args.origin_xy else (0.0, 0.0)
     t0 = time.perf_counter()
-    scans = read_scan_index(args.scans)
     poses = read_poses(args.poses)
     mount = Mount.from_config(config.lidar)
 
     def say(msg: str) -> None:
         print(f"  [{time.perf_counter() - t0:6.1f} s] {msg}", file=sys.stderr, flush=True)
 
-    cloud, stats = build_map(
-        scans,
-        poses,
-        mount,
-        offset_xy=offset,
-        min_range_m=args.min_range_m,
-        max_range_m=args.max_range_m,
-        voxel_m=args.voxel_m,
-        progress=say,
-    )
+    limits = {
+        "offset_xy": offset,
+        "min_range_m": args.min_range_m,
+        "max_range_m": args.max_range_m,
+        "voxel_m": args.voxel_m,
+        "progress": say,
+    }
+    if Path(args.scans).suffix.lower() == ".pcap":
+        from nav.windrows.mapping import build_map_from_frames
+        from nav.windrows.scans import InputCounters, pcap_frames
+
+        if not Path(args.scans).is_file():
+            raise ValueError(f"{args.scans}: no such PCAP file")
+        counters = InputCounters()
+        frames = pcap_frames(args.scans, float(poses.t_s[0]), counters)
+        cloud, stats = build_map_from_frames(frames, poses, mount, **limits)
+        write_cloud(out, cloud)
+        c = counters.as_dict()
+        print(
+            f"lidar input: {c['packets']} packets, {c['dropped']} dropped, {c['frames']} frames, "
+            f"{c['returns']:,} returns; {stats['frames_used']} frames within the poses "
+            f"({stats['outside_poses']} outside)"
+        )
+        print(f"{len(cloud):,} points in {time.perf_counter() - t0:.1f} s -> {out}")
+        return 0
+    cloud, stats = build_map(read_scan_index(args.scans), poses, mount, **limits)
     write_cloud(out, cloud)
     print(
         f"{stats['scans_used']} of {stats['scans']} scans, {len(cloud):,} points "

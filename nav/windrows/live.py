@@ -24,7 +24,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
+from nav.windrows.mapping import deskew
+from nav.windrows.scans import InputCounters, MapFrame
 from sensing.lidar_mount import Mount
 
 _BITS = 21  # per axis in the key: 2^21 voxels of 5 cm = 105 km
@@ -87,18 +90,39 @@ class LiveMap:
         if len(p):
             rot = np.asarray(rotation_wb, dtype=float) @ self._r_bs
             shift = np.asarray(rotation_wb, dtype=float) @ self._lever + np.asarray(position_m)
-            world = p.astype(np.float64) @ rot.T + shift
-            q = np.floor(world / self.voxel_m).astype(np.int64) + _HALF
-            key = (q[:, 0] << (2 * _BITS)) | (q[:, 1] << _BITS) | q[:, 2]
-            uk, inv = np.unique(key, return_inverse=True)
-            sums = np.empty((len(uk), 4))
-            for k in range(3):
-                sums[:, k] = np.bincount(inv, weights=world[:, k], minlength=len(uk))
-            sums[:, 3] = np.bincount(inv, minlength=len(uk))
-            self._add(uk, sums)
-            self.stats.used += len(p)
+            self._add_world(p.astype(np.float64) @ rot.T + shift)
         self.stats.seconds += time.process_time() - t0
         return int(len(p))
+
+    def in_range(self, points_sensor: np.ndarray) -> np.ndarray:
+        """Which returns the map takes (range limits; NaN fails them)."""
+        p = np.asarray(points_sensor)
+        r2 = np.einsum("ij,ij->i", p, p, dtype=np.float64)
+        return (r2 >= self._min_r2) & (r2 <= self._max_r2)
+
+    def add_local(self, world_local_m: np.ndarray, offered: int) -> int:
+        """Add returns already in the local frame (deskewed by the caller, LiveMapper),
+        ``offered`` of them before the range limits."""
+        import time
+
+        t0 = time.process_time()
+        self.stats.frames += 1
+        self.stats.returns += int(offered)
+        if len(world_local_m):
+            self._add_world(np.asarray(world_local_m, dtype=np.float64))
+        self.stats.seconds += time.process_time() - t0
+        return int(len(world_local_m))
+
+    def _add_world(self, world: np.ndarray) -> None:
+        q = np.floor(world / self.voxel_m).astype(np.int64) + _HALF
+        key = (q[:, 0] << (2 * _BITS)) | (q[:, 1] << _BITS) | q[:, 2]
+        uk, inv = np.unique(key, return_inverse=True)
+        sums = np.empty((len(uk), 4))
+        for k in range(3):
+            sums[:, k] = np.bincount(inv, weights=world[:, k], minlength=len(uk))
+        sums[:, 3] = np.bincount(inv, minlength=len(uk))
+        self._add(uk, sums)
+        self.stats.used += len(world)
 
     def _add(self, keys: np.ndarray, sums: np.ndarray) -> None:
         if len(self._keys):
@@ -141,3 +165,124 @@ class LiveMap:
         c[:, 0] += self.origin_xy[0]
         c[:, 1] += self.origin_xy[1]
         return c
+
+
+class LiveMapper:
+    """The live map fed as a real drive feeds it: the LiDAR's frames decoded from
+    its packets (a UDP socket, or any iterable of frames) and the fused poses as
+    navigation publishes them. A frame waits until the poses cover its last
+    return, then every return goes in with the pose at its firing time
+    (mapping.deskew); a frame older than the first pose is counted and left
+    out. Thread-safe: the receiver thread adds frames, the pose source poses."""
+
+    def __init__(self, live: LiveMap, mount: Mount, max_wait_frames: int = 50) -> None:
+        import threading
+
+        self.live = live
+        self.mount = mount
+        self.counters = InputCounters()
+        self.frames_mapped = 0
+        self.outside_poses = 0
+        self._lock = threading.Lock()
+        self._t: list[np.ndarray] = []
+        self._xyz: list[np.ndarray] = []
+        self._att: list[Rotation] = []
+        self._pending: list[MapFrame] = []
+        self._max_wait = max_wait_frames
+        self._thread = None
+        self._stop = threading.Event()
+
+    def add_poses(self, t_s: np.ndarray, xyz_m: np.ndarray, attitude: Rotation) -> None:
+        """Fused poses in map coordinates (Unix s), in time order."""
+        local = np.asarray(xyz_m, dtype=float) - (*self.live.origin_xy, 0.0)
+        with self._lock:
+            self._t.append(np.asarray(t_s, dtype=float))
+            self._xyz.append(local)
+            self._att.append(attitude)
+            self._drain()
+
+    def last_pose_s(self) -> float:
+        import time
+
+        with self._lock:
+            return float(self._t[-1][-1]) if self._t else time.time()
+
+    def add_frame(self, frame: MapFrame) -> None:
+        with self._lock:
+            self._pending.append(frame)
+            self._drain()
+
+    def _poses(self) -> tuple[np.ndarray, np.ndarray, Rotation]:
+        if len(self._t) > 1:
+            self._t = [np.concatenate(self._t)]
+            self._xyz = [np.concatenate(self._xyz)]
+            self._att = [Rotation.concatenate(self._att)]
+        return self._t[0], self._xyz[0], self._att[0]
+
+    def _drain(self, final: bool = False) -> None:
+        while self._pending:
+            frame = self._pending[0]
+            t0, t1 = frame.span_s
+            if not self._t:
+                if final or len(self._pending) > self._max_wait:
+                    self._pending.pop(0)
+                    self.outside_poses += 1
+                    continue
+                return
+            t, xyz, att = self._poses()
+            if t0 < t[0] or (t1 > t[-1] and (final or len(self._pending) > self._max_wait)):
+                self._pending.pop(0)
+                self.outside_poses += 1
+                continue
+            if t1 > t[-1]:
+                return  # the poses are not there yet
+            self._pending.pop(0)
+            lo = max(0, int(np.searchsorted(t, t0, side="right")) - 2)
+            hi = min(len(t), int(np.searchsorted(t, t1, side="left")) + 2)
+            keep = self.live.in_range(frame.points_sensor_m)
+            world = deskew(
+                frame.points_sensor_m[keep], frame.t_s[keep], t[lo:hi], xyz[lo:hi], att[lo:hi],
+                self.mount,
+            )  # fmt: skip
+            self.live.add_local(world, len(frame.points_sensor_m))
+            self.frames_mapped += 1
+
+    def listen(self, port: int, host: str = "127.0.0.1") -> int:
+        """Receive the LiDAR's datagrams on ``port`` (0: any free one) in a thread;
+        returns the port."""
+        import socket
+        import threading
+
+        from nav.windrows.scans import udp_frames
+
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+        sock.bind((host, port))
+
+        def run() -> None:
+            try:
+                for frame in udp_frames(sock, self.last_pose_s, self.counters, self._stop):
+                    self.add_frame(frame)
+            finally:
+                sock.close()
+
+        self._thread = threading.Thread(target=run, name="live-mapper", daemon=True)
+        self._thread.start()
+        return int(sock.getsockname()[1])
+
+    def finish(self, settle_s: float = 0.5) -> dict:
+        """Stop listening (after ``settle_s`` for the last datagrams), map what the poses
+        cover; the input's counters and the mapper's."""
+        import time
+
+        if self._thread is not None:
+            time.sleep(settle_s)
+            self._stop.set()
+            self._thread.join(5.0)
+        with self._lock:
+            self._drain(final=True)
+        return {
+            **self.counters.as_dict(),
+            "frames_mapped": self.frames_mapped,
+            "frames_outside_poses": self.outside_poses,
+        }

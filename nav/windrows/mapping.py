@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import csv
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,6 +37,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from nav.windrows.model import WindrowError
+from nav.windrows.scans import MapFrame
 from sensing.cloud_io import SUFFIXES, read_cloud
 from sensing.lidar_mount import Mount
 
@@ -62,6 +63,45 @@ class Trajectory:
             raise ValueError(f"time {t_s} outside the poses' span")
         p = np.array([np.interp(t_s, self.t_s, self.xyz_m[:, k]) for k in range(3)])
         return p, self._slerp([t_s])[0]  # type: ignore[attr-defined]
+
+    def covers(self, t0_s: float, t1_s: float) -> bool:
+        return bool(self.t_s[0] <= t0_s and t1_s <= self.t_s[-1])
+
+
+def interpolate_poses(
+    t_s: np.ndarray, xyz_m: np.ndarray, attitude: Rotation, t_query: np.ndarray
+) -> tuple[np.ndarray, Rotation]:
+    """Poses at many times (inside ``t_s``'s span): positions linearly, attitudes along
+    the shortest rotation between the two poses either side (as ``Slerp``)."""
+    i = np.clip(np.searchsorted(t_s, t_query, side="right") - 1, 0, len(t_s) - 2)
+    w = (t_query - t_s[i]) / (t_s[i + 1] - t_s[i])
+    pos = xyz_m[i] + w[:, None] * (xyz_m[i + 1] - xyz_m[i])
+    a0 = attitude[i]
+    rel = (a0.inv() * attitude[i + 1]).as_rotvec()
+    return pos, a0 * Rotation.from_rotvec(w[:, None] * rel)
+
+
+DESKEW_STEP_S = 1e-3  # one pose per millisecond of a rotation: 1 mm of travel at 1 m/s
+
+
+def deskew(
+    points_sensor_m: np.ndarray,
+    t_points_s: np.ndarray,
+    t_s: np.ndarray,
+    xyz_m: np.ndarray,
+    attitude: Rotation,
+    mount: Mount,
+) -> np.ndarray:
+    """Each return into the world with the pose at its own firing time (a rotation
+    takes 0.1 s, 10 cm at 1 m/s): the times binned to ``DESKEW_STEP_S``, one pose
+    interpolated per bin. ``t_s, xyz_m, attitude``: the poses (positions relative
+    to a local origin)."""
+    bins = np.round(t_points_s / DESKEW_STEP_S)
+    ub, inv = np.unique(bins, return_inverse=True)
+    pos, att = interpolate_poses(t_s, xyz_m, attitude, ub * DESKEW_STEP_S)
+    body = mount.to_body(points_sensor_m)
+    r_wb = att.as_matrix()[inv]  # (N, 3, 3)
+    return np.einsum("nij,nj->ni", r_wb, body) + pos[inv]
 
 
 def _trajectory(t: list[float], xyz: list, rot: Rotation, planar: bool, where: str) -> Trajectory:
@@ -200,6 +240,52 @@ def voxel_thin(xyz: np.ndarray, voxel_m: float) -> np.ndarray:
     key = (q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2]
     _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     return np.column_stack([np.bincount(inverse, weights=xyz[:, k]) / counts for k in range(3)])
+
+
+def build_map_from_frames(
+    frames: Iterable[MapFrame],
+    poses: Trajectory,
+    mount: Mount,
+    offset_xy: tuple[float, float] = (0.0, 0.0),
+    min_range_m: float = 1.0,
+    max_range_m: float = 80.0,
+    voxel_m: float = 0.0,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[np.ndarray, dict]:
+    """The map from decoded LiDAR frames (nav/windrows/scans.py), every return
+    deskewed with the pose at its firing time: (N, 3) float64 map coordinates and
+    counts; PoseError if no frame lies within the poses."""
+    say = progress or (lambda _m: None)
+    origin = np.round(poses.xyz_m[0]).copy()
+    origin[2] = 0.0
+    local = poses.xyz_m - origin
+    parts: list[np.ndarray] = []
+    stats = {"frames_used": 0, "outside_poses": 0, "out_of_range": 0}
+    for k, frame in enumerate(frames):
+        t0, t1 = frame.span_s
+        if not poses.covers(t0, t1):
+            stats["outside_poses"] += 1
+            continue
+        p = frame.points_sensor_m
+        r2 = np.einsum("ij,ij->i", p, p)
+        keep = (r2 >= min_range_m**2) & (r2 <= max_range_m**2)
+        stats["out_of_range"] += int((~keep).sum())
+        parts.append(deskew(p[keep], frame.t_s[keep], poses.t_s, local, poses.attitude, mount))
+        stats["frames_used"] += 1
+        if k % 50 == 0:
+            say(f"frame {k + 1}")
+    if not parts:
+        raise PoseError(
+            "no LiDAR frame lies within the poses' time span "
+            f"({poses.t_s[0]:.3f} .. {poses.t_s[-1]:.3f} s)"
+        )
+    cloud = np.vstack(parts)
+    if voxel_m > 0:
+        cloud = voxel_thin(cloud, voxel_m)
+    cloud[:, 0] += origin[0] + offset_xy[0]
+    cloud[:, 1] += origin[1] + offset_xy[1]
+    stats["points"] = int(len(cloud))
+    return cloud, stats
 
 
 def build_map(
