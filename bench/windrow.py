@@ -233,12 +233,11 @@ def _survey(plant, folder: Path, config, spacing_m: float, stage):
     lidar = Lidar(mount=mount, seed=plant.seed)
     live = LiveMap(mount, plant.origin_xy, voxel_m=LIVE_VOXEL_M)
     mapper = LiveMapper(live, mount)
-    port = mapper.listen(0)
+    ports = mapper.listen("127.0.0.1")
     params = SurveyParams(spacing_m=spacing_m, seed=plant.seed, start_unix_s=round(time.time()))
+    udp_to = ("127.0.0.1", ports["data"], ports["position"])
     try:
-        info = run_survey(
-            plant, folder, lidar, params, stage, live=mapper, udp_to=("127.0.0.1", port)
-        )
+        info = run_survey(plant, folder, lidar, params, stage, live=mapper, udp_to=udp_to)
     finally:
         counters = mapper.finish()
     stage(
@@ -264,14 +263,13 @@ def _batch_map(out: Path, survey: dict, cfg_args: list[str]) -> dict[str, Any]:
         log,
     )  # fmt: skip
     m = re.search(
-        r"lidar input: (\d+) packets, (\d+) dropped, (\d+) frames, ([\d,]+) returns; "
-        r"(\d+) frames within the poses",
+        r"lidar input: (\d+) packets, (\d+) dropped, (\d+) frames .*; (\d+) frames mapped",
         log.read_text(),
     )
     if m is None:
         raise ScenarioStepError("turner windrows map printed no input counters", 1)
-    keys = ("packets", "dropped", "frames", "returns", "frames_mapped")
-    return {k: int(v.replace(",", "")) for k, v in zip(keys, m.groups(), strict=True)}
+    keys = ("packets", "dropped", "frames", "frames_mapped")
+    return {k: int(v) for k, v in zip(keys, m.groups(), strict=True)}
 
 
 def _detect_live(out: Path, plant, config, live, counters, survey, stage) -> dict[str, Any]:

@@ -15,15 +15,16 @@ pose on the ground. What is written is what a real drive leaves:
   first-order Gauss-Markov process (correlation ``noise.tau_s``), not white
   noise (a filter's error wanders, it does not jump).
 
-A rotation of the LiDAR takes 0.1 s, in which the machine moves 10 cm: each
-firing is cast from the pose at its own time (the scan is skewed as a real
-one is), and the mapper puts every return where it was with the pose at its
-time (nav/windrows/mapping.py). To keep the bench's cost bounded one
-rotation is kept every ``spacing_m`` of travel (a keyframing recorder); the
-time between keyframes carries no packets. ``turner windrows map`` decodes
-the PCAP and builds the plant's cloud (the batch path); the live mapper
-decodes the UDP datagrams through the same reader as they arrive, so the
-windrows can be detected as the drive ends.
+A turn of the VLP-32C takes 0.1 s, in which the machine moves 10 cm: each
+packet's firings are cast from the pose at the packet's time (the scan is
+skewed as a real one is), and the mapper puts every return where it was
+with the pose at its firing time (nav/windrows/mapping.py ``deskew``). To
+keep the bench's cost bounded one turn is kept every ``spacing_m`` of travel
+(a keyframing recorder), each from the cut behind the sensor, with a
+position packet before it; the time between keyframes carries no packets.
+``turner windrows map`` decodes the PCAP and builds the plant's cloud (the
+batch path); the live mapper decodes the UDP datagrams through the same
+reader as they arrive, so the windrows can be detected as the drive ends.
 
 The clock: the survey's time is Unix seconds from ``start_unix_s``; the
 packets carry it as the sensor does (microseconds past the hour, as with
@@ -45,10 +46,11 @@ import shapely
 from scipy.spatial.transform import Rotation
 
 from sensing.tum import write_tum
-from sim.lidar import Lidar, Scan, Scene, pose_on_ground
+from sim.lidar import Lidar, Scene, Vlp32cParams, pose_on_ground
 from sim.plants import CompostPlant
 
 PATH_STEP_M = 0.05  # the loop's sampling for the continuous drive
+SITE_LAT_LON_DEG = (48.2, 16.4)  # where the position packets' $GPRMC puts the plant
 
 
 class PoseSink(Protocol):
@@ -129,53 +131,75 @@ def _interp_pose(
     return p0 + frac[:, None] * (p1 - p0), a0 * Rotation.from_rotvec(frac[:, None] * rel)
 
 
-def cast_rotation(
+def _truth_between(plant: CompostPlant, path: _LoopPath, speed_mps: float, t0_s: float):
+    """The true body pose at any time within a short span: on the ground at the
+    span's ends (``pose_on_ground``), interpolated in between."""
+
+    def pose_at_span(ta: float, tb: float):
+        a = pose_on_ground(plant, *path.at((ta - t0_s) * speed_mps))
+        b = pose_on_ground(plant, *path.at((tb - t0_s) * speed_mps))
+
+        def at(t: np.ndarray) -> tuple[np.ndarray, Rotation]:
+            return _interp_pose((np.asarray(t) - ta) / (tb - ta), a[0], b[0], a[1], b[1])
+
+        return at
+
+    return pose_at_span
+
+
+def cast_turn(
     lidar: Lidar,
     scene: Scene,
-    ray_fraction: np.ndarray,
-    pose_start: tuple[np.ndarray, Rotation],
-    pose_end: tuple[np.ndarray, Rotation],
-    rng: np.random.Generator,
-) -> Scan:
-    """One rotation of the LiDAR while the machine moves from ``pose_start`` to
-    ``pose_end``: each ray cast from the body pose at its firing time
-    (``ray_fraction``: its share of the rotation, 0..1, per ray of
-    ``lidar.params.directions()``). The returns in the sensor frame, as Lidar.scan."""
-    p = lidar.params
-    dirs, ring, az = lidar.params.directions()
-    pos, att = _interp_pose(ray_fraction, pose_start[0], pose_end[0], pose_start[1], pose_end[1])
-    r_ws = (att * lidar.mount.rotation).as_matrix()  # (N, 3, 3) world <- sensor per ray
-    origins = att.apply(np.asarray(lidar.mount.lever_arm_m)) + pos
-    dirs_w = np.einsum("nij,nj->ni", r_ws, dirs)
-    t, kind = scene.cast(origins, dirs_w)
-    keep = np.isfinite(t) & (t >= p.min_range_m) & (t <= p.max_range_m)
-    if p.dropout > 0:
-        keep &= rng.random(len(t)) >= p.dropout
-    r = t[keep] + rng.normal(0.0, p.range_noise_m, int(keep.sum()))
-    return Scan(dirs[keep] * r[:, None], ring[keep], az[keep], kind[keep])
+    firings,
+    pose_at: Callable[[np.ndarray], tuple[np.ndarray, Rotation]],
+) -> tuple[np.ndarray, np.ndarray]:
+    """One turn of the VLP-32C while the machine moves: each packet's firings cast
+    from the body pose at the packet's time (``pose_at``: times -> positions and
+    attitudes; a packet lasts 0.66 ms, 0.7 mm of travel at 1 m/s). The range per
+    ray ((P, n, 32), NaN: no return) and what it hit."""
+    dirs, origins = firings.rays_sensor()
+    t_packet = firings.time_unix.reshape(firings.packets, -1).mean(axis=1)
+    pos, att = pose_at(t_packet)
+    ranges = np.full(firings.time_unix.shape, np.nan)
+    kinds = np.full(firings.time_unix.shape, -1, dtype=np.int64)
+    for j in range(firings.packets):
+        r, kind = lidar.cast_rays(
+            scene, pos[j], att[j], dirs[j].reshape(-1, 3), origins[j].reshape(-1, 3)
+        )
+        ranges[j] = r.reshape(ranges.shape[1:])
+        kinds[j] = kind.reshape(kinds.shape[1:])
+    return ranges, kinds
+
+
+def sensor_points(firings, ranges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The returns of a turn in the sensor frame (as the decoder gives them back) and
+    their firing times."""
+    dirs, origins = firings.rays_sensor()
+    ok = np.isfinite(ranges)
+    return origins[ok] + dirs[ok] * ranges[ok][:, None], firings.time_unix[ok]
 
 
 class _Pacer:
     """Datagrams out at the sensor's own rate (a burst would overrun a receive buffer
-    the real sensor never fills)."""
+    the real sensor never fills): data to one port, position packets to the other."""
 
-    def __init__(self, udp_to: tuple[str, int]) -> None:
+    def __init__(self, udp_to: tuple[str, int, int]) -> None:
         import socket
 
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.addr = udp_to
+        host, data_port, position_port = udp_to
+        self.addr = {"data": (host, data_port), "position": (host, position_port)}
         self.sent = 0
 
-    def send(self, packets: list[bytes], period_s: float) -> None:
+    def send(self, packets: list[tuple[str, bytes]], period_s: float) -> None:
         gap = period_s / max(1, len(packets))
         t0 = time.perf_counter()
-        for k, data in enumerate(packets):
-            due = t0 + k * gap
-            wait = due - time.perf_counter()
+        for k, (kind, data) in enumerate(packets):
+            wait = t0 + k * gap - time.perf_counter()
             if wait > 0.0005:
                 time.sleep(wait)
-            self.sock.sendto(data, self.addr)
-            self.sent += 1
+            self.sock.sendto(data, self.addr[kind])
+            self.sent += kind == "data"
 
     def close(self) -> None:
         self.sock.close()
@@ -189,24 +213,27 @@ def run_survey(
     progress: Callable[[str], None] | None = None,
     scene: Scene | None = None,
     live: PoseSink | None = None,
-    udp_to: tuple[str, int] | None = None,
+    udp_to: tuple[str, int, int] | None = None,
 ) -> dict:
     """Drive the loop, write ``lidar.pcap`` and ``poses.tum`` into ``out_dir``; returns counts.
 
     ``udp_to``: each rotation's packets also go there as UDP datagrams, paced
     as the sensor sends them; ``live``: the fused poses go there as the drive
     goes (map coordinates), ahead of the packets they georeference."""
-    from sensing.velodyne import PcapWriter, encode_rotation, firing_fraction
+    from sensing.velodyne.io import PcapWriter
+    from sensing.velodyne.packets import position_packet_for
+    from sensing.velodyne.vlp32c import FIRING_CYCLE_S
 
     p = params or SurveyParams()
-    lidar = lidar or Lidar(seed=p.seed)
+    lidar = lidar or Lidar(params=Vlp32cParams(), seed=p.seed)
     say = progress or (lambda _m: None)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     scene = scene or Scene(plant)
     path = _LoopPath(plant, p.offset_m)
-    period_s = 1.0 / lidar.params.rate_hz
-    rotation_m = p.speed_mps * period_s
+    if not hasattr(lidar.params, "stream"):
+        raise ValueError("the survey needs the VLP-32C (sim.lidar.Vlp32cParams): it sends packets")
+    rotation_m = p.speed_mps * 60.0 / lidar.params.rpm
     t0 = p.start_unix_s
     # the fused pose log, over the whole drive
     t_log = t0 + np.arange(0.0, path.length_m / p.speed_mps, 1.0 / p.pose_rate_hz)
@@ -242,44 +269,57 @@ def run_survey(
             live.add_poses(t_log[published:upto], xyz_log[published:upto], att_log[published:upto])
         published = max(published, min(upto, n))
 
-    # the first rotation a pose interval after the first pose, the last one before the last
-    s_keys = np.arange(
-        p.speed_mps * dt, path.length_m - rotation_m - 2 * p.speed_mps * dt, p.spacing_m
-    )
-    frac = firing_fraction(lidar.params)
-    cast_rng = np.random.default_rng([p.seed, 11])
-    pacer = _Pacer(udp_to) if udp_to is not None else None
+    stream = lidar.params.stream(phase_unix=t0)  # the head passes the cut at t0
+    period_s = 60.0 / lidar.params.rpm
+    packet_s = stream.per_packet * FIRING_CYCLE_S
+    # the whole packets of a turn that stay before the cut (150 at 600 rpm, 358.2 deg):
+    # the next keyframe's first packet crosses it and completes the frame
+    per_turn = math.floor(stream.sequences_per_turn / stream.per_packet)
+    # whole turns from the cut (the stream's phase), one kept every spacing_m; the
+    # first a pose interval after the first pose, the last two turns before the last
+    last_turn = (t_log[-1] - t0) / period_s - 2.0
+    n_turns = np.arange(math.ceil(2 * dt / period_s), last_turn, p.spacing_m / rotation_m)
+    pose_span = _truth_between(plant, path, p.speed_mps, t0)
+    udp = _Pacer(udp_to) if udp_to is not None else None
     points = packets = 0
     pcap_path = out / "lidar.pcap"
     try:
         with PcapWriter(pcap_path) as pcap:
-            for k, s_k in enumerate(s_keys):
-                t_k = t0 + s_k / p.speed_mps
-                start = pose_on_ground(plant, *path.at(s_k))
-                end = pose_on_ground(plant, *path.at(s_k + rotation_m))
-                scan = cast_rotation(lidar, scene, frac, start, end, cast_rng)
-                stamped = encode_rotation(scan, lidar.params, t_k)
-                for stamp, data in stamped:
-                    pcap.write(stamp, data)
-                publish_until(t_k + period_s)  # the poses reach the mapper before the packets
-                if pacer is not None:
-                    pacer.send([d for _s, d in stamped], period_s)
-                points += len(scan.points_m)
-                packets += len(stamped)
-                if k % max(1, len(s_keys) // 10) == 0:
-                    say(f"survey rotation {k + 1}/{len(s_keys)}: {len(scan.points_m)} returns")
+            for k, turn in enumerate(np.round(n_turns).astype(int)):
+                # from the first whole packet after the cut, so a turn is one frame
+                first = math.ceil(turn * period_s / packet_s - 1e-9)
+                firings = stream.packets(first, per_turn)
+                t_k = float(firings.time_unix.min())
+                t_end = float(firings.time_unix.max())
+                ranges, _kind = cast_turn(lidar, scene, firings, pose_span(t_k, t_end))
+                data = stream.encode(firings, ranges)
+                position = position_packet_for(t_k, *SITE_LAT_LON_DEG)
+                pcap.write(t_k, "position", position)
+                starts = firings.time_unix.reshape(firings.packets, -1).min(axis=1)
+                for t_p, payload in zip(starts, data, strict=True):
+                    pcap.write(float(t_p), "data", payload)
+                publish_until(t_end)  # the poses reach the mapper before the packets
+                if udp is not None:
+                    udp.send([("position", position), *(("data", d) for d in data)], period_s)
+                points += int(np.isfinite(ranges).sum())
+                packets += len(data)
+                if k % max(1, len(n_turns) // 10) == 0:
+                    say(
+                        f"survey turn {k + 1}/{len(n_turns)}: {int(np.isfinite(ranges).sum())} "
+                        "returns"
+                    )
         publish_until(t_log[-1])
     finally:
-        if pacer is not None:
-            pacer.close()
+        if udp is not None:
+            udp.close()
     poses = write_tum(out / "poses.tum", t_log, xyz_log, att_log)
     return {
-        "scans": len(s_keys),
+        "scans": len(n_turns),
         "points": points,
         "packets": packets,
         "loop_length_m": round(path.length_m, 2),
         "pcap": str(pcap_path),
         "pcap_bytes": pcap_path.stat().st_size,
         "poses": str(poses),
-        "udp_sent": pacer.sent if pacer is not None else 0,
+        "udp_sent": udp.sent if udp is not None else 0,
     }

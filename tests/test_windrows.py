@@ -78,7 +78,7 @@ def test_map_then_detect_from_simulated_scans(tmp_path):
     """The survey drive's LiDAR packets (a PCAP) and noisy fused poses, through
     the map step, give a cloud where every windrow is found within 5 cm RMS."""
     from nav.windrows.mapping import build_map_from_frames, read_poses
-    from nav.windrows.scans import InputCounters, pcap_frames
+    from nav.windrows.scans import PacketInput, pcap_frames
     from plc.config import TurnerConfig
     from sensing.lidar_mount import Mount
     from sim.lidar import Lidar
@@ -88,11 +88,11 @@ def test_map_then_detect_from_simulated_scans(tmp_path):
     mount = Mount.from_config(TurnerConfig().lidar)
     info = run_survey(plant, tmp_path, Lidar(mount=mount), SurveyParams(spacing_m=1.5))
     poses = read_poses(info["poses"])
-    counters = InputCounters()
-    frames = pcap_frames(info["pcap"], float(poses.t_s[0]), counters)
-    cloud, stats = build_map_from_frames(frames, poses, mount)
-    assert stats["frames_used"] == info["scans"] == counters.frames
-    assert counters.packets == info["packets"] and counters.dropped == 0
+    source = PacketInput()
+    cloud, stats = build_map_from_frames(pcap_frames(info["pcap"], source), poses, mount)
+    counters = source.counters()
+    assert stats["frames_used"] == info["scans"] == counters["frames"]
+    assert counters["packets"] == info["packets"] and counters["dropped"] == 0
     # UTM-sized map coordinates, kept in float64 through a PLY file
     write_cloud(tmp_path / "map.ply", cloud)
     again = read_cloud(tmp_path / "map.ply")
@@ -109,7 +109,7 @@ def test_mount_wrong_in_the_map_moves_the_windrows(tmp_path):
     """The map step really uses the mount: scans mapped with a wrong tilt put
     the crests elsewhere (a check that the lever arm and tilt are applied)."""
     from nav.windrows.mapping import build_map_from_frames, read_poses
-    from nav.windrows.scans import InputCounters, pcap_frames
+    from nav.windrows.scans import PacketInput, pcap_frames
     from sensing.lidar_mount import Mount
     from sim.lidar import Lidar
     from sim.survey import SurveyParams, run_survey
@@ -118,7 +118,7 @@ def test_mount_wrong_in_the_map_moves_the_windrows(tmp_path):
     mount = Mount(np.radians(15.0), 0.0, 0.0, (2.2, 0.0, 3.0))
     info = run_survey(plant, tmp_path, Lidar(mount=mount), SurveyParams(spacing_m=3.0))
     poses = read_poses(info["poses"])
-    frames = list(pcap_frames(info["pcap"], float(poses.t_s[0]), InputCounters()))
+    frames = list(pcap_frames(info["pcap"], PacketInput()))
     right, _ = build_map_from_frames(frames, poses, mount)
     wrong, _ = build_map_from_frames(
         frames, poses, Mount(np.radians(10.0), 0.0, 0.0, (2.2, 0.0, 3.0))

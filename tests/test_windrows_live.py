@@ -17,7 +17,7 @@ from scipy.spatial import cKDTree
 from nav.windrows.detect import detect
 from nav.windrows.live import LiveMap, LiveMapper
 from nav.windrows.mapping import build_map_from_frames, read_poses
-from nav.windrows.scans import InputCounters, pcap_frames
+from nav.windrows.scans import PacketInput, pcap_frames
 from sensing.lidar_mount import Mount
 from sim.lidar import Lidar
 from sim.plants import generate
@@ -32,7 +32,7 @@ def surveyed(tmp_path_factory):
     plant = generate(2, "short")
     live = LiveMap(MOUNT, plant.origin_xy, voxel_m=0.1)
     mapper = LiveMapper(live, MOUNT)
-    port = mapper.listen(0)
+    ports = mapper.listen()
     folder = tmp_path_factory.mktemp("survey")
     info = run_survey(
         plant,
@@ -40,7 +40,7 @@ def surveyed(tmp_path_factory):
         Lidar(mount=MOUNT),
         SurveyParams(spacing_m=1.5),
         live=mapper,
-        udp_to=("127.0.0.1", port),
+        udp_to=("127.0.0.1", ports["data"], ports["position"]),
     )
     return plant, live, info, mapper.finish()
 
@@ -51,7 +51,7 @@ def test_live_map_is_the_batch_map_voxelised(surveyed):
     mapper got every datagram the survey sent."""
     plant, live, info, counters = surveyed
     poses = read_poses(info["poses"])
-    frames = pcap_frames(info["pcap"], float(poses.t_s[0]), InputCounters())
+    frames = pcap_frames(info["pcap"], PacketInput())
     batch, _ = build_map_from_frames(frames, poses, MOUNT)
     cloud = live.cloud()
     assert counters["packets"] == info["packets"] == info["udp_sent"]

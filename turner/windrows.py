@@ -187,19 +187,20 @@ def _map(args: argparse.Namespace, config) -> int:
     }
     if Path(args.scans).suffix.lower() == ".pcap":
         from nav.windrows.mapping import build_map_from_frames
-        from nav.windrows.scans import InputCounters, pcap_frames
+        from nav.windrows.scans import PacketInput, pcap_frames
 
         if not Path(args.scans).is_file():
             raise ValueError(f"{args.scans}: no such PCAP file")
-        counters = InputCounters()
-        frames = pcap_frames(args.scans, float(poses.t_s[0]), counters)
-        cloud, stats = build_map_from_frames(frames, poses, mount, **limits)
+        source = PacketInput()
+        cloud, stats = build_map_from_frames(
+            pcap_frames(args.scans, source), poses, mount, **limits
+        )
         write_cloud(out, cloud)
-        c = counters.as_dict()
+        c = source.counters()
         print(
-            f"lidar input: {c['packets']} packets, {c['dropped']} dropped, {c['frames']} frames, "
-            f"{c['returns']:,} returns; {stats['frames_used']} frames within the poses "
-            f"({stats['outside_poses']} outside)"
+            f"lidar input: {c['packets']} packets, {c['dropped']} dropped, {c['frames']} frames "
+            f"({c['model']}, {c['return_mode']}, {c['rpm']} rpm); {stats['frames_used']} frames "
+            f"mapped, {stats['outside_poses']} outside the poses, {c['frames_untimed']} untimed"
         )
         print(f"{len(cloud):,} points in {time.perf_counter() - t0:.1f} s -> {out}")
         return 0

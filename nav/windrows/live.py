@@ -27,7 +27,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from nav.windrows.mapping import deskew
-from nav.windrows.scans import InputCounters, MapFrame
+from nav.windrows.scans import MapFrame, PacketInput
 from sensing.lidar_mount import Mount
 
 _BITS = 21  # per axis in the key: 2^21 voxels of 5 cm = 105 km
@@ -180,7 +180,7 @@ class LiveMapper:
 
         self.live = live
         self.mount = mount
-        self.counters = InputCounters()
+        self.input = PacketInput()
         self.frames_mapped = 0
         self.outside_poses = 0
         self._lock = threading.Lock()
@@ -200,12 +200,6 @@ class LiveMapper:
             self._xyz.append(local)
             self._att.append(attitude)
             self._drain()
-
-    def last_pose_s(self) -> float:
-        import time
-
-        with self._lock:
-            return float(self._t[-1][-1]) if self._t else time.time()
 
     def add_frame(self, frame: MapFrame) -> None:
         with self._lock:
@@ -247,28 +241,26 @@ class LiveMapper:
             self.live.add_local(world, len(frame.points_sensor_m))
             self.frames_mapped += 1
 
-    def listen(self, port: int, host: str = "127.0.0.1") -> int:
-        """Receive the LiDAR's datagrams on ``port`` (0: any free one) in a thread;
-        returns the port."""
-        import socket
+    def listen(self, host: str = "127.0.0.1", data_port: int = 0, position_port: int = 0) -> dict:
+        """Receive the LiDAR's datagrams (data and position ports; 0: any free one) in
+        a thread; returns the ports bound ({"data": ..., "position": ...})."""
         import threading
 
         from nav.windrows.scans import udp_frames
+        from sensing.velodyne.io import UdpPackets
 
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
-        sock.bind((host, port))
+        udp = UdpPackets(host, data_port, position_port)
 
         def run() -> None:
             try:
-                for frame in udp_frames(sock, self.last_pose_s, self.counters, self._stop):
+                for frame in udp_frames(udp, self.input, self._stop):
                     self.add_frame(frame)
             finally:
-                sock.close()
+                udp.close()
 
         self._thread = threading.Thread(target=run, name="live-mapper", daemon=True)
         self._thread.start()
-        return int(sock.getsockname()[1])
+        return dict(udp.ports)
 
     def finish(self, settle_s: float = 0.5) -> dict:
         """Stop listening (after ``settle_s`` for the last datagrams), map what the poses
@@ -282,7 +274,7 @@ class LiveMapper:
         with self._lock:
             self._drain(final=True)
         return {
-            **self.counters.as_dict(),
+            **self.input.counters(),
             "frames_mapped": self.frames_mapped,
             "frames_outside_poses": self.outside_poses,
         }
