@@ -3,9 +3,13 @@
 The machine's real job on a generated plant (sim/plants.py), each step a
 real command as an operator would run it:
 
-1. **Survey**: the tilted LiDAR driven round the windrows (sim/survey.py):
-   scans in the sensor frame and the fused poses recorded, and each scan
-   mapped as it arrives into the live voxel map (nav/windrows/live.py).
+1. **Survey**: the tilted VLP-32C driven round the windrows (sim/survey.py):
+   its packets recorded (``survey/lidar.pcap``, through the lidar package's
+   encoder and PCAP writer) and sent as UDP datagrams to the live mapper
+   (nav/windrows/live.py ``LiveMapper``: decoded as they arrive, each frame
+   mapped into the live voxel map once the fused poses cover it), the fused
+   poses recorded (``survey/poses.tum``); `turner windrows map` then maps the
+   PCAP as a recorded drive would (``batch_map.json``: its input counters).
 2. The windrows detected from the live map as the drive ends (timed from
    the survey's end: ``live_map.json``, summary ``live_map``) ->
    ``windrows.geojson``, ``plant.ply`` and ``map.png`` (or ``--map CLOUD``:
@@ -226,11 +230,11 @@ def _survey(plant, folder: Path, config, spacing_m: float, stage):
     the LiveMap)."""
     from nav.windrows.live import LiveMap, LiveMapper
     from sensing.lidar_mount import Mount
-    from sim.lidar import Lidar
+    from sim.lidar import Lidar, Vlp32cParams
     from sim.survey import SurveyParams, run_survey
 
     mount = Mount.from_config(config.lidar)
-    lidar = Lidar(mount=mount, seed=plant.seed)
+    lidar = Lidar(params=Vlp32cParams(), mount=mount, seed=plant.seed)
     live = LiveMap(mount, plant.origin_xy, voxel_m=LIVE_VOXEL_M)
     mapper = LiveMapper(live, mount)
     ports = mapper.listen("127.0.0.1")

@@ -81,12 +81,14 @@ def test_map_then_detect_from_simulated_scans(tmp_path):
     from nav.windrows.scans import PacketInput, pcap_frames
     from plc.config import TurnerConfig
     from sensing.lidar_mount import Mount
-    from sim.lidar import Lidar
+    from sim.lidar import Lidar, Vlp32cParams
     from sim.survey import SurveyParams, run_survey
 
     plant = generate(2, "short")
     mount = Mount.from_config(TurnerConfig().lidar)
-    info = run_survey(plant, tmp_path, Lidar(mount=mount), SurveyParams(spacing_m=1.5))
+    info = run_survey(
+        plant, tmp_path, Lidar(params=Vlp32cParams(), mount=mount), SurveyParams(spacing_m=1.5)
+    )
     poses = read_poses(info["poses"])
     source = PacketInput()
     cloud, stats = build_map_from_frames(pcap_frames(info["pcap"], source), poses, mount)
@@ -111,12 +113,14 @@ def test_mount_wrong_in_the_map_moves_the_windrows(tmp_path):
     from nav.windrows.mapping import build_map_from_frames, read_poses
     from nav.windrows.scans import PacketInput, pcap_frames
     from sensing.lidar_mount import Mount
-    from sim.lidar import Lidar
+    from sim.lidar import Lidar, Vlp32cParams
     from sim.survey import SurveyParams, run_survey
 
     plant = generate(2, "short")
     mount = Mount(np.radians(15.0), 0.0, 0.0, (2.2, 0.0, 3.0))
-    info = run_survey(plant, tmp_path, Lidar(mount=mount), SurveyParams(spacing_m=3.0))
+    info = run_survey(
+        plant, tmp_path, Lidar(params=Vlp32cParams(), mount=mount), SurveyParams(spacing_m=3.0)
+    )
     poses = read_poses(info["poses"])
     frames = list(pcap_frames(info["pcap"], PacketInput()))
     right, _ = build_map_from_frames(frames, poses, mount)

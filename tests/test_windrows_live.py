@@ -19,7 +19,7 @@ from nav.windrows.live import LiveMap, LiveMapper
 from nav.windrows.mapping import build_map_from_frames, read_poses
 from nav.windrows.scans import PacketInput, pcap_frames
 from sensing.lidar_mount import Mount
-from sim.lidar import Lidar
+from sim.lidar import Lidar, Vlp32cParams
 from sim.plants import generate
 from sim.survey import SurveyParams, run_survey
 from tests.windrow_truth import compare
@@ -37,7 +37,7 @@ def surveyed(tmp_path_factory):
     info = run_survey(
         plant,
         folder,
-        Lidar(mount=MOUNT),
+        Lidar(params=Vlp32cParams(), mount=MOUNT),
         SurveyParams(spacing_m=1.5),
         live=mapper,
         udp_to=("127.0.0.1", ports["data"], ports["position"]),

@@ -43,6 +43,7 @@ class PacketInput:
         self.decoder = Vlp32cDecoder()
         self.untimed = 0  # frames without a known time
         self.empty = 0
+        self.returns = 0  # in the frames given out
 
     def frames(self, items: Iterable[tuple[float, str, bytes]]) -> Iterator[MapFrame]:
         """The frames of these items (capture time, "data" | "position", payload);
@@ -66,11 +67,17 @@ class PacketInput:
         if not np.isfinite(frame.t_unix):
             self.untimed += 1
             return None
+        self.returns += len(frame.points_sensor_m)
         return MapFrame(frame.t_unix + frame.time_s, frame.points_sensor_m)
 
     def counters(self) -> dict:
         """packets, dropped (and why), frames, the frames left out; model, rpm, clock."""
-        return {**self.decoder.status(), "frames_untimed": self.untimed}
+        return {
+            **self.decoder.status(),
+            "returns": self.returns,
+            "frames_untimed": self.untimed,
+            "frames_empty": self.empty,
+        }
 
 
 def pcap_frames(path: str | Path, source: PacketInput) -> Iterator[MapFrame]:
