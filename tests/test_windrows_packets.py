@@ -142,3 +142,30 @@ def test_live_mapper_over_udp_counts_bad_datagrams(drive):
     assert c["frames"] == c["frames_mapped"] == info["scans"]
     assert c["frames_outside_poses"] == 0
     assert mapper.live.stats.returns == info["points"]
+
+
+def test_windrows_map_reads_a_pcap_and_prints_its_counters(drive, tmp_path, capsys):
+    """`turner windrows map lidar.pcap[.gz] --poses poses.tum`: the batch mapper on
+    the recording (gzip-compressed too), its input counters on stdout."""
+    import gzip
+    import shutil
+
+    from turner.cli import main
+
+    _plant, info, _cast = drive
+    packed = tmp_path / "lidar.pcap.gz"
+    with open(info["pcap"], "rb") as src, gzip.open(packed, "wb") as dst:
+        shutil.copyfileobj(src, dst)
+    out = tmp_path / "map.ply"
+    rc = main(["windrows", "map", str(packed), "--poses", info["poses"], "--out", str(out)])
+    printed = capsys.readouterr().out
+    assert rc == 0, printed
+    assert (
+        f"lidar input: {info['packets']} packets, 0 dropped, {info['scans']} frames (VLP-32C, "
+        "strongest, 600.0 rpm)" in printed
+    )
+    assert f"{info['scans']} frames mapped, 0 outside the poses, 0 untimed" in printed
+    assert out.stat().st_size > 0
+    rc = main(["windrows", "map", str(tmp_path / "no.pcap"), "--poses", info["poses"],
+               "--out", str(out)])  # fmt: skip
+    assert rc == 2 and "no such PCAP file" in capsys.readouterr().err

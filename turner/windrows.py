@@ -5,7 +5,7 @@ recording of the drive and the fused poses (nav's follow log, a
 ``t_s,x_m,y_m[,z_m],yaw_rad[,pitch_rad,roll_rad]`` CSV, or a TUM trajectory)
 become one georeferenced cloud, float64 (nav/windrows/mapping.py); the
 LiDAR's mount comes from the configuration's ``[lidar]`` section. SCANS is
-the sensor's packets as a PCAP (``.pcap``: decoded through
+the sensor's packets as a PCAP (``.pcap`` or ``.pcap.gz``: decoded through
 sensing/velodyne/, every return deskewed with the pose at its firing time;
 the input's counters, packets, dropped and frames, are printed), or per-scan
 clouds in the sensor frame from another driver (a folder of PCD/PLY named by
@@ -34,7 +34,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     m = sub.add_parser("map", help="scans + poses -> one georeferenced cloud")
     m.add_argument(
         "scans",
-        help="the LiDAR's packets (.pcap), or a folder of per-scan PCD/PLY files "
+        help="the LiDAR's packets (.pcap, .pcap.gz), or a folder of per-scan PCD/PLY files "
         "(named by time, s) or a CSV index",
     )
     m.add_argument("--poses", required=True, help="nav follow log, pose CSV or TUM trajectory")
@@ -185,7 +185,7 @@ def _map(args: argparse.Namespace, config) -> int:
         "voxel_m": args.voxel_m,
         "progress": say,
     }
-    if Path(args.scans).suffix.lower() == ".pcap":
+    if str(args.scans).lower().endswith((".pcap", ".pcap.gz")):
         from nav.windrows.mapping import build_map_from_frames
         from nav.windrows.scans import PacketInput, pcap_frames
 
