@@ -20,8 +20,10 @@ packet's firings are cast from the pose at the packet's time (the scan is
 skewed as a real one is), and the mapper puts every return where it was
 with the pose at its firing time (nav/windrows/mapping.py ``deskew``). To
 keep the bench's cost bounded one turn is kept every ``spacing_m`` of travel
-(a keyframing recorder), each from the cut behind the sensor, with a
-position packet before it; the time between keyframes carries no packets.
+(a keyframing recorder; at least one a second, since a longer silence of the
+sensor is a leap of its clock to the decoder), each from the cut behind the
+sensor, with a position packet before it; the time between keyframes
+carries no packets.
 ``turner windrows map`` decodes the PCAP and builds the plant's cloud (the
 batch path); the live mapper decodes the UDP datagrams through the same
 reader as they arrive, so the windrows can be detected as the drive ends.
@@ -71,7 +73,7 @@ class PoseNoise:
 @dataclass(frozen=True)
 class SurveyParams:
     offset_m: float = 4.5  # loop distance outside the windrows' bases
-    spacing_m: float = 0.5  # one LiDAR rotation kept every this much travel
+    spacing_m: float = 0.5  # one LiDAR turn kept every this much travel (at least 1 a second)
     speed_mps: float = 1.0
     pose_rate_hz: float = 20.0  # the fused pose log's rate
     start_unix_s: float = 1_798_185_600.0  # 2026-12-25 08:00:00 UTC
@@ -220,6 +222,7 @@ def run_survey(
     ``udp_to``: each rotation's packets also go there as UDP datagrams, paced
     as the sensor sends them; ``live``: the fused poses go there as the drive
     goes (map coordinates), ahead of the packets they georeference."""
+    from sensing.velodyne.decoder import JUMP_S
     from sensing.velodyne.io import PcapWriter
     from sensing.velodyne.packets import position_packet_for
     from sensing.velodyne.vlp32c import FIRING_CYCLE_S
@@ -275,10 +278,13 @@ def run_survey(
     # the whole packets of a turn that stay before the cut (150 at 600 rpm, 358.2 deg):
     # the next keyframe's first packet crosses it and completes the frame
     per_turn = math.floor(stream.sequences_per_turn / stream.per_packet)
-    # whole turns from the cut (the stream's phase), one kept every spacing_m; the
-    # first a pose interval after the first pose, the last two turns before the last
+    # whole turns from the cut (the stream's phase), one kept every spacing_m but at
+    # least one a JUMP_S (a longer silence of the sensor is a clock leap to the
+    # decoder); the first a pose interval after the first pose, the last two turns
+    # before the last
+    step = min(p.spacing_m / rotation_m, math.floor(JUMP_S / period_s))
     last_turn = (t_log[-1] - t0) / period_s - 2.0
-    n_turns = np.arange(math.ceil(2 * dt / period_s), last_turn, p.spacing_m / rotation_m)
+    n_turns = np.arange(math.ceil(2 * dt / period_s), last_turn, step)
     pose_span = _truth_between(plant, path, p.speed_mps, t0)
     udp = _Pacer(udp_to) if udp_to is not None else None
     points = packets = 0

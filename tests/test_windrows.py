@@ -87,7 +87,10 @@ def test_map_then_detect_from_simulated_scans(tmp_path):
     plant = generate(2, "short")
     mount = Mount.from_config(TurnerConfig().lidar)
     info = run_survey(
-        plant, tmp_path, Lidar(params=Vlp32cParams(), mount=mount), SurveyParams(spacing_m=1.5)
+        plant,
+        tmp_path,
+        Lidar(params=Vlp32cParams(), mount=mount),
+        SurveyParams(spacing_m=1.5, speed_mps=1.5),
     )
     poses = read_poses(info["poses"])
     source = PacketInput()
@@ -119,7 +122,10 @@ def test_mount_wrong_in_the_map_moves_the_windrows(tmp_path):
     plant = generate(2, "short")
     mount = Mount(np.radians(15.0), 0.0, 0.0, (2.2, 0.0, 3.0))
     info = run_survey(
-        plant, tmp_path, Lidar(params=Vlp32cParams(), mount=mount), SurveyParams(spacing_m=3.0)
+        plant,
+        tmp_path,
+        Lidar(params=Vlp32cParams(), mount=mount),
+        SurveyParams(spacing_m=3.0, speed_mps=3.0),
     )
     poses = read_poses(info["poses"])
     frames = list(pcap_frames(info["pcap"], PacketInput()))

@@ -38,7 +38,7 @@ def surveyed(tmp_path_factory):
         plant,
         folder,
         Lidar(params=Vlp32cParams(), mount=MOUNT),
-        SurveyParams(spacing_m=1.5),
+        SurveyParams(spacing_m=1.5, speed_mps=1.5),
         live=mapper,
         udp_to=("127.0.0.1", ports["data"], ports["position"]),
     )

@@ -32,7 +32,8 @@ DISTANCE_RESOLUTION_M = 0.004
 
 @pytest.fixture(scope="module")
 def drive(tmp_path_factory):
-    """A short survey (a turn every 6 m), the caster's returns of each turn kept."""
+    """A short, fast survey (a turn every 6 m, 0.6 m of travel in each: deskewed),
+    the caster's returns of each turn kept."""
     plant = generate(2, "short")
     cast: list[tuple[np.ndarray, np.ndarray]] = []
     original = survey.cast_turn
@@ -49,7 +50,7 @@ def drive(tmp_path_factory):
             plant,
             folder,
             Lidar(params=Vlp32cParams(), mount=MOUNT),
-            survey.SurveyParams(spacing_m=6.0),
+            survey.SurveyParams(spacing_m=6.0, speed_mps=6.0),  # a turn a second
         )
     finally:
         survey.cast_turn = original
@@ -59,7 +60,7 @@ def drive(tmp_path_factory):
 def test_decoded_returns_are_the_casters_within_the_format(drive):
     """survey -> PCAP -> the mapper's frames: one frame per turn, the returns in the
     order they were fired, each where the caster put it to within the format's
-    resolution (half the 4 mm distance unit along the ray, 0.01 deg across it),
+    resolution (2 mm: half the 4 mm distance unit; the rays are the decoder's own),
     at its firing time to the microsecond the packets carry."""
     _plant, info, cast = drive
     source = PacketInput()
@@ -71,8 +72,7 @@ def test_decoded_returns_are_the_casters_within_the_format(drive):
     for frame, (points, t_fire) in zip(frames, cast, strict=True):
         assert len(frame.points_sensor_m) == len(points)
         miss = np.linalg.norm(frame.points_sensor_m - points, axis=1)
-        allowed = DISTANCE_RESOLUTION_M / 2 + np.linalg.norm(points, axis=1) * math.radians(0.01)
-        assert np.all(miss <= allowed + 1e-4), float((miss - allowed).max())
+        assert miss.max() <= DISTANCE_RESOLUTION_M / 2 + 1e-5
         assert np.abs(frame.t_s - t_fire).max() < 5e-6
 
 
