@@ -495,6 +495,11 @@ def _report(
         lat is not None and lat <= MAX_LATERAL_ERROR_M,
     )
     detection = json.loads((out / "windrows.geojson").read_text()).get("detection", {})
+    live_in = detection.get("live_map", {}).get("input")
+    if live_in is not None:  # the survey's packets reached the live map, every return
+        row("live_map_packets_dropped", 0, live_in["dropped"], live_in["dropped"] == 0)
+        cast = detection["live_map"]["survey"]["points"]
+        row("live_map_returns", cast, live_in["returns"], live_in["returns"] == cast)
     route_info = json.loads((out / "route.geojson").read_text()).get("route", {})
     extra = {
         **wsum,
