@@ -43,6 +43,7 @@ from pathlib import Path as FilePath
 from typing import Any, TextIO
 
 from nav.controller import CONTROLLER_RATE_HZ, CONTROLLERS, make_controller
+from nav.fix_policy import FixPolicy, FixPolicyParams, SpeedLevel
 from nav.follow_plan import FollowError, FollowPlan, SensorConfig
 from nav.fusion import Inbox, SensorFusion
 from nav.tracker import TrackerParams, TrackerState
@@ -79,6 +80,8 @@ LOG_COLUMNS = (
     "gnss_clock_trusted",
     "gnss_clock_jumps",
     "ntrip_rtcm_age_s",
+    "nav_policy",  # the fix policy's level (nav/fix_policy.py): full, creep, stop
+    "speed_cap_mps",  # the speed it allows now, ramped (empty: no cap)
     "imu_ok",  # an IMU sample within [sensors.imu] timeout_s
     "imu_clock_offset_s",  # the IMU's own clock against this computer's (Xbus)
     "imu_clock_drift_ppm",
@@ -111,6 +114,7 @@ class FollowSettings:
     compost_windrows: str | None = None  # detected windrows (GeoJSON) to name a reading's
     imu_port: str | None = None  # None: [sensors.imu] port
     imu_raw_log: str | None = None  # the Xbus bytes as they came off the port
+    fix_policy: FixPolicyParams = field(default_factory=FixPolicyParams)  # speed by the fix
 
     def __post_init__(self) -> None:
         if self.controller is not None and self.controller not in CONTROLLERS:
@@ -191,8 +195,13 @@ class Follower:
         # Degraded: the IMU is silent (no yaw rate to predict with). While following,
         # the machine is brought to a stop and held; once the IMU is back and the
         # machine stands, following resumes from where it stands.
+        # The same degraded state stops and holds on a poor fix (nav/fix_policy.py:
+        # DGPS or worse, no fix, a large sigma); RTK float creeps. Both ramp the
+        # speed cap with the tracker's acceleration limits.
         self.degraded = ""
         self.degraded_events = 0
+        self.fix_policy = FixPolicy(settings.fix_policy)
+        self.speed_cap_mps = math.inf  # inf: no cap (full speed)
         self.max_abs_cross_track_m = 0.0
         self._sum_e2 = 0.0
         self._n_e = 0
@@ -223,7 +232,7 @@ class Follower:
             if f.ready and self.start_unix is None:  # before the start: where it stands
                 self.status = self.tracker_status(now)
             return self.command
-        if self._degraded(now):
+        if self._degraded(now, dt_s):
             self.command = (0.0, 0.0, False)
             return self.command
         t = now - (self.start_unix or now)
@@ -237,6 +246,10 @@ class Follower:
             self.tracker.set_drum(limits_on)
         v, w, status = self.tracker.step(f.pose_at(now), dt_s)
         self.status = status
+        cap = self.speed_cap_mps
+        if v > cap:  # the fix policy's cap: the same curvature, slower
+            w = w * cap / v
+            v = cap
         if status.state in (TrackerState.FOLLOWING, TrackerState.STOPPING):
             e = abs(status.cross_track_m)
             self.max_abs_cross_track_m = max(self.max_abs_cross_track_m, e)
@@ -250,24 +263,62 @@ class Follower:
         self.command = (v, w, drum and self.phase == "follow")
         return self.command
 
-    def _degraded(self, now: float) -> bool:
-        """The IMU-silence policy (see ``degraded``): True while the command is a stop."""
+    def _degraded(self, now: float, dt_s: float) -> bool:
+        """The IMU-silence and fix policies (see ``degraded``): True while the command
+        is a stop. A poor fix ramps the speed cap down first (the tracker steers
+        meanwhile), then holds; a silent IMU stops at once (no yaw rate to steer on)."""
         f = self.fusion
+        level = self._fix_level(now)
+        self._ramp_speed_cap(dt_s)
         if f.imu_silent(now):
             if not self.degraded:
                 self.degraded_events += 1
             self.degraded = "IMU silent: stopping"
             return True
+        if level == SpeedLevel.STOP:
+            if not self.degraded:
+                self.degraded_events += 1
+            holding = self.speed_cap_mps <= 0.0 and f.standing
+            self.degraded = f"{self.fix_policy.reason}: {'holding' if holding else 'stopping'}"
+            return self.speed_cap_mps <= 0.0
         if not self.degraded:
             return False
         if not f.standing:
-            self.degraded = "IMU back: waiting for standstill"
+            what = "fix" if self.degraded.startswith(("fix", "no fix")) else "IMU"
+            self.degraded = f"{what} back: waiting for standstill"
             return True
         # Back, standing: resume on the path from here, from standstill.
         s = float(getattr(self.status, "s_m", 0.0))
         self.tracker.reset(s)
+        self.speed_cap_mps = min(self.speed_cap_mps, 0.0)  # and ramp up from it
+        self._ramp_speed_cap(dt_s)
         self.degraded = ""
         return False
+
+    def _fix_level(self, now: float) -> SpeedLevel:
+        """The fix policy's level for the fix and the filter's sigma now."""
+        f = self.fusion
+        est = f.ekf.estimate()
+        sigma = math.hypot(est.sigma_x_m, est.sigma_y_m)
+        age = now - f.fix_t if f.fix_t is not None else math.inf
+        return self.fix_policy.update(now, f.fix_quality, sigma, age)
+
+    def _ramp_speed_cap(self, dt_s: float) -> None:
+        """Bring the cap to the level's share of the plan's speed within the tracker's
+        acceleration limits (the PLC's, with their margin): never a step."""
+        full = self.plan.speed_mps
+        target = self.fix_policy.fraction * full
+        cap = self.speed_cap_mps
+        if math.isinf(cap):
+            if target >= full:
+                return
+            cap = abs(self.command[0])  # from what is commanded now
+        lim = self.tracker.active_limits
+        if target < cap:
+            cap = max(target, cap - lim.linear_decel_mps2 * dt_s)
+        else:
+            cap = min(target, cap + lim.linear_accel_mps2 * dt_s)
+        self.speed_cap_mps = math.inf if cap >= full else cap
 
     def tracker_status(self, now: float):
         """Where the machine is on the path, without stepping the tracker."""
@@ -347,6 +398,8 @@ class Follower:
             f.fix_quality.name,
             *cov_row,
             *_gnss_row(f, now),
+            self.fix_policy.level.value,
+            "" if math.isinf(self.speed_cap_mps) else f"{self.speed_cap_mps:.4f}",
             *self._imu_row(now),
         )
 
@@ -526,8 +579,18 @@ def _progress(f: Follower, t: float) -> str:
         f"e_y={st.cross_track_m * 1e3:+6.1f} mm  e_psi={math.degrees(st.heading_error_rad):+6.2f} "
         f"deg  V={v:+.3f} m/s  w={w:+.4f} rad/s  drum={'on ' if drum else 'off'}  "
         f"sigma={sigma * 1e3:.1f} mm  fix={f.fusion.fix_quality.name}  PLC {f.plc_mode}"
-        f"{_imu_progress(f)}{_clock_note(f.fusion)}"
+        f"{_policy_progress(f)}{_imu_progress(f)}{_clock_note(f.fusion)}"
     )
+
+
+def _policy_progress(f: Follower) -> str:
+    """Why the speed is capped: the fix policy's level, its reason, the share allowed."""
+    p = f.fix_policy
+    if p.level == SpeedLevel.FULL and math.isinf(f.speed_cap_mps):
+        return ""
+    share = 1.0 if math.isinf(f.speed_cap_mps) else f.speed_cap_mps / f.plan.speed_mps
+    why = "" if f.degraded else f" ({p.reason})"  # else DEGRADED (...) says it
+    return f"  {p.level.value.upper()} speed x{share:.2f}{why}"
 
 
 def _clock_note(fusion: Any) -> str:

@@ -273,9 +273,11 @@ def _gnss_summary(gnss: GnssInput, ntrip: NtripClient | None) -> str:
 
 def _summary_line(f: Follower) -> str:
     where = f"FOLLOW {'DONE' if f.phase == 'done' else 'ABORTED: ' + f.reason}"
+    spells = {level.value: n for level, n in f.fix_policy.spells.items()}
     return (
         f"{where}; cross-track error (estimated) max {f.max_abs_cross_track_m * 1e3:.1f} mm, "
-        f"rms {f.rms_cross_track_m * 1e3:.1f} mm"
+        f"rms {f.rms_cross_track_m * 1e3:.1f} mm; fix policy: creep {spells['creep']}, "
+        f"stop {spells['stop']}, degraded spells {f.degraded_events}"
     )
 
 

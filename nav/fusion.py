@@ -328,6 +328,7 @@ class SensorFusion:
         self.fix_sigma_en_m: tuple[float, float] | None = None  # the last fix's white noise
         self.fixed_since_t: float | None = None  # RTK fixed without a break since (unix s)
         self.first_fixed_t: float | None = None  # the first RTK fixed solution (unix s)
+        self.fix_t: float | None = None  # the last GGA with a position (unix s, received)
         self.gnss_clock: Any = None  # the receiver's SensorClock (nav/gnss_port.py), for the log
         self.ntrip: Any = None  # the NTRIP client (nav/ntrip_client.py), for the log
 
@@ -442,6 +443,7 @@ class SensorFusion:
         if not fix.has_position or fix.h_m is None:
             self.counters.no_fix += 1
             return
+        self.fix_t = t_rx
         age = (self.t if self.t is not None else t_rx) - epoch
         if not -0.2 < age < MAX_FIX_AGE_S:
             self.counters.stale_fixes += 1

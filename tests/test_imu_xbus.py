@@ -17,6 +17,7 @@ from nav.fusion import AttitudeSample, EncoderSample, ImuSample, Inbox, InputCou
 from nav.imu_xbus import XbusReader, machine_attitude, machine_yaw_rate
 from plc.config import TurnerConfig
 from sensing.frames import LocalFrame
+from sensing.nmea import FixQuality
 from sensing.xbus import MtData2, encode_mtdata2, quaternion_from_euler
 from sim.xbus_imu import XbusImu, XbusPort
 from siteconf.config import DEFAULT_ORIGIN
@@ -130,6 +131,7 @@ def _following(tmp_path, timeout_s: float = 0.2):
     fusion.ekf.initialize(0.0, 0.0, 0.0)
     # The start also waits for an RTK fixed solution held for the settle time: held.
     fusion.fixed_since_t = fusion.first_fixed_t = 1_799_999_000.0
+    fusion.fix_quality = FixQuality.RTK_FIXED  # and fresh (``fix_t``): the fix policy's full speed
     follower = Follower(FollowSettings(plan=load_plan(plan_file)), TurnerConfig(), fusion)
     return fusion, follower
 
@@ -149,6 +151,7 @@ def test_imu_silence_stops_the_follower_and_its_return_resumes(tmp_path) -> None
         if imu:
             fusion.apply(ImuSample(t, 0.0))
         fusion.apply(EncoderSample(t, speed_radps, speed_radps))
+        fusion.fix_t = t
         return follower.tick(t, dt)
 
     for _ in range(150):  # settle at standstill, then follow for a second

@@ -24,7 +24,7 @@ def read_log(path: str | FilePath) -> dict[str, np.ndarray]:
     with open(path, newline="") as fh:
         rows = list(csv.DictReader(fh))
     out: dict[str, np.ndarray] = {}
-    text = {"phase", "tracker", "plc_mode", "fix"}
+    text = {"phase", "tracker", "plc_mode", "fix", "nav_policy"}
     for col in LOG_COLUMNS:
         values = [r.get(col, "") or "" for r in rows]
         if col in text:

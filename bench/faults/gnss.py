@@ -10,9 +10,11 @@ from the run folder:
   Navigation's log must show the fix degrade (RTK float or worse) and the
   position covariance grow during the outage, the fix back to RTK fixed
   within ``REFIX_BOUND_S`` of the caster's return (the receiver's own time
-  to fix plus the client's reconnect backoff), navigation going on or
-  stopping by its own policy (it ends with its summary), and the bus clean:
-  no command above a limit, nothing from the PLC after the disable.
+  to fix plus the client's reconnect backoff), navigation slowing to its creep
+  speed or stopping by its fix policy (nav/fix_policy.py) while the fix is
+  degraded and back to full speed after RTK fixed returned (it ends with its
+  summary), and the bus clean: no command above a limit, nothing from the PLC
+  after the disable.
 * ``ntrip_bad_credentials``: the whole stack; navigation started with a
   wrong password (the caster answers 401) and then with a credentials file
   that lacks the password: each time exit 2 at start with a message naming
@@ -41,11 +43,13 @@ from typing import Any
 import numpy as np
 
 from bench.vm import time_scale
+from nav.fix_policy import FixPolicyParams
 
 OUTAGE_AFTER_S = 5.0  # after navigation starts to follow
 OUTAGE_S = 30.0
 REFIX_BOUND_S = 12.0  # the receiver's 3 s to fix + the client's backoff (<= 5 s) + epochs
 _DEGRADED = ("RTK_FLOAT", "DGPS", "SINGLE", "INVALID")
+RAMP_S = 3.0  # the speed cap's ramp to creep or zero (tracker's deceleration) is done by then
 
 
 def _row(name: str, expected: str, ok: bool, reaction_s: float | None, detail: dict) -> dict:
@@ -87,7 +91,8 @@ def ntrip_outage_row(out: Path) -> dict[str, Any]:
     name = "ntrip_outage"
     expected = (
         f"caster gone {OUTAGE_S:.0f} s in the windrow job: fix degrades, covariance grows, "
-        f"RTK fixed again <= {REFIX_BOUND_S:.0f} s after it returns; commands within limits"
+        f"navigation slows or stops, RTK fixed again <= {REFIX_BOUND_S:.0f} s after it "
+        f"returns, then full speed again; commands within limits"
     )
     run = out / name
     run.mkdir(parents=True, exist_ok=True)
@@ -132,6 +137,31 @@ def ntrip_outage_row(out: Path) -> dict[str, Any]:
     detail["speed_degraded_max_mps"] = (
         round(float(np.nanmax(speed[degraded])), 3) if degraded.any() else None
     )
+    # The fix policy: creep or stop while the fix is degraded (after the cap's ramp),
+    # full speed again after RTK fixed returned.
+    policy = log["nav_policy"]
+    detail["policy_during"] = sorted(set(policy[during].tolist()) - {""})
+    settled = degraded & (t >= (t[degraded][0] if degraded.any() else math.inf) + RAMP_S)
+    capped_max = float(np.nanmax(speed[settled])) if settled.any() else math.nan
+    creep_bound = FixPolicyParams().creep_fraction * (detail["speed_before_mps"] or 0.0) + 0.01
+    detail["speed_degraded_after_ramp_max_mps"] = (
+        None if math.isnan(capped_max) else round(capped_max, 3)
+    )
+    detail["creep_bound_mps"] = round(creep_bound, 3)
+    slowed = settled.any() and capped_max <= creep_bound and bool(np.all(policy[settled] != "full"))
+    detail["slowed_or_stopped"] = bool(slowed)
+    resumed = np.flatnonzero(
+        (refix.size > 0)
+        & (t >= (t[refix[0]] if refix.size else math.inf))
+        & (policy == "full")
+        & (speed > creep_bound)
+    )
+    detail["resumed_after_refix_s"] = (
+        round(float(t[resumed[0]] - t[refix[0]]), 2) if resumed.size else None
+    )
+    detail["speed_after_max_mps"] = (
+        round(float(np.nanmax(speed[after])), 3) if after.any() else None
+    )
     done = _done_line(run / "nav.log")
     follow = next(
         (ln for ln in (run / "nav.log").read_text().splitlines() if ln.startswith("FOLLOW ")), ""
@@ -150,6 +180,7 @@ def ntrip_outage_row(out: Path) -> dict[str, Any]:
     ok &= fixed_before and bool(degraded.any())
     ok &= cov_during > 2.0 * cov_before
     ok &= refix_s is not None and refix_s <= REFIX_BOUND_S
+    ok &= bool(slowed) and bool(resumed.size)
     ok &= bool(done) and bool(follow)  # navigation ended by its own policy, with its summary
     ok &= (detail["ntrip_connects"] or 0) >= 2
     ok &= summary.get("limit_violations") == 0 and summary.get("plc_frames_after_disable") == 0
