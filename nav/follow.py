@@ -24,7 +24,10 @@ and the PLC reaches AUTO), then follow: ``SCRIPT START unix_s=...`` is printed
 at that instant (the bench runner aligns its time axis on it, as for
 ``--script``). At the path's end the tracker holds zero; if the PLC leaves
 AUTO while following (safe stop, disable, maintenance switch) navigation
-stops following and commands zero: resuming is an operator act.
+stops following and commands zero: resuming is an operator act. While
+following, the fix decides the speed (nav/fix_policy.py): RTK float or a large
+filter sigma creeps, DGPS, autonomous or no fix stops and holds (the degraded
+state a silent IMU uses), RTK fixed back resumes after a settle time.
 
 The plan and the sensors file: nav/follow_plan.py; the process from start to
 end: nav/follow_run.py; the log, afterwards: bench/analysis/follow.py.
