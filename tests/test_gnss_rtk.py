@@ -335,6 +335,12 @@ def test_simulated_receiver_on_a_pty_fixes_on_the_rtcm_navigation_writes():
         port = GnssPort(line.path, 115200, lambda t, m, g: got.append(m))
         port.start()
         try:
+            # pyserial flushes the tty's input when it opens: the receiver talks after
+            # that (on a loaded host the reader's thread can open late).
+            deadline = time.monotonic() + 10.0
+            while port.counters.connects == 0 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            time.sleep(0.05)
             for k in range(800):  # 8 s of the receiver's time, faster than real time
                 t = k * 0.01
                 if k % 50 == 0:  # the NTRIP client's forwarding, 2 Hz
