@@ -343,7 +343,7 @@ def test_simulated_receiver_on_a_pty_fixes_on_the_rtcm_navigation_writes():
             time.sleep(0.05)
             for k in range(800):  # 8 s of the receiver's time, faster than real time
                 t = k * 0.01
-                if k % 50 == 0:  # the NTRIP client's forwarding, 2 Hz
+                if k >= 100 and k % 50 == 0:  # the NTRIP client's forwarding from 1 s, 2 Hz
                     port.write(rtcm_epoch(1_798_200_000.0 + t, 1, (4.0e6, 1.2e6, 4.7e6)))
                 frames = len(rtcm.feed(line.take_received()))
                 sim.corrections_received(t, frames)
