@@ -44,6 +44,7 @@ import numpy as np
 
 from bench.vm import time_scale
 from nav.fix_policy import FixPolicyParams
+from siteconf.config import SiteConfig
 
 OUTAGE_AFTER_S = 5.0  # after navigation starts to follow
 OUTAGE_S = 30.0
@@ -143,7 +144,10 @@ def ntrip_outage_row(out: Path) -> dict[str, Any]:
     detail["policy_during"] = sorted(set(policy[during].tolist()) - {""})
     settled = degraded & (t >= (t[degraded][0] if degraded.any() else math.inf) + RAMP_S)
     capped_max = float(np.nanmax(speed[settled])) if settled.any() else math.nan
-    creep_bound = FixPolicyParams().creep_fraction * (detail["speed_before_mps"] or 0.0) + 0.01
+    # Creep is a share of the plan's cruise speed (the route's), not of whatever speed
+    # the machine had in the 3 s before the outage (slower on a windrow than between).
+    plan_mps = max(SiteConfig().route.speed_mps, detail["speed_before_mps"] or 0.0)
+    creep_bound = FixPolicyParams().creep_fraction * plan_mps + 0.01
     detail["speed_degraded_after_ramp_max_mps"] = (
         None if math.isnan(capped_max) else round(capped_max, 3)
     )
