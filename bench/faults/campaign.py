@@ -15,6 +15,18 @@ from bench.observe import TOLERANT_STACK
 from bench.vm import time_scale
 
 
+def _broken_row(name: str, expected: str, err: Exception) -> dict:
+    """A run that broke is a failed row, not a broken campaign."""
+    return {
+        "fault": name,
+        "expected": expected,
+        "reaction_s": None,
+        "peak_track_speed_after_mps": None,
+        "passed": False,
+        "detail": {"error": f"{type(err).__name__}: {err}"},
+    }
+
+
 def run_campaign(args: Any) -> int:
     if args.list:
         for f in FAULTS:
@@ -55,14 +67,7 @@ def run_campaign(args: Any) -> int:
         try:
             row = run_fault(fault, out, stack_kw)
         except Exception as err:  # a broken run is a failed row, not a broken campaign
-            row = {
-                "fault": fault.name,
-                "expected": fault.expected,
-                "reaction_s": None,
-                "peak_track_speed_after_mps": None,
-                "passed": False,
-                "detail": {"error": f"{type(err).__name__}: {err}"},
-            }
+            row = _broken_row(fault.name, fault.expected, err)
         rows.append(row)
         _print_row(row)
         (out / "faults.json").write_text(json.dumps(rows, indent=2) + "\n")  # so far
@@ -71,14 +76,7 @@ def run_campaign(args: Any) -> int:
         try:
             row = GNSS_ROWS[name][1](out)
         except Exception as err:  # a broken run is a failed row, not a broken campaign
-            row = {
-                "fault": name,
-                "expected": GNSS_ROWS[name][0],
-                "reaction_s": None,
-                "peak_track_speed_after_mps": None,
-                "passed": False,
-                "detail": {"error": f"{type(err).__name__}: {err}"},
-            }
+            row = _broken_row(name, GNSS_ROWS[name][0], err)
         rows.append(row)
         _print_row(row)
         (out / "faults.json").write_text(json.dumps(rows, indent=2) + "\n")

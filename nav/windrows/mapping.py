@@ -274,18 +274,7 @@ def build_map_from_frames(
         stats["frames_used"] += 1
         if k % 50 == 0:
             say(f"frame {k + 1}")
-    if not parts:
-        raise PoseError(
-            "no LiDAR frame lies within the poses' time span "
-            f"({poses.t_s[0]:.3f} .. {poses.t_s[-1]:.3f} s)"
-        )
-    cloud = np.vstack(parts)
-    if voxel_m > 0:
-        cloud = voxel_thin(cloud, voxel_m)
-    cloud[:, 0] += origin[0] + offset_xy[0]
-    cloud[:, 1] += origin[1] + offset_xy[1]
-    stats["points"] = int(len(cloud))
-    return cloud, stats
+    return _assembled(parts, "LiDAR frame", poses, origin, offset_xy, voxel_m, stats)
 
 
 def build_map(
@@ -329,9 +318,22 @@ def build_map(
         if k >= next_report:
             say(f"scan {k + 1}/{len(scans)}")
             next_report = k + max(1, len(scans) // 10)
+    return _assembled(parts, "scan", poses, origin, offset_xy, voxel_m, stats)
+
+
+def _assembled(
+    parts: list[np.ndarray],
+    what: str,
+    poses: Trajectory,
+    origin: np.ndarray,
+    offset_xy: tuple[float, float],
+    voxel_m: float,
+    stats: dict,
+) -> tuple[np.ndarray, dict]:
+    """The placed parts as one map cloud in map coordinates (thinned), its size in stats."""
     if not parts:
         raise PoseError(
-            "no scan lies within the poses' time span "
+            f"no {what} lies within the poses' time span "
             f"({poses.t_s[0]:.3f} .. {poses.t_s[-1]:.3f} s)"
         )
     cloud = np.vstack(parts)
