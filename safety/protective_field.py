@@ -90,6 +90,7 @@ class FieldParams:
     warning_min_m: float = 3.0
     min_object_height_m: float = 0.2
     min_points: int = 4
+    min_surface_points: int = 2  # returns a cell needs to show the surface (dust comes alone)
     face_m: float = 0.6  # returns this far above their cell's lowest: a vertical face
     cell_m: float = 0.25  # along the path
     cell_across_m: float = 0.125  # across it (a windrow's flank spans less height in one)
@@ -445,7 +446,10 @@ def _object_cells(
     cell = i_d * n_s + i_s  # columns along the path are contiguous
     low = np.full(n_s * n_d, np.inf)
     np.minimum.at(low, cell, z)
-    low = low.reshape(n_d, n_s)
+    # A cell is a surface seen only with ``min_surface_points`` returns: a
+    # lone return (dust in the air, one ray over a shadow) shows no surface.
+    n_ret = np.bincount(cell, minlength=n_s * n_d)
+    low = np.where(n_ret >= p.min_surface_points, low, np.inf).reshape(n_d, n_s)
     w = max(1, int(round(p.envelope_m / c)))
     g = p.surface_slope * c  # the surface may rise or fall this much per cell
     behind, ahead = _sliding_minima(low, w, g)
@@ -457,6 +461,7 @@ def _object_cells(
         np.where(np.isfinite(behind), behind, -np.inf), np.where(np.isfinite(ahead), ahead, -np.inf)
     )
     seen_behind = np.isfinite(behind)
+    trusted = seen_behind & np.isfinite(low)
     known = np.full(n_s * n_d, -np.inf)
     carried_xy, carried_z = np.empty((0, 2)), np.empty(0)
     if surface_xy_m is not None and len(surface_xy_m):
@@ -466,10 +471,11 @@ def _object_cells(
             np.int64
         )
         np.maximum.at(known, ki, surface_z_m[inside])
-        # A remembered sample is carried on, unchanged, while its cell has no
-        # side behind in view (never re-derived from itself: it cannot creep).
+        # A remembered sample is carried on, unchanged, until this frame
+        # trusts its cell anew (never re-derived from itself: it cannot
+        # creep); a cell between two rings, with no return of its own, keeps it.
         keep = np.zeros(len(ks), dtype=bool)
-        keep[np.flatnonzero(inside)] = ~seen_behind.ravel()[ki]
+        keep[np.flatnonzero(inside)] = ~trusted.ravel()[ki]
         carried_xy, carried_z = surface_xy_m[keep], surface_z_m[keep]
     known = known.reshape(n_d, n_s)
     # Fill a hole in the remembered surface from its neighbours (the cells of
@@ -483,7 +489,6 @@ def _object_cells(
     known = np.where(np.isfinite(known), known, around)
     # The remembered surface stands in only for a side behind that is not seen.
     ref = np.where(seen_behind, ref, np.maximum(ref, known))
-    trusted = seen_behind & np.isfinite(low)
     ref = np.where(np.isfinite(ref), ref, low)  # a lone cell: its own lowest return
     # A cell on a flank (a windrow's side) spans a height across it: allow the
     # smaller of the steps to its neighbours across the path.
