@@ -27,7 +27,12 @@ give a reference at the surface itself, and only something that rises and
 falls again within a few metres along the path (a person, a wheel, a
 heap crossed sideways) stands above it. A cell with at least ``min_points``
 returns more than ``min_object_height_m`` above its reference is an object;
-single stray returns (dust) never are. A cell with ``min_points`` returns more
+single stray returns (dust) never are. Nor is a lone return any other
+cell's reference or a break in its shadow: a cell is another's side behind
+or ahead, or the surface seen beyond a shadow, only with
+``min_surface_points`` returns (a ring crossing the surface leaves several
+in a cell; the drum's dust, in the air, one here and there, and over a
+shadow it would lift the reference of the low object hiding there). A cell with ``min_points`` returns more
 than ``face_m`` above its own lowest return is a vertical face (a person
 standing, a loader), whatever is seen beyond it: a windrow's end rises over
 metres, never that steeply within one cell.
@@ -51,7 +56,9 @@ ahead of the front; a low object that was seen there is still there when it
 enters the protective field unseen. ``ObjectMemory`` keeps object cells seen
 in the frames before (with their top) and moves them with the machine's
 measured motion while the lowest beam passes above their top (``visible``);
-where the sensor sees them, the current frame alone decides. An object cell
+where the sensor sees them, the current frame alone decides. The surface
+the frames before trusted is kept the same way, sample by sample, until a
+frame trusts its cell anew (a cell between two rings keeps it). An object cell
 also needs one near it in the frame before (``confirm_m``): noise and dust
 that light up one frame are no object.
 """
@@ -90,7 +97,7 @@ class FieldParams:
     warning_min_m: float = 3.0
     min_object_height_m: float = 0.2
     min_points: int = 4
-    min_surface_points: int = 2  # returns a cell needs to show the surface (dust comes alone)
+    min_surface_points: int = 2  # returns a cell needs to be another's side behind or ahead
     face_m: float = 0.6  # returns this far above their cell's lowest: a vertical face
     cell_m: float = 0.25  # along the path
     cell_across_m: float = 0.125  # across it (a windrow's flank spans less height in one)
@@ -446,16 +453,18 @@ def _object_cells(
     cell = i_d * n_s + i_s  # columns along the path are contiguous
     low = np.full(n_s * n_d, np.inf)
     np.minimum.at(low, cell, z)
-    # A cell is a surface seen only with ``min_surface_points`` returns: a
-    # lone return (dust in the air, one ray over a shadow) shows no surface.
-    n_ret = np.bincount(cell, minlength=n_s * n_d)
-    low = np.where(n_ret >= p.min_surface_points, low, np.inf).reshape(n_d, n_s)
+    low = low.reshape(n_d, n_s)
+    # A cell is a surface seen, for the cells along its column, only with
+    # ``min_surface_points`` returns: a lone return (dust in the air over a
+    # shadow) is no side behind or ahead of another cell, and cuts no shadow.
+    n_ret = np.bincount(cell, minlength=n_s * n_d).reshape(n_d, n_s)
+    low_seen = np.where(n_ret >= p.min_surface_points, low, np.inf)
     w = max(1, int(round(p.envelope_m / c)))
     g = p.surface_slope * c  # the surface may rise or fall this much per cell
-    behind, ahead = _sliding_minima(low, w, g)
+    behind, ahead = _sliding_minima(low_seen, w, g)
     # What lies beyond a cell's shadow is no reference for the cell.
     top_k = _kth_highest(z, cell, n_s * n_d, p.min_points).reshape(n_d, n_s)
-    hides = hides_beyond(low, top_k, s0, p)
+    hides = hides_beyond(low_seen, top_k, s0, p)
     ahead = np.where(hides, np.inf, ahead)
     ref = np.maximum(
         np.where(np.isfinite(behind), behind, -np.inf), np.where(np.isfinite(ahead), ahead, -np.inf)

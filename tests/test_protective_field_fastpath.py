@@ -5,7 +5,9 @@ regions (``region_box_m``) before any per-return work, and guard/node.py's
 ``GuardNode.on_frame`` cuts it in the sensor frame before the transform to
 the body frame. Below is the judge as it was before that (whole frames,
 every rule counting over all returns; copied unchanged but for the ``ref_``
-names), and the node's frame path as it was; both run on the same frames
+names and the rules changed since in both: a lone return is no side behind
+or ahead and cuts no shadow, a remembered surface sample is kept until its
+cell is trusted anew), and the node's frame path as it was; both run on the same frames
 and every field of every verdict, the object places and the blind-zone
 memory after each frame must be equal: caster frames of the demo plant with
 a person standing, a person lying, a wheel loader, dust, NaN rows, a dirty
@@ -180,21 +182,26 @@ def ref_object_cells(
     low = np.full(n_s * n_d, np.inf)
     np.minimum.at(low, cell, z)
     low = low.reshape(n_d, n_s)
+    # A lone return (dust in the air over a shadow) is no side behind or
+    # ahead of another cell and cuts no shadow.
+    n_ret = np.bincount(cell, minlength=n_s * n_d).reshape(n_d, n_s)
+    low_seen = np.where(n_ret >= p.min_surface_points, low, np.inf)
     w = max(1, int(round(p.envelope_m / c)))
     g = p.surface_slope * c  # the surface may rise or fall this much per cell
     behind = np.full_like(low, np.inf)
     ahead = np.full_like(low, np.inf)
     for k_shift in range(1, w + 1):  # one-sided sliding minima along the path
-        behind[:, k_shift:] = np.minimum(behind[:, k_shift:], low[:, :-k_shift] + g * k_shift)
-        ahead[:, :-k_shift] = np.minimum(ahead[:, :-k_shift], low[:, k_shift:] + g * k_shift)
+        behind[:, k_shift:] = np.minimum(behind[:, k_shift:], low_seen[:, :-k_shift] + g * k_shift)
+        ahead[:, :-k_shift] = np.minimum(ahead[:, :-k_shift], low_seen[:, k_shift:] + g * k_shift)
     # What lies beyond a cell's shadow is no reference for the cell.
     top_k = ref_kth_highest(z, cell, n_s * n_d, p.min_points).reshape(n_d, n_s)
-    hides = ref_hides_beyond(low, top_k, s0, p)
+    hides = ref_hides_beyond(low_seen, top_k, s0, p)
     ahead = np.where(hides, np.inf, ahead)
     ref = np.maximum(
         np.where(np.isfinite(behind), behind, -np.inf), np.where(np.isfinite(ahead), ahead, -np.inf)
     )
     seen_behind = np.isfinite(behind)
+    trusted = seen_behind & np.isfinite(low)
     known = np.full(n_s * n_d, -np.inf)
     carried_xy, carried_z = np.empty((0, 2)), np.empty(0)
     if surface_xy_m is not None and len(surface_xy_m):
@@ -204,10 +211,11 @@ def ref_object_cells(
             np.int64
         )
         np.maximum.at(known, ki, surface_z_m[inside])
-        # A remembered sample is carried on, unchanged, while its cell has no
-        # side behind in view (never re-derived from itself: it cannot creep).
+        # A remembered sample is carried on, unchanged, until this frame
+        # trusts its cell anew (never re-derived from itself: it cannot
+        # creep); a cell between two rings, with no return of its own, keeps it.
         keep = np.zeros(len(ks), dtype=bool)
-        keep[np.flatnonzero(inside)] = ~seen_behind.ravel()[ki]
+        keep[np.flatnonzero(inside)] = ~trusted.ravel()[ki]
         carried_xy, carried_z = surface_xy_m[keep], surface_z_m[keep]
     known = known.reshape(n_d, n_s)
     # Fill a hole in the remembered surface from its neighbours (the cells of
@@ -220,7 +228,6 @@ def ref_object_cells(
     known = np.where(np.isfinite(known), known, around)
     # The remembered surface stands in only for a side behind that is not seen.
     ref = np.where(seen_behind, ref, np.maximum(ref, known))
-    trusted = seen_behind & np.isfinite(low)
     ref = np.where(np.isfinite(ref), ref, low)  # a lone cell: its own lowest return
     # A cell on a flank (a windrow's side) spans a height across it: allow the
     # smaller of the steps to its neighbours across the path.
