@@ -32,10 +32,11 @@ cell's reference or a break in its shadow: a cell is another's side behind
 or ahead, or the surface seen beyond a shadow, only with
 ``min_surface_points`` returns (a ring crossing the surface leaves several
 in a cell; the drum's dust, in the air, one here and there, and over a
-shadow it would lift the reference of the low object hiding there). A cell with ``min_points`` returns more
-than ``face_m`` above its own lowest return is a vertical face (a person
-standing, a loader), whatever is seen beyond it: a windrow's end rises over
-metres, never that steeply within one cell.
+shadow it would lift the reference of the low object hiding there). A cell
+with ``min_points`` returns more than ``face_m`` above its own lowest
+return is a vertical face (a person standing, a loader), whatever is seen
+beyond it: a windrow's end rises over metres, never that steeply within
+one cell.
 
 Shadows. A cell whose top casts a shadow on the surface seen beyond it
 (the ray over its top meets that surface at least ``min_shadow_m`` further,

@@ -32,9 +32,9 @@ def make_world():
     """(the bench's configuration, the demo plant, its scene, the LiDAR's mount)."""
     from bench.stack import GUARD_BENCH
     from sensing.lidar_mount import Mount
-    from siteconf.config import SiteConfig
     from sim.lidar import Scene
     from sim.plants import generate
+    from siteconf.config import SiteConfig
 
     cfg = SiteConfig()
     # The bench's [guard] (bench/stack.py writes it into the run's turner.toml).
