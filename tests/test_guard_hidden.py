@@ -13,7 +13,11 @@ the person reaches the warning field (no false object on the cap).
 
 Before the rule that a lone return shows no surface, one dust return in the
 air over the cap's shadow became the side behind of the person's cells in
-some seeds, and the guard never saw the person (the bench's failed run).
+some seeds, and the guard never saw the person (the bench's failed run;
+here seeds 7 and 1 on main). Not covered: seed 1 now warns 7.3 m before the
+person, for a cell on the flank of the windrow's cone end, referenced to a
+remembered sample of its lower neighbour (main does the same with the dust
+off: the dust had masked it).
 """
 
 from __future__ import annotations
