@@ -27,12 +27,12 @@ give a reference at the surface itself, and only something that rises and
 falls again within a few metres along the path (a person, a wheel, a
 heap crossed sideways) stands above it. A cell with at least ``min_points``
 returns more than ``min_object_height_m`` above its reference is an object;
-single stray returns (dust) never are. Nor is a lone return any other
-cell's reference or a break in its shadow: a cell is another's side behind
-or ahead, or the surface seen beyond a shadow, only with
+single stray returns (dust) never are. Nor is a lone return the side
+behind of the cells beyond it: a cell is that only with
 ``min_surface_points`` returns (a ring crossing the surface leaves several
-in a cell; the drum's dust, in the air, one here and there, and over a
-shadow it would lift the reference of the low object hiding there). A cell
+in a cell; the drum's dust comes back from the air nearer than the surface,
+one return here and there, and over a shadow it would lift the reference
+of the low object hiding there). A cell
 with ``min_points`` returns more than ``face_m`` above its own lowest
 return is a vertical face (a person standing, a loader), whatever is seen
 beyond it: a windrow's end rises over metres, never that steeply within
@@ -98,7 +98,7 @@ class FieldParams:
     warning_min_m: float = 3.0
     min_object_height_m: float = 0.2
     min_points: int = 4
-    min_surface_points: int = 2  # returns a cell needs to be another's side behind or ahead
+    min_surface_points: int = 2  # returns a cell needs to be the side behind of others
     face_m: float = 0.6  # returns this far above their cell's lowest: a vertical face
     cell_m: float = 0.25  # along the path
     cell_across_m: float = 0.125  # across it (a windrow's flank spans less height in one)
@@ -390,17 +390,21 @@ def _kth_highest(z: np.ndarray, cell: np.ndarray, n: int, k: int) -> np.ndarray:
     return out
 
 
-def _sliding_minima(low: np.ndarray, w: int, g: float) -> tuple[np.ndarray, np.ndarray]:
+def _sliding_minima(
+    low: np.ndarray, w: int, g: float, low_behind: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Per cell (rows across, columns along the path) the lowest of
-    ``low[j] + g * |i - j|`` over the ``w`` cells behind it and over the ``w``
-    ahead of it (inf where none): one-sided sliding minima along the path.
-    Worked along the path as rows (contiguous blocks)."""
+    ``low_behind[j] + g * |i - j|`` over the ``w`` cells behind it and of
+    ``low[j] + g * |i - j|`` over the ``w`` ahead of it (inf where none):
+    one-sided sliding minima along the path (``low_behind`` defaults to
+    ``low``). Worked along the path as rows (contiguous blocks)."""
     lt = np.ascontiguousarray(low.T)
+    lb = lt if low_behind is None else np.ascontiguousarray(low_behind.T)
     n_s = len(lt)
     behind, ahead, tmp = np.full_like(lt, np.inf), np.full_like(lt, np.inf), np.empty_like(lt)
     for k_shift in range(1, min(w, n_s - 1) + 1):
         t = tmp[: n_s - k_shift]
-        np.add(lt[:-k_shift], g * k_shift, out=t)
+        np.add(lb[:-k_shift], g * k_shift, out=t)
         np.minimum(behind[k_shift:], t, out=behind[k_shift:])
         np.add(lt[k_shift:], g * k_shift, out=t)
         np.minimum(ahead[:-k_shift], t, out=ahead[:-k_shift])
@@ -455,17 +459,18 @@ def _object_cells(
     low = np.full(n_s * n_d, np.inf)
     np.minimum.at(low, cell, z)
     low = low.reshape(n_d, n_s)
-    # A cell is a surface seen, for the cells along its column, only with
-    # ``min_surface_points`` returns: a lone return (dust in the air over a
-    # shadow) is no side behind or ahead of another cell, and cuts no shadow.
+    # A cell is the side behind of the cells beyond it only with
+    # ``min_surface_points`` returns: the drum's dust comes back from the air
+    # between the sensor and the surface, nearer than it, one return here and
+    # there, and over a shadow it would lift the low object's reference.
     n_ret = np.bincount(cell, minlength=n_s * n_d).reshape(n_d, n_s)
-    low_seen = np.where(n_ret >= p.min_surface_points, low, np.inf)
+    low_behind = np.where(n_ret >= p.min_surface_points, low, np.inf)
     w = max(1, int(round(p.envelope_m / c)))
     g = p.surface_slope * c  # the surface may rise or fall this much per cell
-    behind, ahead = _sliding_minima(low_seen, w, g)
+    behind, ahead = _sliding_minima(low, w, g, low_behind)
     # What lies beyond a cell's shadow is no reference for the cell.
     top_k = _kth_highest(z, cell, n_s * n_d, p.min_points).reshape(n_d, n_s)
-    hides = hides_beyond(low_seen, top_k, s0, p)
+    hides = hides_beyond(low, top_k, s0, p)
     ahead = np.where(hides, np.inf, ahead)
     ref = np.maximum(
         np.where(np.isfinite(behind), behind, -np.inf), np.where(np.isfinite(ahead), ahead, -np.inf)

@@ -5,9 +5,9 @@ regions (``region_box_m``) before any per-return work, and guard/node.py's
 ``GuardNode.on_frame`` cuts it in the sensor frame before the transform to
 the body frame. Below is the judge as it was before that (whole frames,
 every rule counting over all returns; copied unchanged but for the ``ref_``
-names and the rules changed since in both: a lone return is no side behind
-or ahead and cuts no shadow, a remembered surface sample is kept until its
-cell is trusted anew), and the node's frame path as it was; both run on the same frames
+names and the rules changed since in both: a lone return is no side behind,
+a remembered surface sample is kept until its cell is trusted anew), and the
+node's frame path as it was; both run on the same frames
 and every field of every verdict, the object places and the blind-zone
 memory after each frame must be equal: caster frames of the demo plant with
 a person standing, a person lying, a wheel loader, dust, NaN rows, a dirty
@@ -182,20 +182,21 @@ def ref_object_cells(
     low = np.full(n_s * n_d, np.inf)
     np.minimum.at(low, cell, z)
     low = low.reshape(n_d, n_s)
-    # A lone return (dust in the air over a shadow) is no side behind or
-    # ahead of another cell and cuts no shadow.
+    # A lone return (dust in the air) is no side behind of the cells beyond.
     n_ret = np.bincount(cell, minlength=n_s * n_d).reshape(n_d, n_s)
-    low_seen = np.where(n_ret >= p.min_surface_points, low, np.inf)
+    low_behind = np.where(n_ret >= p.min_surface_points, low, np.inf)
     w = max(1, int(round(p.envelope_m / c)))
     g = p.surface_slope * c  # the surface may rise or fall this much per cell
     behind = np.full_like(low, np.inf)
     ahead = np.full_like(low, np.inf)
     for k_shift in range(1, w + 1):  # one-sided sliding minima along the path
-        behind[:, k_shift:] = np.minimum(behind[:, k_shift:], low_seen[:, :-k_shift] + g * k_shift)
-        ahead[:, :-k_shift] = np.minimum(ahead[:, :-k_shift], low_seen[:, k_shift:] + g * k_shift)
+        behind[:, k_shift:] = np.minimum(
+            behind[:, k_shift:], low_behind[:, :-k_shift] + g * k_shift
+        )
+        ahead[:, :-k_shift] = np.minimum(ahead[:, :-k_shift], low[:, k_shift:] + g * k_shift)
     # What lies beyond a cell's shadow is no reference for the cell.
     top_k = ref_kth_highest(z, cell, n_s * n_d, p.min_points).reshape(n_d, n_s)
-    hides = ref_hides_beyond(low_seen, top_k, s0, p)
+    hides = ref_hides_beyond(low, top_k, s0, p)
     ahead = np.where(hides, np.inf, ahead)
     ref = np.maximum(
         np.where(np.isfinite(behind), behind, -np.inf), np.where(np.isfinite(ahead), ahead, -np.inf)

@@ -145,16 +145,15 @@ def test_a_face_right_at_the_front_is_an_object():
 
 
 def test_a_return_at_the_envelope_s_end_is_beyond_it():
-    """The envelope ends at ``front + length + envelope_m``, open: returns
-    exactly there are not seen. (A low object whose only surface beyond is
-    those returns would otherwise cast a shadow on it and count as an object.)"""
+    """The envelope ends at ``front + length + envelope_m``, open: a return
+    exactly there is not seen. (A low object whose only surface beyond is a
+    return there would otherwise cast a shadow on it and count as an object.)"""
     # object_cells_27 (s <= far)
     far = S0 + 5.0 + P.envelope_m
-    beyond = [[far, d_of(ROW), -0.5]] * P.min_surface_points  # enough to show a surface
-    pts = np.vstack([cells(range(19), 0.0), cell(19, 0.22), beyond])
+    pts = np.vstack([cells(range(19), 0.0), cell(19, 0.22), [[far, d_of(ROW), -0.5]]])
     assert len(object_cells(pts, 0.0, 5.0, P).s_m) == 0
-    # Just short of the end they are seen, and the low object does cast its shadow on them.
-    pts[-len(beyond) :, 0] = far - 0.01
+    # Just short of the end it is seen, and the low object does cast its shadow on it.
+    pts[-1, 0] = far - 0.01
     out = object_cells(pts, 0.0, 5.0, P)
     assert out.s_m.tolist() == [s_of(19)] and out.shadow.tolist() == [True]
 
