@@ -27,10 +27,16 @@ give a reference at the surface itself, and only something that rises and
 falls again within a few metres along the path (a person, a wheel, a
 heap crossed sideways) stands above it. A cell with at least ``min_points``
 returns more than ``min_object_height_m`` above its reference is an object;
-single stray returns (dust) never are. A cell with ``min_points`` returns more
-than ``face_m`` above its own lowest return is a vertical face (a person
-standing, a loader), whatever is seen beyond it: a windrow's end rises over
-metres, never that steeply within one cell.
+single stray returns (dust) never are. Nor is a lone return the side
+behind of the cells beyond it: a cell is that only with
+``min_surface_points`` returns (a ring crossing the surface leaves several
+in a cell; the drum's dust comes back from the air nearer than the surface,
+one return here and there, and over a shadow it would lift the reference
+of the low object hiding there). A cell
+with ``min_points`` returns more than ``face_m`` above its own lowest
+return is a vertical face (a person standing, a loader), whatever is seen
+beyond it: a windrow's end rises over metres, never that steeply within
+one cell.
 
 Shadows. A cell whose top casts a shadow on the surface seen beyond it
 (the ray over its top meets that surface at least ``min_shadow_m`` further,
@@ -51,7 +57,9 @@ ahead of the front; a low object that was seen there is still there when it
 enters the protective field unseen. ``ObjectMemory`` keeps object cells seen
 in the frames before (with their top) and moves them with the machine's
 measured motion while the lowest beam passes above their top (``visible``);
-where the sensor sees them, the current frame alone decides. An object cell
+where the sensor sees them, the current frame alone decides. The surface
+the frames before trusted is kept the same way, sample by sample, until a
+frame trusts its cell anew (a cell between two rings keeps it). An object cell
 also needs one near it in the frame before (``confirm_m``): noise and dust
 that light up one frame are no object.
 """
@@ -90,6 +98,7 @@ class FieldParams:
     warning_min_m: float = 3.0
     min_object_height_m: float = 0.2
     min_points: int = 4
+    min_surface_points: int = 2  # returns a cell needs to be the side behind of others
     face_m: float = 0.6  # returns this far above their cell's lowest: a vertical face
     cell_m: float = 0.25  # along the path
     cell_across_m: float = 0.125  # across it (a windrow's flank spans less height in one)
@@ -381,17 +390,21 @@ def _kth_highest(z: np.ndarray, cell: np.ndarray, n: int, k: int) -> np.ndarray:
     return out
 
 
-def _sliding_minima(low: np.ndarray, w: int, g: float) -> tuple[np.ndarray, np.ndarray]:
+def _sliding_minima(
+    low: np.ndarray, w: int, g: float, low_behind: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Per cell (rows across, columns along the path) the lowest of
-    ``low[j] + g * |i - j|`` over the ``w`` cells behind it and over the ``w``
-    ahead of it (inf where none): one-sided sliding minima along the path.
-    Worked along the path as rows (contiguous blocks)."""
+    ``low_behind[j] + g * |i - j|`` over the ``w`` cells behind it and of
+    ``low[j] + g * |i - j|`` over the ``w`` ahead of it (inf where none):
+    one-sided sliding minima along the path (``low_behind`` defaults to
+    ``low``). Worked along the path as rows (contiguous blocks)."""
     lt = np.ascontiguousarray(low.T)
+    lb = lt if low_behind is None else np.ascontiguousarray(low_behind.T)
     n_s = len(lt)
     behind, ahead, tmp = np.full_like(lt, np.inf), np.full_like(lt, np.inf), np.empty_like(lt)
     for k_shift in range(1, min(w, n_s - 1) + 1):
         t = tmp[: n_s - k_shift]
-        np.add(lt[:-k_shift], g * k_shift, out=t)
+        np.add(lb[:-k_shift], g * k_shift, out=t)
         np.minimum(behind[k_shift:], t, out=behind[k_shift:])
         np.add(lt[k_shift:], g * k_shift, out=t)
         np.minimum(ahead[:-k_shift], t, out=ahead[:-k_shift])
@@ -446,9 +459,15 @@ def _object_cells(
     low = np.full(n_s * n_d, np.inf)
     np.minimum.at(low, cell, z)
     low = low.reshape(n_d, n_s)
+    # A cell is the side behind of the cells beyond it only with
+    # ``min_surface_points`` returns: the drum's dust comes back from the air
+    # between the sensor and the surface, nearer than it, one return here and
+    # there, and over a shadow it would lift the low object's reference.
+    n_ret = np.bincount(cell, minlength=n_s * n_d).reshape(n_d, n_s)
+    low_behind = np.where(n_ret >= p.min_surface_points, low, np.inf)
     w = max(1, int(round(p.envelope_m / c)))
     g = p.surface_slope * c  # the surface may rise or fall this much per cell
-    behind, ahead = _sliding_minima(low, w, g)
+    behind, ahead = _sliding_minima(low, w, g, low_behind)
     # What lies beyond a cell's shadow is no reference for the cell.
     top_k = _kth_highest(z, cell, n_s * n_d, p.min_points).reshape(n_d, n_s)
     hides = hides_beyond(low, top_k, s0, p)
@@ -457,6 +476,7 @@ def _object_cells(
         np.where(np.isfinite(behind), behind, -np.inf), np.where(np.isfinite(ahead), ahead, -np.inf)
     )
     seen_behind = np.isfinite(behind)
+    trusted = seen_behind & np.isfinite(low)
     known = np.full(n_s * n_d, -np.inf)
     carried_xy, carried_z = np.empty((0, 2)), np.empty(0)
     if surface_xy_m is not None and len(surface_xy_m):
@@ -466,10 +486,11 @@ def _object_cells(
             np.int64
         )
         np.maximum.at(known, ki, surface_z_m[inside])
-        # A remembered sample is carried on, unchanged, while its cell has no
-        # side behind in view (never re-derived from itself: it cannot creep).
+        # A remembered sample is carried on, unchanged, until this frame
+        # trusts its cell anew (never re-derived from itself: it cannot
+        # creep); a cell between two rings, with no return of its own, keeps it.
         keep = np.zeros(len(ks), dtype=bool)
-        keep[np.flatnonzero(inside)] = ~seen_behind.ravel()[ki]
+        keep[np.flatnonzero(inside)] = ~trusted.ravel()[ki]
         carried_xy, carried_z = surface_xy_m[keep], surface_z_m[keep]
     known = known.reshape(n_d, n_s)
     # Fill a hole in the remembered surface from its neighbours (the cells of
@@ -483,7 +504,6 @@ def _object_cells(
     known = np.where(np.isfinite(known), known, around)
     # The remembered surface stands in only for a side behind that is not seen.
     ref = np.where(seen_behind, ref, np.maximum(ref, known))
-    trusted = seen_behind & np.isfinite(low)
     ref = np.where(np.isfinite(ref), ref, low)  # a lone cell: its own lowest return
     # A cell on a flank (a windrow's side) spans a height across it: allow the
     # smaller of the steps to its neighbours across the path.
