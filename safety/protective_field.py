@@ -61,7 +61,14 @@ where the sensor sees them, the current frame alone decides. The surface
 the frames before trusted is kept the same way, sample by sample, until a
 frame trusts its cell anew (a cell between two rings keeps it). An object cell
 also needs one near it in the frame before (``confirm_m``): noise and dust
-that light up one frame are no object.
+that light up one frame are no object. And the memory carries out of view
+only a cell that ``min_sightings`` frames in a row saw: at the blind zone's
+edge nothing before a cell is in view, so its reference there is the
+remembered surface alone, and a ring that just reaches a windrow's top can
+make a cell of it an object for a frame or two as it passes out of view
+(carried on, it would stop the machine on the windrow for nothing). A low
+object the machine approaches is in view for metres before it passes out of
+view, lit up in dozens of frames.
 """
 
 from __future__ import annotations
@@ -103,6 +110,7 @@ class FieldParams:
     cell_m: float = 0.25  # along the path
     cell_across_m: float = 0.125  # across it (a windrow's flank spans less height in one)
     confirm_m: float = 0.4  # an object cell needs one within this in the frame before
+    min_sightings: int = 4  # frames in a row that saw an object cell before memory carries it
     lookahead_m: float = 4.0  # objects are looked for (and remembered) this far beyond
     envelope_m: float = 4.0
     sensor_x_m: float = 2.2  # the LiDAR in the body frame ...
@@ -126,6 +134,8 @@ class FieldParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+        if self.min_sightings < 2:
+            raise ValueError(f"min_sightings must be >= 2 (confirmed), got {self.min_sightings!r}")
         if self.half_width_m <= 0 or self.min_points < 1 or self.margin_m < 0:
             raise ValueError("half_width_m must be > 0, min_points >= 1, margin_m >= 0")
         if not (math.isfinite(self.min_range_m) and self.min_range_m >= 0):
@@ -557,6 +567,7 @@ class ObjectMemory:
     base_z_m: np.ndarray = field(default_factory=lambda: np.empty(0))  # the surface under each
     held: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=bool))  # a low object
     candidates_xy_m: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
+    candidates_n: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64))
     surface_xy_m: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
     surface_z_m: np.ndarray = field(default_factory=lambda: np.empty(0))
 
@@ -587,14 +598,23 @@ class ObjectMemory:
         if len(self.surface_xy_m):
             self.surface_xy_m = moved(self.surface_xy_m)
 
+    def sightings(self, xy_m: np.ndarray, radius_m: float) -> np.ndarray:
+        """Per cell of this frame, how many frames in a row have seen it: one
+        more than the most of the frame before's cells within radius (1: this
+        frame only). This frame's cells become the next one's candidates."""
+        cand, n_cand = self.candidates_xy_m, self.candidates_n
+        n = np.ones(len(xy_m), dtype=np.int64)
+        if len(xy_m) and len(cand):
+            d2 = ((xy_m[:, None, :] - cand[None, :, :]) ** 2).sum(axis=2)
+            near = d2 <= radius_m * radius_m
+            n += np.where(near, n_cand[None, :], 0).max(axis=1)
+        self.candidates_xy_m, self.candidates_n = xy_m, n
+        return n
+
     def confirm(self, xy_m: np.ndarray, radius_m: float) -> np.ndarray:
         """Which of this frame's cells the frame before saw too (within radius);
         this frame's become the next one's candidates."""
-        cand, self.candidates_xy_m = self.candidates_xy_m, xy_m
-        if len(xy_m) == 0 or len(cand) == 0:
-            return np.zeros(len(xy_m), dtype=bool)
-        d2 = ((xy_m[:, None, :] - cand[None, :, :]) ** 2).sum(axis=2)
-        return d2.min(axis=1) <= radius_m * radius_m
+        return self.sightings(xy_m, radius_m) >= 2
 
     def forget(
         self, now_s: float, p: FieldParams, keep_s: float, hiding_xy_m: np.ndarray | None = None
@@ -633,15 +653,22 @@ class ObjectMemory:
         now_s: float,
         base_z_m: np.ndarray | None = None,
         held: np.ndarray | None = None,
+        carry: np.ndarray | None = None,
     ) -> None:
         """Object cells seen now; ``base_z_m`` the surface under them (default
-        their top), ``held`` which are low objects in their own shadow."""
+        their top), ``held`` which are low objects in their own shadow, ``carry``
+        which to keep (default all; the others are judged in this frame only)."""
+        base_z_m = top_z_m if base_z_m is None else base_z_m
+        held = np.zeros(len(seen_xy_m), bool) if held is None else held
+        if carry is not None:
+            seen_xy_m, top_z_m = seen_xy_m[carry], top_z_m[carry]
+            base_z_m, held = base_z_m[carry], held[carry]
         n = len(seen_xy_m)
         self.xy_m = np.vstack([self.xy_m, seen_xy_m])
         self.top_z_m = np.concatenate([self.top_z_m, top_z_m])
         self.seen_s = np.concatenate([self.seen_s, np.full(n, now_s)])
-        self.base_z_m = np.concatenate([self.base_z_m, top_z_m if base_z_m is None else base_z_m])
-        self.held = np.concatenate([self.held, np.zeros(n, bool) if held is None else held])
+        self.base_z_m = np.concatenate([self.base_z_m, base_z_m])
+        self.held = np.concatenate([self.held, held])
 
 
 def judge(
@@ -711,9 +738,10 @@ def judge_returns(
     remembered = 0
     if memory is not None:
         # Two frames in a row: a cell of noise or dust in one frame is no object.
-        ok = memory.confirm(seen_xy, p.confirm_m)
+        seen_n = memory.sightings(seen_xy, p.confirm_m)
+        ok = seen_n >= 2
         hs, hd, top, seen_xy = hs[ok], hd[ok], top[ok], seen_xy[ok]
-        base, held = base[ok], shadow[ok]
+        base, held, seen_n = base[ok], shadow[ok], seen_n[ok]
         memory.forget(now_s, p, keep_s, cells.hiding_xy_m)
         old = memory.xy_m
         if len(old):
@@ -726,7 +754,11 @@ def judge_returns(
             remembered = int(inside.sum())
             hs = np.concatenate([hs, os_[inside]])
             hd = np.concatenate([hd, od[inside]])
-        memory.add(seen_xy, top, now_s, base, held)
+        # Out of view only what ``min_sightings`` frames in a row saw: at the
+        # blind zone's edge a cell's side behind is never in view, and a ring
+        # that just reaches a windrow's top can make it an object for a frame
+        # or two before it passes out of view (then it would be carried on).
+        memory.add(seen_xy, top, now_s, base, held, seen_n >= p.min_sightings)
         in_field = hs <= p.front_x_m + lw
         hs, hd = hs[in_field], hd[in_field]
     if len(hs) == 0:

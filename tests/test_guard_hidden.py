@@ -137,5 +137,5 @@ def test_the_lying_person_is_stopped_for_through_the_dust(world, seed):
 
     lw = warning_length_m(SPEED_MPS, field_params(cfg))
     assert warn_m is not None and lw - 0.3 <= warn_m <= lw + 0.3, (seed, warn_m, lw)
-    after = [v for d, v, _ in frames if d <= warn_m]
+    after = [v for d, v, _ in frames if 0 < d <= warn_m]  # until the footprint reaches it
     assert "CLEAR" not in after, (seed, after)

@@ -143,8 +143,10 @@ def test_memory_needs_two_frames_and_keeps_an_object_in_the_blind_zone():
     assert first.verdict is Verdict.CLEAR  # one frame is not enough
     second = judge(np.vstack([ground(), lying]), 0.5, 0.0, P, mem, 0.1)
     assert second.verdict is Verdict.WARNING
+    for t in (0.2, 0.3):  # min_sightings frames in a row before it is carried
+        judge(np.vstack([ground(), lying]), 0.5, 0.0, P, mem, t)
     # The machine drives 2 m on; the sensor no longer sees the object (only ground beyond).
-    t = 0.1
+    t = 0.3
     for _ in range(20):
         mem.move(1.0, 0.0, 0.1)
         t += 0.1
@@ -152,6 +154,38 @@ def test_memory_needs_two_frames_and_keeps_an_object_in_the_blind_zone():
     assert fv.verdict is Verdict.PROTECTIVE_STOP
     assert fv.remembered_cells > 0
     assert fv.object_distance_m == pytest.approx(5.2 - 2.0 - 2.5, abs=0.3)
+
+
+@pytest.mark.hazard("H16")
+def test_a_cell_seen_in_two_frames_as_it_passes_out_of_view_is_not_carried():
+    """An object cell that only the last frames before it passes out of view
+    saw (fewer than ``min_sightings`` in a row) is judged in those frames and
+    then dropped: carried on, it would stop the machine for nothing (the bench's
+    false stop on the windrow: a cell first seen at the blind zone's edge,
+    confirmed once, then only remembered into the protective field). Seen in
+    ``min_sightings`` frames, the same cell is carried. Fails before the rule:
+    the two-frame cell is carried into a PROTECTIVE_STOP."""
+    lying = box(5.2, 0.0, 0.5, 1.8, 0.3)
+    for frames_seen in (P.min_sightings - 2, P.min_sightings - 1, P.min_sightings):
+        mem = ObjectMemory()
+        t = 0.0
+        seen = []
+        for i in range(frames_seen + 1):  # one frame beyond the ones that saw it
+            cloud = np.vstack([ground(), lying]) if i else ground()
+            seen.append(judge(cloud, 0.5, 0.0, P, mem, t).verdict)
+            t += 0.1
+        verdicts = []
+        for _ in range(20):
+            mem.move(1.0, 0.0, 0.1)
+            verdicts.append(judge(ground(x0=6.5), 0.5, 0.0, P, mem, t).verdict)
+            t += 0.1
+        if frames_seen < P.min_sightings:
+            assert Verdict.PROTECTIVE_STOP not in verdicts, frames_seen
+            assert set(verdicts) == {Verdict.CLEAR}, frames_seen
+        else:
+            assert verdicts[-1] is Verdict.PROTECTIVE_STOP
+        if frames_seen >= 2:  # in view it counts from its second frame on
+            assert seen[-1] is Verdict.WARNING
 
 
 def test_params_refuse_nonsense():
@@ -281,9 +315,10 @@ def test_a_remembered_object_counts_across_the_same_width_as_a_seen_one(y):
     live frame and the memory judge the same width."""
     mem = ObjectMemory()
     obj = box(4.0, y, 0.3, 0.1, 0.3)
-    seen = [judge(np.vstack([ground(), obj]), 0.5, 0.0, P, mem, t) for t in (0.0, 0.1)]
-    assert seen[-1].verdict is not Verdict.CLEAR  # seen twice: in the field
-    hidden = judge(ground(x0=7.0), 0.5, 0.0, P, mem, 0.2)
+    times = [0.1 * i for i in range(P.min_sightings)]
+    seen = [judge(np.vstack([ground(), obj]), 0.5, 0.0, P, mem, t) for t in times]
+    assert seen[1].verdict is not Verdict.CLEAR  # seen twice: in the field
+    hidden = judge(ground(x0=7.0), 0.5, 0.0, P, mem, 0.1 * P.min_sightings)
     assert hidden.remembered_cells > 0
     assert hidden.verdict is seen[-1].verdict
 

@@ -314,9 +314,10 @@ def ref_judge(
     remembered = 0
     if memory is not None:
         # Two frames in a row: a cell of noise or dust in one frame is no object.
-        ok = memory.confirm(seen_xy, p.confirm_m)
+        seen_n = memory.sightings(seen_xy, p.confirm_m)
+        ok = seen_n >= 2
         hs, hd, top, seen_xy = hs[ok], hd[ok], top[ok], seen_xy[ok]
-        base, held = base[ok], shadow[ok]
+        base, held, seen_n = base[ok], shadow[ok], seen_n[ok]
         memory.forget(now_s, p, keep_s, cells.hiding_xy_m)
         old = memory.xy_m
         if len(old):
@@ -329,7 +330,7 @@ def ref_judge(
             remembered = int(inside.sum())
             hs = np.concatenate([hs, os_[inside]])
             hd = np.concatenate([hd, od[inside]])
-        memory.add(seen_xy, top, now_s, base, held)
+        memory.add(seen_xy, top, now_s, base, held, seen_n >= p.min_sightings)
         in_field = hs <= p.front_x_m + lw
         hs, hd = hs[in_field], hd[in_field]
     if len(hs) == 0:

@@ -544,8 +544,8 @@ def test_the_memory_keeps_the_surface_under_each_object_cell():
     # judge_113 (base None: the top)
     pts = np.vstack([ground(), post(4.0, 0.0)])
     mem = ObjectMemory()
-    judge(pts, 0.5, 0.0, P, mem, 0.0)
-    judge(pts, 0.5, 0.0, P, mem, 0.1)
+    for i in range(P.min_sightings):
+        judge(pts, 0.5, 0.0, P, mem, 0.1 * i)
     assert len(mem.xy_m) >= 1
     assert np.all(mem.top_z_m > 1.5)
     assert np.all(mem.base_z_m < 0.2)

@@ -349,7 +349,7 @@ PLACES = np.array([[5.0, 0.0], [4.0, 1.5], [7.5, -2.0], [3.2, 0.7]])
 
 def _loaded() -> ObjectMemory:
     mem = _memory(PLACES)
-    mem.candidates_xy_m = PLACES + 0.25
+    mem.candidates_xy_m, mem.candidates_n = PLACES + 0.25, np.ones(len(PLACES), dtype=np.int64)
     mem.surface_xy_m, mem.surface_z_m = PLACES - 0.5, np.zeros(len(PLACES))
     return mem
 
@@ -446,11 +446,44 @@ def test_a_cell_is_confirmed_only_within_the_radius_in_any_direction():
     not by one metres before, beside or after it."""
     # confirm_13 (* 2), _15 (** 3), _19 (<), _20 (radius / radius)
     mem = ObjectMemory()
-    mem.candidates_xy_m = np.array([[5.0, 0.0]])
+    one = np.array([1])
+    mem.candidates_xy_m, mem.candidates_n = np.array([[5.0, 0.0]]), one
     cells = np.array([[3.0, 0.0], [5.0, -2.0], [4.0, -1.0], [5.8, 0.0], [5.5, 0.0], [5.0, 0.3]])
     assert mem.confirm(cells, 0.5).tolist() == [False, False, False, False, True, True]
-    mem.candidates_xy_m = np.array([[5.0, 0.0]])
+    mem.candidates_xy_m, mem.candidates_n = np.array([[5.0, 0.0]]), one
     assert mem.confirm(np.array([[5.8, 0.0], [5.3, 0.0]]), 0.4).tolist() == [False, True]
+
+
+def test_sightings_count_the_frames_in_a_row_that_saw_a_cell():
+    """A cell's sightings are one more than the most of the frame before's
+    cells near it, and start again at one after a frame that saw nothing there."""
+    mem = ObjectMemory()
+    here, beside = np.array([[5.0, 0.0]]), np.array([[5.0, 2.0]])
+    assert [int(mem.sightings(here, 0.4)[0]) for _ in range(3)] == [1, 2, 3]
+    both = np.vstack([here + 0.1, beside])
+    assert mem.sightings(both, 0.4).tolist() == [4, 1]
+    assert mem.sightings(beside, 0.4).tolist() == [2]
+    assert mem.sightings(here, 0.4).tolist() == [1]
+    assert mem.candidates_xy_m.tolist() == here.tolist()
+    assert mem.candidates_n.tolist() == [1]
+
+
+def test_only_cells_to_carry_enter_the_memory():
+    """``add`` with ``carry`` keeps only those cells, each with its own top,
+    surface and held flag."""
+    mem = ObjectMemory()
+    xy = np.array([[4.0, 0.0], [5.0, 0.0], [6.0, 0.0]])
+    mem.add(
+        xy,
+        np.array([0.3, 0.4, 0.5]),
+        1.0,
+        np.array([0.0, 0.1, 0.2]),
+        np.array([True, False, True]),
+        np.array([False, True, True]),
+    )
+    assert mem.xy_m.tolist() == xy[1:].tolist()
+    assert mem.top_z_m.tolist() == [0.4, 0.5] and mem.base_z_m.tolist() == [0.1, 0.2]
+    assert mem.held.tolist() == [False, True] and mem.seen_s.tolist() == [1.0, 1.0]
 
 
 # ------------------------------------------------------------------ forget
