@@ -66,7 +66,12 @@ def _judge(
         return
     fv, dt = judged
     if log is not None:
-        write_row(log, wall_s, frame.t_unix, frame.counter, fv, dt, decoder.status())
+        with node.lock:
+            measured = (node.measured.linear_mps, node.measured.angular_radps)
+        memory = len(node.memory.xy_m) if node.memory is not None else 0
+        write_row(
+            log, wall_s, frame.t_unix, frame.counter, fv, dt, decoder.status(), memory, measured
+        )
 
 
 def _read(
