@@ -62,13 +62,15 @@ the frames before trusted is kept the same way, sample by sample, until a
 frame trusts its cell anew (a cell between two rings keeps it). An object cell
 also needs one near it in the frame before (``confirm_m``): noise and dust
 that light up one frame are no object. And the memory carries out of view
-only a cell that ``min_sightings`` frames in a row saw: at the blind zone's
+only a cell at a place where ``min_sightings`` frames (in a row or not: a
+low object far ahead is an object in some frames, not in others) saw an
+object cell (``ObjectMemory.sightings``): at the blind zone's
 edge nothing before a cell is in view, so its reference there is the
 remembered surface alone, and a ring that just reaches a windrow's top can
 make a cell of it an object for a frame or two as it passes out of view
 (carried on, it would stop the machine on the windrow for nothing). A low
 object the machine approaches is in view for metres before it passes out of
-view, lit up in dozens of frames.
+view, an object cell in dozens of frames.
 """
 
 from __future__ import annotations
@@ -110,7 +112,7 @@ class FieldParams:
     cell_m: float = 0.25  # along the path
     cell_across_m: float = 0.125  # across it (a windrow's flank spans less height in one)
     confirm_m: float = 0.4  # an object cell needs one within this in the frame before
-    min_sightings: int = 4  # frames in a row that saw an object cell before memory carries it
+    min_sightings: int = 4  # frames that saw an object cell at a place before memory carries it
     lookahead_m: float = 4.0  # objects are looked for (and remembered) this far beyond
     envelope_m: float = 4.0
     sensor_x_m: float = 2.2  # the LiDAR in the body frame ...
@@ -567,7 +569,11 @@ class ObjectMemory:
     base_z_m: np.ndarray = field(default_factory=lambda: np.empty(0))  # the surface under each
     held: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=bool))  # a low object
     candidates_xy_m: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
-    candidates_n: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64))
+    places_xy_m: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # sightings ...
+    places_n: np.ndarray = field(
+        default_factory=lambda: np.empty(0, dtype=np.int64)
+    )  # ... how many
+    places_s: np.ndarray = field(default_factory=lambda: np.empty(0))  # ... the latest when
     surface_xy_m: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
     surface_z_m: np.ndarray = field(default_factory=lambda: np.empty(0))
 
@@ -595,26 +601,41 @@ class ObjectMemory:
             self.xy_m = moved(self.xy_m)
         if len(self.candidates_xy_m):
             self.candidates_xy_m = moved(self.candidates_xy_m)
+        if len(self.places_xy_m):
+            self.places_xy_m = moved(self.places_xy_m)
         if len(self.surface_xy_m):
             self.surface_xy_m = moved(self.surface_xy_m)
-
-    def sightings(self, xy_m: np.ndarray, radius_m: float) -> np.ndarray:
-        """Per cell of this frame, how many frames in a row have seen it: one
-        more than the most of the frame before's cells within radius (1: this
-        frame only). This frame's cells become the next one's candidates."""
-        cand, n_cand = self.candidates_xy_m, self.candidates_n
-        n = np.ones(len(xy_m), dtype=np.int64)
-        if len(xy_m) and len(cand):
-            d2 = ((xy_m[:, None, :] - cand[None, :, :]) ** 2).sum(axis=2)
-            near = d2 <= radius_m * radius_m
-            n += np.where(near, n_cand[None, :], 0).max(axis=1)
-        self.candidates_xy_m, self.candidates_n = xy_m, n
-        return n
 
     def confirm(self, xy_m: np.ndarray, radius_m: float) -> np.ndarray:
         """Which of this frame's cells the frame before saw too (within radius);
         this frame's become the next one's candidates."""
-        return self.sightings(xy_m, radius_m) >= 2
+        cand, self.candidates_xy_m = self.candidates_xy_m, xy_m
+        if len(xy_m) == 0 or len(cand) == 0:
+            return np.zeros(len(xy_m), dtype=bool)
+        d2 = ((xy_m[:, None, :] - cand[None, :, :]) ** 2).sum(axis=2)
+        return d2.min(axis=1) <= radius_m * radius_m
+
+    def sightings(
+        self, xy_m: np.ndarray, radius_m: float, now_s: float, p: FieldParams, keep_s: float
+    ) -> np.ndarray:
+        """Per cell of this frame, how many frames have seen an object cell at
+        its place (within radius, in a row or not; 1: this frame only). Each
+        cell takes over the places it is near; a place is forgotten once
+        behind the front or older than keep_s."""
+        n = np.ones(len(xy_m), dtype=np.int64)
+        old_xy, old_n, old_s = self.places_xy_m, self.places_n, self.places_s
+        live = (old_xy[:, 0] >= p.front_x_m - 0.5) & (now_s - old_s <= keep_s)
+        old_xy, old_n, old_s = old_xy[live], old_n[live], old_s[live]
+        keep = np.ones(len(old_xy), dtype=bool)
+        if len(xy_m) and len(old_xy):
+            d2 = ((xy_m[:, None, :] - old_xy[None, :, :]) ** 2).sum(axis=2)
+            near = d2 <= radius_m * radius_m
+            n += np.where(near, old_n[None, :], 0).max(axis=1)
+            keep &= ~near.any(axis=0)
+        self.places_xy_m = np.vstack([old_xy[keep], xy_m])
+        self.places_n = np.concatenate([old_n[keep], n])
+        self.places_s = np.concatenate([old_s[keep], np.full(len(xy_m), now_s)])
+        return n
 
     def forget(
         self, now_s: float, p: FieldParams, keep_s: float, hiding_xy_m: np.ndarray | None = None
@@ -738,8 +759,8 @@ def judge_returns(
     remembered = 0
     if memory is not None:
         # Two frames in a row: a cell of noise or dust in one frame is no object.
-        seen_n = memory.sightings(seen_xy, p.confirm_m)
-        ok = seen_n >= 2
+        ok = memory.confirm(seen_xy, p.confirm_m)
+        seen_n = memory.sightings(seen_xy, p.confirm_m, now_s, p, keep_s)
         hs, hd, top, seen_xy = hs[ok], hd[ok], top[ok], seen_xy[ok]
         base, held, seen_n = base[ok], shadow[ok], seen_n[ok]
         memory.forget(now_s, p, keep_s, cells.hiding_xy_m)
@@ -754,10 +775,10 @@ def judge_returns(
             remembered = int(inside.sum())
             hs = np.concatenate([hs, os_[inside]])
             hd = np.concatenate([hd, od[inside]])
-        # Out of view only what ``min_sightings`` frames in a row saw: at the
-        # blind zone's edge a cell's side behind is never in view, and a ring
-        # that just reaches a windrow's top can make it an object for a frame
-        # or two before it passes out of view (then it would be carried on).
+        # Out of view only what ``min_sightings`` frames saw at its place: at
+        # the blind zone's edge a cell's side behind is never in view, and a
+        # ring that just reaches a windrow's top can make it an object for a
+        # frame or two before it passes out of view (then it would be carried on).
         memory.add(seen_xy, top, now_s, base, held, seen_n >= p.min_sightings)
         in_field = hs <= p.front_x_m + lw
         hs, hd = hs[in_field], hd[in_field]

@@ -188,6 +188,30 @@ def test_a_cell_seen_in_two_frames_as_it_passes_out_of_view_is_not_carried():
             assert seen[-1] is Verdict.WARNING
 
 
+@pytest.mark.hazard("H16")
+def test_a_low_object_lit_up_now_and_then_on_the_approach_is_carried():
+    """A low object far ahead is an object cell in some frames and not in
+    others; reaching the blind zone's edge it may be seen in a single pair of
+    frames. The frames that saw it at its place count, in a row or not: seen
+    in ``min_sightings`` frames with gaps between them, it is carried into the
+    protective field and stops the machine."""
+    lying = box(5.2, 0.0, 0.5, 1.8, 0.3)
+    mem = ObjectMemory()
+    t = 0.0
+    pattern = [True, True, False, False, True, False, True, True]  # 5 frames saw it
+    assert sum(pattern) > P.min_sightings
+    for seen in pattern:
+        cloud = np.vstack([ground(), lying]) if seen else ground(x0=6.5)
+        judge(cloud, 0.5, 0.0, P, mem, t)
+        t += 0.1
+    verdicts = []
+    for _ in range(20):
+        mem.move(1.0, 0.0, 0.1)
+        verdicts.append(judge(ground(x0=6.5), 0.5, 0.0, P, mem, t).verdict)
+        t += 0.1
+    assert verdicts[-1] is Verdict.PROTECTIVE_STOP
+
+
 def test_params_refuse_nonsense():
     with pytest.raises(ValueError):
         FieldParams(decel_mps2=0.0)

@@ -314,8 +314,8 @@ def ref_judge(
     remembered = 0
     if memory is not None:
         # Two frames in a row: a cell of noise or dust in one frame is no object.
-        seen_n = memory.sightings(seen_xy, p.confirm_m)
-        ok = seen_n >= 2
+        ok = memory.confirm(seen_xy, p.confirm_m)
+        seen_n = memory.sightings(seen_xy, p.confirm_m, now_s, p, keep_s)
         hs, hd, top, seen_xy = hs[ok], hd[ok], top[ok], seen_xy[ok]
         base, held, seen_n = base[ok], shadow[ok], seen_n[ok]
         memory.forget(now_s, p, keep_s, cells.hiding_xy_m)

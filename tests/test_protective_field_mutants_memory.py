@@ -349,7 +349,7 @@ PLACES = np.array([[5.0, 0.0], [4.0, 1.5], [7.5, -2.0], [3.2, 0.7]])
 
 def _loaded() -> ObjectMemory:
     mem = _memory(PLACES)
-    mem.candidates_xy_m, mem.candidates_n = PLACES + 0.25, np.ones(len(PLACES), dtype=np.int64)
+    mem.candidates_xy_m = PLACES + 0.25
     mem.surface_xy_m, mem.surface_z_m = PLACES - 0.5, np.zeros(len(PLACES))
     return mem
 
@@ -446,26 +446,29 @@ def test_a_cell_is_confirmed_only_within_the_radius_in_any_direction():
     not by one metres before, beside or after it."""
     # confirm_13 (* 2), _15 (** 3), _19 (<), _20 (radius / radius)
     mem = ObjectMemory()
-    one = np.array([1])
-    mem.candidates_xy_m, mem.candidates_n = np.array([[5.0, 0.0]]), one
+    mem.candidates_xy_m = np.array([[5.0, 0.0]])
     cells = np.array([[3.0, 0.0], [5.0, -2.0], [4.0, -1.0], [5.8, 0.0], [5.5, 0.0], [5.0, 0.3]])
     assert mem.confirm(cells, 0.5).tolist() == [False, False, False, False, True, True]
-    mem.candidates_xy_m, mem.candidates_n = np.array([[5.0, 0.0]]), one
+    mem.candidates_xy_m = np.array([[5.0, 0.0]])
     assert mem.confirm(np.array([[5.8, 0.0], [5.3, 0.0]]), 0.4).tolist() == [False, True]
 
 
-def test_sightings_count_the_frames_in_a_row_that_saw_a_cell():
-    """A cell's sightings are one more than the most of the frame before's
-    cells near it, and start again at one after a frame that saw nothing there."""
+def test_sightings_count_the_frames_that_saw_an_object_cell_at_a_place():
+    """A cell's sightings are one more than the most of the places near it,
+    whether the frame before saw it or an earlier one (a low object far ahead
+    is an object in some frames, not in others); the cell takes those places
+    over, and a place behind the front or older than keep_s is forgotten."""
     mem = ObjectMemory()
     here, beside = np.array([[5.0, 0.0]]), np.array([[5.0, 2.0]])
-    assert [int(mem.sightings(here, 0.4)[0]) for _ in range(3)] == [1, 2, 3]
+    assert [int(mem.sightings(here, 0.4, t, P, 30.0)[0]) for t in (0.0, 0.1, 0.2)] == [1, 2, 3]
+    assert mem.sightings(beside, 0.4, 0.3, P, 30.0).tolist() == [1]  # a frame that missed it
     both = np.vstack([here + 0.1, beside])
-    assert mem.sightings(both, 0.4).tolist() == [4, 1]
-    assert mem.sightings(beside, 0.4).tolist() == [2]
-    assert mem.sightings(here, 0.4).tolist() == [1]
-    assert mem.candidates_xy_m.tolist() == here.tolist()
-    assert mem.candidates_n.tolist() == [1]
+    assert mem.sightings(both, 0.4, 0.4, P, 30.0).tolist() == [4, 2]
+    assert len(mem.places_xy_m) == 2 and mem.places_n.tolist() == [4, 2]
+    assert mem.sightings(here, 0.4, 40.0, P, 30.0).tolist() == [1]  # too old: forgotten
+    mem.move(3.5, 0.0, 1.0)  # the place falls behind the front
+    assert mem.sightings(here, 0.4, 40.1, P, 30.0).tolist() == [1]
+    assert mem.places_xy_m.tolist() == here.tolist()
 
 
 def test_only_cells_to_carry_enter_the_memory():
