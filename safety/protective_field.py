@@ -113,6 +113,7 @@ class FieldParams:
     cell_across_m: float = 0.125  # across it (a windrow's flank spans less height in one)
     confirm_m: float = 0.4  # an object cell needs one within this in the frame before
     min_sightings: int = 4  # frames that saw an object cell at a place before memory carries it
+    sighting_keep_s: float = 3.0  # a place no frame saw an object cell at for this long: forgotten
     lookahead_m: float = 4.0  # objects are looked for (and remembered) this far beyond
     envelope_m: float = 4.0
     sensor_x_m: float = 2.2  # the LiDAR in the body frame ...
@@ -136,6 +137,10 @@ class FieldParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+        if not (math.isfinite(self.sighting_keep_s) and self.sighting_keep_s > 0):
+            raise ValueError(
+                f"sighting_keep_s must be finite and > 0, got {self.sighting_keep_s!r}"
+            )
         if self.min_sightings < 2:
             raise ValueError(f"min_sightings must be >= 2 (confirmed), got {self.min_sightings!r}")
         if self.half_width_m <= 0 or self.min_points < 1 or self.margin_m < 0:
@@ -615,16 +620,16 @@ class ObjectMemory:
         d2 = ((xy_m[:, None, :] - cand[None, :, :]) ** 2).sum(axis=2)
         return d2.min(axis=1) <= radius_m * radius_m
 
-    def sightings(
-        self, xy_m: np.ndarray, radius_m: float, now_s: float, p: FieldParams, keep_s: float
-    ) -> np.ndarray:
+    def sightings(self, xy_m: np.ndarray, now_s: float, p: FieldParams) -> np.ndarray:
         """Per cell of this frame, how many frames have seen an object cell at
-        its place (within radius, in a row or not; 1: this frame only). Each
-        cell takes over the places it is near; a place is forgotten once
-        behind the front or older than keep_s."""
+        its place (within ``confirm_m``, in a row or not; 1: this frame only).
+        Each cell takes over the places it is near; a place is forgotten once
+        behind the front or when no frame saw one there for ``sighting_keep_s``
+        (which also bounds the work: places near each other merge)."""
+        radius_m = p.confirm_m
         n = np.ones(len(xy_m), dtype=np.int64)
         old_xy, old_n, old_s = self.places_xy_m, self.places_n, self.places_s
-        live = (old_xy[:, 0] >= p.front_x_m - 0.5) & (now_s - old_s <= keep_s)
+        live = (old_xy[:, 0] >= p.front_x_m - 0.5) & (now_s - old_s <= p.sighting_keep_s)
         old_xy, old_n, old_s = old_xy[live], old_n[live], old_s[live]
         keep = np.ones(len(old_xy), dtype=bool)
         if len(xy_m) and len(old_xy):
@@ -760,7 +765,7 @@ def judge_returns(
     if memory is not None:
         # Two frames in a row: a cell of noise or dust in one frame is no object.
         ok = memory.confirm(seen_xy, p.confirm_m)
-        seen_n = memory.sightings(seen_xy, p.confirm_m, now_s, p, keep_s)
+        seen_n = memory.sightings(seen_xy, now_s, p)
         hs, hd, top, seen_xy = hs[ok], hd[ok], top[ok], seen_xy[ok]
         base, held, seen_n = base[ok], shadow[ok], seen_n[ok]
         memory.forget(now_s, p, keep_s, cells.hiding_xy_m)

@@ -315,7 +315,7 @@ def ref_judge(
     if memory is not None:
         # Two frames in a row: a cell of noise or dust in one frame is no object.
         ok = memory.confirm(seen_xy, p.confirm_m)
-        seen_n = memory.sightings(seen_xy, p.confirm_m, now_s, p, keep_s)
+        seen_n = memory.sightings(seen_xy, now_s, p)
         hs, hd, top, seen_xy = hs[ok], hd[ok], top[ok], seen_xy[ok]
         base, held, seen_n = base[ok], shadow[ok], seen_n[ok]
         memory.forget(now_s, p, keep_s, cells.hiding_xy_m)

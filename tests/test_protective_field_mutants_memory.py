@@ -457,17 +457,19 @@ def test_sightings_count_the_frames_that_saw_an_object_cell_at_a_place():
     """A cell's sightings are one more than the most of the places near it,
     whether the frame before saw it or an earlier one (a low object far ahead
     is an object in some frames, not in others); the cell takes those places
-    over, and a place behind the front or older than keep_s is forgotten."""
+    over, and a place behind the front or unseen for sighting_keep_s is forgotten."""
     mem = ObjectMemory()
     here, beside = np.array([[5.0, 0.0]]), np.array([[5.0, 2.0]])
-    assert [int(mem.sightings(here, 0.4, t, P, 30.0)[0]) for t in (0.0, 0.1, 0.2)] == [1, 2, 3]
-    assert mem.sightings(beside, 0.4, 0.3, P, 30.0).tolist() == [1]  # a frame that missed it
+    assert [int(mem.sightings(here, t, P)[0]) for t in (0.0, 0.1, 0.2)] == [1, 2, 3]
+    assert mem.sightings(beside, 0.3, P).tolist() == [1]  # a frame that missed it
     both = np.vstack([here + 0.1, beside])
-    assert mem.sightings(both, 0.4, 0.4, P, 30.0).tolist() == [4, 2]
+    assert mem.sightings(both, 0.4, P).tolist() == [4, 2]
     assert len(mem.places_xy_m) == 2 and mem.places_n.tolist() == [4, 2]
-    assert mem.sightings(here, 0.4, 40.0, P, 30.0).tolist() == [1]  # too old: forgotten
+    assert mem.sightings(here, 0.4 + P.sighting_keep_s, P).tolist() == [5]  # the bound included
+    late = 0.4 + 2 * P.sighting_keep_s + 0.1
+    assert mem.sightings(here, late, P).tolist() == [1]  # unseen too long: forgotten
     mem.move(3.5, 0.0, 1.0)  # the place falls behind the front
-    assert mem.sightings(here, 0.4, 40.1, P, 30.0).tolist() == [1]
+    assert mem.sightings(here, late + 0.1, P).tolist() == [1]
     assert mem.places_xy_m.tolist() == here.tolist()
 
 
