@@ -138,6 +138,7 @@ def test_every_extra_and_no_unused_dependency():
             "safety",
             "dbc",
             "sensing",
+            "record",
             "nav",
             "sim",
             "guard",

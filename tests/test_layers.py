@@ -11,7 +11,8 @@ circle, inside a package or across packages.
 
 The table, bottom to top (a row may import the rows it names):
 
-    contracts   safety, dbc, siteconf, sensing (frames, sensor formats and figures)
+    contracts   safety, dbc, siteconf, sensing (frames, sensor formats and figures),
+                record (the recorded channels, their schemas, the MCAP writer and reader)
     processes   plc; gateway (+ plc); nav and guard (the nodes: the contracts,
                 gateway's contract modules, plc.emulation); server (the compost record)
     the world   sim: the simulated machine, on the contracts only (as nav and guard)
@@ -31,6 +32,7 @@ PACKAGES = (
     "dbc",
     "siteconf",
     "sensing",
+    "record",
     "plc",
     "gateway",
     "nav",
@@ -54,7 +56,7 @@ GATEWAY_CONTRACTS = (
 # The start-up scale under emulation: the VM sets it, every process reads it.
 EMULATION = ("plc.emulation",)
 # What a node beside the PLC may import: the contracts, never another process.
-NODE = ("safety", "dbc", "siteconf", "sensing", *GATEWAY_CONTRACTS, *EMULATION)
+NODE = ("safety", "dbc", "siteconf", "sensing", "record", *GATEWAY_CONTRACTS, *EMULATION)
 BENCH = (*NODE, "sim", "nav")
 
 ALLOWED: dict[str, tuple[str, ...]] = {
@@ -62,8 +64,9 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "dbc": (),
     "siteconf": ("safety", "dbc"),  # the sections every process shares
     "sensing": (),  # frames, sensor formats and figures: below the world and navigation
+    "record": (),  # the recording's channels and files: every node may record
     "plc": ("safety", "dbc", "siteconf"),
-    "gateway": ("safety", "dbc", "siteconf", "plc"),
+    "gateway": ("safety", "dbc", "siteconf", "plc", "record"),
     "nav": NODE,
     "guard": NODE,  # the protective field's process: a node like navigation
     "server": ("gateway.compost_record",),

@@ -1,0 +1,172 @@
+"""``Recorder``: channels to an MCAP file (zstd chunks) from any thread, never raising.
+
+A node calls ``write(topic, message, unix_s)``: a dict goes on a queue (cheap: the
+node's loop is not held up by JSON or compression) and a writer thread encodes it,
+adds it to the MCAP and flushes a chunk at least every ``flush_s`` (what a crash
+loses). Any error of the file (a full disk, a removed folder) stops the recording:
+``failed`` says why, one event line goes to stderr, the node goes on. ``close()``
+writes the summary, so a finished file is indexed; a file cut off mid-run is still
+readable up to its last chunk (record/reader.py).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+from record.channels import CHANNELS, ENCODING, LOG
+from record.schemas.foxglove import stamp
+
+PROFILE = ""  # not ROS: JSON messages with JSON schemas
+LIBRARY = "turner record"
+CHUNK_SIZE = 256 * 1024
+
+
+class Recorder:
+    """One process's recording (see the module doc)."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        node: str,
+        flush_s: float = 1.0,
+        chunk_size: int = CHUNK_SIZE,
+        metadata: dict[str, dict[str, str]] | None = None,
+    ) -> None:
+        self.path = Path(path)
+        self.node = node
+        self.flush_s = flush_s
+        self.failed = ""  # why recording stopped early; "" while it runs or ran through
+        self.counts: dict[str, int] = {}
+        self.dropped = 0  # messages after a failure, or of unknown topics
+        self._q: deque[tuple[str, Any, int]] = deque()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._writer: Any = None
+        self._stream: Any = None
+        self._channel_ids: dict[str, int] = {}
+        self._schema_ids: dict[str, int] = {}
+        self.cpu_s = 0.0  # the writer thread's CPU time (the recording's cost)
+        try:
+            from mcap.writer import CompressionType, Writer
+
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._stream = open(self.path, "wb")  # noqa: SIM115 - closed by close()
+            self._writer = Writer(
+                self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD
+            )
+            self._writer.start(profile=PROFILE, library=LIBRARY)
+            for name, data in (metadata or {}).items():
+                self._writer.add_metadata(name, data)
+        except Exception as err:  # noqa: BLE001 - never the node's failure
+            self._fail(f"cannot open {self.path}: {err}")
+        self._thread = threading.Thread(target=self._run, name=f"record-{node}", daemon=True)
+        self._thread.start()
+        self.log(f"{node}: recording to {self.path}")
+
+    @property
+    def active(self) -> bool:
+        return not self.failed and not self._stop.is_set()
+
+    def write(self, topic: str, message: dict[str, Any], unix_s: float) -> None:
+        """Queue ``message`` on ``topic`` with log time ``unix_s`` (wall clock)."""
+        if self.failed or self._stop.is_set():
+            self.dropped += 1
+            return
+        self._q.append((topic, message, int(unix_s * 1e9)))
+
+    def log(self, text: str, level: int = 2, unix_s: float | None = None) -> None:
+        """An event on the Log channel (2: info, 3: warning, 4: error)."""
+        t = time.time() if unix_s is None else unix_s
+        msg = {"timestamp": stamp(t), "level": level, "message": text, "name": self.node}
+        self.write(LOG, msg, t)
+
+    def close(self) -> None:
+        """Write what is queued and the summary; safe to call twice."""
+        if self._stop.is_set():
+            return
+        self.log(f"{self.node}: recording ends")
+        self._stop.set()
+        self._wake.set()
+        self._thread.join(timeout=10.0)
+        if self._writer is not None and not self.failed:
+            try:
+                self._writer.finish()
+            except Exception as err:  # noqa: BLE001
+                self._fail(f"cannot finish {self.path}: {err}")
+        if self._stream is not None:
+            try:
+                self._stream.close()
+            except Exception as err:  # noqa: BLE001
+                self._fail(f"cannot close {self.path}: {err}")
+            self._stream = None
+
+    def summary(self) -> str:
+        """One line for the node's end-of-run summary."""
+        n = sum(self.counts.values())
+        state = f"FAILED ({self.failed})" if self.failed else "ok"
+        return f"record: {self.path} {state}, {n} messages, {self.dropped} dropped"
+
+    # -- the writer thread ----------------------------------------------------------
+
+    def _fail(self, why: str) -> None:
+        if not self.failed:
+            self.failed = why
+            print(f"turner {self.node}: recording stopped: {why}", file=sys.stderr, flush=True)
+
+    def _channel(self, topic: str) -> int:
+        cid = self._channel_ids.get(topic)
+        if cid is None:
+            spec = CHANNELS[topic]
+            sid = self._schema_ids.get(spec.schema_name)
+            if sid is None:
+                sid = self._writer.register_schema(
+                    spec.schema_name, "jsonschema", json.dumps(spec.schema).encode()
+                )
+                self._schema_ids[spec.schema_name] = sid
+            cid = self._writer.register_channel(topic, ENCODING, sid, {"node": self.node})
+            self._channel_ids[topic] = cid
+        return cid
+
+    def _drain(self) -> None:
+        w = self._writer
+        while self._q:
+            topic, message, t_ns = self._q.popleft()
+            if self.failed or w is None:
+                self.dropped += 1
+                continue
+            if topic not in CHANNELS:
+                self.dropped += 1
+                continue
+            try:
+                cid = self._channel(topic)
+                data = json.dumps(message, separators=(",", ":")).encode()
+                n = self.counts.get(topic, 0)
+                w.add_message(cid, t_ns, data, t_ns, sequence=n)
+                self.counts[topic] = n + 1
+            except Exception as err:  # noqa: BLE001 - full disk, closed file: stop, go on
+                self._fail(f"{type(err).__name__}: {err}")
+
+    def _run(self) -> None:
+        t0 = time.thread_time()
+        last_flush = time.monotonic()
+        while True:
+            stopping = self._stop.wait(0.05)
+            self._drain()
+            now = time.monotonic()
+            if self._writer is not None and not self.failed and now - last_flush >= self.flush_s:
+                try:
+                    self._writer.flush()  # a chunk on disk: what a crash keeps
+                except Exception as err:  # noqa: BLE001
+                    self._fail(f"{type(err).__name__}: {err}")
+                last_flush = now
+            self.cpu_s = time.thread_time() - t0
+            if stopping:
+                self._drain()
+                self.cpu_s = time.thread_time() - t0
+                return

@@ -1,0 +1,98 @@
+"""The recording core: channels and schemas, the writer that never raises, the
+reader of a cut-off file, the errors that name what is missing."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import pytest
+
+from record import channels as ch
+from record.raw import can_frame, payload, sensor_bytes
+from record.reader import RecordingError, read_recording
+from record.writer import Recorder
+
+
+def _write(path: Path, n: int = 200, chunk_size: int = 4096) -> Recorder:
+    rec = Recorder(path, "test", chunk_size=chunk_size)
+    t0 = 1_800_000_000.0
+    for i in range(n):
+        t = t0 + 0.01 * i
+        rec.write(ch.NAV_NMEA, sensor_bytes(os.urandom(60), t, 5.0 + 0.01 * i), t)
+        rec.write(ch.NAV_CAN, can_frame("can0", 0x123, bytes([i % 256] * 8), t, t), t)
+    rec.close()
+    return rec
+
+
+def test_every_channel_names_a_known_json_schema():
+    for c in ch.CHANNELS.values():
+        assert c.schema["title"] == c.schema_name
+        json.dumps(c.schema)  # serialisable as MCAP's jsonschema encoding
+
+
+def test_a_recording_reads_back_exactly(tmp_path):
+    rec = _write(tmp_path / "a.mcap")
+    assert not rec.failed and rec.counts == {ch.LOG: 2, ch.NAV_NMEA: 200, ch.NAV_CAN: 200}
+    got = read_recording(tmp_path / "a.mcap")
+    assert got.complete and got.end.startswith("complete")
+    assert got.channels[ch.NAV_NMEA] == "turner.SensorBytes"
+    frames = got.topic(ch.NAV_CAN)
+    assert payload(frames[7].message) == bytes([7] * 8)
+    assert frames[7].message["bus"] == "can0"
+    assert frames[7].log_time_ns == int((1_800_000_000.0 + 0.07) * 1e9)
+
+
+def test_a_file_cut_off_mid_chunk_reads_up_to_its_last_complete_chunk(tmp_path):
+    _write(tmp_path / "a.mcap", n=400)
+    whole = read_recording(tmp_path / "a.mcap")
+    data = (tmp_path / "a.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    got = read_recording(cut)
+    assert not got.complete and got.end.startswith("cut off at byte")
+    assert "complete chunks" in got.end
+    assert 0 < len(got.messages) < len(whole.messages)
+    # what is there is a prefix of the whole, message for message
+    assert got.messages == whole.messages[: len(got.messages)]
+    assert got.chunks < whole.chunks
+
+
+def test_a_file_that_is_not_mcap_is_a_clear_error(tmp_path):
+    bad = tmp_path / "run.csv"
+    bad.write_text("t_s,x_m\n0,0\n")
+    with pytest.raises(RecordingError, match="not an MCAP file"):
+        read_recording(bad)
+    with pytest.raises(RecordingError, match="cannot read"):
+        read_recording(tmp_path / "missing.mcap")
+
+
+def test_a_missing_channel_is_named(tmp_path):
+    _write(tmp_path / "a.mcap", n=5)
+    got = read_recording(tmp_path / "a.mcap")
+    with pytest.raises(RecordingError, match=r"no /nav/tick, /nav/imu/xbus channels"):
+        got.require([ch.NAV_NMEA, ch.NAV_TICK, ch.NAV_XBUS], "the nav replay")
+
+
+def test_a_full_disk_stops_recording_not_the_process():
+    # /dev/full: every write fails with ENOSPC, as a full disk does.
+    rec = Recorder("/dev/full", "test", flush_s=0.0, chunk_size=256)
+    for i in range(50):
+        rec.write(ch.NAV_NMEA, sensor_bytes(b"$GPGGA" * 20, time.time()), time.time())
+    deadline = time.monotonic() + 5.0
+    while not rec.failed and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert "No space left" in rec.failed
+    rec.write(ch.NAV_NMEA, sensor_bytes(b"x", time.time()), time.time())  # no raise
+    rec.close()
+    assert rec.dropped >= 1 and "FAILED" in rec.summary()
+
+
+def test_a_folder_that_cannot_be_made_fails_the_recording_only(tmp_path):
+    (tmp_path / "file").write_text("")
+    rec = Recorder(tmp_path / "file" / "a.mcap", "test")
+    rec.write(ch.NAV_NMEA, sensor_bytes(b"x", 1.0), 1.0)
+    rec.close()
+    assert rec.failed.startswith("cannot open")
