@@ -137,6 +137,7 @@ class Stack:
         self.channel = ""
         self.endpoint = ""
         self.config_path = self.run_dir / "turner.toml"
+        self.record_dir = self.run_dir / "record"  # the nodes' MCAP files
         self.bus_log = self.run_dir / "bus.log"
         self.truth_log = self.run_dir / "truth.csv"
         self.t0_monotonic = 0.0
@@ -203,6 +204,9 @@ class Stack:
                     "pki_dir": str(self.pki_dir),
                     "users_file": str(self.pki_dir / "users.toml"),
                 },
+                # Every node that reads a sensor or a bus records its run into the run
+                # folder (record/; `turner record merge` joins the files).
+                "record": {"dir": str(self.record_dir)},
             },
             self.extra_config,
         )

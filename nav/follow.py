@@ -118,6 +118,8 @@ class FollowSettings:
     imu_port: str | None = None  # None: [sensors.imu] port
     imu_raw_log: str | None = None  # the Xbus bytes as they came off the port
     fix_policy: FixPolicyParams = field(default_factory=FixPolicyParams)  # speed by the fix
+    record_path: str | None = None  # an MCAP of the sensors' bytes and every step (replay)
+    record_setup: dict[str, str] = field(default_factory=dict)  # the files, for replay
 
     def __post_init__(self) -> None:
         if self.controller is not None and self.controller not in CONTROLLERS:
@@ -195,6 +197,7 @@ class Follower:
         self.command = (0.0, 0.0, False)
         self.reason = ""
         self.imu_clock: Any = None  # the Xbus reader's SensorClock, when the IMU has one
+        self.recording: Any = None  # nav/recording.py's NavRecording, when recording
         # Degraded: the IMU is silent (no yaw rate to predict with). While following,
         # the machine is brought to a stop and held; once the IMU is back and the
         # machine stands, following resumes from where it stands.
@@ -535,18 +538,14 @@ async def _control_loop(
     last = time.time()
     next_print = 0.0
     started = False
-    fusion = follower.fusion
+    recording = follower.recording
     while not stop.is_set():
-        for sample in inbox.drain():
-            fusion.apply(sample)
+        samples = inbox.drain()
         now = time.time()
-        follower.plc_mode = str(nav.status.get("Mode", "")) if nav.connected else follower.plc_mode
-        try:
-            v, w, drum = follower.tick(now, min(max(now - last, 1e-3), 0.1))
-        except ValueError as err:  # a non-finite pose: never drive on it
-            follower.phase, follower.reason = "aborted", f"bad estimate: {err}"
-            v, w, drum = 0.0, 0.0, False
-            follower.command = (v, w, drum)
+        plc_mode = str(nav.status.get("Mode", "")) if nav.connected else follower.plc_mode
+        if recording is not None:
+            recording.tick(now, last, plc_mode, follower.start_requested, samples)
+        v, w, drum = control_step(follower, samples, now, last, plc_mode)
         last = now
         nav.set_command(v, w, drum)
         if follower.start_unix is not None and not started:
@@ -568,6 +567,27 @@ async def _control_loop(
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), delay)
     nav.set_command(0.0, 0.0, False)
+
+
+def control_step(
+    follower: Follower, samples: list[Any], now: float, last: float, plc_mode: str
+) -> tuple[float, float, bool]:
+    """One control step, live or replayed (nav/replay.py): the drained samples into the
+    filter, the follower at unix time ``now`` (the step before was at ``last``) with
+    the PLC mode seen, the command out; recorded when the follower records."""
+    fusion = follower.fusion
+    for sample in samples:
+        fusion.apply(sample)
+    follower.plc_mode = plc_mode
+    try:
+        v, w, drum = follower.tick(now, min(max(now - last, 1e-3), 0.1))
+    except ValueError as err:  # a non-finite pose: never drive on it
+        follower.phase, follower.reason = "aborted", f"bad estimate: {err}"
+        v, w, drum = 0.0, 0.0, False
+        follower.command = (v, w, drum)
+    if follower.recording is not None:
+        follower.recording.derived(follower, samples, now)
+    return v, w, drum
 
 
 def _progress(f: Follower, t: float) -> str:

@@ -35,9 +35,25 @@ from nav.follow_plan import ekf_params_for
 from nav.fusion import CanReader, GnssInput, Inbox, InputCounters, SensorFusion, sensor_filters
 from nav.imu_xbus import XbusReader
 from nav.ntrip_client import NtripClient
+from nav.recording import SETUP, NavRecording
 from sensing.frames import LocalFrame
 from sensing.ntrip import NtripCredentialsError, read_credentials
 from siteconf.config import SiteConfig
+
+
+def make_follower(settings: FollowSettings, config: SiteConfig, frame: LocalFrame) -> Follower:
+    """The filter, the fusion and the follower as the nav process builds them (replay,
+    nav/replay.py, builds them here too: the same code with the recorded inputs)."""
+    ekf = PoseEkf(ekf_params_for(settings.sensors))
+    fusion = SensorFusion(
+        ekf,
+        frame,
+        config.machine.sprocket_radius_m,
+        imu_timeout_s=config.sensors.imu.timeout_s,
+        track_gauge_m=config.machine.track_gauge_m,
+        min_sigma_m=config.sensors.gnss.min_sigma_m,
+    )
+    return Follower(settings, config, fusion)
 
 
 async def run_follow(
@@ -73,17 +89,9 @@ async def run_follow(
         except NtripCredentialsError as err:
             print(f"turner nav: {err}", file=sys.stderr)
             return 2
-    ekf = PoseEkf(ekf_params_for(settings.sensors))
+    follower = make_follower(settings, config, frame)
+    fusion = follower.fusion
     imu_wire = config.sensors.imu
-    fusion = SensorFusion(
-        ekf,
-        frame,
-        config.machine.sprocket_radius_m,
-        imu_timeout_s=imu_wire.timeout_s,
-        track_gauge_m=config.machine.track_gauge_m,
-        min_sigma_m=gnss_cfg.min_sigma_m,
-    )
-    follower = Follower(settings, config, fusion)
     plan = settings.plan
     imu_on_can = imu_wire.kind == "can"
     xbus: XbusReader | None = None
@@ -103,6 +111,16 @@ async def run_follow(
         print(f"turner nav: {err}", file=sys.stderr)
         return 1
     reader = CanReader(bus, inbox, counters, imu_on_can=imu_on_can)
+    recording = None
+    if settings.record_path:
+        from record.writer import Recorder
+
+        meta = {SETUP: settings.record_setup} if settings.record_setup else {}
+        recording = NavRecording(Recorder(settings.record_path, "nav", metadata=meta), frame)
+        reader.on_frame = recording.can
+        if xbus is not None:
+            xbus.on_bytes = recording.xbus
+        follower.recording = recording
     reader.start()
     if xbus is not None:
         xbus.start()
@@ -116,6 +134,9 @@ async def run_follow(
             print(f"turner nav: compost probe: {err}", file=sys.stderr)
             return 1
     gnss = GnssInput(gnss_url, gnss_cfg.baud_rate, inbox, counters)
+    if recording is not None:
+        gnss.port.on_bytes = recording.nmea
+        gnss.port.on_write = recording.rtcm
     gnss.start()
     fusion.gnss_clock = gnss.port.clock
     ntrip = ntrip_task = None
@@ -231,6 +252,9 @@ async def run_follow(
             out(xbus.summary())
         close_bus(bus)
         log.close()
+        if recording is not None:
+            recording.close()
+            out(recording.recorder.summary())
         if compost is not None:
             out(compost.summary())
         c, e, n = counters, fusion.ekf.counters, gnss.port.parser.counters

@@ -126,6 +126,27 @@ class InputCounters:
     xbus_malformed: int = 0
 
 
+# The order samples of the same time are applied in: by kind, whichever thread put
+# them first (each kind comes from one reader, so within a kind the order is the
+# reader's). Replay (nav/replay.py) sorts the same way and gets the same steps.
+SAMPLE_KINDS = ("ImuSample", "AttitudeSample", "EncoderSample", "DrumSample", "GnssSample")
+_KIND_RANK = {k: i for i, k in enumerate(SAMPLE_KINDS)}
+
+
+def in_apply_order(samples: list[Sample]) -> list[Sample]:
+    """``samples`` by time, then kind; stable within a kind."""
+    return sorted(samples, key=lambda s: (s.t, _KIND_RANK[type(s).__name__]))
+
+
+def count_kinds(samples: list[Sample]) -> dict[str, int]:
+    """How many samples of each kind (the recorded tick's ``drained``)."""
+    out: dict[str, int] = {}
+    for s in samples:
+        k = type(s).__name__
+        out[k] = out.get(k, 0) + 1
+    return out
+
+
 class Inbox:
     """Samples from the reader thread and the GNSS task, drained by the control loop."""
 
@@ -142,8 +163,7 @@ class Inbox:
                 out.append(self._q.popleft())
             except IndexError:
                 break
-        out.sort(key=lambda s: s.t)  # stable: same-time samples keep their order
-        return out
+        return in_apply_order(out)
 
 
 def sensor_filters(imu_on_can: bool = True) -> list[dict[str, Any]]:
@@ -171,6 +191,8 @@ class CanReader:
         self._status = db.get_message_by_name(MCU_STATUS)
         self.bus, self.inbox, self.counters = bus, inbox, counters
         self.error: str = ""
+        # Called with (frame, receive unix s) for each frame read (the recording).
+        self.on_frame: Any = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="nav-can", daemon=True)
 
@@ -181,67 +203,70 @@ class CanReader:
         self._stop.set()
         self._thread.join(timeout=2.0)
 
-    def _stamp(self, msg: can.Message) -> float:
-        """The bus's timestamp when it is wall-clock time (hub, socketcan), else now."""
-        now = time.time()
-        return msg.timestamp if abs(msg.timestamp - now) < 1.0 else now
-
     def _run(self) -> None:
-        c = self.counters
         while not self._stop.is_set():
             try:
                 msg = self.bus.recv(0.2)
             except Exception as err:  # noqa: BLE001 - the hub went away: report, end
                 self.error = f"{type(err).__name__}: {err}"
                 return
-            if msg is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
+            if msg is None:
                 continue
-            data = bytes(msg.data)[: msg.dlc]
-            if not self.imu_on_can and msg.arbitration_id in (
-                self._imu.frame_id,
-                self._att.frame_id,
-            ):
-                continue
-            try:
-                if msg.arbitration_id == self._imu.frame_id:
-                    if len(data) != self._imu.length:
-                        raise ValueError("wrong DLC")
-                    sig = self._imu.decode(data, decode_choices=False)
-                    if int(sig["ImuStatus"]) != 0:
-                        raise ValueError("IMU not healthy")
-                    self.inbox.put(ImuSample(self._stamp(msg), float(sig["YawRate"])))
-                    c.imu_frames += 1
-                elif msg.arbitration_id == self._enc.frame_id:
-                    if len(data) != self._enc.length:
-                        raise ValueError("wrong DLC")
-                    sig = self._enc.decode(data, decode_choices=False)
-                    self.inbox.put(
-                        EncoderSample(
-                            self._stamp(msg),
-                            float(sig["LeftSprocketSpeed"]),
-                            float(sig["RightSprocketSpeed"]),
-                        )
+            now = time.time()
+            if self.on_frame is not None:
+                self.on_frame(msg, now)
+            self.handle(msg, now)
+
+    def handle(self, msg: can.Message, now: float) -> None:
+        """A frame received at unix time ``now``: its sample into the inbox. Stamped with
+        the bus's timestamp when that is wall-clock time (hub, socketcan), else ``now``."""
+        c = self.counters
+        if msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
+            return
+        data = bytes(msg.data)[: msg.dlc]
+        if not self.imu_on_can and msg.arbitration_id in (self._imu.frame_id, self._att.frame_id):
+            return
+        stamp = msg.timestamp if abs(msg.timestamp - now) < 1.0 else now
+        try:
+            if msg.arbitration_id == self._imu.frame_id:
+                if len(data) != self._imu.length:
+                    raise ValueError("wrong DLC")
+                sig = self._imu.decode(data, decode_choices=False)
+                if int(sig["ImuStatus"]) != 0:
+                    raise ValueError("IMU not healthy")
+                self.inbox.put(ImuSample(stamp, float(sig["YawRate"])))
+                c.imu_frames += 1
+            elif msg.arbitration_id == self._enc.frame_id:
+                if len(data) != self._enc.length:
+                    raise ValueError("wrong DLC")
+                sig = self._enc.decode(data, decode_choices=False)
+                self.inbox.put(
+                    EncoderSample(
+                        stamp,
+                        float(sig["LeftSprocketSpeed"]),
+                        float(sig["RightSprocketSpeed"]),
                     )
-                    c.encoder_frames += 1
-                elif msg.arbitration_id == self._att.frame_id:
-                    if len(data) != self._att.length:
-                        raise ValueError("wrong DLC")
-                    sig = self._att.decode(data, decode_choices=False)
-                    if int(sig["AttitudeStatus"]) != 0:
-                        raise ValueError("attitude not valid")
-                    self.inbox.put(
-                        AttitudeSample(self._stamp(msg), float(sig["Roll"]), float(sig["Pitch"]))
-                    )
-                    c.attitude_frames += 1
-                elif msg.arbitration_id == self._status.frame_id:
-                    # Only the drum's speed, for the noise model: never a safety input here.
-                    if len(data) != self._status.length:
-                        raise ValueError("wrong DLC")
-                    sig = self._status.decode(data, decode_choices=False)
-                    self.inbox.put(DrumSample(self._stamp(msg), float(sig["DrumSpeed"])))
-                    c.status_frames += 1
-            except Exception:  # noqa: BLE001 - cantools raises several kinds: count, drop
-                c.bad_frames += 1
+                )
+                c.encoder_frames += 1
+            elif msg.arbitration_id == self._att.frame_id:
+                if len(data) != self._att.length:
+                    raise ValueError("wrong DLC")
+                sig = self._att.decode(data, decode_choices=False)
+                if int(sig["AttitudeStatus"]) != 0:
+                    raise ValueError("attitude not valid")
+                self.inbox.put(
+                    AttitudeSample(stamp, float(sig["Roll"]), float(sig["Pitch"]))
+                )
+                c.attitude_frames += 1
+            elif msg.arbitration_id == self._status.frame_id:
+                # Only the drum's speed, for the noise model: never a safety input here.
+                if len(data) != self._status.length:
+                    raise ValueError("wrong DLC")
+                sig = self._status.decode(data, decode_choices=False)
+                self.inbox.put(DrumSample(stamp, float(sig["DrumSpeed"])))
+                c.status_frames += 1
+        except Exception:  # noqa: BLE001 - cantools raises several kinds: count, drop
+            c.bad_frames += 1
 
 
 class GnssInput:

@@ -68,6 +68,9 @@ class GnssPort:
         self.date_unix_s: float | None = None  # midnight UTC of the receiver's date
         self._dated_unix_s = 0.0  # the full UTC the date came with
         self.error = ""
+        # The recording's taps: (receive unix s, bytes) read, and RTCM bytes written.
+        self.on_bytes: Callable[[float, bytes], None] | None = None
+        self.on_write: Callable[[bytes], None] | None = None
         self._serial: serial.SerialBase | None = None
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -104,6 +107,8 @@ class GnssPort:
                 self.counters.write_errors += 1
                 return False
         self.counters.bytes_out += len(data)
+        if self.on_write is not None:
+            self.on_write(data)
         return True
 
     def _open(self) -> serial.SerialBase:
@@ -131,7 +136,10 @@ class GnssPort:
                     data = port.read(4096)
                     if data:
                         backoff = 0.1
-                        self._handle(time.time(), data)
+                        t = time.time()
+                        if self.on_bytes is not None:
+                            self.on_bytes(t, data)
+                        self._handle(t, data)
             except (OSError, serial.SerialException) as err:
                 self.counters.read_errors += 1
                 self.error = f"{type(err).__name__}: {err}"

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
@@ -88,6 +89,8 @@ class XbusReader:
         self._raw_path = Path(raw_log) if raw_log else None
         self._raw: BinaryIO | None = None
         self._last_t = -math.inf
+        # Called with (receive unix s, bytes) for each chunk off the port (the recording).
+        self.on_bytes: Callable[[float, bytes], None] | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="nav-xbus", daemon=True)
 
@@ -130,7 +133,10 @@ class XbusReader:
                     chunk = port.read(max(1, min(port.in_waiting, 4096)))
                     if chunk:
                         backoff = 0.1
-                        self.feed(chunk, time.time())
+                        t = time.time()
+                        if self.on_bytes is not None:
+                            self.on_bytes(t, chunk)
+                        self.feed(chunk, t)
             except (serial.SerialException, OSError) as err:
                 self.status.port_errors += 1
                 self.status.last_error = f"{type(err).__name__}: {err}"

@@ -26,6 +26,7 @@ from dbc.contract import BITRATE_BPS
 from safety.params import Limits, Machine, Stop, Strict
 from siteconf.deploy import Deploy, Metrics
 from siteconf.sensors import Sensors
+from siteconf.record import Record
 
 # The bench site, the default local ENU origin (lat_deg, lon_deg, h_m) of
 # navigation and of the MCU simulator's GNSS.
@@ -228,6 +229,7 @@ class SiteConfig(Strict):
     identification: Identification = Field(default_factory=Identification)
     deploy: Deploy = Field(default_factory=Deploy)  # systemd units (siteconf/deploy.py)
     metrics: Metrics = Field(default_factory=Metrics)  # the Prometheus endpoints
+    record: Record = Field(default_factory=Record)  # MCAP recordings (siteconf/record.py)
 
 
 def describe(err: ValidationError) -> str:

@@ -70,6 +70,7 @@ SECTIONS = [
     "deploy",  # the systemd units (siteconf/deploy.py)
     "metrics",  # the Prometheus endpoints
     "sensors",  # the sensors' wire (siteconf/sensors.py)
+    "record",  # the nodes' MCAP recordings (siteconf/record.py)
 ]
 
 
@@ -82,7 +83,8 @@ def test_the_keys_are_the_ones_files_hold():
     # e2e.arm_sequence_frames + deploy (15: its guard_lidar went with the frame
     # stream, [sensors.lidar] says where the packets come) , metrics (2) + route.lead_out_m
     # + sensors.lidar (5), sensors.imu (4), sensors.gnss (3), sensors.gnss.ntrip (5)
-    assert len(keys) == 105 + 5 + 1 + 3 + 2 + 15 + 2 + 1 + 5 + 4 + 3 + 5
+    # + record.dir
+    assert len(keys) == 105 + 5 + 1 + 3 + 2 + 15 + 2 + 1 + 5 + 4 + 3 + 5 + 1
     assert {"machine.track_gauge_m", "limits.drum_on.max_linear_mps", "can.channel"} <= keys
     assert set(SiteConfig.model_fields) < set(TurnerConfig.model_fields)
 

@@ -140,6 +140,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--imu-raw-log", metavar="FILE", help="the Xbus bytes as they came off the IMU's port"
     )
     f.add_argument(
+        "--record",
+        metavar="DIR",
+        help="record the sensors' bytes and every control step to DIR/nav.mcap "
+        "(default: [record] dir; replay with `turner replay DIR/nav.mcap --nav`)",
+    )
+    f.add_argument(
         "--settle-s",
         type=float,
         default=2.0,
@@ -269,6 +275,7 @@ async def _follow(
     config = args.loaded_config
     plan = load_plan(args.follow, args.speed_mps)
     sensors = load_sensor_config(args.sensors)
+    record_dir = args.record or config.record.dir
     settings = FollowSettings(
         plan=plan,
         origin=parse_origin(args.origin) if args.origin else DEFAULT_ORIGIN,
@@ -288,6 +295,8 @@ async def _follow(
         compost_windrows=args.compost_windrows,
         imu_port=args.imu_port,
         imu_raw_log=args.imu_raw_log,
+        record_path=str(Path(record_dir) / "nav.mcap") if record_dir else None,
+        record_setup=_record_setup(args) if record_dir else {},
     )
     password = read_own_password(pw_file, args.user)
 
@@ -306,6 +315,23 @@ async def _follow(
         disable=args.disable,
         wait_auto_s=max(args.wait_auto_s, 10.0),
         make_forwarder=make_forwarder,
+    )
+
+
+def _record_setup(args: argparse.Namespace) -> dict[str, str]:
+    """What replay needs to build the same follower (nav/replay.py): the files' texts
+    and the options that shape the plan, the filter and the controller."""
+    from nav.replay import setup_of
+
+    return setup_of(
+        plan=args.follow,
+        sensors=args.sensors,
+        config=args.config,
+        speed_mps=args.speed_mps,
+        origin=args.origin,
+        controller=args.controller,
+        control_rate_hz=args.control_rate_hz,
+        settle_s=args.settle_s,
     )
 
 
