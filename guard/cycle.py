@@ -38,6 +38,8 @@ def run(
     can_channel: str | None,
     notifier,
     watchdog,
+    record_dir: str | None = None,
+    record_setup: dict[str, str] | None = None,
 ) -> int:
     """Run the guard until SIGTERM, SIGINT, ``quit`` or a lost bus; the exit code.
 
@@ -55,6 +57,16 @@ def run(
         ]
     )
     node = GuardNode(config)
+    recording = None
+    if record_dir:
+        from pathlib import Path
+
+        from guard.recording import GuardRecording
+        from record.writer import Recorder
+
+        meta = {"guard.setup": record_setup} if record_setup else None
+        rec = Recorder(Path(record_dir) / "guard.mcap", "guard", metadata=meta)
+        recording = GuardRecording(rec, node.params)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -64,7 +76,7 @@ def run(
     bound = threading.Event()
     reader = threading.Thread(
         target=judge_frames,
-        args=(node, lidar, log, stop, t0, decoder, lambda _ports: bound.set()),
+        args=(node, lidar, log, stop, t0, decoder, lambda _ports: bound.set(), recording),
         name="guard-lidar-reader",
         daemon=True,
     )
@@ -112,7 +124,10 @@ def run(
                 if msg is None:
                     break
                 if not msg.is_extended_id and not msg.is_error_frame:
-                    node.on_can(msg.arbitration_id, msg.data, time.monotonic() - t0)
+                    mono = time.monotonic() - t0
+                    if recording is not None:
+                        recording.can(msg.arbitration_id, msg.data, time.time(), mono)
+                    node.on_can(msg.arbitration_id, msg.data, mono)
                 msg = bus.recv(0)
     except Exception as err:  # the bus went away
         print(f"guard: CAN bus lost: {err!r}", file=sys.stderr)
@@ -122,6 +137,9 @@ def run(
         close_bus(bus)
         if log is not None:
             log.close()
+        if recording is not None:
+            recording.recorder.close()
+            print(f"guard: {recording.recorder.summary()}", flush=True)
     print(f"guard: LiDAR input {decoder.status()}", flush=True)
     print("STOPPED", flush=True)
     return rc

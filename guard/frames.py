@@ -52,9 +52,15 @@ def _judge(
     log,
     wall_s: float,
     mono_s: float,
+    recording=None,
 ) -> None:
     pts = frame.points_sensor_m
-    judged = node.on_stamped_frame(frame.counter, frame.t_unix, pts, wall_s, mono_s)
+    judged = None
+    try:
+        judged = node.on_stamped_frame(frame.counter, frame.t_unix, pts, wall_s, mono_s)
+    finally:
+        if recording is not None:  # a refused or failed frame too: replay pairs them in order
+            recording.judged(node, frame, wall_s, mono_s, judged)
     if judged is None:
         if node.bad_frames % 50 == 1:
             print(
@@ -77,6 +83,7 @@ def _read(
     t0: float,
     decoder: Vlp32cDecoder,
     ready,
+    recording=None,
 ) -> None:
     with UdpPackets(source.host, source.data_port, source.position_port) as udp:
         if ready is not None:
@@ -84,9 +91,12 @@ def _read(
         next_status = time.monotonic() + STATUS_EVERY_S
         while not stop.is_set():
             for received, kind, payload in udp.recv(0.2):
+                if recording is not None:
+                    recording.packet(received, kind, payload)
                 frame = decoder.feed(kind, payload, received)
                 if frame is not None:
-                    _judge(node, decoder, frame, log, time.time(), time.monotonic() - t0)
+                    wall, mono = time.time(), time.monotonic() - t0
+                    _judge(node, decoder, frame, log, wall, mono, recording)
             if time.monotonic() >= next_status:
                 next_status += STATUS_EVERY_S
                 print(f"guard: LiDAR input {decoder.status()}", file=sys.stderr, flush=True)
@@ -100,12 +110,13 @@ def judge_frames(
     t0: float,
     decoder: Vlp32cDecoder | None = None,
     ready: Callable[[dict[str, int]], None] | None = None,
+    recording=None,
 ) -> None:
     """The reader thread: whatever ends it (an error, or the end of its loop
     while the guard runs) latches FAULT. ``decoder`` (the caller's, to read its
     counters; else a new one); ``ready`` gets the bound ports."""
     try:
-        _read(node, source, log, stop, t0, decoder or Vlp32cDecoder(), ready)
+        _read(node, source, log, stop, t0, decoder or Vlp32cDecoder(), ready, recording)
     except BaseException as err:  # noqa: BLE001 - whatever it is, the judge is gone
         node.fail(f"LiDAR reader: {err!r}")
         print(f"guard: the LiDAR reader died: {err!r}: FAULT", file=sys.stderr, flush=True)

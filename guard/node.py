@@ -57,6 +57,7 @@ class GuardNode:
         self.memory = ObjectMemory()
         self.commanded = Motion()
         self.measured = Motion()
+        self.last_motion: tuple[Motion, Motion] | None = None
         self.lock = threading.Lock()
         self.verdict = None  # latest FieldVerdict
         self.frame_counter = 0  # frames judged (Guard_Status.FrameCounter)
@@ -92,6 +93,12 @@ class GuardNode:
         timeout = self.config.guard.timeout_s
         with self.lock:
             cmd, meas = self.commanded, self.measured
+            # What this frame is judged on, copied (on_can changes them in place): the
+            # recording keeps it so a replay judges the frame on the same motion.
+            self.last_motion = (
+                Motion(cmd.linear_mps, cmd.angular_radps, cmd.received_s),
+                Motion(meas.linear_mps, meas.angular_radps, meas.received_s),
+            )
             cmd_ok = cmd.received_s is not None and now_s - cmd.received_s < timeout
             meas_ok = meas.received_s is not None and now_s - meas.received_s < timeout
             if not (cmd_ok or meas_ok):

@@ -254,9 +254,7 @@ class CanReader:
                 sig = self._att.decode(data, decode_choices=False)
                 if int(sig["AttitudeStatus"]) != 0:
                     raise ValueError("attitude not valid")
-                self.inbox.put(
-                    AttitudeSample(stamp, float(sig["Roll"]), float(sig["Pitch"]))
-                )
+                self.inbox.put(AttitudeSample(stamp, float(sig["Roll"]), float(sig["Pitch"])))
                 c.attitude_frames += 1
             elif msg.arbitration_id == self._status.frame_id:
                 # Only the drum's speed, for the noise model: never a safety input here.

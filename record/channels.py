@@ -64,6 +64,8 @@ NAV_ROUTE = "/nav/route"
 TF = "/tf"
 # the guard (turner guard)
 GUARD_VLP_DATA = "/guard/vlp32c/data"
+GUARD_VLP_POSITION = "/guard/vlp32c/position"
+GUARD_CAN = "/guard/can"
 GUARD_POINTS = "/guard/points"
 GUARD_VERDICT = "/guard/verdict"
 GUARD_FIELD = "/guard/field"
@@ -88,6 +90,8 @@ CHANNELS: dict[str, Channel] = {
         Channel(NAV_ROUTE, "foxglove.GeoJSON", False, "the path followed, in WGS84"),
         Channel(TF, "foxglove.FrameTransform", False, "site -> base_link from the EKF"),
         Channel(GUARD_VLP_DATA, sensor_bytes.NAME, True, "the VLP-32C's data packets"),
+        Channel(GUARD_VLP_POSITION, sensor_bytes.NAME, True, "the VLP-32C's position packets"),
+        Channel(GUARD_CAN, can_frame.NAME, True, "MCU_Status, PLC_DriveCommand as the guard read"),
         Channel(GUARD_POINTS, "foxglove.PointCloud", False, "a decoded frame, downsampled"),
         Channel(GUARD_VERDICT, guard_verdict.NAME, False, "the guard's verdict per frame"),
         Channel(GUARD_FIELD, "foxglove.SceneUpdate", False, "protective field, nearest object"),

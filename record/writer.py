@@ -16,6 +16,7 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -73,8 +74,12 @@ class Recorder:
     def active(self) -> bool:
         return not self.failed and not self._stop.is_set()
 
-    def write(self, topic: str, message: dict[str, Any], unix_s: float) -> None:
-        """Queue ``message`` on ``topic`` with log time ``unix_s`` (wall clock)."""
+    def write(
+        self, topic: str, message: dict[str, Any] | Callable[[], dict[str, Any]], unix_s: float
+    ) -> None:
+        """Queue ``message`` on ``topic`` with log time ``unix_s`` (wall clock). A
+        callable is called on the writer thread: a hot loop (the guard's) leaves the
+        message's building (base64, a point cloud's bytes) to the recorder."""
         if self.failed or self._stop.is_set():
             self.dropped += 1
             return
@@ -145,6 +150,8 @@ class Recorder:
                 continue
             try:
                 cid = self._channel(topic)
+                if callable(message):
+                    message = message()
                 data = json.dumps(message, separators=(",", ":")).encode()
                 n = self.counts.get(topic, 0)
                 w.add_message(cid, t_ns, data, t_ns, sequence=n)

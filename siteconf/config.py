@@ -25,8 +25,8 @@ from pydantic import BaseModel, Field, ValidationError, model_validator
 from dbc.contract import BITRATE_BPS
 from safety.params import Limits, Machine, Stop, Strict
 from siteconf.deploy import Deploy, Metrics
-from siteconf.sensors import Sensors
 from siteconf.record import Record
+from siteconf.sensors import Sensors
 
 # The bench site, the default local ENU origin (lat_deg, lon_deg, h_m) of
 # navigation and of the MCU simulator's GNSS.

@@ -79,7 +79,7 @@ def test_a_missing_channel_is_named(tmp_path):
 def test_a_full_disk_stops_recording_not_the_process():
     # /dev/full: every write fails with ENOSPC, as a full disk does.
     rec = Recorder("/dev/full", "test", flush_s=0.0, chunk_size=256)
-    for i in range(50):
+    for _ in range(50):
         rec.write(ch.NAV_NMEA, sensor_bytes(b"$GPGGA" * 20, time.time()), time.time())
     deadline = time.monotonic() + 5.0
     while not rec.failed and time.monotonic() < deadline:

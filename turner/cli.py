@@ -32,6 +32,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "panel": ("turner.panel", "run the IO/operator panel node (maintenance switch, e-stop)"),
     "certs": ("turner.certs", "create OPC-UA certificates, trust list and users"),
     "nav": ("turner.nav", "run navigation (OPC-UA client; --script replays commands)"),
+    "record": ("turner.record", "recordings (MCAP): summary, merge, cut, export to a ROS 2 bag"),
+    "replay": ("turner.replay", "replay a recording through navigation or the guard, compare"),
     "imu": ("turner.imu", "read the MTi's Xbus (a recording or a live port): samples, counters"),
     "bench": (
         "turner.bench",

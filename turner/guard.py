@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -57,6 +58,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--speed-mps", type=float, default=0.0, metavar="V", help="with --pcap: the machine's speed"
     )
     parser.add_argument("--log", metavar="FILE", help="CSV, one row per LiDAR frame")
+    parser.add_argument(
+        "--record",
+        metavar="DIR",
+        help="record the VLP-32C's packets, the CAN frames read and every verdict to "
+        "DIR/guard.mcap (default: [record] dir)",
+    )
 
 
 def _lidar_input(args: argparse.Namespace, config):
@@ -144,4 +151,6 @@ def run(args: argparse.Namespace) -> int:
         can_channel=args.can_channel,
         notifier=notifier,
         watchdog=Watchdog(notifier),
+        record_dir=args.record or config.record.dir or None,
+        record_setup={"config_text": Path(args.config).read_text()} if args.config else None,
     )

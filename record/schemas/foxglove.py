@@ -133,8 +133,7 @@ LOG = _obj(
 )
 
 SCHEMAS: dict[str, dict[str, Any]] = {
-    s["title"]: s
-    for s in (LOCATION_FIX, FRAME_TRANSFORM, POINT_CLOUD, SCENE_UPDATE, GEOJSON, LOG)
+    s["title"]: s for s in (LOCATION_FIX, FRAME_TRANSFORM, POINT_CLOUD, SCENE_UPDATE, GEOJSON, LOG)
 }
 SCHEMAS["foxglove.PoseInFrame"] = POSE_WITH_COVARIANCE
 
