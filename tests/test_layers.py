@@ -64,7 +64,7 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "dbc": (),
     "siteconf": ("safety", "dbc"),  # the sections every process shares
     "sensing": (),  # frames, sensor formats and figures: below the world and navigation
-    "record": (),  # the recording's channels and files: every node may record
+    "record": ("sensing",),  # the recorded channels and files; the Xbus decoder for export
     "plc": ("safety", "dbc", "siteconf"),
     "gateway": ("safety", "dbc", "siteconf", "plc", "record"),
     "nav": NODE,
