@@ -290,6 +290,7 @@ def start_hub(
     *,
     can_log_path: str | Path | None = None,
     timeout_s: float = 10.0,
+    record_dir: str | Path | None = None,
 ) -> tuple[ManagedProcess, str]:
     """Start `turner hub --port 0` and return it with its channel URL
     (``ws://127.0.0.1:PORT/``, for ``can.Bus(interface="remote", channel=...)``).
@@ -303,6 +304,8 @@ def start_hub(
     args = ["hub", "--port", "0"]
     if can_log_path is not None:
         args += ["--log", str(can_log_path)]
+    if record_dir is not None:
+        args += ["--record", str(record_dir)]
     proc = spawn(args, log_path, name="hub")
     try:
         m = proc.wait_for_line(r"^READY (ws://\S+)", timeout_s)

@@ -167,7 +167,9 @@ class Stack:
         import nav.client  # noqa: F401
 
         if self.can_bus is None:
-            hub, self.channel = start_hub(self.run_dir / "hub.log", can_log_path=self.bus_log)
+            hub, self.channel = start_hub(
+                self.run_dir / "hub.log", can_log_path=self.bus_log, record_dir=self.record_dir
+            )
             self.group.add(hub)
             self.procs["hub"] = hub
             interface = "remote"

@@ -139,17 +139,31 @@ class _QuietServer(RemoteServer):
 class Hub:
     """The hub as an object, so tests and the bench runner can also host it."""
 
-    def __init__(self, port: int = DEFAULT_PORT, log_path: str | Path | None = None) -> None:
+    def __init__(
+        self,
+        port: int = DEFAULT_PORT,
+        log_path: str | Path | None = None,
+        record_dir: str | Path | None = None,
+    ) -> None:
         self.server = _QuietServer(HOST, port, interface="virtual", channel=VIRTUAL_CHANNEL)
         self.port: int = self.server.server_port
         self.channel = f"ws://{HOST}:{self.port}/"
         self._log: FlushingLogWriter | None = None
         self._log_bus: can.BusABC | None = None
         self._notifier: can.Notifier | None = None
+        self._record = None
+        listeners: list[can.Listener] = []
         if log_path is not None:
             self._log = FlushingLogWriter(log_path)
+            listeners.append(self._log)
+        if record_dir is not None:  # the bus to DIR/bus.mcap (record/bus.py)
+            from record.bus import BusRecorder
+
+            self._record = BusRecorder(record_dir, VIRTUAL_CHANNEL)
+            listeners.append(self._record)
+        if listeners:
             self._log_bus = can.Bus(interface="virtual", channel=VIRTUAL_CHANNEL)
-            self._notifier = can.Notifier(self._log_bus, [self._log], timeout=0.1)
+            self._notifier = can.Notifier(self._log_bus, listeners, timeout=0.1)
         self._thread = threading.Thread(
             target=self.server.serve_forever, kwargs={"poll_interval": 0.1}, daemon=True
         )
@@ -167,9 +181,16 @@ class Hub:
             self._log_bus.shutdown()
         if self._log is not None:
             self._log.stop()
+        if self._record is not None:
+            self._record.stop()
 
 
-def serve(port: int = DEFAULT_PORT, log_path: str | None = None, verbose: bool = False) -> int:
+def serve(
+    port: int = DEFAULT_PORT,
+    log_path: str | None = None,
+    verbose: bool = False,
+    record_dir: str | None = None,
+) -> int:
     """Run the hub on 127.0.0.1:``port`` until SIGTERM/SIGINT (READY/STOPPED on
     stdout); 1 if the port cannot be had."""
     logging.basicConfig(
@@ -179,7 +200,7 @@ def serve(port: int = DEFAULT_PORT, log_path: str | None = None, verbose: bool =
     if log_path:
         Path(log_path).parent.mkdir(parents=True, exist_ok=True)
     try:
-        hub = Hub(port, log_path)
+        hub = Hub(port, log_path, record_dir)
     except OSError as err:
         print(f"hub: cannot listen on {HOST}:{port}: {err.strerror}", file=sys.stderr)
         return 1

@@ -64,7 +64,9 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "dbc": (),
     "siteconf": ("safety", "dbc"),  # the sections every process shares
     "sensing": (),  # frames, sensor formats and figures: below the world and navigation
-    "record": ("sensing",),  # the recorded channels and files; the Xbus decoder for export
+    # the recorded channels and files: every node may record (the DBC for the bus's
+    # channels, the Xbus decoder for a bag's Imu)
+    "record": ("sensing", "dbc"),
     "plc": ("safety", "dbc", "siteconf"),
     "gateway": ("safety", "dbc", "siteconf", "plc", "record"),
     "nav": NODE,

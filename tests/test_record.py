@@ -96,3 +96,34 @@ def test_a_folder_that_cannot_be_made_fails_the_recording_only(tmp_path):
     rec.write(ch.NAV_NMEA, sensor_bytes(b"x", 1.0), 1.0)
     rec.close()
     assert rec.failed.startswith("cannot open")
+
+
+def test_the_bus_recorder_writes_frames_and_the_plc_status_beside_the_speeds(tmp_path):
+    import can
+
+    from dbc import load_database
+    from record.bus import BusRecorder
+
+    db = load_database()
+    drive, mcu = db.get_message_by_name("PLC_DriveCommand"), db.get_message_by_name("MCU_Status")
+    zero = {s.name: 0 for s in drive.signals}
+    cmd = drive.encode({**zero, "LeftTrackSetpoint": 0.3, "RightTrackSetpoint": 0.35, "PlcMode": 2})
+    zero = {s.name: 0 for s in mcu.signals}
+    status = mcu.encode({**zero, "LeftTrackSpeed": 0.29, "RightTrackSpeed": 0.34, "McuMode": 1})
+    bus = BusRecorder(tmp_path, "hub0")
+    bus.on_message_received(
+        can.Message(arbitration_id=drive.frame_id, data=cmd, timestamp=5.0, is_extended_id=False)
+    )
+    bus.on_message_received(
+        can.Message(arbitration_id=mcu.frame_id, data=status, timestamp=5.01, is_extended_id=False)
+    )
+    bus.on_message_received(can.Message(arbitration_id=0x7FF, data=b"\x01", timestamp=5.02))
+    bus.stop()
+    rec = read_recording(tmp_path / "bus.mcap")
+    frames = rec.topic(ch.BUS_CAN)
+    assert [f.message["id"] for f in frames] == [drive.frame_id, mcu.frame_id, 0x7FF]
+    assert frames[0].message["bus"] == "hub0" and frames[0].message["bus_timestamp_s"] == 5.0
+    (st,) = rec.topic(ch.BUS_PLC)
+    v = st.message["values"]
+    assert st.message["mode"] == "AUTO" and v["mcu_mode"] == "REMOTE"
+    assert (v["left_setpoint_mps"], v["left_speed_mps"]) == (0.3, 0.29)

@@ -24,8 +24,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--port", type=int, default=DEFAULT_PORT, help="TCP port on 127.0.0.1 (0: pick a free one)"
     )
     parser.add_argument("--log", metavar="FILE", help="write every frame in candump .log format")
+    parser.add_argument(
+        "--record", metavar="DIR", help="record every frame and the PLC/MCU status to DIR/bus.mcap"
+    )
     parser.add_argument("-v", "--verbose", action="store_true", help="log client connections")
 
 
 def run(args: argparse.Namespace) -> int:
-    return serve(args.port, args.log, args.verbose)
+    return serve(args.port, args.log, args.verbose, args.record)
