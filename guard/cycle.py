@@ -138,6 +138,7 @@ def run(
         if log is not None:
             log.close()
         if recording is not None:
+            recording.flush()
             recording.recorder.close()
             print(f"guard: {recording.recorder.summary()}", flush=True)
     print(f"guard: LiDAR input {decoder.status()}", flush=True)

@@ -28,8 +28,9 @@ from record.writer import Recorder
 
 SENSOR_FRAME = "vlp32c"
 BODY_FRAME = "base_link"
+BATCH = 50  # data packets a message (a third of a frame)
 POINT_STRIDE = 8  # every 8th return: ~7 000 points a frame, the scene still plain
-POINT_FRAMES = 2  # every 2nd frame's cloud (5 Hz at 600 rpm)
+POINT_FRAMES = 5  # every 5th frame's cloud (2 Hz at 600 rpm): a view, not a record
 
 
 class GuardRecording:
@@ -40,13 +41,33 @@ class GuardRecording:
         self.params = params  # FieldParams: the field's width and front
         self.stride = stride
         self.frames = 0
+        self._batch: list[tuple[float, bytes]] = []
 
     def packet(self, received_unix: float, kind: str, payload: bytes) -> None:
-        topic = ch.GUARD_VLP_DATA if kind == "data" else ch.GUARD_VLP_POSITION
-        mono = time.monotonic()
-        self.recorder.write(
-            topic, lambda: sensor_bytes(payload, received_unix, mono), received_unix
-        )
+        """A datagram as received: position packets one by one, data packets in runs of
+        up to ``BATCH`` (written when full and before each verdict)."""
+        if kind != "data":
+            mono = time.monotonic()
+            msg = lambda: sensor_bytes(payload, received_unix, mono)  # noqa: E731
+            self.recorder.write(ch.GUARD_VLP_POSITION, msg, received_unix)
+            return
+        self._batch.append((received_unix, payload))
+        if len(self._batch) >= BATCH:
+            self.flush()
+
+    def flush(self) -> None:
+        """The data packets received so far, as one message."""
+        if not self._batch:
+            return
+        batch, self._batch = self._batch, []
+
+        def message() -> dict[str, Any]:
+            packets = [
+                {"receive_unix_s": t, "data": base64.b64encode(p).decode("ascii")} for t, p in batch
+            ]
+            return {"receive_unix_s": batch[0][0], "packets": packets}
+
+        self.recorder.write(ch.GUARD_VLP_DATA, message, batch[0][0])
 
     def can(self, frame_id: int, data: bytes, wall_s: float, mono_s: float) -> None:
         d = bytes(data)
@@ -59,6 +80,7 @@ class GuardRecording:
     def judged(self, node: Any, frame: Any, wall_s: float, mono_s: float, judged: Any) -> None:
         """A frame off the stream and what became of it (``judged``: None when refused)."""
         self.frames += 1
+        self.flush()  # the packets of this frame before its verdict
         motion = node.last_motion if judged is not None else None
         fv = judged[0] if judged is not None else None
         verdict = verdict_message(frame.counter, frame.t_unix, wall_s, mono_s, motion, fv)

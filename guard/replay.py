@@ -10,6 +10,7 @@ bit-identical to the recorded ones (nav/replay.py's ``compare`` shows otherwise)
 
 from __future__ import annotations
 
+import base64
 import tempfile
 from collections import deque
 from dataclasses import dataclass
@@ -53,11 +54,17 @@ def replay_guard(rec: Recording, out: str | Path) -> GuardReplay:
     verdicts = deque(m.message for m in rec.messages if m.topic == ch.GUARD_VERDICT)
     decoder = Vlp32cDecoder()
     result = GuardReplay()
-    for m in rec.messages:
-        if m.topic not in (ch.GUARD_VLP_DATA, ch.GUARD_VLP_POSITION):
-            continue
-        kind = "data" if m.topic == ch.GUARD_VLP_DATA else "position"
-        frame = decoder.feed(kind, payload(m.message), m.message["receive_unix_s"])
+
+    def packets():
+        for m in rec.messages:
+            if m.topic == ch.GUARD_VLP_DATA:
+                for p in m.message["packets"]:
+                    yield "data", base64.b64decode(p["data"]), p["receive_unix_s"]
+            elif m.topic == ch.GUARD_VLP_POSITION:
+                yield "position", payload(m.message), m.message["receive_unix_s"]
+
+    for kind, data, received in packets():
+        frame = decoder.feed(kind, data, received)
         if frame is None:
             continue
         if not verdicts:

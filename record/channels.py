@@ -16,6 +16,7 @@ from record.schemas import (
     nav_tick,
     plc_status,
     sensor_bytes,
+    sensor_packets,
 )
 from record.schemas.foxglove import SCHEMAS as FOXGLOVE
 
@@ -40,6 +41,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         m.NAME: m.SCHEMA
         for m in (
             sensor_bytes,
+            sensor_packets,
             can_frame,
             nav_tick,
             nav_command,
@@ -89,7 +91,7 @@ CHANNELS: dict[str, Channel] = {
         Channel(NAV_PLC, plc_status.NAME, False, "the PLC's mode as navigation saw it"),
         Channel(NAV_ROUTE, "foxglove.GeoJSON", False, "the path followed, in WGS84"),
         Channel(TF, "foxglove.FrameTransform", False, "site -> base_link from the EKF"),
-        Channel(GUARD_VLP_DATA, sensor_bytes.NAME, True, "the VLP-32C's data packets"),
+        Channel(GUARD_VLP_DATA, sensor_packets.NAME, True, "the VLP-32C's data packets"),
         Channel(GUARD_VLP_POSITION, sensor_bytes.NAME, True, "the VLP-32C's position packets"),
         Channel(GUARD_CAN, can_frame.NAME, True, "MCU_Status, PLC_DriveCommand as the guard read"),
         Channel(GUARD_POINTS, "foxglove.PointCloud", False, "a decoded frame, downsampled"),

@@ -26,6 +26,22 @@ from record.schemas.foxglove import stamp
 PROFILE = ""  # not ROS: JSON messages with JSON schemas
 LIBRARY = "turner record"
 CHUNK_SIZE = 256 * 1024
+ZSTD_LEVEL = 1  # a third of level 3's CPU for 6 % more bytes (the guard's packets, measured)
+
+
+def _fast_zstd() -> None:
+    """mcap's writer compresses each chunk with ``zstandard.compress(data)`` (level 3,
+    its module global); give it level ``ZSTD_LEVEL``. Recording runs beside the guard's
+    cycle: its CPU matters more than its size."""
+    import types
+
+    import mcap.writer
+    import zstandard
+
+    if getattr(mcap.writer.zstandard, "level", None) != ZSTD_LEVEL:
+        mcap.writer.zstandard = types.SimpleNamespace(  # type: ignore[attr-defined]
+            compress=lambda data: zstandard.compress(data, ZSTD_LEVEL), level=ZSTD_LEVEL
+        )
 
 
 class Recorder:
@@ -56,6 +72,7 @@ class Recorder:
         try:
             from mcap.writer import CompressionType, Writer
 
+            _fast_zstd()
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._stream = open(self.path, "wb")  # noqa: SIM115 - closed by close()
             self._writer = Writer(

@@ -97,6 +97,7 @@ WHITE_BOX: dict[str, tuple[str, str]] = {
     "bench/compost_season.py": ("server", "a season's readings straight into the store"),
     "bench/socketcan_checks.py": ("plc gateway", "the CAN link's socketcan paths, white-box"),
     "benchmarks/guard.py": ("guard", "times the guard process's detector in-process"),
+    "benchmarks/record.py": ("guard", "times the guard's frame with and without its recording"),
 }
 
 

@@ -35,6 +35,10 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
         "turner.perf_guard",
         "protective field guard: decode + judge per VLP-32C frame from packets",
     ),
+    "record": (
+        "turner.perf_record",
+        "recording's cost: the guard's p99 with and without it, the recorder's CPU share",
+    ),
 }
 
 
