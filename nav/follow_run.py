@@ -116,7 +116,8 @@ async def run_follow(
         from record.writer import Recorder
 
         meta = {SETUP: settings.record_setup} if settings.record_setup else {}
-        recording = NavRecording(Recorder(settings.record_path, "nav", metadata=meta), frame)
+        rec = Recorder(settings.record_path, "nav", metadata=meta)
+        recording = NavRecording(rec, frame, setup=settings.record_setup)
         reader.on_frame = recording.can
         if xbus is not None:
             xbus.on_bytes = recording.xbus

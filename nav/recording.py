@@ -34,10 +34,17 @@ SETUP = "nav.setup"  # the metadata record: the plan, sensors and site files, th
 class NavRecording:
     """Writes navigation's channels to a ``Recorder`` (see the module doc)."""
 
-    def __init__(self, recorder: Recorder, frame: LocalFrame, bus: str = "can0") -> None:
+    def __init__(
+        self,
+        recorder: Recorder,
+        frame: LocalFrame,
+        bus: str = "can0",
+        setup: dict[str, str] | None = None,
+    ) -> None:
         self.recorder = recorder
         self.frame = frame
         self.bus = bus
+        self.setup = setup or {}  # nav.setup: a route plan's windrows for the map
         self._mode = None
         self._route_written = False
 
@@ -81,6 +88,10 @@ class NavRecording:
         if not self._route_written:
             self._route_written = True
             w(ch.NAV_ROUTE, {"geojson": self.route_geojson(follower.plan.path.points)}, now)
+            if "windrows_text" in self.setup:
+                off = json.loads(self.setup.get("offset_xy_m", "[0, 0]"))
+                text = self.windrows_geojson(self.setup["windrows_text"], off)
+                w(ch.NAV_WINDROWS, {"geojson": text}, now)
         for s in samples:
             if isinstance(s, GnssSample) and isinstance(s.message, GgaFix):
                 fix = location_fix(s, self.frame)
@@ -153,6 +164,23 @@ class NavRecording:
             "geometry": {"type": "LineString", "coordinates": coords},
         }
         return json.dumps({"type": "FeatureCollection", "features": [feature]})
+
+    def windrows_geojson(self, text: str, offset_xy_m: list[float]) -> str:
+        """The detected windrows (map coordinates, ``offset_xy_m`` the local origin's)
+        in WGS84 for the map panel."""
+        data = json.loads(text)
+
+        def conv(c: Any) -> Any:
+            if c and isinstance(c[0], int | float):
+                lat, lon, _ = self.frame.to_geodetic(c[0] - offset_xy_m[0], c[1] - offset_xy_m[1])
+                return [round(lon, 9), round(lat, 9)]
+            return [conv(x) for x in c]
+
+        for f in data.get("features", []):
+            g = f.get("geometry") or {}
+            if "coordinates" in g:
+                g["coordinates"] = conv(g["coordinates"])
+        return json.dumps({"type": "FeatureCollection", "features": data.get("features", [])})
 
     def close(self) -> None:
         self.recorder.close()

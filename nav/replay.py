@@ -32,7 +32,15 @@ from record.writer import Recorder
 # What a nav replay needs on every drive (the IMU's bytes: Xbus or the CAN frames).
 NEEDED = (ch.NAV_TICK, ch.NAV_NMEA)
 # The derived channels replay writes and compares.
-DERIVED = (ch.NAV_POSE, ch.TF, ch.NAV_COMMAND, ch.NAV_FIX, ch.NAV_PLC, ch.NAV_ROUTE)
+DERIVED = (
+    ch.NAV_POSE,
+    ch.TF,
+    ch.NAV_COMMAND,
+    ch.NAV_FIX,
+    ch.NAV_PLC,
+    ch.NAV_ROUTE,
+    ch.NAV_WINDROWS,
+)
 
 
 def setup_of(
@@ -56,6 +64,10 @@ def setup_of(
             route = Path(spec["file"])
             route = route if route.is_absolute() else Path(plan).parent / route
             out["route_name"], out["route_text"] = str(spec["file"]), route.read_text()
+            out["offset_xy_m"] = json.dumps(spec.get("offset_xy_m", [0.0, 0.0]))
+            windrows = route.parent / "windrows.geojson"  # `turner route plan`'s input
+            if windrows.exists():
+                out["windrows_text"] = windrows.read_text()
     if sensors:
         out["sensors_text"] = Path(sensors).read_text()
     if config:
@@ -166,7 +178,7 @@ def replay_nav(
     xbus = XbusReader("", config.sensors.imu.baud_rate, inbox, counters)  # type: ignore[arg-type]
     gnss = GnssInput("", config.sensors.gnss.baud_rate, inbox, counters)  # type: ignore[arg-type]
     recorder = Recorder(out, "nav-replay")
-    recording = NavRecording(recorder, frame)
+    recording = NavRecording(recorder, frame, setup=setup)
     follower.recording = recording
     result = ReplayResult(end=rec.end, out=str(out))
     for m in rec.messages:

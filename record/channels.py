@@ -63,6 +63,7 @@ NAV_POSE = "/nav/pose"
 NAV_COMMAND = "/nav/command"
 NAV_PLC = "/nav/plc_status"
 NAV_ROUTE = "/nav/route"
+NAV_WINDROWS = "/nav/windrows"
 TF = "/tf"
 # the guard (turner guard)
 GUARD_VLP_DATA = "/guard/vlp32c/data"
@@ -90,6 +91,7 @@ CHANNELS: dict[str, Channel] = {
         Channel(NAV_COMMAND, nav_command.NAME, False, "(V, omega, drum) to the PLC"),
         Channel(NAV_PLC, plc_status.NAME, False, "the PLC's mode as navigation saw it"),
         Channel(NAV_ROUTE, "foxglove.GeoJSON", False, "the path followed, in WGS84"),
+        Channel(NAV_WINDROWS, "foxglove.GeoJSON", False, "the route's detected windrows"),
         Channel(TF, "foxglove.FrameTransform", False, "site -> base_link from the EKF"),
         Channel(GUARD_VLP_DATA, sensor_packets.NAME, True, "the VLP-32C's data packets"),
         Channel(GUARD_VLP_POSITION, sensor_bytes.NAME, True, "the VLP-32C's position packets"),
