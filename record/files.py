@@ -21,8 +21,12 @@ def summary(rec: Recording) -> dict[str, Any]:
     times = [m.log_time_ns for m in rec.messages]
     duration_s = (max(times) - min(times)) / 1e9 if times else 0.0
     size = rec.path.stat().st_size
+    from record.layout import field_paths
+
     per_topic_bytes: dict[str, int] = {}
+    fields: dict[str, set[str]] = {}
     for m in rec.messages:
+        fields.setdefault(m.topic, set()).update(field_paths(m.message))  # optional ones too
         per_topic_bytes[m.topic] = per_topic_bytes.get(m.topic, 0) + len(
             json.dumps(m.message, separators=(",", ":"))
         )
@@ -41,6 +45,7 @@ def summary(rec: Recording) -> dict[str, Any]:
                 "messages": counts.get(t, 0),
                 "rate_hz": round(counts.get(t, 0) / duration_s, 2) if duration_s else None,
                 "json_bytes": per_topic_bytes.get(t, 0),
+                "fields": sorted(fields.get(t, ())),
             }
             for t in sorted(rec.channels)
         },

@@ -3,6 +3,7 @@
   turner record summary RUN.mcap [--json]   channels, schemas, counts, size per minute
   turner record merge OUT.mcap A.mcap B.mcap  the nodes' files as one, on the common clock
   turner record cut RUN.mcap OUT.mcap --seconds 20   the first seconds as a complete file
+  turner record plot RUN.mcap OUT.png          one figure: path, track speeds, modes
   turner record export RUN.mcap --ros2 OUT   a ROS 2 bag of standard messages (rosbags)
 
 A file that is not a recording exits 2 naming it; a file cut off by a crash is
@@ -35,6 +36,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     c.add_argument("recording")
     c.add_argument("out")
     c.add_argument("--seconds", type=float, required=True)
+    pl = sub.add_parser("plot", help="one PNG from the recording: path, track speeds, modes")
+    pl.add_argument("recording")
+    pl.add_argument("out")
     e = sub.add_parser("export", help="a ROS 2 bag of standard messages (rosbags)")
     e.add_argument("recording")
     e.add_argument("--ros2", required=True, metavar="DIR", help="the bag's folder (new)")
@@ -64,6 +68,10 @@ def run(args: argparse.Namespace) -> int:
         elif args.job == "cut":
             w = files.cut(args.recording, args.out, args.seconds)
             print(f"cut {args.seconds:g} s to {args.out}: {sum(w.counts.values())} messages")
+        elif args.job == "plot":
+            from bench.analysis.recording_plot import plot_recording
+
+            print(f"plot: {plot_recording(read_recording(args.recording), args.out)}")
         elif args.job == "export":
             from record.ros2 import export_ros2
 
