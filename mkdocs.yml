@@ -83,6 +83,7 @@ nav:
   - Protective field: protective-field.md
   - Compost data: compost.md
   - The bench and fault campaign: bench.md
+  - Recording and replay: recording.md
   - Benchmarks: benchmarks.md
   - Configuration reference: configuration.md
   - Deployment:

@@ -51,6 +51,7 @@ PARTS = (
     "protective-field.md",
     "compost.md",
     "bench.md",
+    "recording.md",
     "benchmarks.md",
     "configuration.md",
     "install.md",
