@@ -59,7 +59,7 @@ def _copy(
     meta: dict[str, dict[str, str]] = {}
     for rec, _ in recs:
         meta.update(rec.metadata)
-    w = Recorder(out, node, flush_s=1e9, metadata=meta)
+    w = Recorder(out, node, flush_s=1e9, metadata=meta, events=False)
     merged = []
     for rec, offset_s in recs:
         shift = int(round(offset_s * 1e9))

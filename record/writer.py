@@ -54,8 +54,10 @@ class Recorder:
         flush_s: float = 1.0,
         chunk_size: int = CHUNK_SIZE,
         metadata: dict[str, dict[str, str]] | None = None,
+        events: bool = True,
     ) -> None:
         self.path = Path(path)
+        self.events = events  # "recording to ...", "recording ends" on /log (not in a copy)
         self.node = node
         self.flush_s = flush_s
         self.failed = ""  # why recording stopped early; "" while it runs or ran through
@@ -85,7 +87,8 @@ class Recorder:
             self._fail(f"cannot open {self.path}: {err}")
         self._thread = threading.Thread(target=self._run, name=f"record-{node}", daemon=True)
         self._thread.start()
-        self.log(f"{node}: recording to {self.path}")
+        if events:
+            self.log(f"{node}: recording to {self.path}")
 
     @property
     def active(self) -> bool:
@@ -112,7 +115,8 @@ class Recorder:
         """Write what is queued and the summary; safe to call twice."""
         if self._stop.is_set():
             return
-        self.log(f"{self.node}: recording ends")
+        if self.events:
+            self.log(f"{self.node}: recording ends")
         self._stop.set()
         self._wake.set()
         self._thread.join(timeout=10.0)

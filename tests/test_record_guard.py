@@ -1,7 +1,7 @@
 """The guard's recording replayed: the same verdicts and fields, bit for bit.
 
-tests/data/guard-person-1s.mcap is the first second of `turner bench guard person`'s
-guard recording (`turner record cut ... --seconds 1`): the VLP-32C's packets as the
+tests/data/guard-person-start.mcap is the first 2.5 s of `turner bench guard person`'s
+guard recording (`turner record cut ... --seconds 2.5`): the VLP-32C's packets as the
 live guard received them, its CAN frames and its verdicts."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from record import channels as ch
 from record.compare import compare
 from record.reader import read_recording
 
-FIXTURE = Path(__file__).parent / "data" / "guard-person-1s.mcap"
+FIXTURE = Path(__file__).parent / "data" / "guard-person-start.mcap"
 
 
 def test_the_guard_replay_is_bit_identical(tmp_path):
