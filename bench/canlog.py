@@ -41,9 +41,15 @@ def record_candump(channel: str, log_path: str) -> int:
     return 0
 
 
-def record(log_path: str, interface: str | None = None, channel: str | None = None) -> int:
+def record(
+    log_path: str,
+    interface: str | None = None,
+    channel: str | None = None,
+    record_dir: str | None = None,
+) -> int:
     """Record the bus (python-can's own configuration, else [can]'s defaults)
-    to ``log_path`` until SIGTERM/SIGINT; 2 if the bus cannot be opened."""
+    to ``log_path`` until SIGTERM/SIGINT; 2 if the bus cannot be opened. With
+    ``record_dir`` also to ``record_dir/bus.mcap`` (record/bus.py)."""
     # here, not at the top: the candump witness starts without python-can's imports
     import can
 
@@ -57,7 +63,14 @@ def record(log_path: str, interface: str | None = None, channel: str | None = No
         print(f"turner canlog: {err}", file=sys.stderr)
         return 2
     writer = FlushingLogWriter(log_path)
-    notifier = can.Notifier(bus, [writer])
+    listeners: list[can.Listener] = [writer]
+    mcap = None
+    if record_dir:
+        from record.bus import BusRecorder
+
+        mcap = BusRecorder(record_dir, str(channel or "can0"))
+        listeners.append(mcap)
+    notifier = can.Notifier(bus, listeners)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -65,5 +78,8 @@ def record(log_path: str, interface: str | None = None, channel: str | None = No
     stop.wait()
     notifier.stop()
     writer.stop()
+    if mcap is not None:
+        mcap.stop()
+        print(mcap.recorder.summary(), flush=True)
     close_bus(bus)
     return 0

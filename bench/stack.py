@@ -189,6 +189,7 @@ class Stack:
                     "--log",
                     str(self.bus_log),
                     *witness,
+                    *([] if witness else ["--record", str(self.record_dir)]),
                 ],
                 ready_timeout_s=READY_TIMEOUT_S * time_scale(),
             )

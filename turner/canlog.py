@@ -23,6 +23,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--candump", action="store_true", help="record with can-utils' candump -L (socketcan)"
     )
+    parser.add_argument(
+        "--record", metavar="DIR", help="also every frame and the PLC/MCU status to DIR/bus.mcap"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -30,4 +33,4 @@ def run(args: argparse.Namespace) -> int:
 
     if args.candump:
         return canlog.record_candump(args.can_channel or "vcan0", args.log)
-    return canlog.record(args.log, args.can_interface, args.can_channel)
+    return canlog.record(args.log, args.can_interface, args.can_channel, args.record)
