@@ -40,6 +40,7 @@ def run(
     watchdog,
     record_dir: str | None = None,
     record_setup: dict[str, str] | None = None,
+    live_port: int | None = None,
 ) -> int:
     """Run the guard until SIGTERM, SIGINT, ``quit`` or a lost bus; the exit code.
 
@@ -65,7 +66,13 @@ def run(
         from record.writer import Recorder
 
         meta = {"guard.setup": record_setup} if record_setup else None
-        rec = Recorder(Path(record_dir) / "guard.mcap", "guard", metadata=meta)
+        live = None
+        if live_port is not None:
+            from record.live import LiveServer
+
+            live = LiveServer(live_port, name="turner guard")
+            print(f"guard: live: Foxglove WebSocket on ws://127.0.0.1:{live.port}", flush=True)
+        rec = Recorder(Path(record_dir) / "guard.mcap", "guard", metadata=meta, live=live)
         recording = GuardRecording(rec, node.params)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

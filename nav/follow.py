@@ -120,6 +120,7 @@ class FollowSettings:
     fix_policy: FixPolicyParams = field(default_factory=FixPolicyParams)  # speed by the fix
     record_path: str | None = None  # an MCAP of the sensors' bytes and every step (replay)
     record_setup: dict[str, str] = field(default_factory=dict)  # the files, for replay
+    record_live_port: int | None = None  # the recording live over Foxglove's WebSocket
 
     def __post_init__(self) -> None:
         if self.controller is not None and self.controller not in CONTROLLERS:

@@ -116,7 +116,13 @@ async def run_follow(
         from record.writer import Recorder
 
         meta = {SETUP: settings.record_setup} if settings.record_setup else {}
-        rec = Recorder(settings.record_path, "nav", metadata=meta)
+        live = None
+        if settings.record_live_port is not None:
+            from record.live import LiveServer
+
+            live = LiveServer(settings.record_live_port, name="turner nav")
+            out(f"live: Foxglove WebSocket on ws://127.0.0.1:{live.port}")
+        rec = Recorder(settings.record_path, "nav", metadata=meta, live=live)
         recording = NavRecording(rec, frame, setup=settings.record_setup)
         reader.on_frame = recording.can
         if xbus is not None:

@@ -55,9 +55,11 @@ class Recorder:
         chunk_size: int = CHUNK_SIZE,
         metadata: dict[str, dict[str, str]] | None = None,
         events: bool = True,
+        live: Any = None,
     ) -> None:
         self.path = Path(path)
         self.events = events  # "recording to ...", "recording ends" on /log (not in a copy)
+        self.live = live  # record/live.py's LiveServer: the same messages over WebSocket
         self.node = node
         self.flush_s = flush_s
         self.failed = ""  # why recording stopped early; "" while it runs or ran through
@@ -125,6 +127,8 @@ class Recorder:
                 self._writer.finish()
             except Exception as err:  # noqa: BLE001
                 self._fail(f"cannot finish {self.path}: {err}")
+        if self.live is not None:
+            self.live.stop()
         if self._stream is not None:
             try:
                 self._stream.close()
@@ -179,6 +183,13 @@ class Recorder:
                 self.counts[topic] = n + 1
             except Exception as err:  # noqa: BLE001 - full disk, closed file: stop, go on
                 self._fail(f"{type(err).__name__}: {err}")
+                continue
+            if self.live is not None:
+                try:
+                    self.live.log(topic, data, t_ns)
+                except Exception as err:  # noqa: BLE001 - the live view only: it stops
+                    print(f"turner {self.node}: live view stopped: {err}", file=sys.stderr)
+                    self.live = None
 
     def _run(self) -> None:
         t0 = time.thread_time()

@@ -64,6 +64,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="record the VLP-32C's packets, the CAN frames read and every verdict to "
         "DIR/guard.mcap (default: [record] dir)",
     )
+    parser.add_argument(
+        "--live",
+        type=int,
+        metavar="PORT",
+        help="serve the recorded channels live over the Foxglove WebSocket on 127.0.0.1:PORT",
+    )
 
 
 def _lidar_input(args: argparse.Namespace, config):
@@ -153,4 +159,5 @@ def run(args: argparse.Namespace) -> int:
         watchdog=Watchdog(notifier),
         record_dir=args.record or config.record.dir or None,
         record_setup={"config_text": Path(args.config).read_text()} if args.config else None,
+        live_port=args.live,
     )

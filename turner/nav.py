@@ -146,6 +146,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "(default: [record] dir; replay with `turner replay DIR/nav.mcap --nav`)",
     )
     f.add_argument(
+        "--live",
+        type=int,
+        metavar="PORT",
+        help="serve the recorded channels live over the Foxglove WebSocket on 127.0.0.1:PORT "
+        "(needs --record or [record] dir)",
+    )
+    f.add_argument(
         "--settle-s",
         type=float,
         default=2.0,
@@ -297,6 +304,7 @@ async def _follow(
         imu_raw_log=args.imu_raw_log,
         record_path=str(Path(record_dir) / "nav.mcap") if record_dir else None,
         record_setup=_record_setup(args) if record_dir else {},
+        record_live_port=args.live if record_dir else None,
     )
     password = read_own_password(pw_file, args.user)
 
