@@ -68,7 +68,7 @@ def _copy(
     for t_ns, _i, m in merged:
         if until_ns is not None and t_ns > until_ns:
             break
-        w._q.append((m.topic, m.message, t_ns))  # as recorded: no second log line
+        w.write_ns(m.topic, m.message, t_ns)
     w.close()
     return w
 

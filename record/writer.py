@@ -102,10 +102,16 @@ class Recorder:
         """Queue ``message`` on ``topic`` with log time ``unix_s`` (wall clock). A
         callable is called on the writer thread: a hot loop (the guard's) leaves the
         message's building (base64, a point cloud's bytes) to the recorder."""
+        self.write_ns(topic, message, int(unix_s * 1e9))
+
+    def write_ns(
+        self, topic: str, message: dict[str, Any] | Callable[[], dict[str, Any]], log_time_ns: int
+    ) -> None:
+        """``write`` with the log time in nanoseconds as it stands (a copy keeps it exact)."""
         if self.failed or self._stop.is_set():
             self.dropped += 1
             return
-        self._q.append((topic, message, int(unix_s * 1e9)))
+        self._q.append((topic, message, log_time_ns))
 
     def log(self, text: str, level: int = 2, unix_s: float | None = None) -> None:
         """An event on the Log channel (2: info, 3: warning, 4: error)."""
