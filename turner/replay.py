@@ -5,7 +5,8 @@ readers, EKF and follower with the recorded times (nav/replay.py) and writes the
 derived channels (pose, transform, fix, commands) to a new MCAP; ``--guard`` does the
 same for the protective field from the VLP-32C's packets (guard/replay.py).
 ``--compare`` prints the differences to the recorded derived channels (identical on
-the same code; the regression check of a change) and exits 1 when any differ. A recording cut off by a crash
+the same code; the regression check of a change) and exits 1 when any differ. A
+recording cut off by a crash
 replays up to its last complete chunk, and says where it ended. A file that is not
 a recording, or lacks a needed channel, exits 2 naming what is missing.
 
