@@ -6,9 +6,9 @@ derived channels (pose, transform, fix, commands) to a new MCAP; ``--guard`` doe
 same for the protective field from the VLP-32C's packets (guard/replay.py).
 ``--compare`` prints the differences to the recorded derived channels (identical on
 the same code; the regression check of a change) and exits 1 when any differ. A
-recording cut off by a crash
-replays up to its last complete chunk, and says where it ended. A file that is not
-a recording, or lacks a needed channel, exits 2 naming what is missing.
+recording cut off by a crash replays up to its last complete chunk, and says where
+it ended. A file that is not a recording, or lacks a needed channel, exits 2 naming
+what is missing.
 
 Examples:
   turner replay runs/circle/record/nav.mcap --nav --compare
