@@ -8,8 +8,6 @@ decoding, EKF and follower and must give the recorded derived channels exactly."
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -20,7 +18,6 @@ from record.compare import compare
 from record.reader import RecordingError, read_recording
 
 FIXTURE = Path(__file__).parent / "data" / "circle-nav-16s.mcap"
-ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -61,41 +58,42 @@ def test_a_changed_gain_shows_in_the_commands_not_in_the_pose(recorded, tmp_path
     assert cmd.differing > 100 and cmd.max_abs["angular_radps"] > 1e-3
 
 
-def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "turner", *args],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        timeout=120,
-    )
+def _cli(capsys, *args: str) -> tuple[int, str, str]:
+    """`turner ARGS` in this process (the CLI's own code; no interpreter start-up)."""
+    from turner.cli import main
+
+    rc = main(list(args))
+    out = capsys.readouterr()
+    return rc, out.out, out.err
 
 
-def test_a_cut_off_recording_replays_what_is_there_and_says_where_it_ended(tmp_path):
+def test_a_cut_off_recording_replays_what_is_there_and_says_where_it_ended(tmp_path, capsys):
     data = FIXTURE.read_bytes()
     cut = tmp_path / "crashed.mcap"
     cut.write_bytes(data[: len(data) * 2 // 5])
     rec = read_recording(cut)
     assert not rec.complete and "cut off at byte" in rec.end
-    p = _cli("replay", str(cut), "--nav", "--out", str(tmp_path / "r.mcap"))
-    assert p.returncode == 0, p.stderr
-    assert "cut off at byte" in p.stderr and "replaying what is there" in p.stderr
-    assert "replayed" in p.stdout and "the recording ended: cut off" in p.stdout
+    rc, out, err = _cli(capsys, "replay", str(cut), "--nav", "--out", str(tmp_path / "r.mcap"))
+    assert rc == 0, err
+    assert "cut off at byte" in err and "replaying what is there" in err
+    assert "replayed" in out and "the recording ended: cut off" in out
 
 
-def test_a_missing_channel_or_a_file_that_is_not_mcap_exits_2_naming_it(tmp_path):
+def test_a_missing_channel_or_a_file_that_is_not_mcap_exits_2_naming_it(tmp_path, capsys):
     guard_only = tmp_path / "nmea-only.mcap"
     from record.writer import Recorder
 
     w = Recorder(guard_only, "test")
     w.write(ch.NAV_NMEA, {"receive_unix_s": 1.0, "data": ""}, 1.0)
     w.close()
-    p = _cli("replay", str(guard_only), "--nav")
-    assert p.returncode == 2 and "no /nav/tick channel" in p.stderr
+    rc, _, err = _cli(capsys, "replay", str(guard_only), "--nav")
+    assert rc == 2 and "no /nav/tick channel" in err
     csv = tmp_path / "run.csv"
     csv.write_text("t_s\n0\n")
-    p = _cli("replay", str(csv), "--nav")
-    assert p.returncode == 2 and "not an MCAP file" in p.stderr
+    rc, _, err = _cli(capsys, "replay", str(csv), "--nav")
+    assert rc == 2 and "not an MCAP file" in err
+    rc, _, err = _cli(capsys, "record", "summary", str(csv))
+    assert rc == 2 and "not an MCAP file" in err
     w = Recorder(tmp_path / "no-setup.mcap", "test")
     w.write(ch.NAV_NMEA, {"receive_unix_s": 1.0, "data": ""}, 1.0)
     w.write(ch.NAV_TICK, {"now_unix_s": 1.0}, 1.0)

@@ -49,12 +49,13 @@ def test_the_bag_reads_back_with_rosbags_own_reader(bag):
 
 
 def test_a_replay_from_the_bag_matches_the_mcap_replay(bag, tmp_path):
+    """The bag's replay gives the recorded drive exactly, as the MCAP's replay does
+    (tests/test_record_replay.py): so the two replays are the same."""
     out, _ = bag
+    rec = read_recording(FIXTURE)
     from_bag = replay_nav(read_bag(out), tmp_path / "bag.mcap")
-    from_mcap = replay_nav(read_recording(FIXTURE), tmp_path / "mcap.mcap")
-    assert from_bag.steps == from_mcap.steps > 700
-    a, b = read_recording(tmp_path / "bag.mcap"), read_recording(tmp_path / "mcap.mcap")
-    assert all(d.identical for d in compare(a, b, DERIVED))
+    assert from_bag.steps == len(rec.topic(ch.NAV_TICK)) > 700
+    assert all(d.identical for d in compare(rec, read_recording(tmp_path / "bag.mcap"), DERIVED))
 
 
 def test_a_folder_that_is_no_bag_or_an_unknown_channel_is_named(tmp_path, bag):
