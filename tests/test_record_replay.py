@@ -44,8 +44,17 @@ def test_the_replay_is_bit_identical_to_the_recorded_drive(recorded, replayed):
     assert moving  # it did follow: the commands compared are not only zeros
 
 
-def test_a_second_replay_gives_the_same_output(recorded, replayed, tmp_path):
-    replay_nav(recorded, tmp_path / "b.mcap")
+def test_a_second_replay_from_the_merged_run_gives_the_same_output(replayed, tmp_path):
+    """Merged with the guard's file (`turner record merge`: log-time order, both
+    files' metadata), the drive replays to the same output as the first replay."""
+    from record.files import merge
+
+    merged = tmp_path / "run.mcap"
+    merge([FIXTURE, Path(__file__).parent / "data" / "guard-person-start.mcap"], merged)
+    run = read_recording(merged)
+    assert {"nav.setup", "guard.setup"} <= set(run.metadata)
+    assert [m.log_time_ns for m in run.messages] == sorted(m.log_time_ns for m in run.messages)
+    replay_nav(run, tmp_path / "b.mcap")
     diffs = compare(replayed[1], read_recording(tmp_path / "b.mcap"), DERIVED)
     assert all(d.identical for d in diffs)
 
