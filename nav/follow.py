@@ -461,7 +461,8 @@ class CompostTagging:
                 raise FollowError(f"--compost-windrows {settings.compost_windrows}: {err}") from err
         self.fusion = fusion
         self.forwarder = make_forwarder()
-        self.tagger = ProbeTagger(self.forwarder.put, self._pose, windrows)
+        self.recording: Any = None  # nav/recording.py's NavRecording: each reading recorded
+        self.tagger = ProbeTagger(self._put, self._pose, windrows)
         self.bus = open_can(settings, config.can, [])
         self.reader = ProbeReader(
             self.bus, self.tagger.on_sample, on_drum_speed=self.tagger.on_drum_speed
@@ -469,6 +470,11 @@ class CompostTagging:
         self.flush_s = flush_s
         self.out = out
         self._tasks: list[asyncio.Task] = []
+
+    def _put(self, reading: Any) -> None:
+        if self.recording is not None:
+            self.recording.compost(reading)
+        self.forwarder.put(reading)
 
     def _pose(self):  # type: ignore[no-untyped-def]
         from nav.compost import pose_of

@@ -135,6 +135,7 @@ async def run_follow(
     if settings.compost_probe:
         try:
             compost = CompostTagging(settings, config, fusion, make_forwarder, out)
+            compost.recording = recording
         except CanBusOpenError as err:
             reader.stop()
             close_bus(bus)

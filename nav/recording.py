@@ -67,6 +67,11 @@ class NavRecording:
         frame["remote"] = bool(msg.is_remote_frame)
         self.recorder.write(ch.NAV_CAN, frame, t)
 
+    def compost(self, reading: Any) -> None:
+        """A tagged compost reading as it goes to the PLC (its own JSON form)."""
+        t = time.time()
+        self.recorder.write(ch.COMPOST, reading.to_json_dict, t)
+
     # -- per control step -------------------------------------------------------------
 
     def tick(

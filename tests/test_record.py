@@ -127,3 +127,19 @@ def test_the_bus_recorder_writes_frames_and_the_plc_status_beside_the_speeds(tmp
     v = st.message["values"]
     assert st.message["mode"] == "AUTO" and v["mcu_mode"] == "REMOTE"
     assert (v["left_setpoint_mps"], v["left_speed_mps"]) == (0.3, 0.29)
+
+
+def test_a_tagged_compost_reading_is_recorded_in_its_own_json_form(tmp_path):
+    from nav.recording import NavRecording
+    from sensing.frames import LocalFrame
+    from tests.compost_helpers import reading
+
+    r = reading(3)
+    nav = NavRecording(Recorder(tmp_path / "nav.mcap", "nav"), LocalFrame(48.0, 11.0, 500.0))
+    nav.compost(r)
+    nav.close()
+    assert not nav.recorder.failed
+    (m,) = read_recording(tmp_path / "nav.mcap").topic(ch.COMPOST)
+    assert m.message == json.loads(json.dumps(r.to_json_dict())) and m.schema_name == (
+        "turner.CompostReading"
+    )

@@ -1,17 +1,10 @@
-"""A compost probe's reading tagged with the pose it was taken at (the record
-gateway/compost_record.py owns; this is its recorded form)."""
+"""A compost probe's reading tagged with the fused pose, as navigation hands it to the
+PLC: the record gateway/compost_record.py owns (its ``CompostReading.to_json_dict()``;
+its fields are not repeated here, the model is their one owner)."""
 
 NAME = "turner.CompostReading"
 SCHEMA = {
     "title": NAME,
     "type": "object",
-    "properties": {
-        "unix_s": {"type": "number"},
-        "temperature_c": {"type": "number"},
-        "moisture_pct": {"type": "number"},
-        "x_m": {"type": "number"},
-        "y_m": {"type": "number"},
-        "windrow": {"type": "string"},
-    },
-    "required": ["unix_s"],
+    "description": "gateway/compost_record.py CompostReading.to_json_dict()",
 }
