@@ -137,6 +137,7 @@ class Stack:
         self.channel = ""
         self.endpoint = ""
         self.config_path = self.run_dir / "turner.toml"
+        self.record_dir = self.run_dir / "record"  # the nodes' MCAP files
         self.bus_log = self.run_dir / "bus.log"
         self.truth_log = self.run_dir / "truth.csv"
         self.t0_monotonic = 0.0
@@ -166,7 +167,9 @@ class Stack:
         import nav.client  # noqa: F401
 
         if self.can_bus is None:
-            hub, self.channel = start_hub(self.run_dir / "hub.log", can_log_path=self.bus_log)
+            hub, self.channel = start_hub(
+                self.run_dir / "hub.log", can_log_path=self.bus_log, record_dir=self.record_dir
+            )
             self.group.add(hub)
             self.procs["hub"] = hub
             interface = "remote"
@@ -186,6 +189,7 @@ class Stack:
                     "--log",
                     str(self.bus_log),
                     *witness,
+                    *([] if witness else ["--record", str(self.record_dir)]),
                 ],
                 ready_timeout_s=READY_TIMEOUT_S * time_scale(),
             )
@@ -203,6 +207,9 @@ class Stack:
                     "pki_dir": str(self.pki_dir),
                     "users_file": str(self.pki_dir / "users.toml"),
                 },
+                # Every node that reads a sensor or a bus records its run into the run
+                # folder (record/; `turner record merge` joins the files).
+                "record": {"dir": str(self.record_dir)},
             },
             self.extra_config,
         )

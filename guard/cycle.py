@@ -38,6 +38,9 @@ def run(
     can_channel: str | None,
     notifier,
     watchdog,
+    record_dir: str | None = None,
+    record_setup: dict[str, str] | None = None,
+    live_port: int | None = None,
 ) -> int:
     """Run the guard until SIGTERM, SIGINT, ``quit`` or a lost bus; the exit code.
 
@@ -55,6 +58,22 @@ def run(
         ]
     )
     node = GuardNode(config)
+    recording = None
+    if record_dir:
+        from pathlib import Path
+
+        from guard.recording import GuardRecording
+        from record.writer import Recorder
+
+        meta = {"guard.setup": record_setup} if record_setup else None
+        live = None
+        if live_port is not None:
+            from record.live import LiveServer
+
+            live = LiveServer(live_port, name="turner guard")
+            print(f"guard: live: Foxglove WebSocket on ws://127.0.0.1:{live.port}", flush=True)
+        rec = Recorder(Path(record_dir) / "guard.mcap", "guard", metadata=meta, live=live)
+        recording = GuardRecording(rec, node.params)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -64,7 +83,7 @@ def run(
     bound = threading.Event()
     reader = threading.Thread(
         target=judge_frames,
-        args=(node, lidar, log, stop, t0, decoder, lambda _ports: bound.set()),
+        args=(node, lidar, log, stop, t0, decoder, lambda _ports: bound.set(), recording),
         name="guard-lidar-reader",
         daemon=True,
     )
@@ -112,7 +131,10 @@ def run(
                 if msg is None:
                     break
                 if not msg.is_extended_id and not msg.is_error_frame:
-                    node.on_can(msg.arbitration_id, msg.data, time.monotonic() - t0)
+                    mono = time.monotonic() - t0
+                    if recording is not None:
+                        recording.can(msg.arbitration_id, msg.data, time.time(), mono)
+                    node.on_can(msg.arbitration_id, msg.data, mono)
                 msg = bus.recv(0)
     except Exception as err:  # the bus went away
         print(f"guard: CAN bus lost: {err!r}", file=sys.stderr)
@@ -122,6 +144,10 @@ def run(
         close_bus(bus)
         if log is not None:
             log.close()
+        if recording is not None:
+            recording.flush()
+            recording.recorder.close()
+            print(f"guard: {recording.recorder.summary()}", flush=True)
     print(f"guard: LiDAR input {decoder.status()}", flush=True)
     print("STOPPED", flush=True)
     return rc

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -57,6 +58,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--speed-mps", type=float, default=0.0, metavar="V", help="with --pcap: the machine's speed"
     )
     parser.add_argument("--log", metavar="FILE", help="CSV, one row per LiDAR frame")
+    parser.add_argument(
+        "--record",
+        metavar="DIR",
+        help="record the VLP-32C's packets, the CAN frames read and every verdict to "
+        "DIR/guard.mcap (default: [record] dir)",
+    )
+    parser.add_argument(
+        "--live",
+        type=int,
+        metavar="PORT",
+        help="serve the recorded channels live over the Foxglove WebSocket on 127.0.0.1:PORT",
+    )
 
 
 def _lidar_input(args: argparse.Namespace, config):
@@ -144,4 +157,7 @@ def run(args: argparse.Namespace) -> int:
         can_channel=args.can_channel,
         notifier=notifier,
         watchdog=Watchdog(notifier),
+        record_dir=args.record or config.record.dir or None,
+        record_setup={"config_text": Path(args.config).read_text()} if args.config else None,
+        live_port=args.live,
     )
