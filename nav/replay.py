@@ -9,6 +9,14 @@ kind the live step drained, in the same order (nav/fusion.py ``in_apply_order``)
 and runs ``control_step`` with the recorded time and PLC mode. The derived channels
 come from the same ``NavRecording.derived``: on the same code a replay is
 bit-identical to the recorded drive; on changed code ``compare`` shows how far.
+
+A ROS 2 bag of standard messages (record/ros2.py ``read_bag``: its NavSatFix, heading,
+Imu and CAN frames turned back into NMEA, Xbus and frames) has no recorded steps:
+replay then steps at the controller's rate on the bag's clock, each step draining
+what the readers decoded up to its time (as the live loop drains its inbox), with
+the PLC taken as in AUTO and the start requested once the filter is ready (as the
+nav process does); the plan and files come from the bag's ``nav.setup`` or
+``setup`` (``turner replay --plan``).
 """
 
 from __future__ import annotations
@@ -21,7 +29,7 @@ from pathlib import Path
 
 import can
 
-from nav.fusion import CanReader, GnssInput, InputCounters, Sample, in_apply_order
+from nav.fusion import CanReader, GnssInput, Inbox, InputCounters, Sample, in_apply_order
 from nav.recording import SETUP, NavRecording
 from record import channels as ch
 from record.compare import ChannelDiff, compare, format_compare  # noqa: F401 - replay's
@@ -31,6 +39,9 @@ from record.writer import Recorder
 
 # What a nav replay needs on every drive (the IMU's bytes: Xbus or the CAN frames).
 NEEDED = (ch.NAV_TICK, ch.NAV_NMEA)
+# A bag of standard messages: the fix, the tracks' frames (the IMU: see replay_nav).
+STANDARD_NEEDED = (ch.NAV_NMEA, ch.NAV_CAN)
+STANDARD_PLC_MODE = "AUTO"  # a ROS machine's bag has no PLC: it is taken as in AUTO
 # The derived channels replay writes and compares.
 DERIVED = (
     ch.NAV_POSE,
@@ -155,25 +166,35 @@ class ReplayResult:
 
 
 def replay_nav(
-    rec: Recording, out: str | Path, tracker: dict[str, float] | None = None
+    rec: Recording,
+    out: str | Path,
+    tracker: dict[str, float] | None = None,
+    setup: dict[str, str] | None = None,
 ) -> ReplayResult:
-    """Run the recorded drive through navigation again; the derived channels to ``out``."""
+    """Run the recorded drive through navigation again; the derived channels to ``out``.
+    ``setup`` (``setup_of``): the plan and files when the recording has none."""
     from nav.follow import control_step
     from nav.follow_run import make_follower
     from nav.imu_xbus import XbusReader
     from sensing.frames import LocalFrame
 
-    rec.require(NEEDED, "the nav replay")
-    setup = rec.metadata.get(SETUP)
+    rec.require(STANDARD_NEEDED if rec.standard else NEEDED, "the nav replay")
+    setup = rec.metadata.get(SETUP) or setup
     if not setup:
-        raise RecordingError(f"{rec.path}: no {SETUP} metadata (the plan and files replay needs)")
+        raise RecordingError(
+            f"{rec.path}: no {SETUP} metadata (the plan and files replay needs: "
+            "give them with --plan, --sensors, --site-config)"
+        )
     with tempfile.TemporaryDirectory(prefix="turner-replay-") as tmp:
         settings, config = settings_from(setup, Path(tmp), tracker)
     frame = LocalFrame(*settings.origin)
     follower = make_follower(settings, config, frame)
-    inbox = ReplayInbox()
     counters = InputCounters()
     imu_on_can = config.sensors.imu.kind == "can"
+    if rec.standard and not imu_on_can:
+        rec.require((ch.NAV_XBUS,), "the nav replay with [sensors.imu] kind xbus")
+    # Recorded steps take what each drained; paced steps drain as the live loop does.
+    inbox: ReplayInbox | Inbox = Inbox() if rec.standard else ReplayInbox()
     reader = CanReader(None, inbox, counters, imu_on_can=imu_on_can)  # type: ignore[arg-type]
     xbus = XbusReader("", config.sensors.imu.baud_rate, inbox, counters)  # type: ignore[arg-type]
     gnss = GnssInput("", config.sensors.gnss.baud_rate, inbox, counters)  # type: ignore[arg-type]
@@ -181,14 +202,20 @@ def replay_nav(
     recording = NavRecording(recorder, frame, setup=setup)
     follower.recording = recording
     result = ReplayResult(end=rec.end, out=str(out))
-    for m in rec.messages:
+
+    def feed(m: Message) -> None:
         if m.topic == ch.NAV_NMEA:
             gnss.port.handle(m.message["receive_unix_s"], payload(m.message))
         elif m.topic == ch.NAV_XBUS:
             xbus.feed(payload(m.message), m.message["receive_unix_s"])
         elif m.topic == ch.NAV_CAN:
             reader.handle(_can_message(m), m.message["receive_unix_s"])
-        elif m.topic == ch.NAV_TICK:
+
+    if rec.standard:
+        _paced(rec, follower, inbox, feed, settings.control_rate_hz, recording, result)
+    for m in () if rec.standard else rec.messages:
+        feed(m)
+        if m.topic == ch.NAV_TICK:
             t = m.message
             follower.start_requested = bool(t["start_requested"])
             samples = inbox.take(t["drained"])
@@ -196,11 +223,40 @@ def replay_nav(
             result.steps += 1
     recorder.close()
     result.messages = dict(recorder.counts)
-    result.short_samples = inbox.short
+    result.short_samples = getattr(inbox, "short", 0)
     result.phase = follower.phase
     if recorder.failed:
         raise RecordingError(f"{out}: {recorder.failed}")
     return result
+
+
+def _paced(rec, follower, inbox, feed, rate_hz: float, recording, result) -> None:
+    """A recording without steps (a bag of standard messages): a step every
+    1/``rate_hz`` on the bag's clock, draining what was decoded up to its time."""
+    from nav.follow import control_step
+
+    if not rec.messages:
+        return
+    period_ns = round(1e9 / rate_hz)
+    t0 = rec.messages[0].log_time_ns
+    end = rec.messages[-1].log_time_ns
+    i, k, n = 0, 1, len(rec.messages)
+    last = t0 / 1e9
+    while True:
+        now_ns = t0 + k * period_ns
+        while i < n and rec.messages[i].log_time_ns <= now_ns:
+            feed(rec.messages[i])
+            i += 1
+        now = now_ns / 1e9
+        follower.start_requested = follower.start_requested or follower.fusion.ready
+        samples = inbox.drain()
+        recording.tick(now, last, STANDARD_PLC_MODE, follower.start_requested, samples)
+        control_step(follower, samples, now, last, STANDARD_PLC_MODE)
+        result.steps += 1
+        last = now
+        k += 1
+        if now_ns >= end:
+            return
 
 
 def _can_message(m: Message) -> can.Message:

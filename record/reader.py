@@ -41,6 +41,10 @@ class Recording:
     complete: bool = False  # the footer was read: the file was closed properly
     end: str = ""  # where reading ended, for a cut-off file
     chunks: int = 0
+    # A bag of standard messages (record/ros2.py): the raw channels were built from
+    # them (sources: channel -> the bag's topic), and no control step was recorded.
+    standard: bool = False
+    sources: dict[str, str] = field(default_factory=dict)
 
     def topic(self, topic: str) -> list[Message]:
         return [m for m in self.messages if m.topic == topic]
@@ -55,6 +59,13 @@ class Recording:
         """Raise naming the channels ``use`` needs that this recording has no message on."""
         have = {m.topic for m in self.messages}
         missing = [t for t in topics if t not in have]
+        if missing and self.sources:  # name the bag's topics, not the channels
+            names = [f"{self.sources.get(t, t)} topic (for {t})" for t in missing]
+            have_topics = sorted({self.sources.get(t, t) for t in have})
+            raise RecordingError(
+                f"{self.path}: no {', '.join(names)} (needed for {use}; it has "
+                f"{', '.join(have_topics) or 'no messages'})"
+            )
         if missing:
             raise RecordingError(
                 f"{self.path}: no {', '.join(missing)} channel{'s' if len(missing) > 1 else ''} "
