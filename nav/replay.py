@@ -183,7 +183,7 @@ def replay_nav(
     if not setup:
         raise RecordingError(
             f"{rec.path}: no {SETUP} metadata (the plan and files replay needs: "
-            "give them with --plan, --sensors, --site-config)"
+            "give them with --plan, --sensors, --config)"
         )
     with tempfile.TemporaryDirectory(prefix="turner-replay-") as tmp:
         settings, config = settings_from(setup, Path(tmp), tracker)

@@ -65,3 +65,103 @@ def test_a_folder_that_is_no_bag_or_an_unknown_channel_is_named(tmp_path, bag):
         read_bag(bag[0], {"/nav/nothing": "/x"})
     with pytest.raises(RecordingError, match="exists already"):
         export_ros2(read_recording(FIXTURE), bag[0])
+
+
+def _standard_only(bag: Path, out: Path, drop: tuple[str, ...] = ()) -> Path:
+    """The bag as a ROS machine records it: the standard topics only (no /turner*
+    Record topics, no nav.setup custom data), written anew with rosbags."""
+    from rosbags.rosbag2 import Reader, Writer
+
+    from record.ros2 import PREFIX
+
+    store = typestore()
+    with Reader(bag) as r, Writer(out, version=9) as w:
+        keep = [c for c in r.connections if not c.topic.startswith(PREFIX)]
+        keep = [c for c in keep if c.topic not in drop]
+        conns = {c.id: w.add_connection(c.topic, c.msgtype, typestore=store) for c in keep}
+        for c, ns, raw in r.messages(connections=keep):
+            w.write(conns[c.id], ns, raw)
+    return out
+
+
+def _plan_files(folder: Path) -> list[str]:
+    """The recorded drive's plan, sensors and site files, as a ROS machine's user gives them."""
+    setup = read_recording(FIXTURE).metadata["nav.setup"]
+    (folder / "follow.toml").write_text(setup["plan_text"])
+    (folder / "sensors.toml").write_text(setup["sensors_text"])
+    (folder / "site.toml").write_text(setup["config_text"])
+    return ["--plan", str(folder / "follow.toml"), "--sensors", str(folder / "sensors.toml"),
+            "--config", str(folder / "site.toml")]  # fmt: skip
+
+
+def _cli(capsys, *args: str) -> tuple[int, str, str]:
+    from turner.cli import main
+
+    rc = main(list(args))
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def _track(rec, topic: str):
+    import numpy as np
+
+    ms = rec.topic(topic)
+    t = np.array([m.log_time_ns for m in ms]) / 1e9
+    xy = np.array([[m.message["pose"]["position"][k] for k in "xy"] for m in ms])
+    return t, xy
+
+
+def test_a_bag_of_standard_messages_replays_close_to_the_recorded_drive(bag, tmp_path, capsys):
+    """A bag with only NavSatFix, heading, Imu and can_msgs/Frame (as a ROS machine
+    records) goes back to NMEA, Xbus and frames and through the same readers and
+    control_step. The MCAP replay is bit-identical to the recorded drive
+    (tests/test_record_replay.py), so the recorded pose is the MCAP replay's.
+
+    Not bit-identical, because: the steps are paced at the controller's 50 Hz on the
+    bag's clock (live they came when the loop woke, 1-80 ms apart), so the poses are
+    compared interpolated at the recorded steps' times; the Imu's stamp is its Xbus
+    chunk's receipt, not the sensor's clock; the PLC is taken as in AUTO from the
+    start. The NMEA round trip itself loses nothing navigation uses (GGA's 8 decimals
+    of a minute, 0.02 mm; GST's and the altitude's 0.1 mm; HDT's 0.001 deg). Measured:
+    2.5 mm while following (from 3.4 s; 13 mm in the settle before), at the first
+    fixes of the start (single, 1.5 m sigma) 0.57 m: tolerance 5 mm while following."""
+    import numpy as np
+
+    std = _standard_only(bag[0], tmp_path / "ros")
+    out = tmp_path / "std.mcap"
+    rc, text, err = _cli(capsys, "replay", str(std), "--nav", "--out", str(out),
+                         *_plan_files(tmp_path))  # fmt: skip
+    assert rc == 0, err
+    assert "replayed" in text and "phase follow" in text
+    rec, got = read_recording(FIXTURE), read_recording(out)
+    assert len(got.topic(ch.NAV_FIX)) == len(rec.topic(ch.NAV_FIX))  # every fix decoded
+    t_rec, xy_rec = _track(rec, ch.NAV_POSE)
+    t_got, xy_got = _track(got, ch.NAV_POSE)
+    follow = [m for m in rec.topic(ch.NAV_COMMAND) if m.message["phase"] == "follow"]
+    start = follow[0].log_time_ns / 1e9
+    got_start = next(m for m in got.topic(ch.NAV_COMMAND) if m.message["phase"] == "follow")
+    assert abs(got_start.log_time_ns / 1e9 - start) < 0.1  # it starts to follow as recorded
+    sel = t_rec >= start
+    x = np.interp(t_rec[sel], t_got, xy_got[:, 0])
+    y = np.interp(t_rec[sel], t_got, xy_got[:, 1])
+    err_m = np.hypot(x - xy_rec[sel, 0], y - xy_rec[sel, 1])
+    print(f"pose from the bag vs recorded while following: max {err_m.max() * 1e3:.2f} mm")
+    assert sel.sum() > 400 and err_m.max() < 0.005, err_m.max()
+    moved = np.hypot(*(xy_rec[sel][-1] - xy_rec[sel][0]))
+    assert moved > 2.0  # the pose compared is a drive, not a standstill
+
+
+def test_a_standard_bag_lacking_a_topic_exits_2_naming_it(bag, tmp_path, capsys):
+    files = _plan_files(tmp_path)
+    no_fix = _standard_only(bag[0], tmp_path / "no-fix", drop=("/fix",))
+    rc, _, err = _cli(capsys, "replay", str(no_fix), "--nav", *files)
+    assert rc == 2 and "no /fix topic (sensor_msgs/msg/NavSatFix" in err
+    no_imu = _standard_only(bag[0], tmp_path / "no-imu", drop=("/imu/data",))
+    rc, _, err = _cli(capsys, "replay", str(no_imu), "--nav", *files)
+    assert rc == 2 and "no /imu/data topic" in err, err
+    renamed = _standard_only(bag[0], tmp_path / "std")
+    rc, _, err = _cli(capsys, "replay", str(renamed), "--nav")  # no nav.setup, no --plan
+    assert rc == 2 and "--plan" in err
+    rc, _, err = _cli(capsys, "replay", str(renamed), "--nav", "--ros2-topic", "/fix=/gnss/fix",
+                      *files)  # fmt: skip
+    assert rc == 2 and "no /gnss/fix topic" in err

@@ -10,11 +10,19 @@ recording cut off by a crash replays up to its last complete chunk, and says whe
 it ended. A file that is not a recording, or lacks a needed channel, exits 2 naming
 what is missing.
 
+A ROS 2 bag recorded on a ROS machine (standard messages only: NavSatFix, a heading,
+Imu, can_msgs/Frame; topic names with ``--ros2-topic /fix=/gnss/fix``) replays too:
+its messages become the sensors' bytes again (record/ros2.py) and navigation steps at
+its controller's rate; such a bag has no ``nav.setup``, so ``--plan`` (with
+``--sensors``, ``--config``, ``--origin`` as for ``turner nav --follow``) names the
+files. A missing topic exits 2 naming it.
+
 Examples:
   turner replay runs/circle/record/nav.mcap --nav --compare
   turner replay runs/circle/record/nav.mcap --nav --tracker k_heading_per_s=2.5 --compare
   turner replay runs/guard/record/guard.mcap --guard --out /tmp/guard-replay.mcap
   turner replay bag/ --nav --compare     # a ROS 2 bag (record/ros2.py's topics)
+  turner replay ros-bag/ --nav --plan follow.toml --sensors sensors.toml --config site.toml
 """
 
 from __future__ import annotations
@@ -45,8 +53,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="CHANNEL=TOPIC",
-        help="a ROS 2 bag's topic for a channel (default: record/ros2.py's names)",
+        help="a ROS 2 bag's topic for a channel or a standard input (/fix, /heading, "
+        "/imu/data, /can/rx; default: record/ros2.py's names)",
     )
+    plan = parser.add_argument_group("a bag without nav.setup (recorded on a ROS machine)")
+    plan.add_argument("--plan", metavar="FILE", help="the plan followed (as turner nav --follow)")
+    plan.add_argument("--sensors", metavar="FILE", help="the sensors TOML (as turner nav)")
+    plan.add_argument("--config", metavar="FILE", help="the site configuration TOML")
+    plan.add_argument("--origin", metavar="LAT,LON[,H]", help="local ENU origin (as turner nav)")
 
 
 def _tracker(items: list[str]) -> dict[str, float]:
@@ -78,9 +92,14 @@ def run(args: argparse.Namespace) -> int:
         stem = src.name.removesuffix(".mcap")
         out = Path(args.out) if args.out else src.parent / f"{stem}-replay-{kind}.mcap"
         if args.nav:
-            from nav.replay import DERIVED, compare, format_compare, replay_nav
+            from nav.replay import DERIVED, compare, format_compare, replay_nav, setup_of
 
-            result = replay_nav(rec, out, tracker)
+            setup = None
+            if args.plan:
+                setup = setup_of(
+                    args.plan, args.sensors, args.config, None, args.origin, None, None, 2.0
+                )
+            result = replay_nav(rec, out, tracker, setup)
             print(
                 f"replayed {result.steps} control steps to {out}: "
                 + ", ".join(f"{t} {n}" for t, n in sorted(result.messages.items()))
@@ -103,4 +122,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     except (RecordingError, ValueError, TypeError) as err:
         print(f"turner replay: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:  # a --plan, --sensors or --config file that cannot be read
+        print(f"turner replay: {err.filename}: {err.strerror or err}", file=sys.stderr)
         return 2
