@@ -26,6 +26,7 @@ from gateway.node_io import close_bus, open_node_bus, serve_console, start_stdin
 from guard.frames import LidarInput, judge_frames
 from guard.log import open_log
 from guard.node import GuardNode
+from record.writer import status_with_flag
 from sensing.velodyne.decoder import Vlp32cDecoder
 
 
@@ -63,7 +64,7 @@ def run(
         from pathlib import Path
 
         from guard.recording import GuardRecording
-        from record.writer import Recorder
+        from record.writer import FAILED_FLAG, Recorder
 
         meta = {"guard.setup": record_setup} if record_setup else None
         live = None
@@ -72,7 +73,13 @@ def run(
 
             live = LiveServer(live_port, name="turner guard")
             print(f"guard: live: Foxglove WebSocket on ws://127.0.0.1:{live.port}", flush=True)
-        rec = Recorder(Path(record_dir) / "guard.mcap", "guard", metadata=meta, live=live)
+        rec = Recorder(
+            Path(record_dir) / "guard.mcap",
+            "guard",
+            metadata=meta,
+            live=live,
+            on_failed=lambda why: notifier.status(f"guard cycling; {FAILED_FLAG}: {why}"),
+        )
         recording = GuardRecording(rec, node.params)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -101,7 +108,9 @@ def run(
     period = cycle_time_s(GUARD_STATUS)
     next_s = 0.0
     rc = 0
-    notifier.ready("guard cycling")  # systemd: READY now, WATCHDOG=1 from the cycle
+    # systemd: READY now (with the recording's flag if it could not start), WATCHDOG=1
+    # from the cycle
+    notifier.ready(status_with_flag("guard cycling", recording and recording.recorder))
     print(
         f"READY guard, VLP-32C on udp://{lidar.host}:{lidar.data_port} "
         f"(position {lidar.position_port}), field {node.params}",

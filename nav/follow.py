@@ -50,6 +50,7 @@ from nav.fix_policy import FixPolicy, FixPolicyParams, SpeedLevel
 from nav.follow_plan import FollowError, FollowPlan, SensorConfig
 from nav.fusion import Inbox, SensorFusion
 from nav.tracker import TrackerParams, TrackerState
+from record.writer import FAILED_FLAG
 from siteconf.config import DEFAULT_ORIGIN, Can, SiteConfig
 
 LOG_COLUMNS = (
@@ -609,8 +610,14 @@ def _progress(f: Follower, t: float) -> str:
         f"e_y={st.cross_track_m * 1e3:+6.1f} mm  e_psi={math.degrees(st.heading_error_rad):+6.2f} "
         f"deg  V={v:+.3f} m/s  w={w:+.4f} rad/s  drum={'on ' if drum else 'off'}  "
         f"sigma={sigma * 1e3:.1f} mm  fix={f.fusion.fix_quality.name}  PLC {f.plc_mode}"
-        f"{_policy_progress(f)}{_imu_progress(f)}{_clock_note(f.fusion)}"
+        f"{_policy_progress(f)}{_imu_progress(f)}{_clock_note(f.fusion)}{_record_note(f)}"
     )
+
+
+def _record_note(f: Follower) -> str:
+    """The recording's flag on the progress line once it stopped (a full disk)."""
+    rec = getattr(f.recording, "recorder", None)
+    return f"  {FAILED_FLAG}" if rec is not None and rec.failed else ""
 
 
 def _policy_progress(f: Follower) -> str:

@@ -66,13 +66,15 @@ async def run_follow(
     disable: bool = False,
     wait_auto_s: float = 10.0,
     make_forwarder: Callable[[], Any] | None = None,
+    on_record_failed: Callable[[str], None] | None = None,
 ) -> int:
     """The nav process's closed loop; returns the exit code (0: followed to the end).
 
     With ``settings.compost_probe`` it also reads the compost probe (its own
     connection to the bus: canopen runs its own notifier), tags each sample with
     the fused pose and forwards it through ``make_forwarder()`` (a
-    nav.compost.ReadingForwarder) to the PLC's compost method.
+    nav.compost.ReadingForwarder) to the PLC's compost method. ``on_record_failed(why)``
+    raises the process's flag when the recording stops (turner/nav.py: systemd STATUS).
     """
     from gateway.can_bus import CanBusOpenError, close_bus
 
@@ -122,7 +124,9 @@ async def run_follow(
 
             live = LiveServer(settings.record_live_port, name="turner nav")
             out(f"live: Foxglove WebSocket on ws://127.0.0.1:{live.port}")
-        rec = Recorder(settings.record_path, "nav", metadata=meta, live=live)
+        rec = Recorder(
+            settings.record_path, "nav", metadata=meta, live=live, on_failed=on_record_failed
+        )
         recording = NavRecording(rec, frame, setup=settings.record_setup)
         reader.on_frame = recording.can
         if xbus is not None:

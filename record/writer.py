@@ -4,13 +4,16 @@ A node calls ``write(topic, message, unix_s)``: a dict goes on a queue (cheap: t
 node's loop is not held up by JSON or compression) and a writer thread encodes it,
 adds it to the MCAP and flushes a chunk at least every ``flush_s`` (what a crash
 loses). Any error of the file (a full disk, a removed folder) stops the recording:
-``failed`` says why, one event line goes to stderr, the node goes on. ``close()``
+``failed`` says why, one event line goes to stderr (the journal) and to the live view's
+/log, ``on_failed(why)`` lets the node raise its status flag (``FAILED_FLAG`` in its
+systemd STATUS, which ``systemctl status`` shows), and the node goes on. ``close()``
 writes the summary, so a finished file is indexed; a file cut off mid-run is still
 readable up to its last chunk (record/reader.py).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import threading
@@ -18,7 +21,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 from record.channels import CHANNELS, ENCODING, LOG
 from record.schemas.foxglove import stamp
@@ -27,6 +30,14 @@ PROFILE = ""  # not ROS: JSON messages with JSON schemas
 LIBRARY = "turner record"
 CHUNK_SIZE = 256 * 1024
 ZSTD_LEVEL = 1  # a third of level 3's CPU for 6 % more bytes (the guard's packets, measured)
+FAILED_FLAG = "RECORDING FAILED"  # the flag in a node's status while its recording is stopped
+
+
+def status_with_flag(status: str, recorder: Recorder | None) -> str:
+    """A node's status line with the recording's flag when its recording stopped."""
+    if recorder is None or not recorder.failed:
+        return status
+    return f"{status}; {FAILED_FLAG}: {recorder.failed}"
 
 
 def _fast_zstd() -> None:
@@ -56,8 +67,12 @@ class Recorder:
         metadata: dict[str, dict[str, str]] | None = None,
         events: bool = True,
         live: Any = None,
+        on_failed: Callable[[str], None] | None = None,
+        open_file: Callable[[Path], BinaryIO] | None = None,
     ) -> None:
         self.path = Path(path)
+        self.on_failed = on_failed  # called once, from the writer thread, with why
+        self.failed_unix_s: float | None = None
         self.events = events  # "recording to ...", "recording ends" on /log (not in a copy)
         self.live = live  # record/live.py's LiveServer: the same messages over WebSocket
         self.node = node
@@ -78,7 +93,10 @@ class Recorder:
 
             _fast_zstd()
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._stream = open(self.path, "wb")  # noqa: SIM115 - closed by close()
+            if open_file is None:
+                self._stream = open(self.path, "wb")  # noqa: SIM115 - closed by close()
+            else:
+                self._stream = open_file(self.path)  # a test's file that fills up
             self._writer = Writer(
                 self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD
             )
@@ -151,9 +169,25 @@ class Recorder:
     # -- the writer thread ----------------------------------------------------------
 
     def _fail(self, why: str) -> None:
-        if not self.failed:
-            self.failed = why
-            print(f"turner {self.node}: recording stopped: {why}", file=sys.stderr, flush=True)
+        """The recording stops (once): the event, the flag; the node goes on."""
+        if self.failed:
+            return
+        self.failed = why
+        self.failed_unix_s = t = time.time()
+        text = (
+            f"{self.node}: recording stopped ({FAILED_FLAG}): {why}; the node goes on "
+            f"unrecorded, {self.path} readable up to its last chunk"
+        )
+        print(f"turner {text}", file=sys.stderr, flush=True)
+        if self.live is not None:  # the file cannot take the event: the live view can
+            msg = {"timestamp": stamp(t), "level": 4, "message": text, "name": self.node}
+            with contextlib.suppress(Exception):  # the live view only
+                self.live.log(LOG, json.dumps(msg, separators=(",", ":")).encode(), int(t * 1e9))
+        if self.on_failed is not None:
+            try:
+                self.on_failed(why)
+            except Exception as err:  # noqa: BLE001 - the flag's failure is not the node's
+                print(f"turner {self.node}: status flag not raised: {err}", file=sys.stderr)
 
     def _channel(self, topic: str) -> int:
         cid = self._channel_ids.get(topic)

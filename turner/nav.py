@@ -323,7 +323,19 @@ async def _follow(
         disable=args.disable,
         wait_auto_s=max(args.wait_auto_s, 10.0),
         make_forwarder=make_forwarder,
+        on_record_failed=_record_failed,
     )
+
+
+def _record_failed(why: str) -> None:
+    """The recording stopped (a full disk): the flag in navigation's systemd STATUS
+    (``systemctl status`` shows it; the process's READY came from the same PID)."""
+    from gateway.sd_notify import Notifier
+    from record.writer import FAILED_FLAG
+
+    notifier = Notifier()
+    notifier.status(f"navigation running; {FAILED_FLAG}: {why}")
+    notifier.close()
 
 
 def _record_setup(args: argparse.Namespace) -> dict[str, str]:
