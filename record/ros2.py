@@ -416,8 +416,9 @@ def standard_to_raw(name: str, msg: Any, ns: int) -> dict[str, Any] | None:
       float); the altitude is ellipsoidal; with a known covariance a GST of its
       diagonal (east, north, up sigmas). Satellites and HDOP are not in a NavSatFix:
       12 and 0.8, which navigation does not use.
-    * QuaternionStamped (or Imu) on the heading topic -> HDT: its yaw in rad is the
-      heading clockwise from north (nmea_navsat_driver's convention).
+    * QuaternionStamped on the heading topic -> HDT: its yaw in rad is the heading
+      clockwise from north (nmea_navsat_driver's convention); an Imu there (a GNSS
+      heading as an orientation, e.g. ublox's navheading) is ENU: heading = 90 deg - yaw.
     * Imu -> MTData2 in float64: orientation (none when its covariance[0] is -1), rate
       of turn and acceleration in the body frame (x forward, y left, z up: REP 103),
       ENU, the stamp as the sensor's SampleTimeFine, status self-test and filter valid.
@@ -431,11 +432,16 @@ def standard_to_raw(name: str, msg: Any, ns: int) -> dict[str, Any] | None:
     if name == "/fix":
         return sensor_bytes(_nmea_of_fix(msg), t_rx, t_rx)
     if name == "/heading":
-        q = msg.quaternion if hasattr(msg, "quaternion") else msg.orientation
-        yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
         from sensing.nmea import format_hdt
 
-        return sensor_bytes((format_hdt(math.degrees(yaw)) + "\r\n").encode(), t_rx, t_rx)
+        q = msg.quaternion if hasattr(msg, "quaternion") else msg.orientation
+        yaw_deg = math.degrees(
+            math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+        )
+        # QuaternionStamped: nmea_navsat_driver's heading (yaw = the heading); an Imu's
+        # orientation is ENU (REP 103: yaw counter-clockwise from east).
+        heading_deg = yaw_deg if hasattr(msg, "quaternion") else 90.0 - yaw_deg
+        return sensor_bytes((format_hdt(heading_deg) + "\r\n").encode(), t_rx, t_rx)
     if name == "/imu/data":
         return sensor_bytes(_xbus_of_imu(msg), t_rx, t_rx)
     if name == "/can/rx":

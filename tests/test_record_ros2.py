@@ -165,3 +165,50 @@ def test_a_standard_bag_lacking_a_topic_exits_2_naming_it(bag, tmp_path, capsys)
     rc, _, err = _cli(capsys, "replay", str(renamed), "--nav", "--ros2-topic", "/fix=/gnss/fix",
                       *files)  # fmt: skip
     assert rc == 2 and "no /gnss/fix topic" in err
+    rc, _, err = _cli(capsys, "replay", str(renamed), "--nav", "--compare", *files)
+    assert rc == 2 and "no derived channels" in err  # nothing recorded to compare with
+
+
+def test_standard_messages_become_the_sensors_sentences_with_what_is_assumed():
+    """NavSatFix status 2 is RTK fixed or float by its covariance; the heading's yaw is
+    the compass heading in a QuaternionStamped (nmea_navsat_driver), ENU in an Imu."""
+    import math
+
+    import numpy as np
+
+    from record.raw import payload
+    from record.ros2 import standard_to_raw
+    from sensing.nmea import FixQuality, GgaFix, GstError, HdtHeading, NmeaParser
+
+    t = typestore().types
+    Time, Header = t["builtin_interfaces/msg/Time"], t["std_msgs/msg/Header"]
+    header = Header(stamp=Time(sec=1798198062, nanosec=300_000_000), frame_id="gnss")
+
+    def fix(sigma_m: float):
+        return t["sensor_msgs/msg/NavSatFix"](
+            header=header, status=t["sensor_msgs/msg/NavSatStatus"](status=2, service=1),
+            latitude=48.2082145855, longitude=16.373799113, altitude=173.2165,
+            position_covariance=np.diag([sigma_m**2, sigma_m**2, 0.04]).ravel(),
+            position_covariance_type=2,
+        )  # fmt: skip
+
+    def sentences(name: str, msg) -> list:
+        return NmeaParser().feed(payload(standard_to_raw(name, msg, 1798198062_388_000_000)))
+
+    gga, gst = sentences("/fix", fix(0.01))
+    assert isinstance(gga, GgaFix) and gga.quality == FixQuality.RTK_FIXED
+    assert abs(gga.utc_s - 41262.30) < 1e-6  # the stamp is the epoch: 11:27:42.30
+    assert abs(gga.lat_deg - 48.2082145855) < 1e-9 and gga.h_m == 173.2165
+    assert isinstance(gst, GstError) and gst.lat_sigma_m == 0.01 and gst.alt_sigma_m == 0.2
+    assert sentences("/fix", fix(0.15))[0].quality == FixQuality.RTK_FLOAT
+    h = math.radians(30.0)
+    quat = t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(h / 2), w=math.cos(h / 2))
+    (hdt,) = sentences("/heading", t["geometry_msgs/msg/QuaternionStamped"](header, quat))
+    assert isinstance(hdt, HdtHeading) and hdt.heading_deg == 30.0
+    zero = np.zeros(9)
+    imu = t["sensor_msgs/msg/Imu"](
+        header, quat, zero, t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0), zero,
+        t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0), zero,
+    )  # fmt: skip
+    (hdt,) = sentences("/heading", imu)
+    assert hdt.heading_deg == 60.0  # ENU yaw 30 deg: heading 60 deg

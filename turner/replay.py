@@ -86,6 +86,11 @@ def run(args: argparse.Namespace) -> int:
             rec = read_bag(src, topics)
         else:
             rec = read_recording(src)
+        if rec.standard and args.compare:
+            raise ValueError(
+                f"--compare: {src} is a bag of standard messages; it holds no derived "
+                "channels of this navigation to compare with"
+            )
         if not rec.complete:
             print(f"turner replay: {src}: {rec.end}; replaying what is there", file=sys.stderr)
         kind = "nav" if args.nav else "guard"
