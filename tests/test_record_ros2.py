@@ -123,7 +123,7 @@ def test_a_bag_of_standard_messages_replays_close_to_the_recorded_drive(bag, tmp
     chunk's receipt, not the sensor's clock; the PLC is taken as in AUTO from the
     start. The NMEA round trip itself loses nothing navigation uses (GGA's 8 decimals
     of a minute, 0.02 mm; GST's and the altitude's 0.1 mm; HDT's 0.001 deg). Measured:
-    2.5 mm while following (from 3.4 s; 13 mm in the settle before), at the first
+    2.5 mm while following (from 5.2 s; up to 13 mm in the settle before), at the first
     fixes of the start (single, 1.5 m sigma) 0.57 m: tolerance 5 mm while following."""
     import numpy as np
 
