@@ -113,3 +113,21 @@ def test_turner_guard_on_a_full_disk_keeps_cycling_with_the_flag_in_its_status(t
     assert alive and pings >= 3, (alive, pings)  # ~5 at one per 0.2 s
     assert f"guard: recording stopped ({FAILED_FLAG}): " in out
     assert "FAILED (" in out and "STOPPED" in out  # the summary, and a clean stop
+
+
+def test_navigation_raises_the_flag_in_its_systemd_status(monkeypatch):
+    """turner nav's hook (run_follow's on_record_failed): the flag to the real socket."""
+    from turner.nav import _record_failed
+
+    sock = Path("/tmp") / f"turner-notify-{uuid.uuid4().hex[:8]}.sock"
+    notify = NotifySocket(sock)
+    try:
+        monkeypatch.setenv("NOTIFY_SOCKET", notify.path)
+        _record_failed("OSError: [Errno 28] No space left on device")
+        _wait(lambda: notify.messages, 2.0, "no STATUS from navigation")
+    finally:
+        notify.close()
+        sock.unlink(missing_ok=True)
+    assert notify.messages[0][1] == (
+        f"STATUS=navigation running; {FAILED_FLAG}: OSError: [Errno 28] No space left on device"
+    )
