@@ -17,6 +17,10 @@ Store and forward, in the IIoT module (the PLC process), never in the scan:
   readings with ``StoreFull``: navigation keeps them and retries; the
   control task never notices, it only reads ``status()`` (a dict copy
   under a lock) for the OPC-UA Status.
+- A night's job report (gateway/job_report.py) goes the same way:
+  ``submit_job_report`` stores it on disk, the thread POSTs it to the
+  server's ``/api/jobs`` before the next batch of readings, and only a 200
+  (or a duplicate) forgets it.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ from typing import Any
 import zstandard
 
 from gateway.compost_record import CompostReading, iso_utc
+from gateway.job_report import JOBS_PATH, JobReport
 
 _log = logging.getLogger(__name__)
 
@@ -92,6 +97,12 @@ class UplinkStore:
             );
             CREATE INDEX IF NOT EXISTS readings_batch ON readings(batch_id);
             CREATE TABLE IF NOT EXISTS sent (reading_id TEXT PRIMARY KEY, sent_s REAL NOT NULL);
+            CREATE TABLE IF NOT EXISTS job_reports (
+                seq INTEGER PRIMARY KEY AUTOINCREMENT,
+                job_id TEXT NOT NULL UNIQUE,
+                body TEXT NOT NULL,
+                queued_s REAL NOT NULL
+            );
             CREATE INDEX IF NOT EXISTS sent_time ON sent(sent_s);
             """
         )
@@ -195,6 +206,31 @@ class UplinkStore:
             self._db.execute("COMMIT")
             return cur.rowcount
 
+    def add_job_report(self, report: JobReport) -> bool:
+        """Queue a job report durably (once per job id); True if it was new."""
+        body = json.dumps(report.to_json_dict())
+        with self._lock:
+            cur = self._db.execute(
+                "INSERT OR IGNORE INTO job_reports(job_id, body, queued_s) VALUES (?, ?, ?)",
+                (report.job_id, body, time.time()),
+            )
+            return cur.rowcount == 1
+
+    def next_job_report(self) -> tuple[str, dict[str, Any]] | None:
+        with self._lock:
+            row = self._db.execute(
+                "SELECT job_id, body FROM job_reports ORDER BY seq LIMIT 1"
+            ).fetchone()
+        return None if row is None else (row[0], json.loads(row[1]))
+
+    def forget_job_report(self, job_id: str) -> None:
+        with self._lock:
+            self._db.execute("DELETE FROM job_reports WHERE job_id = ?", (job_id,))
+
+    def job_reports_waiting(self) -> int:
+        with self._lock:
+            return int(self._db.execute("SELECT count(*) FROM job_reports").fetchone()[0])
+
     def depth(self) -> tuple[int, float | None]:
         """(readings waiting, queue time of the oldest in unix s or None)."""
         with self._lock:
@@ -233,6 +269,7 @@ class Uplink:
     ) -> None:
         self.store = store
         self.url = url.rstrip("/") + "/api/ingest"
+        self.jobs_url = url.rstrip("/") + JOBS_PATH
         self.turner_id = turner_id
         self._token = token
         self.ca_file = ca_file
@@ -260,6 +297,7 @@ class Uplink:
             "RefusedFull": 0,
             "Accepted": 0,
         }
+        self.job_reports_sent = 0  # not in the OPC-UA Status (its names are fixed)
         self._refresh_depth()
 
     # ------------------------------------------------------------- callers
@@ -275,6 +313,12 @@ class Uplink:
         with self._lock:
             self._state["Accepted"] += added
         self._refresh_depth()
+        self._wake.set()
+        return added
+
+    def submit_job_report(self, report: JobReport) -> bool:
+        """Queue the night's job report durably (any thread); True if new."""
+        added = self.store.add_job_report(report)
         self._wake.set()
         return added
 
@@ -329,6 +373,24 @@ class Uplink:
         with http:
             while not self._stop.is_set():
                 try:
+                    job = self.store.next_job_report()
+                except sqlite3.Error as err:
+                    self._set(State="store_error", LastError=str(err))
+                    self._stop.wait(1.0)
+                    continue
+                if job is not None:
+                    outcome = self._send_job(http, *job)
+                    if outcome in ("ok", "rejected"):
+                        self.store.forget_job_report(job[0])
+                        backoff = self.retry_initial_s
+                    else:
+                        with self._lock:
+                            self._state["Retries"] += 1
+                        delay = backoff * (1.0 + 0.2 * random.random())
+                        backoff = min(backoff * 2.0, self.retry_max_s)
+                        self._stop.wait(delay)
+                    continue
+                try:
                     batch = self.store.next_batch(self.batch_max_readings)
                 except sqlite3.Error as err:
                     self._set(State="store_error", LastError=str(err))
@@ -360,6 +422,29 @@ class Uplink:
                     self._stop.wait(delay)
                     continue
                 self._refresh_depth()
+
+    def _send_job(self, http: Any, job_id: str, doc: dict[str, Any]) -> str:
+        import httpx
+
+        headers = {"Authorization": f"Bearer {self._token}", "Content-Type": CONTENT_TYPE}
+        try:
+            resp = http.post(self.jobs_url, content=json.dumps(doc), headers=headers)
+        except httpx.HTTPError as err:
+            self._set(State="link_down", LastError=f"{type(err).__name__}: {err}")
+            return "retry"
+        if resp.status_code == 200:
+            with self._lock:
+                self.job_reports_sent += 1
+                self._state["State"] = "ok"
+            return "ok"
+        text = resp.text[:200]
+        if resp.status_code in (401, 403, 408, 425, 429) or resp.status_code >= 500:
+            self._set(State="server_error", LastError=f"job {job_id}: HTTP {resp.status_code}")
+            return "retry"
+        _log.error("server refused job report %s: HTTP %s %s", job_id, resp.status_code, text)
+        with self._lock:
+            self._state["RejectedBatches"] += 1
+        return "rejected"
 
     def _send(self, http: Any, batch_id: str, readings: list[dict[str, Any]]) -> str:
         import httpx

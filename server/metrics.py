@@ -3,7 +3,9 @@
 
 Ingest: batches by outcome (the HTTP status of /api/ingest: 200 stored, 4xx
 rejected, 503 database down), readings received and stored; the database: the
-latency of each ingest and health query. A scrape never touches the database.
+latency of each ingest and health query; the plant's alerts (how many of each
+kind are current, set whenever the alerts are evaluated: after an ingest or a
+job report, and on ``/api/alerts``). A scrape never touches the database.
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from prometheus_client import CollectorRegistry, Counter, Histogram, start_http_server
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, start_http_server
 
 DB_BUCKETS_S = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0)
 
@@ -45,6 +47,20 @@ class ServerMetrics:
             buckets=DB_BUCKETS_S,
             registry=r,
         )
+
+        self.alerts = Gauge(
+            "turner_server_alerts",
+            "current alerts by plant and kind (overheating, ch4, not_turned, probe_silent)",
+            ["plant", "kind"],
+            registry=r,
+        )
+
+    def set_alerts(self, plant_id: str, alerts: Any) -> None:
+        """The plant's current alerts (a list of server.alerts.Alert)."""
+        from server.alerts import KINDS
+
+        for kind in KINDS:
+            self.alerts.labels(plant_id, kind).set(sum(1 for a in alerts if a.kind == kind))
 
     def instrument(self, store: Any) -> Any:
         """Time ``store.ingest`` and ``store.healthy`` and count what ingest stored."""

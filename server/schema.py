@@ -106,3 +106,95 @@ daily = Table(
     Column("ch4_max_pct_vol", Float, nullable=False),
     Column("turned", Boolean, nullable=False),
 )
+
+# The planner's tables (migration 0002).
+hourly = Table(
+    "hourly",
+    metadata,
+    Column("plant_id", String(ID), primary_key=True),
+    Column("windrow_id", String(ID), primary_key=True),
+    Column("hour_utc", DateTime(timezone=True), primary_key=True),
+    Column("n", Integer, nullable=False),
+    Column("temperature_min_c", Float, nullable=False),
+    Column("temperature_mean_c", Float, nullable=False),
+    Column("temperature_max_c", Float, nullable=False),
+)
+Index("daily_plant_day", daily.c.plant_id, daily.c.day)
+
+windrow_life = Table(
+    "windrow_life",
+    metadata,
+    Column("plant_id", String(ID), primary_key=True),
+    Column("windrow_id", String(ID), primary_key=True),
+    Column("batch_id", String(ID), nullable=False),
+    Column("material", String(200), nullable=False),
+    Column("set_up_day", Date, nullable=False),
+    Column("curing_day", Date, nullable=True),
+    Column("broken_up_day", Date, nullable=True),
+    Column("updated_utc", DateTime(timezone=True), nullable=False),
+)
+Index("windrow_life_batch", windrow_life.c.plant_id, windrow_life.c.batch_id)
+
+jobs = Table(
+    "jobs",
+    metadata,
+    Column("turner_id", String(ID), primary_key=True),
+    Column("job_id", String(ID), primary_key=True),
+    Column("plant_id", String(ID), nullable=False),
+    Column("plan_day", Date, nullable=False),
+    Column("content_sha256", String(64), nullable=False),
+    Column("report", Text, nullable=False),
+    Column("received_utc", DateTime(timezone=True), nullable=False),
+)
+
+turnings = Table(
+    "turnings",
+    metadata,
+    Column("turner_id", String(ID), primary_key=True),
+    Column("job_id", String(ID), primary_key=True),
+    Column("windrow_id", String(ID), primary_key=True),
+    Column("start_utc", DateTime(timezone=True), primary_key=True),
+    Column("plant_id", String(ID), nullable=False),
+    Column("end_utc", DateTime(timezone=True), nullable=False),
+    Column("coverage", Float, nullable=False),
+)
+Index("turnings_windrow_time", turnings.c.plant_id, turnings.c.windrow_id, turnings.c.end_utc)
+
+users = Table(
+    "users",
+    metadata,
+    Column("user_name", String(ID), primary_key=True),
+    Column("plant_id", String(ID), nullable=False),
+    Column("role", String(16), nullable=False),
+    Column("token_sha256", String(64), nullable=False, unique=True),
+    Column("password_hash", Text, nullable=True),
+    Column("created_utc", DateTime(timezone=True), nullable=False),
+)
+
+sessions = Table(
+    "sessions",
+    metadata,
+    Column("session_sha256", String(64), primary_key=True),
+    Column("user_name", String(ID), nullable=False),
+    Column("csrf_token", String(64), nullable=False),
+    Column("expires_utc", DateTime(timezone=True), nullable=False),
+)
+
+alerts_sent = Table(
+    "alerts_sent",
+    metadata,
+    Column("plant_id", String(ID), primary_key=True),
+    Column("alert_key", String(200), primary_key=True),
+    Column("sent_utc", DateTime(timezone=True), nullable=False),
+)
+
+windrow_matches = Table(
+    "windrow_matches",
+    metadata,
+    Column("plant_id", String(ID), primary_key=True),
+    Column("detected_id", String(ID), primary_key=True),
+    Column("candidates", Text, nullable=False),
+    Column("geometry", Text, nullable=False),
+    Column("properties", Text, nullable=False),
+    Column("created_utc", DateTime(timezone=True), nullable=False),
+)

@@ -46,6 +46,7 @@ PACKAGES = (
 GATEWAY_CONTRACTS = (
     "gateway.opcua_contract",  # namespace, node and method names
     "gateway.compost_record",  # the compost reading, navigation -> PLC -> server
+    "gateway.job_report",  # the night's job report, turner -> PLC uplink -> server
     "gateway.certs",  # the PKI layout every OPC-UA client reads its certificate from
     "gateway.users",  # reading one's own credentials file
     "gateway.can_bus",  # opening a bus from the [can] section, for every node
@@ -66,7 +67,7 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "gateway": ("safety", "dbc", "siteconf", "plc"),
     "nav": NODE,
     "guard": NODE,  # the protective field's process: a node like navigation
-    "server": ("gateway.compost_record",),
+    "server": ("gateway.compost_record", "gateway.job_report"),
     # The simulated machine: the contracts only, never a process it stands in for or beside.
     "sim": NODE,
     "bench": BENCH,  # the hardware-in-loop bench: runs the processes, imports the world

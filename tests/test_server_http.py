@@ -61,7 +61,9 @@ def stored(server: dict) -> dict[str, int]:
 def test_health_and_page(server):
     r = server["http"].get("/health")
     assert r.status_code == 200 and r.json()["status"] == "ok"
-    page = server["http"].get("/")
+    assert server["http"].get("/").status_code == 401  # anonymous: sign in first
+    viewer = Store(server["db"]).add_user("viewer-page", "plantA", "viewer")
+    page = server["http"].get("/", headers={"Authorization": f"Bearer {viewer}"})
     assert page.status_code == 200 and "plotly.min.js" in page.text
     assert "cdn" not in page.text.lower()
     js = server["http"].get("/static/plotly.min.js")
@@ -144,14 +146,23 @@ def test_windrows_upload_needs_a_token(server):
     r = server["http"].put(
         "/api/windrows", json=geo, headers={"Authorization": f"Bearer {server['token']}"}
     )
-    assert r.status_code == 200 and r.json() == {"plant_id": "plantA", "windrows": 1}
+    assert r.status_code == 200
+    assert r.json()["plant_id"] == "plantA" and r.json()["windrows"] == 1
     bad = server["http"].put(
         "/api/windrows",
         json={"type": "Point"},
         headers={"Authorization": f"Bearer {server['token']}"},
     )
     assert bad.status_code == 400
-    plant = server["http"].get("/api/plant", params={"plant": "plantA"}).json()
+    assert server["http"].get("/api/plant", params={"plant": "plantA"}).status_code == 401
+    viewer = Store(server["db"]).add_user("viewer-a", "plantA", "viewer")
+    plant = (
+        server["http"]
+        .get(
+            "/api/plant", params={"plant": "plantA"}, headers={"Authorization": f"Bearer {viewer}"}
+        )
+        .json()
+    )
     assert [f["properties"]["id"] for f in plant["features"]] == ["W1"]
 
 

@@ -45,7 +45,7 @@ def test_migrations_build_the_schema_the_code_uses(store: Store):
         diff = compare_metadata(MigrationContext.configure(conn), metadata)
         version = conn.execute(sa.text("SELECT version_num FROM alembic_version")).scalar()
     assert diff == [], diff
-    assert version == "0001"
+    assert version == "0002"
     assert store.healthy()
 
 

@@ -6,6 +6,11 @@
     turner server --database URL --add-turner ID --plant PLANT   register a turner,
                                                         print its token, exit
     turner server ... --windrows FILE --plant PLANT     load a detected-windrows GeoJSON
+    turner server --database URL --add-user NAME --role viewer --plant PLANT
+                  [--password-file FILE]               add plant staff, print their
+                                                        API token once, exit
+    turner server ... --plant-config FILE               the plants' turning, hygienisation
+                                                        and alert rules (server/plant_config.py)
 
 ``--database`` is a SQLite file or URL (default) or ``postgresql://...``.
 The schema is migrated (Alembic) at every start. Prints ``READY url=...``
@@ -40,8 +45,20 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tls-key", help="PEM private key for --tls-cert")
     parser.add_argument("--add-turner", metavar="ID", help="register a turner, print its token")
     parser.add_argument("--token", help="with --add-turner: use this token instead of a new one")
-    parser.add_argument("--plant", default="plant-1", help="plant of --add-turner / --windrows")
+    parser.add_argument(
+        "--plant", default="plant-1", help="plant of --add-turner / --add-user / --windrows"
+    )
     parser.add_argument("--windrows", metavar="FILE", help="detected-windrows GeoJSON to load")
+    parser.add_argument("--add-user", metavar="NAME", help="add plant staff, print their token")
+    parser.add_argument(
+        "--role", default="viewer", help="with --add-user: viewer, operator or admin"
+    )
+    parser.add_argument(
+        "--password-file", metavar="FILE", help="with --add-user: their sign-in password"
+    )
+    parser.add_argument(
+        "--plant-config", metavar="FILE", help="TOML: turning, hygienisation and alert rules"
+    )
     parser.add_argument(
         "--migrate-only", action="store_true", help="migrate the schema and exit (ExecStartPre)"
     )
@@ -62,12 +79,19 @@ def run(args: argparse.Namespace) -> int:
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
     from server.app import check_windrows, create_app
-    from server.store import Store, StoreError
+    from server.plant_config import PlantConfigError, load_plant_config
+    from server.store import ROLES, Store, StoreError
 
     if not 0 <= args.port <= 65535:
         return _fail(f"--port: {args.port} is not a TCP port")
     if bool(args.tls_cert) != bool(args.tls_key):
         return _fail("--tls-cert and --tls-key go together")
+    if args.add_user and args.role not in ROLES:
+        return _fail(f"--role: one of {', '.join(ROLES)}, got {args.role!r}")
+    try:
+        plant_config = load_plant_config(args.plant_config)
+    except PlantConfigError as err:
+        return _fail(str(err))
     try:
         delay = float(os.environ.get("TURNER_SERVER_COMMIT_DELAY_S", "0") or 0)
         store = Store(args.database, commit_delay_s=delay)
@@ -82,6 +106,17 @@ def run(args: argparse.Namespace) -> int:
     if args.add_turner:
         token = store.add_turner(args.add_turner, args.plant, args.token)
         print(token)
+        return 0
+    if args.add_user:
+        password = None
+        if args.password_file:
+            try:
+                password = Path(args.password_file).read_text().strip()
+            except OSError as err:
+                return _fail(f"--password-file: {args.password_file}: {err.strerror}")
+            if len(password) < 8:
+                return _fail("--password-file: the password needs at least 8 characters")
+        print(store.add_user(args.add_user, args.plant, args.role, password))
         return 0
     if args.windrows:
         try:
@@ -122,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
         except (OSError, ValueError) as err:
             return _fail(f"--metrics: cannot listen on {args.metrics}: {err}")
         print(f"METRICS url=http://{m_host}:{m_port}/metrics", flush=True)
-    app = create_app(store)
+    app = create_app(store, plant_config, metrics)
     notifier = Notifier()  # systemd: READY=1 once uvicorn listens (a no-op outside it)
 
     @asynccontextmanager
