@@ -1,7 +1,9 @@
 """Look at the plant page as a person would: headless Chromium (Debian's
-chromium + chromedriver through selenium) loads it, waits until the map and
-a windrow's daily series are drawn, reads what is on screen and keeps a
-screenshot. Used by the page test and by `turner bench compost`.
+chromium + chromedriver through selenium) signs in on the sign-in page,
+loads the plant page, waits until the map and a windrow's daily series are
+drawn, reads what is on screen (and, when asked, the plan and alerts of a
+night and the windrow's printable hygienisation record) and keeps
+screenshots. Used by the page test and by `turner bench compost`.
 
 The server's self-signed certificate is trusted by its key alone
 (``--ignore-certificate-errors-spki-list``), not by ignoring every error.
@@ -32,9 +34,18 @@ def spki_sha256(cert_pem: Path) -> str:
 
 
 def look_at_page(
-    url: str, cert_pem: Path, screenshot: Path, windrow: str | None = None, timeout_s: float = 60.0
+    url: str,
+    cert_pem: Path,
+    screenshot: Path,
+    windrow: str | None = None,
+    timeout_s: float = 60.0,
+    sign_in: tuple[str, str] | None = None,
+    plan_date: str | None = None,
 ) -> dict[str, Any]:
-    """Open ``url`` and return what the page shows (windrows, days in the series...)."""
+    """Open ``url`` (signing in with ``sign_in`` = (name, password) when the server
+    asks) and return what the page shows (windrows, days in the series...);
+    with ``plan_date`` also the plan and alerts of that night and the
+    windrow's hygienisation record."""
     from selenium import webdriver
     from selenium.webdriver.chrome.options import Options
     from selenium.webdriver.chrome.service import Service
@@ -63,6 +74,11 @@ def look_at_page(
         driver.set_page_load_timeout(timeout_s)
         driver.get(url)
         wait = WebDriverWait(driver, timeout_s)
+        if sign_in is not None:
+            wait.until(lambda d: d.find_elements(By.ID, "login-name"))
+            driver.find_element(By.ID, "login-name").send_keys(sign_in[0])
+            driver.find_element(By.ID, "login-password").send_keys(sign_in[1])
+            driver.find_element(By.ID, "login-button").click()
         wait.until(lambda d: d.find_element(By.TAG_NAME, "body").get_attribute("data-series-days"))
         if windrow is not None:
             Select(driver.find_element(By.ID, "windrow-select")).select_by_value(windrow)
@@ -91,8 +107,39 @@ def look_at_page(
             """
         )
         screenshot.parent.mkdir(parents=True, exist_ok=True)
+        if plan_date is not None:
+            driver.execute_script(
+                "const e = document.getElementById('plan-date'); e.value = arguments[0];"
+                "e.dispatchEvent(new Event('change'));",
+                plan_date,
+            )
+            wait.until(
+                lambda d: (
+                    d.find_element(By.TAG_NAME, "body").get_attribute("data-plan-day") == plan_date
+                )
+            )
+            info["plan_items"] = [
+                e.text for e in driver.find_elements(By.CSS_SELECTOR, "#plan-list li")
+            ]
+            info["plan_due"] = driver.find_element(By.TAG_NAME, "body").get_attribute(
+                "data-plan-due"
+            )
+            info["alerts"] = [
+                e.text for e in driver.find_elements(By.CSS_SELECTOR, "#alerts-list li.alert")
+            ]
         driver.save_screenshot(str(screenshot))
         info["screenshot"] = str(screenshot)
+        if plan_date is not None:
+            driver.find_element(By.ID, "report-link").click()
+            wait.until(lambda d: d.find_elements(By.CSS_SELECTOR, "p.verdict"))
+            info["report_title"] = driver.find_element(By.TAG_NAME, "h1").text
+            info["report_verdict"] = driver.find_element(By.CSS_SELECTOR, "p.verdict").text
+            info["report_proof_days"] = (
+                len(driver.find_elements(By.CSS_SELECTOR, "table.proof tr")) - 1
+            )
+            report_shot = screenshot.with_name(screenshot.stem + "-report.png")
+            driver.save_screenshot(str(report_shot))
+            info["report_screenshot"] = str(report_shot)
         return info
     finally:
         driver.quit()

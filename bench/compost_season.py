@@ -46,6 +46,7 @@ SAMPLE_PERIOD_MS = 20  # wall time per sample on the bench (the machine: 1000 ms
 PASS_MINUTES = 4.0  # simulated time one pass over a windrow takes
 TURNING_AGES = (1, 3, 6, 10, 14, 19, 25, 32, 40, 49, 59, 70, 82, 95, 110, 126, 143, 161)
 RTK_SIGMA_M = 0.01
+BENCH_PASSWORD = "bench-compost"  # the page's viewer in a bench run (loopback only)
 
 
 @dataclass
@@ -364,8 +365,13 @@ def run_season(
         stored_ids = store.reading_ids("readings") + store.reading_ids("probe_marks")
         page_url = chain.server_url + "/"
         shot = out / "page.png"
+        store.add_user("bench", chain.plant_id, "viewer", password=BENCH_PASSWORD)
         page = look_at_page(
-            page_url, out / "server-tls" / "cert.pem", shot, windrow=windrows[0].wid
+            page_url,
+            out / "server-tls" / "cert.pem",
+            shot,
+            windrow=windrows[0].wid,
+            sign_in=("bench", BENCH_PASSWORD),
         )
         for b in (probe_bus, reader_bus):
             b.shutdown()

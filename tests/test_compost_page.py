@@ -1,7 +1,9 @@
 """The plant page in a real headless browser (Debian's chromium + chromedriver):
-it loads from the server alone (no CDN), shows the plant map with every
-windrow coloured by its latest value, and a windrow's months of daily
-min/mean/max with its turning days marked; a screenshot is kept."""
+a plant user signs in; it loads from the server alone (no CDN), shows the
+plant map with every windrow coloured by its latest value, a windrow's
+months of daily min/mean/max with its turning days marked, the plan of a
+night with the rule that made each windrow due, an alert, and the
+windrow's printable hygienisation record; screenshots are kept."""
 
 from __future__ import annotations
 
@@ -57,11 +59,19 @@ def test_page_shows_the_map_and_a_windrows_daily_series(tmp_path):
     store = Store(db)
     store.migrate()
     store.add_turner("t1", "plantA", token="tok")
+    store.add_user("anna", "plantA", "viewer", password="compost-anna")
+    for k, wid in enumerate(("W1", "W2", "W3")):
+        store.set_life("plantA", wid, dt.date(2026, 4, 1) + dt.timedelta(days=30 * k), "B1")
     _fill(store)
     proc, url = start_server(tmp_path, db)
     try:
         info = look_at_page(
-            url + "/", tmp_path / "server-tls" / "cert.pem", tmp_path / "page.png", windrow="W2"
+            url + "/",
+            tmp_path / "server-tls" / "cert.pem",
+            tmp_path / "page.png",
+            windrow="W2",
+            sign_in=("anna", "compost-anna"),
+            plan_date="2026-08-27",
         )
     finally:
         proc.terminate()
@@ -72,3 +82,14 @@ def test_page_shows_the_map_and_a_windrows_daily_series(tmp_path):
     assert info["turning_marks"] == len(range(0, 120, 7))
     assert "W2" in info["series_title"]
     assert (tmp_path / "page.png").stat().st_size > 20_000
+    # The night of 2026-08-27 (the data's last day): no job ever reported a
+    # turning (drum-on readings are not turnings), so all three are due; the
+    # youngest (W3, 6*exp(-d/40) %vol) also for its CH4.
+    assert info["plan_due"] == "W1,W2,W3", info["plan_items"]
+    assert [("CH4" in t) for t in info["plan_items"]] == [False, False, True]
+    # No turning was ever reported (the drum-on days are readings, not job
+    # reports): the night before's due windrows were not turned.
+    assert any("not_turned" in a for a in info["alerts"]), info["alerts"]
+    assert "windrow W2" in info["report_title"]
+    assert "NOT met" in info["report_verdict"] or "met" in info["report_verdict"]
+    assert (tmp_path / "page-report.png").stat().st_size > 5_000

@@ -117,10 +117,51 @@ async function select(id) {
   document.getElementById("series-title").textContent =
     `Windrow ${id}: daily min / mean / max over ${d.length} days, ${turned.length} turnings`;
   document.getElementById("status").textContent = `${plant.features.length} windrows; ${id}: ${d.length} days`;
+  const link = document.getElementById("report-link");
+  link.href = `/windrows/${encodeURIComponent(id)}/report`;
+  link.textContent = `hygienisation record of ${id}`;
   document.body.dataset.seriesDays = String(d.length);
 }
 
+function li(text, cls) {
+  const e = document.createElement("li");
+  e.textContent = text;
+  if (cls) e.className = cls;
+  return e;
+}
+
+// The night's plan: the due windrows, why, and the suggested order.
+async function loadPlan() {
+  const day = document.getElementById("plan-date").value;
+  const r = await fetch(`/api/plan?date=${encodeURIComponent(day)}`);
+  const plan = await r.json();
+  const list = document.getElementById("plan-list");
+  list.innerHTML = "";
+  const why = Object.fromEntries(plan.due.map(d => [d.windrow_id, d]));
+  for (const o of plan.order) {
+    const d = why[o.windrow_id];
+    list.appendChild(li(`${o.windrow_id} (${d.phase}, day ${d.age_days}${o.reverse ? ", from its end" : ""}): `
+      + d.reasons.map(x => x.text).join("; "), "due"));
+  }
+  if (!plan.due.length) list.appendChild(li("nothing due this night"));
+  document.body.dataset.planDue = plan.due.map(d => d.windrow_id).join(",");
+  const al = await (await fetch(`/api/alerts?date=${encodeURIComponent(day)}`)).json();
+  const alerts = document.getElementById("alerts-list");
+  alerts.innerHTML = "";
+  for (const a of al.alerts) alerts.appendChild(li(`${a.windrow_id}: ${a.kind}: ${a.text}`, "alert " + a.kind));
+  if (!al.alerts.length) alerts.appendChild(li("no alerts"));
+  document.body.dataset.alerts = al.alerts.map(a => a.kind + ":" + a.windrow_id).join(",");
+  document.body.dataset.planDay = day;
+}
+
 async function load() {
+  const who = await fetch("/api/me");
+  if (who.status === 401) { window.location = "/login"; return; }
+  const me = await who.json();
+  document.getElementById("user-name").textContent = `${me.user} (${me.role})`;
+  const pd = document.getElementById("plan-date");
+  if (!pd.value) pd.value = new Date().toISOString().slice(0, 10);
+  await loadPlan();
   const r = await fetch("/api/plant");
   plant = await r.json();
   document.getElementById("plant-name").textContent = plant.plant_id || "(no data yet)";
@@ -137,5 +178,6 @@ async function load() {
 }
 
 document.getElementById("colour-by").addEventListener("change", drawMap);
+document.getElementById("plan-date").addEventListener("change", () => loadPlan());
 document.getElementById("windrow-select").addEventListener("change", ev => select(ev.target.value));
 load().catch(err => { document.getElementById("status").textContent = "error: " + err; });
