@@ -27,6 +27,10 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
         "turner.perf_compost",
         "plant server ingest/query on SQLite and PostgreSQL, scan jitter with the uplink",
     ),
+    "plant": (
+        "turner.perf_plant",
+        "plant server at plant scale: bulk COPY, plan, months view, report p50/p95",
+    ),
     "windrows": (
         "turner.perf_windrows",
         "windrow detection runtime and peak memory, 1-20 M points",
