@@ -107,9 +107,7 @@ def _total(s: PlantBenchSettings, db: str = "postgresql") -> int:
 
 
 def _start(s: PlantBenchSettings) -> dt.datetime:
-    return dt.datetime.combine(
-        END_DAY - dt.timedelta(days=s.days - 1), dt.time(), tzinfo=dt.UTC
-    )
+    return dt.datetime.combine(END_DAY - dt.timedelta(days=s.days - 1), dt.time(), tzinfo=dt.UTC)
 
 
 HEX = np.frombuffer(b"0123456789abcdef", dtype=np.uint8)
@@ -243,6 +241,7 @@ def _load_postgresql(url: str, s: PlantBenchSettings) -> dict[str, Any]:
     out: dict[str, Any] = {"readings": n}
     with psycopg.connect(conninfo, autocommit=True) as conn:
         conn.execute("SET maintenance_work_mem = '1GB'")
+        conn.execute("SET work_mem = '1GB'")  # the roll-ups' hash aggregation in memory
         conn.execute("SET synchronous_commit = off")
         conn.execute("ALTER TABLE readings DROP CONSTRAINT readings_pkey")
         conn.execute("DROP INDEX readings_windrow_time")

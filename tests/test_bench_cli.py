@@ -25,6 +25,7 @@ TARGETS = {
     "guard": ("bench.guard_bench", "run_guard_scenario"),
     "faults": ("bench.faults.campaign", "run_campaign"),
     "compost": ("bench.compost_season", "run_season"),
+    "planner": ("bench.compost_plan_season", "run_planner_season"),
 }
 COMMON = {"-h", "--help", "--log-level"}
 PLANT = {"--windrows", "--layout", "--seed", "--order", "--map", "--survey-spacing-m", "--config"}
@@ -35,6 +36,7 @@ OPTIONS = {
     "guard": {*PLANT, "--out", *CAN},
     "faults": {"--only", "--list", "--out", "--pki-dir", *CAN},
     "compost": {"--days", "--windrow-count", "--database", "--serve", "--out"},
+    "planner": {"--days", "--windrow-count", "--out"},
 }
 
 

@@ -36,6 +36,7 @@ one deprecation line on stderr naming the new spelling.
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import sys
 import time
@@ -151,6 +152,12 @@ def _configure_compost(p: argparse.ArgumentParser) -> None:
     _add_out(p)
 
 
+def _configure_planner(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--days", type=int, default=150, help="days of the season (150)")
+    p.add_argument("--windrow-count", type=int, default=8, help="number of windrows (8)")
+    _add_out(p)
+
+
 # -- the jobs ------------------------------------------------------------------------
 
 
@@ -255,6 +262,21 @@ def _run_compost(args: argparse.Namespace) -> int:
     return 0 if summary["lost"] == 0 and summary["duplicates"] == 0 else 1
 
 
+def _run_planner(args: argparse.Namespace) -> int:
+    """`turner bench planner`: the turning planner's season (bench/compost_plan_season.py)."""
+    from bench.compost_plan_season import run_planner_season
+
+    if args.days < 1 or args.windrow_count < 1:
+        print("turner bench planner: --days and --windrow-count must be >= 1", file=sys.stderr)
+        return 2
+    out = Path(args.out or Path("runs") / time.strftime("planner-%Y%m%d-%H%M%S"))
+    summary = run_planner_season(out, days=args.days, n_windrows=args.windrow_count)
+    print(json.dumps(summary, indent=2))
+    print(f"run folder: {out.resolve()}")
+    unexplained = [g for g in summary["gaps_over_the_phase_interval"] if g["why"] == "unexplained"]
+    return 0 if not unexplained and summary["schedule_due_but_not_planned"] == 0 else 1
+
+
 @dataclass(frozen=True)
 class Job:
     help: str
@@ -301,6 +323,12 @@ JOBS: dict[str, Job] = {
         "  turner bench compost --days 30 --serve      # then open the page it prints",
         _configure_compost,
         _run_compost,
+    ),
+    "planner": Job(
+        "the turning planner's season: plan, night jobs, job reports, hygienisation",
+        "  turner bench planner --out results/planner-season --days 150 --windrow-count 8",
+        _configure_planner,
+        _run_planner,
     ),
 }
 
