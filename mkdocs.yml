@@ -82,6 +82,7 @@ nav:
   - Windrows and routes: windrows.md
   - Protective field: protective-field.md
   - Compost data: compost.md
+  - Turning planner and hygienisation: planner.md
   - The bench and fault campaign: bench.md
   - Benchmarks: benchmarks.md
   - Configuration reference: configuration.md

@@ -460,14 +460,15 @@ def _write_md(out: Path, result: dict[str, Any]) -> None:
         "",
         "Alerts: " + ", ".join(f"{k} {v}" for k, v in s["alerts_by_kind"].items()),
         "",
-        "| windrow | batch | set up | broken up | turnings | h >= 55 | h >= 65 | verdict |",
-        "|---|---|---|---|---|---|---|---|",
+        "| windrow | batch | set up | broken up | turnings | h >= 55 | h >= 65 "
+        "| longest >= 55 °C (days) | verdict |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for w, v in result["verdicts"].items():
         lines.append(
             f"| {w} | {v['batch_id']} | {v['set_up_day']} | {v['broken_up_day'] or '-'} | "
             f"{v['turnings']} | {v['hours_above'].get('55', 0)} | {v['hours_above'].get('65', 0)} "
-            f"| {v['met_by'] or 'NOT met'} |"
+            f"| {v['rules'][0]['longest_days']:.1f} | {v['met_by'] or 'NOT met'} |"
         )
     lines += ["", "## The plan, week by week (due windrows each night, * = turned)", ""]
     lines += ["| date | " + " | ".join(result["verdicts"]) + " |"]

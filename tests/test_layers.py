@@ -91,6 +91,7 @@ WHITE_BOX: dict[str, tuple[str, str]] = {
     "benchmarks/can.py": ("plc gateway", "benchmarks the CAN link's codec and E2E"),
     "benchmarks/compost.py": ("plc gateway server", "benchmarks uplink, store and the scan"),
     "bench/compost_season.py": ("server", "a season's readings straight into the store"),
+    "benchmarks/plant.py": ("gateway server", "bulk-loads the store; batches as the uplink's"),
     "bench/socketcan_checks.py": ("plc gateway", "the CAN link's socketcan paths, white-box"),
     "benchmarks/guard.py": ("guard", "times the guard process's detector in-process"),
 }
