@@ -152,3 +152,70 @@ def test_plant_map_carries_the_latest_values(store: Store):
     assert props["W1"]["latest_temperature_c"] == 60.0
     assert "latest_temperature_c" not in props["W2"]
     assert store.plants() == ["plantA"]
+
+
+def test_hourly_roll_up_turnings_and_the_plan_whatever_the_arrival_order(store: Store):
+    """The hourly roll-up agrees with the readings on both databases; a job report
+    lands once; two plants fed the same readings in different batches and
+    orders get the same plan and the same hygienisation record."""
+    import random
+
+    from gateway.job_report import JobReport, TurnedWindrow
+    from server.hygienisation import hourly_from_points
+    from server.planner import Planner
+    from server.plant_config import load_plant_config
+
+    store.add_turner("t3", "plantB", token="token-t3")
+    rs = [
+        reading(
+            i,
+            time_utc=T0 + dt.timedelta(minutes=17 * i),
+            windrow_id="W1" if i % 3 else "W2",
+            core_temperature_c=50.0 + (i % 13),
+            co2_ppm=25_000.0 if i == 200 else 5000.0,
+            ch4_pct_vol=0.1,
+        )
+        for i in range(300)
+    ]
+    for k in range(0, 300, 100):
+        store.ingest(batch(rs[k : k + 100]), "t1", "plantA")
+    shuffled = list(rs)
+    random.Random(4).shuffle(shuffled)
+    for k in range(0, 300, 70):
+        store.ingest(batch(shuffled[k : k + 70], turner_id="t3"), "t3", "plantB")
+    want = hourly_from_points(
+        (r.time_utc, r.core_temperature_c) for r in rs if r.windrow_id == "W1"
+    )
+    for plant in ("plantA", "plantB"):
+        got = store.hourly_series(plant, "W1")
+        assert [(h.hour_utc, h.n, h.temperature_min_c, h.temperature_max_c) for h in got] == [
+            (h.hour_utc, h.n, h.temperature_min_c, h.temperature_max_c) for h in want
+        ]
+        for w in ("W1", "W2"):
+            store.set_life(plant, w, T0.date(), batch_id="B1")
+    night = T0 + dt.timedelta(days=1, hours=14)
+    for turner, plant in (("t1", "plantA"), ("t3", "plantB")):
+        job = JobReport(
+            turner_id=turner,
+            job_id="job-1",
+            plan_day=T0.date() + dt.timedelta(days=1),
+            started_utc=night,
+            finished_utc=night + dt.timedelta(hours=1),
+            turned=[TurnedWindrow(windrow_id="W2", start_utc=night, end_utc=night, coverage=1.0)],
+        )
+        assert store.record_job(job, plant)["turnings"] == 1
+        assert store.record_job(job, plant)["duplicate"] is True
+    planner = Planner(store, load_plant_config(None))
+    for days in range(0, 5):
+        day = T0.date() + dt.timedelta(days=days)
+        a, b = planner.plan("plantA", day), planner.plan("plantB", day)
+        a.pop("plant_id"), b.pop("plant_id")
+        assert a == b, day
+    assert (
+        planner.report_json("plantA", "W1")["thresholds"]
+        == (planner.report_json("plantB", "W1")["thresholds"])
+    )
+    due2 = planner.plan("plantA", T0.date() + dt.timedelta(days=2))
+    # W2 was turned last night; W1 is due by the schedule and for its CO2.
+    assert [d["windrow_id"] for d in due2["due"]] == ["W1"]
+    assert {r["rule"] for r in due2["due"][0]["reasons"]} == {"schedule", "co2"}
