@@ -47,6 +47,7 @@ def look_at_page(
     with ``plan_date`` also the plan and alerts of that night and the
     windrow's hygienisation record."""
     from selenium import webdriver
+    from selenium.common.exceptions import StaleElementReferenceException
     from selenium.webdriver.chrome.options import Options
     from selenium.webdriver.chrome.service import Service
     from selenium.webdriver.common.by import By
@@ -73,12 +74,16 @@ def look_at_page(
     try:
         driver.set_page_load_timeout(timeout_s)
         driver.get(url)
-        wait = WebDriverWait(driver, timeout_s)
+        # A page that navigates (sign-in, the report) replaces its elements: retry then.
+        wait = WebDriverWait(
+            driver, timeout_s, ignored_exceptions=(StaleElementReferenceException,)
+        )
         if sign_in is not None:
             wait.until(lambda d: d.find_elements(By.ID, "login-name"))
             driver.find_element(By.ID, "login-name").send_keys(sign_in[0])
             driver.find_element(By.ID, "login-password").send_keys(sign_in[1])
             driver.find_element(By.ID, "login-button").click()
+            wait.until(lambda d: not d.current_url.rstrip("/").endswith("/login"))
         wait.until(lambda d: d.find_element(By.TAG_NAME, "body").get_attribute("data-series-days"))
         if windrow is not None:
             Select(driver.find_element(By.ID, "windrow-select")).select_by_value(windrow)

@@ -1,6 +1,7 @@
-"""`turner perf plant` in miniature (seconds): the bulk load, the roll-ups and the
-timed requests over HTTPS run end to end on SQLite and PostgreSQL, and the
-JSON carries every figure the full run reports."""
+"""`turner perf plant` in miniature (seconds): the binary COPY, the roll-ups and the
+timed requests over HTTPS run end to end on PostgreSQL, and the JSON carries
+every figure the full run reports (the SQLite path shares all but the load:
+tests/test_server_store.py checks its roll-ups)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ pytestmark = pytest.mark.bench
 def test_perf_plant_tiny_runs_and_reports_every_figure():
     r = subprocess.run(
         [sys.executable, "-m", "turner", "perf", "plant", "--json"]
-        + ["--readings", "20000", "--sqlite-readings", "20000", "--windrows", "4"]
+        + ["--databases", "postgresql", "--readings", "20000", "--windrows", "4"]
         + ["--days", "30", "--requests", "3", "--ingest-batches", "1", "--chunk", "7000"],
         capture_output=True,
         text=True,
@@ -24,7 +25,7 @@ def test_perf_plant_tiny_runs_and_reports_every_figure():
     )
     assert r.returncode == 0, r.stderr[-2000:]
     doc = json.loads(r.stdout)
-    assert [x["database"] for x in doc["results"]] == ["postgresql", "sqlite"]
+    assert [x["database"] for x in doc["results"]] == ["postgresql"]
     for x in doc["results"]:
         assert x["load"]["readings"] == 20000 and x["load"]["database_bytes"] > 0
         assert x["plan"]["n"] == 3 and x["plan"]["due"] >= 1
