@@ -306,3 +306,39 @@ def test_add_user_prints_a_token_once_and_a_bad_role_names_the_option(plant):
         timeout=60,
     )
     assert bad.returncode == 2 and "--role" in bad.stderr
+
+
+def _line(wid: str, y0: float, y1: float, x0: float = 0.0) -> dict:
+    return {
+        "type": "Feature",
+        "geometry": {"type": "LineString", "coordinates": [[x0, y0], [45.0, y1]]},
+        "properties": {"id": wid, "base_width_m": 2.9},
+    }
+
+
+def test_a_new_detection_keeps_identities_and_leaves_an_ambiguous_one_to_the_operator(plant):
+    h = plant["http"]
+    put = lambda fs: h.put(  # noqa: E731
+        "/api/windrows",
+        json={"type": "FeatureCollection", "features": fs},
+        **{"headers": bearer(plant, "t1")},
+    )
+    first = put([_line("W1", 0, 0), _line("W2", 8, 8), _line("W3", 3, 3)]).json()
+    assert first["matched"] == {"W1": "W1", "W2": "W2"} and first["new"] == ["W3"]
+    # The next map: W1 0.3 m off under the detector's new number 17; 18 lies
+    # 1.5 m from both W1 and W3: the operator says which.
+    doc = put([_line("17", 0.3, 0.3, x0=0.2), _line("18", 1.5, 1.5), _line("19", 8, 8.2)]).json()
+    assert doc["matched"] == {"17": "W1", "19": "W2"} and doc["new"] == []
+    assert doc["ambiguous"] == {"18": ["W1", "W3"]} or set(doc["ambiguous"]["18"]) == {"W1", "W3"}
+    plan = h.get("/api/plan", headers=bearer(plant, "viewerA")).json()
+    assert [m["detected_id"] for m in plan["pending_matches"]] == ["18"]
+    answer = {"detected_id": "18", "windrow_id": None}  # a windrow of its own
+    viewer = h.post("/api/windrows/confirm", json=answer, headers=bearer(plant, "viewerA"))
+    assert viewer.status_code == 403
+    r = h.post("/api/windrows/confirm", json=answer, headers=bearer(plant, "operatorA"))
+    assert r.status_code == 200 and r.json()["windrow_id"] == "18"
+    features = h.get("/api/plant", headers=bearer(plant, "viewerA")).json()["features"]
+    ridges = {f["properties"]["id"]: f["geometry"]["coordinates"] for f in features}
+    assert sorted(ridges) == ["18", "W1", "W2", "W3"]
+    assert ridges["W1"][0] == [0.2, 0.3]  # W1 keeps its id with the new geometry
+    assert h.get("/api/plan", headers=bearer(plant, "viewerA")).json()["pending_matches"] == []
