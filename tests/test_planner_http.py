@@ -318,11 +318,11 @@ def _line(wid: str, y0: float, y1: float, x0: float = 0.0) -> dict:
 
 def test_a_new_detection_keeps_identities_and_leaves_an_ambiguous_one_to_the_operator(plant):
     h = plant["http"]
-    put = lambda fs: h.put(  # noqa: E731
-        "/api/windrows",
-        json={"type": "FeatureCollection", "features": fs},
-        **{"headers": bearer(plant, "t1")},
-    )
+
+    def put(features: list[dict]) -> httpx.Response:
+        doc = {"type": "FeatureCollection", "features": features}
+        return h.put("/api/windrows", json=doc, headers=bearer(plant, "t1"))
+
     first = put([_line("W1", 0, 0), _line("W2", 8, 8), _line("W3", 3, 3)]).json()
     assert first["matched"] == {"W1": "W1", "W2": "W2"} and first["new"] == ["W3"]
     # The next map: W1 0.3 m off under the detector's new number 17; 18 lies
