@@ -246,18 +246,14 @@ class Store:
             marks = [r for r in batch.readings if not r.is_measurement()]
             new_m = self._insert_new(conn, readings, measurements, turner_id, plant_id, batch)
             new_k = self._insert_new(conn, probe_marks, marks, turner_id, plant_id, batch)
-            touched = {(r.windrow_id, r.time_utc.date()) for r in new_m if r.windrow_id is not None}
-            by_windrow: dict[str, set[dt.date]] = {}
-            for windrow_id, day in touched:
-                by_windrow.setdefault(windrow_id, set()).add(day)
-            for windrow_id, days in sorted(by_windrow.items()):
-                self._refresh_daily(conn, plant_id, windrow_id, days)
-            hours: dict[str, set[dt.datetime]] = {}
-            for r in new_m:
-                if r.windrow_id is not None:
-                    hours.setdefault(r.windrow_id, set()).add(_hour(r.time_utc))
-            for windrow_id, hs in sorted(hours.items()):
-                self._refresh_hourly(conn, plant_id, windrow_id, hs)
+            tagged = [r for r in new_m if r.windrow_id is not None]
+            if tagged:
+                self._refresh_daily(
+                    conn, plant_id, {(r.windrow_id, r.time_utc.date()) for r in tagged}
+                )
+                self._refresh_hourly(
+                    conn, plant_id, {(r.windrow_id, _hour(r.time_utc)) for r in tagged}
+                )
             conn.execute(
                 sa.insert(batches).values(
                     turner_id=turner_id,
@@ -339,16 +335,18 @@ class Store:
         return sa.func.date(column)
 
     def _refresh_daily(
-        self, conn: Connection, plant_id: str, windrow_id: str, days: set[dt.date]
+        self, conn: Connection, plant_id: str, touched: set[tuple[str, dt.date]]
     ) -> None:
-        """Recompute the daily rows of ``days`` for one windrow from the readings
-        (one grouped query, whatever the number of days)."""
-        start, _ = _day_bounds(min(days))
-        _, end = _day_bounds(max(days))
+        """Recompute the daily rows of the (windrow, day) pairs a batch touched from
+        the readings: one grouped query and one delete, whatever their number."""
+        wids = sorted({w for w, _ in touched})
+        start, _ = _day_bounds(min(d for _, d in touched))
+        _, end = _day_bounds(max(d for _, d in touched))
         c = readings.c
         day = self._day_of(c.time_utc).label("day")
         rows = conn.execute(
             sa.select(
+                c.windrow_id,
                 day,
                 sa.func.count(),
                 sa.func.min(c.core_temperature_c),
@@ -364,40 +362,39 @@ class Store:
             )
             .where(
                 c.plant_id == plant_id,
-                c.windrow_id == windrow_id,
+                c.windrow_id.in_(wids),
                 c.time_utc >= start,
                 c.time_utc < end,
             )
-            .group_by(day)
+            .group_by(c.windrow_id, day)
         ).all()
         fresh = []
         for row in rows:
-            d = row[0] if isinstance(row[0], dt.date) else dt.date.fromisoformat(str(row[0]))
-            if d not in days:
+            d = _as_date(row[1])
+            if (row[0], d) not in touched:
                 continue
             fresh.append(
                 {
                     "plant_id": plant_id,
-                    "windrow_id": windrow_id,
+                    "windrow_id": row[0],
                     "day": d,
-                    "n": int(row[1]),
-                    "temperature_min_c": float(row[2]),
-                    "temperature_mean_c": float(row[3]),
-                    "temperature_max_c": float(row[4]),
-                    "co2_min_ppm": float(row[5]),
-                    "co2_mean_ppm": float(row[6]),
-                    "co2_max_ppm": float(row[7]),
-                    "ch4_min_pct_vol": float(row[8]),
-                    "ch4_mean_pct_vol": float(row[9]),
-                    "ch4_max_pct_vol": float(row[10]),
-                    "turned": bool(row[11]),
+                    "n": int(row[2]),
+                    "temperature_min_c": float(row[3]),
+                    "temperature_mean_c": float(row[4]),
+                    "temperature_max_c": float(row[5]),
+                    "co2_min_ppm": float(row[6]),
+                    "co2_mean_ppm": float(row[7]),
+                    "co2_max_ppm": float(row[8]),
+                    "ch4_min_pct_vol": float(row[9]),
+                    "ch4_mean_pct_vol": float(row[10]),
+                    "ch4_max_pct_vol": float(row[11]),
+                    "turned": bool(row[12]),
                 }
             )
         conn.execute(
             sa.delete(daily).where(
                 daily.c.plant_id == plant_id,
-                daily.c.windrow_id == windrow_id,
-                daily.c.day.in_(sorted(days)),
+                sa.tuple_(daily.c.windrow_id, daily.c.day).in_(sorted(touched)),
             )
         )
         if fresh:
@@ -410,13 +407,16 @@ class Store:
         return sa.func.strftime("%Y-%m-%d %H", column)
 
     def _refresh_hourly(
-        self, conn: Connection, plant_id: str, windrow_id: str, hours: set[dt.datetime]
+        self, conn: Connection, plant_id: str, touched: set[tuple[str, dt.datetime]]
     ) -> None:
-        """Recompute the hourly core-temperature rows of ``hours`` for one windrow."""
+        """Recompute the hourly core-temperature rows of the (windrow, hour) pairs a
+        batch touched (one grouped query and one delete)."""
+        wids = sorted({w for w, _ in touched})
         c = readings.c
         hour = self._hour_of(c.time_utc).label("hour")
         rows = conn.execute(
             sa.select(
+                c.windrow_id,
                 hour,
                 sa.func.count(),
                 sa.func.min(c.core_temperature_c),
@@ -425,33 +425,32 @@ class Store:
             )
             .where(
                 c.plant_id == plant_id,
-                c.windrow_id == windrow_id,
-                c.time_utc >= min(hours),
-                c.time_utc < max(hours) + dt.timedelta(hours=1),
+                c.windrow_id.in_(wids),
+                c.time_utc >= min(h for _, h in touched),
+                c.time_utc < max(h for _, h in touched) + dt.timedelta(hours=1),
             )
-            .group_by(hour)
+            .group_by(c.windrow_id, hour)
         ).all()
         fresh = []
         for row in rows:
-            h = _as_hour(row[0])
-            if h not in hours:
+            h = _as_hour(row[1])
+            if (row[0], h) not in touched:
                 continue
             fresh.append(
                 {
                     "plant_id": plant_id,
-                    "windrow_id": windrow_id,
+                    "windrow_id": row[0],
                     "hour_utc": h,
-                    "n": int(row[1]),
-                    "temperature_min_c": float(row[2]),
-                    "temperature_mean_c": float(row[3]),
-                    "temperature_max_c": float(row[4]),
+                    "n": int(row[2]),
+                    "temperature_min_c": float(row[3]),
+                    "temperature_mean_c": float(row[4]),
+                    "temperature_max_c": float(row[5]),
                 }
             )
         conn.execute(
             sa.delete(hourly).where(
                 hourly.c.plant_id == plant_id,
-                hourly.c.windrow_id == windrow_id,
-                hourly.c.hour_utc.in_(sorted(hours)),
+                sa.tuple_(hourly.c.windrow_id, hourly.c.hour_utc).in_(sorted(touched)),
             )
         )
         if fresh:
