@@ -48,6 +48,7 @@ PACKAGES = (
 GATEWAY_CONTRACTS = (
     "gateway.opcua_contract",  # namespace, node and method names
     "gateway.compost_record",  # the compost reading, navigation -> PLC -> server
+    "gateway.job_report",  # the night's job report, turner -> PLC uplink -> server
     "gateway.certs",  # the PKI layout every OPC-UA client reads its certificate from
     "gateway.users",  # reading one's own credentials file
     "gateway.can_bus",  # opening a bus from the [can] section, for every node
@@ -71,7 +72,7 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "gateway": ("safety", "dbc", "siteconf", "plc", "record"),
     "nav": NODE,
     "guard": NODE,  # the protective field's process: a node like navigation
-    "server": ("gateway.compost_record",),
+    "server": ("gateway.compost_record", "gateway.job_report"),
     # The simulated machine: the contracts only, never a process it stands in for or beside.
     "sim": NODE,
     "bench": BENCH,  # the hardware-in-loop bench: runs the processes, imports the world
@@ -95,6 +96,7 @@ WHITE_BOX: dict[str, tuple[str, str]] = {
     "benchmarks/can.py": ("plc gateway", "benchmarks the CAN link's codec and E2E"),
     "benchmarks/compost.py": ("plc gateway server", "benchmarks uplink, store and the scan"),
     "bench/compost_season.py": ("server", "a season's readings straight into the store"),
+    "benchmarks/plant.py": ("gateway server", "bulk-loads the store; batches as the uplink's"),
     "bench/socketcan_checks.py": ("plc gateway", "the CAN link's socketcan paths, white-box"),
     "benchmarks/guard.py": ("guard", "times the guard process's detector in-process"),
     "benchmarks/record.py": ("guard", "times the guard's frame with and without its recording"),
