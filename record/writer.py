@@ -30,6 +30,7 @@ PROFILE = ""  # not ROS: JSON messages with JSON schemas
 LIBRARY = "turner record"
 CHUNK_SIZE = 256 * 1024
 ZSTD_LEVEL = 1  # a third of level 3's CPU for 6 % more bytes (the guard's packets, measured)
+CLOSE_WAIT_S = 10.0  # close() waits this long for the writer thread
 FAILED_FLAG = "RECORDING FAILED"  # the flag in a node's status while its recording is stopped
 
 
@@ -145,7 +146,19 @@ class Recorder:
             self.log(f"{self.node}: recording ends")
         self._stop.set()
         self._wake.set()
-        self._thread.join(timeout=10.0)
+        # A long queue (a merge, a node behind at shutdown) drains for as long as it
+        # takes; only a writer that stops making progress is given up on, and then
+        # the file is left to it: finishing or closing it under the thread loses data.
+        left = len(self._q) + 1
+        while self._thread.is_alive():
+            self._thread.join(timeout=CLOSE_WAIT_S)
+            if self._thread.is_alive() and len(self._q) >= left:
+                self._fail(
+                    f"the writer did not finish in {CLOSE_WAIT_S:g} s: "
+                    f"{len(self._q)} messages not recorded"
+                )
+                return
+            left = len(self._q)
         if self._writer is not None and not self.failed:
             try:
                 self._writer.finish()

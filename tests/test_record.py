@@ -76,6 +76,52 @@ def test_a_missing_channel_is_named(tmp_path):
         got.require([ch.NAV_NMEA, ch.NAV_TICK, ch.NAV_XBUS], "the nav replay")
 
 
+def test_close_writes_a_long_queue_whole_however_long_it_takes(tmp_path, monkeypatch):
+    """A big merge (or a node behind at shutdown) queues more than the writer drains
+    in close()'s wait: close waits while the queue shrinks, and every message is in
+    the file; it must not finish and close the file under the writer thread."""
+    from record import writer
+
+    monkeypatch.setattr(writer, "CLOSE_WAIT_S", 0.2)
+
+    def slow(k: int):
+        def build() -> dict:
+            time.sleep(0.005)  # a point cloud's bytes, built on the writer thread
+            return sensor_bytes(bytes([k % 256]) * 8, 1_800_000_000.0 + k * 0.01)
+
+        return build
+
+    rec = Recorder(tmp_path / "big.mcap", "test", flush_s=1e9, events=False)
+    for k in range(200):  # about 1 s of drain: five times the wait
+        rec.write(ch.NAV_NMEA, slow(k), 1_800_000_000.0 + k * 0.01)
+    rec.close()
+    assert not rec.failed and rec.counts == {ch.NAV_NMEA: 200}
+    got = read_recording(tmp_path / "big.mcap")
+    assert got.complete and len(got.topic(ch.NAV_NMEA)) == 200
+
+
+def test_close_gives_up_on_a_writer_that_makes_no_progress(tmp_path, monkeypatch):
+    """A writer stuck in one message (a hung disk) fails the recording after the
+    wait instead of hanging the node's shutdown."""
+    from record import writer
+
+    monkeypatch.setattr(writer, "CLOSE_WAIT_S", 0.2)
+    release = __import__("threading").Event()
+
+    def stuck() -> dict:
+        release.wait(5.0)
+        return sensor_bytes(b"x", 1_800_000_000.0)
+
+    rec = Recorder(tmp_path / "stuck.mcap", "test", flush_s=1e9, events=False)
+    rec.write(ch.NAV_NMEA, stuck, 1_800_000_000.0)
+    rec.write(ch.NAV_NMEA, sensor_bytes(b"y", 1_800_000_000.1), 1_800_000_000.1)
+    t0 = time.monotonic()
+    rec.close()
+    assert time.monotonic() - t0 < 2.0
+    assert "did not finish" in rec.failed
+    release.set()
+
+
 def test_a_full_disk_stops_recording_not_the_process():
     # /dev/full: every write fails with ENOSPC, as a full disk does.
     rec = Recorder("/dev/full", "test", flush_s=0.0, chunk_size=256)

@@ -64,9 +64,15 @@ def run(args: argparse.Namespace) -> int:
         elif args.job == "merge":
             offsets = {k: float(v) for k, v in (o.split("=", 1) for o in args.offset)}
             w = files.merge(args.inputs, args.out, offsets)
+            if w.failed:
+                print(f"turner record: merge failed: {w.failed}", file=sys.stderr)
+                return 1
             print(f"merged {len(args.inputs)} files to {args.out}: {sum(w.counts.values())} msgs")
         elif args.job == "cut":
             w = files.cut(args.recording, args.out, args.seconds)
+            if w.failed:
+                print(f"turner record: cut failed: {w.failed}", file=sys.stderr)
+                return 1
             print(f"cut {args.seconds:g} s to {args.out}: {sum(w.counts.values())} messages")
         elif args.job == "plot":
             from bench.analysis.recording_plot import plot_recording
