@@ -159,7 +159,7 @@ def test_memory_needs_two_frames_and_keeps_an_object_in_the_blind_zone():
 @pytest.mark.hazard("H16")
 def test_a_cell_seen_in_two_frames_as_it_passes_out_of_view_is_not_carried():
     """An object cell that only the last frames before it passes out of view
-    saw (fewer than ``min_sightings`` in a row) is judged in those frames and
+    saw (fewer than ``min_sightings`` frames at its place) is judged in those frames and
     then dropped: carried on, it would stop the machine for nothing (the bench's
     false stop on the windrow: a cell first seen at the blind zone's edge,
     confirmed once, then only remembered into the protective field). Seen in
