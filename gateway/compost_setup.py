@@ -1,5 +1,6 @@
 """Wiring of the compost chain inside the PLC process: the uplink (when
-``[uplink] enabled``) and the OPC-UA SubmitReadings method that feeds it.
+``[uplink] enabled``), the OPC-UA SubmitReadings method that feeds it and the
+operator's job (gateway/opcua_job.py), whose reports the uplink carries.
 
 Kept apart from plc_process.py so the PLC's main module changes by a few
 lines only; a start-up problem (unreadable token, queue path not writable)
@@ -53,6 +54,10 @@ def compost_for(config: TurnerConfig, opcua: Any | None) -> tuple[Any, Any]:
     if opcua is not None:
         from gateway.opcua_compost import CompostEndpoint
 
+        from gateway.opcua_job import JobEndpoint
+
         endpoint = CompostEndpoint(uplink.submit if uplink is not None else None)
         opcua.extensions.append(endpoint.install)
+        job = JobEndpoint(uplink.submit_job_report if uplink is not None else None)
+        opcua.extensions.append(job.install)
     return uplink, endpoint

@@ -70,6 +70,33 @@ CONFIG_WARNING_FLAGS: dict[str, str] = {
 }
 
 
+# Turner/Job: the operator's job (not a safety function: nothing in it moves the PLC past
+# its own checks; starting to move is still the operator's Arm, with the panel's
+# confirmation where the site asks for it). The HMI (operator role, its own certificate)
+# asks; navigation (navigation role) answers with its plan and its progress; everyone
+# reads the variables. Every argument and every variable is one JSON object (String).
+JOB = "Job"
+# operator methods: action -> browse name. PlanJob(Windrows: String "2,4") -> (JobId),
+# StartJob(JobId), StopJob(JobId), SubmitReport(Report: String JSON, the job report).
+JOB_OPERATOR_METHODS: dict[str, str] = {
+    "plan": "PlanJob",
+    "start": "StartJob",
+    "stop": "StopJob",
+    "report": "SubmitReport",
+}
+# navigation methods: PublishPlan(JobId, Plan JSON), PublishProgress(JobId, Progress JSON)
+JOB_NAVIGATION_METHODS: dict[str, str] = {"plan": "PublishPlan", "progress": "PublishProgress"}
+# Job/<name>, read-only String JSON: the operator's last request ({"seq", "job_id",
+# "action": plan|start|stop, "windrows", "user", "time_s"}), navigation's last plan for it
+# and its progress (pose and fix too, so the HMI draws the machine: at least 5 Hz).
+JOB_REQUEST = "Request"
+JOB_PLAN = "Plan"
+JOB_PROGRESS = "Progress"
+JOB_VARIABLES: tuple[str, ...] = (JOB_REQUEST, JOB_PLAN, JOB_PROGRESS)
+JOB_ACTIONS: tuple[str, ...] = ("plan", "start", "stop")
+MAX_JOB_JSON_BYTES = 64 * 1024
+
+
 # Turner/Compost/SubmitReadings(Readings: String JSON) -> (Accepted, New): navigation only.
 COMPOST = "Compost"
 SUBMIT_READINGS = "SubmitReadings"

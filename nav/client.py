@@ -200,6 +200,9 @@ class NavClient:
         }
         self.last_result: ua.CallMethodResult | None = None
         self.last_error: str = ""
+        # The connected asyncua Client (None between connections): navigation's job
+        # (nav/job.py) calls the PLC's job methods over the same session.
+        self.client: Client | None = None
         self._connected = asyncio.Event()
         self._stop = asyncio.Event()
         self._status_events: list[asyncio.Event] = []
@@ -279,6 +282,7 @@ class NavClient:
                 if self.subscribe_status:
                     watcher = await self._subscribe(client)
                 self.stats["connects"] += 1
+                self.client = client
                 self._connected.set()
                 backoff = self.backoff_initial_s
                 _log.info("nav connected to %s", self.endpoint)
@@ -292,6 +296,7 @@ class NavClient:
                     _log.warning("nav link lost (%s); reconnecting", self.last_error)
             finally:
                 self._connected.clear()
+                self.client = None
                 if watcher is not None:
                     watcher.cancel()
                     with contextlib.suppress(asyncio.CancelledError, *_LINK_ERRORS):

@@ -172,23 +172,8 @@ class Follower:
 
     def __init__(self, settings: FollowSettings, config: SiteConfig, fusion: SensorFusion) -> None:
         self.settings = settings
-        self.plan = settings.plan
-        self.tracker = make_controller(
-            settings.controller_kind,
-            self.plan.path,
-            config.limits,
-            config.machine.track_gauge_m,
-            cruise_speed_mps=self.plan.speed_mps,
-            tracker=settings.tracker,
-        )
-        # A route's drum stretches: the drum-on limits apply from each stretch's
-        # start until the drum has ramped down after its end (the PLC keeps the
-        # drum-on set while the drum turns), and the speed is planned for them.
-        lim = config.limits
-        ramp_down_m = lim.drum_on.max_linear_mps * lim.drum_speed_rps / lim.drum_decel_rps2
-        self.drum_zones_s = tuple((a, b + 1.5 * ramp_down_m + 0.5) for a, b in self.plan.drum_s)
-        if self.drum_zones_s:
-            self.tracker.set_drum_zones(self.drum_zones_s)
+        self._config = config
+        self._use_plan(settings.plan)
         self.fusion = fusion
         self.phase = "wait_fix"  # wait_fix -> settle -> follow -> done | aborted
         self.start_unix: float | None = None
@@ -210,6 +195,42 @@ class Follower:
         self.degraded_events = 0
         self.fix_policy = FixPolicy(settings.fix_policy)
         self.speed_cap_mps = math.inf  # inf: no cap (full speed)
+        self.max_abs_cross_track_m = 0.0
+        self._sum_e2 = 0.0
+        self._n_e = 0
+
+    def _use_plan(self, plan: FollowPlan) -> None:
+        config = self._config
+        self.plan = plan
+        self.tracker = make_controller(
+            self.settings.controller_kind,
+            plan.path,
+            config.limits,
+            config.machine.track_gauge_m,
+            cruise_speed_mps=plan.speed_mps,
+            tracker=self.settings.tracker,
+        )
+        # A route's drum stretches: the drum-on limits apply from each stretch's
+        # start until the drum has ramped down after its end (the PLC keeps the
+        # drum-on set while the drum turns), and the speed is planned for them.
+        lim = config.limits
+        ramp_down_m = lim.drum_on.max_linear_mps * lim.drum_speed_rps / lim.drum_decel_rps2
+        self.drum_zones_s = tuple((a, b + 1.5 * ramp_down_m + 0.5) for a, b in plan.drum_s)
+        if self.drum_zones_s:
+            self.tracker.set_drum_zones(self.drum_zones_s)
+
+    def load(self, plan: FollowPlan) -> None:
+        """A new plan (the operator's job, nav/job.py): back to standing, not started;
+        following it needs ``start_requested`` and the PLC in AUTO again."""
+        self._use_plan(plan)
+        self.phase = "settle" if self.fusion.ready else "wait_fix"
+        self.start_unix = None
+        self.start_requested = False
+        self.seen_auto = False
+        self.status = None
+        self.command = (0.0, 0.0, False)
+        self.reason = ""
+        self.speed_cap_mps = math.inf
         self.max_abs_cross_track_m = 0.0
         self._sum_e2 = 0.0
         self._n_e = 0

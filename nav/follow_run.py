@@ -67,6 +67,7 @@ async def run_follow(
     wait_auto_s: float = 10.0,
     make_forwarder: Callable[[], Any] | None = None,
     on_record_failed: Callable[[str], None] | None = None,
+    job: Any = None,
 ) -> int:
     """The nav process's closed loop; returns the exit code (0: followed to the end).
 
@@ -75,6 +76,8 @@ async def run_follow(
     the fused pose and forwards it through ``make_forwarder()`` (a
     nav.compost.ReadingForwarder) to the PLC's compost method. ``on_record_failed(why)``
     raises the process's flag when the recording stops (turner/nav.py: systemd STATUS).
+    With ``job`` (a nav.job.JobRunner) it follows the operator's jobs until stopped
+    instead of one plan: it plans, follows and reports through the PLC's Turner/Job.
     """
     from gateway.can_bus import CanBusOpenError, close_bus
 
@@ -204,6 +207,15 @@ async def run_follow(
             return 1
         out(f"connected to {nav.endpoint}")
         await asyncio.sleep(0.2)
+        if job is not None:
+            out("JOB waiting for the operator's job (Turner/Job)")
+            job_task = asyncio.create_task(job.run(follower, nav, stop), name="nav-job")
+            await asyncio.wait({job_task, control}, return_when=asyncio.FIRST_COMPLETED)
+            stop.set()
+            for task in (job_task, control):
+                if task.done() and not task.cancelled() and task.exception() is not None:
+                    raise task.exception()  # type: ignore[misc]
+            return 0
         if reset:
             await operator("reset")
         if arm:

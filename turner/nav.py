@@ -152,6 +152,25 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="serve the recorded channels live over the Foxglove WebSocket on 127.0.0.1:PORT "
         "(needs --record or [record] dir)",
     )
+    j = parser.add_argument_group("the operator's jobs (the HMI's, through Turner/Job)")
+    j.add_argument(
+        "--job-windrows",
+        metavar="GEOJSON",
+        help="follow the operator's jobs through these detected windrows instead of one "
+        "--follow plan: plan each from where the machine stands, follow it once armed, "
+        "publish the plan and the progress (nav/job.py)",
+    )
+    j.add_argument("--job-site", metavar="GEOJSON", help="the site: boundary, obstacles, park")
+    j.add_argument(
+        "--job-dir", metavar="DIR", default="jobs", help="each job's route (default jobs/)"
+    )
+    j.add_argument(
+        "--job-offset-xy",
+        default="0,0",
+        metavar="E,N",
+        help="map coordinates of the local origin (the route's offset_xy_m; default 0,0)",
+    )
+    j.add_argument("--job-no-park", action="store_true", help="end each job at the last windrow")
     f.add_argument(
         "--settle-s",
         type=float,
@@ -198,7 +217,7 @@ async def _run(args: argparse.Namespace, endpoint: str, pki_dir: Path) -> int:
         await call_operator(endpoint, pki_dir, args.operator_user, password, action)
         print(f"operator {action}: ok")
 
-    if args.follow:
+    if args.follow or args.job_windrows:
         return await _follow(args, endpoint, pki_dir, pw_file, operator)
     if not args.script:
         for action in ("reset", "arm", "disable"):
@@ -280,7 +299,22 @@ async def _follow(
     from siteconf.config import DEFAULT_ORIGIN
 
     config = args.loaded_config
-    plan = load_plan(args.follow, args.speed_mps)
+    job = None
+    if args.job_windrows:
+        from nav.job import JobFiles, JobRunner, idle_plan
+
+        ox, oy = (float(v) for v in args.job_offset_xy.split(","))
+        files = JobFiles(
+            Path(args.job_windrows),
+            Path(args.job_site),
+            Path(args.job_dir),
+            (ox, oy),
+            park=not args.job_no_park,
+        )
+        job = JobRunner(files, config, out=lambda *a: print(*a, flush=True))
+        plan = idle_plan()
+    else:
+        plan = load_plan(args.follow, args.speed_mps)
     sensors = load_sensor_config(args.sensors)
     record_dir = args.record or config.record.dir
     settings = FollowSettings(
@@ -324,6 +358,7 @@ async def _follow(
         wait_auto_s=max(args.wait_auto_s, 10.0),
         make_forwarder=make_forwarder,
         on_record_failed=_record_failed,
+        job=job,
     )
 
 
@@ -365,7 +400,17 @@ def _follow_errors(args: argparse.Namespace) -> tuple[type[Exception], ...]:
 
 
 def run(args: argparse.Namespace) -> int:
-    if not (args.script or args.follow or args.arm or args.reset or args.disable):
+    if args.job_windrows and (args.follow or args.script or not args.job_site):
+        print(
+            "turner nav: --job-windrows needs --job-site and excludes --follow/--script",
+            file=sys.stderr,
+        )
+        return 2
+    if args.job_windrows:
+        args.follow = None
+    if not (
+        args.script or args.follow or args.job_windrows or args.arm or args.reset or args.disable
+    ):
         print(
             "turner nav: nothing to do: give --follow PLAN, --script FILE and/or "
             "--arm/--reset/--disable",
