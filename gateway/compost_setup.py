@@ -53,7 +53,6 @@ def compost_for(config: TurnerConfig, opcua: Any | None) -> tuple[Any, Any]:
     endpoint = None
     if opcua is not None:
         from gateway.opcua_compost import CompostEndpoint
-
         from gateway.opcua_job import JobEndpoint
 
         endpoint = CompostEndpoint(uplink.submit if uplink is not None else None)

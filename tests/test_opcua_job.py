@@ -192,8 +192,8 @@ async def test_navigation_plans_a_real_route_and_publishes_progress(
     from nav.client import NavClient
     from nav.job import JobFiles, JobRunner
     from nav.windrows.geojson import write_windrows
-    from siteconf.config import load_site_config
     from sim.plants import generate
+    from siteconf.config import load_site_config
     from tests.windrow_truth import windrows_from_truth
 
     gw, _endpoint, _reports = job_gateway
