@@ -69,6 +69,24 @@ class PkiLayout:
         """The file holding ``user``'s password only (``turner certs`` writes it)."""
         return self.credentials_dir / f"{user}.toml"
 
+    # The operator's HMI (hmi/): its HTTPS certificate and its own web users (scrypt,
+    # roles operator and viewer), apart from the OPC-UA users.
+    @property
+    def hmi_https_cert(self) -> Path:
+        return self.root / "hmi" / "https" / "cert.pem"
+
+    @property
+    def hmi_https_key(self) -> Path:
+        return self.root / "hmi" / "https" / "key.pem"
+
+    @property
+    def hmi_users_file(self) -> Path:
+        return self.root / "hmi" / "users.toml"
+
+    def hmi_credentials_file(self, user: str) -> Path:
+        """An HMI sign-in's password (for whoever signs in as ``user``)."""
+        return self.root / "hmi" / "credentials" / f"{user}.toml"
+
     @property
     def legacy_passwords_file(self) -> Path:
         """Where older versions kept every user's password in one file."""
@@ -209,6 +227,73 @@ def ensure_client_certificate(
     return created
 
 
+HMI_ROLES: tuple[str, ...] = ("operator", "viewer")  # the HMI's web users, one per role
+
+
+def ensure_https_certificate(
+    cert_path: Path, key_path: Path, name: str, hosts: tuple[str, ...] = ()
+) -> bool:
+    """A self-signed TLS server certificate (ECDSA P-256) for ``hosts``, localhost and
+    this host's name, created once (or when expiring); True if it was created."""
+    from cryptography.hazmat.primitives.asymmetric import ec
+
+    if cert_path.is_file() and key_path.is_file():
+        try:
+            cert = x509.load_pem_x509_certificate(cert_path.read_bytes())
+            left = cert.not_valid_after_utc - datetime.datetime.now(datetime.UTC)
+            if left > _RENEW_BEFORE:
+                return False
+        except ValueError:
+            pass
+    key = ec.generate_private_key(ec.SECP256R1())
+    names: list[x509.GeneralName] = []
+    for h in dict.fromkeys([*hosts, "localhost", "127.0.0.1", socket.gethostname()]):
+        try:
+            names.append(x509.IPAddress(ipaddress.ip_address(h)))
+        except ValueError:
+            names.append(x509.DNSName(h))
+    subject = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)])
+    now = datetime.datetime.now(datetime.UTC)
+    cert = (
+        x509.CertificateBuilder()
+        .subject_name(subject)
+        .issuer_name(subject)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - datetime.timedelta(minutes=5))
+        .not_valid_after(now + datetime.timedelta(days=CERT_VALIDITY_DAYS))
+        .add_extension(x509.SubjectAlternativeName(names), critical=False)
+        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+        .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH]), critical=False)
+        .sign(key, hashes.SHA256())
+    )
+    _write_private(
+        key_path,
+        key.private_bytes(
+            serialization.Encoding.PEM,
+            serialization.PrivateFormat.PKCS8,
+            serialization.NoEncryption(),
+        ),
+    )
+    _write_public(cert_path, cert.public_bytes(serialization.Encoding.PEM))
+    return True
+
+
+def ensure_hmi(layout: PkiLayout, force: bool = False) -> dict[str, bool]:
+    """The HMI's HTTPS certificate and its web users file (with one credentials
+    file per user), created when missing: what was created."""
+    from gateway.users import generate_users
+
+    if force:
+        layout.hmi_https_cert.unlink(missing_ok=True)
+    https = ensure_https_certificate(layout.hmi_https_cert, layout.hmi_https_key, "turner hmi")
+    missing = [u for u in HMI_ROLES if not layout.hmi_credentials_file(u).is_file()]
+    users = force or not layout.hmi_users_file.is_file() or bool(missing)
+    if users:
+        generate_users(layout.hmi_users_file, layout.hmi_credentials_file("x").parent, HMI_ROLES)
+    return {"hmi_https": https, "hmi_users": users}
+
+
 def create_pki(
     pki_dir: str | Path, users_file: str | Path, force: bool = False
 ) -> dict[str, object]:
@@ -229,6 +314,7 @@ def create_pki(
         report["users"] = True
     else:
         report["users"] = False
+    report.update(ensure_hmi(layout, force))
     legacy = layout.legacy_passwords_file
     report["legacy_removed"] = legacy.is_file()
     if legacy.is_file():

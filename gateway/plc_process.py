@@ -199,6 +199,18 @@ class PlcProcess:
             "JitterLast_us": stats.last_jitter_s * 1e6,
             "JitterMax_us": stats.max_jitter_s * 1e6,
             "Overruns": stats.overruns,
+            # What the operator's HMI shows (hmi/): the panel, the protective field,
+            # the age of each input (s; -1: never), what clears the present stop.
+            "MaintenanceSwitch": self.image.panel.maintenance_switch.name,
+            "PanelEStop": self.image.panel.estop.name,
+            "GuardState": self.image.guard.state.name,
+            "GuardObjectDistance_m": self.image.guard.object_distance_m,
+            "GuardFieldLength_m": self.image.guard.field_length_m,
+            "NavCommandAge_s": _age(self.image.nav.accepted_s),
+            "McuStatusAge_s": _age(mcu.received_s),
+            "GuardStatusAge_s": _age(self.image.guard.received_s),
+            "PanelAge_s": _age(self.image.panel.received_s),
+            "Clears": clears(out),
         }
         for key, flag in CONFIG_WARNING_FLAGS.items():
             status[flag] = key in self.config_warnings
@@ -368,3 +380,32 @@ class PlcProcess:
             self.uplink.stop()
         self.can.close()
         log.info("PLC stopped in mode %s", self.last_output.mode.name)
+
+
+def _age(received_s: float | None) -> float:
+    """Seconds since an input last came (the PLC's monotonic clock); -1: never."""
+    return -1.0 if received_s is None else round(max(time.monotonic() - received_s, 0.0), 3)
+
+
+# What clears each latched or stopping condition, in the operator's words (the HMI).
+_CLEARS = {
+    "maintenance_switch_on": "switch the maintenance switch off, then reset at the panel",
+    "nav_command_lost": "navigation's commands back (check the navigation computer)",
+    "mcu_status_lost": "the MCU's status back on the bus (check the CAN cable and the MCU)",
+    "guard_warning_field": "clears by itself when the warning field is free (slower meanwhile)",
+}
+
+
+def clears(out: OutputImage) -> str:
+    """What the operator does to leave the present mode (empty when nothing is wrong)."""
+    mode = out.mode
+    parts = [_CLEARS[f] for f in sorted(out.faults) if f in _CLEARS]
+    if any(f.startswith("guard") and f != "guard_warning_field" for f in out.faults):
+        parts.append("the protective field free (nobody in front of the machine)")
+    if mode is Mode.FAULT:
+        parts.append("a latched fault: remove its cause, then ResetFault with the panel's reset")
+    elif mode is Mode.SAFE_STOP:
+        parts.append("the machine ramps to a stop; once the cause is gone, reset and arm again")
+    elif mode is Mode.MAINTENANCE:
+        parts.append("maintenance switch off, then an operator reset")
+    return "; ".join(dict.fromkeys(parts))

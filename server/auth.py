@@ -14,20 +14,26 @@
 - A user sees their own plant only (another plant's data: 403).
 - Failed sign-ins are limited per client address and per name
   (``MAX_FAILURES`` in ``WINDOW_S``; then 429 with Retry-After), in memory:
-  one server process.
+  one server process (websec/auth.py: the limiter the HMI uses too).
 """
 
 from __future__ import annotations
 
-import threading
-import time
-from collections import deque
 from dataclasses import dataclass
 
+from websec.auth import CSRF_HEADER, MAX_FAILURES, WINDOW_S, LoginLimiter
+
+__all__ = [
+    "CSRF_HEADER",
+    "MAX_FAILURES",
+    "ROLE_RANK",
+    "SESSION_COOKIE",
+    "WINDOW_S",
+    "LoginLimiter",
+    "Principal",
+]
+
 SESSION_COOKIE = "turner_session"
-CSRF_HEADER = "x-csrf-token"
-MAX_FAILURES = 5
-WINDOW_S = 300.0
 ROLE_RANK = {"viewer": 0, "operator": 1, "admin": 2}
 
 
@@ -41,40 +47,3 @@ class Principal:
 
     def at_least(self, role: str) -> bool:
         return self.kind == "user" and ROLE_RANK.get(self.role, -1) >= ROLE_RANK[role]
-
-
-class LoginLimiter:
-    """Failed sign-ins per key in a sliding window."""
-
-    def __init__(self, max_failures: int = MAX_FAILURES, window_s: float = WINDOW_S) -> None:
-        self.max_failures = max_failures
-        self.window_s = window_s
-        self._fails: dict[str, deque[float]] = {}
-        self._lock = threading.Lock()
-
-    def _recent(self, key: str, now: float) -> deque[float]:
-        q = self._fails.setdefault(key, deque())
-        while q and q[0] <= now - self.window_s:
-            q.popleft()
-        return q
-
-    def blocked_for_s(self, keys: list[str], now: float | None = None) -> float:
-        """Seconds until a key may try again (0: it may now)."""
-        now = time.monotonic() if now is None else now
-        wait = 0.0
-        with self._lock:
-            for k in keys:
-                q = self._recent(k, now)
-                if len(q) >= self.max_failures:
-                    wait = max(wait, q[0] + self.window_s - now)
-        return wait
-
-    def failed(self, keys: list[str], now: float | None = None) -> None:
-        now = time.monotonic() if now is None else now
-        with self._lock:
-            for k in keys:
-                self._recent(k, now).append(now)
-
-    def succeeded(self, name_key: str) -> None:
-        with self._lock:
-            self._fails.pop(name_key, None)

@@ -14,7 +14,8 @@ The table, bottom to top (a row may import the rows it names):
     contracts   safety, dbc, siteconf, sensing (frames, sensor formats and figures),
                 record (the recorded channels, their schemas, the MCAP writer and reader)
     processes   plc; gateway (+ plc); nav and guard (the nodes: the contracts,
-                gateway's contract modules, plc.emulation); server (the compost record)
+                gateway's contract modules, plc.emulation); server (the compost record,
+                websec); hmi (a node, and websec: the sign-in pieces it shares with server)
     the world   sim: the simulated machine, on the contracts only (as nav and guard)
     the bench   bench: the contracts, sim and nav
     the top     benchmarks (the bench's row and bench; white-box files below)
@@ -38,6 +39,8 @@ PACKAGES = (
     "nav",
     "guard",
     "server",
+    "websec",
+    "hmi",
     "sim",
     "bench",
     "benchmarks",
@@ -72,7 +75,11 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "gateway": ("safety", "dbc", "siteconf", "plc", "record"),
     "nav": NODE,
     "guard": NODE,  # the protective field's process: a node like navigation
-    "server": ("gateway.compost_record", "gateway.job_report"),
+    "server": ("gateway.compost_record", "gateway.job_report", "websec"),
+    # the web sign-in pieces the plant server and the HMI share (sessions, CSRF, limiter)
+    "websec": (),
+    # the operator's HMI: a node beside the PLC (OPC-UA client), a web server like server/
+    "hmi": (*NODE, "websec"),
     # The simulated machine: the contracts only, never a process it stands in for or beside.
     "sim": NODE,
     "bench": BENCH,  # the hardware-in-loop bench: runs the processes, imports the world

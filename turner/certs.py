@@ -8,6 +8,10 @@ Layout under the PKI directory (config ``opcua.pki_dir``)::
     trusted_servers/plc.der              the server certificate the clients pin
     rejected/<thumbprint>.der            unknown client certificates the server refused;
                                          move one to trusted/ to accept it
+    hmi/https/cert.pem, key.pem          the operator HMI's HTTPS certificate (the tablet
+                                         trusts it)
+    hmi/users.toml, hmi/credentials/     the HMI's own sign-in users (operator, viewer),
+                                         scrypt hashes, one password file per user
     credentials/<user>.toml              each user's generated password, one file per
                                          user (mode 0600): navigation.toml for the
                                          navigation computer, operator.toml for the
@@ -78,6 +82,13 @@ def run(args: argparse.Namespace) -> int:
     print(f"users               {users_file}  ({state(report['users'])})")
     for user in ROLES:
         print(f"credentials {user:<11} {layout.credentials_file(user)}  ({state(report['users'])})")
+    print(
+        f"hmi https           {layout.hmi_https_cert}  ({state(report['hmi_https'])}; "
+        "the tablet trusts this certificate)"
+    )
+    print(f"hmi users           {layout.hmi_users_file}  ({state(report['hmi_users'])})")
+    for user in certs.HMI_ROLES:
+        print(f"hmi sign-in {user:<11} {layout.hmi_credentials_file(user)}")
     print(
         "  give navigation only credentials/navigation.toml, the operator's HMI only "
         "credentials/operator.toml (mode 0600; keep them private)"

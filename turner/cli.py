@@ -39,6 +39,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "turner.bench",
         "the bench's jobs: a scenario run, windrows, the guard, the fault campaign, compost",
     ),
+    "hmi": ("turner.hmi", "run the operator's HMI (tablet page over HTTPS, OPC-UA client)"),
     "server": ("turner.server", "run the plant server (compost data, database, web page)"),
     "windrows": ("turner.windrows", "map the plant from LiDAR scans; detect its windrows"),
     "route": ("turner.route", "plan the route through selected windrows"),

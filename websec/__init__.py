@@ -1,0 +1,1 @@
+"""Web sign-in pieces the plant server and the operator's HMI share."""
