@@ -275,7 +275,9 @@ def ensure_https_certificate(
             serialization.NoEncryption(),
         ),
     )
-    _write_public(cert_path, cert.public_bytes(serialization.Encoding.PEM))
+    # 0600 like every .pem of the PKI (the PLC refuses a PKI with a readable .pem);
+    # the tablet gets its own copy to trust.
+    _write_private(cert_path, cert.public_bytes(serialization.Encoding.PEM))
     return True
 
 

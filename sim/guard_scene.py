@@ -20,6 +20,8 @@ objects and dust, and sent as the sensor's own UDP packets (sim/velodyne.py):
   position packet ($GPRMC, PPS locked) a second to its position_port, in the
   configured return mode; ``--lidar-pcap`` records them (from the script's
   object, or the start) for ``--lidar-pcap-s`` seconds.
+* ``lidar clear`` (mcu-sim's console): the scripted objects leave the scene (the
+  person walks away: the operator may then reset and arm again).
 * fault lines (mcu-sim's console, ``GuardLidar.control``) for S seconds, in
   the wire's own terms: ``lidar nan-stamp S`` (the sensor's clock jumps
   ``CLOCK_JUMP_S`` ahead: its timestamps make no sense against the receiver's
@@ -296,6 +298,10 @@ class GuardLidar:
         words = line.split()
         if not words or words[0] != "lidar":
             return None
+        if words[1:] == ["clear"]:  # the person (the loader) leaves: the scene is free again
+            gone = len(self.script.movers)
+            self.script.movers.clear()
+            return f"OK lidar clear: {gone} objects gone"
         kind = words[1] if len(words) == 3 else ""
         try:
             seconds = float(words[2]) if len(words) == 3 else math.nan

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bench.truth_windrows import windrows_from_truth  # noqa: F401 - re-exported
 from nav.windrows.geometry import Stationing
 
 
@@ -80,36 +81,3 @@ def compare(truth: dict, detected: list) -> tuple[list[Match], list[int]]:
         )
     false = [dw.id for dw in detected if dw.id not in used]
     return matches, false
-
-
-def windrows_from_truth(plant) -> list:
-    """The plant's true windrows as detection's output would state them (map
-    coordinates): the route tests plan on these without running detection."""
-    from nav.windrows.model import DetectedWindrow
-    from nav.windrows.turning import turning_line
-
-    o = np.asarray(plant.origin_xy)
-    out = []
-    for w in plant.windrows:
-        ridge = w.ridge_m(0.5)
-        base = w.footprint()
-        a, b = w.tips_m()
-        tl = turning_line(base, a, b, 3.6)
-        z = plant.height_m(ridge[:, 0], ridge[:, 1]) + w.height_m
-        out.append(
-            DetectedWindrow(
-                id=w.id,
-                ridge=np.column_stack([ridge + o, z]),
-                base_outline=np.asarray(base.exterior.coords) + o,
-                turning_line=tl.points + o,
-                turning_line_kind=tl.kind,
-                coverage=tl.coverage,
-                length_m=w.length_m,
-                base_width_m=w.base_width_m,
-                height_m=w.height_m,
-                volume_m3=0.0,
-                confidence=1.0,
-                points=0,
-            )
-        )
-    return out

@@ -337,7 +337,8 @@ async def _follow(
         imu_port=args.imu_port,
         imu_raw_log=args.imu_raw_log,
         record_path=str(Path(record_dir) / "nav.mcap") if record_dir else None,
-        record_setup=_record_setup(args) if record_dir else {},
+        # a job has no one plan file: its recording is not for replay (its setup empty)
+        record_setup=_record_setup(args) if record_dir and args.follow else {},
         record_live_port=args.live if record_dir else None,
     )
     password = read_own_password(pw_file, args.user)

@@ -1,0 +1,463 @@
+"""The operator's HMI on the bench: a real browser runs the night's job.
+
+`HmiBench` starts the whole stack as processes (bench/stack.py: hub, MCU
+simulator with the plant and its sensors, panel, PLC, guard) plus navigation in
+job mode (`turner nav --job-windrows`, nav/job.py) and `turner hmi`, and
+playwright drives the system's chromium against the HMI's HTTPS page (the
+browser pins the HMI's certificate by its key: no certificate error is
+ignored). `BrowserOperator` is the person with the tablet: signs in, taps
+windrows on the map, plans, holds Start, reads the page; the bench stands in
+for the person at the machine (the panel's confirmation, ``confirm_at_panel``)
+and for the world (the guard's scripted person, who leaves on ``lidar clear``).
+
+`turner bench hmi` (``run_hmi``) is the long run: the demo plant, windrows 2
+and 4 to the end, a person in the way on the way (the protective stop shown on
+the page, reset at the panel, re-armed), the job report, then the mode-change
+latency over 100 PLC mode changes and the page's weight on first load, with a
+small screenshot of each step; the short browser test (tests/test_hmi_browser.py)
+runs the same steps on the short plant's first windrow.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import json
+import os
+import statistics
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.procs import ManagedProcess, spawn
+from bench.vm import time_scale
+
+AXE = Path(os.environ.get("TURNER_NPM_CACHE", Path.home() / ".cache/turner/npm")) / (
+    "node_modules/axe-core/axe.min.js"
+)
+CHROMIUM = "/usr/bin/chromium"
+HOLD_S = 1.0  # the page's hold-to-confirm on the bench (the site default is 1.5 s)
+
+
+def spki_pin(cert_pem: Path) -> str:
+    """Chromium's --ignore-certificate-errors-spki-list value: this one key only."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import serialization
+
+    cert = x509.load_pem_x509_certificate(cert_pem.read_bytes())
+    der = cert.public_key().public_bytes(
+        serialization.Encoding.DER, serialization.PublicFormat.SubjectPublicKeyInfo
+    )
+    return base64.b64encode(hashlib.sha256(der).digest()).decode()
+
+
+def write_map_cloud(plant: Any, path: Path, cell_m: float = 0.3) -> Path:
+    """The plant's surface as a gridded cloud (map coordinates): the top view's source
+    where no survey ran (the long run can use the survey's map instead)."""
+    from sensing.cloud_io import write_cloud
+
+    x0, y0, x1, y1 = plant.boundary().bounds
+    xs, ys = np.meshgrid(np.arange(x0, x1, cell_m), np.arange(y0, y1, cell_m))
+    x, y = xs.ravel(), ys.ravel()
+    z = plant.surface_height_m(x, y)
+    ox, oy = plant.origin_xy
+    return write_cloud(path, np.column_stack([x + ox, y + oy, z]))
+
+
+@dataclass
+class HmiBenchSettings:
+    layout: str = "demo"
+    seed: int = 1
+    guard: str | None = "person"  # the guard's script (None: no guard)
+    out: Path = Path("runs/hmi")
+    no_park: bool = False
+    config: dict[str, Any] | None = None
+
+
+class HmiBench:
+    """The stack + navigation's jobs + `turner hmi`; ``with HmiBench(...) as b:``."""
+
+    def __init__(self, settings: HmiBenchSettings) -> None:
+        from sim.plants import generate
+
+        self.s = settings
+        self.out = Path(settings.out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.plant = generate(settings.seed, settings.layout)
+        self.stack: Any = None
+        self.nav: ManagedProcess | None = None
+        self.hmi: ManagedProcess | None = None
+        self.url = ""
+
+    def __enter__(self) -> HmiBench:
+        from bench.observe import BENCH_PROFILE, PAUSE_TOLERANT_MCU_ARGS
+        from bench.stack import Stack, _merge
+        from bench.truth_windrows import windrows_from_truth
+        from nav.windrows.geojson import write_windrows
+
+        plant = self.plant
+        files = plant.write(self.out / "plant")
+        self.windrows_file = write_windrows(
+            self.out / "windrows.geojson", windrows_from_truth(plant), []
+        )
+        self.cloud = write_map_cloud(plant, self.out / "plant-surface.ply")
+        config = _merge(BENCH_PROFILE, self.s.config or {})
+        self.stack = Stack(
+            self.out,
+            config=config,
+            start_pose=plant.start_pose,
+            mcu_args=list(PAUSE_TOLERANT_MCU_ARGS),
+            gnss=True,
+            guard=self.s.guard,
+            guard_plant=f"{plant.layout}:{plant.seed}",
+        )
+        self.stack.__enter__()
+        try:
+            st = self.stack
+            ox, oy = plant.origin_xy
+            args = [
+                "nav",
+                "--job-windrows", str(self.windrows_file), "--job-site", str(files["site"]),
+                "--job-offset-xy", f"{ox!r},{oy!r}", "--job-dir", str(self.out / "jobs"),
+                "--config", str(st.config_path), "--gnss-url", st.gnss_url,
+                "--log", str(self.out / "nav-follow.csv"),
+                *(["--job-no-park"] if self.s.no_park else []),
+            ]  # fmt: skip
+            if st.imu_port is not None:
+                args += ["--imu-port", st.imu_port]
+            self.nav = spawn(args, self.out / "nav.log", name="nav")
+            st.group.add(self.nav)
+            st.procs["nav"] = self.nav
+            self.hmi = spawn(
+                [
+                    "hmi", "--config", str(st.config_path), "--port", "0",
+                    "--windrows", str(self.windrows_file), "--map-cloud", str(self.cloud),
+                    "--reports-dir", str(self.out / "hmi-reports"), "--hold-s", str(HOLD_S),
+                ],
+                self.out / "hmi.log",
+                name="hmi",
+            )  # fmt: skip
+            st.group.add(self.hmi)
+            st.procs["hmi"] = self.hmi
+            m = self.hmi.wait_for_line(r"READY url=(\S+)", 60.0 * time_scale())
+            self.url = m.group(1)
+            self.nav.wait_for_line(r"^JOB waiting", 60.0 * time_scale())
+        except BaseException:
+            self.stack.__exit__(None, None, None)
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for proc in (self.hmi, self.nav):
+            if proc is not None:
+                proc.terminate(timeout_s=8.0)
+        self.stack.__exit__(*exc)
+
+    def hmi_password(self, user: str) -> str:
+        import tomllib
+
+        from gateway.certs import PkiLayout
+
+        path = PkiLayout(self.stack.pki_dir).hmi_credentials_file(user)
+        return tomllib.loads(path.read_text())["passwords"][user]
+
+    def spki(self) -> str:
+        from gateway.certs import PkiLayout
+
+        return spki_pin(PkiLayout(self.stack.pki_dir).hmi_https_cert)
+
+
+class BrowserOperator:
+    """The person with the tablet: a playwright page on the HMI."""
+
+    def __init__(self, page: Any, url: str, shots: Path | None = None) -> None:
+        self.page = page
+        self.url = url
+        self.shots = shots
+        self.steps: list[dict[str, Any]] = []
+
+    def shot(self, name: str) -> None:
+        if self.shots is None:
+            return
+        self.shots.mkdir(parents=True, exist_ok=True)
+        path = self.shots / f"{len(self.steps) + 1:02d}-{name}.png"
+        self.page.screenshot(path=str(path), type="png", scale="css")
+        _shrink(path)
+        self.steps.append({"step": name, "png": path.name, "t_s": round(time.time(), 2)})
+
+    def sign_in(self, user: str, password: str) -> None:
+        p = self.page
+        p.goto(self.url)
+        p.fill("#user", user)
+        p.fill("#password", password)
+        p.click("#login-form button[type=submit]")
+        p.wait_for_selector("#app:not([hidden])", timeout=15_000)
+        p.wait_for_function(
+            "() => document.querySelector('#mode').textContent !== '-'", timeout=30_000
+        )
+
+    def pick(self, ids: list[str]) -> None:
+        for wid in ids:
+            self.page.click(f"#map polygon.wr[data-id='{wid}']")
+        for wid in ids:
+            assert self.page.is_checked(f"#pick-{wid}"), wid
+
+    def plan(self, timeout_s: float = 60.0) -> str:
+        p = self.page
+        p.click("#plan")
+        p.wait_for_function(
+            "() => /Route|Cannot be driven/.test(document.querySelector('#plan-info').textContent)",
+            timeout=timeout_s * 1000,
+        )
+        return p.inner_text("#plan-info")
+
+    def hold_start(self, hold_s: float = HOLD_S) -> str:
+        p = self.page
+        box = p.locator("#start").bounding_box()
+        p.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+        p.mouse.down()
+        p.wait_for_timeout(int((hold_s + 0.4) * 1000))
+        p.mouse.up()
+        p.wait_for_function(
+            "() => document.querySelector('#job-msg').textContent.length > 0", timeout=15_000
+        )
+        return p.inner_text("#job-msg")
+
+    def mode(self) -> str:
+        return self.page.inner_text("#mode")
+
+    def wait_mode(self, modes: tuple[str, ...], timeout_s: float = 30.0) -> str:
+        self.page.wait_for_function(
+            "(modes) => modes.includes(document.querySelector('#mode').textContent)",
+            arg=list(modes),
+            timeout=timeout_s * 1000,
+        )
+        return self.mode()
+
+    def progress(self) -> dict[str, Any]:
+        el = self.page.locator("#progress")
+        cov = el.get_attribute("data-coverage")
+        return {
+            "text": el.inner_text(),
+            "state": el.get_attribute("data-state") or "",
+            "coverage": json.loads(cov) if cov else {},
+        }
+
+    def wait_progress(self, predicate: str, timeout_s: float) -> dict[str, Any]:
+        """Wait for a JS predicate on (state, coverage) of the page's progress."""
+        self.page.wait_for_function(
+            "() => { const el = document.querySelector('#progress');"
+            " const state = el.dataset.state || '';"
+            " const coverage = JSON.parse(el.dataset.coverage || '{}');"
+            f" return {predicate}; }}",
+            timeout=timeout_s * 1000,
+            polling=200,
+        )
+        return self.progress()
+
+    def mode_log(self) -> list[dict[str, Any]]:
+        return self.page.evaluate("() => window.__modeLog")
+
+    def axe(self) -> list[dict[str, Any]]:
+        """axe-core's serious and critical violations on the page as it is."""
+        # Evaluated over the DevTools protocol: the page's CSP (script-src 'self') stays on.
+        if not self.page.evaluate("() => typeof axe !== 'undefined'"):
+            self.page.evaluate(AXE.read_text())
+        result = self.page.evaluate("async () => await axe.run(document)")
+        return [
+            {"id": v["id"], "impact": v["impact"], "nodes": len(v["nodes"]), "help": v["help"]}
+            for v in result["violations"]
+            if v["impact"] in ("serious", "critical")
+        ]
+
+
+def _shrink(path: Path, width: int = 640) -> None:
+    """A small PNG for the results (the page at 640 px wide, 64 colours)."""
+    from PIL import Image
+
+    img = Image.open(path)
+    if img.width > width:
+        img = img.resize((width, round(img.height * width / img.width)))
+    img.convert("RGB").quantize(64).save(path, optimize=True)
+
+
+def launch(playwright: Any, spki: str, width: int = 1280, height: int = 800) -> tuple[Any, Any]:
+    """(browser, context): the system's chromium, the HMI's key pinned."""
+    browser = playwright.chromium.launch(
+        executable_path=CHROMIUM,
+        args=["--no-sandbox", f"--ignore-certificate-errors-spki-list={spki}"],
+    )
+    context = browser.new_context(viewport={"width": width, "height": height}, has_touch=True)
+    return browser, context
+
+
+def latencies_ms(log: list[dict[str, Any]]) -> list[float]:
+    """Mode change -> page: for each mode the page showed, the time it showed it minus
+    the PLC's time of that transition (its LastEventTime: the latest at or before)."""
+    import datetime as dt
+
+    events = sorted(
+        {
+            dt.datetime.fromisoformat(e["event_time"]).timestamp() * 1000
+            for e in log
+            if e.get("event_time")
+        }
+    )
+    out = []
+    for e in log[1:]:
+        if not e.get("mode_changed"):
+            continue
+        before = [t for t in events if t <= e["shown_ms"]]
+        if before:
+            out.append(e["shown_ms"] - before[-1])
+    return out
+
+
+def page_weight(page: Any, url: str) -> dict[str, Any]:
+    """Bytes on the wire for a first load of the signed-in page (no cache)."""
+    sizes: dict[str, int] = {}
+
+    def seen(resp: Any) -> None:
+        if "/api/stream" in resp.url:
+            return
+        try:
+            sizes[resp.url] = len(resp.body())
+        except Exception:  # noqa: BLE001 - a response without a body
+            sizes[resp.url] = 0
+
+    page.on("response", seen)
+    page.goto(url)
+    page.wait_for_function("() => document.querySelector('#mode').textContent !== '-'")
+    page.wait_for_timeout(1500)
+    page.remove_listener("response", seen)
+    return {"bytes": sum(sizes.values()), "files": dict(sorted(sizes.items()))}
+
+
+def run_hmi(
+    out: Path, windrows: list[str], layout: str = "demo", seed: int = 1, changes: int = 100
+) -> int:
+    """`turner bench hmi`: the long run (see the module's doc); writes summary.json."""
+    from playwright.sync_api import sync_playwright
+
+    out = Path(out)
+    shots = out / "screens"
+    summary: dict[str, Any] = {"plant": f"{layout}:{seed}", "windrows": windrows}
+    t0 = time.monotonic()
+
+    def stage(msg: str) -> None:
+        print(f"[{time.monotonic() - t0:6.1f} s] {msg}", flush=True)
+
+    stage(f"starting the stack, navigation's jobs and the HMI on the {layout} plant")
+    with (
+        HmiBench(HmiBenchSettings(layout=layout, seed=seed, out=out)) as bench,
+        sync_playwright() as pw,
+    ):
+        browser, context = launch(pw, bench.spki())
+        page = context.new_page()
+        op = BrowserOperator(page, bench.url, shots)
+        op.sign_in("operator", bench.hmi_password("operator"))
+        op.shot("signed-in")
+        summary["axe_signed_in"] = op.axe()
+        op.pick(windrows)
+        op.shot("windrows-picked")
+        summary["plan"] = op.plan()
+        op.shot("planned")
+        stage(f"plan: {summary['plan']!r}")
+        bench.stack.plc_wait = bench.stack.procs["plc"].wait_for_latest(
+            r"^MCU_STREAM (\w+)", "proven", 30.0 * time_scale()
+        )
+        summary["start"] = op.hold_start()
+        bench.stack.confirm_at_panel()
+        op.wait_mode(("AUTO",), 30.0)
+        op.wait_progress("state === 'following'", 60.0)
+        op.shot("following")
+        stage("following; waiting for the person")
+        reactions = []
+        deadline = time.monotonic() + 1800.0
+        while time.monotonic() < deadline:
+            prog = op.progress()
+            if prog["state"] == "done":
+                break
+            if op.mode() in ("SAFE_STOP", "FAULT"):
+                shown = time.time()
+                reactions.append({"mode": op.mode(), "why": page.inner_text("#why"), "t": shown})
+                op.shot("protective-stop")
+                stage(f"stopped: {reactions[-1]['why']}")
+                bench.stack.control("mcu-sim", "lidar clear")
+                time.sleep(3.0)
+                if op.mode() == "FAULT":
+                    page.click("#reset")
+                    time.sleep(0.5)
+                    bench.stack.confirm_at_panel()
+                op.wait_mode(("STOCK",), 60.0)
+                op.wait_progress("state === 'waiting for arm'", 30.0)
+                op.shot("reset")
+                op.hold_start()
+                bench.stack.confirm_at_panel()
+                op.wait_mode(("AUTO",), 30.0)
+                op.shot("re-armed")
+            time.sleep(0.5)
+        summary["reactions"] = reactions
+        summary["final_progress"] = op.progress()
+        op.shot("done")
+        stage(f"job: {summary['final_progress']['text']}")
+        page.click("#stop")
+        op.wait_mode(("STOCK",), 30.0)
+        time.sleep(2.0)
+        summary["axe_app"] = op.axe()
+        op.shot("stopped")
+        reports = sorted((out / "hmi-reports").glob("job-*.json"))
+        summary["report"] = json.loads(reports[-1].read_text()) if reports else None
+        stage(f"mode-change latency over {changes} changes (arm / disable)")
+        lat = mode_latency(bench, op, changes)
+        summary["latency_ms"] = lat
+        weight_page = context.new_page()
+        summary["page_weight"] = page_weight(weight_page, bench.url)
+        stage(f"page weight {summary['page_weight']['bytes'] / 1000:.0f} kB")
+        summary["steps"] = op.steps
+        browser.close()
+    summary["seconds"] = round(time.monotonic() - t0, 1)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
+    lat = summary["latency_ms"]
+    print(
+        f"mode change -> page: p50 {lat['p50']:.0f} ms, p95 {lat['p95']:.0f} ms over "
+        f"{lat['n']} changes; first load {summary['page_weight']['bytes'] / 1000:.0f} kB"
+    )
+    return 0
+
+
+def mode_latency(bench: HmiBench, op: BrowserOperator, changes: int) -> dict[str, Any]:
+    """Arm and disable from the bench (not the page) until ``changes`` mode changes
+    reached the page; the latency of each (``latencies_ms``)."""
+    start = len(op.mode_log())
+    deadline = time.monotonic() + 600.0
+
+    def seen() -> int:
+        return sum(1 for e in op.mode_log()[start:] if e.get("mode_changed"))
+
+    while seen() < changes and time.monotonic() < deadline:
+        if op.mode() == "STOCK":
+            bench.stack.operator("arm")
+            op.wait_mode(("AUTO", "FAULT", "SAFE_STOP"), 30.0)
+        elif op.mode() == "FAULT":
+            bench.stack.operator("reset")
+        else:
+            bench.stack.operator("disable")
+        try:
+            op.wait_mode(("STOCK", "AUTO"), 30.0)
+        except Exception:  # noqa: BLE001 - the next round deals with what it finds
+            pass
+        time.sleep(0.3)
+    log = op.mode_log()[start:]
+    values = latencies_ms(log)[:changes]
+    q = statistics.quantiles(values, n=100) if len(values) > 2 else [float("nan")] * 99
+    return {
+        "n": len(values),
+        "p50": round(statistics.median(values), 1) if values else None,
+        "p95": round(q[94], 1),
+        "max": round(max(values), 1) if values else None,
+        "values_ms": [round(v, 1) for v in values],
+    }

@@ -1,0 +1,119 @@
+"""The operator's HMI in a real browser against the real stack (a short job).
+
+playwright drives /usr/bin/chromium (the HMI's key pinned, no certificate
+error ignored) against `turner hmi` on the bench: hub, MCU simulator with the
+plant and its sensors, panel, PLC, guard, navigation in job mode (bench/hmi.py).
+The operator signs in, taps the short plant's windrow 1 on the map, plans,
+holds Start; the bench confirms at the panel; the page shows the job following;
+the guard's scripted person steps in front and the page shows the protective
+stop with its reason within a second of the PLC's transition; the person
+leaves, the operator resets with the panel and re-arms; then stops. A viewer's
+buttons are disabled. axe-core (injected) finds no serious or critical
+violation on the sign-in page or the app. The long run on the demo plant
+(windrows 2 and 4 to the end, the latency over 100 changes, the page weight)
+is `turner bench hmi`.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+import pytest
+
+from bench.hmi import (
+    AXE,
+    CHROMIUM,
+    BrowserOperator,
+    HmiBench,
+    HmiBenchSettings,
+    latencies_ms,
+    launch,
+)
+
+pytestmark = [
+    pytest.mark.bench,
+    pytest.mark.skipif(
+        not (Path(CHROMIUM).exists() and AXE.is_file() and shutil.which("node") is not None),
+        reason=f"needs {CHROMIUM} and axe-core in {AXE.parent} (.ci/setup.sh)",
+    ),
+]
+
+
+def test_a_short_job_in_the_browser(tmp_path: Path) -> None:
+    playwright = pytest.importorskip("playwright.sync_api")
+    t0 = time.monotonic()
+    marks: list[str] = []
+
+    def mark(what: str) -> None:
+        marks.append(f"{what} {time.monotonic() - t0:.1f} s")
+
+    settings = HmiBenchSettings(layout="short", seed=1, guard="person", out=tmp_path, no_park=True)
+    with HmiBench(settings) as bench, playwright.sync_playwright() as pw:
+        mark("stack up")
+        browser, context = launch(pw, bench.spki())
+        page = context.new_page()
+        page.goto(bench.url)
+        op = BrowserOperator(page, bench.url)
+        assert op.axe() == [], "sign-in page"
+        op.sign_in("operator", bench.hmi_password("operator"))
+        assert op.mode() == "STOCK"
+        op.pick(["1"])
+        plan = op.plan()
+        mark("planned")
+        assert "Route" in plan and "turns" in plan, plan
+        assert op.axe() == [], "the app, planned"
+        bench.stack.procs["plc"].wait_for_latest(r"^MCU_STREAM (\w+)", "proven", 30.0)
+        said = op.hold_start()
+        assert "arm sent" in said and "panel" in said, said
+        bench.stack.confirm_at_panel()
+        assert op.wait_mode(("AUTO",), 30.0) == "AUTO"
+        op.wait_progress("state === 'following'", 30.0)
+        mark("following")
+        # the person steps in 6 s into the windrow: the protective stop, with its reason
+        mode = op.wait_mode(("SAFE_STOP", "FAULT"), 60.0)
+        mark("protective stop")
+        why = page.inner_text("#why")
+        assert "guard" in why.lower() or "protective" in why.lower(), why
+        time.sleep(0.5)  # the PLC's event time of the transition may come a snapshot later
+        log = op.mode_log()
+        assert [e for e in log if e["mode_changed"]][-1]["mode"] == mode
+        shown_after_ms = latencies_ms(log)[-1]
+        assert 0 <= shown_after_ms <= 1000, log[-4:]
+        progress = op.progress()
+        assert progress["state"] == "interrupted", progress
+        # the person leaves; reset with the panel; re-arm
+        bench.stack.control("mcu-sim", "lidar clear")
+        time.sleep(2.0)
+        if op.mode() == "FAULT":
+            page.click("#reset")
+            time.sleep(0.3)
+            bench.stack.confirm_at_panel()
+        op.wait_mode(("STOCK",), 40.0)
+        op.wait_progress("state === 'waiting for arm'", 20.0)
+        said = op.hold_start()
+        assert "arm sent" in said, said
+        bench.stack.confirm_at_panel()
+        assert op.wait_mode(("AUTO",), 30.0) == "AUTO"
+        op.wait_progress("state === 'following'", 30.0)
+        # stop: back to stock
+        page.click("#stop")
+        op.wait_mode(("STOCK",), 30.0)
+        op.wait_progress("state === 'stopped'", 10.0)
+        mark("stopped")
+        assert op.axe() == [], "the app, stopped"
+        # a viewer sees the same page and can press nothing
+        vctx = browser.new_context(viewport={"width": 800, "height": 1280})
+        vpage = vctx.new_page()
+        viewer = BrowserOperator(vpage, bench.url)
+        viewer.sign_in("viewer", bench.hmi_password("viewer"))
+        for button in ("#plan", "#start", "#stop", "#reset"):
+            assert vpage.is_disabled(button), button
+        browser.close()
+    mark("done")
+    print(
+        "\nhmi browser test: "
+        + ", ".join(marks)
+        + f"; protective stop shown {shown_after_ms:.0f} ms after the PLC's transition"
+    )
