@@ -20,8 +20,11 @@ objects and dust, and sent as the sensor's own UDP packets (sim/velodyne.py):
   position packet ($GPRMC, PPS locked) a second to its position_port, in the
   configured return mode; ``--lidar-pcap`` records them (from the script's
   object, or the start) for ``--lidar-pcap-s`` seconds.
-* ``lidar clear`` (mcu-sim's console): the scripted objects leave the scene (the
-  person walks away: the operator may then reset and arm again).
+* ``lidar person`` (mcu-sim's console): a person steps in front of the machine
+  now, as the ``person`` script does 6 s into a windrow; ``lidar clear``: the
+  objects walk on, 10 m out of the way, seen all the way (a person who vanished
+  next to the machine would be one the guard still assumes in its blind zone);
+  the operator may then reset and arm again.
 * fault lines (mcu-sim's console, ``GuardLidar.control``) for S seconds, in
   the wire's own terms: ``lidar nan-stamp S`` (the sensor's clock jumps
   ``CLOCK_JUMP_S`` ahead: its timestamps make no sense against the receiver's
@@ -152,15 +155,7 @@ class GuardScript:
                 )  # fmt: skip
                 self._fire(t_s, "wheel loader crossing the road ahead")
         elif self.kind == "person" and on is not None and t_s - self._on_windrow_since >= 6.0:
-            ahead, side, speed = self.front_x_m + 6.0, 5.0, 1.0
-            px, py = x_m + c * ahead + s * side, y_m + s * ahead - c * side
-            self.movers.append(
-                _Mover(
-                    "person", PERSON_STANDING, px, py, yaw_rad + math.pi / 2,
-                    vx_mps=-s * speed, vy_mps=c * speed, stop_after_s=side / speed,
-                )
-            )  # fmt: skip
-            self._fire(t_s, "person steps in front of the machine")
+            self.person_steps_in(t_s, x_m, y_m, yaw_rad)
         elif self.kind == "hidden" and on is not None:
             tips = on.tips_m()
             ahead = [tp for tp in tips if (tp[0] - x_m) * c + (tp[1] - y_m) * s > 0]
@@ -168,6 +163,19 @@ class GuardScript:
             px, py = tip[0] + HIDDEN_BEYOND_M * c, tip[1] + HIDDEN_BEYOND_M * s  # lying across
             self.movers.append(_Mover("person_lying", PERSON_LYING, px, py, yaw_rad + math.pi / 2))
             self._fire(t_s, "person lying hidden behind the windrow's end")
+
+    def person_steps_in(self, t_s: float, x_m: float, y_m: float, yaw_rad: float) -> None:
+        """A person walks in from the side and stands in the path, 6 m ahead."""
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        ahead, side, speed = self.front_x_m + 6.0, 5.0, 1.0
+        px, py = x_m + c * ahead + s * side, y_m + s * ahead - c * side
+        self.movers.append(
+            _Mover(
+                "person", PERSON_STANDING, px, py, yaw_rad + math.pi / 2,
+                vx_mps=-s * speed, vy_mps=c * speed, stop_after_s=side / speed,
+            )
+        )  # fmt: skip
+        self._fire(t_s, "person steps in front of the machine")
 
     def _fire(self, t_s: float, what: str) -> None:
         self.triggered_s = t_s
@@ -298,10 +306,17 @@ class GuardLidar:
         words = line.split()
         if not words or words[0] != "lidar":
             return None
-        if words[1:] == ["clear"]:  # the person (the loader) leaves: the scene is free again
-            gone = len(self.script.movers)
-            self.script.movers.clear()
-            return f"OK lidar clear: {gone} objects gone"
+        if words[1:] == ["clear"]:  # the objects walk on, out of the machine's way
+            for m in self.script.movers:
+                speed = math.hypot(m.vx_mps, m.vy_mps)
+                if speed == 0.0:  # one that never moved goes off to its left
+                    m.vx_mps, m.vy_mps = -math.sin(m.yaw_rad), math.cos(m.yaw_rad)
+                m.moving_s, m.stop_after_s = 0.0, 10.0 / max(speed, 1.0)
+            return f"OK lidar clear: {len(self.script.movers)} objects walk out of the way"
+        if words[1:] == ["person"]:  # a person steps in front of the machine now
+            x, y, yaw = self.pose()
+            self.script.person_steps_in(now_s, x, y, yaw)
+            return "OK lidar person: steps in front of the machine"
         kind = words[1] if len(words) == 3 else ""
         try:
             seconds = float(words[2]) if len(words) == 3 else math.nan

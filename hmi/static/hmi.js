@@ -3,7 +3,7 @@
 const $ = (id) => document.getElementById(id);
 const NS = "http://www.w3.org/2000/svg";
 let me = null, map = null, last = null, picked = new Set(), jobId = "", lastMode = null;
-let source = null, preselected = false, lastEventTime = null;
+let source = null, preselected = false, lastEventTime = null, lastWhy = null;
 window.__modeLog = [];  // {mode, event_time, shown_ms}: the browser test's latency probe
 
 function fmt(v, d = 2) { return (v === null || v === undefined || Number.isNaN(v)) ? "-" : Number(v).toFixed(d); }
@@ -145,9 +145,9 @@ function render(s) {
   m.className = "mode " + (s.mode || "");
   const reason = s.cause && (s.mode === "SAFE_STOP" || s.mode === "FAULT") ? s.cause : s.last_event;
   $("why").textContent = reason || "";
-  if (s.mode !== lastMode || s.last_event_time !== lastEventTime) {
-    window.__modeLog.push({ mode: s.mode, mode_changed: s.mode !== lastMode, event: s.last_event, event_time: s.last_event_time, shown_ms: Date.now() });
-    lastMode = s.mode; lastEventTime = s.last_event_time;
+  if (s.mode !== lastMode || s.last_event_time !== lastEventTime || reason !== lastWhy) {
+    window.__modeLog.push({ mode: s.mode, mode_changed: s.mode !== lastMode, why: reason, event: s.last_event, event_time: s.last_event_time, shown_ms: Date.now() });
+    lastMode = s.mode; lastEventTime = s.last_event_time; lastWhy = reason;
   }
   $("refusal").textContent = s.last_refusal ? s.last_refusal + " (" + (s.last_refusal_time || "").slice(11, 19) + " UTC)" : "none";
   $("faults").textContent = s.faults.length ? s.faults.join(", ") : "none";
