@@ -21,6 +21,7 @@ runs the same steps on the short plant's first windrow.
 from __future__ import annotations
 
 import base64
+import contextlib
 import hashlib
 import json
 import os
@@ -446,10 +447,8 @@ def mode_latency(bench: HmiBench, op: BrowserOperator, changes: int) -> dict[str
             bench.stack.operator("reset")
         else:
             bench.stack.operator("disable")
-        try:
+        with contextlib.suppress(Exception):  # the next round deals with what it finds
             op.wait_mode(("STOCK", "AUTO"), 30.0)
-        except Exception:  # noqa: BLE001 - the next round deals with what it finds
-            pass
         time.sleep(0.3)
     log = op.mode_log()[start:]
     values = latencies_ms(log)[:changes]

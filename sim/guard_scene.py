@@ -164,10 +164,13 @@ class GuardScript:
             self.movers.append(_Mover("person_lying", PERSON_LYING, px, py, yaw_rad + math.pi / 2))
             self._fire(t_s, "person lying hidden behind the windrow's end")
 
-    def person_steps_in(self, t_s: float, x_m: float, y_m: float, yaw_rad: float) -> None:
-        """A person walks in from the side and stands in the path, 6 m ahead."""
+    def person_steps_in(
+        self, t_s: float, x_m: float, y_m: float, yaw_rad: float, ahead_m: float = 6.0
+    ) -> None:
+        """A person walks in from the side (5 m, 1 m/s) and stands in the path,
+        ``ahead_m`` before the machine's front."""
         c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-        ahead, side, speed = self.front_x_m + 6.0, 5.0, 1.0
+        ahead, side, speed = self.front_x_m + ahead_m, 5.0, 1.0
         px, py = x_m + c * ahead + s * side, y_m + s * ahead - c * side
         self.movers.append(
             _Mover(
@@ -313,10 +316,16 @@ class GuardLidar:
                     m.vx_mps, m.vy_mps = -math.sin(m.yaw_rad), math.cos(m.yaw_rad)
                 m.moving_s, m.stop_after_s = 0.0, 10.0 / max(speed, 1.0)
             return f"OK lidar clear: {len(self.script.movers)} objects walk out of the way"
-        if words[1:] == ["person"]:  # a person steps in front of the machine now
+        if words[1:2] == ["person"] and len(words) <= 3:  # a person steps in front now
+            try:
+                ahead = float(words[2]) if len(words) == 3 else 6.0
+            except ValueError:
+                ahead = math.nan
+            if not (math.isfinite(ahead) and 0.0 < ahead <= 40.0):
+                return "ERR usage: lidar person [AHEAD_M] (0 < AHEAD_M <= 40, default 6)"
             x, y, yaw = self.pose()
-            self.script.person_steps_in(now_s, x, y, yaw)
-            return "OK lidar person: steps in front of the machine"
+            self.script.person_steps_in(now_s, x, y, yaw, ahead)
+            return f"OK lidar person: steps in front of the machine, {ahead:g} m ahead"
         kind = words[1] if len(words) == 3 else ""
         try:
             seconds = float(words[2]) if len(words) == 3 else math.nan

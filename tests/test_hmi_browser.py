@@ -58,7 +58,7 @@ def test_a_short_job_in_the_browser(tmp_path: Path) -> None:
         no_park=True,
         # the guard remembers an object that left through its blind zone for memory_s
         # (30 s by default): the person walks off right in front of the machine
-        config={"guard": {"memory_s": 6.0}},
+        config={"guard": {"memory_s": 3.0}},
     )
     with HmiBench(settings) as bench, playwright.sync_playwright() as pw:
         mark("stack up")
@@ -83,7 +83,7 @@ def test_a_short_job_in_the_browser(tmp_path: Path) -> None:
         op.wait_progress("state === 'following'", 30.0)
         mark("following")
         # a person steps in front of the machine: the protective stop, with its reason
-        bench.stack.control("mcu-sim", "lidar person")
+        bench.stack.control("mcu-sim", "lidar person 4")
         mode = op.wait_mode(("SAFE_STOP", "FAULT"), 60.0)
         mark("protective stop")
         # its reason (the PLC's cause and event) comes with the slower part of the Status
@@ -123,12 +123,13 @@ def test_a_short_job_in_the_browser(tmp_path: Path) -> None:
         op.wait_progress("state === 'stopped'", 10.0)
         mark("stopped")
         # a viewer sees the same page and can press nothing
-        vctx = browser.new_context(viewport={"width": 800, "height": 1280})
-        vpage = vctx.new_page()
-        viewer = BrowserOperator(vpage, bench.url)
-        viewer.sign_in("viewer", bench.hmi_password("viewer"))
+        page.click("#logout")
+        page.wait_for_selector("#signin:not([hidden])", timeout=10_000)
+        op.sign_in("viewer", bench.hmi_password("viewer"))
+        assert "viewer" in page.inner_text("#who")
         for button in ("#plan", "#start", "#stop", "#reset"):
-            assert vpage.is_disabled(button), button
+            assert page.is_disabled(button), button
+        mark("viewer checked")
         browser.close()
     mark("done")
     print(
