@@ -83,6 +83,7 @@ nav:
   - Protective field: protective-field.md
   - Compost data: compost.md
   - Turning planner and hygienisation: planner.md
+  - The operator's HMI: hmi.md
   - The bench and fault campaign: bench.md
   - Recording and replay: recording.md
   - Benchmarks: benchmarks.md

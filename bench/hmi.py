@@ -76,6 +76,10 @@ class HmiBenchSettings:
     out: Path = Path("runs/hmi")
     no_park: bool = False
     config: dict[str, Any] | None = None
+    survey: bool = False  # survey the plant and detect its windrows (else: the truth's)
+    plant_server: bool = False  # a plant server, the PLC's uplink to it, the HMI's plan
+    turner_id: str = "turner-1"
+    plant_id: str = "plant-1"
 
 
 class HmiBench:
@@ -101,11 +105,24 @@ class HmiBench:
 
         plant = self.plant
         files = plant.write(self.out / "plant")
-        self.windrows_file = write_windrows(
-            self.out / "windrows.geojson", windrows_from_truth(plant), []
-        )
-        self.cloud = write_map_cloud(plant, self.out / "plant-surface.ply")
+        if self.s.survey:  # the machine's own map: the tilted LiDAR driven round the plant
+            from bench.windrow import _detect_live, _survey
+            from siteconf.config import load_site_config
+
+            site = load_site_config(None)
+            say = lambda m: print(f"  {m}", flush=True)  # noqa: E731
+            survey, counters, live = _survey(plant, self.out / "survey", site, 1.0, say)
+            self.detection = _detect_live(self.out, plant, site, live, counters, survey, say)
+            self.windrows_file, self.cloud = self.out / "windrows.geojson", self.out / "plant.ply"
+        else:
+            self.windrows_file = write_windrows(
+                self.out / "windrows.geojson", windrows_from_truth(plant), []
+            )
+            self.cloud = write_map_cloud(plant, self.out / "plant-surface.ply")
         config = _merge(BENCH_PROFILE, self.s.config or {})
+        hmi_plant: list[str] = []
+        if self.s.plant_server:
+            config, hmi_plant = self._plant_server(config)
         self.stack = Stack(
             self.out,
             config=config,
@@ -137,6 +154,7 @@ class HmiBench:
                     "hmi", "--config", str(st.config_path), "--port", "0",
                     "--windrows", str(self.windrows_file), "--map-cloud", str(self.cloud),
                     "--reports-dir", str(self.out / "hmi-reports"), "--hold-s", str(HOLD_S),
+                    "--turner-id", self.s.turner_id, *hmi_plant,
                 ],
                 self.out / "hmi.log",
                 name="hmi",
@@ -156,6 +174,53 @@ class HmiBench:
             if proc is not None:
                 proc.terminate(timeout_s=8.0)
         self.stack.__exit__(*exc)
+        if getattr(self, "server", None) is not None:
+            self.server.terminate(timeout_s=8.0)
+
+    def _plant_server(self, config: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
+        """`turner server` with this plant's windrows, the turner registered, a staff
+        user for its page; the PLC's [uplink] to it; the HMI's options to read the plan."""
+        import secrets
+        import subprocess
+        import sys
+
+        from bench.compost_stack import register_turner, start_server
+        from bench.stack import _merge
+
+        db = str(self.out / "server.sqlite")
+        token = register_turner(db, self.s.turner_id, self.s.plant_id)
+        token_file = self.out / "uplink" / "token"
+        token_file.parent.mkdir(parents=True, exist_ok=True)
+        token_file.write_text(token + "\n")
+        token_file.chmod(0o600)
+        self.staff = ("staff", secrets.token_urlsafe(12))
+        pw_file = self.out / "staff-password"
+        pw_file.write_text(self.staff[1] + "\n")
+        pw_file.chmod(0o600)
+        subprocess.run(
+            [sys.executable, "-m", "turner", "server", "--database", db, "--add-user", "staff",
+             "--role", "viewer", "--plant", self.s.plant_id, "--password-file", str(pw_file)],
+            check=True, capture_output=True, timeout=120,
+        )  # fmt: skip
+        self.server, self.server_url = start_server(
+            self.out, db, windrows=self.windrows_file, plant_id=self.s.plant_id
+        )
+        self.server_cert = self.out / "server-tls" / "cert.pem"
+        uplink = {
+            "uplink": {
+                "enabled": True,
+                "url": self.server_url,
+                "turner_id": self.s.turner_id,
+                "token_file": str(token_file),
+                "ca_file": str(self.server_cert),
+                "queue_path": str(self.out / "uplink" / "queue.sqlite"),
+                "retry_max_s": 2.0,
+                "timeout_s": 5.0,
+            }
+        }
+        hmi = ["--plant-url", self.server_url, "--plant-token-file", str(token_file)]
+        hmi += ["--plant-ca", str(self.server_cert)]
+        return _merge(config, uplink), hmi
 
     def hmi_password(self, user: str) -> str:
         import tomllib
@@ -338,96 +403,172 @@ def page_weight(page: Any, url: str) -> dict[str, Any]:
 
 
 def run_hmi(
-    out: Path, windrows: list[str], layout: str = "demo", seed: int = 1, changes: int = 100
+    out: Path,
+    windrows: list[str],
+    layout: str = "demo",
+    seed: int = 1,
+    changes: int = 100,
+    survey: bool = True,
 ) -> int:
-    """`turner bench hmi`: the long run (see the module's doc); writes summary.json."""
+    """`turner bench hmi`: the long run (see the module's doc). The stack runs in a
+    work folder under runs/ (logs, bus log, PCAP: large); ``out`` gets the small
+    evidence: summary.json, the job report, the screenshots."""
     from playwright.sync_api import sync_playwright
 
     out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    work = Path("runs") / time.strftime("hmi-%Y%m%d-%H%M%S")
     shots = out / "screens"
-    summary: dict[str, Any] = {"plant": f"{layout}:{seed}", "windrows": windrows}
+    summary: dict[str, Any] = {"plant": f"{layout}:{seed}", "windrows": windrows, "work": str(work)}
     t0 = time.monotonic()
 
     def stage(msg: str) -> None:
         print(f"[{time.monotonic() - t0:6.1f} s] {msg}", flush=True)
 
-    stage(f"starting the stack, navigation's jobs and the HMI on the {layout} plant")
-    with (
-        HmiBench(HmiBenchSettings(layout=layout, seed=seed, out=out)) as bench,
-        sync_playwright() as pw,
-    ):
+    stage(
+        f"the {layout} plant: {'survey and detection' if survey else 'true windrows'}; "
+        "plant server, stack, navigation's jobs, the HMI"
+    )
+    settings = HmiBenchSettings(
+        layout=layout, seed=seed, out=work, guard="none", survey=survey, plant_server=True
+    )
+    with HmiBench(settings) as bench, sync_playwright() as pw:
+        stage(f"HMI at {bench.url}")
         browser, context = launch(pw, bench.spki())
         page = context.new_page()
         op = BrowserOperator(page, bench.url, shots)
+        page.goto(bench.url)
+        op.shot("sign-in")
+        summary["axe_sign_in"] = op.axe()
         op.sign_in("operator", bench.hmi_password("operator"))
+        summary["preselected"] = page.evaluate(
+            "() => [...document.querySelectorAll('#pick-list input:checked')].map((b) => b.value)"
+        )
+        summary["due_note"] = page.inner_text("#due-note")
         op.shot("signed-in")
-        summary["axe_signed_in"] = op.axe()
-        op.pick(windrows)
+        # the signed-in page's first load, in a fresh context (no cache) with the session
+        fresh = browser.new_context(viewport={"width": 1280, "height": 800})
+        fresh.add_cookies(context.cookies())
+        summary["page_weight"] = page_weight(fresh.new_page(), bench.url)
+        fresh.close()
+        stage(f"page weight {summary['page_weight']['bytes'] / 1000:.0f} kB")
+        for wid in summary["preselected"]:
+            if wid not in windrows:
+                page.click(f"#pick-{wid}")
+        op.pick([w for w in windrows if w not in summary["preselected"]])
         op.shot("windrows-picked")
         summary["plan"] = op.plan()
         op.shot("planned")
         stage(f"plan: {summary['plan']!r}")
-        bench.stack.plc_wait = bench.stack.procs["plc"].wait_for_latest(
-            r"^MCU_STREAM (\w+)", "proven", 30.0 * time_scale()
-        )
+        summary["axe_app"] = op.axe()
+        bench.stack.procs["plc"].wait_for_latest(r"^MCU_STREAM (\w+)", "proven", 60.0)
         summary["start"] = op.hold_start()
         bench.stack.confirm_at_panel()
         op.wait_mode(("AUTO",), 30.0)
         op.wait_progress("state === 'following'", 60.0)
         op.shot("following")
-        stage("following; waiting for the person")
-        reactions = []
+        stage("following; a person steps in front on the first windrow")
+        reactions: list[dict[str, Any]] = []
+        person_sent = False
         deadline = time.monotonic() + 1800.0
+        next_shot = time.monotonic() + 60.0
         while time.monotonic() < deadline:
             prog = op.progress()
             if prog["state"] == "done":
                 break
+            cov = prog["coverage"]
+            if not person_sent and cov.get(windrows[0], 0.0) >= 0.3:
+                bench.stack.control("mcu-sim", "lidar person 4")
+                person_sent = True
             if op.mode() in ("SAFE_STOP", "FAULT"):
-                shown = time.time()
-                reactions.append({"mode": op.mode(), "why": page.inner_text("#why"), "t": shown})
-                op.shot("protective-stop")
-                stage(f"stopped: {reactions[-1]['why']}")
-                bench.stack.control("mcu-sim", "lidar clear")
-                time.sleep(3.0)
-                if op.mode() == "FAULT":
-                    page.click("#reset")
-                    time.sleep(0.5)
-                    bench.stack.confirm_at_panel()
-                op.wait_mode(("STOCK",), 60.0)
-                op.wait_progress("state === 'waiting for arm'", 30.0)
-                op.shot("reset")
-                op.hold_start()
-                bench.stack.confirm_at_panel()
-                op.wait_mode(("AUTO",), 30.0)
-                op.shot("re-armed")
-            time.sleep(0.5)
+                reactions.append(protective_stop(bench, op, stage))
+            if time.monotonic() > next_shot:
+                op.shot("progress")
+                next_shot = time.monotonic() + 120.0
+            time.sleep(0.3)
         summary["reactions"] = reactions
         summary["final_progress"] = op.progress()
         op.shot("done")
         stage(f"job: {summary['final_progress']['text']}")
         page.click("#stop")
         op.wait_mode(("STOCK",), 30.0)
-        time.sleep(2.0)
-        summary["axe_app"] = op.axe()
+        time.sleep(3.0)
         op.shot("stopped")
-        reports = sorted((out / "hmi-reports").glob("job-*.json"))
+        reports = sorted((work / "hmi-reports").glob("job-*.json"))
         summary["report"] = json.loads(reports[-1].read_text()) if reports else None
-        stage(f"mode-change latency over {changes} changes (arm / disable)")
-        lat = mode_latency(bench, op, changes)
-        summary["latency_ms"] = lat
-        weight_page = context.new_page()
-        summary["page_weight"] = page_weight(weight_page, bench.url)
-        stage(f"page weight {summary['page_weight']['bytes'] / 1000:.0f} kB")
+        if reports:
+            (out / "job-report.json").write_text(reports[-1].read_text())
+        summary["plant_server_page"] = server_page(bench, windrows, out, stage)
+        stage(f"mode-change latency over {changes} changes (arm / disable by the bench)")
+        summary["latency_ms"] = mode_latency(bench, op, changes)
         summary["steps"] = op.steps
         browser.close()
     summary["seconds"] = round(time.monotonic() - t0, 1)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
-    lat = summary["latency_ms"]
+    lat, w = summary["latency_ms"], summary["page_weight"]
     print(
-        f"mode change -> page: p50 {lat['p50']:.0f} ms, p95 {lat['p95']:.0f} ms over "
-        f"{lat['n']} changes; first load {summary['page_weight']['bytes'] / 1000:.0f} kB"
+        f"mode change -> page: p50 {lat['p50']} ms, p95 {lat['p95']} ms over {lat['n']} "
+        f"changes; first load {w['bytes'] / 1000:.0f} kB; report: {summary['report'] is not None}"
     )
     return 0
+
+
+def protective_stop(bench: HmiBench, op: BrowserOperator, stage: Any) -> dict[str, Any]:
+    """The page shows a stop: its reason; the person walks on; reset, re-arm."""
+    page = op.page
+    mode = op.mode()
+    with contextlib.suppress(Exception):
+        page.wait_for_function(
+            "() => /protective|guard|field/i.test(document.querySelector('#why').textContent)",
+            timeout=3000,
+        )
+    seen = {"mode": mode, "why": page.inner_text("#why"), "time_unix": time.time()}
+    op.shot("protective-stop")
+    stage(f"stopped: {seen['why']}")
+    bench.stack.control("mcu-sim", "lidar clear")
+    page.wait_for_function(
+        "() => document.querySelector('#guard').textContent.startsWith('CLEAR')", timeout=120_000
+    )
+    if op.mode() == "FAULT":
+        page.click("#reset")
+        time.sleep(0.5)
+        bench.stack.confirm_at_panel()
+    op.wait_mode(("STOCK",), 60.0)
+    op.wait_progress("state === 'waiting for arm'", 30.0)
+    op.shot("reset")
+    seen["rearm"] = op.hold_start()
+    bench.stack.confirm_at_panel()
+    op.wait_mode(("AUTO",), 30.0)
+    op.shot("re-armed")
+    stage("re-armed: following the rest")
+    return seen
+
+
+def server_page(bench: HmiBench, windrows: list[str], out: Path, stage: Any) -> dict[str, Any]:
+    """The job report on the plant server's page (its windrow view shows the turning)."""
+    from bench.compost_page import look_at_page
+
+    deadline = time.monotonic() + 60.0
+    info: dict[str, Any] = {}
+    while time.monotonic() < deadline:
+        try:
+            info = look_at_page(
+                bench.server_url + "/",
+                bench.server_cert,
+                out / "screens" / "plant-server.png",
+                windrow=windrows[0],
+                sign_in=bench.staff,
+            )
+        except Exception as err:  # noqa: BLE001 - the page without data yet: retry
+            info = {"error": f"{type(err).__name__}: {err}"[:300]}
+        if info.get("turning_marks"):
+            break
+        time.sleep(5.0)
+    shot = out / "screens" / "plant-server.png"
+    if shot.exists():
+        _shrink(shot)
+    stage(f"plant server page: {info.get('turning_marks')} turning marks on windrow {windrows[0]}")
+    return {k: v for k, v in info.items() if k != "screenshot"}
 
 
 def mode_latency(bench: HmiBench, op: BrowserOperator, changes: int) -> dict[str, Any]:

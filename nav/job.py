@@ -142,7 +142,8 @@ def plan_job(
     route_file = files.workdir / f"{job_id}.route.geojson"
     write_route(route_file, route, checks)
     speed = speed_mps or config.route.speed_mps
-    spec = {"kind": "route", "file": str(route_file), "offset_xy_m": [ox, oy], "speed_mps": speed}
+    # the file relative to the plan's own place (here: the route file itself)
+    spec = {"kind": "route", "file": route_file.name, "offset_xy_m": [ox, oy], "speed_mps": speed}
     path, speed, drum_s = route_from_spec(spec, route_file)
     plan = FollowPlan(job_id, path, speed, None, None, "tracker", drum_s)
     follow = read_route(route_file)
@@ -201,6 +202,7 @@ class JobRunner:
         self._nodes: tuple[Any, ...] | None = None
         self._client: Any = None
         self._first = True
+        self.job_id_asked = ""
 
     async def _resolve(self, client: Any) -> tuple[Any, ...]:
         if self._client is not client or self._nodes is None:
@@ -229,7 +231,13 @@ class JobRunner:
                         self.seq_seen = int(doc["seq"])
                         planning = await self._request(doc, follower, job_node, plan_id)
                     if planning is not None and planning.done():
-                        planned_doc, job_id = planning.result()
+                        try:
+                            planned_doc, job_id = planning.result()
+                        except Exception as err:  # noqa: BLE001 - a plan that failed says why
+                            job_id = self.job_id_asked
+                            planned_doc = {"drivable": False, "why": f"planning failed: {err}"}
+                            self.state, self.reason, self.job = "not drivable", str(err), None
+                            _log.exception("planning failed")
                         planning = None
                         await job_node.call_method(
                             plan_id, job_id, json.dumps(planned_doc, separators=(",", ":"))
@@ -251,6 +259,7 @@ class JobRunner:
     ) -> asyncio.Future | None:
         action, job_id = doc.get("action"), str(doc.get("job_id", ""))
         if action == "plan":
+            self.job_id_asked = job_id
             self._unload(follower, "idle")
             self.job = None
             self.state = "planning"

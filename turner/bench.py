@@ -5,6 +5,7 @@
   turner bench guard SCENE    scenario 3 with the protective field and one moving object
   turner bench faults         the fault campaign: a fresh stack per fault, one table
   turner bench compost        a compost season: probe, uplink, plant server and page
+  turner bench hmi            the operator's HMI in a browser runs the night's job
 
 Each job's `--help` shows its own options and an example.
 
@@ -285,6 +286,28 @@ class Job:
     run: Callable[[argparse.Namespace], int]
 
 
+def _configure_hmi(p: argparse.ArgumentParser) -> None:
+    _add_out(p)
+    p.add_argument("--windrows", default="2,4", help="the windrows to turn (default 2,4)")
+    p.add_argument("--layout", default="demo", help="plant layout (default demo)")
+    p.add_argument("--seed", type=int, default=1, help="plant seed (default 1)")
+    p.add_argument("--changes", type=int, default=100, help="mode changes timed (default 100)")
+    p.add_argument(
+        "--truth-map",
+        action="store_true",
+        help="plan on the plant's true windrows instead of surveying and detecting them",
+    )
+
+
+def _run_hmi(args: argparse.Namespace) -> int:
+    """`turner bench hmi`: the operator's HMI runs the night's job (bench/hmi.py)."""
+    from bench.hmi import run_hmi
+
+    out = Path(args.out or time.strftime("runs/hmi-%Y%m%d-%H%M%S"))
+    ids = [w.strip() for w in args.windrows.split(",") if w.strip()]
+    return run_hmi(out, ids, args.layout, args.seed, args.changes, survey=not args.truth_map)
+
+
 JOBS: dict[str, Job] = {
     "run": Job(
         "run a shipped scenario or a scenario file on the whole stack",
@@ -323,6 +346,12 @@ JOBS: dict[str, Job] = {
         "  turner bench compost --days 30 --serve      # then open the page it prints",
         _configure_compost,
         _run_compost,
+    ),
+    "hmi": Job(
+        "the operator's HMI in a real browser: plan, start, a protective stop, the report",
+        "  turner bench hmi --out results/2026-12-25/hmi-job   # the demo plant, windrows 2,4",
+        _configure_hmi,
+        _run_hmi,
     ),
     "planner": Job(
         "the turning planner's season: plan, night jobs, job reports, hygienisation",
