@@ -107,6 +107,7 @@ def look_at_page(
               series_title: document.getElementById('series-title').textContent,
               status: document.getElementById('status').textContent,
               map_svg: !!map.querySelector('svg.main-svg'),
+              jobs: [...document.querySelectorAll('#jobs-list li.job')].map(e => e.textContent),
               series_svg: !!series.querySelector('svg.main-svg'),
             };
             """

@@ -561,14 +561,23 @@ def server_page(bench: HmiBench, windrows: list[str], out: Path, stage: Any) -> 
             )
         except Exception as err:  # noqa: BLE001 - the page without data yet: retry
             info = {"error": f"{type(err).__name__}: {err}"[:300]}
-        if info.get("turning_marks"):
+        if info.get("jobs"):
             break
         time.sleep(5.0)
     shot = out / "screens" / "plant-server.png"
     if shot.exists():
         _shrink(shot)
-    stage(f"plant server page: {info.get('turning_marks')} turning marks on windrow {windrows[0]}")
+    stage(f"plant server page: last jobs {info.get('jobs')}")
     return {k: v for k, v in info.items() if k != "screenshot"}
+
+
+def _operator(bench: HmiBench, action: str) -> None:
+    """Stack.operator in a thread of its own: playwright's sync API holds this thread's
+    event loop, and the OPC-UA call runs its own."""
+    import concurrent.futures
+
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        pool.submit(bench.stack.operator, action).result()
 
 
 def mode_latency(bench: HmiBench, op: BrowserOperator, changes: int) -> dict[str, Any]:
@@ -582,12 +591,12 @@ def mode_latency(bench: HmiBench, op: BrowserOperator, changes: int) -> dict[str
 
     while seen() < changes and time.monotonic() < deadline:
         if op.mode() == "STOCK":
-            bench.stack.operator("arm")
+            _operator(bench, "arm")
             op.wait_mode(("AUTO", "FAULT", "SAFE_STOP"), 30.0)
         elif op.mode() == "FAULT":
-            bench.stack.operator("reset")
+            _operator(bench, "reset")
         else:
-            bench.stack.operator("disable")
+            _operator(bench, "disable")
         with contextlib.suppress(Exception):  # the next round deals with what it finds
             op.wait_mode(("STOCK", "AUTO"), 30.0)
         time.sleep(0.3)

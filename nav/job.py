@@ -347,6 +347,7 @@ class JobRunner:
             follower.load(rest)
             follower.start_requested = True
             self.state = "waiting for arm"
+            self.reason = ""  # the interruption stays in the reactions
             self.out(f"JOB {self.job.job_id}: the rest from {offset:.1f} m waits for the arm")
 
     def progress(self, follower: Any, nav: Any) -> dict[str, Any]:

@@ -437,6 +437,12 @@ def create_app(store: Store, config: PlantConfig | None = None, metrics: Any = N
             return day
         return JSONResponse(await run_in_threadpool(planner.plan, r[1], day))
 
+    async def recent_jobs(request: Request) -> Response:
+        r = await reader(request)
+        if isinstance(r, Response):
+            return r
+        return JSONResponse({"jobs": await run_in_threadpool(store.recent_jobs, r[1])})
+
     async def alerts(request: Request) -> Response:
         r = await reader(request)
         if isinstance(r, Response):
@@ -493,6 +499,7 @@ def create_app(store: Store, config: PlantConfig | None = None, metrics: Any = N
             Route("/api/plant", plant),
             Route("/api/plan", plan),
             Route("/api/alerts", alerts),
+            Route("/api/jobs/recent", recent_jobs),
             Route("/api/windrows/{windrow_id}/daily", windrow_daily),
             Route("/api/windrows/{windrow_id}/report", windrow_report),
             Route("/windrows/{windrow_id}/report", windrow_report),

@@ -679,6 +679,20 @@ class Store:
                 conn.execute(sa.insert(turnings), list(rows.values()))
         return {"job_id": report.job_id, "duplicate": False, "turnings": len(rows)}
 
+    def recent_jobs(self, plant_id: str, limit: int = 10) -> list[dict[str, Any]]:
+        """The plant's last job reports, newest first (the page's "Last jobs")."""
+        q = (
+            sa.select(jobs.c.report, jobs.c.received_utc)
+            .where(jobs.c.plant_id == plant_id)
+            .order_by(jobs.c.received_utc.desc())
+            .limit(limit)
+        )
+        with self.engine.connect() as conn:
+            return [
+                {**json.loads(r.report), "received_utc": _aware(r.received_utc).isoformat()}
+                for r in conn.execute(q)
+            ]
+
     def turnings(
         self, plant_id: str, windrow_id: str | None = None, before: dt.datetime | None = None
     ) -> list[Turning]:

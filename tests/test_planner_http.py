@@ -247,6 +247,10 @@ def test_the_plan_knows_the_job_report_that_came_back_through_the_uplink(plant):
     day3 = day2 + dt.timedelta(days=1)
     plan3 = h.get(f"/api/plan?date={day3}", headers=bearer(plant, "viewerA")).json()
     assert [d["windrow_id"] for d in plan3["due"]] == ["W2"]  # W1 turned last night
+    # The page's "Last jobs" lists it (the operator's HMI sent it through the uplink).
+    recent = h.get("/api/jobs/recent", headers=bearer(plant, "viewerA")).json()["jobs"]
+    assert recent[0]["job_id"] == "job-2026-04-03" and recent[0]["turned"][0]["coverage"] == 0.97
+    assert h.get("/api/jobs/recent", headers=bearer(plant, "viewerB")).json()["jobs"] == []
     # The same report again lands once; other content under its id is refused.
     doc = report.to_json_dict()
     again = h.post("/api/jobs", json=doc, headers=bearer(plant, "t1"))

@@ -152,6 +152,17 @@ async function loadPlan() {
   if (!al.alerts.length) alerts.appendChild(li("no alerts"));
   document.body.dataset.alerts = al.alerts.map(a => a.kind + ":" + a.windrow_id).join(",");
   document.body.dataset.planDay = day;
+  const jr = await fetch("/api/jobs/recent");
+  const jobs = jr.ok ? (await jr.json()).jobs : [];
+  const jl = document.getElementById("jobs-list");
+  jl.innerHTML = "";
+  for (const j of jobs) {
+    const turned = j.turned.map(t => `${t.windrow_id} ${Math.round(t.coverage * 100)} %`).join(", ") || "nothing";
+    const skipped = j.skipped.length ? "; not turned: " + j.skipped.map(t => `${t.windrow_id} (${t.reason})`).join(", ") : "";
+    jl.appendChild(li(`${j.finished_utc.slice(0, 16).replace("T", " ")} ${j.turner_id} ${j.job_id}: turned ${turned}${skipped}`, "job"));
+  }
+  if (!jobs.length) jl.appendChild(li("no job reported yet"));
+  document.body.dataset.jobs = jobs.map(j => j.job_id).join(",");
 }
 
 async function load() {
