@@ -152,7 +152,15 @@ class JobBook:
         if state == "following" and cur["started"] is None:
             cur["started"] = now
         if cur["last_mode"] == "AUTO" and mode not in ("AUTO", "") and state != "stopped":
-            cur["reactions"].append({"time_utc": now, "mode": mode, "reason": event})
+            # the PLC's reason comes with the slower part of its Status: filled in below
+            cur["reactions"].append({"time_utc": now, "mode": mode, "reason": ""})
+            cur["event_before"] = event
+        if (
+            cur["reactions"]
+            and not cur["reactions"][-1]["reason"]
+            and event != cur.get("event_before")
+        ):
+            cur["reactions"][-1]["reason"] = event
         cur["last_mode"] = mode
         for wid, share in (progress.get("coverage") or {}).items():
             w = cur["windrows"].setdefault(wid, {"start_utc": None, "end_utc": None, "cov": 0.0})
@@ -199,7 +207,8 @@ class JobBook:
                 ).total_seconds(),
                 1,
             ),
-            "safety_reactions": cur["reactions"] + list(progress.get("reactions") or []),
+            "safety_reactions": cur["reactions"],  # the PLC's (navigation's: "navigation")
+            "navigation": list(progress.get("reactions") or []),
         }
         (self.folder / f"{job_id}.json").write_text(json.dumps(full, indent=1) + "\n")
         for t in turned:
