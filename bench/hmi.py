@@ -526,8 +526,15 @@ def protective_stop(bench: HmiBench, op: BrowserOperator, stage: Any) -> dict[st
     op.shot("protective-stop")
     stage(f"stopped: {seen['why']}")
     bench.stack.control("mcu-sim", "lidar clear")
+    # Standing, the field is short and the guard says CLEAR at once; it still remembers
+    # the person who left through its blind zone (guard.memory_s): wait until it
+    # names no object near (the operator would look, and wait, too).
     page.wait_for_function(
-        "() => document.querySelector('#guard').textContent.startsWith('CLEAR')", timeout=120_000
+        "() => { const t = document.querySelector('#guard').textContent;"
+        " const m = /nearest object ([0-9.]+) m/.exec(t);"
+        " return t.startsWith('CLEAR') && m && Number(m[1]) > 5; }",
+        timeout=120_000,
+        polling=250,
     )
     if op.mode() == "FAULT":
         page.click("#reset")

@@ -23,8 +23,8 @@ objects and dust, and sent as the sensor's own UDP packets (sim/velodyne.py):
 * ``lidar person`` (mcu-sim's console): a person steps in front of the machine
   now, as the ``person`` script does 6 s into a windrow; ``lidar clear``: the
   objects walk on, 10 m out of the way, seen all the way (a person who vanished
-  next to the machine would be one the guard still assumes in its blind zone);
-  the operator may then reset and arm again.
+  next to the machine would be one the guard still assumes in its blind zone),
+  and leave the yard; the operator may then reset and arm again.
 * fault lines (mcu-sim's console, ``GuardLidar.control``) for S seconds, in
   the wire's own terms: ``lidar nan-stamp S`` (the sensor's clock jumps
   ``CLOCK_JUMP_S`` ahead: its timestamps make no sense against the receiver's
@@ -93,6 +93,7 @@ class _Mover:
     vy_mps: float = 0.0
     stop_after_s: float = math.inf  # moving time, then standing
     moving_s: float = 0.0
+    leaving: bool = False  # gone from the scene once its walk ends (``lidar clear``)
 
 
 @dataclass
@@ -130,6 +131,7 @@ class GuardScript:
                 m.x_m += m.vx_mps * dt_s
                 m.y_m += m.vy_mps * dt_s
                 m.moving_s += dt_s
+        self.movers = [m for m in self.movers if not (m.leaving and m.moving_s >= m.stop_after_s)]
         if self.triggered_s is not None or self.kind == "none":
             return
         c, s = math.cos(yaw_rad), math.sin(yaw_rad)
@@ -314,7 +316,7 @@ class GuardLidar:
                 speed = math.hypot(m.vx_mps, m.vy_mps)
                 if speed == 0.0:  # one that never moved goes off to its left
                     m.vx_mps, m.vy_mps = -math.sin(m.yaw_rad), math.cos(m.yaw_rad)
-                m.moving_s, m.stop_after_s = 0.0, 10.0 / max(speed, 1.0)
+                m.moving_s, m.stop_after_s, m.leaving = 0.0, 10.0 / max(speed, 1.0), True
             return f"OK lidar clear: {len(self.script.movers)} objects walk out of the way"
         if words[1:2] == ["person"] and len(words) <= 3:  # a person steps in front now
             try:
