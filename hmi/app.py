@@ -342,7 +342,7 @@ class Hmi:
                 self.messages.append(f"job report {report['job_id']} kept here, not sent: {err}")
             _log.info(self.messages[-1])
 
-    async def _fetch_due(self) -> None:
+    async def _fetch_due(self, day: dt.date | None = None) -> None:
         """Tonight's due windrows from the plant server (preselected on the map)."""
         s = self.settings
         if not s.plant_url:
@@ -350,9 +350,12 @@ class Hmi:
             return
         import httpx
 
-        day = dt.date.today().isoformat()
+        day = (day or dt.date.today()).isoformat()
+        import ssl
+
+        verify = ssl.create_default_context(cafile=s.plant_ca) if s.plant_ca else True
         try:
-            async with httpx.AsyncClient(verify=s.plant_ca or True, timeout=5.0) as http:
+            async with httpx.AsyncClient(verify=verify, timeout=5.0) as http:
                 resp = await http.get(
                     f"{s.plant_url.rstrip('/')}/api/plan",
                     params={"date": day},

@@ -346,3 +346,44 @@ def test_a_new_detection_keeps_identities_and_leaves_an_ambiguous_one_to_the_ope
     assert sorted(ridges) == ["18", "W1", "W2", "W3"]
     assert ridges["W1"][0] == [0.2, 0.3]  # W1 keeps its id with the new geometry
     assert h.get("/api/plan", headers=bearer(plant, "viewerA")).json()["pending_matches"] == []
+
+
+async def test_the_hmi_preselects_the_windrows_due_tonight(plant, tmp_path):
+    """The operator's HMI asks the plant server's plan with the turner's token and
+    preselects the due windrows it has on its map (hmi/app.py); an unreachable
+    server is said, nothing preselected."""
+    from gateway.certs import PkiLayout, ensure_hmi
+    from hmi.app import Hmi, HmiSettings
+
+    set_up(plant)
+    layout = PkiLayout(tmp_path / "pki")
+    ensure_hmi(layout)
+    windrows = tmp_path / "windrows.geojson"
+    feats = [
+        {"type": "Feature", "geometry": {"type": "LineString", "coordinates": [[0, i], [9, i]]},
+         "properties": {"id": wid}}
+        for i, wid in enumerate(("W1", "W2", "W3"))
+    ]  # fmt: skip
+    windrows.write_text(json.dumps({"type": "FeatureCollection", "features": feats}))
+
+    def hmi(url: str) -> Hmi:
+        settings = HmiSettings(
+            endpoint="opc.tcp://127.0.0.1:1",
+            pki_dir=layout.root,
+            operator_user="operator",
+            operator_password="-",
+            users_file=layout.hmi_users_file,
+            windrows_file=windrows,
+            reports_dir=tmp_path / "reports",
+            plant_url=url,
+            plant_token=plant["tokens"]["t1"],
+            plant_ca=plant["ca"],
+        )
+        return Hmi(settings)
+
+    h = hmi(plant["url"])
+    await h._fetch_due(SET_UP + dt.timedelta(days=2))
+    assert h.due == ["W1", "W2"] and "plant server" in h.due_note, h.due_note
+    down = hmi("https://127.0.0.1:1")
+    await down._fetch_due(SET_UP + dt.timedelta(days=2))
+    assert down.due == [] and "not reachable" in down.due_note
