@@ -353,8 +353,8 @@ class Hmi:
         day = (day or dt.date.today()).isoformat()
         import ssl
 
-        verify = ssl.create_default_context(cafile=s.plant_ca) if s.plant_ca else True
         try:
+            verify = ssl.create_default_context(cafile=s.plant_ca) if s.plant_ca else True
             async with httpx.AsyncClient(verify=verify, timeout=5.0) as http:
                 resp = await http.get(
                     f"{s.plant_url.rstrip('/')}/api/plan",
@@ -371,7 +371,7 @@ class Hmi:
                 if str(d["windrow_id"]) in known
             ]
             self.due_note = f"tonight's plan from the plant server ({day})"
-        except (httpx.HTTPError, ValueError, KeyError, TypeError) as err:
+        except (httpx.HTTPError, OSError, ValueError, KeyError, TypeError) as err:
             self.due_note = f"plant server not reachable ({type(err).__name__})"
 
 
