@@ -7,7 +7,8 @@ The operator signs in, taps the short plant's windrow 1 on the map, plans,
 holds Start; the bench confirms at the panel; the page shows the job following;
 a person steps in front (the guard's scene, ``lidar person``) and the page shows the protective
 stop with its reason within a second of the PLC's transition; the person
-leaves, the operator resets with the panel and re-arms; then stops. A viewer's
+leaves, the operator resets with the panel and re-arms; the tablet is closed
+and reopened (the job runs on, the page shows it); then stops. A viewer's
 buttons are disabled. axe-core (injected) finds no serious or critical
 violation on the sign-in page or the app. The long run on the demo plant
 (windrows 2 and 4 to the end, the latency over 100 changes, the page weight)
@@ -117,6 +118,16 @@ def test_a_short_job_in_the_browser(tmp_path: Path) -> None:
         bench.stack.confirm_at_panel()
         assert op.wait_mode(("AUTO",), 30.0) == "AUTO"
         op.wait_progress("state === 'following'", 30.0)
+        # the tablet closed while the job runs: nothing stops; reopened, the page shows it
+        page.close()
+        time.sleep(1.5)
+        page = context.new_page()
+        op = BrowserOperator(page, bench.url)
+        page.goto(bench.url)
+        page.wait_for_selector("#app:not([hidden])", timeout=15_000)  # the session cookie
+        assert op.wait_mode(("AUTO",), 10.0) == "AUTO"
+        op.wait_progress("state === 'following'", 10.0)
+        mark("reopened")
         # stop: back to stock
         page.click("#stop")
         op.wait_mode(("STOCK",), 30.0)
