@@ -207,3 +207,35 @@ def test_the_live_stream_updates_at_least_five_times_a_second(
         m = client.get("/api/map").json()
         assert [w["id"] for w in m["windrows"]] == ["1", "2", "3", "4"]
         assert m["due"] == [] and "no plant server" in m["due_note"]
+
+
+def test_the_job_report_is_written_once_with_the_plcs_reason(tmp_path) -> None:
+    """JobBook (the HMI process, not the page): the report of a finished job, the
+    safety reaction with the PLC's reason that came a status after the mode."""
+    from gateway.job_report import JobReport
+    from hmi.app import JobBook
+
+    book = JobBook(tmp_path, "turner-1")
+    job = "job-20261225-200000-abcdef"
+    plan = {"job_id": job, "length_m": 100.0}
+
+    def see(state: str, cov: dict, mode: str, event: str) -> dict | None:
+        progress = {"job_id": job, "state": state, "coverage": cov, "s_m": 50.0}
+        return book.observe(progress, plan, mode, event)
+
+    assert see("waiting for arm", {"2": 0.0, "4": 0.0}, "STOCK", "") is None
+    assert see("following", {"2": 0.2, "4": 0.0}, "AUTO", "AUTO: MCU acknowledged") is None
+    assert see("interrupted", {"2": 0.3, "4": 0.0}, "SAFE_STOP", "AUTO: MCU acknowledged") is None
+    assert (
+        see("interrupted", {"2": 0.3, "4": 0.0}, "SAFE_STOP", "SAFE_STOP: protective field") is None
+    )
+    assert see("following", {"2": 1.0, "4": 0.0}, "AUTO", "AUTO: MCU acknowledged") is None
+    report = see("stopped", {"2": 1.0, "4": 0.0}, "STOCK", "STOCK: clean disable done")
+    assert report is not None
+    JobReport.model_validate(report)
+    assert [t["windrow_id"] for t in report["turned"]] == ["2"]
+    assert report["skipped"] == [{"windrow_id": "4", "reason": "stopped at 0%"}]
+    kept = json.loads((tmp_path / f"{job}.json").read_text())
+    assert [r["reason"] for r in kept["safety_reactions"]] == ["SAFE_STOP: protective field"]
+    assert see("stopped", {"2": 1.0}, "STOCK", "") is None  # once
+    assert JobBook(tmp_path, "turner-1").last_turned["2"] == report["turned"][0]["end_utc"]
