@@ -152,7 +152,7 @@ class HmiBench:
             self.hmi = spawn(
                 [
                     "hmi", "--config", str(st.config_path), "--port", "0",
-                    "--windrows", str(self.windrows_file), "--map-cloud", str(self.cloud),
+                    "--map-cloud", str(self.cloud),
                     "--reports-dir", str(self.out / "hmi-reports"), "--hold-s", str(HOLD_S),
                     "--turner-id", self.s.turner_id, *hmi_plant,
                 ],

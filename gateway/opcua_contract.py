@@ -84,15 +84,22 @@ JOB_OPERATOR_METHODS: dict[str, str] = {
     "stop": "StopJob",
     "report": "SubmitReport",
 }
-# navigation methods: PublishPlan(JobId, Plan JSON), PublishProgress(JobId, Progress JSON)
-JOB_NAVIGATION_METHODS: dict[str, str] = {"plan": "PublishPlan", "progress": "PublishProgress"}
+# navigation methods: PublishPlan(JobId, Plan JSON), PublishProgress(JobId, Progress JSON),
+# PublishWindrows(JobId "", Windrows JSON: the map's windrows, once per connection)
+JOB_NAVIGATION_METHODS: dict[str, str] = {
+    "plan": "PublishPlan",
+    "progress": "PublishProgress",
+    "windrows": "PublishWindrows",
+}
 # Job/<name>, read-only String JSON: the operator's last request ({"seq", "job_id",
-# "action": plan|start|stop, "windrows", "user", "time_s"}), navigation's last plan for it
-# and its progress (pose and fix too, so the HMI draws the machine: at least 5 Hz).
+# "action": plan|start|stop, "windrows", "user", "time_s"}), navigation's last plan for it,
+# its progress (pose and fix too, so the HMI draws the machine: at least 5 Hz) and the
+# windrows navigation plans on ({"windrows": [{"id", "ridge", "outline"}]}, map coordinates).
 JOB_REQUEST = "Request"
 JOB_PLAN = "Plan"
 JOB_PROGRESS = "Progress"
-JOB_VARIABLES: tuple[str, ...] = (JOB_REQUEST, JOB_PLAN, JOB_PROGRESS)
+JOB_WINDROWS = "Windrows"
+JOB_VARIABLES: tuple[str, ...] = (JOB_REQUEST, JOB_PLAN, JOB_PROGRESS, JOB_WINDROWS)
 JOB_ACTIONS: tuple[str, ...] = ("plan", "start", "stop")
 MAX_JOB_JSON_BYTES = 64 * 1024
 

@@ -3,12 +3,13 @@
 ::
 
     Turner/Job                          (namespace urn:turner:plc)
-      Request, Plan, Progress           String JSON, read-only for everyone
+      Request, Plan, Progress, Windrows String JSON, read-only for everyone
       PlanJob(Windrows) -> (JobId)      operator: plan a job through these windrows
       StartJob(JobId), StopJob(JobId)   operator: follow the plan / stop following it
       SubmitReport(Report)              operator: the finished job's report -> uplink
       PublishPlan(JobId, Plan)          navigation: the route it planned (or why not)
       PublishProgress(JobId, Progress)  navigation: where it is on it, pose and fix
+      PublishWindrows("", Windrows)     navigation: the windrows it plans on (the map)
 
 The HMI asks (operator role, never navigation's certificate), navigation
 answers (navigation role). Nothing here reaches the scan: starting to move is
@@ -45,6 +46,7 @@ from gateway.opcua_contract import (
     JOB_PROGRESS,
     JOB_REQUEST,
     JOB_VARIABLES,
+    JOB_WINDROWS,
     MAX_JOB_JSON_BYTES,
 )
 from gateway.opcua_security import CURRENT_CALLER
@@ -59,6 +61,8 @@ _DOC = {
     JOB_PLAN: "navigation's plan for the job (JSON: route length, time, turns, or why not)",
     JOB_PROGRESS: "navigation's progress (JSON: windrow i of n, coverage, lateral error, "
     "time left, pose and fix)",
+    JOB_WINDROWS: "the windrows navigation plans on (JSON: id, ridge, base outline; map "
+    "coordinates), for the HMI's map",
 }
 
 
@@ -154,6 +158,11 @@ class JobEndpoint:
             JOB_NAVIGATION_METHODS["progress"]: (
                 self._publish(JOB_PROGRESS),
                 [job_id, arg("Progress", "JSON")],
+                [],
+            ),
+            JOB_NAVIGATION_METHODS["windrows"]: (
+                self._publish(JOB_WINDROWS),
+                [job_id, arg("Windrows", "JSON")],
                 [],
             ),
         }

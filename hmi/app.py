@@ -10,8 +10,9 @@
   (server-sent events: each change of the PLC's Status or Job, at most every
   50 ms, and at least every 150 ms: over 5 updates per second when nothing moves);
   the page shows a banner when its data is older than 1 s.
-- Map: ``GET /api/map`` (the detected windrows, when each was last turned from
-  the job reports kept here, the ones the plant server says are due tonight)
+- Map: ``GET /api/map`` (the windrows navigation plans on, from Job/Windrows;
+  when each was last turned from the job reports kept here; the ones the plant
+  server says are due tonight)
   and ``GET /map.png`` (the plant's top view from the LiDAR map).
 - The job: ``POST /api/job/plan`` (windrows) -> ``/api/job/start`` (the
   operator's arm: the PLC in STOCK at measured standstill; the PLC checks it
@@ -48,6 +49,7 @@ from gateway.opcua_contract import (
     JOB_PLAN,
     JOB_PROGRESS,
     JOB_REQUEST,
+    JOB_WINDROWS,
     LAST_EVENT,
     LAST_EVENT_TIME,
     LAST_REFUSAL,
@@ -88,7 +90,6 @@ class HmiSettings:
     operator_user: str
     operator_password: str
     users_file: Path
-    windrows_file: Path | None = None
     map_image: Path | None = None  # the top view (PNG) and its bounds in map coordinates
     map_bounds: tuple[float, float, float, float] | None = None
     reports_dir: Path = Path("hmi-reports")
@@ -236,7 +237,6 @@ class Hmi:
         )
         self.book = JobBook(settings.reports_dir, settings.turner_id)
         self.trail: list[list[float]] = []
-        self.windrows = _read_windrows(settings.windrows_file)
         self.due: list[str] = []
         self.due_note = ""
         self.messages: list[str] = []
@@ -245,6 +245,13 @@ class Hmi:
 
     def _on_change(self) -> None:
         self.changed.set()
+
+    @property
+    def windrows(self) -> list[dict[str, Any]]:
+        """The windrows navigation plans on (Job/Windrows): the map's and the only
+        ones a job may name."""
+        doc = _json_var(self.link.values.get(f"{JOB}.{JOB_WINDROWS}"))
+        return [w for w in doc.get("windrows", []) if isinstance(w, dict) and "id" in w]
 
     async def start(self) -> None:
         self._tasks = [
@@ -364,41 +371,11 @@ class Hmi:
             if resp.status_code != 200:
                 self.due_note = f"plant server: HTTP {resp.status_code}"
                 return
-            known = {w["id"] for w in self.windrows}
-            self.due = [
-                str(d["windrow_id"])
-                for d in resp.json().get("due", [])
-                if str(d["windrow_id"]) in known
-            ]
+            # all of them: the map shows (and preselects) those navigation has
+            self.due = [str(d["windrow_id"]) for d in resp.json().get("due", [])]
             self.due_note = f"tonight's plan from the plant server ({day})"
         except (httpx.HTTPError, OSError, ValueError, KeyError, TypeError) as err:
             self.due_note = f"plant server not reachable ({type(err).__name__})"
-
-
-def _read_windrows(path: Path | None) -> list[dict[str, Any]]:
-    """The detected windrows for the map: id, ridge, base outline (map coordinates)."""
-    if path is None or not path.is_file():
-        return []
-    data = json.loads(path.read_text())
-    out = []
-    for f in data.get("features", []):
-        props = f.get("properties") or {}
-        ridge = [p[:2] for p in (f.get("geometry") or {}).get("coordinates", [])]
-        out.append(
-            {
-                "id": str(props.get("id", f.get("id"))),
-                "ridge": [
-                    [round(x, 2), round(y, 2)] for x, y in ridge[:: max(1, len(ridge) // 40)]
-                ],
-                "outline": [
-                    [round(p[0], 2), round(p[1], 2)]
-                    for p in (props.get("base_outline") or [])[
-                        :: max(1, len(props.get("base_outline") or []) // 60)
-                    ]
-                ],
-            }
-        )
-    return out
 
 
 def create_app(settings: HmiSettings, hmi: Hmi | None = None) -> Starlette:
@@ -534,8 +511,9 @@ def create_app(settings: HmiSettings, hmi: Hmi | None = None) -> Starlette:
             {**w, "last_turned": h.book.last_turned.get(w["id"]), "due": w["id"] in h.due}
             for w in h.windrows
         ]
-        xs = [p[0] for w in h.windrows for p in w["outline"] or w["ridge"]]
-        ys = [p[1] for w in h.windrows for p in w["outline"] or w["ridge"]]
+        due = [w["id"] for w in windrows if w["due"]]
+        xs = [p[0] for w in windrows for p in w.get("outline") or w.get("ridge") or []]
+        ys = [p[1] for w in windrows for p in w.get("outline") or w.get("ridge") or []]
         bounds = settings.map_bounds or (
             (min(xs) - 15, min(ys) - 15, max(xs) + 15, max(ys) + 15) if xs else (0, 0, 100, 100)
         )
@@ -544,7 +522,7 @@ def create_app(settings: HmiSettings, hmi: Hmi | None = None) -> Starlette:
                 "windrows": windrows,
                 "bounds": list(bounds),
                 "image": "/map.png" if settings.map_image else None,
-                "due": h.due,
+                "due": due,
                 "due_note": h.due_note,
             }
         )
@@ -571,7 +549,9 @@ def create_app(settings: HmiSettings, hmi: Hmi | None = None) -> Starlette:
             return _error(400, "pick at least one windrow")
         known = {w["id"] for w in h.windrows}
         unknown = [w for w in ids if w not in known]
-        if known and unknown:
+        if not known:
+            return _refuse_machine("navigation has not told its windrows yet: wait for it")
+        if unknown:
             return _error(
                 400,
                 f"windrow {', '.join(unknown)} does not exist on this plant's map "

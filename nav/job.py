@@ -213,10 +213,33 @@ class JobRunner:
             progress = await job.get_child(f"{ns}:{JOB_NAVIGATION_METHODS['progress']}")
             self._nodes = (job, request, plan.nodeid, progress.nodeid)
             self._client = client
+            windrows = await job.get_child(f"{ns}:{JOB_NAVIGATION_METHODS['windrows']}")
+            await job.call_method(windrows.nodeid, "", json.dumps(self.map_windrows()))
             if self._first:  # a request from before this process started is not ours
                 self._first = False
                 self.seq_seen = _seq(await request.read_value())
         return self._nodes
+
+    def map_windrows(self) -> dict[str, Any]:
+        """The windrows navigation plans on, for the HMI's map (map coordinates,
+        thinned to a few dozen vertices each)."""
+        from nav.windrows.geojson import read_windrows
+
+        try:
+            windrows, _obstacles = read_windrows(self.files.windrows)
+        except Exception as err:  # noqa: BLE001 - the map says why it is empty
+            return {"windrows": [], "error": str(err)}
+
+        def thin(a: Any, n: int) -> list[list[float]]:
+            a = np.asarray(a)[:, :2]
+            return [[round(float(x), 2), round(float(y), 2)] for x, y in a[:: max(1, len(a) // n)]]
+
+        return {
+            "windrows": [
+                {"id": str(w.id), "ridge": thin(w.ridge, 40), "outline": thin(w.base_outline, 60)}
+                for w in windrows
+            ]
+        }
 
     async def run(self, follower: Any, nav: Any, stop: asyncio.Event) -> None:
         """Until ``stop``: read the request, act, publish the progress at 5 Hz."""

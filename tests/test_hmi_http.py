@@ -19,7 +19,7 @@ import pytest
 from starlette.testclient import TestClient
 
 from gateway.certs import ensure_hmi
-from gateway.opcua_contract import JOB, JOB_REQUEST, NAMESPACE_URI, TURNER
+from gateway.opcua_contract import JOB, JOB_NAVIGATION_METHODS, JOB_REQUEST, NAMESPACE_URI, TURNER
 from gateway.opcua_job import JobEndpoint
 from gateway.opcua_server import OpcUaGateway
 from hmi.app import HmiSettings, create_app
@@ -29,8 +29,9 @@ pytest_plugins = ["tests.opcua_fixtures"]
 
 
 @pytest.fixture(scope="module")
-def plc(pki: Pki, tmp_path_factory: pytest.TempPathFactory) -> Any:
-    """The gateway with Turner/Job, the real program scanning it every 10 ms."""
+def plc(pki: Pki, windrows_file: Path) -> Any:
+    """The gateway with Turner/Job, the real program scanning it every 10 ms, and
+    the windrows navigation plans on published by a navigation session (nav/job.py)."""
     clock = FakeClock()
     config = make_config(pki, free_port())
     gw = OpcUaGateway(config, clock=clock)
@@ -46,6 +47,22 @@ def plc(pki: Pki, tmp_path_factory: pytest.TempPathFactory) -> Any:
 
     thread = threading.Thread(target=scan, daemon=True)
     thread.start()
+
+    async def publish_windrows() -> None:
+        from nav.job import JobFiles, JobRunner
+
+        runner = JobRunner(JobFiles(windrows_file, windrows_file, windrows_file.parent), None)
+        nav = await connect(gw, pki, "navigation", app="nav")
+        try:
+            ns = await nav.get_namespace_index(NAMESPACE_URI)
+            job = await nav.nodes.objects.get_child([f"{ns}:{TURNER}", f"{ns}:{JOB}"])
+            await job.call_method(
+                f"{ns}:{JOB_NAVIGATION_METHODS['windrows']}", "", json.dumps(runner.map_windrows())
+            )
+        finally:
+            await nav.disconnect()
+
+    asyncio.run(publish_windrows())
     try:
         yield gw
     finally:
@@ -74,14 +91,13 @@ def _hmi_passwords(pki: Pki) -> dict[str, str]:
     return out
 
 
-def _app(plc: OpcUaGateway, pki: Pki, windrows: Path, tmp: Path, **kw: Any) -> TestClient:
+def _app(plc: OpcUaGateway, pki: Pki, _windrows: Path, tmp: Path, **kw: Any) -> TestClient:
     settings = HmiSettings(
         endpoint=plc.endpoint,
         pki_dir=pki.root,
         operator_user="operator",
         operator_password=pki.passwords["operator"],
         users_file=pki.layout.hmi_users_file,
-        windrows_file=windrows,
         reports_dir=tmp / "reports",
         **kw,
     )

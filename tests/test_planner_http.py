@@ -353,18 +353,21 @@ async def test_the_hmi_preselects_the_windrows_due_tonight(plant, tmp_path):
     preselects the due windrows it has on its map (hmi/app.py); an unreachable
     server is said, nothing preselected."""
     from gateway.certs import PkiLayout, ensure_hmi
+    from gateway.opcua_contract import JOB, JOB_WINDROWS
     from hmi.app import Hmi, HmiSettings
 
     set_up(plant)
     layout = PkiLayout(tmp_path / "pki")
     ensure_hmi(layout)
-    windrows = tmp_path / "windrows.geojson"
     feats = [
         {"type": "Feature", "geometry": {"type": "LineString", "coordinates": [[0, i], [9, i]]},
          "properties": {"id": wid}}
         for i, wid in enumerate(("W1", "W2", "W3"))
     ]  # fmt: skip
-    windrows.write_text(json.dumps({"type": "FeatureCollection", "features": feats}))
+    feats_for_map = [
+        {"id": f["properties"]["id"], "ridge": f["geometry"]["coordinates"], "outline": []}
+        for f in feats
+    ]
 
     def hmi(url: str) -> Hmi:
         settings = HmiSettings(
@@ -373,17 +376,24 @@ async def test_the_hmi_preselects_the_windrows_due_tonight(plant, tmp_path):
             operator_user="operator",
             operator_password="-",
             users_file=layout.hmi_users_file,
-            windrows_file=windrows,
             reports_dir=tmp_path / "reports",
             plant_url=url,
             plant_token=plant["tokens"]["t1"],
             plant_ca=plant["ca"],
         )
-        return Hmi(settings)
+        h = Hmi(settings)
+        # what navigation published in Turner/Job/Windrows (no PLC in this test)
+        h.link.values[f"{JOB}.{JOB_WINDROWS}"] = json.dumps({"windrows": feats_for_map})
+        return h
 
+    day2 = SET_UP + dt.timedelta(days=2)
+    plan = plant["http"].get(f"/api/plan?date={day2}", headers=bearer(plant, "t1")).json()
+    due = [d["windrow_id"] for d in plan["due"]]  # W1, W2; W2 once W1's job came back
+    assert due and set(due) <= {"W1", "W2"}
     h = hmi(plant["url"])
-    await h._fetch_due(SET_UP + dt.timedelta(days=2))
-    assert h.due == ["W1", "W2"] and "plant server" in h.due_note, h.due_note
+    await h._fetch_due(day2)
+    assert h.due == due and "plant server" in h.due_note, h.due_note
+    assert [w["id"] for w in h.windrows] == ["W1", "W2", "W3"]
     down = hmi("https://127.0.0.1:1")
     await down._fetch_due(SET_UP + dt.timedelta(days=2))
     assert down.due == [] and "not reachable" in down.due_note

@@ -1,6 +1,6 @@
 """`turner hmi`: the operator's tablet page (HTTPS) and OPC-UA client of the PLC.
 
-    turner hmi --windrows windrows.geojson --map-cloud plant.ply --port 8444
+    turner hmi --map-cloud plant.ply --port 8444
     turner hmi --config turner.toml --plant-url https://server:8443 \\
         --plant-token-file token.txt --plant-ca server-cert.pem
 
@@ -8,7 +8,9 @@ The PLC's endpoint and the PKI come from the configuration (``[opcua]``).
 The HMI logs in to the PLC as the operator (``<pki-dir>/credentials/operator.toml``,
 the ``hmi`` application certificate: never navigation's), serves HTTPS with
 ``<pki-dir>/hmi/https/`` and signs people in against ``<pki-dir>/hmi/users.toml``
-(all made by `turner certs`). Job reports are kept in --reports-dir and sent
+(all made by `turner certs`). The map's windrows are the ones navigation plans on
+(it publishes them in Turner/Job/Windrows); --map-cloud is the LiDAR map for the
+top view. Job reports are kept in --reports-dir and sent
 to the plant server through the PLC's uplink. Prints ``READY url=...`` once it
 listens.
 """
@@ -35,7 +37,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="default: <pki-dir>/credentials/operator.toml",
     )
     parser.add_argument("--users-file", metavar="FILE", help="default: <pki-dir>/hmi/users.toml")
-    parser.add_argument("--windrows", metavar="GEOJSON", help="the detected windrows (the map)")
     parser.add_argument("--map-cloud", metavar="CLOUD", help="the LiDAR map: its top view")
     parser.add_argument("--reports-dir", default="hmi-reports", help="job reports kept here")
     parser.add_argument("--turner-id", default="turner-1", help="this turner's id (reports)")
@@ -91,7 +92,6 @@ def run(args: argparse.Namespace) -> int:
         operator_user=args.operator_user,
         operator_password=password,
         users_file=Path(args.users_file or layout.hmi_users_file),
-        windrows_file=Path(args.windrows) if args.windrows else None,
         map_image=image,
         map_bounds=bounds,
         reports_dir=reports,

@@ -108,8 +108,9 @@ async function loadMap() {
   map.layer.trail = el("polyline", { class: "trail", points: "" }, svg);
   map.layer.field = el("polygon", { class: "field", points: "" }, svg);
   map.layer.machine = el("polygon", { class: "machine", points: "" }, svg);
-  $("due-note").textContent = map.due_note || "";
+  $("due-note").textContent = (map.windrows.length ? "" : "waiting for navigation's windrows ... ") + (map.due_note || "");
   showPicks();
+  if (!map.windrows.length) setTimeout(loadMap, 2000);  // navigation not connected yet
 }
 
 function toggle(id, on) {
