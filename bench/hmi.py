@@ -494,6 +494,16 @@ def run_hmi(
         op.wait_mode(("STOCK",), 30.0)
         time.sleep(3.0)
         op.shot("stopped")
+        # the same page on a 10-inch tablet held upright (portrait), signed in as the viewer
+        portrait = browser.new_context(viewport={"width": 800, "height": 1280}, has_touch=True)
+        viewer = BrowserOperator(portrait.new_page(), bench.url, shots)
+        viewer.steps = op.steps
+        viewer.sign_in("viewer", bench.hmi_password("viewer"))
+        summary["viewer_buttons_disabled"] = all(
+            viewer.page.is_disabled(b) for b in ("#plan", "#start", "#stop", "#reset")
+        )
+        viewer.shot("portrait-viewer")
+        portrait.close()
         reports = sorted((work / "hmi-reports").glob("job-*.json"))
         summary["report"] = json.loads(reports[-1].read_text()) if reports else None
         if reports:
