@@ -76,6 +76,15 @@ if command -v npm >/dev/null 2>&1; then
       "node-opcua@$NODE_OPCUA_VERSION" >/dev/null) \
       || echo "setup: npm could not install node-opcua; the OPC-UA peer test will be skipped" >&2
   fi
+  # axe-core for the HMI's accessibility check (tests/test_hmi_browser.py injects it)
+  AXE_VERSION=4.14.1
+  have=$(cd "$NPM_CACHE" 2>/dev/null && node -p 'require("axe-core/package.json").version' 2>/dev/null || true)
+  if [ "$have" != "$AXE_VERSION" ]; then
+    echo "setup: installing axe-core $AXE_VERSION into $NPM_CACHE (the HMI's accessibility check)"
+    (cd "$NPM_CACHE" && npm install --no-audit --no-fund --loglevel=error --save-exact \
+      "axe-core@$AXE_VERSION" >/dev/null) \
+      || echo "setup: npm could not install axe-core; the HMI browser test will be skipped" >&2
+  fi
 else
   echo "setup: node/npm missing: the OPC-UA peer test (node-opcua) will be skipped" >&2
 fi
