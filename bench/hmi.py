@@ -537,14 +537,15 @@ def protective_stop(bench: HmiBench, op: BrowserOperator, stage: Any) -> dict[st
     stage(f"stopped: {seen['why']}")
     bench.stack.control("mcu-sim", "lidar clear")
     # Standing, the field is short and the guard says CLEAR at once; it still remembers
-    # the person who left through its blind zone (guard.memory_s): wait until it
-    # names no object near (the operator would look, and wait, too).
+    # the person who left through its blind zone for guard.memory_s after it last saw
+    # them: the person's 10 s walk, then that long (the operator waits too).
+    from siteconf.config import load_site_config
+
+    memory_s = load_site_config(bench.stack.config_path).guard.memory_s
+    time.sleep(10.0 + memory_s + 2.0)
     page.wait_for_function(
-        "() => { const t = document.querySelector('#guard').textContent;"
-        " const m = /nearest object ([0-9.]+) m/.exec(t);"
-        " return t.startsWith('CLEAR') && m && Number(m[1]) > 5; }",
-        timeout=120_000,
-        polling=250,
+        "() => document.querySelector('#guard').textContent.startsWith('CLEAR')",
+        timeout=60_000,
     )
     if op.mode() == "FAULT":
         page.click("#reset")
