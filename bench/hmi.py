@@ -467,7 +467,8 @@ def run_hmi(
         op.wait_mode(("AUTO",), 30.0)
         op.wait_progress("state === 'following'", 60.0)
         op.shot("following")
-        stage("following; a person steps in front on the first windrow")
+        stage("following; a person steps in front on the way to the first windrow")
+        t_follow = time.monotonic()
         reactions: list[dict[str, Any]] = []
         person_sent = False
         deadline = time.monotonic() + 1800.0
@@ -476,8 +477,9 @@ def run_hmi(
             prog = op.progress()
             if prog["state"] == "done":
                 break
-            cov = prog["coverage"]
-            if not person_sent and cov.get(windrows[0], 0.0) >= 0.3:
+            # On the approach: a restart on a windrow met a second stop on its own (the
+            # guard's, not the HMI's: see results/2026-12-25/hmi-job/README.md).
+            if not person_sent and time.monotonic() - t_follow >= 5.0:
                 bench.stack.control("mcu-sim", "lidar person 4")
                 person_sent = True
             if op.mode() in ("SAFE_STOP", "FAULT"):
