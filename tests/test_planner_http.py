@@ -247,6 +247,10 @@ def test_the_plan_knows_the_job_report_that_came_back_through_the_uplink(plant):
     day3 = day2 + dt.timedelta(days=1)
     plan3 = h.get(f"/api/plan?date={day3}", headers=bearer(plant, "viewerA")).json()
     assert [d["windrow_id"] for d in plan3["due"]] == ["W2"]  # W1 turned last night
+    # The page's "Last jobs" lists it (the operator's HMI sent it through the uplink).
+    recent = h.get("/api/jobs/recent", headers=bearer(plant, "viewerA")).json()["jobs"]
+    assert recent[0]["job_id"] == "job-2026-04-03" and recent[0]["turned"][0]["coverage"] == 0.97
+    assert h.get("/api/jobs/recent", headers=bearer(plant, "viewerB")).json()["jobs"] == []
     # The same report again lands once; other content under its id is refused.
     doc = report.to_json_dict()
     again = h.post("/api/jobs", json=doc, headers=bearer(plant, "t1"))
@@ -342,3 +346,54 @@ def test_a_new_detection_keeps_identities_and_leaves_an_ambiguous_one_to_the_ope
     assert sorted(ridges) == ["18", "W1", "W2", "W3"]
     assert ridges["W1"][0] == [0.2, 0.3]  # W1 keeps its id with the new geometry
     assert h.get("/api/plan", headers=bearer(plant, "viewerA")).json()["pending_matches"] == []
+
+
+async def test_the_hmi_preselects_the_windrows_due_tonight(plant, tmp_path):
+    """The operator's HMI asks the plant server's plan with the turner's token and
+    preselects the due windrows it has on its map (hmi/app.py); an unreachable
+    server is said, nothing preselected."""
+    from gateway.certs import PkiLayout, ensure_hmi
+    from gateway.opcua_contract import JOB, JOB_WINDROWS
+    from hmi.app import Hmi, HmiSettings
+
+    set_up(plant)
+    layout = PkiLayout(tmp_path / "pki")
+    ensure_hmi(layout)
+    feats = [
+        {"type": "Feature", "geometry": {"type": "LineString", "coordinates": [[0, i], [9, i]]},
+         "properties": {"id": wid}}
+        for i, wid in enumerate(("W1", "W2", "W3"))
+    ]  # fmt: skip
+    feats_for_map = [
+        {"id": f["properties"]["id"], "ridge": f["geometry"]["coordinates"], "outline": []}
+        for f in feats
+    ]
+
+    def hmi(url: str) -> Hmi:
+        settings = HmiSettings(
+            endpoint="opc.tcp://127.0.0.1:1",
+            pki_dir=layout.root,
+            operator_user="operator",
+            operator_password="-",
+            users_file=layout.hmi_users_file,
+            reports_dir=tmp_path / "reports",
+            plant_url=url,
+            plant_token=plant["tokens"]["t1"],
+            plant_ca=plant["ca"],
+        )
+        h = Hmi(settings)
+        # what navigation published in Turner/Job/Windrows (no PLC in this test)
+        h.link.values[f"{JOB}.{JOB_WINDROWS}"] = json.dumps({"windrows": feats_for_map})
+        return h
+
+    day2 = SET_UP + dt.timedelta(days=2)
+    plan = plant["http"].get(f"/api/plan?date={day2}", headers=bearer(plant, "t1")).json()
+    due = [d["windrow_id"] for d in plan["due"]]  # W1, W2; W2 once W1's job came back
+    assert due and set(due) <= {"W1", "W2"}
+    h = hmi(plant["url"])
+    await h._fetch_due(day2)
+    assert h.due == due and "plant server" in h.due_note, h.due_note
+    assert [w["id"] for w in h.windrows] == ["W1", "W2", "W3"]
+    down = hmi("https://127.0.0.1:1")
+    await down._fetch_due(SET_UP + dt.timedelta(days=2))
+    assert down.due == [] and "not reachable" in down.due_note
