@@ -26,6 +26,7 @@ TARGETS = {
     "faults": ("bench.faults.campaign", "run_campaign"),
     "compost": ("bench.compost_season", "run_season"),
     "planner": ("bench.compost_plan_season", "run_planner_season"),
+    "hmi": ("bench.hmi", "run_hmi"),
 }
 COMMON = {"-h", "--help", "--log-level"}
 PLANT = {"--windrows", "--layout", "--seed", "--order", "--map", "--survey-spacing-m", "--config"}
@@ -37,6 +38,7 @@ OPTIONS = {
     "faults": {"--only", "--list", "--out", "--pki-dir", *CAN},
     "compost": {"--days", "--windrow-count", "--database", "--serve", "--out"},
     "planner": {"--days", "--windrow-count", "--out"},
+    "hmi": {"--out", "--windrows", "--layout", "--seed", "--changes", "--truth-map"},
 }
 
 
