@@ -113,10 +113,23 @@ def test_a_short_job_in_the_browser(tmp_path: Path) -> None:
             bench.stack.confirm_at_panel()
         op.wait_mode(("STOCK",), 40.0)
         op.wait_progress("state === 'waiting for arm'", 20.0)
-        said = op.hold_start()
-        assert "arm sent" in said, said
-        bench.stack.confirm_at_panel()
-        assert op.wait_mode(("AUTO",), 30.0) == "AUTO"
+        # Standing, the field is short and says CLEAR while the person is still walking
+        # off; the PLC checks the arm against the field it will drive with and refuses
+        # while they are in it. The operator reads the refusal on the page and retries.
+        refusals = []
+        for _attempt in range(8):
+            said = op.hold_start()
+            assert "arm sent" in said, said
+            bench.stack.confirm_at_panel()
+            try:
+                op.wait_mode(("AUTO",), 6.0)
+                break
+            except playwright.TimeoutError:
+                refusals.append(page.inner_text("#refusal"))
+                assert "arm refused" in refusals[-1], refusals
+                time.sleep(2.0)
+        assert op.mode() == "AUTO", refusals
+        mark(f"re-armed ({len(refusals)} refused)")
         op.wait_progress("state === 'following'", 30.0)
         # the tablet closed while the job runs: nothing stops; reopened, the page shows it
         page.close()
